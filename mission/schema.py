@@ -1,0 +1,156 @@
+"""Typed YAML loading: mapping documents onto frozen dataclasses, with errors that name
+the key path, the offending value and what was expected.
+
+Every configuration file of flmpc (airframes, missions, controller parameters) goes
+through :func:`build`, so a bad file always fails the same way, before anything starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong. ``str(err)`` is the one line shown to the user."""
+
+    def __init__(self, key: str, value: Any, expected: str, source: str = "") -> None:
+        self.key = key
+        self.value = value
+        self.expected = expected
+        self.source = source
+        where = f"{source}: " if source else ""
+        shown = repr(value)
+        if len(shown) > 60:
+            shown = shown[:57] + "..."
+        super().__init__(f"{where}{key or '<document>'}: got {shown}, expected {expected}")
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping; unreadable, non-YAML or non-mapping files raise ConfigError."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError("", source, f"a readable UTF-8 file ({exc.__class__.__name__})") from exc
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ConfigError("", "<unparsable>", f"valid YAML{line}", source) from exc
+    if not isinstance(document, dict):
+        raise ConfigError("", document, "a mapping of keys to values", source)
+    return document
+
+
+def build(cls: type[T], data: Any, key: str = "", source: str = "") -> T:
+    """Build dataclass ``cls`` from a parsed YAML mapping, validating every field.
+
+    Fields without a default are required; unknown keys are errors (a typo must not be
+    silently ignored). A dataclass may define ``_validate(self) -> None`` that raises
+    ConfigError for cross-field rules; it is called after construction.
+    """
+    value = _convert(cls, data, key, source)
+    return typing.cast(T, value)
+
+
+def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return _convert_dataclass(tp, data, key, source)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(tp)
+        if data is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _convert(option, data, key, source)
+            except ConfigError as exc:
+                errors.append(exc.expected)
+        raise ConfigError(key, data, " or ".join(errors), source)
+    if origin is typing.Literal:
+        allowed = typing.get_args(tp)
+        if data not in allowed:
+            raise ConfigError(key, data, "one of " + ", ".join(repr(a) for a in allowed), source)
+        return data
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(data, list | tuple):
+            raise ConfigError(key, data, "a list", source)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(
+                _convert(args[0], item, f"{key}[{i}]", source) for i, item in enumerate(data)
+            )
+        if len(data) != len(args):
+            raise ConfigError(key, data, f"a list of {len(args)} values", source)
+        return tuple(
+            _convert(arg, item, f"{key}[{i}]", source)
+            for i, (arg, item) in enumerate(zip(args, data, strict=True))
+        )
+    if tp is float:
+        if isinstance(data, bool) or not isinstance(data, int | float):
+            raise ConfigError(key, data, "a number", source)
+        if not math.isfinite(data):
+            raise ConfigError(key, data, "a finite number", source)
+        return float(data)
+    if tp is int:
+        if isinstance(data, bool) or not isinstance(data, int):
+            raise ConfigError(key, data, "an integer", source)
+        return data
+    if tp is bool:
+        if not isinstance(data, bool):
+            raise ConfigError(key, data, "true or false", source)
+        return data
+    if tp is str:
+        if not isinstance(data, str):
+            raise ConfigError(key, data, "a string", source)
+        return data
+    raise TypeError(f"unsupported field type {tp!r} at {key}")
+
+
+def _convert_dataclass(cls: type, data: Any, key: str, source: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(key, data, f"a mapping ({cls.__name__})", source)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for name in data:
+        if name not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(_join(key, str(name)), data[name], f"no such key (known: {known})", source)
+    kwargs = {}
+    for name, field in fields.items():
+        path = _join(key, name)
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], path, source)
+        elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
+            raise ConfigError(path, "<missing>", "a value (required key)", source)
+    instance = cls(**kwargs)
+    validate = getattr(instance, "_validate", None)
+    if validate is not None:
+        try:
+            validate()
+        except ConfigError as exc:
+            raise ConfigError(_join(key, exc.key), exc.value, exc.expected, source) from None
+    return instance
+
+
+def _join(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+def require(condition: bool, key: str, value: Any, expected: str) -> None:
+    """Raise ConfigError(key, value, expected) unless ``condition``; for ``_validate``."""
+    if not condition:
+        raise ConfigError(key, value, expected)

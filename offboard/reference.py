@@ -1,0 +1,41 @@
+"""The reference the controller tracks: flat outputs and their derivatives."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class FlatReference:
+    """Reference at ``n`` times, z-up world frame.
+
+    ``pos_derivs_m`` has shape (n, 5, 3): position (m), velocity (m/s), acceleration
+    (m/s^2), jerk (m/s^3) and snap (m/s^4). ``yaw_derivs`` has shape (n, 3): yaw (rad,
+    counter-clockwise from +x), yaw rate (rad/s), yaw acceleration (rad/s^2).
+    """
+
+    t_s: NDArray[np.float64]
+    pos_derivs_m: NDArray[np.float64]
+    yaw_derivs: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        n = self.t_s.shape[0]
+        if self.pos_derivs_m.shape != (n, 5, 3) or self.yaw_derivs.shape != (n, 3):
+            raise ValueError(
+                f"FlatReference shapes: t {self.t_s.shape}, pos {self.pos_derivs_m.shape}, "
+                f"yaw {self.yaw_derivs.shape}; expected (n,), (n, 5, 3), (n, 3)"
+            )
+
+
+class Trajectory(Protocol):
+    """Anything the controller can follow."""
+
+    duration_s: float
+
+    def evaluate(self, t_s: NDArray[np.float64]) -> FlatReference:
+        """Reference at the given times (s from the trajectory's start)."""
+        ...
