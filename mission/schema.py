@@ -16,22 +16,24 @@ from typing import Any, TypeVar
 
 import yaml
 
+from offboard.validation import InvalidValue, require
+
+__all__ = ["ConfigError", "InvalidValue", "build", "read_yaml", "require"]
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(InvalidValue):
     """A configuration value is wrong. ``str(err)`` is the one line shown to the user."""
 
     def __init__(self, key: str, value: Any, expected: str, source: str = "") -> None:
-        self.key = key
-        self.value = value
-        self.expected = expected
+        super().__init__(key, value, expected)
         self.source = source
         where = f"{source}: " if source else ""
         shown = repr(value)
         if len(shown) > 60:
             shown = shown[:57] + "..."
-        super().__init__(f"{where}{key or '<document>'}: got {shown}, expected {expected}")
+        self.args = (f"{where}{key or '<document>'}: got {shown}, expected {expected}",)
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
@@ -128,7 +130,9 @@ def _convert_dataclass(cls: type, data: Any, key: str, source: str) -> Any:
     for name in data:
         if name not in fields:
             known = ", ".join(sorted(fields))
-            raise ConfigError(_join(key, str(name)), data[name], f"no such key (known: {known})", source)
+            raise ConfigError(
+                _join(key, str(name)), data[name], f"no such key (known: {known})", source
+            )
     kwargs = {}
     for name, field in fields.items():
         path = _join(key, name)
@@ -141,16 +145,10 @@ def _convert_dataclass(cls: type, data: Any, key: str, source: str) -> Any:
     if validate is not None:
         try:
             validate()
-        except ConfigError as exc:
+        except InvalidValue as exc:
             raise ConfigError(_join(key, exc.key), exc.value, exc.expected, source) from None
     return instance
 
 
 def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
-
-
-def require(condition: bool, key: str, value: Any, expected: str) -> None:
-    """Raise ConfigError(key, value, expected) unless ``condition``; for ``_validate``."""
-    if not condition:
-        raise ConfigError(key, value, expected)

@@ -1,0 +1,267 @@
+"""The FL-MPC: state -> feedback linearization -> MPC -> inverse -> thrust and torques.
+
+``FLMPCController.update(state)`` is the whole control step; it never blocks, never
+raises on bad input (it records a :class:`~offboard.faults.Fault` and applies a defined
+fallback), and holds the dynamic-extension states ``xi1 = U1``, ``xi2 = dU1/dt``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.faults import Fault, FaultCounter
+from offboard.linearization import SingularLinearization, inverse, linearize
+from offboard.model import VehicleModel
+from offboard.mpc import CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
+from offboard.observer import DisturbanceObserver
+from offboard.reference import Trajectory
+from offboard.rotations import quat_to_rotmat
+from offboard.state import VehicleState
+from offboard.validation import require
+
+Vec = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    """MPC settings; see docs/controller-parameters.md for why each value."""
+
+    sample_time_s: float = 0.05
+    horizon_steps: int = 20
+    weight_position: float = 400.0
+    weight_velocity: float = 40.0
+    weight_acceleration: float = 2.0
+    weight_jerk: float = 0.05
+    weight_yaw: float = 100.0
+    weight_yaw_rate: float = 10.0
+    weight_snap: float = 1e-3
+    weight_yaw_acceleration: float = 1e-2
+    snap_vertical_max_m_s4: float = 1000.0
+    torque_fraction_for_snap: float = 0.5  # share of the roll/pitch torque the plan may use
+    yaw_acceleration_max_rad_s2: float = 20.0
+    tilt_max_deg: float = 45.0
+    thrust_headroom: float = 0.85  # fraction of max thrust the plan may use (torque margin)
+    soft_constraint_penalty: float = 1e4
+    solver_time_limit_s: float = 2e-3
+    fast_path: bool = True
+
+    def _validate(self) -> None:
+        require(self.sample_time_s > 0, "sample_time_s", self.sample_time_s, "a positive number")
+        require(self.horizon_steps >= 2, "horizon_steps", self.horizon_steps, "an integer >= 2")
+        require(0 < self.tilt_max_deg < 80, "tilt_max_deg", self.tilt_max_deg, "0 < tilt < 80")
+        require(0 < self.thrust_headroom <= 1, "thrust_headroom", self.thrust_headroom, "in (0, 1]")
+        for name in (
+            "weight_position",
+            "weight_velocity",
+            "weight_snap",
+            "weight_yaw",
+            "weight_yaw_acceleration",
+        ):
+            value = getattr(self, name)
+            require(value > 0, name, value, "a positive number")
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    enabled: bool = True
+    bandwidth_rad_s: float = 2.0
+
+    def _validate(self) -> None:
+        require(
+            self.bandwidth_rad_s > 0, "bandwidth_rad_s", self.bandwidth_rad_s, "a positive number"
+        )
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    rate_hz: float = 100.0
+    mpc: MpcParams = field(default_factory=MpcParams)
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)
+
+    def _validate(self) -> None:
+        require(self.rate_hz > 0, "rate_hz", self.rate_hz, "a positive number")
+        require(
+            0 < self.tilt_guard_deg < 89, "tilt_guard_deg", self.tilt_guard_deg, "0 < guard < 89"
+        )
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control step's result. Thrust and torques are to be applied over the next
+    control period; ``thrust_n`` is the period's mean of the thrust profile."""
+
+    t_s: float
+    thrust_n: float
+    torque_n_m: Vec  # body FLU
+    V: Vec  # (4,) linear input applied
+    W: Vec  # (14,) linear state (NaN on a fault before linearization)
+    reference_W: Vec  # (14,) reference at this instant (acceleration shifted by -d_hat)
+    d_hat: Vec  # (3,) disturbance estimate, m/s^2
+    xi1_n: float
+    xi2_n_s: float
+    mpc_status: str
+    used_solver: bool
+    solve_time_s: float
+    fault: Fault | None
+
+
+class FLMPCController:
+    """FL-MPC tracking ``trajectory`` (z-up world), one ``update`` per control period."""
+
+    def __init__(
+        self, model: VehicleModel, params: ControllerParams, trajectory: Trajectory
+    ) -> None:
+        self.model = model
+        self.params = params
+        self.trajectory = trajectory
+        self.period_s = 1.0 / params.rate_hz
+        mp = params.mpc
+        h, lo, hi = acceleration_bounds(
+            math.radians(mp.tilt_max_deg),
+            model.thrust_min_n / model.mass_kg,
+            mp.thrust_headroom * model.thrust_max_n / model.mass_kg,
+            model.gravity_m_s2,
+        )
+        self.mpc = CondensedMpc(
+            mp.sample_time_s,
+            mp.horizon_steps,
+            MpcWeights(
+                mp.weight_position,
+                mp.weight_velocity,
+                mp.weight_acceleration,
+                mp.weight_jerk,
+                mp.weight_yaw,
+                mp.weight_yaw_rate,
+                mp.weight_snap,
+                mp.weight_yaw_acceleration,
+            ),
+            MpcBounds(
+                snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
+                snap_vertical_max_m_s4=mp.snap_vertical_max_m_s4,
+                yaw_acceleration_max_rad_s2=mp.yaw_acceleration_max_rad_s2,
+                horizontal_acceleration_max_m_s2=h,
+                vertical_acceleration_min_m_s2=lo,
+                vertical_acceleration_max_m_s2=hi,
+            ),
+            soft_penalty=mp.soft_constraint_penalty,
+            solver_time_limit_s=mp.solver_time_limit_s,
+            fast_path=mp.fast_path,
+        )
+        self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1)
+        self.observer = (
+            DisturbanceObserver(params.observer.bandwidth_rad_s)
+            if params.observer.enabled
+            else None
+        )
+        self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
+        self._xi_min = 0.05 * model.hover_thrust_n
+        self.faults = FaultCounter()
+        self.reset()
+
+    def _horizontal_snap_bound(self) -> float:
+        """Horizontal snap is thrust-per-mass times angular acceleration: bound it by the
+        share of roll/pitch torque the plan may use, at hover thrust."""
+        ix, iy, _ = self.model.inertia_kg_m2
+        tx, ty, _ = self.model.torque_max_n_m
+        angular = min(tx / ix, ty / iy) * self.params.mpc.torque_fraction_for_snap
+        return angular * self.model.gravity_m_s2
+
+    def reset(self, xi1_n: float | None = None, xi2_n_s: float = 0.0) -> None:
+        """Start from hover thrust (or ``xi1_n``), as the paper's runs do."""
+        self.xi1 = self.model.hover_thrust_n if xi1_n is None else xi1_n
+        self.xi2 = xi2_n_s
+        if self.observer is not None:
+            self.observer.reset()
+
+    @property
+    def d_hat(self) -> Vec:
+        return self.observer.d_hat.copy() if self.observer is not None else np.zeros(3)
+
+    def update(self, state: VehicleState) -> ControlOutput:
+        """One control step at ``state.t_s`` (s since the trajectory's start)."""
+        t = state.t_s
+        if not state.is_finite():
+            return self._hover_hold(t, None, Fault.NONFINITE_STATE)
+        rot = quat_to_rotmat(state.q_wxyz)
+        ref = self.trajectory.evaluate(t + self._horizon_offsets)
+        pd, yd = ref.pos_derivs_m, ref.yaw_derivs
+        try:
+            lin = linearize(
+                state.pos_m, state.vel_m_s, rot, state.rates_rad_s, self.xi1, self.xi2,
+                self.model, yaw_near_rad=float(yd[0, 0]), min_cos_tilt=self._min_cos_tilt,
+            )  # fmt: skip
+        except SingularLinearization as exc:
+            fault = Fault.TILT_LIMIT if exc.reason == "tilt_limit" else Fault.THRUST_LOW
+            return self._hover_hold(t, state, fault)
+
+        W = lin.W
+        if self.observer is not None:
+            d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]])
+        else:
+            d_hat = np.zeros(3)
+        W_ref = np.concatenate([pd[:, 0:4, 0], pd[:, 0:4, 1], pd[:, 0:4, 2], yd[:, 0:2]], axis=1)
+        # Offset-free: the nominal acceleration must make up for the disturbance.
+        W_ref[:, [2, 6, 10]] -= d_hat
+        V_ref = np.concatenate([pd[:-1, 4, :], yd[:-1, 2:3]], axis=1)
+        solution = self.mpc.solve(W, d_hat, W_ref[1:], V_ref)
+        fault = None
+        if solution.status == "failed":
+            fault = Fault.QP_FAILED
+        elif solution.status == "time_budget":
+            fault = Fault.QP_TIME_BUDGET
+        if fault is not None:
+            self.faults.record(fault)
+
+        u1, torque = inverse(lin, solution.V, self.model)
+        if not (math.isfinite(u1) and np.all(np.isfinite(torque))):
+            return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
+        thrust = self._advance_thrust(u1)
+        return ControlOutput(
+            t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=W_ref[0],
+            d_hat=d_hat.copy(), xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status=solution.status,
+            used_solver=solution.used_solver, solve_time_s=solution.solve_time_s, fault=fault,
+        )  # fmt: skip
+
+    def _advance_thrust(self, u1: float) -> float:
+        """Integrate the two thrust integrators exactly over one period; returns the mean
+        thrust of the period (what a zero-order-hold actuator should get)."""
+        T = self.period_s
+        mean = self.xi1 + self.xi2 * T / 2.0 + u1 * T * T / 6.0
+        self.xi1 += self.xi2 * T + u1 * T * T / 2.0
+        self.xi2 += u1 * T
+        low, high = self._xi_min, self.model.thrust_max_n
+        if not low <= self.xi1 <= high:
+            # Saturated: stop the thrust ramp so it does not wind up beyond the range.
+            self.xi1 = min(max(self.xi1, low), high)
+            self.xi2 = 0.0
+        return min(max(mean, 0.0), high)
+
+    def _hover_hold(self, t: float, state: VehicleState | None, fault: Fault) -> ControlOutput:
+        """Fallback law: level the vehicle and hold hover thrust; stop the thrust ramp."""
+        self.faults.record(fault)
+        torque = np.zeros(3)
+        thrust = self.model.hover_thrust_n
+        if state is not None and state.is_finite():
+            rot = quat_to_rotmat(state.q_wxyz)
+            z_body = rot[:, 2]
+            # Rotation axis taking the body z axis to world up, in body coordinates.
+            error_body = rot.T @ np.cross(z_body, [0.0, 0.0, 1.0])
+            inertia = np.asarray(self.model.inertia_kg_m2)
+            torque = inertia * (16.0 * error_body - 8.0 * np.asarray(state.rates_rad_s))
+            torque[2] = -inertia[2] * 8.0 * float(state.rates_rad_s[2])
+            thrust = min(
+                self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.model.thrust_max_n
+            )
+        self.xi1 = thrust
+        self.xi2 = 0.0
+        nan_w = np.full(14, np.nan)
+        return ControlOutput(
+            t_s=t, thrust_n=thrust, torque_n_m=torque, V=np.zeros(4), W=nan_w, reference_W=nan_w,
+            d_hat=self.d_hat, xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status="skipped",
+            used_solver=False, solve_time_s=0.0, fault=fault,
+        )  # fmt: skip

@@ -1,0 +1,176 @@
+"""Feedback linearization of the quadrotor with dynamic extension (design note, section
+"Dynamic extension and feedback linearisation").
+
+Outputs ``y = [x, y, z, psi]``; thrust ``U1`` is delayed by two controller integrators
+(``xi1 = U1``, ``xi2 = dU1/dt``, input ``u1 = d2U1/dt2``) so that every output has a full
+relative degree. The linear coordinates are
+
+    W = [x, vx, ax, jx,  y, vy, ay, jy,  z, vz, az, jz,  psi, psi_dot]   (14,)
+
+with the *nominal* acceleration and jerk (without the disturbance), and
+``V = [snap_x, snap_y, snap_z, psi_ddot] = alpha + beta [u1, tau]``.
+
+World frame z up, body FLU. Pure functions of the state: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.model import VehicleModel
+
+Vec = NDArray[np.float64]
+
+W_SIZE = 14
+V_SIZE = 4
+
+
+class SingularLinearization(ValueError):
+    """``beta`` is (nearly) singular: thrust too low or attitude beyond the guard."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason  # "thrust_low" or "tilt_limit"
+
+
+@dataclass(frozen=True)
+class Linearized:
+    """``W`` and the pieces of ``alpha``/``beta`` needed by the inverse."""
+
+    W: Vec  # (14,)
+    alpha: Vec  # (4,)
+    rot: Vec  # (3, 3) body -> world
+    k1: float  # psi_dot = k1 q + k2 r
+    k2: float
+    xi1_n: float
+
+
+def wrap_angle(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def linearize(
+    pos_m: Vec,
+    vel_m_s: Vec,
+    rot: Vec,
+    rates_rad_s: Vec,
+    xi1_n: float,
+    xi2_n_s: float,
+    model: VehicleModel,
+    yaw_near_rad: float = 0.0,
+    min_cos_tilt: float = math.cos(math.radians(80.0)),
+) -> Linearized:
+    """``W`` and ``alpha`` at a state; ``psi`` is unwrapped to lie within pi of
+    ``yaw_near_rad`` (the reference yaw), so the yaw chain never sees a 2 pi jump.
+
+    Raises SingularLinearization where ``beta`` is not safely invertible.
+    """
+    m = model.mass_kg
+    ix, iy, iz = model.inertia_kg_m2
+    p, q, r = float(rates_rad_s[0]), float(rates_rad_s[1]), float(rates_rad_s[2])
+
+    # ZYX Euler angles, only where the yaw output needs them.
+    sin_theta = -float(rot[2, 0])
+    cos_theta = math.sqrt(max(0.0, 1.0 - sin_theta * sin_theta))
+    phi = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
+    psi = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
+    sin_phi, cos_phi = math.sin(phi), math.cos(phi)
+    if cos_theta < min_cos_tilt or abs(cos_phi) < min_cos_tilt:
+        raise SingularLinearization("tilt_limit")
+    if xi1_n < 1e-3 * model.hover_thrust_n:
+        raise SingularLinearization("thrust_low")
+
+    tan_theta = sin_theta / cos_theta
+    k1 = sin_phi / cos_theta
+    k2 = cos_phi / cos_theta
+    phi_dot = p + (sin_phi * q + cos_phi * r) * tan_theta
+    theta_dot = cos_phi * q - sin_phi * r
+    psi_dot = k1 * q + k2 * r
+
+    # gyro = w x (J w), then J^-1 gyro
+    gx = (iz - iy) * q * r / ix
+    gy = (ix - iz) * p * r / iy
+    gz = (iy - ix) * p * q / iz
+
+    a_body = xi1_n / m
+    da_body = xi2_n_s / m
+    # Body-frame vectors, mapped to the world by one matrix product:
+    #   R e3,  R [w]x e3,  alpha_p / R
+    w_cross_e3 = (q, -p)
+    body = np.array(
+        [
+            [0.0, w_cross_e3[0], 2.0 * da_body * w_cross_e3[0] + a_body * (p * r - gy)],
+            [0.0, w_cross_e3[1], 2.0 * da_body * w_cross_e3[1] + a_body * (q * r + gx)],
+            [1.0, 0.0, -a_body * (p * p + q * q)],
+        ]
+    )
+    world = rot @ body
+    thrust_dir = world[:, 0]
+    acc = a_body * thrust_dir
+    acc[2] -= model.gravity_m_s2
+    jerk = da_body * thrust_dir + a_body * world[:, 1]
+    alpha_p = world[:, 2]
+
+    dk1 = (cos_phi * phi_dot + sin_phi * tan_theta * theta_dot) / cos_theta
+    dk2 = (-sin_phi * phi_dot + cos_phi * tan_theta * theta_dot) / cos_theta
+    alpha_yaw = -(k1 * gy + k2 * gz) + dk1 * q + dk2 * r
+
+    psi_unwrapped = yaw_near_rad + wrap_angle(psi - yaw_near_rad)
+    W = np.array(
+        [
+            pos_m[0], vel_m_s[0], acc[0], jerk[0],
+            pos_m[1], vel_m_s[1], acc[1], jerk[1],
+            pos_m[2], vel_m_s[2], acc[2], jerk[2],
+            psi_unwrapped, psi_dot,
+        ]
+    )  # fmt: skip
+    alpha = np.array([alpha_p[0], alpha_p[1], alpha_p[2], alpha_yaw])
+    return Linearized(W=W, alpha=alpha, rot=rot, k1=k1, k2=k2, xi1_n=xi1_n)
+
+
+def beta_matrix(lin: Linearized, model: VehicleModel) -> Vec:
+    """``beta`` (4x4) such that ``V = alpha + beta [u1, U2, U3, U4]``."""
+    m = model.mass_kg
+    ix, iy, iz = model.inertia_kg_m2
+    rot = lin.rot
+    # -(xi1/m) R [e3]x J^-1 : columns for U2, U3 (U4 does not move the thrust axis)
+    e3x_jinv = np.array([[0.0, -1.0 / iy, 0.0], [1.0 / ix, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    beta = np.zeros((4, 4))
+    beta[:3, 0] = rot[:, 2] / m
+    beta[:3, 1:] = -(lin.xi1_n / m) * rot @ e3x_jinv
+    beta[3, 1:] = [0.0, lin.k1 / iy, lin.k2 / iz]
+    return beta
+
+
+def inverse(lin: Linearized, V: Vec, model: VehicleModel) -> tuple[float, Vec]:
+    """``[u1, tau] = beta^-1 (V - alpha)`` in closed form.
+
+    Returns ``u1`` (N/s^2, second derivative of thrust) and ``tau`` (N m, body FLU).
+    """
+    m = model.mass_kg
+    ix, iy, iz = model.inertia_kg_m2
+    s = lin.rot.T @ (V[:3] - lin.alpha[:3])
+    u1 = m * float(s[2])
+    tau_y = m * float(s[0]) * iy / lin.xi1_n
+    tau_x = -m * float(s[1]) * ix / lin.xi1_n
+    tau_z = (float(V[3]) - float(lin.alpha[3]) - lin.k1 * tau_y / iy) * iz / lin.k2
+    return u1, np.array([tau_x, tau_y, tau_z])
+
+
+def chain_matrices() -> tuple[Vec, Vec, Vec]:
+    """Continuous ``W_dot = A W + B V + Bd d`` (design note, paper (15) and (28))."""
+    A = np.zeros((W_SIZE, W_SIZE))
+    B = np.zeros((W_SIZE, V_SIZE))
+    Bd = np.zeros((W_SIZE, 3))
+    for axis in range(3):
+        base = 4 * axis
+        A[base, base + 1] = A[base + 1, base + 2] = A[base + 2, base + 3] = 1.0
+        B[base + 3, axis] = 1.0
+        Bd[base + 1, axis] = 1.0
+    A[12, 13] = 1.0
+    B[13, 3] = 1.0
+    return A, B, Bd

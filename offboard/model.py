@@ -1,0 +1,32 @@
+"""What the controller knows of the vehicle: rigid-body constants and actuator ranges."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+GRAVITY_M_S2 = 9.81
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """Rigid-body model of the controller (z-up world, FLU body).
+
+    ``thrust_min_n``/``thrust_max_n`` bound the collective thrust ``U1`` the rotors can
+    produce; ``max_thrust_n`` also normalises thrust on MAVLink (PX4 with
+    ``THR_MDL_FAC = 0`` maps normalised thrust linearly to rotor thrust).
+    """
+
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    thrust_min_n: float
+    thrust_max_n: float
+    torque_max_n_m: tuple[float, float, float]  # body FLU, what the rotors can give at hover
+    gravity_m_s2: float = GRAVITY_M_S2
+
+    @property
+    def hover_thrust_n(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+    @property
+    def hover_thrust_normalized(self) -> float:
+        return self.hover_thrust_n / self.thrust_max_n

@@ -1,0 +1,387 @@
+"""Condensed linear MPC on the feedback-linearized chains (design note, section "MPC").
+
+Prediction over ``p`` steps of ``T`` (exact zero-order-hold discretisation):
+
+    W(k+1..k+p) = Psi W(k) + Theta V + Gamma d_hat        (offset-free: d_hat held)
+
+Cost ``sum (W_i - R_i)' Q (W_i - R_i) + (V_i - Vref_i)' F (V_i - Vref_i)`` with a DARE
+terminal weight on ``W_p`` (short horizons are unstable without it). ``Q`` and ``F`` are
+constant, so the Hessian is constant: OSQP is set up once; each step updates the linear
+term and the bounds, warm-started with the shifted previous plan.
+
+Constraints: ``|V| <= V_max`` (paper), and box bounds on the predicted nominal
+acceleration states that imply the tilt bound and the thrust range (soft, with an exact
+L1 penalty, so the QP is always feasible). A box keeps the four output chains (x, y, z,
+yaw) decoupled, so the QP separates into four small ones, one per chain; each is solved
+only when its unconstrained optimum (a precomputed gain) violates a constraint, because
+otherwise that optimum *is* the QP's solution (fast path).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+Vec = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MpcWeights:
+    """Stage weights per output chain and input weights."""
+
+    position: float
+    velocity: float
+    acceleration: float
+    jerk: float
+    yaw: float
+    yaw_rate: float
+    snap: float
+    yaw_acceleration: float
+
+
+@dataclass(frozen=True)
+class MpcBounds:
+    """Bounds on ``V`` and on the nominal acceleration states (m/s^2, z up)."""
+
+    snap_horizontal_max_m_s4: float
+    snap_vertical_max_m_s4: float
+    yaw_acceleration_max_rad_s2: float
+    horizontal_acceleration_max_m_s2: float
+    vertical_acceleration_min_m_s2: float
+    vertical_acceleration_max_m_s2: float
+
+
+def acceleration_bounds(
+    tilt_max_rad: float, thrust_min_per_mass: float, thrust_max_per_mass: float, gravity: float
+) -> tuple[float, float, float]:
+    """Box ``|ax|, |ay| <= h``, ``az in [lo, hi]`` inside the tilt cone and thrust range.
+
+    The thrust vector per mass is ``(ax, ay, az + g)``. The box's worst corner has
+    horizontal norm ``sqrt(2) h``; keeping it within ``tan(tilt) (g + lo)`` bounds the
+    tilt everywhere in the box, and ``|(h, h, g + hi)| <= thrust_max`` the thrust.
+    """
+    lo = max(thrust_min_per_mass, 0.35 * gravity) - gravity
+    h = math.tan(tilt_max_rad) * (gravity + lo) / math.sqrt(2.0)
+    top = math.sqrt(max(thrust_max_per_mass**2 - 2.0 * h * h, 0.0))
+    hi = top - gravity
+    if hi <= 0.0:
+        raise ValueError("thrust range too small for the tilt bound: cannot hover")
+    return h, lo, hi
+
+
+def discretize(A: Vec, B: Vec, Bd: Vec, T: float) -> tuple[Vec, Vec, Vec]:
+    """Exact ZOH discretisation of ``x_dot = A x + B u + Bd d``."""
+    n, m, md = A.shape[0], B.shape[1], Bd.shape[1]
+    aug = np.zeros((n + m + md, n + m + md))
+    aug[:n, :n] = A
+    aug[:n, n : n + m] = B
+    aug[:n, n + m :] = Bd
+    phi = scipy.linalg.expm(aug * T)
+    return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m :]
+
+
+def integrator_chain(order: int) -> tuple[Vec, Vec, Vec]:
+    """``order`` integrators; the disturbance enters the second state (velocity)."""
+    A = np.eye(order, k=1)
+    B = np.zeros((order, 1))
+    B[-1, 0] = 1.0
+    Bd = np.zeros((order, 1))
+    Bd[1, 0] = 1.0
+    return A, B, Bd
+
+
+@dataclass
+class ChainSolution:
+    plan: Vec  # (p,) inputs over the horizon
+    status: str  # "fast_path", "solved", "failed", "time_budget"
+
+
+class ChainMpc:
+    """Condensed MPC of one integrator chain with a scalar input and disturbance.
+
+    ``x(k+1..k+p) = Psi x0 + Theta z + Gamma d``; cost
+    ``sum_i (x_i - r_i)' Q (x_i - r_i) + F (z_i - zref_i)^2`` with terminal ``P`` (DARE).
+    Constraints ``|z| <= z_max`` and, optionally, a soft box on one state over the horizon.
+    """
+
+    def __init__(
+        self,
+        order: int,
+        sample_time_s: float,
+        horizon_steps: int,
+        state_weights: list[float],
+        input_weight: float,
+        input_max: float,
+        bounded_state: int | None = None,
+        state_bounds: tuple[float, float] = (-np.inf, np.inf),
+        soft_penalty: float = 1e4,
+        solver_time_limit_s: float = 2e-3,
+        solver_max_iter: int = 4000,
+        eps: float = 1e-4,
+    ) -> None:
+        A, B, Bd = integrator_chain(order)
+        Ad, Bv, Bdist = discretize(A, B, Bd, sample_time_s)
+        self.order, self.p = order, horizon_steps
+        self.Ad, self.Bv, self.Bdist = Ad, Bv, Bdist
+        p, n = horizon_steps, order
+        Q = np.diag(state_weights)
+        F = np.array([[input_weight]])
+        self.terminal_weight = scipy.linalg.solve_discrete_are(Ad, Bv, Q, F)
+        Psi = np.zeros((p * n, n))
+        Theta = np.zeros((p * n, p))
+        Gamma = np.zeros((p * n, 1))
+        power = np.eye(n)
+        powers = []
+        gamma = np.zeros((n, 1))
+        for i in range(p):
+            powers.append(power)
+            gamma = Ad @ gamma + Bdist
+            power = Ad @ power
+            Psi[i * n : (i + 1) * n] = power
+            Gamma[i * n : (i + 1) * n] = gamma
+        for i in range(p):
+            for j in range(i + 1):
+                Theta[i * n : (i + 1) * n, j] = (powers[i - j] @ Bv)[:, 0]
+        Qbar = scipy.linalg.block_diag(*([Q] * (p - 1) + [self.terminal_weight]))
+        Fbar = input_weight * np.eye(p)
+        H = Theta.T @ Qbar @ Theta + Fbar
+        self.hessian = 0.5 * (H + H.T)
+        self.Psi, self.Theta, self.Gamma, self.Qbar, self.Fbar = Psi, Theta, Gamma[:, 0], Qbar, Fbar
+        H_inv = np.linalg.inv(self.hessian)
+        G = H_inv @ Theta.T @ Qbar
+        # z* = gain_x0 x0 + gain_d d + gain_ref r + gain_zref zref
+        self.gain_x0 = -G @ Psi
+        self.gain_d = -G @ self.Gamma
+        self.gain_ref = G
+        self.gain_zref = H_inv @ Fbar
+        self.input_max = input_max
+        self.bounded_state = bounded_state
+        if bounded_state is not None:
+            rows = np.arange(p) * n + bounded_state
+            self.box_Theta = Theta[rows]
+            self.box_Psi = Psi[rows]
+            self.box_Gamma = self.Gamma[rows]
+            self.box_lo, self.box_hi = state_bounds
+        self._setup_solver(soft_penalty, solver_time_limit_s, solver_max_iter, eps)
+        self._previous: Vec | None = None
+
+    def _setup_solver(
+        self, soft_penalty: float, time_limit: float, max_iter: int, eps: float
+    ) -> None:
+        p = self.p
+        if self.bounded_state is None:
+            P = self.hessian
+            A = np.eye(p)
+            self._l = np.full(p, -self.input_max)
+            self._u = np.full(p, self.input_max)
+            self._q = np.zeros(p)
+            self._nx = p
+        else:
+            # x = [z, s]: one slack for the state box, exact L1 penalty plus a small quadratic.
+            P = np.zeros((p + 1, p + 1))
+            P[:p, :p] = self.hessian
+            P[p, p] = 1e-3 * soft_penalty
+            one = np.ones((p, 1))
+            A = np.vstack(
+                [
+                    np.hstack([np.eye(p), np.zeros((p, 1))]),
+                    np.hstack([self.box_Theta, one]),
+                    np.hstack([self.box_Theta, -one]),
+                    np.hstack([np.zeros((1, p)), np.ones((1, 1))]),
+                ]
+            )
+            self._l = np.concatenate(
+                [np.full(p, -self.input_max), np.zeros(p), np.full(p, -np.inf), [0.0]]
+            )
+            self._u = np.concatenate(
+                [np.full(p, self.input_max), np.full(p, np.inf), np.zeros(p), [np.inf]]
+            )
+            self._q = np.zeros(p + 1)
+            self._q[p] = soft_penalty
+            self._nx = p + 1
+        self._P, self._A = P, A
+        self.last_q, self.last_l, self.last_u = self._q, self._l, self._u
+        self.last_x: Vec | None = None
+        self.last_y: Vec | None = None
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            sp.csc_matrix(np.triu(P)), self._q.copy(), sp.csc_matrix(A), self._l.copy(), self._u.copy(),
+            verbose=False, warm_starting=True, polishing=True, eps_abs=eps, eps_rel=eps,
+            max_iter=max_iter, time_limit=time_limit,
+        )  # fmt: skip
+
+    def solve(
+        self, x0: Vec, d: float, ref: Vec, zref: Vec, force_solver: bool = False
+    ) -> ChainSolution:
+        """``ref`` (p*order,) stacked reference of steps 1..p, ``zref`` (p,) of steps 0..p-1."""
+        if not force_solver:
+            z = self.gain_x0 @ x0 + self.gain_d * d + self.gain_ref @ ref + self.gain_zref @ zref
+            if self._feasible(z, x0, d):
+                self.remember(z)
+                return ChainSolution(z, "fast_path")
+        p = self.p
+        q = self._q.copy()
+        free = self.Psi @ x0 + self.Gamma * d - ref
+        q[:p] = self.Theta.T @ (self.Qbar @ free) - self.Fbar @ zref
+        lower, upper = self._l.copy(), self._u.copy()
+        if self.bounded_state is not None:
+            box_free = self.box_Psi @ x0 + self.box_Gamma * d
+            lower[p : 2 * p] = self.box_lo - box_free
+            upper[2 * p : 3 * p] = self.box_hi - box_free
+        self.last_q, self.last_l, self.last_u = q, lower, upper
+        self._solver.update(q=q, l=lower, u=upper)
+        if self._previous is not None:
+            self._solver.warm_start(x=self._previous)
+        result = self._solver.solve()
+        status = str(result.info.status)
+        x = result.x
+        if status not in ("solved", "solved inaccurate") or x is None or not np.all(np.isfinite(x)):
+            reason = "time_budget" if "time limit" in status else "failed"
+            return ChainSolution(self.fallback_plan(), reason)
+        self.last_x, self.last_y = np.asarray(x), np.asarray(result.y)
+        z = np.asarray(x[:p])
+        self.remember(z)
+        return ChainSolution(z, "solved")
+
+    def _feasible(self, z: Vec, x0: Vec, d: float) -> bool:
+        if np.max(np.abs(z)) > self.input_max:
+            return False
+        if self.bounded_state is None:
+            return True
+        box = self.box_Psi @ x0 + self.box_Gamma * d + self.box_Theta @ z
+        return bool(np.min(box) >= self.box_lo and np.max(box) <= self.box_hi)
+
+    def remember(self, z: Vec) -> None:
+        """Keep ``z`` (shifted by one step) as the next warm start and fallback."""
+        shifted = np.concatenate([z[1:], z[-1:]])
+        self._previous = shifted if self._nx == self.p else np.concatenate([shifted, [0.0]])
+
+    def fallback_plan(self) -> Vec:
+        """The previous plan shifted by one step (zeros before any plan), within bounds."""
+        if self._previous is None:
+            return np.zeros(self.p)
+        return np.clip(self._previous[: self.p], -self.input_max, self.input_max)
+
+    def last_qp(self) -> tuple[Vec, Vec, Vec, Vec, Vec]:
+        """``(P, q, A, l, u)`` of the QP last sent to OSQP, for KKT checks."""
+        return self._P, self.last_q, self._A, self.last_l, self.last_u
+
+
+@dataclass
+class MpcSolution:
+    V: Vec  # (4,) first input
+    plan: Vec  # (p, 4)
+    used_solver: bool
+    status: str  # worst chain status: "fast_path" < "solved" < "time_budget" < "failed"
+    solve_time_s: float
+
+
+_STATUS_RANK = {"fast_path": 0, "solved": 1, "time_budget": 2, "failed": 3}
+CHAIN_SLICES = (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 14))
+
+
+class CondensedMpc:
+    """The FL-MPC's predictive controller: one :class:`ChainMpc` per output (x, y, z, yaw)."""
+
+    def __init__(
+        self,
+        sample_time_s: float,
+        horizon_steps: int,
+        weights: MpcWeights,
+        bounds: MpcBounds,
+        soft_penalty: float = 1e4,
+        solver_time_limit_s: float = 2e-3,
+        fast_path: bool = True,
+    ) -> None:
+        self.T, self.p, self.fast_path = sample_time_s, horizon_steps, fast_path
+        w, b = weights, bounds
+        position = [w.position, w.velocity, w.acceleration, w.jerk]
+        common = dict(soft_penalty=soft_penalty, solver_time_limit_s=solver_time_limit_s)
+        horizontal = (-b.horizontal_acceleration_max_m_s2, b.horizontal_acceleration_max_m_s2)
+        vertical = (b.vertical_acceleration_min_m_s2, b.vertical_acceleration_max_m_s2)
+        self.chains = (
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **common),
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **common),
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_vertical_max_m_s4, 2, vertical, **common),
+            ChainMpc(2, sample_time_s, horizon_steps, [w.yaw, w.yaw_rate], w.yaw_acceleration, b.yaw_acceleration_max_rad_s2, **common),
+        )  # fmt: skip
+
+        self._build_stacked_gain()
+
+    def _build_stacked_gain(self) -> None:
+        """One matrix for all four chains' unconstrained optima and predicted boxes, so the
+        fast path costs two matrix-vector products instead of a dozen small ones.
+
+        Data vector: ``[W0 (14), d_hat (3), W_ref (p*14, step-major), V_ref (p*4)]``;
+        plan ``z`` is (p*4,) step-major.
+        """
+        p = self.p
+        n_data = 14 + 3 + 14 * p + 4 * p
+        gain = np.zeros((4 * p, n_data))
+        n_box = 3 * p
+        box_gain = np.zeros((n_box, n_data))
+        box_plan = np.zeros((n_box, 4 * p))
+        box_lo = np.empty(n_box)
+        box_hi = np.empty(n_box)
+        input_max = np.empty(4 * p)
+        for c, (chain, cols) in enumerate(zip(self.chains, CHAIN_SLICES, strict=True)):
+            w_cols = np.arange(14)[cols]
+            order = len(w_cols)
+            ref_cols = np.array([17 + 14 * i + w for i in range(p) for w in w_cols])
+            vref_cols = 17 + 14 * p + 4 * np.arange(p) + c
+            z_rows = 4 * np.arange(p) + c
+            gain[np.ix_(z_rows, w_cols)] = chain.gain_x0
+            if c < 3:
+                gain[z_rows, 14 + c] = chain.gain_d
+            gain[np.ix_(z_rows, ref_cols)] = chain.gain_ref
+            gain[np.ix_(z_rows, vref_cols)] = chain.gain_zref
+            input_max[z_rows] = chain.input_max
+            if chain.bounded_state is not None:
+                b_rows = 3 * np.arange(p) + c
+                box_gain[np.ix_(b_rows, w_cols)] = chain.box_Psi
+                box_gain[b_rows, 14 + c] = chain.box_Gamma
+                box_plan[np.ix_(b_rows, z_rows)] = chain.box_Theta
+                box_lo[b_rows], box_hi[b_rows] = chain.box_lo, chain.box_hi
+            assert order == chain.order
+        self._gain, self._box_gain, self._box_plan = gain, box_gain, box_plan
+        self._box_lo, self._box_hi, self._input_max = box_lo, box_hi, input_max
+
+    def solve(
+        self, W0: Vec, d_hat: Vec, W_ref: Vec, V_ref: Vec, force_solver: bool = False
+    ) -> MpcSolution:
+        """``W_ref`` (p, 14) at steps 1..p, ``V_ref`` (p, 4) at steps 0..p-1, ``d_hat`` (3,)."""
+        start = time.perf_counter()
+        p = self.p
+        data = np.concatenate([W0, d_hat, W_ref.reshape(-1), V_ref.reshape(-1)])
+        z = self._gain @ data
+        box = self._box_gain @ data + self._box_plan @ z
+        plan = z.reshape(p, 4)
+        if self.fast_path and not force_solver:
+            input_ok = (np.abs(z) <= self._input_max).reshape(p, 4).all(axis=0)
+            box_ok = ((box >= self._box_lo) & (box <= self._box_hi)).reshape(p, 3).all(axis=0)
+            chain_ok = [bool(input_ok[0] and box_ok[0]), bool(input_ok[1] and box_ok[1]),
+                        bool(input_ok[2] and box_ok[2]), bool(input_ok[3])]  # fmt: skip
+        else:
+            chain_ok = [False] * 4
+        worst = "fast_path"
+        for c, (chain, cols) in enumerate(zip(self.chains, CHAIN_SLICES, strict=True)):
+            if chain_ok[c]:
+                chain.remember(plan[:, c])
+                continue
+            d = float(d_hat[c]) if c < 3 else 0.0
+            result = chain.solve(
+                W0[cols], d, W_ref[:, cols].reshape(-1), V_ref[:, c], force_solver=True
+            )
+            plan[:, c] = result.plan
+            if _STATUS_RANK[result.status] > _STATUS_RANK[worst]:
+                worst = result.status
+        return MpcSolution(
+            plan[0].copy(), plan, worst != "fast_path", worst, time.perf_counter() - start
+        )

@@ -1,0 +1,47 @@
+"""Disturbance observer of the paper's (29)-(32) on the linear model.
+
+    gamma_dot = -L Bd (gamma + L W) - L (A W + B V),     d_hat = gamma + L W
+
+With ``L = l Bd^T`` (design note) the estimation error obeys ``e_dot = -l e + d_dot``:
+a first-order estimate of the wind acceleration with bandwidth ``l`` rad/s per axis.
+Substituting ``L W = l v`` and ``L (A W + B V) = l a_nominal`` gives
+``d_hat_dot = l (v_dot - a_nominal - d_hat)``; it is discretised exactly over a sample
+(first-order hold of ``a_nominal``, the measured velocity increment for ``v_dot``), which
+keeps the estimate unbiased at any sample time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+Vec = NDArray[np.float64]
+
+
+class DisturbanceObserver:
+    """Estimate of the translational disturbance ``d`` (m/s^2, z-up world)."""
+
+    def __init__(self, bandwidth_rad_s: float) -> None:
+        if not bandwidth_rad_s > 0.0:
+            raise ValueError("observer bandwidth must be positive")
+        self.bandwidth_rad_s = bandwidth_rad_s
+        self.d_hat = np.zeros(3)
+        self._last: tuple[float, Vec, Vec] | None = None
+
+    def reset(self, d_hat: Vec | None = None) -> None:
+        self.d_hat = np.zeros(3) if d_hat is None else np.asarray(d_hat, dtype=float).copy()
+        self._last = None
+
+    def update(self, t_s: float, vel_m_s: Vec, acc_nominal_m_s2: Vec) -> Vec:
+        """Fold in a sample of velocity and nominal acceleration; returns ``d_hat``."""
+        if self._last is not None:
+            t_prev, v_prev, a_prev = self._last
+            dt = t_s - t_prev
+            if dt > 0.0:
+                measured = (vel_m_s - v_prev) / dt - 0.5 * (acc_nominal_m_s2 + a_prev)
+                blend = 1.0 - math.exp(-self.bandwidth_rad_s * dt)
+                self.d_hat = self.d_hat + blend * (measured - self.d_hat)
+        self._last = (t_s, np.array(vel_m_s, dtype=float), np.array(acc_nominal_m_s2, dtype=float))
+        return self.d_hat
