@@ -45,7 +45,6 @@ class MpcParams:
     yaw_acceleration_max_rad_s2: float = 20.0
     tilt_max_deg: float = 45.0
     thrust_headroom: float = 0.85  # fraction of max thrust the plan may use (torque margin)
-    soft_constraint_penalty: float = 1e4
     solver_time_limit_s: float = 2e-3
     fast_path: bool = True
 
@@ -148,7 +147,6 @@ class FLMPCController:
                 vertical_acceleration_min_m_s2=lo,
                 vertical_acceleration_max_m_s2=hi,
             ),
-            soft_penalty=mp.soft_constraint_penalty,
             solver_time_limit_s=mp.solver_time_limit_s,
             fast_path=mp.fast_path,
         )

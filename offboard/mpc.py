@@ -10,8 +10,9 @@ constant, so the Hessian is constant: OSQP is set up once; each step updates the
 term and the bounds, warm-started with the shifted previous plan.
 
 Constraints: ``|V| <= V_max`` (paper), and box bounds on the predicted nominal
-acceleration states that imply the tilt bound and the thrust range (soft, with an exact
-L1 penalty, so the QP is always feasible). A box keeps the four output chains (x, y, z,
+acceleration states that imply the tilt bound and the thrust range (hard, but
+dropped for a step where it cannot be met from the current state, so the QP always
+has an answer). A box keeps the four output chains (x, y, z,
 yaw) decoupled, so the QP separates into four small ones, one per chain; each is solved
 only when its unconstrained optimum (a precomputed gain) violates a constraint, because
 otherwise that optimum *is* the QP's solution (fast path).
@@ -100,7 +101,7 @@ def integrator_chain(order: int) -> tuple[Vec, Vec, Vec]:
 @dataclass
 class ChainSolution:
     plan: Vec  # (p,) inputs over the horizon
-    status: str  # "fast_path", "solved", "failed", "time_budget"
+    status: str  # "fast_path", "solved", "relaxed", "failed", "time_budget"
 
 
 class ChainMpc:
@@ -108,7 +109,8 @@ class ChainMpc:
 
     ``x(k+1..k+p) = Psi x0 + Theta z + Gamma d``; cost
     ``sum_i (x_i - r_i)' Q (x_i - r_i) + F (z_i - zref_i)^2`` with terminal ``P`` (DARE).
-    Constraints ``|z| <= z_max`` and, optionally, a soft box on one state over the horizon.
+    Constraints ``|z| <= z_max`` and, optionally, a box on one state over the horizon
+    (dropped for the step if it cannot be met from the current state: status "relaxed").
     """
 
     def __init__(
@@ -121,7 +123,6 @@ class ChainMpc:
         input_max: float,
         bounded_state: int | None = None,
         state_bounds: tuple[float, float] = (-np.inf, np.inf),
-        soft_penalty: float = 1e4,
         solver_time_limit_s: float = 2e-3,
         solver_max_iter: int = 4000,
         eps: float = 1e-4,
@@ -169,12 +170,10 @@ class ChainMpc:
             self.box_Psi = Psi[rows]
             self.box_Gamma = self.Gamma[rows]
             self.box_lo, self.box_hi = state_bounds
-        self._setup_solver(soft_penalty, solver_time_limit_s, solver_max_iter, eps)
+        self._setup_solver(solver_time_limit_s, solver_max_iter, eps)
         self._previous: Vec | None = None
 
-    def _setup_solver(
-        self, soft_penalty: float, time_limit: float, max_iter: int, eps: float
-    ) -> None:
+    def _setup_solver(self, time_limit: float, max_iter: int, eps: float) -> None:
         p = self.p
         if self.bounded_state is None:
             P = self.hessian
@@ -184,28 +183,12 @@ class ChainMpc:
             self._q = np.zeros(p)
             self._nx = p
         else:
-            # x = [z, s]: one slack for the state box, exact L1 penalty plus a small quadratic.
-            P = np.zeros((p + 1, p + 1))
-            P[:p, :p] = self.hessian
-            P[p, p] = 1e-3 * soft_penalty
-            one = np.ones((p, 1))
-            A = np.vstack(
-                [
-                    np.hstack([np.eye(p), np.zeros((p, 1))]),
-                    np.hstack([self.box_Theta, one]),
-                    np.hstack([self.box_Theta, -one]),
-                    np.hstack([np.zeros((1, p)), np.ones((1, 1))]),
-                ]
-            )
-            self._l = np.concatenate(
-                [np.full(p, -self.input_max), np.zeros(p), np.full(p, -np.inf), [0.0]]
-            )
-            self._u = np.concatenate(
-                [np.full(p, self.input_max), np.full(p, np.inf), np.zeros(p), [np.inf]]
-            )
-            self._q = np.zeros(p + 1)
-            self._q[p] = soft_penalty
-            self._nx = p + 1
+            P = self.hessian
+            A = np.vstack([np.eye(p), self.box_Theta])
+            self._l = np.concatenate([np.full(p, -self.input_max), np.full(p, self.box_lo)])
+            self._u = np.concatenate([np.full(p, self.input_max), np.full(p, self.box_hi)])
+            self._q = np.zeros(p)
+            self._nx = p
         self._P, self._A = P, A
         self.last_q, self.last_l, self.last_u = self._q, self._l, self._u
         self.last_x: Vec | None = None
@@ -233,22 +216,39 @@ class ChainMpc:
         lower, upper = self._l.copy(), self._u.copy()
         if self.bounded_state is not None:
             box_free = self.box_Psi @ x0 + self.box_Gamma * d
-            lower[p : 2 * p] = self.box_lo - box_free
-            upper[2 * p : 3 * p] = self.box_hi - box_free
+            lower[p:] = self.box_lo - box_free
+            upper[p:] = self.box_hi - box_free
+        status, x = self._run_solver(q, lower, upper)
+        if status == "primal infeasible" and self.bounded_state is not None:
+            # The state box cannot be met from here (e.g. after a gust): keep only the
+            # input bounds, which are always feasible, rather than dropping the plan.
+            lower[p:], upper[p:] = -np.inf, np.inf
+            status, x = self._run_solver(q, lower, upper)
+            if status == "solved":
+                status = "relaxed"
+        if status not in ("solved", "relaxed"):
+            reason = "time_budget" if "time limit" in status else "failed"
+            return ChainSolution(self.fallback_plan(), reason)
+        assert x is not None
+        z = np.asarray(x[:p])
+        self.remember(z)
+        return ChainSolution(z, status)
+
+    def _run_solver(self, q: Vec, lower: Vec, upper: Vec) -> tuple[str, Vec | None]:
         self.last_q, self.last_l, self.last_u = q, lower, upper
         self._solver.update(q=q, l=lower, u=upper)
         if self._previous is not None:
             self._solver.warm_start(x=self._previous)
-        result = self._solver.solve()
+        result = self._solver.solve(raise_error=False)
         status = str(result.info.status)
+        if status == "solved inaccurate":
+            status = "solved"
         x = result.x
-        if status not in ("solved", "solved inaccurate") or x is None or not np.all(np.isfinite(x)):
-            reason = "time_budget" if "time limit" in status else "failed"
-            return ChainSolution(self.fallback_plan(), reason)
-        self.last_x, self.last_y = np.asarray(x), np.asarray(result.y)
-        z = np.asarray(x[:p])
-        self.remember(z)
-        return ChainSolution(z, "solved")
+        if status == "solved" and (x is None or not np.all(np.isfinite(x))):
+            status = "failed"
+        if status == "solved":
+            self.last_x, self.last_y = np.asarray(x), np.asarray(result.y)
+        return status, x
 
     def _feasible(self, z: Vec, x0: Vec, d: float) -> bool:
         if np.max(np.abs(z)) > self.input_max:
@@ -260,8 +260,7 @@ class ChainMpc:
 
     def remember(self, z: Vec) -> None:
         """Keep ``z`` (shifted by one step) as the next warm start and fallback."""
-        shifted = np.concatenate([z[1:], z[-1:]])
-        self._previous = shifted if self._nx == self.p else np.concatenate([shifted, [0.0]])
+        self._previous = np.concatenate([z[1:], z[-1:]])
 
     def fallback_plan(self) -> Vec:
         """The previous plan shifted by one step (zeros before any plan), within bounds."""
@@ -283,7 +282,7 @@ class MpcSolution:
     solve_time_s: float
 
 
-_STATUS_RANK = {"fast_path": 0, "solved": 1, "time_budget": 2, "failed": 3}
+_STATUS_RANK = {"fast_path": 0, "solved": 1, "relaxed": 2, "time_budget": 3, "failed": 4}
 CHAIN_SLICES = (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 14))
 
 
@@ -296,14 +295,13 @@ class CondensedMpc:
         horizon_steps: int,
         weights: MpcWeights,
         bounds: MpcBounds,
-        soft_penalty: float = 1e4,
         solver_time_limit_s: float = 2e-3,
         fast_path: bool = True,
     ) -> None:
         self.T, self.p, self.fast_path = sample_time_s, horizon_steps, fast_path
         w, b = weights, bounds
         position = [w.position, w.velocity, w.acceleration, w.jerk]
-        common = dict(soft_penalty=soft_penalty, solver_time_limit_s=solver_time_limit_s)
+        common = dict(solver_time_limit_s=solver_time_limit_s)
         horizontal = (-b.horizontal_acceleration_max_m_s2, b.horizontal_acceleration_max_m_s2)
         vertical = (b.vertical_acceleration_min_m_s2, b.vertical_acceleration_max_m_s2)
         self.chains = (

@@ -1,0 +1,133 @@
+"""Airframe files: ``mission/airframes/NAME.yaml`` (or any path) -> ``sitl_plant.Airframe``.
+
+The YAML layout mirrors :class:`sitl_plant.airframe.Airframe` key for key; rotors are a
+list of ``{position_frd_m: [x, y, z], spin: +1 | -1}``. Validation lives here because
+``sitl_plant`` must not import ``mission``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mission.schema import ConfigError, build, read_yaml, require
+from sitl_plant.airframe import Airframe, Rotor
+
+AIRFRAME_DIR = Path(__file__).resolve().parent / "airframes"
+
+
+@dataclass(frozen=True)
+class RotorSpec:
+    position_frd_m: tuple[float, float, float]  # rotor hub, body FRD (m)
+    spin: int  # +1 counter-clockwise seen from above, -1 clockwise
+
+    def _validate(self) -> None:
+        require(self.spin in (-1, 1), "spin", self.spin, "+1 (counter-clockwise) or -1 (clockwise)")
+
+
+@dataclass(frozen=True)
+class AirframeSpec:
+    name: str
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    rotor_inertia_kg_m2: float
+    thrust_coeff_n_s2: float
+    torque_coeff_n_m_s2: float
+    rotor_speed_min_rad_s: float
+    rotor_speed_max_rad_s: float
+    motor_time_constant_s: float
+    drag_n_s_m: float
+    rotational_damping_n_m_s_rad: float
+    rotors: tuple[RotorSpec, ...]
+
+    def _validate(self) -> None:
+        require(bool(self.name.strip()), "name", self.name, "a non-empty name")
+        require(self.mass_kg > 0.0, "mass_kg", self.mass_kg, "a mass > 0 kg")
+        for i, inertia in enumerate(self.inertia_kg_m2):
+            require(inertia > 0.0, f"inertia_kg_m2[{i}]", inertia, "a moment of inertia > 0 kg m^2")
+        ixx, iyy, izz = self.inertia_kg_m2
+        tol = 1e-9 * (ixx + iyy + izz)
+        # a real body's principal moments obey the triangle inequality; catches typos
+        require(
+            ixx + iyy >= izz - tol and iyy + izz >= ixx - tol and izz + ixx >= iyy - tol,
+            "inertia_kg_m2",
+            self.inertia_kg_m2,
+            "principal moments of a real body (each <= the sum of the other two)",
+        )
+        for key in (
+            "rotor_inertia_kg_m2",
+            "torque_coeff_n_m_s2",
+            "rotor_speed_min_rad_s",
+            "motor_time_constant_s",
+            "drag_n_s_m",
+            "rotational_damping_n_m_s_rad",
+        ):
+            value = getattr(self, key)
+            require(value >= 0.0, key, value, "a value >= 0")
+        require(
+            self.thrust_coeff_n_s2 > 0.0, "thrust_coeff_n_s2", self.thrust_coeff_n_s2, "b > 0 N s^2"
+        )
+        require(
+            self.rotor_speed_max_rad_s > self.rotor_speed_min_rad_s,
+            "rotor_speed_max_rad_s",
+            self.rotor_speed_max_rad_s,
+            f"a speed > rotor_speed_min_rad_s ({self.rotor_speed_min_rad_s}) rad/s",
+        )
+        require(len(self.rotors) >= 4, "rotors", len(self.rotors), "at least 4 rotors")
+        rank = int(np.linalg.matrix_rank(self.to_airframe().mixer_matrix()))
+        require(
+            rank == 4,
+            "rotors",
+            f"mixer of rank {rank}",
+            "positions and spins giving a full-rank mixer (thrust, roll, pitch and yaw all "
+            "controllable; needs torque_coeff_n_m_s2 > 0 and both spin directions)",
+        )
+
+    def to_airframe(self) -> Airframe:
+        return Airframe(
+            name=self.name,
+            mass_kg=self.mass_kg,
+            inertia_kg_m2=self.inertia_kg_m2,
+            rotor_inertia_kg_m2=self.rotor_inertia_kg_m2,
+            thrust_coeff_n_s2=self.thrust_coeff_n_s2,
+            torque_coeff_n_m_s2=self.torque_coeff_n_m_s2,
+            rotor_speed_min_rad_s=self.rotor_speed_min_rad_s,
+            rotor_speed_max_rad_s=self.rotor_speed_max_rad_s,
+            motor_time_constant_s=self.motor_time_constant_s,
+            drag_n_s_m=self.drag_n_s_m,
+            rotational_damping_n_m_s_rad=self.rotational_damping_n_m_s_rad,
+            rotors=tuple(Rotor(r.position_frd_m, r.spin) for r in self.rotors),
+        )
+
+
+def bundled_airframes() -> list[str]:
+    """Names of the airframes shipped in ``mission/airframes/`` (sorted)."""
+    return sorted(p.stem for p in AIRFRAME_DIR.glob("*.yaml"))
+
+
+def airframe_path(name_or_path: str | Path) -> Path:
+    """File of a bundled airframe name, or the given path. A ``Path``, or a string with a
+    directory separator or a ``.yaml``/``.yml`` suffix, is a path; anything else a name."""
+    if isinstance(name_or_path, Path):
+        return name_or_path
+    text = str(name_or_path)
+    if "/" in text or "\\" in text or text.endswith((".yaml", ".yml")):
+        return Path(text)
+    path = AIRFRAME_DIR / f"{text}.yaml"
+    if not path.is_file():
+        raise ConfigError(
+            "airframe",
+            text,
+            "a bundled airframe (" + ", ".join(bundled_airframes()) + ") or a path to a YAML file",
+        )
+    return path
+
+
+def load_airframe(name_or_path: str | Path) -> Airframe:
+    """Load and validate an airframe; every problem raises ConfigError (key, value, expected)."""
+    path = airframe_path(name_or_path)
+    data = read_yaml(path)
+    spec = build(AirframeSpec, data, source=str(path))
+    return spec.to_airframe()

@@ -1,0 +1,27 @@
+# The paper's quadrotor (section IV), X frame, in the SITL's body FRD.
+# The paper's rotor matrix (7) is written in its z-up FLU body frame:
+#   U1 = b sum w^2
+#   U2 (roll)        = (sqrt2/2) l b (w1^2 - w2^2 - w3^2 + w4^2)
+#   U3 (pitch, FLU)  = (sqrt2/2) l b (w1^2 + w2^2 - w3^2 - w4^2)
+#   U4 (yaw, up)     = d (w1^2 - w2^2 + w3^2 - w4^2)
+# With a = l sqrt2/2 = 0.1767767 m that is, in FLU, r1 (-a, +a), r2 (-a, -a),
+# r3 (+a, -a), r4 (+a, +a); below in FRD (y negated). Rotors 1 and 3 spin clockwise.
+name: paper
+mass_kg: 2.0
+inertia_kg_m2: [1.25, 1.25, 2.5]
+rotor_inertia_kg_m2: 5.0e-5
+thrust_coeff_n_s2: 2.5e-5
+torque_coeff_n_m_s2: 0.5e-6
+# The paper gives no speed range. 0..800 rad/s: max thrust 4 * b * 800^2 = 64 N,
+# 3.26 x the 19.62 N weight (hover at 443 rad/s, 55 % of the range), a typical
+# thrust-to-weight ratio that leaves torque authority around hover.
+rotor_speed_min_rad_s: 0.0
+rotor_speed_max_rad_s: 800.0
+motor_time_constant_s: 0.0   # the paper models no motor lag
+drag_n_s_m: 0.0              # ... and no aerodynamic drag
+rotational_damping_n_m_s_rad: 0.0
+rotors:
+  - {position_frd_m: [-0.17677669529663687, -0.17677669529663687, 0.0], spin: -1}  # 1: rear-left
+  - {position_frd_m: [-0.17677669529663687, 0.17677669529663687, 0.0], spin: 1}    # 2: rear-right
+  - {position_frd_m: [0.17677669529663687, 0.17677669529663687, 0.0], spin: -1}    # 3: front-right
+  - {position_frd_m: [0.17677669529663687, -0.17677669529663687, 0.0], spin: 1}    # 4: front-left

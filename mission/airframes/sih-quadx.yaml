@@ -1,0 +1,25 @@
+# PX4 SIH quadrotor (airframe 10040), from ../shared/reference/px4-sih/px4-params.json:
+# SIH_MASS 1.0, SIH_IXX/IYY 0.025, SIH_IZZ 0.03, SIH_L_ROLL/L_PITCH 0.2 m,
+# SIH_T_MAX 5 N and SIH_Q_MAX 0.1 N m per rotor, SIH_T_TAU 0.05 s, SIH_KDV 1.0,
+# SIH_KDW 0.025. Rotor order, positions and spins as PX4's CA_ROTOR0..3 (KM > 0: spin +1).
+name: sih-quadx
+mass_kg: 1.0
+inertia_kg_m2: [0.025, 0.025, 0.03]
+# SIH has no gyroscopic rotor term; 1e-5 kg m^2 is about a 5-inch propeller with its
+# motor bell (10 g at 6 cm), small enough not to matter.
+rotor_inertia_kg_m2: 1.0e-5
+# SIH specifies thrust, not speed: choosing w_max = 1000 rad/s gives
+# b = T_MAX / w_max^2 = 5e-6 N s^2 and d = Q_MAX / w_max^2 = 1e-7 N m s^2.
+thrust_coeff_n_s2: 5.0e-6
+torque_coeff_n_m_s2: 1.0e-7
+rotor_speed_min_rad_s: 0.0
+rotor_speed_max_rad_s: 1000.0
+# SIH lags the normalised thrust; here the lag is on rotor speed (same time constant).
+motor_time_constant_s: 0.05
+drag_n_s_m: 1.0
+rotational_damping_n_m_s_rad: 0.025
+rotors:
+  - {position_frd_m: [0.2, 0.2, 0.0], spin: 1}     # 0: front-right
+  - {position_frd_m: [-0.2, -0.2, 0.0], spin: 1}   # 1: rear-left
+  - {position_frd_m: [0.2, -0.2, 0.0], spin: -1}   # 2: front-left
+  - {position_frd_m: [-0.2, 0.2, 0.0], spin: -1}   # 3: rear-right

@@ -1,0 +1,447 @@
+"""Rigid-body multirotor physics in world NED / body FRD, integrated with fixed-step RK4.
+
+    p_dot = v
+    m v_dot = -T R e3 + m g e3 - k_v v + m d(t)        T = b sum w_i^2 (along -z_FRD)
+    q_dot = 0.5 q * [0, w]                               q: body FRD -> NED
+    J w_dot = tau - w x (J w) - w x h - k_w w            h = -Ip sum_i(spin_i w_i) e3_FRD
+    w_i_dot = (clip(w_cmd_i) - w_i) / tau_m              (tau_m = 0: w_i = clip(w_cmd_i))
+
+``d(t)`` is the wind acceleration (``sitl_plant.wind``). The rotor-speed lag is linear
+with a command held over each ``step`` call, so it is solved exactly (exponential)
+rather than integrated; the forces and torques it produces are then exact at every RK4
+stage time. The 13 rigid-body states are integrated with plain Python floats: numpy on
+3-vectors costs about 1 us per call, far too slow for a 1 kHz loop at 20x real time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sitl_plant.airframe import G_M_S2, Airframe
+from sitl_plant.wind import ConstantWind, NoWind, WindModel
+
+Vec = NDArray[np.float64]
+
+
+def _frozen_vector(value: ArrayLike, size: int | None, name: str) -> Vec:
+    array = np.array(value, dtype=float)
+    if array.ndim != 1 or (size is not None and array.shape[0] != size):
+        expected = f"({size},)" if size is not None else "1-D"
+        raise ValueError(f"{name} must have shape {expected}, got {array.shape}")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class PlantState:
+    """Vehicle state. Arrays are copied and read-only.
+
+    pos_ned_m (3,): position, world NED (m). vel_ned_m_s (3,): velocity, NED (m/s).
+    q_wxyz (4,): attitude, body FRD -> NED. rates_frd_rad_s (3,): body rates, FRD (rad/s).
+    rotor_speeds_rad_s (n,): rotor speeds (rad/s, >= 0).
+    """
+
+    pos_ned_m: Vec
+    vel_ned_m_s: Vec
+    q_wxyz: Vec
+    rates_frd_rad_s: Vec
+    rotor_speeds_rad_s: Vec
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pos_ned_m", _frozen_vector(self.pos_ned_m, 3, "pos_ned_m"))
+        object.__setattr__(self, "vel_ned_m_s", _frozen_vector(self.vel_ned_m_s, 3, "vel_ned_m_s"))
+        object.__setattr__(self, "q_wxyz", _frozen_vector(self.q_wxyz, 4, "q_wxyz"))
+        object.__setattr__(
+            self, "rates_frd_rad_s", _frozen_vector(self.rates_frd_rad_s, 3, "rates_frd_rad_s")
+        )
+        object.__setattr__(
+            self,
+            "rotor_speeds_rad_s",
+            _frozen_vector(self.rotor_speeds_rad_s, None, "rotor_speeds_rad_s"),
+        )
+        if not float(np.linalg.norm(self.q_wxyz)) > 0.0:
+            raise ValueError("q_wxyz must be a non-zero quaternion")
+
+
+def _rotor_coefficients(airframe: Airframe) -> tuple[tuple[float, ...], ...]:
+    """Per rotor: its mixer column (T, tau_x, tau_y, tau_z per w^2) and its angular
+    momentum along z_FRD per rad/s (spin +1 has momentum up, i.e. along -z_FRD)."""
+    mixer = airframe.mixer_matrix()
+    ip = airframe.rotor_inertia_kg_m2
+    return tuple(
+        (*(float(v) for v in mixer[:, i]), -ip * rotor.spin)
+        for i, rotor in enumerate(airframe.rotors)
+    )
+
+
+def _wrench_coefficients(
+    rotors: tuple[tuple[float, ...], ...], target: list[float], offset: list[float]
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` as ``A + B E + C E^2`` for rotor speeds
+    ``w_i = target_i + offset_i E`` (E = exp(-t / tau_m)); h_z: rotor angular momentum
+    along z_FRD (N m s)."""
+    a = [0.0] * 5
+    b = [0.0] * 5
+    c = [0.0] * 5
+    for (mt, mx, my, mz, hk), wc, wd in zip(rotors, target, offset, strict=True):
+        sq_a, sq_b, sq_c = wc * wc, 2.0 * wc * wd, wd * wd
+        for row, m in enumerate((mt, mx, my, mz)):
+            a[row] += m * sq_a
+            b[row] += m * sq_b
+            c[row] += m * sq_c
+        a[4] += hk * wc
+        b[4] += hk * wd
+    return tuple(a), tuple(b), tuple(c)
+
+
+class Plant:
+    """The simulated vehicle.
+
+    ``ground_down_m``: the ground is the plane ``z_ned = ground_down_m`` (None: no
+    ground). A vehicle on it whose net force does not lift it rests (velocity and rates
+    zero, attitude kept); touching down stops the vertical motion and records the
+    downward speed in ``last_touchdown_speed_m_s``. Default initial state: at rest,
+    level, facing north, rotors stopped, at the origin.
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe,
+        wind: WindModel | None = None,
+        physics_rate_hz: float = 1000.0,
+        ground_down_m: float | None = 0.0,
+        initial: PlantState | None = None,
+    ) -> None:
+        if not physics_rate_hz > 0.0:
+            raise ValueError(f"physics_rate_hz must be > 0, got {physics_rate_hz!r}")
+        self.airframe = airframe
+        self.wind: WindModel = wind if wind is not None else NoWind()
+        self.physics_rate_hz = float(physics_rate_hz)
+        self.dt_s = 1.0 / self.physics_rate_hz
+        self.ground_down_m = None if ground_down_m is None else float(ground_down_m)
+        self.last_touchdown_speed_m_s: float | None = None
+        self._n = len(airframe.rotors)
+        # Constant wind models are sampled once instead of at every RK4 stage.
+        self._constant_wind = (
+            self.wind.accel_ned(0.0) if isinstance(self.wind, NoWind | ConstantWind) else None
+        )
+        self._rk4 = _make_rk4(airframe, self.dt_s)
+        self._rotor_coeffs = _rotor_coefficients(airframe)
+        if initial is None:
+            initial = PlantState(
+                pos_ned_m=np.zeros(3),
+                vel_ned_m_s=np.zeros(3),
+                q_wxyz=np.array([1.0, 0.0, 0.0, 0.0]),
+                rates_frd_rad_s=np.zeros(3),
+                rotor_speeds_rad_s=np.zeros(self._n),
+            )
+        self.reset(initial)
+
+    # -- state -------------------------------------------------------------------------
+
+    def reset(self, state: PlantState, t_s: float = 0.0) -> None:
+        """Set the state and the clock (s); clears the touchdown record."""
+        if state.rotor_speeds_rad_s.shape != (self._n,):
+            raise ValueError(
+                f"rotor_speeds_rad_s must have {self._n} values for airframe "
+                f"{self.airframe.name!r}, got {state.rotor_speeds_rad_s.shape}"
+            )
+        q = state.q_wxyz / float(np.linalg.norm(state.q_wxyz))
+        self._y = [
+            *(float(v) for v in state.pos_ned_m),
+            *(float(v) for v in state.vel_ned_m_s),
+            *(float(v) for v in q),
+            *(float(v) for v in state.rates_frd_rad_s),
+        ]
+        self._w = [float(v) for v in state.rotor_speeds_rad_s]
+        self._t0_s = float(t_s)
+        self._steps = 0
+        self.last_touchdown_speed_m_s = None
+        self._resting = False
+        if self.ground_down_m is not None and self._y[2] >= self.ground_down_m:
+            self._y[2] = self.ground_down_m
+            self._resting = not self._lifts(self._y, self._wrench_now(), self._wind_at(self.t_s))
+            if self._resting:
+                self._rest()
+
+    @property
+    def t_s(self) -> float:
+        """Simulation time (s); a step count times the step, so it does not drift."""
+        return self._t0_s + self._steps * self.dt_s
+
+    @property
+    def state(self) -> PlantState:
+        """A snapshot of the current state (NED / FRD)."""
+        y = self._y
+        return PlantState(
+            pos_ned_m=np.array(y[0:3]),
+            vel_ned_m_s=np.array(y[3:6]),
+            q_wxyz=np.array(y[6:10]),
+            rates_frd_rad_s=np.array(y[10:13]),
+            rotor_speeds_rad_s=np.array(self._w),
+        )
+
+    @property
+    def on_ground(self) -> bool:
+        """True while resting on the ground (held by it)."""
+        return self._resting
+
+    def hover_state(self, pos_ned_m: ArrayLike, yaw_rad: float = 0.0) -> PlantState:
+        """A state hovering at ``pos_ned_m`` (NED, m) with heading ``yaw_rad`` (rad, from
+        north towards east): level, at rest, rotors at the speeds that balance the weight."""
+        return PlantState(
+            pos_ned_m=np.asarray(pos_ned_m, dtype=float),
+            vel_ned_m_s=np.zeros(3),
+            q_wxyz=np.array([math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad)]),
+            rates_frd_rad_s=np.zeros(3),
+            rotor_speeds_rad_s=self.airframe.hover_rotor_speeds_rad_s(),
+        )
+
+    # -- dynamics ----------------------------------------------------------------------
+
+    def step(self, rotor_speed_cmd_rad_s: ArrayLike, duration_s: float) -> None:
+        """Advance ``duration_s`` (s, rounded to a whole number of physics steps) holding
+        the rotor speed command (n,) in rad/s; commands are clipped to the speed range."""
+        if duration_s < 0.0:
+            raise ValueError(f"duration_s must be >= 0, got {duration_s!r}")
+        count = round(duration_s * self.physics_rate_hz)
+        cmd = [float(v) for v in np.asarray(rotor_speed_cmd_rad_s, dtype=float).reshape(-1)]
+        if len(cmd) != self._n:
+            raise ValueError(f"expected {self._n} rotor speed commands, got {len(cmd)}")
+        af = self.airframe
+        lo, hi = af.rotor_speed_min_rad_s, af.rotor_speed_max_rad_s
+        target = [min(max(c, lo), hi) if c == c else lo for c in cmd]  # NaN -> stopped
+        tau_m = af.motor_time_constant_s
+        if tau_m > 0.0:
+            offset = [w - c for w, c in zip(self._w, target, strict=True)]
+        else:
+            offset = [0.0] * self._n
+        if count == 0:
+            if tau_m == 0.0:
+                self._w = target
+            return
+        ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
+        lagging = any(offset)
+        e_half = math.exp(-0.5 * self.dt_s / tau_m) if tau_m > 0.0 else 0.0
+        e = 1.0  # offset decay factor at the start of the current physics step
+
+        def wrench(decay: float) -> tuple[float, float, float, float, float]:
+            d2 = decay * decay
+            return (
+                ca[0] + cb[0] * decay + cc[0] * d2,
+                ca[1] + cb[1] * decay + cc[1] * d2,
+                ca[2] + cb[2] * decay + cc[2] * d2,
+                ca[3] + cb[3] * decay + cc[3] * d2,
+                ca[4] + cb[4] * decay,
+            )
+
+        rk4 = self._rk4
+        wind = self.wind.accel_ned
+        const_wind = self._constant_wind
+        ground = self.ground_down_m
+        h = self.dt_s
+        y = self._y
+        wr_end = wrench(1.0)
+        t_start = self.t_s
+        wd_end = const_wind if const_wind is not None else wind(t_start)
+        for k in range(count):
+            wr0 = wr_end
+            wd0 = wd_end
+            if lagging:
+                e_mid = e * e_half
+                e = e_mid * e_half
+                wr_mid = wrench(e_mid)
+                wr_end = wrench(e)
+            else:
+                wr_mid = wr_end = wr0
+            if const_wind is not None:
+                wd_mid = wd_end = const_wind
+            else:
+                t0 = self._t0_s + (self._steps + k) * h
+                wd_mid = wind(t0 + 0.5 * h)
+                wd_end = wind(t0 + h)
+            airborne = True
+            if ground is not None and y[2] >= ground:
+                if not self._lifts(y, wr0, wd0):
+                    self._y = y
+                    self._rest()
+                    y = self._y
+                    continue
+                self._resting = False
+                airborne = False
+            y = rk4(y, wr0, wr_mid, wr_end, wd0, wd_mid, wd_end)
+            if ground is not None and y[2] >= ground:
+                if y[5] > 0.0:
+                    if airborne:
+                        self.last_touchdown_speed_m_s = y[5]
+                    y[5] = 0.0
+                y[2] = ground
+                if not self._lifts(y, wr_end, wd_end):
+                    self._y = y
+                    self._rest()
+                    y = self._y
+        self._y = y
+        self._steps += count
+        if tau_m > 0.0:
+            self._w = [c + d * e for c, d in zip(target, offset, strict=True)]
+        else:
+            self._w = target
+
+    def specific_force_frd(self) -> Vec:
+        """What an accelerometer measures now (m/s^2, body FRD): acceleration minus
+        gravity, i.e. the non-gravitational forces (thrust, drag, wind, ground) over m."""
+        y = self._y
+        qw, qx, qy, qz = y[6:10]
+        if self._resting:
+            ned = (0.0, 0.0, -G_M_S2)  # the ground holds the weight
+        else:
+            thrust = self._wrench_now()[0]
+            ax, ay, az = self._wind_at(self.t_s)
+            kdm = self.airframe.drag_n_s_m / self.airframe.mass_kg
+            r13, r23, r33 = _third_column(qw, qx, qy, qz)
+            a_t = -thrust / self.airframe.mass_kg
+            ned = (
+                a_t * r13 - kdm * y[3] + ax,
+                a_t * r23 - kdm * y[4] + ay,
+                a_t * r33 - kdm * y[5] + az,
+            )
+        return _rotate_to_body(qw, qx, qy, qz, ned)
+
+    # -- helpers -----------------------------------------------------------------------
+
+    def _wrench_now(self) -> tuple[float, ...]:
+        a, _, _ = _wrench_coefficients(self._rotor_coeffs, self._w, [0.0] * self._n)
+        return a
+
+    def _wind_at(self, t_s: float) -> tuple[float, float, float]:
+        if self._constant_wind is not None:
+            return self._constant_wind
+        return self.wind.accel_ned(t_s)
+
+    def _lifts(self, y: list[float], wr: tuple[float, ...], wd: tuple[float, float, float]) -> bool:
+        # net downward force at rest on the ground (drag is zero at rest)
+        _, _, r33 = _third_column(y[6], y[7], y[8], y[9])
+        m = self.airframe.mass_kg
+        return -wr[0] * r33 + m * (G_M_S2 + wd[2]) < 0.0
+
+    def _rest(self) -> None:
+        y = list(self._y)
+        y[3] = y[4] = y[5] = 0.0
+        y[10] = y[11] = y[12] = 0.0
+        if self.ground_down_m is not None:
+            y[2] = self.ground_down_m
+        self._y = y
+        self._resting = True
+
+
+def _third_column(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
+    """R e3 for a unit quaternion: the body z axis in the world."""
+    return (
+        2.0 * (qx * qz + qw * qy),
+        2.0 * (qy * qz - qw * qx),
+        1.0 - 2.0 * (qx * qx + qy * qy),
+    )
+
+
+def _rotate_to_body(
+    qw: float, qx: float, qy: float, qz: float, v: tuple[float, float, float]
+) -> Vec:
+    r = np.array(
+        [
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+            [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+            [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
+        ]
+    )
+    return r.T @ np.asarray(v, dtype=float)
+
+
+def _make_rk4(airframe: Airframe, h: float):
+    """One RK4 step of the 13 rigid-body states, specialised to ``airframe`` and step h.
+
+    State ``y`` = [pos NED (3), vel NED (3), q_wxyz (4), rates FRD (3)]. Wrenches
+    ``(T, tau_x, tau_y, tau_z, h_z)`` and wind accelerations are given at the start,
+    middle and end of the step. Returns the new state with q renormalised.
+    """
+    inv_m = 1.0 / airframe.mass_kg
+    kdm = airframe.drag_n_s_m * inv_m
+    ix, iy, iz = airframe.inertia_kg_m2
+    inv_ix, inv_iy, inv_iz = 1.0 / ix, 1.0 / iy, 1.0 / iz
+    # -(w x J w) / I per axis
+    cx, cy, cz = (iy - iz) * inv_ix, (iz - ix) * inv_iy, (ix - iy) * inv_iz
+    kw = airframe.rotational_damping_n_m_s_rad
+    g = G_M_S2
+    h2 = 0.5 * h
+    h6 = h / 6.0
+
+    def deriv(vx, vy, vz, qw, qx, qy, qz, p, q, r, wr, wd):
+        thrust, tx, ty, tz, hz = wr
+        # thrust along -z_FRD: the homogeneous R e3 keeps RK4 stages (|q| != 1) consistent
+        a = -thrust * inv_m / (qw * qw + qx * qx + qy * qy + qz * qz)
+        return (
+            a * 2.0 * (qx * qz + qw * qy) - kdm * vx + wd[0],
+            a * 2.0 * (qy * qz - qw * qx) - kdm * vy + wd[1],
+            a * (qw * qw - qx * qx - qy * qy + qz * qz) + g - kdm * vz + wd[2],
+            0.5 * (-qx * p - qy * q - qz * r),
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q + qz * p - qx * r),
+            0.5 * (qw * r + qx * q - qy * p),
+            # -(w x h) with h = (0, 0, hz): (-q hz, p hz, 0)
+            (tx - q * hz - kw * p) * inv_ix + cx * q * r,
+            (ty + p * hz - kw * q) * inv_iy + cy * r * p,
+            (tz - kw * r) * inv_iz + cz * p * q,
+        )
+
+    def rk4(y, wr0, wr1, wr2, wd0, wd1, wd2):
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y
+        a1, b1, c1, d1, e1, f1, g1, i1, j1, k1 = deriv(
+            vx, vy, vz, qw, qx, qy, qz, p, q, r, wr0, wd0
+        )
+        vx2, vy2, vz2 = vx + h2 * a1, vy + h2 * b1, vz + h2 * c1
+        a2, b2, c2, d2, e2, f2, g2, i2, j2, k2 = deriv(
+            vx2, vy2, vz2,
+            qw + h2 * d1, qx + h2 * e1, qy + h2 * f1, qz + h2 * g1,
+            p + h2 * i1, q + h2 * j1, r + h2 * k1,
+            wr1, wd1,
+        )  # fmt: skip
+        vx3, vy3, vz3 = vx + h2 * a2, vy + h2 * b2, vz + h2 * c2
+        a3, b3, c3, d3, e3, f3, g3, i3, j3, k3 = deriv(
+            vx3, vy3, vz3,
+            qw + h2 * d2, qx + h2 * e2, qy + h2 * f2, qz + h2 * g2,
+            p + h2 * i2, q + h2 * j2, r + h2 * k2,
+            wr1, wd1,
+        )  # fmt: skip
+        vx4, vy4, vz4 = vx + h * a3, vy + h * b3, vz + h * c3
+        a4, b4, c4, d4, e4, f4, g4, i4, j4, k4 = deriv(
+            vx4, vy4, vz4,
+            qw + h * d3, qx + h * e3, qy + h * f3, qz + h * g3,
+            p + h * i3, q + h * j3, r + h * k3,
+            wr2, wd2,
+        )  # fmt: skip
+        nw = qw + h6 * (d1 + 2.0 * (d2 + d3) + d4)
+        nx = qx + h6 * (e1 + 2.0 * (e2 + e3) + e4)
+        ny = qy + h6 * (f1 + 2.0 * (f2 + f3) + f4)
+        nz = qz + h6 * (g1 + 2.0 * (g2 + g3) + g4)
+        # rely on post-step renormalisation rather than a constraint term
+        s = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        return [
+            px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),
+            py + h6 * (vy + 2.0 * (vy2 + vy3) + vy4),
+            pz + h6 * (vz + 2.0 * (vz2 + vz3) + vz4),
+            vx + h6 * (a1 + 2.0 * (a2 + a3) + a4),
+            vy + h6 * (b1 + 2.0 * (b2 + b3) + b4),
+            vz + h6 * (c1 + 2.0 * (c2 + c3) + c4),
+            nw * s,
+            nx * s,
+            ny * s,
+            nz * s,
+            p + h6 * (i1 + 2.0 * (i2 + i3) + i4),
+            q + h6 * (j1 + 2.0 * (j2 + j3) + j4),
+            r + h6 * (k1 + 2.0 * (k2 + k3) + k4),
+        ]
+
+    return rk4
