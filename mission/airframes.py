@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mission.schema import ConfigError, build, read_yaml, require
+from offboard.model import VehicleModel
 from sitl_plant.airframe import Airframe, Rotor
 
 AIRFRAME_DIR = Path(__file__).resolve().parent / "airframes"
@@ -131,3 +132,24 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
     data = read_yaml(path)
     spec = build(AirframeSpec, data, source=str(path))
     return spec.to_airframe()
+
+
+def controller_model(airframe: Airframe) -> VehicleModel:
+    """What the controller is told of an airframe (z-up world, FLU body).
+
+    The torque bounds are what the rotors can add around hover thrust: each rotor may move
+    its ``w^2`` by the smaller of its distances to the speed limits.
+    """
+    hover = airframe.hover_rotor_speeds_rad_s() ** 2
+    margin = np.minimum(
+        airframe.rotor_speed_max_rad_s**2 - hover, hover - airframe.rotor_speed_min_rad_s**2
+    )
+    torque_frd = np.abs(airframe.mixer_matrix()[1:]) @ margin
+    return VehicleModel(
+        mass_kg=airframe.mass_kg,
+        inertia_kg_m2=airframe.inertia_kg_m2,
+        thrust_min_n=airframe.min_thrust_n,
+        thrust_max_n=airframe.max_thrust_n,
+        torque_max_n_m=(float(torque_frd[0]), float(torque_frd[1]), float(torque_frd[2])),
+        drag_per_mass_1_s=airframe.drag_n_s_m / airframe.mass_kg,
+    )

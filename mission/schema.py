@@ -73,6 +73,14 @@ def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
         options = typing.get_args(tp)
         if data is None and type(None) in options:
             return None
+        by_kind = _kinds(options)
+        if by_kind:
+            # A tagged union: the 'kind' key picks the member, so errors name its keys.
+            kind = data.get("kind", "<missing>") if isinstance(data, dict) else data
+            if not isinstance(kind, str) or kind not in by_kind:
+                allowed = ", ".join(repr(k) for k in by_kind)
+                raise ConfigError(_join(key, "kind"), kind, f"one of {allowed}", source)
+            return _convert(by_kind[kind], data, key, source)
         errors = []
         for option in options:
             if option is type(None):
@@ -148,6 +156,22 @@ def _convert_dataclass(cls: type, data: Any, key: str, source: str) -> Any:
         except InvalidValue as exc:
             raise ConfigError(_join(key, exc.key), exc.value, exc.expected, source) from None
     return instance
+
+
+def _kinds(options: tuple[Any, ...]) -> dict[str, type]:
+    """``{kind: member}`` when every member is a dataclass with a Literal ``kind`` field."""
+    found: dict[str, type] = {}
+    for option in options:
+        if option is type(None):
+            continue
+        if not (dataclasses.is_dataclass(option) and isinstance(option, type)):
+            return {}
+        hint = typing.get_type_hints(option).get("kind")
+        if typing.get_origin(hint) is not typing.Literal:
+            return {}
+        for value in typing.get_args(hint):
+            found[value] = option
+    return found
 
 
 def _join(prefix: str, name: str) -> str:

@@ -41,10 +41,14 @@ class MpcParams:
     weight_snap: float = 1e-3
     weight_yaw_acceleration: float = 1e-2
     snap_vertical_max_m_s4: float = 1000.0
-    torque_fraction_for_snap: float = 0.5  # share of the roll/pitch torque the plan may use
+    torque_fraction_for_snap: float = 0.25  # share of the roll/pitch torque the plan may use
+    thrust_min_hover_fraction: float = 0.8  # planned thrust stays above this share of hover
     yaw_acceleration_max_rad_s2: float = 20.0
     tilt_max_deg: float = 45.0
     thrust_headroom: float = 0.85  # fraction of max thrust the plan may use (torque margin)
+    # The reference position is pulled to within this distance of the vehicle, per axis, so
+    # a far waypoint asks for a feasible approach instead of a plan the bounds would chop.
+    max_position_error_m: float = 1.0
     solver_time_limit_s: float = 2e-3
     fast_path: bool = True
 
@@ -53,6 +57,20 @@ class MpcParams:
         require(self.horizon_steps >= 2, "horizon_steps", self.horizon_steps, "an integer >= 2")
         require(0 < self.tilt_max_deg < 80, "tilt_max_deg", self.tilt_max_deg, "0 < tilt < 80")
         require(0 < self.thrust_headroom <= 1, "thrust_headroom", self.thrust_headroom, "in (0, 1]")
+        fraction = self.thrust_min_hover_fraction
+        require(0 < fraction < 1, "thrust_min_hover_fraction", fraction, "0 < fraction < 1")
+        require(
+            0 < self.torque_fraction_for_snap <= 1,
+            "torque_fraction_for_snap",
+            self.torque_fraction_for_snap,
+            "in (0, 1]",
+        )
+        require(
+            self.max_position_error_m > 0,
+            "max_position_error_m",
+            self.max_position_error_m,
+            "a positive number",
+        )
         for name in (
             "weight_position",
             "weight_velocity",
@@ -125,6 +143,7 @@ class FLMPCController:
             model.thrust_min_n / model.mass_kg,
             mp.thrust_headroom * model.thrust_max_n / model.mass_kg,
             model.gravity_m_s2,
+            mp.thrust_min_hover_fraction,
         )
         self.mpc = CondensedMpc(
             mp.sample_time_s,
@@ -149,6 +168,7 @@ class FLMPCController:
             ),
             solver_time_limit_s=mp.solver_time_limit_s,
             fast_path=mp.fast_path,
+            velocity_damping_1_s=model.drag_per_mass_1_s,
         )
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1)
         self.observer = (
@@ -199,12 +219,19 @@ class FLMPCController:
 
         W = lin.W
         if self.observer is not None:
-            d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]])
+            drag = self.model.drag_per_mass_1_s * state.vel_m_s
+            d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]] - drag)
         else:
             d_hat = np.zeros(3)
         W_ref = np.concatenate([pd[:, 0:4, 0], pd[:, 0:4, 1], pd[:, 0:4, 2], yd[:, 0:2]], axis=1)
         # Offset-free: the nominal acceleration must make up for the disturbance.
         W_ref[:, [2, 6, 10]] -= d_hat
+        # Linear drag is part of the model: holding the reference velocity takes thrust.
+        W_ref[:, [2, 6, 10]] += self.model.drag_per_mass_1_s * W_ref[:, [1, 5, 9]]
+        # Far from the reference, shift it (whole horizon alike) to within reach.
+        reach = self.params.mpc.max_position_error_m
+        offset = W_ref[0, [0, 4, 8]] - W[[0, 4, 8]]
+        W_ref[:, [0, 4, 8]] += np.clip(offset, -reach, reach) - offset
         V_ref = np.concatenate([pd[:-1, 4, :], yd[:-1, 2:3]], axis=1)
         solution = self.mpc.solve(W, d_hat, W_ref[1:], V_ref)
         fault = None

@@ -21,6 +21,7 @@ class VehicleModel:
     thrust_min_n: float
     thrust_max_n: float
     torque_max_n_m: tuple[float, float, float]  # body FLU, what the rotors can give at hover
+    drag_per_mass_1_s: float = 0.0  # linear translational drag k/m: v_dot = a - (k/m) v + d
     gravity_m_s2: float = GRAVITY_M_S2
 
     @property

@@ -60,7 +60,11 @@ class MpcBounds:
 
 
 def acceleration_bounds(
-    tilt_max_rad: float, thrust_min_per_mass: float, thrust_max_per_mass: float, gravity: float
+    tilt_max_rad: float,
+    thrust_min_per_mass: float,
+    thrust_max_per_mass: float,
+    gravity: float,
+    hover_fraction_min: float,
 ) -> tuple[float, float, float]:
     """Box ``|ax|, |ay| <= h``, ``az in [lo, hi]`` inside the tilt cone and thrust range.
 
@@ -68,7 +72,9 @@ def acceleration_bounds(
     horizontal norm ``sqrt(2) h``; keeping it within ``tan(tilt) (g + lo)`` bounds the
     tilt everywhere in the box, and ``|(h, h, g + hi)| <= thrust_max`` the thrust.
     """
-    lo = max(thrust_min_per_mass, 0.35 * gravity) - gravity
+    # Thrust is kept above a share of hover: below it the rotors have little torque left
+    # and every unit of horizontal snap costs more torque (tau ~ snap / thrust).
+    lo = max(thrust_min_per_mass, hover_fraction_min * gravity) - gravity
     h = math.tan(tilt_max_rad) * (gravity + lo) / math.sqrt(2.0)
     top = math.sqrt(max(thrust_max_per_mass**2 - 2.0 * h * h, 0.0))
     hi = top - gravity
@@ -88,9 +94,12 @@ def discretize(A: Vec, B: Vec, Bd: Vec, T: float) -> tuple[Vec, Vec, Vec]:
     return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m :]
 
 
-def integrator_chain(order: int) -> tuple[Vec, Vec, Vec]:
-    """``order`` integrators; the disturbance enters the second state (velocity)."""
+def integrator_chain(order: int, velocity_damping_1_s: float = 0.0) -> tuple[Vec, Vec, Vec]:
+    """``order`` integrators; the disturbance enters the second state (velocity), which
+    may be damped by linear drag (``v_dot = a - c v + d``, still linear)."""
     A = np.eye(order, k=1)
+    if order >= 3:
+        A[1, 1] = -velocity_damping_1_s
     B = np.zeros((order, 1))
     B[-1, 0] = 1.0
     Bd = np.zeros((order, 1))
@@ -126,8 +135,9 @@ class ChainMpc:
         solver_time_limit_s: float = 2e-3,
         solver_max_iter: int = 4000,
         eps: float = 1e-4,
+        velocity_damping_1_s: float = 0.0,
     ) -> None:
-        A, B, Bd = integrator_chain(order)
+        A, B, Bd = integrator_chain(order, velocity_damping_1_s)
         Ad, Bv, Bdist = discretize(A, B, Bd, sample_time_s)
         self.order, self.p = order, horizon_steps
         self.Ad, self.Bv, self.Bdist = Ad, Bv, Bdist
@@ -297,17 +307,19 @@ class CondensedMpc:
         bounds: MpcBounds,
         solver_time_limit_s: float = 2e-3,
         fast_path: bool = True,
+        velocity_damping_1_s: float = 0.0,
     ) -> None:
         self.T, self.p, self.fast_path = sample_time_s, horizon_steps, fast_path
         w, b = weights, bounds
         position = [w.position, w.velocity, w.acceleration, w.jerk]
         common = dict(solver_time_limit_s=solver_time_limit_s)
+        damped = dict(common, velocity_damping_1_s=velocity_damping_1_s)
         horizontal = (-b.horizontal_acceleration_max_m_s2, b.horizontal_acceleration_max_m_s2)
         vertical = (b.vertical_acceleration_min_m_s2, b.vertical_acceleration_max_m_s2)
         self.chains = (
-            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **common),
-            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **common),
-            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_vertical_max_m_s4, 2, vertical, **common),
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **damped),
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **damped),
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_vertical_max_m_s4, 2, vertical, **damped),
             ChainMpc(2, sample_time_s, horizon_steps, [w.yaw, w.yaw_rate], w.yaw_acceleration, b.yaw_acceleration_max_rad_s2, **common),
         )  # fmt: skip
 

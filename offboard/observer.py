@@ -35,7 +35,8 @@ class DisturbanceObserver:
         self._last = None
 
     def update(self, t_s: float, vel_m_s: Vec, acc_nominal_m_s2: Vec) -> Vec:
-        """Fold in a sample of velocity and nominal acceleration; returns ``d_hat``."""
+        """Fold in a sample of velocity and the modelled acceleration (nominal thrust
+        acceleration, less modelled drag); returns ``d_hat``."""
         if self._last is not None:
             t_prev, v_prev, a_prev = self._last
             dt = t_s - t_prev

@@ -1,0 +1,192 @@
+"""Mission files: what to fly, on which airframe, in which wind, with which controller.
+
+A mission is YAML, bundled by name (``mission/missions/NAME.yaml``) or given as a path.
+It is validated completely before anything starts; a bad file raises ConfigError whose
+message is the one line shown to the user (key, value, what was expected).
+Positions and wind are in the z-up world frame (the paper's).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from mission.schema import ConfigError, build, read_yaml, require
+from mission.trajectories import TrajectorySpec
+from offboard import frames
+from offboard.controller import ControllerParams
+from sitl_plant.wind import ConstantWind, GustWind, NoWind, SumOfSinesWind, SumWind, WindModel
+
+MISSIONS_DIR = Path(__file__).parent / "missions"
+
+Vec3 = tuple[float, float, float]
+SineTerm = tuple[float, float, float]  # (amplitude m/s^2, angular frequency rad/s, phase rad)
+SetpointMode = Literal["attitude", "rates", "torque"]
+
+
+@dataclass(frozen=True)
+class WindSpec:
+    """Wind as an acceleration (m/s^2, z-up world): constant + sums of sines + gusts."""
+
+    constant_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    sines_x: tuple[SineTerm, ...] = ()
+    sines_y: tuple[SineTerm, ...] = ()
+    sines_z: tuple[SineTerm, ...] = ()
+    gust_sigma_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    gust_correlation_time_s: float = 2.0
+    gust_seed: int = 0
+
+    def _validate(self) -> None:
+        require(
+            all(s >= 0 for s in self.gust_sigma_m_s2),
+            "gust_sigma_m_s2",
+            self.gust_sigma_m_s2,
+            "values >= 0",
+        )
+        require(
+            self.gust_correlation_time_s > 0,
+            "gust_correlation_time_s",
+            self.gust_correlation_time_s,
+            "a positive number",
+        )
+
+    @property
+    def is_calm(self) -> bool:
+        return (
+            not any(self.constant_m_s2)
+            and not (self.sines_x or self.sines_y or self.sines_z)
+            and not any(self.gust_sigma_m_s2)
+        )
+
+
+@dataclass(frozen=True)
+class StartSpec:
+    """Where the run starts. ``airborne: true`` is the paper's start: hovering at rest at
+    the origin (in-process simulation only). Otherwise the vehicle starts on the ground and
+    climbs to ``takeoff_altitude_m`` before the trajectory begins, relative to that pose."""
+
+    airborne: bool = False
+    takeoff_altitude_m: float = 5.0
+
+    def _validate(self) -> None:
+        require(
+            0.5 <= self.takeoff_altitude_m <= 100,
+            "takeoff_altitude_m",
+            self.takeoff_altitude_m,
+            "0.5 to 100 m",
+        )
+
+
+@dataclass(frozen=True)
+class InnerLoopSpec:
+    """First-order model of the autopilot's own attitude and rate loops (design note,
+    last section): the controller predicts with it instead of assuming instant response."""
+
+    model_lag: bool = True
+    attitude_time_constant_s: float = 0.19
+    rate_time_constant_s: float = 0.06
+
+    def _validate(self) -> None:
+        require(
+            0 < self.attitude_time_constant_s < 2,
+            "attitude_time_constant_s",
+            self.attitude_time_constant_s,
+            "0 < tau < 2 s",
+        )
+        require(
+            0 < self.rate_time_constant_s < 1,
+            "rate_time_constant_s",
+            self.rate_time_constant_s,
+            "0 < tau < 1 s",
+        )
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str
+    trajectory: TrajectorySpec
+    airframe: str = "paper"
+    description: str = ""
+    duration_s: float = 100.0
+    wind: WindSpec = field(default_factory=WindSpec)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    setpoint_mode: SetpointMode = "attitude"
+    inner_loop: InnerLoopSpec = field(default_factory=InnerLoopSpec)
+    start: StartSpec = field(default_factory=StartSpec)
+    physics_rate_hz: float = 1000.0
+    connect: str = "udpin://0.0.0.0:14540"
+
+    def _validate(self) -> None:
+        require(
+            0 < self.duration_s <= 7200, "duration_s", self.duration_s, "0 < duration <= 7200 s"
+        )
+        require(
+            100 <= self.physics_rate_hz <= 10000,
+            "physics_rate_hz",
+            self.physics_rate_hz,
+            "100 to 10000 Hz",
+        )
+        rate = self.controller.rate_hz
+        require(rate <= self.physics_rate_hz, "controller.rate_hz", rate, "at most physics_rate_hz")
+
+
+def bundled_missions() -> list[str]:
+    return sorted(p.stem for p in MISSIONS_DIR.glob("*.yaml"))
+
+
+def mission_path(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    if isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml")):
+        return Path(name_or_path)
+    path = MISSIONS_DIR / f"{text}.yaml"
+    if not path.exists():
+        raise ConfigError(
+            "mission",
+            text,
+            "a bundled mission (" + ", ".join(bundled_missions()) + ") or a YAML path",
+        )
+    return path
+
+
+def load_mission(name_or_path: str | Path) -> Mission:
+    """Load and validate a mission, including its airframe (which must load too)."""
+    from mission.airframes import load_airframe
+
+    path = mission_path(name_or_path)
+    mission = build(Mission, read_yaml(path), source=str(path))
+    try:
+        load_airframe(mission.airframe)
+    except ConfigError as exc:
+        raise ConfigError(
+            f"airframe ({exc.key})" if exc.key else "airframe", exc.value, exc.expected, str(path)
+        ) from None
+    return mission
+
+
+def wind_model_ned(spec: WindSpec) -> WindModel:
+    """The vehicle's wind model (NED) for a mission's wind (z-up world).
+
+    Each world axis maps onto one NED axis with a sign; the map comes from the one frame
+    module, applied to the unit vectors.
+    """
+    models: list[WindModel] = []
+    if any(spec.constant_m_s2):
+        models.append(ConstantWind(tuple(frames.enu_to_ned(np.array(spec.constant_m_s2)))))
+    enu_terms = (spec.sines_x, spec.sines_y, spec.sines_z)
+    if any(enu_terms):
+        ned_terms: list[list[SineTerm]] = [[], [], []]
+        for axis, terms in enumerate(enu_terms):
+            image = frames.enu_to_ned(np.eye(3)[axis])
+            target = int(np.argmax(np.abs(image)))
+            sign = float(image[target])
+            ned_terms[target].extend((sign * a, w, phi) for a, w, phi in terms)
+        models.append(SumOfSinesWind(ned_terms))
+    if any(spec.gust_sigma_m_s2):
+        sigma_ned = np.abs(frames.enu_to_ned(np.array(spec.gust_sigma_m_s2)))
+        models.append(GustWind(tuple(sigma_ned), spec.gust_correlation_time_s, spec.gust_seed))
+    if not models:
+        return NoWind()
+    return models[0] if len(models) == 1 else SumWind(models)

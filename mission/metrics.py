@@ -1,0 +1,91 @@
+"""Tracking figures of a run, in the paper's Table 2 format and as JSON-ready dicts."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+# The paper's Table 2 (helix, RMSE in m), for comparison in printed tables.
+PAPER_TABLE2 = {
+    "without disturbance": {"x": 0.028, "y": 0.016, "z": 1.453, "3d": 1.551},
+    "with disturbance": {"x": 0.031, "y": 0.023, "z": 1.453, "3d": 1.561},
+}
+
+
+def rmse_by_axis(error_m: Array) -> dict[str, float]:
+    """RMSE per axis and ``3d = sqrt(mean(|e|^2))`` (m), over rows of ``error_m`` (n, 3)."""
+    if error_m.shape[0] == 0:
+        return {"x": float("nan"), "y": float("nan"), "z": float("nan"), "3d": float("nan")}
+    per_axis = np.sqrt(np.mean(error_m**2, axis=0))
+    return {
+        "x": float(per_axis[0]),
+        "y": float(per_axis[1]),
+        "z": float(per_axis[2]),
+        "3d": float(np.sqrt(np.mean(np.sum(error_m**2, axis=1)))),
+    }
+
+
+def tracking_summary(
+    t_s: Array,
+    pos_m: Array,
+    ref_m: Array,
+    d_hat: Array | None = None,
+    d_true: Array | None = None,
+) -> dict[str, Any]:
+    """Figures over the whole run and after the first 10 s (the reference's initial
+    velocity makes part of any whole-run figure a start transient)."""
+    error = pos_m - ref_m
+    norm = np.linalg.norm(error, axis=1)
+    after_10 = t_s >= 10.0
+    after_20 = t_s >= 20.0
+    summary: dict[str, Any] = {
+        "rmse_m": rmse_by_axis(error),
+        "rmse_after_10s_m": rmse_by_axis(error[after_10]),
+        "final_error_m": float(norm[-1]) if norm.size else float("nan"),
+        "max_error_after_10s_m": float(norm[after_10].max()) if after_10.any() else float("nan"),
+        "max_error_after_20s_m": float(norm[after_20].max()) if after_20.any() else float("nan"),
+    }
+    if d_hat is not None and d_true is not None:
+        gap = np.linalg.norm(d_hat - d_true, axis=1)
+        scale = np.linalg.norm(d_true, axis=1)
+        i10 = min(int(np.searchsorted(t_s, 10.0)), gap.size - 1)
+        summary["disturbance_estimate_error"] = {
+            "rms_after_10s_m_s2": float(np.sqrt(np.mean(gap[after_10] ** 2)))
+            if after_10.any()
+            else float("nan"),
+            "at_10s_m_s2": float(gap[i10]),
+            # Relative to the true disturbance; undefined in still air.
+            "relative_at_10s": (float(gap[i10] / scale[i10]) if scale[i10] > 1e-9 else None),
+        }
+    return summary
+
+
+def format_table(summary: dict[str, Any], title: str = "") -> str:
+    """RMSE table like the paper's Table 2, over the whole run and after 10 s."""
+    lines = [title] if title else []
+    lines.append(f"{'RMSE (m)':<22}{'X':>9}{'Y':>9}{'Z':>9}{'3D':>9}")
+    for label, key in (("whole run", "rmse_m"), ("after 10 s", "rmse_after_10s_m")):
+        row = summary[key]
+        lines.append(
+            f"{label:<22}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
+        )
+    for label, row in PAPER_TABLE2.items():
+        lines.append(
+            f"{'paper, ' + label:<22}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
+        )
+    lines.append(
+        f"final error {summary['final_error_m']:.4f} m, max after 10 s {summary['max_error_after_10s_m']:.4f} m"
+    )
+    if "disturbance_estimate_error" in summary:
+        dist = summary["disturbance_estimate_error"]
+        relative = dist["relative_at_10s"]
+        share = f" ({100 * relative:.1f} % of the wind)" if relative is not None else ""
+        lines.append(
+            f"disturbance estimate error: {dist['at_10s_m_s2']:.4f} m/s^2 at 10 s{share}, "
+            f"rms after 10 s {dist['rms_after_10s_m_s2']:.4f} m/s^2"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,134 @@
+"""In-process simulation: the FL-MPC flies the vehicle physics directly, seeing the true
+state (the paper's assumption), at a fixed control rate.
+
+The plant lives in NED/FRD like a real autopilot's; the controller in the z-up world and
+FLU body. They meet here, through :mod:`offboard.frames` only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mission.airframes import controller_model, load_airframe
+from mission.config import Mission, wind_model_ned
+from mission.metrics import tracking_summary
+from mission.trajectories import build_trajectory
+from offboard import frames
+from offboard.controller import FLMPCController
+from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+from offboard.state import VehicleState
+from sitl_plant.physics import Plant, PlantState
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class SimResult:
+    """Time series of a run (z-up world) and its summary."""
+
+    series: dict[str, Array]
+    summary: dict[str, Any]
+
+
+def vehicle_state_from_truth(t_s: float, truth: PlantState) -> VehicleState:
+    """What the controller would see from a perfect estimator."""
+    return VehicleState(
+        t_s=t_s,
+        pos_m=frames.ned_to_enu(truth.pos_ned_m),
+        vel_m_s=frames.ned_to_enu(truth.vel_ned_m_s),
+        q_wxyz=frames.quat_ned_frd_to_enu_flu(truth.q_wxyz),
+        rates_rad_s=frames.frd_to_flu(truth.rates_frd_rad_s),
+    )
+
+
+def run_sim(
+    mission: Mission,
+    *,
+    observer: bool | None = None,
+    rate_hz: float | None = None,
+    duration_s: float | None = None,
+) -> SimResult:
+    """Fly ``mission`` in process. ``observer`` and ``rate_hz`` override the mission's."""
+    params = mission.controller
+    if observer is not None:
+        params = replace(params, observer=replace(params.observer, enabled=observer))
+    if rate_hz is not None:
+        params = replace(params, rate_hz=rate_hz)
+    duration = mission.duration_s if duration_s is None else duration_s
+    airframe = load_airframe(mission.airframe)
+    trajectory = build_trajectory(mission.trajectory, duration)
+    controller = FLMPCController(controller_model(airframe), params, trajectory)
+    wind = wind_model_ned(mission.wind)
+    # The paper's start: hovering at rest at the origin, heading along world x (east).
+    plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)
+    plant.reset(plant.hover_state(np.zeros(3), yaw_rad=frames.yaw_enu_to_ned(0.0)))
+
+    period = 1.0 / params.rate_hz
+    steps = int(math.floor(duration * params.rate_hz + 1e-9)) + 1
+    columns = {
+        name: np.zeros((steps, width))
+        for name, width in (
+            ("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
+            ("wind_m_s2", 3), ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1),
+            ("used_solver", 1), ("euler_rad", 3),
+        )
+    }  # fmt: skip
+    start = time.perf_counter()
+    for k in range(steps):
+        t = k * period
+        truth = plant.state
+        state = vehicle_state_from_truth(t, truth)
+        output = controller.update(state)
+        ref = trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
+        row = columns
+        row["t_s"][k] = t
+        row["pos_m"][k] = state.pos_m
+        row["vel_m_s"][k] = state.vel_m_s
+        row["ref_pos_m"][k] = ref
+        row["d_hat_m_s2"][k] = output.d_hat
+        row["wind_m_s2"][k] = frames.ned_to_enu(np.array(wind.accel_ned(t)))
+        row["thrust_n"][k] = output.thrust_n
+        row["torque_n_m"][k] = output.torque_n_m
+        row["V"][k] = output.V
+        row["solve_time_s"][k] = output.solve_time_s
+        row["used_solver"][k] = output.used_solver
+        row["euler_rad"][k] = euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
+        if k == steps - 1:
+            break
+        rotor_speeds = airframe.allocate(output.thrust_n, frames.flu_to_frd(output.torque_n_m))
+        plant.step(rotor_speeds, period)
+    wall = time.perf_counter() - start
+
+    series = {
+        name: (value[:, 0] if value.shape[1] == 1 else value) for name, value in columns.items()
+    }
+    observing = controller.observer is not None
+    summary = tracking_summary(
+        series["t_s"], series["pos_m"], series["ref_pos_m"],
+        series["d_hat_m_s2"] if observing else None, series["wind_m_s2"] if observing else None,
+    )  # fmt: skip
+    solve = series["solve_time_s"]
+    summary.update(
+        {
+            "mission": mission.name,
+            "airframe": mission.airframe,
+            "observer": observing,
+            "control_rate_hz": params.rate_hz,
+            "sim_s": float(series["t_s"][-1]),
+            "wall_s": wall,
+            "real_time_factor": float(series["t_s"][-1]) / wall if wall > 0 else float("inf"),
+            "mpc_solve_ms": {
+                "median": 1e3 * float(np.median(solve)),
+                "p99": 1e3 * float(np.percentile(solve, 99)),
+                "solver_share": float(np.mean(series["used_solver"])),
+            },
+            "faults": controller.faults.as_dict(),
+        }
+    )
+    return SimResult(series=series, summary=summary)
