@@ -91,9 +91,9 @@ def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
                 errors.append(exc.expected)
         raise ConfigError(key, data, " or ".join(errors), source)
     if origin is typing.Literal:
-        allowed = typing.get_args(tp)
-        if data not in allowed:
-            raise ConfigError(key, data, "one of " + ", ".join(repr(a) for a in allowed), source)
+        literals = typing.get_args(tp)
+        if data not in literals:
+            raise ConfigError(key, data, "one of " + ", ".join(repr(a) for a in literals), source)
         return data
     if origin is tuple:
         args = typing.get_args(tp)

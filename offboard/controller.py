@@ -170,7 +170,7 @@ class FLMPCController:
             fast_path=mp.fast_path,
             velocity_damping_1_s=model.drag_per_mass_1_s,
         )
-        self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1)
+        self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
         self.observer = (
             DisturbanceObserver(params.observer.bandwidth_rad_s)
             if params.observer.enabled
@@ -206,7 +206,7 @@ class FLMPCController:
         if not state.is_finite():
             return self._hover_hold(t, None, Fault.NONFINITE_STATE)
         rot = quat_to_rotmat(state.q_wxyz)
-        ref = self.trajectory.evaluate(t + self._horizon_offsets)
+        ref = self.trajectory.evaluate(np.float64(t) + self._horizon_offsets)
         pd, yd = ref.pos_derivs_m, ref.yaw_derivs
         try:
             lin = linearize(
@@ -214,8 +214,8 @@ class FLMPCController:
                 self.model, yaw_near_rad=float(yd[0, 0]), min_cos_tilt=self._min_cos_tilt,
             )  # fmt: skip
         except SingularLinearization as exc:
-            fault = Fault.TILT_LIMIT if exc.reason == "tilt_limit" else Fault.THRUST_LOW
-            return self._hover_hold(t, state, fault)
+            singular = Fault.TILT_LIMIT if exc.reason == "tilt_limit" else Fault.THRUST_LOW
+            return self._hover_hold(t, state, singular)
 
         W = lin.W
         if self.observer is not None:
@@ -234,7 +234,7 @@ class FLMPCController:
         W_ref[:, [0, 4, 8]] += np.clip(offset, -reach, reach) - offset
         V_ref = np.concatenate([pd[:-1, 4, :], yd[:-1, 2:3]], axis=1)
         solution = self.mpc.solve(W, d_hat, W_ref[1:], V_ref)
-        fault = None
+        fault: Fault | None = None
         if solution.status == "failed":
             fault = Fault.QP_FAILED
         elif solution.status == "time_budget":

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -312,8 +313,8 @@ class CondensedMpc:
         self.T, self.p, self.fast_path = sample_time_s, horizon_steps, fast_path
         w, b = weights, bounds
         position = [w.position, w.velocity, w.acceleration, w.jerk]
-        common = dict(solver_time_limit_s=solver_time_limit_s)
-        damped = dict(common, velocity_damping_1_s=velocity_damping_1_s)
+        common: dict[str, Any] = {"solver_time_limit_s": solver_time_limit_s}
+        damped: dict[str, Any] = {**common, "velocity_damping_1_s": velocity_damping_1_s}
         horizontal = (-b.horizontal_acceleration_max_m_s2, b.horizontal_acceleration_max_m_s2)
         vertical = (b.vertical_acceleration_min_m_s2, b.vertical_acceleration_max_m_s2)
         self.chains = (

@@ -34,7 +34,10 @@ class FlatReference:
 class Trajectory(Protocol):
     """Anything the controller can follow."""
 
-    duration_s: float
+    @property
+    def duration_s(self) -> float:
+        """Nominal length (s); the formula continues beyond it."""
+        ...
 
     def evaluate(self, t_s: NDArray[np.float64]) -> FlatReference:
         """Reference at the given times (s from the trajectory's start)."""

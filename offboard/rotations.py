@@ -70,7 +70,7 @@ def quat_multiply(a: Vec, b: Vec) -> Vec:
 
 def quat_angle_between(a: Vec, b: Vec) -> float:
     """Angle (rad, in [0, pi]) of the rotation taking attitude ``a`` to ``b``."""
-    dot = abs(float(np.dot(a, b))) / (np.linalg.norm(a) * np.linalg.norm(b))
+    dot = abs(float(np.dot(a, b))) / float(np.linalg.norm(a) * np.linalg.norm(b))
     return 2.0 * math.acos(min(1.0, dot))
 
 

@@ -1,0 +1,133 @@
+"""The ``flmpc`` command line. It parses arguments and calls ``run_*`` functions that tests
+call directly; a bad mission or airframe file is one line on stderr and exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from mission.schema import ConfigError
+
+EXIT_BAD_INPUT = 2
+
+
+def _sim_parser(subparsers: argparse._SubParsersAction) -> None:
+    sim = subparsers.add_parser(
+        "sim",
+        help="fly a mission in process, the controller seeing the true state",
+        description="Fly a bundled mission (by name) or a mission YAML file in an in-process "
+        "simulation and print the tracking table (the paper's Table 2 format).",
+    )
+    sim.add_argument("mission", metavar="NAME_OR_FILE")
+    sim.add_argument("--no-observer", action="store_true", help="disable the disturbance observer")
+    sim.add_argument(
+        "--rate", type=float, metavar="HZ", help="control rate (default: the mission's)"
+    )
+    sim.add_argument(
+        "--duration", type=float, metavar="S", help="simulated time (default: the mission's)"
+    )
+    sim.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sim.add_argument(
+        "--out", type=Path, metavar="DIR", help="write time series, summary and figures"
+    )
+    sim.set_defaults(handler=run_sim_command)
+
+
+def run_sim_command(args: argparse.Namespace) -> int:
+    from mission.config import load_mission
+    from mission.metrics import format_table
+    from mission.runs import write_run
+    from mission.sim import run_sim
+
+    mission = load_mission(args.mission)
+    if args.rate is not None and not 0 < args.rate <= mission.physics_rate_hz:
+        raise ConfigError(
+            "--rate", args.rate, f"0 < rate <= physics rate {mission.physics_rate_hz:g} Hz"
+        )
+    if args.duration is not None and not 0 < args.duration <= 7200:
+        raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
+    result = run_sim(
+        mission,
+        observer=False if args.no_observer else None,
+        rate_hz=args.rate,
+        duration_s=args.duration,
+    )
+    if args.out is not None:
+        write_run(args.out, result.series, result.summary)
+    if args.json:
+        print(json.dumps(result.summary, indent=2))
+    else:
+        title = f"{mission.name}: {mission.description}" + (
+            " (no observer)" if args.no_observer else ""
+        )
+        print(format_table(result.summary, title))
+        print(
+            f"simulated {result.summary['sim_s']:.1f} s in {result.summary['wall_s']:.2f} s "
+            f"(real-time factor {result.summary['real_time_factor']:.1f})"
+        )
+    return 0
+
+
+def _report_parser(subparsers: argparse._SubParsersAction) -> None:
+    report = subparsers.add_parser(
+        "report", help="print the table and draw the figures of a past run"
+    )
+    report.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    report.add_argument("--json", action="store_true", help="print the summary as JSON")
+    report.set_defaults(handler=run_report_command)
+
+
+def run_report_command(args: argparse.Namespace) -> int:
+    from mission.metrics import format_table
+    from mission.runs import draw_figures, read_run
+
+    series, summary = read_run(args.run_dir)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_table(summary, str(summary.get("mission", args.run_dir))))
+    drawn = draw_figures(args.run_dir, series)
+    if drawn:
+        print("figures: " + ", ".join(str(p) for p in drawn), file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flmpc",
+        description="Feedback-linearization MPC for quadcopters over MAVLink, with a bundled SITL vehicle.",
+    )
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    registrars: list[Callable[[argparse._SubParsersAction], None]] = [_sim_parser, _report_parser]
+    try:
+        from mission.sitl_launch import add_sitl_parser
+
+        registrars.append(add_sitl_parser)
+    except ImportError:  # the SITL launcher is optional while it is being built
+        pass
+    for register in registrars:
+        register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args))
+    except ConfigError as exc:
+        print(f"flmpc: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OSError, ValueError) as exc:
+        print(f"flmpc: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("flmpc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Run directories: time series (CSV), ``summary.json`` and, with the plot extra, the
+paper's figures (per-axis position against reference, 3D path, disturbance estimate)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+SERIES_FILE = "timeseries.csv"
+SUMMARY_FILE = "summary.json"
+
+
+def _columns(series: dict[str, Array]) -> tuple[list[str], Array]:
+    names: list[str] = []
+    blocks: list[Array] = []
+    for name, values in series.items():
+        block = values.reshape(values.shape[0], -1).astype(float)
+        if block.shape[1] == 1:
+            names.append(name)
+        else:
+            names.extend(f"{name}[{i}]" for i in range(block.shape[1]))
+        blocks.append(block)
+    return names, np.hstack(blocks)
+
+
+def write_run(run_dir: Path, series: dict[str, Array], summary: dict[str, Any]) -> list[Path]:
+    """Write a run; returns the files written (figures only where matplotlib is present)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    names, table = _columns(series)
+    series_path = run_dir / SERIES_FILE
+    with series_path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(names)
+        writer.writerows([f"{v:.9g}" for v in row] for row in table)
+    summary_path = run_dir / SUMMARY_FILE
+    summary_path.write_text(
+        json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8"
+    )
+    return [series_path, summary_path, *draw_figures(run_dir, series)]
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def read_run(run_dir: Path) -> tuple[dict[str, Array], dict[str, Any]]:
+    """The series and summary of a run directory; a missing or broken one raises ValueError."""
+    try:
+        summary = json.loads((run_dir / SUMMARY_FILE).read_text(encoding="utf-8"))
+        with (run_dir / SERIES_FILE).open(newline="", encoding="utf-8") as handle:
+            rows = list(csv.reader(handle))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{run_dir}: not a readable run directory ({exc})") from exc
+    if not rows:
+        raise ValueError(f"{run_dir}: {SERIES_FILE} is empty")
+    header, body = rows[0], np.array(rows[1:], dtype=float)
+    series: dict[str, Array] = {}
+    for index, name in enumerate(header):
+        base = name.split("[", 1)[0]
+        series.setdefault(base, np.empty((body.shape[0], 0)))
+        series[base] = np.hstack([series[base], body[:, index : index + 1]])
+    return {k: (v[:, 0] if v.shape[1] == 1 else v) for k, v in series.items()}, summary
+
+
+def draw_figures(run_dir: Path, series: dict[str, Array]) -> list[Path]:
+    """The paper's figures as PNG; nothing (an empty list) without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    t, pos, ref = series["t_s"], series["pos_m"], series["ref_pos_m"]
+    written = []
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
+    for axis, label in enumerate("xyz"):
+        axes[axis].plot(t, ref[:, axis], "k--", label="reference")
+        axes[axis].plot(t, pos[:, axis], label="vehicle")
+        axes[axis].set_ylabel(f"{label} (m)")
+    axes[0].legend(loc="best")
+    axes[-1].set_xlabel("t (s)")
+    written.append(_save(fig, run_dir / "position.png"))
+    fig = plt.figure(figsize=(6, 6))
+    ax3 = fig.add_subplot(projection="3d")
+    ax3.plot(*ref.T, "k--", label="reference")
+    ax3.plot(*pos.T, label="vehicle")
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax3.legend(loc="best")
+    written.append(_save(fig, run_dir / "path3d.png"))
+    if (
+        "d_hat_m_s2" in series
+        and "wind_m_s2" in series
+        and math.isfinite(float(np.sum(series["d_hat_m_s2"])))
+    ):
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
+        for axis, label in enumerate("xyz"):
+            axes[axis].plot(t, series["wind_m_s2"][:, axis], "k--", label="true")
+            axes[axis].plot(t, series["d_hat_m_s2"][:, axis], label="estimate")
+            axes[axis].set_ylabel(f"d_{label} (m/s^2)")
+        axes[0].legend(loc="best")
+        axes[-1].set_xlabel("t (s)")
+        written.append(_save(fig, run_dir / "disturbance.png"))
+    return written
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path

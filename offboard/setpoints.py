@@ -1,0 +1,182 @@
+"""From the law's thrust and torques to a MAVLink setpoint (NED world, FRD body). Pure.
+
+The autopilot closes its own attitude and rate loops, so the thrust and torques of one
+control step cannot be sent as they are (except to an actuator-level interface). The
+controller's own rigid-body model is propagated ``lead_s`` ahead with the step's torque
+held: that gives the attitude and body rates the law expects the vehicle to have then,
+which is what an attitude or rate setpoint asks for (design note, "From the law to
+MAVLink setpoints" and "Through an autopilot's inner loop").
+
+Normalisation (one place, :func:`normalize_thrust` and :func:`normalize_torque`):
+
+- thrust: ``U1 / model.thrust_max_n``, clipped to 0..1 (linear rotor model,
+  PX4 ``THR_MDL_FAC = 0``);
+- torque: ``tau_i / model.torque_max_n_m[i]`` per FRD axis, clipped to -1..1. This is an
+  ASSUMPTION: it makes 1 the torque the rotors can add around hover. PX4's (and the
+  SITL's) allocator scales normalised torque by its pseudo-inverse norm instead, which
+  differs from this by a per-airframe constant factor; torque mode is therefore a
+  proportional approximation until that factor is calibrated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard import frames
+from offboard.controller import ControlOutput
+from offboard.model import VehicleModel
+from offboard.rotations import quat_multiply
+from offboard.state import VehicleState
+
+Vec = NDArray[np.float64]
+SetpointMode = Literal["attitude", "rates", "torque"]
+_MAX_SUBSTEP_S = 0.005  # propagation substep: the rigid body is stiff only at high rates
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """SET_ATTITUDE_TARGET with an attitude: ``q_ned_frd`` (4,) body FRD -> NED,
+    ``body_rates_frd`` (3,) rad/s feed-forward, ``thrust_norm`` 0..1."""
+
+    q_ned_frd: Vec
+    body_rates_frd: Vec
+    thrust_norm: float
+
+
+@dataclass(frozen=True)
+class RatesSetpoint:
+    """SET_ATTITUDE_TARGET with the attitude ignored: body rates (3,) rad/s FRD, thrust 0..1."""
+
+    body_rates_frd: Vec
+    thrust_norm: float
+
+
+@dataclass(frozen=True)
+class TorqueSetpoint:
+    """SET_ACTUATOR_CONTROL_TARGET: normalised torque (3,) FRD in -1..1, thrust 0..1."""
+
+    torque_norm_frd: Vec
+    thrust_norm: float
+
+
+Setpoint = AttitudeSetpoint | RatesSetpoint | TorqueSetpoint
+
+
+def normalize_thrust(thrust_n: float, model: VehicleModel) -> float:
+    """Collective thrust (N) -> 0..1 of the airframe's maximum thrust."""
+    if not math.isfinite(thrust_n):
+        return model.hover_thrust_normalized
+    return min(max(thrust_n / model.thrust_max_n, 0.0), 1.0)
+
+
+def normalize_torque(torque_flu_n_m: Vec, model: VehicleModel) -> Vec:
+    """Body torque (3,) N m FLU -> normalised torque (3,) FRD in -1..1 (module docstring)."""
+    limits = np.asarray(model.torque_max_n_m, dtype=float)
+    torque_frd = frames.flu_to_frd(torque_flu_n_m)
+    # FLU -> FRD only flips signs, so the per-axis limits apply unchanged.
+    return np.clip(torque_frd / limits, -1.0, 1.0)
+
+
+def _rate_derivative(w: Vec, torque: Vec, inertia: Vec) -> Vec:
+    return (torque - np.cross(w, inertia * w)) / inertia
+
+
+def _quat_derivative(q: Vec, w: Vec) -> Vec:
+    return 0.5 * quat_multiply(q, np.array([0.0, w[0], w[1], w[2]]))
+
+
+def propagate_attitude(
+    q_wxyz: Vec, rates_rad_s: Vec, torque_n_m: Vec, model: VehicleModel, duration_s: float
+) -> tuple[Vec, Vec]:
+    """Attitude (4,) and body rates (3,) after ``duration_s`` of ``J w' = tau - w x J w``,
+    ``q' = q [0, w] / 2`` with ``torque_n_m`` held (RK4). Frame-agnostic: body and world
+    are whatever ``q_wxyz`` relates (FLU / ENU in the controller)."""
+    inertia = np.asarray(model.inertia_kg_m2, dtype=float)
+    q = np.asarray(q_wxyz, dtype=float) / np.linalg.norm(q_wxyz)
+    w = np.asarray(rates_rad_s, dtype=float).copy()
+    tau = np.asarray(torque_n_m, dtype=float)
+    if duration_s <= 0.0:
+        return q, w
+    steps = max(1, math.ceil(duration_s / _MAX_SUBSTEP_S))
+    h = duration_s / steps
+    for _ in range(steps):
+        k1w, k1q = _rate_derivative(w, tau, inertia), _quat_derivative(q, w)
+        w2, q2 = w + 0.5 * h * k1w, q + 0.5 * h * k1q
+        k2w, k2q = _rate_derivative(w2, tau, inertia), _quat_derivative(q2, w2)
+        w3, q3 = w + 0.5 * h * k2w, q + 0.5 * h * k2q
+        k3w, k3q = _rate_derivative(w3, tau, inertia), _quat_derivative(q3, w3)
+        w4, q4 = w + h * k3w, q + h * k3q
+        k4w, k4q = _rate_derivative(w4, tau, inertia), _quat_derivative(q4, w4)
+        w = w + h / 6.0 * (k1w + 2 * k2w + 2 * k3w + k4w)
+        q = q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
+        q /= np.linalg.norm(q)
+    return q, w
+
+
+def lead_time_s(
+    mode: SetpointMode, period_s: float, attitude_lag_s: float, rate_lag_s: float, model_lag: bool
+) -> float:
+    """How far ahead the setpoint is taken: one control period, plus the inner loop's
+    time constant when the lag is modelled (a first-order loop reaches a target sent
+    ``tau`` early about when the law wants it). Torque mode has no inner loop."""
+    if mode == "torque":
+        return 0.0
+    lag = attitude_lag_s if mode == "attitude" else rate_lag_s
+    return period_s + (lag if model_lag else 0.0)
+
+
+def _thrust_ahead(output: ControlOutput, period_s: float, lead_s: float) -> float:
+    # ``thrust_n`` is the mean over the coming period; beyond it, follow the thrust ramp
+    # (``xi1`` is already the value at the end of the period, ``xi2`` its slope).
+    if lead_s <= period_s:
+        return output.thrust_n
+    return output.xi1_n + output.xi2_n_s * (lead_s - period_s)
+
+
+def make_setpoint(
+    mode: SetpointMode,
+    output: ControlOutput,
+    state: VehicleState,
+    model: VehicleModel,
+    period_s: float,
+    lead_s: float,
+) -> Setpoint:
+    """The setpoint (NED/FRD) for one control step: ``output`` computed from ``state``
+    (ENU/FLU), the model propagated ``lead_s`` ahead (see :func:`lead_time_s`)."""
+    if mode == "torque":
+        return TorqueSetpoint(
+            torque_norm_frd=normalize_torque(output.torque_n_m, model),
+            thrust_norm=normalize_thrust(output.thrust_n, model),
+        )
+    q, w = propagate_attitude(state.q_wxyz, state.rates_rad_s, output.torque_n_m, model, lead_s)
+    thrust = normalize_thrust(_thrust_ahead(output, period_s, lead_s), model)
+    rates_frd = frames.flu_to_frd(w)
+    if mode == "rates":
+        return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)
+    if mode == "attitude":
+        return AttitudeSetpoint(
+            q_ned_frd=frames.quat_enu_flu_to_ned_frd(q),
+            body_rates_frd=rates_frd,
+            thrust_norm=thrust,
+        )
+    raise ValueError(f"setpoint mode {mode!r}: expected attitude, rates or torque")
+
+
+def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel) -> Setpoint:
+    """A level hover at heading of ``q_ned_frd`` (FRD -> NED) with hover thrust: what is
+    streamed before OFFBOARD is requested."""
+    q = np.asarray(q_ned_frd, dtype=float)
+    # Yaw of the FRD -> NED attitude, the level attitude with that heading.
+    yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+    level = np.array([math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)])
+    thrust = model.hover_thrust_normalized
+    if mode == "torque":
+        return TorqueSetpoint(torque_norm_frd=np.zeros(3), thrust_norm=thrust)
+    if mode == "rates":
+        return RatesSetpoint(body_rates_frd=np.zeros(3), thrust_norm=thrust)
+    return AttitudeSetpoint(q_ned_frd=level, body_rates_frd=np.zeros(3), thrust_norm=thrust)
