@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mission.schema import ConfigError, build, read_yaml, require
+from mission.schema import build, bundled_names, read_yaml, require, resolve_bundled
 from offboard.model import VehicleModel
 from sitl_plant.airframe import Airframe, Rotor
 
@@ -105,25 +105,12 @@ class AirframeSpec:
 
 def bundled_airframes() -> list[str]:
     """Names of the airframes shipped in ``mission/airframes/`` (sorted)."""
-    return sorted(p.stem for p in AIRFRAME_DIR.glob("*.yaml"))
+    return bundled_names(AIRFRAME_DIR)
 
 
 def airframe_path(name_or_path: str | Path) -> Path:
-    """File of a bundled airframe name, or the given path. A ``Path``, or a string with a
-    directory separator or a ``.yaml``/``.yml`` suffix, is a path; anything else a name."""
-    if isinstance(name_or_path, Path):
-        return name_or_path
-    text = str(name_or_path)
-    if "/" in text or "\\" in text or text.endswith((".yaml", ".yml")):
-        return Path(text)
-    path = AIRFRAME_DIR / f"{text}.yaml"
-    if not path.is_file():
-        raise ConfigError(
-            "airframe",
-            text,
-            "a bundled airframe (" + ", ".join(bundled_airframes()) + ") or a path to a YAML file",
-        )
-    return path
+    """File of a bundled airframe name, or the given path (see resolve_bundled)."""
+    return resolve_bundled(name_or_path, AIRFRAME_DIR, "airframe")
 
 
 def load_airframe(name_or_path: str | Path) -> Airframe:

@@ -14,7 +14,7 @@ from typing import Literal
 
 import numpy as np
 
-from mission.schema import ConfigError, build, read_yaml, require
+from mission.schema import ConfigError, build, bundled_names, read_yaml, require, resolve_bundled
 from mission.trajectories import TrajectorySpec
 from offboard import frames
 from offboard.controller import ControllerParams
@@ -134,21 +134,11 @@ class Mission:
 
 
 def bundled_missions() -> list[str]:
-    return sorted(p.stem for p in MISSIONS_DIR.glob("*.yaml"))
+    return bundled_names(MISSIONS_DIR)
 
 
 def mission_path(name_or_path: str | Path) -> Path:
-    text = str(name_or_path)
-    if isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml")):
-        return Path(name_or_path)
-    path = MISSIONS_DIR / f"{text}.yaml"
-    if not path.exists():
-        raise ConfigError(
-            "mission",
-            text,
-            "a bundled mission (" + ", ".join(bundled_missions()) + ") or a YAML path",
-        )
-    return path
+    return resolve_bundled(name_or_path, MISSIONS_DIR, "mission")
 
 
 def load_mission(name_or_path: str | Path) -> Mission:

@@ -54,6 +54,27 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return document
 
 
+def bundled_names(folder: Path) -> list[str]:
+    """Names of the YAML files bundled in ``folder`` (sorted)."""
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def resolve_bundled(name_or_path: str | Path, folder: Path, what: str) -> Path:
+    """File of a bundled name in ``folder``, or the given path. A ``Path``, or a string
+    with a directory separator or a ``.yaml``/``.yml`` suffix, is a path; anything else a
+    name, which must exist (ConfigError keyed ``what`` otherwise)."""
+    if isinstance(name_or_path, Path):
+        return name_or_path
+    text = str(name_or_path)
+    if "/" in text or "\\" in text or text.endswith((".yaml", ".yml")):
+        return Path(text)
+    path = folder / f"{text}.yaml"
+    if not path.is_file():
+        known = ", ".join(bundled_names(folder))
+        raise ConfigError(what, text, f"a bundled {what} ({known}) or a path to a YAML file")
+    return path
+
+
 def build(cls: type[T], data: Any, key: str = "", source: str = "") -> T:
     """Build dataclass ``cls`` from a parsed YAML mapping, validating every field.
 

@@ -70,7 +70,7 @@ def run_sim(
     plant.reset(plant.hover_state(np.zeros(3), yaw_rad=frames.yaw_enu_to_ned(0.0)))
 
     period = 1.0 / params.rate_hz
-    steps = int(math.floor(duration * params.rate_hz + 1e-9)) + 1
+    steps = math.floor(duration * params.rate_hz + 1e-9) + 1
     columns = {
         name: np.zeros((steps, width))
         for name, width in (
