@@ -9,7 +9,9 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mission.offboard_run import add_offboard_parsers
 from mission.schema import ConfigError
+from mission.sitl_launch import add_sitl_parser
 
 EXIT_BAD_INPUT = 2
 
@@ -101,13 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Feedback-linearization MPC for quadcopters over MAVLink, with a bundled SITL vehicle.",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    registrars: list[Callable[[argparse._SubParsersAction], None]] = [_sim_parser, _report_parser]
-    try:
-        from mission.sitl_launch import add_sitl_parser
-
-        registrars.append(add_sitl_parser)
-    except ImportError:  # the SITL launcher is optional while it is being built
-        pass
+    registrars: list[Callable[[argparse._SubParsersAction], None]] = [
+        _sim_parser,
+        add_sitl_parser,
+        add_offboard_parsers,
+        _report_parser,
+    ]
     for register in registrars:
         register(subparsers)
     return parser

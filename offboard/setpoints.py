@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from offboard import frames
 from offboard.controller import ControlOutput
 from offboard.model import VehicleModel
-from offboard.rotations import quat_multiply
+from offboard.rotations import quat_multiply, rotmat_to_quat
 from offboard.state import VehicleState
 
 Vec = NDArray[np.float64]
@@ -159,12 +159,40 @@ def make_setpoint(
     if mode == "rates":
         return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)
     if mode == "attitude":
+        flat = flat_attitude_ahead(output, model, lead_s)
+        if flat is not None:
+            q = flat
         return AttitudeSetpoint(
             q_ned_frd=frames.quat_enu_flu_to_ned_frd(q),
             body_rates_frd=rates_frd,
             thrust_norm=thrust,
         )
     raise ValueError(f"setpoint mode {mode!r}: expected attitude, rates or torque")
+
+
+def flat_attitude_ahead(output: ControlOutput, model: VehicleModel, lead_s: float) -> Vec | None:
+    """Attitude (4,) body FLU -> ENU that the linear model predicts ``lead_s`` ahead:
+    thrust axis along ``a + g e3`` with ``a(t+h) = a + j h + snap h^2 / 2`` from ``W`` and
+    ``V``, heading ``psi + psi_dot h + psi_ddot h^2 / 2``. None if ``W`` is not finite
+    (a fallback step). Equal to the rigid-body propagation to second order, but it does
+    not integrate the measured rate: an attitude target from the measured rate would make
+    a first-order inner loop turn the law's angular acceleration into a rate."""
+    W, V = output.W, output.V
+    if not (np.all(np.isfinite(W)) and np.all(np.isfinite(V))):
+        return None
+    h = lead_s
+    acc = W[[2, 6, 10]] + W[[3, 7, 11]] * h + V[:3] * (0.5 * h * h)
+    b3 = acc + np.array([0.0, 0.0, model.gravity_m_s2])
+    norm = float(np.linalg.norm(b3))
+    if norm < 1e-6 or b3[2] <= 0.0:
+        return None
+    b3 /= norm
+    yaw = W[12] + W[13] * h + V[3] * (0.5 * h * h)
+    heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    b2 = np.cross(b3, heading)
+    b2 /= np.linalg.norm(b2)
+    b1 = np.cross(b2, b3)
+    return rotmat_to_quat(np.column_stack([b1, b2, b3]))
 
 
 def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel) -> Setpoint:

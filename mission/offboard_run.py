@@ -1,0 +1,318 @@
+"""``flmpc offboard`` (fly a mission on a vehicle at a MAVLink URL) and ``flmpc run``
+(start the bundled SITL in lockstep, fly, stop it, judge the flight on its truth log).
+
+The CLI only parses; :func:`run_offboard` and :func:`run_with_sitl` do the work and are
+what tests call. Register with ``add_offboard_parsers(subparsers)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from mission.airframes import controller_model, load_airframe
+from mission.config import Mission, load_mission, mission_path
+from mission.metrics import format_table, tracking_summary
+from mission.runs import write_run
+from mission.schema import ConfigError
+from mission.trajectories import Relative, build_trajectory
+from offboard import frames
+from offboard.controller import FLMPCController
+from offboard.link import MavLink
+from offboard.process import ExitCode, OffboardConfig, OffboardProcess
+from offboard.setpoints import lead_time_s
+from offboard.state import VehicleState
+from offboard.telemetry import StateEstimator
+
+TLOG_FILE = "mavlink.tlog"
+TRUTH_FILE = "truth.csv"
+
+
+def _offboard_config(mission: Mission, mode: str, lockstep: bool, duration_s: float) -> OffboardConfig:
+    rate = mission.controller.rate_hz
+    il = mission.inner_loop
+    lead = lead_time_s(mode, 1.0 / rate, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag)  # type: ignore[arg-type]
+    return OffboardConfig(
+        setpoint_mode=mode,  # type: ignore[arg-type]
+        rate_hz=rate,
+        duration_s=duration_s,
+        takeoff_altitude_m=mission.start.takeoff_altitude_m,
+        lead_s=lead,
+        lockstep=lockstep,
+    )
+
+
+def run_offboard(
+    mission: Mission,
+    url: str,
+    out_dir: Path | None,
+    *,
+    setpoint_mode: str | None = None,
+    lockstep: bool = True,
+    duration_s: float | None = None,
+    say: Any = None,
+) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
+    """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
+    Returns the exit code, the summary and the process (for its series)."""
+    say = say or (lambda text: print(f"flmpc: {text}", file=sys.stderr, flush=True))
+    mode = setpoint_mode or mission.setpoint_mode
+    duration = mission.duration_s if duration_s is None else duration_s
+    airframe = load_airframe(mission.airframe)
+    model = controller_model(airframe)
+    inner = build_trajectory(mission.trajectory, duration)
+    cfg = _offboard_config(mission, mode, lockstep, duration)
+
+    def make_controller(start: VehicleState) -> FLMPCController:
+        _, _, yaw = _yaw_of(start)
+        trajectory = Relative(inner, tuple(float(x) for x in start.pos_m), yaw)  # type: ignore[arg-type]
+        return FLMPCController(model, mission.controller, trajectory)
+
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE)
+    process = OffboardProcess(link, model, cfg, make_controller, say=say)
+    previous = _install_signal_handlers(process)
+    wall0 = time.perf_counter()
+    try:
+        code = process.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        link.close()
+    wall = time.perf_counter() - wall0
+    summary = _summary(mission, process, wall, code)
+    summary["link"] = link.link_figures()
+    if out_dir is not None and process.log.rows["t_s"]:
+        write_run(out_dir, process.log.series(), summary)
+    elif out_dir is not None:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return code, summary, process
+
+
+def _yaw_of(state: VehicleState) -> tuple[float, float, float]:
+    from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+
+    return euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
+
+
+def _install_signal_handlers(process: OffboardProcess) -> dict[int, Any]:
+    previous: dict[int, Any] = {}
+
+    def stop(signum: int, frame: FrameType | None) -> None:
+        process.request_stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):  # not the main thread: caller stops it
+            previous[sig] = signal.signal(sig, stop)
+    return previous
+
+
+def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: ExitCode) -> dict[str, Any]:
+    series = process.log.series()
+    t = series["t_s"]
+    if t.size:
+        observing = process.controller is not None and process.controller.observer is not None
+        summary = tracking_summary(t, series["pos_m"], series["ref_pos_m"])
+        solve = series["solve_time_s"]
+        extra = {
+            "mpc_solve_ms": {
+                "median": 1e3 * float(np.median(solve)),
+                "p99": 1e3 * float(np.percentile(solve, 99)),
+                "solver_share": float(np.mean(series["used_solver"])),
+            },
+            "faults": process.controller.faults.as_dict() if process.controller else {},
+            "observer": observing,
+        }
+    else:
+        summary, extra = {}, {"observer": mission.controller.observer.enabled, "faults": {}}
+    sim_s = float(t[-1]) if t.size else 0.0
+    summary.update(
+        {
+            "mission": mission.name,
+            "airframe": mission.airframe,
+            "control_rate_hz": mission.controller.rate_hz,
+            "sim_s": sim_s,
+            "wall_s": wall_s,
+            "real_time_factor": sim_s / wall_s if wall_s > 0 else float("inf"),
+            **extra,
+            "exit_code": int(code),
+            "timing": process.timing_figures(),
+            "telemetry_source": "estimate",
+        }
+    )
+    return summary
+
+
+def truth_summary(truth_path: Path, process: OffboardProcess, summary: dict[str, Any]) -> dict[str, Any]:
+    """The tracking figures recomputed against the vehicle's TRUE state (truth log) over
+    the offboard flight; the reference is the controller's (relative) trajectory."""
+    from sitl_plant.truth_log import read_truth_log
+
+    truth = read_truth_log(truth_path)
+    t0 = process.offboard_t0_s
+    if t0 is None or process.controller is None:
+        return summary
+    t_local = truth["t_s"] - t0
+    duration = float(process.log.rows["t_s"][-1]) if process.log.rows["t_s"] else 0.0
+    window = (t_local >= 0.0) & (t_local <= duration + 1e-9)
+    if not window.any():
+        return summary
+    pos = np.array([frames.ned_to_enu(p) for p in truth["pos_ned_m"][window]])
+    ref = process.controller.trajectory.evaluate(t_local[window]).pos_derivs_m[:, 0, :]
+    out = dict(summary)
+    out.update(tracking_summary(t_local[window], pos, ref))
+    out["telemetry_source"] = "truth"
+    out["estimate_rmse_m"] = summary.get("rmse_m")
+    return out
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def run_with_sitl(
+    mission_ref: str,
+    out_dir: Path,
+    *,
+    setpoint_mode: str | None = None,
+    duration_s: float | None = None,
+    lockstep: bool = True,
+) -> tuple[ExitCode, dict[str, Any]]:
+    """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
+    flight on the SITL's truth log."""
+    mission = load_mission(mission_ref)
+    path = mission_path(mission_ref)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    port = _free_udp_port()
+    truth_path = out_dir / TRUTH_FILE
+    cmd = [
+        sys.executable, "-m", "mission.sitl_launch", "--airframe", mission.airframe,
+        "--api-port", str(port), "--api-local-port", "0", "--no-gcs",
+        "--truth-log", str(truth_path), "--physics-rate", f"{mission.physics_rate_hz:g}",
+    ]  # fmt: skip
+    if lockstep:
+        cmd.append("--lockstep")
+    if not mission.wind.is_calm:
+        cmd += ["--wind", str(path)]
+    log = (out_dir / "sitl.log").open("w")
+    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        code, summary, process = run_offboard(
+            mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
+            lockstep=lockstep, duration_s=duration_s,
+        )  # fmt: skip
+    finally:
+        sitl.send_signal(signal.SIGINT)
+        try:
+            sitl.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+            sitl.wait()
+        log.close()
+    if truth_path.exists() and process.log.rows["t_s"]:
+        summary = truth_summary(truth_path, process, summary)
+        write_run(out_dir, process.log.series(), summary)
+    return code, summary
+
+
+# -- CLI ---------------------------------------------------------------------------------
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", metavar="NAME_OR_FILE")
+    p.add_argument("--out", type=Path, metavar="DIR", help="run directory (default runs/NAME-TIME)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--setpoint-mode", choices=("attitude", "rates", "torque"),
+                   help="what to send (default: the mission's)")
+    p.add_argument("--duration", type=float, metavar="S", help="offboard flight time (default: the mission's)")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
+                        help="answer every ODOMETRY with one setpoint (vehicle waits)")
+    timing.add_argument("--realtime", dest="lockstep", action="store_false",
+                        help="fixed-rate loop on the wall clock")
+
+
+def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """``flmpc offboard`` and ``flmpc run``."""
+    off = subparsers.add_parser(
+        "offboard", help="fly a mission on a vehicle over MAVLink (PX4, the bundled SITL)",
+        description="Connect to a vehicle, take off, fly the mission in OFFBOARD with the FL-MPC, "
+        "hold, land. Exit codes: 2 bad input, 3 no vehicle, 4 arming denied, 5 offboard "
+        "rejected, 6 flight failed, 130 interrupted.",
+    )  # fmt: skip
+    off.add_argument("--connect", required=True, metavar="URL",
+                     help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud")
+    _common(off)
+    off.set_defaults(handler=run_offboard_command)
+    run = subparsers.add_parser(
+        "run", help="fly a mission on the bundled SITL (started and stopped here)",
+        description="Start the bundled SITL in lockstep on free ports, fly the mission over "
+        "MAVLink, stop the SITL and print the table computed against its truth log.",
+    )  # fmt: skip
+    _common(run)
+    run.set_defaults(handler=run_run_command)
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 7200):
+        raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
+
+
+def _default_out(name: str) -> Path:
+    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _print(summary: dict[str, Any], as_json: bool, title: str) -> None:
+    if as_json:
+        print(json.dumps(summary, indent=2, default=str))
+    elif "rmse_m" in summary:
+        print(format_table(summary, title))
+        timing = summary["timing"]
+        lat = timing["telemetry_to_setpoint_ms"]
+        print(f"{timing['mode']}, {timing['setpoint_mode']} setpoints, {timing['steps']} steps; "
+              f"telemetry->setpoint median {lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms; "
+              f"deadline misses {timing['deadline_misses']}; exit {summary['exit_code']}")  # fmt: skip
+
+
+def run_offboard_command(args: argparse.Namespace) -> int:
+    _check_args(args)
+    mission = load_mission(args.mission)
+    out = args.out or _default_out(mission.name)
+    code, summary, _ = run_offboard(
+        mission, args.connect, out, setpoint_mode=args.setpoint_mode,
+        lockstep=False if args.lockstep is False else bool(args.lockstep),
+        duration_s=args.duration,
+    )  # fmt: skip
+    _print(summary, args.json, f"{mission.name} on {args.connect} (estimated state)")
+    print(f"run directory: {out}", file=sys.stderr)
+    return int(code)
+
+
+def run_run_command(args: argparse.Namespace) -> int:
+    _check_args(args)
+    mission = load_mission(args.mission)
+    out = args.out or _default_out(mission.name)
+    code, summary = run_with_sitl(
+        args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,
+        lockstep=args.lockstep is not False,
+    )  # fmt: skip
+    _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
+    print(f"run directory: {out}", file=sys.stderr)
+    return int(code)
+
+
+__all__ = ["add_offboard_parsers", "run_offboard", "run_with_sitl"]

@@ -1,0 +1,433 @@
+"""The offboard side's MAVLink link: the only ``offboard`` module that imports pymavlink.
+
+``MavLink(url, estimator)`` opens the transport (mavutil), sends our HEARTBEAT at 1 Hz as
+an onboard controller, learns the vehicle's ids from its heartbeat, and turns what it
+receives into plain events (:class:`Heartbeat`, :class:`StateUpdate`, ...) so that no
+pymavlink object leaves this module. Telemetry fields go to the injected
+:class:`~offboard.telemetry.StateEstimator`. Malformed input never raises out of
+:meth:`MavLink.poll`: it is counted in ``counters`` (:class:`LinkEvent`).
+
+URLs: ``udpin://host:port`` (listen), ``udpout://host:port`` (send first), ``udp://``
+(as MAVSDK: listen; empty host = all interfaces), ``tcp://host:port``,
+``serial:///dev/ttyX:baud``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import math
+import os
+import struct
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+# pymavlink picks MAVLink 1 or 2 dialect modules from this variable when a dialect is set;
+# ODOMETRY (id 331) exists only in MAVLink 2.
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from offboard.setpoints import AttitudeSetpoint, RatesSetpoint, Setpoint, TorqueSetpoint
+from offboard.state import VehicleState
+from offboard.telemetry import StateEstimator
+
+mavutil.set_dialect("common")
+ml: Any = mavutil.mavlink
+
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_COMP_ID_AUTOPILOT1 = 1
+DEFAULT_SYSTEM_ID = 245  # MAVSDK's choice for a companion/ground system
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+# SET_ATTITUDE_TARGET type_mask
+ATT_IGNORE_ROLL_RATE = 1
+ATT_IGNORE_PITCH_RATE = 2
+ATT_IGNORE_YAW_RATE = 4
+ATT_IGNORE_ATTITUDE = 128
+# SET_POSITION_TARGET_LOCAL_NED type_mask: use position + yaw only
+POS_USE_POSITION_YAW = 0b100111111000
+MAV_FRAME_LOCAL_NED = 1
+
+
+class LinkEvent(enum.Enum):
+    MESSAGE = "message"
+    BAD_DATA = "bad_data"  # CRC, prefix or length errors reported by the parser
+    PARSER_ERROR = "parser_error"  # the parser raised (garbage it could not skip)
+    DECODE_ERROR = "decode_error"  # a message whose fields we could not use
+    NOT_FROM_VEHICLE = "not_from_vehicle"  # telemetry from another system
+    SEND_ERROR = "send_error"
+    COMMAND_RETRY = "command_retry"
+    COMMAND_TIMEOUT = "command_timeout"
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    system_id: int
+    component_id: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass(frozen=True)
+class StateUpdate:
+    """A new state from telemetry; ``time_boot_ms`` of its sample (the lockstep stamp)."""
+
+    state: VehicleState
+    time_boot_ms: int
+
+
+@dataclass(frozen=True)
+class StatusText:
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    command: int
+    result: int
+
+
+@dataclass(frozen=True)
+class LandedState:
+    landed_state: int  # MAV_LANDED_STATE
+
+
+@dataclass(frozen=True)
+class GlobalPosition:
+    alt_amsl_m: float
+    relative_alt_m: float
+
+
+Event = Heartbeat | StateUpdate | StatusText | CommandAck | LandedState | GlobalPosition
+
+
+def mavutil_address(url: str) -> tuple[str, int | None]:
+    """``(device, baud)`` for mavutil from one of our URL forms; ValueError otherwise."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        raise ValueError(f"link URL {url!r}: expected udpin://, udpout://, udp://, tcp:// or serial://")
+    if scheme == "serial":
+        device, _, baud = rest.rpartition(":")
+        if not device or not baud.isdigit():
+            raise ValueError(f"link URL {url!r}: expected serial:///dev/ttyX:baud")
+        return device, int(baud)
+    host, _, port = rest.rpartition(":")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"link URL {url!r}: expected {scheme}://host:port")
+    if scheme in ("udpin", "udp"):
+        return f"udpin:{host or '0.0.0.0'}:{port}", None
+    if scheme in ("udpout", "tcp"):
+        return f"{scheme}:{host or '127.0.0.1'}:{port}", None
+    raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}")
+
+
+class MavLink:
+    """One MAVLink connection to one vehicle. ``clock`` is wall monotonic seconds."""
+
+    def __init__(
+        self,
+        url: str,
+        estimator: StateEstimator,
+        *,
+        system_id: int = DEFAULT_SYSTEM_ID,
+        tlog_path: Path | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        device, baud = mavutil_address(url)
+        self.url = url
+        self.estimator = estimator
+        self.clock = clock
+        self.counters: Counter[LinkEvent] = Counter()
+        kwargs: dict[str, Any] = {
+            "source_system": system_id,
+            "source_component": MAV_COMP_ID_ONBOARD_COMPUTER,
+            "dialect": "common",
+            "autoreconnect": True,
+        }
+        if baud is not None:
+            kwargs["baud"] = baud
+        self.conn: Any = mavutil.mavlink_connection(device, **kwargs)
+        self.conn.mav.robust_parsing = True
+        self._tlog: BinaryIO | None = None
+        if tlog_path is not None:
+            # mavutil logs what it receives; we add what we send to the same file.
+            self.conn.setup_logfile(str(tlog_path), mode="wb")
+            self._tlog = self.conn.logfile
+            self.conn.mav.set_send_callback(self._log_sent)
+        self.target_system = 0
+        self.target_component = 0
+        self.vehicle: Heartbeat | None = None
+        self.statustexts: list[StatusText] = []
+        self._next_heartbeat_s = -math.inf
+        self.sent_setpoints = 0
+        self.timesync_rtt_s: list[float] = []
+        self.timesync_offset_ns: float | None = None  # vehicle clock - our clock
+        self._timesync_pending: dict[int, float] = {}
+
+    # -- lifecycle ------------------------------------------------------------------------
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.close()
+        if self._tlog is not None and not self._tlog.closed:
+            self._tlog.close()
+
+    def _log_sent(self, msg: Any, *_: Any) -> None:
+        if self._tlog is not None and not self._tlog.closed:
+            usec = int(time.time() * 1.0e6)
+            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+
+    # -- receiving ------------------------------------------------------------------------
+
+    def poll(self, timeout_s: float = 0.0) -> list[Event]:
+        """Everything that arrived (waiting up to ``timeout_s`` for the first), as events.
+        Sends our heartbeat when due. Never raises on bad input."""
+        self.heartbeat_if_due()
+        events: list[Event] = []
+        deadline = self.clock() + timeout_s
+        while True:
+            try:
+                msg = self.conn.recv_msg()
+            except Exception:  # pymavlink raises on some garbage even with robust parsing
+                self.counters[LinkEvent.PARSER_ERROR] += 1
+                msg = None
+            if msg is None:
+                if events or self.clock() >= deadline:
+                    return events
+                self._wait_readable(min(0.01, max(0.0, deadline - self.clock())))
+                continue
+            event = self._decode(msg)
+            if event is not None:
+                events.append(event)
+
+    def _wait_readable(self, timeout_s: float) -> None:
+        fd = getattr(self.conn, "fd", None)
+        if fd is None or timeout_s <= 0:
+            if timeout_s > 0:
+                time.sleep(min(timeout_s, 0.001))
+            return
+        import select
+
+        try:
+            select.select([fd], [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(min(timeout_s, 0.001))
+
+    def _decode(self, msg: Any) -> Event | None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.counters[LinkEvent.BAD_DATA] += 1
+            return None
+        self.counters[LinkEvent.MESSAGE] += 1
+        try:
+            return self._decode_known(kind, msg)
+        except (AttributeError, TypeError, ValueError, IndexError, OverflowError):
+            self.counters[LinkEvent.DECODE_ERROR] += 1
+            return None
+
+    def _from_vehicle(self, msg: Any) -> bool:
+        if self.target_system and msg.get_srcSystem() != self.target_system:
+            self.counters[LinkEvent.NOT_FROM_VEHICLE] += 1
+            return False
+        return self.target_system != 0
+
+    def _decode_known(self, kind: str, msg: Any) -> Event | None:
+        if kind == "HEARTBEAT":
+            if msg.type in (MAV_TYPE_ONBOARD_CONTROLLER, 6) or msg.autopilot == MAV_AUTOPILOT_INVALID:
+                return None  # a GCS or companion, not a vehicle
+            hb = Heartbeat(msg.get_srcSystem(), msg.get_srcComponent(), msg.type, msg.autopilot,
+                           msg.base_mode, msg.custom_mode, msg.system_status)  # fmt: skip
+            if self.target_system == 0:
+                self.target_system, self.target_component = hb.system_id, hb.component_id
+            if hb.system_id != self.target_system:
+                self.counters[LinkEvent.NOT_FROM_VEHICLE] += 1
+                return None
+            self.vehicle = hb
+            return hb
+        if not self._from_vehicle(msg):
+            return None
+        est = self.estimator
+        if kind == "ODOMETRY":
+            state = est.on_odometry(
+                msg.time_usec, msg.frame_id, msg.child_frame_id, (msg.x, msg.y, msg.z),
+                (msg.vx, msg.vy, msg.vz), tuple(msg.q), (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+            )  # fmt: skip
+            return None if state is None else StateUpdate(state, msg.time_usec // 1000)
+        if kind == "ATTITUDE_QUATERNION":
+            est.on_attitude_quaternion(msg.time_boot_ms, (msg.q1, msg.q2, msg.q3, msg.q4),
+                                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))  # fmt: skip
+            return None
+        if kind == "ATTITUDE":
+            est.on_attitude(msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw,
+                            (msg.rollspeed, msg.pitchspeed, msg.yawspeed))  # fmt: skip
+            return None
+        if kind == "LOCAL_POSITION_NED":
+            state = est.on_local_position_ned(msg.time_boot_ms, (msg.x, msg.y, msg.z),
+                                              (msg.vx, msg.vy, msg.vz))  # fmt: skip
+            return None if state is None else StateUpdate(state, msg.time_boot_ms)
+        if kind == "STATUSTEXT":
+            text = StatusText(msg.severity, str(msg.text).rstrip("\t\x00 "))
+            self.statustexts.append(text)
+            return text
+        if kind == "COMMAND_ACK":
+            return CommandAck(msg.command, msg.result)
+        if kind == "EXTENDED_SYS_STATE":
+            return LandedState(msg.landed_state)
+        if kind == "GLOBAL_POSITION_INT":
+            return GlobalPosition(msg.alt * 1e-3, msg.relative_alt * 1e-3)
+        if kind == "TIMESYNC":
+            self._on_timesync(msg.tc1, msg.ts1)
+        return None
+
+    # -- sending --------------------------------------------------------------------------
+
+    def _send(self, send: Callable[..., None], *args: Any) -> bool:
+        try:
+            send(*args)
+            return True
+        except OSError:
+            self.counters[LinkEvent.SEND_ERROR] += 1
+            return False
+
+    def heartbeat_if_due(self) -> None:
+        now = self.clock()
+        if now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now + 1.0
+            self._send(self.conn.mav.heartbeat_send, MAV_TYPE_ONBOARD_CONTROLLER,
+                       MAV_AUTOPILOT_INVALID, 0, 0, 4)  # fmt: skip  (MAV_STATE_ACTIVE)
+
+    def send_command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> bool:
+        p = tuple(params) + (0.0,) * (7 - len(params))
+        return self._send(self.conn.mav.command_long_send, self.target_system,
+                          self.target_component, command, confirmation, *p)  # fmt: skip
+
+    def command_long(
+        self,
+        command: int,
+        params: tuple[float, ...],
+        *,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        on_event: Callable[[Event], None] | None = None,
+    ) -> int | None:
+        """Send a COMMAND_LONG and wait (wall ``timeout_s`` per try) for its ACK, re-sending
+        with the confirmation counter raised; returns MAV_RESULT, or None after ``retries``
+        unanswered tries. Other events go to ``on_event`` while waiting (keep a lockstep
+        peer answered through it)."""
+        for attempt in range(retries):
+            if attempt:
+                self.counters[LinkEvent.COMMAND_RETRY] += 1
+            self.send_command_long(command, params, confirmation=attempt)
+            deadline = self.clock() + timeout_s
+            while self.clock() < deadline:
+                for event in self.poll(min(0.02, max(0.0, deadline - self.clock()))):
+                    if isinstance(event, CommandAck) and event.command == command:
+                        if event.result != MAV_RESULT_IN_PROGRESS:
+                            return event.result
+                    elif on_event is not None:
+                        on_event(event)
+        self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
+        return None
+
+    def request_message_interval(self, msg_id: int, rate_hz: float, **kwargs: Any) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL; True if accepted."""
+        interval_us = round(1e6 / rate_hz)
+        result = self.command_long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), **kwargs)
+        return result == MAV_RESULT_ACCEPTED
+
+    def request_telemetry(self, rate_hz: float, **kwargs: Any) -> str:
+        """ODOMETRY at ``rate_hz``, else LOCAL_POSITION_NED + ATTITUDE_QUATERNION; returns
+        which ("odometry" or "local_position+attitude_quaternion", "none")."""
+        if self.request_message_interval(ml.MAVLINK_MSG_ID_ODOMETRY, rate_hz, **kwargs):
+            return "odometry"
+        ok_pos = self.request_message_interval(ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, **kwargs)
+        ok_att = self.request_message_interval(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, rate_hz, **kwargs)
+        return "local_position+attitude_quaternion" if ok_pos and ok_att else "none"
+
+    def send_setpoint(self, time_boot_ms: int, setpoint: Setpoint) -> bool:
+        """The setpoint's message, stamped ``time_boot_ms`` (the lockstep answer)."""
+        ok = False
+        if isinstance(setpoint, AttitudeSetpoint | RatesSetpoint):
+            ok = self.send_attitude_target(time_boot_ms, setpoint)
+        elif isinstance(setpoint, TorqueSetpoint):
+            ok = self.send_actuator_control_target(time_boot_ms * 1000, setpoint)
+        self.sent_setpoints += ok
+        return ok
+
+    def send_attitude_target(self, time_boot_ms: int, sp: AttitudeSetpoint | RatesSetpoint) -> bool:
+        """SET_ATTITUDE_TARGET: attitude + rates feed-forward + thrust, or (RatesSetpoint)
+        body rates + thrust with the attitude ignored."""
+        rates = [float(x) for x in sp.body_rates_frd]
+        if isinstance(sp, AttitudeSetpoint):
+            mask, q = 0, [float(x) for x in sp.q_ned_frd]
+        else:
+            mask, q = ATT_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0]
+        return self._send(self.conn.mav.set_attitude_target_send, time_boot_ms & 0xFFFFFFFF,
+                          self.target_system, self.target_component, mask, q, *rates,
+                          float(sp.thrust_norm))  # fmt: skip
+
+    def send_actuator_control_target(self, time_usec: int, sp: TorqueSetpoint) -> bool:
+        """SET_ACTUATOR_CONTROL_TARGET group 0: roll, pitch, yaw torque, thrust."""
+        controls = [float(x) for x in sp.torque_norm_frd] + [float(sp.thrust_norm)] + [0.0] * 4
+        return self._send(self.conn.mav.set_actuator_control_target_send, time_usec, 0,
+                          self.target_system, self.target_component, controls)  # fmt: skip
+
+    def send_position_target_local_ned(
+        self, time_boot_ms: int, pos_ned_m: tuple[float, float, float], yaw_ned_rad: float
+    ) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED: position + yaw only."""
+        return self._send(
+            self.conn.mav.set_position_target_local_ned_send, time_boot_ms & 0xFFFFFFFF,
+            self.target_system, self.target_component, MAV_FRAME_LOCAL_NED, POS_USE_POSITION_YAW,
+            *pos_ned_m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned_rad, 0.0,
+        )  # fmt: skip
+
+    # -- time sync ------------------------------------------------------------------------
+
+    def send_timesync(self) -> None:
+        """TIMESYNC request; the answer updates ``timesync_rtt_s`` and the offset."""
+        now_ns = time.monotonic_ns()
+        self._timesync_pending[now_ns] = self.clock()
+        if len(self._timesync_pending) > 16:
+            self._timesync_pending.pop(next(iter(self._timesync_pending)))
+        self._send(self.conn.mav.timesync_send, 0, now_ns)
+
+    def _on_timesync(self, tc1: int, ts1: int) -> None:
+        if tc1 == 0:  # a request from the vehicle: answer with our time
+            self._send(self.conn.mav.timesync_send, time.monotonic_ns(), ts1)
+            return
+        if ts1 not in self._timesync_pending:
+            return
+        self._timesync_pending.pop(ts1)
+        now_ns = time.monotonic_ns()
+        rtt_ns = now_ns - ts1
+        self.timesync_rtt_s.append(rtt_ns * 1e-9)
+        # Vehicle time at the midpoint of the exchange minus ours then.
+        self.timesync_offset_ns = tc1 - (ts1 + rtt_ns / 2.0)
+
+    def link_figures(self) -> dict[str, Any]:
+        rtt = sorted(self.timesync_rtt_s)
+        return {
+            "url": self.url,
+            "counters": {event.value: self.counters[event] for event in LinkEvent},
+            "setpoints_sent": self.sent_setpoints,
+            "timesync_rtt_ms_median": 1e3 * rtt[len(rtt) // 2] if rtt else None,
+            "timesync_samples": len(rtt),
+            "timesync_offset_s": None if self.timesync_offset_ns is None else self.timesync_offset_ns * 1e-9,
+        }

@@ -1,0 +1,496 @@
+"""The offboard mission, in MAVSDK's offboard order: connect, wait for the vehicle and a
+position, arm, take off, stream a first setpoint, start OFFBOARD, fly the FL-MPC, hold,
+land, wait for the disarm.
+
+The link and the controller factory are injected; the loop never sleeps inside a
+control step. Two timings:
+
+- lockstep: every ODOMETRY is answered by exactly one setpoint stamped with its
+  ``time_boot_ms`` (the vehicle waits for it, ``docs/lockstep.md``);
+- real time: a fixed-rate loop on the wall clock uses the newest state; waiting happens
+  only between steps, and a step that starts more than one period late is a deadline
+  miss (counted).
+
+Interrupts (SIGINT/SIGTERM, via :meth:`OffboardProcess.request_stop`) end the flight
+phase at once: HOLD if airborne, then LAND (unless ``land_on_stop`` is off); setpoints
+keep streaming whenever the vehicle is armed.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard import frames
+from offboard.controller import ControlOutput, FLMPCController
+from offboard.link import (
+    MAV_RESULT_ACCEPTED,
+    CommandAck,
+    Event,
+    GlobalPosition,
+    Heartbeat,
+    LandedState,
+    MavLink,
+    StateUpdate,
+    StatusText,
+    ml,
+)
+from offboard.model import VehicleModel
+from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint, make_setpoint
+from offboard.state import VehicleState
+
+Array = NDArray[np.float64]
+
+PX4_OFFBOARD = 6 << 16
+PX4_AUTO_LOITER = 4 << 16 | 3 << 24
+PX4_AUTO_TAKEOFF = 4 << 16 | 2 << 24
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_LANDED_STATE_ON_GROUND = 1
+
+
+class ExitCode(enum.IntEnum):
+    OK = 0
+    BAD_INPUT = 2
+    NO_VEHICLE = 3  # no heartbeat / no valid position in time
+    ARM_DENIED = 4
+    OFFBOARD_REJECTED = 5
+    FLIGHT_FAILED = 6  # takeoff not completed, telemetry lost, landing not confirmed
+    INTERRUPTED = 130
+
+
+class Phase(enum.Enum):
+    CONNECT = "connect"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    PRE_OFFBOARD = "pre_offboard"
+    OFFBOARD = "offboard"
+    HOLD = "hold"
+    LAND = "land"
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class OffboardConfig:
+    setpoint_mode: SetpointMode
+    rate_hz: float
+    duration_s: float
+    takeoff_altitude_m: float
+    lead_s: float  # setpoint lead (offboard.setpoints.lead_time_s)
+    lockstep: bool = True
+    heartbeat_timeout_s: float = 10.0  # wall
+    position_timeout_s: float = 10.0  # wall
+    command_timeout_s: float = 1.0  # wall, per try
+    command_retries: int = 3
+    arm_retries: int = 5
+    takeoff_timeout_s: float = 60.0  # vehicle time
+    pre_offboard_stream_s: float = 0.6  # vehicle time of hover setpoints before OFFBOARD
+    hold_s: float = 2.0  # vehicle time in HOLD after the trajectory
+    land_timeout_s: float = 60.0  # vehicle time until disarm
+    telemetry_loss_s: float = 0.5  # vehicle/wall time without a state: fault, abort
+    wall_limit_s: float = 600.0  # whole mission, wall
+    land_on_stop: bool = True
+
+
+@dataclass
+class FlightLog:
+    """Per-step series of the offboard phase (z-up world) and timing figures."""
+
+    rows: dict[str, list[Any]] = field(default_factory=lambda: {
+        k: [] for k in ("t_s", "pos_m", "vel_m_s", "ref_pos_m", "d_hat_m_s2", "thrust_n",
+                        "torque_n_m", "V", "solve_time_s", "used_solver", "euler_rad",
+                        "latency_s")})  # fmt: skip
+    deadline_misses: int = 0
+    setpoint_gaps: int = 0
+
+    def add(self, state: VehicleState, out: ControlOutput, ref: Array, latency_s: float) -> None:
+        r = self.rows
+        r["t_s"].append(state.t_s)
+        r["pos_m"].append(state.pos_m)
+        r["vel_m_s"].append(state.vel_m_s)
+        r["ref_pos_m"].append(ref)
+        r["d_hat_m_s2"].append(out.d_hat)
+        r["thrust_n"].append(out.thrust_n)
+        r["torque_n_m"].append(out.torque_n_m)
+        r["V"].append(out.V)
+        r["solve_time_s"].append(out.solve_time_s)
+        r["used_solver"].append(float(out.used_solver))
+        r["euler_rad"].append(euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)))
+        r["latency_s"].append(latency_s)
+
+    def series(self) -> dict[str, Array]:
+        return {k: np.asarray(v, dtype=float) for k, v in self.rows.items()}
+
+
+class MissionAbort(Exception):
+    def __init__(self, code: ExitCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+ControllerFactory = Callable[[VehicleState], FLMPCController]
+
+
+class OffboardProcess:
+    """Runs one offboard mission over ``link``. ``make_controller(start_state)`` builds the
+    controller once the offboard start pose is known (the trajectory is relative to it)."""
+
+    def __init__(
+        self,
+        link: MavLink,
+        model: VehicleModel,
+        config: OffboardConfig,
+        make_controller: ControllerFactory,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        say: Callable[[str], None] = lambda text: None,
+    ) -> None:
+        self.link = link
+        self.model = model
+        self.cfg = config
+        self.make_controller = make_controller
+        self.clock = clock
+        self.say = say
+        self.phase = Phase.CONNECT
+        self.state: VehicleState | None = None  # vehicle time
+        self.state_stamp_ms = -1
+        self.state_wall_s = -math.inf
+        self.heartbeat: Heartbeat | None = None
+        self.landed_state: int | None = None
+        self.global_position: GlobalPosition | None = None
+        self.acks: list[CommandAck] = []
+        self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
+        self.controller: FLMPCController | None = None
+        self.offboard_t0_s: float | None = None  # vehicle time at offboard start
+        self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
+        self.log = FlightLog()
+        self.stop_requested = False
+        self.answered_ms = -1
+        self.wall_start = clock()
+        self.statustexts: list[str] = []
+
+    # -- events -----------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        self.stop_requested = True
+
+    def _on_event(self, event: Event) -> None:
+        if isinstance(event, StateUpdate):
+            self.state = event.state
+            self.state_stamp_ms = event.time_boot_ms
+            self.state_wall_s = self.clock()
+            if self.cfg.lockstep:
+                self._answer_hold(event)
+        elif isinstance(event, Heartbeat):
+            self.heartbeat = event
+        elif isinstance(event, StatusText):
+            self.statustexts.append(event.text)
+        elif isinstance(event, CommandAck):
+            self.acks.append(event)
+        elif isinstance(event, LandedState):
+            self.landed_state = event.landed_state
+        elif isinstance(event, GlobalPosition):
+            self.global_position = event
+
+    def _answer_hold(self, event: StateUpdate) -> None:
+        """Outside the flight loop, answer each sample with the hold setpoint (lockstep) so
+        the vehicle advances and always has a setpoint stream."""
+        if self.phase is Phase.OFFBOARD and self.controller is not None:
+            return  # the flight loop answers
+        self._send_hold(event.time_boot_ms)
+
+    def _send_hold(self, stamp_ms: int) -> None:
+        if self.hold_setpoint is None and self.state is not None:
+            self.hold_setpoint = self._level_hover()
+        if self.hold_setpoint is not None and stamp_ms > self.answered_ms:
+            self.link.send_setpoint(stamp_ms, self.hold_setpoint)
+            self.answered_ms = stamp_ms
+
+    def _level_hover(self) -> Setpoint:
+        assert self.state is not None
+        return hover_setpoint(self.cfg.setpoint_mode,
+                              frames.quat_enu_flu_to_ned_frd(self.state.q_wxyz), self.model)  # fmt: skip
+
+    def _pump(self, timeout_s: float) -> None:
+        for event in self.link.poll(timeout_s):
+            self._on_event(event)
+        if not self.cfg.lockstep and self.state is not None and self.phase is not Phase.OFFBOARD:
+            # Real time: keep a setpoint stream (>= 2 Hz required) outside the flight loop.
+            now_ms = int(self.state.t_s * 1000)
+            if self.clock() - getattr(self, "_last_hold_wall", -math.inf) > 0.05:
+                self._last_hold_wall = self.clock()
+                if self.hold_setpoint is None:
+                    self.hold_setpoint = self._level_hover()
+                self.link.send_setpoint(now_ms, self.hold_setpoint)
+        if self.clock() - self.wall_start > self.cfg.wall_limit_s:
+            raise MissionAbort(ExitCode.FLIGHT_FAILED, f"wall-clock limit {self.cfg.wall_limit_s:g} s")
+
+    def _wait(self, done: Callable[[], bool], wall_timeout_s: float, vehicle_timeout_s: float = math.inf) -> bool:
+        wall_end = self.clock() + wall_timeout_s
+        t_start = self.state.t_s if self.state is not None else None
+        while not done():
+            if self.stop_requested and self.phase not in (Phase.HOLD, Phase.LAND):
+                return False
+            if self.clock() > wall_end:
+                return False
+            if t_start is not None and self.state is not None and self.state.t_s - t_start > vehicle_timeout_s:
+                return False
+            if t_start is None and self.state is not None:
+                t_start = self.state.t_s
+            self._pump(0.02)
+        return True
+
+    def _command(self, command: int, params: tuple[float, ...], retries: int | None = None) -> int | None:
+        self.acks.clear()
+        return self.link.command_long(
+            command, params, timeout_s=self.cfg.command_timeout_s,
+            retries=self.cfg.command_retries if retries is None else retries, on_event=self._on_event,
+        )  # fmt: skip
+
+    def _custom_mode(self) -> int | None:
+        return None if self.heartbeat is None else self.heartbeat.custom_mode & 0xFFFF0000
+
+    def _armed(self) -> bool:
+        return self.heartbeat is not None and self.heartbeat.armed
+
+    def _height_m(self) -> float:
+        assert self.state is not None and self.ground_z_m is not None
+        return float(self.state.pos_m[2] - self.ground_z_m)
+
+    def _set_mode(self, custom_mode: int) -> int | None:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return self._command(ml.MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
+
+    def _last_text(self, default: str) -> str:
+        return self.statustexts[-1] if self.statustexts else default
+
+    # -- the sequence ---------------------------------------------------------------------
+
+    def run(self) -> ExitCode:
+        """The whole mission; returns the exit code (messages through ``say``)."""
+        self.ground_z_m: float | None = None
+        code = ExitCode.FLIGHT_FAILED
+        try:
+            self._connect()
+            self._arm()
+            self._takeoff()
+            self._pre_offboard()
+            self._fly()
+            code = ExitCode.INTERRUPTED if self.stop_requested else ExitCode.OK
+        except MissionAbort as abort:
+            self.say(str(abort))
+            code = abort.code
+        finally:
+            try:
+                self._finish()
+            except MissionAbort as abort:
+                self.say(str(abort))
+                code = abort.code if code is ExitCode.OK else code
+        return code
+
+    def _connect(self) -> None:
+        self.phase = Phase.CONNECT
+        if not self._wait(lambda: self.heartbeat is not None, self.cfg.heartbeat_timeout_s):
+            raise MissionAbort(ExitCode.NO_VEHICLE,
+                               f"no vehicle heartbeat on {self.link.url} within "
+                               f"{self.cfg.heartbeat_timeout_s:g} s: is the autopilot running "
+                               f"and sending to this address?")  # fmt: skip
+        self.say(f"vehicle: system {self.link.target_system}, autopilot {self.heartbeat.autopilot}")
+        self.telemetry = self.link.request_telemetry(
+            self.cfg.rate_hz, timeout_s=self.cfg.command_timeout_s,
+            retries=self.cfg.command_retries, on_event=self._on_event,
+        )  # fmt: skip
+        if not self._wait(lambda: self.state is not None, self.cfg.position_timeout_s):
+            raise MissionAbort(ExitCode.NO_VEHICLE,
+                               f"no valid position from the vehicle within "
+                               f"{self.cfg.position_timeout_s:g} s (telemetry: {self.telemetry})")  # fmt: skip
+        assert self.state is not None
+        self.ground_z_m = float(self.state.pos_m[2])
+        self.link.send_timesync()
+
+    def _arm(self) -> None:
+        self.phase = Phase.ARM
+        result = None
+        for attempt in range(self.cfg.arm_retries):
+            if self.stop_requested:
+                raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before arming")
+            result = self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
+            if result == MAV_RESULT_ACCEPTED:
+                self._wait(self._armed, 3.0)
+                if self._armed():
+                    return
+            # PX4 refuses arming for ~2 s after boot: let vehicle time pass and retry.
+            t = self.state.t_s if self.state else 0.0
+            self._wait(lambda t=t: self.state is not None and self.state.t_s > t + 1.0, 3.0)
+            del attempt
+        raise MissionAbort(ExitCode.ARM_DENIED,
+                           f"arming denied (MAV_RESULT {result}): {self._last_text('no reason given')}")  # fmt: skip
+
+    def _takeoff(self) -> None:
+        self.phase = Phase.TAKEOFF
+        alt = self.cfg.takeoff_altitude_m
+        amsl = math.nan
+        if self.global_position is not None:
+            gp = self.global_position
+            amsl = gp.alt_amsl_m - gp.relative_alt_m + alt
+        result = self._command(ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, amsl))
+        if result != MAV_RESULT_ACCEPTED:
+            raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                               f"takeoff refused (MAV_RESULT {result}): {self._last_text('')}")  # fmt: skip
+        near = lambda: (self._custom_mode() == PX4_AUTO_LOITER  # noqa: E731
+                        and abs(self._height_m() - alt) < max(0.5, 0.1 * alt))  # fmt: skip
+        if not self._wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
+            if self.stop_requested:
+                raise MissionAbort(ExitCode.INTERRUPTED, "interrupted during takeoff")
+            raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                               f"takeoff to {alt:g} m not completed (height {self._height_m():.2f} m, "
+                               f"mode {self._custom_mode()})")  # fmt: skip
+
+    def _pre_offboard(self) -> None:
+        self.phase = Phase.PRE_OFFBOARD
+        assert self.state is not None
+        self.hold_setpoint = self._level_hover()
+        t0 = self.state.t_s
+        self._wait(lambda: self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
+        if self.stop_requested:
+            raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
+        self.statustexts.clear()
+        result = self._set_mode(PX4_OFFBOARD)
+        rejected = lambda: any(a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0 for a in self.acks)  # noqa: E731
+        in_offboard = lambda: self._custom_mode() == PX4_OFFBOARD  # noqa: E731
+        if result == MAV_RESULT_ACCEPTED:
+            # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
+            self._wait(lambda: rejected() or in_offboard(), 3.0, 2.0)
+        if result != MAV_RESULT_ACCEPTED or rejected() or not in_offboard():
+            raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
+                               f"OFFBOARD rejected (MAV_RESULT {result}): "
+                               f"{self._last_text('vehicle did not switch')}")  # fmt: skip
+
+    def _fly(self) -> None:
+        assert self.state is not None
+        self.phase = Phase.OFFBOARD
+        start = self.state
+        _, _, yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))
+        self.start_pose = (start.pos_m.copy(), yaw)
+        self.offboard_t0_s = start.t_s
+        self.controller = self.make_controller(start)
+        self.say(f"offboard at t = {start.t_s:.2f} s, start ENU {np.round(start.pos_m, 2)}, yaw {yaw:.3f} rad")
+        if self.cfg.lockstep:
+            self._fly_lockstep()
+        else:
+            self._fly_realtime()
+
+    def _step(self, state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
+        assert self.controller is not None and self.offboard_t0_s is not None
+        local = VehicleState(state.t_s - self.offboard_t0_s, state.pos_m, state.vel_m_s,
+                             state.q_wxyz, state.rates_rad_s)  # fmt: skip
+        out = self.controller.update(local)
+        sp = make_setpoint(self.cfg.setpoint_mode, out, local, self.model,
+                           1.0 / self.cfg.rate_hz, self.cfg.lead_s)  # fmt: skip
+        self.link.send_setpoint(stamp_ms, sp)
+        latency = self.clock() - received_wall_s
+        self.answered_ms = max(self.answered_ms, stamp_ms)
+        ref = self.controller.trajectory.evaluate(np.array([local.t_s])).pos_derivs_m[0, 0]
+        self.log.add(local, out, ref, latency)
+
+    def _fly_lockstep(self) -> None:
+        end = self.cfg.duration_s
+        while not self.stop_requested:
+            for event in self.link.poll(0.05):
+                self._on_event(event)
+                if isinstance(event, StateUpdate):
+                    self._step(event.state, event.time_boot_ms, self.state_wall_s)
+            if self.state is not None and self.state.t_s - self.offboard_t0_s >= end:
+                return
+            if self._custom_mode() not in (PX4_OFFBOARD, None):
+                raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                                   f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
+            if self.clock() - self.state_wall_s > max(2.0, self.cfg.telemetry_loss_s):
+                raise MissionAbort(ExitCode.FLIGHT_FAILED, "telemetry lost during the offboard flight")
+            if self.clock() - self.wall_start > self.cfg.wall_limit_s:
+                raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")
+
+    def _fly_realtime(self) -> None:
+        period = 1.0 / self.cfg.rate_hz
+        wall0 = self.clock()
+        k = 0
+        last_stamp = -1
+        while not self.stop_requested:
+            deadline = wall0 + k * period
+            now = self.clock()
+            if now - deadline > period:
+                missed = int((now - deadline) / period)
+                self.log.deadline_misses += missed
+                k += missed
+            assert self.state is not None
+            if self.state_stamp_ms == last_stamp:
+                self.log.setpoint_gaps += 1  # no new sample since the last step
+            last_stamp = self.state_stamp_ms
+            if self.clock() - self.state_wall_s > self.cfg.telemetry_loss_s:
+                raise MissionAbort(ExitCode.FLIGHT_FAILED, "telemetry lost during the offboard flight")
+            self._step(self.state, self.state_stamp_ms, self.state_wall_s)
+            if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
+                return
+            if self._custom_mode() not in (PX4_OFFBOARD, None):
+                raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                                   f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
+            k += 1
+            # Between steps only: take in telemetry until the next deadline.
+            while (remaining := wall0 + k * period - self.clock()) > 0:
+                for event in self.link.poll(remaining):
+                    self._on_event(event)
+
+    def _finish(self) -> None:
+        """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm."""
+        if not self._armed():
+            self.phase = Phase.DONE
+            return
+        airborne = self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
+            self.state is not None and self.ground_z_m is not None and self._height_m() > 0.3
+        )
+        if self.state is not None:
+            self.hold_setpoint = self._level_hover()
+        self.phase = Phase.HOLD
+        if airborne:
+            self._set_mode(PX4_AUTO_LOITER)
+            if not self.stop_requested:
+                t0 = self.state.t_s if self.state else 0.0
+                self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.hold_s, 30.0)
+            if self.stop_requested and not self.cfg.land_on_stop:
+                return
+        self.phase = Phase.LAND
+        if airborne:
+            self._command(ml.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, math.nan, math.nan, math.nan))
+        else:
+            self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
+        if not self._wait(lambda: not self._armed(), 120.0, self.cfg.land_timeout_s):
+            self.phase = Phase.DONE
+            raise MissionAbort(ExitCode.FLIGHT_FAILED, "landing not confirmed (still armed)")
+        self.phase = Phase.DONE
+
+    # -- figures ----------------------------------------------------------------------------
+
+    def timing_figures(self) -> dict[str, Any]:
+        lat = np.asarray(self.log.rows["latency_s"], dtype=float)
+        return {
+            "mode": "lockstep" if self.cfg.lockstep else "realtime",
+            "setpoint_mode": self.cfg.setpoint_mode,
+            "lead_s": self.cfg.lead_s,
+            "steps": int(lat.size),
+            "telemetry_to_setpoint_ms": {
+                "median": 1e3 * float(np.median(lat)) if lat.size else None,
+                "p99": 1e3 * float(np.percentile(lat, 99)) if lat.size else None,
+            },
+            "deadline_misses": self.log.deadline_misses,
+            "steps_without_new_telemetry": self.log.setpoint_gaps,
+            "offboard_t0_s": self.offboard_t0_s,
+            "telemetry_rejections": self.link.estimator.rejections_dict(),
+            "statustexts": self.statustexts[-20:],
+        }

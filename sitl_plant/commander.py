@@ -1,0 +1,902 @@
+"""PX4 commander semantics for the SITL vehicle: modes, arming, failsafes, land detector.
+
+Pure state machines: every method takes the simulated time (or a snapshot carrying it);
+nothing here reads a clock, a socket or a file. ``sitl_plant.vehicle.Vehicle`` feeds a
+``CommanderInput`` snapshot every outer-loop tick and forwards commands; the MAVLink
+server (``sitl_plant.mavlink_server``) only ever talks to the vehicle.
+
+What it mirrors (PX4 v1.18, checked against the SIH capture in
+``shared/reference/px4-sih/px4-reference.json``):
+
+- modes: PX4's custom mode ``main << 16 | sub << 24`` and the base_mode flags PX4 sends
+  (AUTO.* 29 disarmed / 157 armed; OFFBOARD 17 / 145, as measured);
+- initial mode AUTO.LOITER; system_status UNINIT for the first second, then STANDBY
+  (disarmed), ACTIVE (armed), CRITICAL while a failsafe holds the vehicle;
+- arming: refused (TEMPORARILY_REJECTED, "Arming denied: ..." statustext) during the
+  first ``PREARM_READY_S`` (no home yet; PX4 measured 2.04 s), when not on the ground,
+  tilted, battery critical, outside the geofence, or in a mode that cannot run;
+  ``force`` (param2 21196) skips every check. Disarm is refused in the air unless forced;
+- OFFBOARD: only while a setpoint arrived within ``COM_OF_LOSS_T``; otherwise
+  TEMPORARILY_REJECTED with "Switching to Offboard is currently not available" (PX4 sends
+  ACCEPTED first, then that: see ``px4_set_mode_acks``);
+- offboard loss (no setpoint for more than ``COM_OF_LOSS_T`` while armed in OFFBOARD):
+  "Failsafe activated", then ``COM_OBL_RC_ACT``; the default (0) holds (AUTO.LOITER) for
+  ``COM_FAIL_ACT_T`` and then lands. As PX4's mode fallback, the failsafe clears when
+  the stream comes back (back to OFFBOARD) or a mode is commanded;
+- land detector: PX4's three stages (ground contact -> maybe landed -> landed, each
+  ``LNDMC_TRIG_TIME / 3``), "Takeoff detected" / "Landing detected", auto-disarm
+  ``COM_DISARM_LAND`` after landing ("Disarmed by landing") or ``COM_DISARM_PRFLT``
+  after arming without taking off ("Disarmed by auto preflight disarming");
+- geofence: ``GF_MAX_HOR_DIST`` / ``GF_MAX_VER_DIST`` from home, ``GF_ACTION``.
+
+Statustexts end in a tab, as PX4's event-backed messages do on the wire (the reference
+capture has "Failsafe activated\\t"); ``CommandOutcome.text`` has no tab.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum, IntEnum, IntFlag
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sitl_plant.params import ParamTable
+
+Vec = NDArray[np.float64]
+
+BOOT_UNINIT_S = 1.0  # system_status is UNINIT before this (s after boot)
+PREARM_READY_S = 2.0  # home / position valid, arming possible (PX4 measured 2.04 s)
+FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4)
+ARM_TILT_MAX_DEG = 30.0  # arming refused above this tilt
+ARM_HEIGHT_MAX_M = 0.3  # arming refused this far above the ground ...
+ARM_SPEED_MAX_M_S = 0.5  # ... or moving faster than this
+LAND_DESCENT_VZ_MIN_M_S = 0.1  # a vertical velocity setpoint above this is "descending"
+CLOSE_TO_GROUND_M = 1.0  # land detector: distance sensor threshold (PX4 1 m)
+
+
+# ---------------------------------------------------------------------------------------
+# MAVLink / PX4 enums
+# ---------------------------------------------------------------------------------------
+
+
+class MavResult(IntEnum):
+    """MAV_RESULT."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """What a command did: the COMMAND_ACK result and, when refused, the reason (the
+    statustext that was also queued, without PX4's trailing tab)."""
+
+    result: MavResult
+    text: str | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.result is MavResult.ACCEPTED
+
+
+class Severity(IntEnum):
+    """MAV_SEVERITY."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+class MainMode(IntEnum):
+    """PX4_CUSTOM_MAIN_MODE."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class AutoSubMode(IntEnum):
+    """PX4_CUSTOM_SUB_MODE_AUTO."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3  # "Hold"
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+    FOLLOW_TARGET = 8
+    PRECLAND = 9
+
+
+class NavState(IntEnum):
+    """PX4 vehicle_status NAVIGATION_STATE_* (what the vehicle is doing)."""
+
+    MANUAL = 0
+    ALTCTL = 1
+    POSCTL = 2
+    AUTO_MISSION = 3
+    AUTO_LOITER = 4
+    AUTO_RTL = 5
+    ACRO = 10
+    TERMINATION = 13
+    OFFBOARD = 14
+    STAB = 15
+    AUTO_TAKEOFF = 17
+    AUTO_LAND = 18
+
+
+class MavState(IntEnum):
+    """MAV_STATE (HEARTBEAT.system_status)."""
+
+    UNINIT = 0
+    BOOT = 1
+    CALIBRATING = 2
+    STANDBY = 3
+    ACTIVE = 4
+    CRITICAL = 5
+    EMERGENCY = 6
+    POWEROFF = 7
+    FLIGHT_TERMINATION = 8
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class ModeFlag(IntFlag):
+    """MAV_MODE_FLAG (HEARTBEAT.base_mode)."""
+
+    CUSTOM_MODE_ENABLED = 1
+    TEST_ENABLED = 2
+    AUTO_ENABLED = 4
+    GUIDED_ENABLED = 8
+    STABILIZE_ENABLED = 16
+    HIL_ENABLED = 32
+    MANUAL_INPUT_ENABLED = 64
+    SAFETY_ARMED = 128
+
+
+class ArmDenial(Enum):
+    """Why arming was refused; the value is the statustext (without the tab)."""
+
+    NOT_READY = "Arming denied: preflight checks not finished (no home position yet)"
+    NOT_LANDED = "Arming denied: vehicle not landed"
+    TILTED = "Arming denied: vehicle tilted"
+    BATTERY = "Arming denied: battery critically low"
+    GEOFENCE = "Arming denied: vehicle outside geofence"
+    MODE = "Arming denied: current mode cannot run (no offboard signal)"
+
+
+class FailsafeCause(Enum):
+    OFFBOARD_LOSS = "offboard_loss"
+    GEOFENCE = "geofence"
+
+
+class FailsafeAction(IntEnum):
+    """PX4's failsafe actions, in increasing severity."""
+
+    HOLD = 5
+    HOLD_THEN_LAND = 6  # Hold for COM_FAIL_ACT_T, then Land (our offboard-loss default)
+    RTL = 7
+    LAND = 8
+    DISARM = 9
+    TERMINATE = 10
+
+
+_AUTO = ModeFlag.AUTO_ENABLED | ModeFlag.GUIDED_ENABLED | ModeFlag.STABILIZE_ENABLED
+_MAN = ModeFlag.MANUAL_INPUT_ENABLED
+
+# nav state -> (main, sub, base_mode flags besides CUSTOM/ARMED, PX4 display name)
+NAV_MODES: dict[NavState, tuple[MainMode, int, ModeFlag, str]] = {
+    NavState.MANUAL: (MainMode.MANUAL, 0, _MAN | ModeFlag.STABILIZE_ENABLED, "Manual"),
+    NavState.ALTCTL: (MainMode.ALTCTL, 0, _MAN | ModeFlag.STABILIZE_ENABLED, "Altitude"),
+    NavState.POSCTL: (
+        MainMode.POSCTL,
+        0,
+        _MAN | ModeFlag.STABILIZE_ENABLED | ModeFlag.GUIDED_ENABLED,
+        "Position",
+    ),
+    NavState.AUTO_MISSION: (MainMode.AUTO, AutoSubMode.MISSION, _AUTO, "Mission"),
+    NavState.AUTO_LOITER: (MainMode.AUTO, AutoSubMode.LOITER, _AUTO, "Hold"),
+    NavState.AUTO_RTL: (MainMode.AUTO, AutoSubMode.RTL, _AUTO, "Return"),
+    NavState.AUTO_TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF, _AUTO, "Takeoff"),
+    NavState.AUTO_LAND: (MainMode.AUTO, AutoSubMode.LAND, _AUTO, "Land"),
+    NavState.ACRO: (MainMode.ACRO, 0, _MAN, "Acro"),
+    NavState.STAB: (MainMode.STABILIZED, 0, _MAN | ModeFlag.STABILIZE_ENABLED, "Stabilized"),
+    # measured on PX4 v1.18 SIH: OFFBOARD heartbeats carry base_mode 145 armed / 17 disarmed
+    NavState.OFFBOARD: (MainMode.OFFBOARD, 0, ModeFlag.STABILIZE_ENABLED, "Offboard"),
+    NavState.TERMINATION: (MainMode.MANUAL, 0, _MAN, "Termination"),
+}
+
+# Modes this SITL refuses: they need a pilot (RC / joystick), and there is none.
+_NEEDS_PILOT = {NavState.MANUAL, NavState.STAB, NavState.ACRO}
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    """PX4 HEARTBEAT.custom_mode of a main / sub mode."""
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def split_custom_mode(custom: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 custom_mode."""
+    return (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
+
+
+def nav_custom_mode(nav: NavState) -> int:
+    main, sub, _, _ = NAV_MODES[nav]
+    return custom_mode(main, sub)
+
+
+def nav_base_mode(nav: NavState, armed: bool) -> int:
+    """HEARTBEAT.base_mode PX4 sends in ``nav`` (CUSTOM_MODE_ENABLED always)."""
+    flags = ModeFlag.CUSTOM_MODE_ENABLED | NAV_MODES[nav][2]
+    if armed:
+        flags |= ModeFlag.SAFETY_ARMED
+    return int(flags)
+
+
+def mode_name(nav: NavState) -> str:
+    """PX4's display name ("Hold", "Offboard", ...)."""
+    return NAV_MODES[nav][3]
+
+
+def px4_mode_string(nav: NavState) -> str:
+    """Name in the "AUTO.LOITER" style, as MAVSDK and the reference capture print it."""
+    main, sub, _, _ = NAV_MODES[nav]
+    if main is MainMode.AUTO:
+        return f"AUTO.{AutoSubMode(sub).name}"
+    return main.name
+
+
+def desired_nav_state(base_mode: int, main: int, sub: int) -> NavState | None:
+    """The nav state a MAV_CMD_DO_SET_MODE asks for (PX4's decoding), None if the
+    request names no supported mode. With CUSTOM_MODE_ENABLED the custom main/sub
+    modes decide (AUTO with sub 0 means MISSION); otherwise the base_mode flags."""
+    base = int(base_mode)
+    if base & ModeFlag.CUSTOM_MODE_ENABLED:
+        by_main = {
+            MainMode.MANUAL: NavState.MANUAL,
+            MainMode.ALTCTL: NavState.ALTCTL,
+            MainMode.POSCTL: NavState.POSCTL,
+            MainMode.ACRO: NavState.ACRO,
+            MainMode.OFFBOARD: NavState.OFFBOARD,
+            MainMode.STABILIZED: NavState.STAB,
+        }
+        if main == MainMode.AUTO:
+            by_sub = {
+                0: NavState.AUTO_MISSION,
+                AutoSubMode.TAKEOFF: NavState.AUTO_TAKEOFF,
+                AutoSubMode.LOITER: NavState.AUTO_LOITER,
+                AutoSubMode.MISSION: NavState.AUTO_MISSION,
+                AutoSubMode.RTL: NavState.AUTO_RTL,
+                AutoSubMode.LAND: NavState.AUTO_LAND,
+            }
+            return by_sub.get(int(sub))
+        return by_main.get(int(main))  # type: ignore[call-overload]
+    if base & ModeFlag.AUTO_ENABLED:
+        return NavState.AUTO_MISSION
+    if base & ModeFlag.MANUAL_INPUT_ENABLED:
+        if base & ModeFlag.GUIDED_ENABLED:
+            return NavState.POSCTL
+        if base & ModeFlag.STABILIZE_ENABLED:
+            return NavState.STAB
+        return NavState.MANUAL
+    return None
+
+
+def px4_set_mode_acks(outcome: CommandOutcome) -> tuple[MavResult, ...]:
+    """COMMAND_ACKs PX4 v1.18 sends for one MAV_CMD_DO_SET_MODE: ACCEPTED at once, then
+    the final result (measured: ACCEPTED + TEMPORARILY_REJECTED without an offboard
+    stream, ACCEPTED + ACCEPTED with one). Other commands get one ACK."""
+    return (MavResult.ACCEPTED, outcome.result)
+
+
+# ---------------------------------------------------------------------------------------
+# Land detector (PX4 land_detector, multicopter)
+# ---------------------------------------------------------------------------------------
+
+
+class Hysteresis:
+    """PX4 ``systemlib::Hysteresis``: the state follows the request once it has been
+    requested continuously for the delay of that direction."""
+
+    def __init__(self, initial: bool, delay_to_true_s: float = 0.0, delay_to_false_s: float = 0.0):
+        self.state = initial
+        self.delay_to_true_s = delay_to_true_s
+        self.delay_to_false_s = delay_to_false_s
+        self._since: float | None = None
+
+    def update(self, requested: bool, t_s: float) -> bool:
+        if requested == self.state:
+            self._since = None
+            return self.state
+        if self._since is None:
+            self._since = t_s
+        delay = self.delay_to_true_s if requested else self.delay_to_false_s
+        if t_s - self._since >= delay - 1e-9:
+            self.state = requested
+            self._since = None
+        return self.state
+
+
+@dataclass(frozen=True)
+class LandDetectorInput:
+    armed: bool
+    vz_m_s: float  # NED, + down
+    vxy_m_s: float  # horizontal speed
+    thrust_norm: float  # collective thrust commanded, 0..1
+    rates_xy_rad_s: float  # norm of the roll / pitch rate
+    specific_force_m_s2: float  # |accelerometer|
+    height_above_ground_m: float  # distance sensor
+    climb_rate_controlled: bool  # position / velocity controlled modes
+    in_descend: bool  # vertical velocity setpoint downwards
+
+
+@dataclass(frozen=True)
+class LandDetection:
+    landed: bool
+    maybe_landed: bool
+    ground_contact: bool
+    freefall: bool
+
+
+class LandDetector:
+    """PX4's multicopter land detector: ground contact (low thrust, no vertical or
+    horizontal motion, commanded descent, close to the ground) -> maybe landed (minimal
+    thrust, no rotation) -> landed, each stage held ``LNDMC_TRIG_TIME / 3``. Leaving a
+    stage is immediate (that is the takeoff detection). Disarmed counts as landed.
+
+    The low-thrust threshold is 60 % of the way from ``MPC_THR_MIN`` to
+    ``MPC_THR_HOVER``, PX4's value with a valid hover-thrust estimate (the vehicle knows
+    its hover thrust exactly).
+    """
+
+    def __init__(self, params: ParamTable) -> None:
+        self._params = params
+        self.ground_contact = Hysteresis(True)
+        self.maybe_landed = Hysteresis(True)
+        self.landed = Hysteresis(True)
+        self.freefall = Hysteresis(False)
+        self._apply_params()
+
+    def _apply_params(self) -> None:
+        stage = self._params.get_float("LNDMC_TRIG_TIME") / 3.0
+        self.ground_contact.delay_to_true_s = stage
+        self.maybe_landed.delay_to_true_s = stage
+        self.landed.delay_to_true_s = stage
+        self.freefall.delay_to_true_s = self._params.get_float("LNDMC_FFALL_TTRI")
+
+    @property
+    def state(self) -> LandDetection:
+        return LandDetection(
+            self.landed.state,
+            self.maybe_landed.state,
+            self.ground_contact.state,
+            self.freefall.state,
+        )
+
+    def update(self, t_s: float, inp: LandDetectorInput) -> LandDetection:
+        p = self._params
+        self._apply_params()
+        thr_min = p.get_float("MPC_THR_MIN")
+        hover = p.get_float("MPC_THR_HOVER")
+        self.freefall.update(inp.specific_force_m_s2 < p.get_float("LNDMC_FFALL_THR"), t_s)
+        self.ground_contact.update(self._ground_contact(inp, thr_min, hover), t_s)
+        self.maybe_landed.update(self._maybe_landed(inp, thr_min, hover), t_s)
+        self.landed.update(self.maybe_landed.state if inp.armed else True, t_s)
+        return self.state
+
+    def _ground_contact(self, inp: LandDetectorInput, thr_min: float, hover: float) -> bool:
+        if not inp.armed:
+            return True
+        p = self._params
+        vz_max = p.get_float("LNDMC_Z_VEL_MAX")
+        if self.maybe_landed.state:
+            vz_max *= 2.5  # wider once maybe landed, as PX4
+        vertical = abs(inp.vz_m_s) > vz_max
+        horizontal = inp.vxy_m_s > p.get_float("LNDMC_XY_VEL_MAX")
+        low_thrust = inp.thrust_norm <= thr_min + (hover - thr_min) * 0.6
+        contact = low_thrust
+        if inp.climb_rate_controlled and not (self.maybe_landed.state or self.landed.state):
+            contact = contact and inp.in_descend  # must be commanded down to touch down
+        close = inp.height_above_ground_m < CLOSE_TO_GROUND_M
+        return close and contact and not horizontal and not vertical
+
+    def _maybe_landed(self, inp: LandDetectorInput, thr_min: float, hover: float) -> bool:
+        if not inp.armed:
+            return True
+        p = self._params
+        if inp.climb_rate_controlled:
+            minimal = thr_min + (hover - thr_min) * 0.1
+        else:
+            minimal = p.get_float("MPC_MANTHR_MIN") + 0.01
+        if inp.thrust_norm > minimal or self.freefall.state:
+            return False
+        rot_max = math.radians(p.get_float("LNDMC_ROT_MAX"))
+        if self.maybe_landed.state:
+            rot_max *= 2.5
+        if inp.rates_xy_rad_s > rot_max:
+            return False
+        return self.ground_contact.state
+
+
+# ---------------------------------------------------------------------------------------
+# Commander
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HomePosition:
+    """HOME_POSITION: where the vehicle was armed (or first got a position)."""
+
+    valid: bool
+    pos_ned_m: tuple[float, float, float]
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # AMSL
+
+
+@dataclass(frozen=True)
+class CommanderInput:
+    """What the commander sees each tick (true state; the SITL's 'estimator' is perfect)."""
+
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    tilt_rad: float  # angle between body z and world down
+    rates_xy_rad_s: float
+    specific_force_m_s2: float
+    height_above_ground_m: float
+    thrust_norm: float  # collective thrust being commanded
+    climb_rate_controlled: bool
+    in_descend: bool
+    task_landing: bool  # the flight task is in a landing phase (AUTO.LAND, RTL's descent)
+    battery_remaining: float  # 0..1
+    lat_lon_alt: tuple[float, float, float]  # of pos_ned_m
+
+
+@dataclass
+class _Failsafe:
+    cause: FailsafeCause
+    action: FailsafeAction
+    start_t_s: float
+    landing: bool = False  # HOLD_THEN_LAND: in the land phase
+
+
+_OBL_ACTIONS = {
+    0: FailsafeAction.HOLD_THEN_LAND,
+    1: FailsafeAction.HOLD_THEN_LAND,
+    2: FailsafeAction.HOLD_THEN_LAND,
+    3: FailsafeAction.RTL,
+    4: FailsafeAction.LAND,
+    5: FailsafeAction.HOLD,
+    6: FailsafeAction.TERMINATE,
+    7: FailsafeAction.DISARM,
+}
+_GF_ACTIONS = {
+    2: FailsafeAction.HOLD,
+    3: FailsafeAction.RTL,
+    4: FailsafeAction.TERMINATE,
+    5: FailsafeAction.LAND,
+}
+
+
+class Commander:
+    """PX4-like commander. ``update`` every outer-loop tick with a ``CommanderInput``;
+    the command methods return a ``CommandOutcome``; ``pop_statustexts`` drains the
+    announcements ``(severity, text)``.
+
+    ``nav_state`` is what runs (the failsafe's mode while one is active), and
+    ``user_intended`` what was last commanded. ``mode_epoch`` increments whenever the
+    vehicle must (re)start its flight task: a new nav state, or a new takeoff target.
+    """
+
+    def __init__(self, params: ParamTable, origin_alt_m: float) -> None:
+        self.params = params
+        self.origin_alt_m = float(origin_alt_m)
+        self.land_detector = LandDetector(params)
+        self.armed = False
+        self.terminated = False
+        self.user_intended = NavState.AUTO_LOITER
+        self.nav_state = NavState.AUTO_LOITER
+        self.mode_epoch = 0
+        self.takeoff_target_ned_z_m: float | None = None
+        self.home = HomePosition(False, (0.0, 0.0, 0.0), math.nan, math.nan, math.nan)
+        self.failsafe: _Failsafe | None = None
+        self.last_input: CommanderInput | None = None
+        self.armed_t_s: float | None = None
+        self.have_taken_off_since_arming = False
+        self._offboard_last_t_s: float | None = None
+        self._auto_disarm = Hysteresis(False)
+        self._geofence_breached = False
+        self._queue: list[tuple[int, str]] = []
+        self._t_s = 0.0
+
+    # -- announcements ----------------------------------------------------------------
+
+    def announce(self, severity: Severity, text: str) -> None:
+        """Queue a statustext; PX4's tab is appended."""
+        self._queue.append((int(severity), text + "\t"))
+
+    def pop_statustexts(self) -> list[tuple[int, str]]:
+        out, self._queue = self._queue, []
+        return out
+
+    # -- observations -----------------------------------------------------------------
+
+    @property
+    def landed(self) -> bool:
+        return self.land_detector.landed.state
+
+    @property
+    def failsafe_active(self) -> bool:
+        return self.failsafe is not None
+
+    @property
+    def prearm_ok(self) -> bool:
+        return self._t_s >= PREARM_READY_S
+
+    @property
+    def motors_enabled(self) -> bool:
+        """Armed and not terminated (lockdown)."""
+        return self.armed and not self.terminated
+
+    @property
+    def custom_main(self) -> int:
+        return int(NAV_MODES[self.nav_state][0])
+
+    @property
+    def custom_sub(self) -> int:
+        return int(NAV_MODES[self.nav_state][1])
+
+    @property
+    def custom_mode(self) -> int:
+        return nav_custom_mode(self.nav_state)
+
+    @property
+    def base_mode(self) -> int:
+        return nav_base_mode(self.nav_state, self.armed)
+
+    def system_status(self, t_s: float | None = None) -> MavState:
+        t = self._t_s if t_s is None else t_s
+        if t < BOOT_UNINIT_S:
+            return MavState.UNINIT
+        if self.nav_state is NavState.TERMINATION:
+            return MavState.FLIGHT_TERMINATION
+        if self.armed and self.failsafe is not None:
+            return MavState.CRITICAL
+        return MavState.ACTIVE if self.armed else MavState.STANDBY
+
+    def landed_state(self, task_landing: bool | None = None) -> LandedState:
+        if self.landed:
+            return LandedState.ON_GROUND
+        if self.nav_state is NavState.AUTO_TAKEOFF:
+            return LandedState.TAKEOFF
+        landing = task_landing
+        if landing is None:
+            landing = self.last_input.task_landing if self.last_input is not None else False
+        if self.nav_state is NavState.AUTO_LAND or landing:
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    def offboard_signal_ok(self, t_s: float) -> bool:
+        """A setpoint arrived within COM_OF_LOSS_T (s) of ``t_s``."""
+        last = self._offboard_last_t_s
+        return last is not None and t_s - last <= self.params.get_float("COM_OF_LOSS_T")
+
+    # -- inputs -----------------------------------------------------------------------
+
+    def setpoint_received(self, t_s: float) -> None:
+        """An offboard setpoint arrived at vehicle time ``t_s``."""
+        self._offboard_last_t_s = t_s
+
+    def update(self, inp: CommanderInput) -> None:
+        """One commander tick."""
+        t = inp.t_s
+        self._t_s = t
+        self.last_input = inp
+        if not self.home.valid and t >= PREARM_READY_S:
+            self._set_home(inp)
+        self._update_land_detector(inp)
+        self._update_auto_disarm(t)
+        if self.armed:
+            self._update_offboard_loss(t)
+            self._update_geofence(inp)
+            self._update_failsafe_progress(t)
+
+    def _update_land_detector(self, inp: CommanderInput) -> None:
+        was_landed = self.landed
+        vel = inp.vel_ned_m_s
+        det = self.land_detector.update(
+            inp.t_s,
+            LandDetectorInput(
+                armed=self.motors_enabled,
+                vz_m_s=vel[2],
+                vxy_m_s=math.hypot(vel[0], vel[1]),
+                thrust_norm=inp.thrust_norm,
+                rates_xy_rad_s=inp.rates_xy_rad_s,
+                specific_force_m_s2=inp.specific_force_m_s2,
+                height_above_ground_m=inp.height_above_ground_m,
+                climb_rate_controlled=inp.climb_rate_controlled,
+                in_descend=inp.in_descend,
+            ),
+        )
+        if self.armed and was_landed and not det.landed:
+            self.have_taken_off_since_arming = True
+            self.announce(Severity.INFO, "Takeoff detected")
+        elif self.armed and not was_landed and det.landed:
+            self.announce(Severity.INFO, "Landing detected")
+
+    def _update_auto_disarm(self, t: float) -> None:
+        if not self.armed:
+            self._auto_disarm = Hysteresis(False)
+            return
+        if self.have_taken_off_since_arming:
+            delay = self.params.get_float("COM_DISARM_LAND")
+        else:
+            delay = self.params.get_float("COM_DISARM_PRFLT")
+        self._auto_disarm.delay_to_true_s = max(delay, 0.0)
+        if self._auto_disarm.update(self.landed, t) and delay > 0.0:
+            if self.have_taken_off_since_arming:
+                self._disarm("landing")
+            else:
+                self._disarm("auto preflight disarming")
+
+    def _update_offboard_loss(self, t: float) -> None:
+        fs = self.failsafe
+        if self.user_intended is not NavState.OFFBOARD:
+            return
+        ok = self.offboard_signal_ok(t)
+        if fs is not None and fs.cause is FailsafeCause.OFFBOARD_LOSS and ok:
+            # PX4's mode fallback clears with its condition: back to the intended mode
+            self.failsafe = None
+            self._resolve_nav_state()
+        elif fs is None and not ok:
+            action = _OBL_ACTIONS[self.params.get_int("COM_OBL_RC_ACT")]
+            self._trigger_failsafe(FailsafeCause.OFFBOARD_LOSS, action, t)
+
+    def _update_geofence(self, inp: CommanderInput) -> None:
+        if not self.home.valid:
+            return
+        breach = self._geofence_breach_text(inp)
+        if breach is None:
+            self._geofence_breached = False
+            return
+        if self._geofence_breached or self.landed:
+            return
+        self._geofence_breached = True
+        action = self.params.get_int("GF_ACTION")
+        if action == 0:
+            return
+        self.announce(Severity.CRITICAL, breach)
+        if action in _GF_ACTIONS:
+            self._trigger_failsafe(FailsafeCause.GEOFENCE, _GF_ACTIONS[action], inp.t_s)
+
+    def geofence_breached(self, inp: CommanderInput) -> bool:
+        return self.home.valid and self._geofence_breach_text(inp) is not None
+
+    def _geofence_breach_text(self, inp: CommanderInput) -> str | None:
+        hor_max = self.params.get_float("GF_MAX_HOR_DIST")
+        ver_max = self.params.get_float("GF_MAX_VER_DIST")
+        hx, hy, hz = self.home.pos_ned_m
+        x, y, z = inp.pos_ned_m
+        hor = math.hypot(x - hx, y - hy)
+        ver = hz - z
+        if hor_max > 0.0 and hor > hor_max:
+            return f"Geofence exceeded max horizontal distance by {hor - hor_max:.1f} m"
+        if ver_max > 0.0 and ver > ver_max:
+            return f"Geofence exceeded max vertical distance by {ver - ver_max:.1f} m"
+        return None
+
+    def _update_failsafe_progress(self, t: float) -> None:
+        fs = self.failsafe
+        if fs is None or fs.action is not FailsafeAction.HOLD_THEN_LAND or fs.landing:
+            return
+        if t - fs.start_t_s >= self.params.get_float("COM_FAIL_ACT_T"):
+            fs.landing = True
+            self._resolve_nav_state()
+
+    # -- failsafe machinery -----------------------------------------------------------
+
+    def _trigger_failsafe(self, cause: FailsafeCause, action: FailsafeAction, t: float) -> None:
+        current = self.failsafe
+        if current is not None and current.action > action:
+            return  # a more severe failsafe already acts
+        self.failsafe = _Failsafe(cause, action, t)
+        self.announce(Severity.CRITICAL, "Failsafe activated")
+        if action is FailsafeAction.DISARM:
+            self.failsafe = None
+            self._disarm("failsafe")
+            return
+        if action is FailsafeAction.TERMINATE:
+            self.terminated = True
+        self._resolve_nav_state()
+
+    def _failsafe_nav(self) -> NavState | None:
+        fs = self.failsafe
+        if fs is None:
+            return None
+        if fs.action is FailsafeAction.HOLD:
+            return NavState.AUTO_LOITER
+        if fs.action is FailsafeAction.HOLD_THEN_LAND:
+            return NavState.AUTO_LAND if fs.landing else NavState.AUTO_LOITER
+        if fs.action is FailsafeAction.RTL:
+            return NavState.AUTO_RTL
+        if fs.action is FailsafeAction.LAND:
+            return NavState.AUTO_LAND
+        return NavState.TERMINATION
+
+    def _resolve_nav_state(self, force_new_task: bool = False) -> None:
+        nav = self._failsafe_nav() or self.user_intended
+        if nav is not self.nav_state or force_new_task:
+            self.nav_state = nav
+            self.mode_epoch += 1
+            self._on_enter(nav)
+
+    def _on_enter(self, nav: NavState) -> None:
+        """Announcements the navigator makes when a mode starts (while flying)."""
+        if not self.armed or self.landed or self.last_input is None:
+            return
+        if nav is NavState.AUTO_LAND:
+            self.announce(Severity.INFO, "Landing at current position")
+        elif nav is NavState.AUTO_RTL:
+            alt = self.last_input.lat_lon_alt[2]
+            above = alt - self.home.alt_m if self.home.valid else math.nan
+            self.announce(
+                Severity.INFO, f"RTL: start return at {alt:.0f} m ({above:.0f} m above destination)"
+            )
+
+    # -- commands ---------------------------------------------------------------------
+
+    def _set_home(self, inp: CommanderInput) -> None:
+        lat, lon, alt = inp.lat_lon_alt
+        self.home = HomePosition(True, tuple(float(v) for v in inp.pos_ned_m), lat, lon, alt)  # type: ignore[arg-type]
+
+    def _arm_denial(self, inp: CommanderInput) -> ArmDenial | None:
+        if inp.t_s < PREARM_READY_S:
+            return ArmDenial.NOT_READY
+        speed = math.sqrt(sum(v * v for v in inp.vel_ned_m_s))
+        if inp.height_above_ground_m > ARM_HEIGHT_MAX_M or speed > ARM_SPEED_MAX_M_S:
+            return ArmDenial.NOT_LANDED
+        if inp.tilt_rad > math.radians(ARM_TILT_MAX_DEG):
+            return ArmDenial.TILTED
+        if inp.battery_remaining <= self.params.get_float("BAT_CRIT_THR"):
+            return ArmDenial.BATTERY
+        if self.geofence_breached(inp):
+            return ArmDenial.GEOFENCE
+        if self.user_intended is NavState.OFFBOARD and not self.offboard_signal_ok(inp.t_s):
+            return ArmDenial.MODE
+        return None
+
+    def arm(self, inp: CommanderInput, force: bool = False) -> CommandOutcome:
+        """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (``force``: param2 = 21196)."""
+        if self.armed:
+            return CommandOutcome(MavResult.ACCEPTED)
+        if not force:
+            denial = self._arm_denial(inp)
+            if denial is not None:
+                self.announce(Severity.CRITICAL, denial.value)
+                return CommandOutcome(MavResult.TEMPORARILY_REJECTED, denial.value)
+        self.armed = True
+        self.terminated = False
+        self.armed_t_s = inp.t_s
+        self.have_taken_off_since_arming = False
+        self.failsafe = None
+        self._geofence_breached = False
+        self._auto_disarm = Hysteresis(False)
+        self._set_home(inp)
+        self.announce(Severity.INFO, "Armed by external command")
+        self._resolve_nav_state(force_new_task=True)
+        return CommandOutcome(MavResult.ACCEPTED)
+
+    def disarm(self, inp: CommanderInput, force: bool = False) -> CommandOutcome:
+        """MAV_CMD_COMPONENT_ARM_DISARM param1 = 0; refused in the air unless forced."""
+        if not self.armed:
+            return CommandOutcome(MavResult.ACCEPTED)
+        det = self.land_detector.state
+        if not force and not (det.landed or det.maybe_landed):
+            text = "Disarming denied: not landed"
+            self.announce(Severity.CRITICAL, text)
+            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+        self._disarm("external command")
+        return CommandOutcome(MavResult.ACCEPTED)
+
+    def _disarm(self, reason: str) -> None:
+        self.armed = False
+        self.terminated = False
+        self.armed_t_s = None
+        self.failsafe = None  # every failsafe clears on disarm
+        self.announce(Severity.INFO, f"Disarmed by {reason}")
+        self._resolve_nav_state(force_new_task=True)
+
+    def set_mode(self, inp: CommanderInput, base_mode: int, main: int, sub: int) -> CommandOutcome:
+        """MAV_CMD_DO_SET_MODE (param1 base_mode, param2 custom main, param3 custom sub)."""
+        nav = desired_nav_state(base_mode, main, sub)
+        if nav is None:
+            text = "Unsupported auto mode" if main == MainMode.AUTO else "Unsupported mode"
+            self.announce(Severity.ERROR, text)
+            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+        if nav is NavState.AUTO_TAKEOFF:
+            return self.takeoff(inp, math.nan)
+        return self._request_mode(nav, inp)
+
+    def _mode_available(self, nav: NavState, inp: CommanderInput) -> bool:
+        if nav in _NEEDS_PILOT or nav is NavState.AUTO_MISSION:
+            return False  # no pilot, no mission
+        if nav is NavState.OFFBOARD:
+            return self.offboard_signal_ok(inp.t_s)
+        return True
+
+    def _request_mode(self, nav: NavState, inp: CommanderInput) -> CommandOutcome:
+        if not self._mode_available(nav, inp):
+            text = f"Switching to {mode_name(nav)} is currently not available"
+            self.announce(Severity.CRITICAL, text)
+            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+        self.user_intended = nav
+        if self.failsafe is not None and not self.terminated:
+            self.failsafe = None  # the user takes over
+        self._resolve_nav_state()
+        return CommandOutcome(MavResult.ACCEPTED)
+
+    def takeoff(self, inp: CommanderInput, altitude_amsl_m: float) -> CommandOutcome:
+        """MAV_CMD_NAV_TAKEOFF: climb to ``altitude_amsl_m`` (m AMSL; NaN: home +
+        MIS_TAKEOFF_ALT) over the current position, then hold (AUTO.LOITER)."""
+        if not self.home.valid:
+            text = "Takeoff denied: no home position yet"
+            self.announce(Severity.CRITICAL, text)
+            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+        if math.isfinite(altitude_amsl_m):
+            target_z = -(altitude_amsl_m - self.origin_alt_m)
+        else:
+            default = self.params.get_float("MIS_TAKEOFF_ALT")
+            self.announce(Severity.INFO, f"Using default takeoff altitude: {default:.1f} m")
+            target_z = self.home.pos_ned_m[2] - default
+        if not self.landed and inp.pos_ned_m[2] <= target_z:
+            self.announce(Severity.CRITICAL, "Already higher than takeoff altitude")
+            return self._request_mode(NavState.AUTO_LOITER, inp)
+        self.takeoff_target_ned_z_m = target_z
+        self.user_intended = NavState.AUTO_TAKEOFF
+        if self.failsafe is not None and not self.terminated:
+            self.failsafe = None
+        self._resolve_nav_state(force_new_task=True)
+        return CommandOutcome(MavResult.ACCEPTED)
+
+    def land(self, inp: CommanderInput) -> CommandOutcome:
+        """MAV_CMD_NAV_LAND at the current position."""
+        return self._request_mode(NavState.AUTO_LAND, inp)
+
+    def hold(self, inp: CommanderInput) -> CommandOutcome:
+        """Switch to AUTO.LOITER (Hold)."""
+        return self._request_mode(NavState.AUTO_LOITER, inp)
+
+    def return_to_launch(self, inp: CommanderInput) -> CommandOutcome:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        return self._request_mode(NavState.AUTO_RTL, inp)
+
+    def takeoff_complete(self) -> None:
+        """The takeoff task reached its altitude: PX4's navigator goes to Hold."""
+        if self.user_intended is NavState.AUTO_TAKEOFF:
+            self.user_intended = NavState.AUTO_LOITER
+            self._resolve_nav_state()

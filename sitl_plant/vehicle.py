@@ -1,0 +1,770 @@
+"""The SITL vehicle: physics + a PX4-like autopilot, advanced in simulated time.
+
+``Vehicle`` is what ``sitl_plant.mavlink_server`` drives over MAVLink and what tests
+drive directly. It owns the ``Plant`` (NED/FRD physics), the PX4 control cascade
+(``px4_control``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
+detector), a battery, the parameter table and the truth log. Nothing here reads a clock
+or sleeps: ``step(duration_s)`` advances the simulation deterministically.
+
+Loop structure per control tick (``control_rate_hz``, >= 250 Hz; physics runs
+``physics_rate_hz / control_rate_hz`` RK4 steps per tick):
+
+- every ``OUTER_RATE_HZ`` (50 Hz) tick: commander update (land detector, failsafes,
+  auto-disarm), flight task / offboard position setpoint -> takeoff handling ->
+  ``PositionController`` -> attitude setpoint, battery;
+- every tick: attitude / rate controller and allocator (or, in OFFBOARD, the latest
+  attitude, rate or actuator setpoint directly) -> rotor speeds -> physics;
+- every ``truth_log_period_s``: one truth-log row.
+
+Setpoints and commands may be given between ``step`` calls; setpoints are stamped with
+the vehicle time on arrival (``last_setpoint_t_s``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sitl_plant.airframe import Airframe
+from sitl_plant.battery import Battery, BatterySpec, BatteryState
+from sitl_plant.commander import (
+    Commander,
+    CommanderInput,
+    CommandOutcome,
+    HomePosition,
+    LandedState,
+    MavResult,
+    MavState,
+    NavState,
+    px4_mode_string,
+)
+from sitl_plant.flight_tasks import (
+    AltitudeHoldTask,
+    FlightTask,
+    HoldTask,
+    LandTask,
+    ReturnTask,
+    TakeoffHandling,
+    TakeoffState,
+    TakeoffTask,
+    TaskState,
+    TrajectorySetpoint,
+    limit_climb,
+    wants_takeoff,
+)
+from sitl_plant.params import (
+    ParamValue,
+    cascade_param_names,
+    px4_params_from_table,
+    vehicle_params,
+)
+from sitl_plant.physics import Plant, PlantState
+from sitl_plant.px4_control import InnerLoop, PositionController
+from sitl_plant.quat import quat_from_euler_zyx, quat_to_euler_zyx
+from sitl_plant.truth_log import TruthLogWriter
+from sitl_plant.wind import WindModel
+
+Vec = NDArray[np.float64]
+
+__all__ = [
+    "AttitudeTarget",
+    "CommandOutcome",
+    "MavResult",
+    "SetpointKind",
+    "Vehicle",
+    "VehicleStatus",
+]
+
+EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
+OUTER_RATE_HZ = 50.0  # commander, flight tasks and position controller
+
+
+class SetpointKind(Enum):
+    """Which offboard setpoint drives the vehicle in OFFBOARD (the latest received)."""
+
+    POSITION = "position"  # SET_POSITION_TARGET_LOCAL_NED -> position controller
+    ATTITUDE = "attitude"  # SET_ATTITUDE_TARGET with attitude -> attitude controller
+    RATES = "rates"  # SET_ATTITUDE_TARGET with body rates only -> rate controller
+    ACTUATOR = "actuator"  # SET_ACTUATOR_CONTROL_TARGET -> allocator
+
+
+@dataclass(frozen=True)
+class _Offboard:
+    kind: SetpointKind
+    t_s: float
+    trajectory: TrajectorySetpoint | None = None
+    q_wxyz: Vec | None = None
+    rates_frd_rad_s: Vec | None = None
+    torque_norm: Vec | None = None
+    thrust_norm: float = 0.0
+
+
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """What the attitude / rate loop is tracking (ATTITUDE_TARGET).
+
+    ``q_wxyz`` FRD -> NED (the current attitude when only rates are controlled),
+    ``body_rates_frd_rad_s`` (3,) the rate setpoint, ``thrust_norm`` collective 0..1.
+    """
+
+    q_wxyz: Vec
+    body_rates_frd_rad_s: Vec
+    thrust_norm: float
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """Everything HEARTBEAT / SYS_STATUS / EXTENDED_SYS_STATE / HOME_POSITION /
+    BATTERY_STATUS need."""
+
+    t_s: float
+    armed: bool
+    nav_state: NavState
+    mode: str  # "AUTO.LOITER", "OFFBOARD", ...
+    custom_main: int
+    custom_sub: int
+    custom_mode: int  # main << 16 | sub << 24
+    base_mode: int  # MAV_MODE_FLAG bits, SAFETY_ARMED when armed
+    system_status: MavState
+    landed_state: LandedState
+    failsafe: bool
+    prearm_ok: bool
+    home: HomePosition
+    battery: BatteryState
+
+
+@dataclass(frozen=True)
+class _Command:
+    """What the inner loop does each tick until the next outer update."""
+
+    kind: str  # "off", "attitude", "rates", "torque"
+    q_wxyz: Vec | None = None
+    rates_frd_rad_s: Vec | None = None
+    torque_norm: Vec | None = None
+    thrust_norm: float = 0.0
+    yaw_rate_ff_rad_s: float = 0.0
+
+
+_OFF = _Command("off")
+
+
+def _finite_pair(v: Vec) -> bool:
+    return bool(np.isfinite(v[0]) == np.isfinite(v[1]))
+
+
+class Vehicle:
+    """A PX4-like quadcopter in simulated time (see the module docstring).
+
+    ``airframe``: the vehicle; ``wind``: a ``sitl_plant.wind`` model (NED acceleration);
+    ``home_*``: the NED origin (WGS-84 deg, m AMSL; PX4 SIH's default location);
+    ``params``: parameter overrides (PX4 names); ``truth_log_path``: CSV of the true
+    state every ``truth_log_period_s`` (s, simulated); ``seed``: reserved for stochastic
+    vehicle models (none yet; wind models carry their own seed). The vehicle starts at
+    the origin, on the ground, disarmed, in AUTO.LOITER.
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe,
+        *,
+        wind: WindModel | None = None,
+        home_lat_deg: float = 47.397743,
+        home_lon_deg: float = 8.545594,
+        home_alt_m: float = 489.4,
+        physics_rate_hz: float = 1000.0,
+        control_rate_hz: float = 250.0,
+        params: Mapping[str, ParamValue] | None = None,
+        truth_log_path: str | Path | None = None,
+        truth_log_period_s: float = 0.01,
+        seed: int = 0,
+    ) -> None:
+        if not control_rate_hz >= 250.0:
+            raise ValueError(f"control_rate_hz {control_rate_hz!r}: must be >= 250 Hz")
+        ratio = physics_rate_hz / control_rate_hz
+        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"physics_rate_hz {physics_rate_hz!r} must be a whole multiple of "
+                f"control_rate_hz {control_rate_hz!r}"
+            )
+        self.airframe = airframe
+        self.seed = int(seed)
+        self.home_lat_deg = float(home_lat_deg)
+        self.home_lon_deg = float(home_lon_deg)
+        self.home_alt_m = float(home_alt_m)
+        self.params = vehicle_params(
+            airframe, params, home=(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
+        )
+        self.plant = Plant(airframe, wind, physics_rate_hz=physics_rate_hz)
+        self.control_rate_hz = float(control_rate_hz)
+        self.control_period_s = 1.0 / self.control_rate_hz
+        self._physics_per_tick = round(ratio)
+        self._outer_every = max(1, round(self.control_rate_hz / OUTER_RATE_HZ))
+        self.outer_period_s = self._outer_every * self.control_period_s
+
+        px4 = px4_params_from_table(self.params)
+        self.inner = InnerLoop(airframe, px4, rate_hz=self.control_rate_hz)
+        self.position_controller = PositionController(px4)
+        self.commander = Commander(self.params, origin_alt_m=self.home_alt_m)
+        self.takeoff = TakeoffHandling(self.params)
+        self.battery = Battery(self._battery_spec(), vehicle_mass_kg=airframe.mass_kg)
+        self.params.subscribe(self._on_param_changed)
+
+        self._tick = 0
+        self._pending_s = 0.0
+        self._task: FlightTask | None = None
+        self._task_epoch = -1
+        self._offboard: _Offboard | None = None
+        self._command = _OFF
+        self._thrust_norm = 0.0
+        self._climb_rate_controlled = True
+        self._in_descend = False
+        self._was_motors_enabled = False
+        self._motor_outputs = np.zeros(len(airframe.rotors))
+        self._trajectory: TrajectorySetpoint | None = None
+        self._attitude_target = AttitudeTarget(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), 0.0)
+        self.last_setpoint_t_s: float | None = None
+
+        self._log: TruthLogWriter | None = None
+        self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
+        self._log_countdown = self._log_every
+        if truth_log_path is not None:
+            self._log = TruthLogWriter(truth_log_path, len(airframe.rotors))
+            self._write_log_row()
+
+    # -- time -------------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since boot (s)."""
+        return self.plant.t_s
+
+    def step(self, duration_s: float) -> None:
+        """Advance ``duration_s`` (s) of simulated time, in whole control ticks; a
+        remainder shorter than a tick is carried to the next call."""
+        if duration_s < 0.0 or not math.isfinite(duration_s):
+            raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+        self._pending_s += duration_s
+        ticks = math.floor(self._pending_s * self.control_rate_hz + 1e-9)
+        self._pending_s = max(0.0, self._pending_s - ticks * self.control_period_s)
+        for _ in range(ticks):
+            self._control_tick()
+
+    def run_until(self, t_s: float) -> None:
+        """Advance to simulated time ``t_s`` (s)."""
+        if t_s > self.t_s:
+            self.step(t_s - self.t_s)
+
+    # -- observations -----------------------------------------------------------------
+
+    @property
+    def plant_state(self) -> PlantState:
+        """True state (NED/FRD)."""
+        return self.plant.state
+
+    def specific_force_frd(self) -> Vec:
+        """Accelerometer reading (m/s^2, body FRD)."""
+        return self.plant.specific_force_frd()
+
+    @property
+    def height_above_ground_m(self) -> float:
+        """Distance from the vehicle down to the ground (m; DISTANCE_SENSOR)."""
+        return self._height_above_ground(float(self.plant.state.pos_ned_m[2]))
+
+    @property
+    def motor_outputs(self) -> Vec:
+        """Motor commands (n,), normalised 0..1 (0 when disarmed)."""
+        return self._motor_outputs.copy()
+
+    @property
+    def attitude_target(self) -> AttitudeTarget:
+        return self._attitude_target
+
+    @property
+    def position_target(self) -> TrajectorySetpoint | None:
+        """The trajectory setpoint the position controller tracks (POSITION_TARGET_LOCAL_NED);
+        None when no position control runs (disarmed, OFFBOARD attitude/rates/actuators)."""
+        return self._trajectory
+
+    @property
+    def nav_state(self) -> NavState:
+        return self.commander.nav_state
+
+    @property
+    def takeoff_state(self) -> TakeoffState:
+        return self.takeoff.state
+
+    @property
+    def offboard_setpoint_kind(self) -> SetpointKind | None:
+        return None if self._offboard is None else self._offboard.kind
+
+    @property
+    def status(self) -> VehicleStatus:
+        c = self.commander
+        task_landing = self._task is not None and self._task.landing
+        return VehicleStatus(
+            t_s=self.t_s,
+            armed=c.armed,
+            nav_state=c.nav_state,
+            mode=px4_mode_string(c.nav_state),
+            custom_main=c.custom_main,
+            custom_sub=c.custom_sub,
+            custom_mode=c.custom_mode,
+            base_mode=c.base_mode,
+            system_status=c.system_status(self.t_s),
+            landed_state=c.landed_state(task_landing),
+            failsafe=c.failsafe_active,
+            prearm_ok=c.prearm_ok and c.home.valid,
+            home=c.home,
+            battery=self.battery.state,
+        )
+
+    def pop_statustexts(self) -> list[tuple[int, str]]:
+        """Announcements since the last call, ``(MAV_SEVERITY, text)``, oldest first."""
+        return self.commander.pop_statustexts()
+
+    def lat_lon_alt(self, pos_ned_m: ArrayLike | None = None) -> tuple[float, float, float]:
+        """(lat deg, lon deg, alt m AMSL) of ``pos_ned_m`` (default: the vehicle), by a
+        flat-earth projection around the NED origin (``home_*``)."""
+        pos = self.plant.state.pos_ned_m if pos_ned_m is None else np.asarray(pos_ned_m)
+        lat = self.home_lat_deg + math.degrees(float(pos[0]) / EARTH_RADIUS_M)
+        coslat = math.cos(math.radians(self.home_lat_deg))
+        lon = self.home_lon_deg + math.degrees(float(pos[1]) / (EARTH_RADIUS_M * coslat))
+        return lat, lon, self.home_alt_m - float(pos[2])
+
+    def ned_from_lat_lon_alt(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec:
+        """Inverse of ``lat_lon_alt``: NED (3,) in m of a WGS-84 position (alt AMSL)."""
+        coslat = math.cos(math.radians(self.home_lat_deg))
+        north = math.radians(lat_deg - self.home_lat_deg) * EARTH_RADIUS_M
+        east = math.radians(lon_deg - self.home_lon_deg) * EARTH_RADIUS_M * coslat
+        return np.array([north, east, self.home_alt_m - alt_m])
+
+    # -- commands ---------------------------------------------------------------------
+
+    def command_arm(self, arm: bool, force: bool = False) -> CommandOutcome:
+        """MAV_CMD_COMPONENT_ARM_DISARM (``force``: param2 == 21196)."""
+        inp = self._commander_input()
+        return self.commander.arm(inp, force) if arm else self.commander.disarm(inp, force)
+
+    def command_set_mode(self, base_mode: int, custom_main: int, custom_sub: int) -> CommandOutcome:
+        """MAV_CMD_DO_SET_MODE params 1-3. PX4 ACKs ACCEPTED first, then this result
+        (``commander.px4_set_mode_acks``)."""
+        return self.commander.set_mode(self._commander_input(), base_mode, custom_main, custom_sub)
+
+    def command_takeoff(self, altitude_amsl_m: float = math.nan) -> CommandOutcome:
+        """MAV_CMD_NAV_TAKEOFF param7 (m AMSL; NaN: home + MIS_TAKEOFF_ALT)."""
+        return self.commander.takeoff(self._commander_input(), float(altitude_amsl_m))
+
+    def command_land(self) -> CommandOutcome:
+        """MAV_CMD_NAV_LAND at the current position."""
+        return self.commander.land(self._commander_input())
+
+    def command_hold(self) -> CommandOutcome:
+        """Hold (AUTO.LOITER) at the current position."""
+        return self.commander.hold(self._commander_input())
+
+    def command_return_to_launch(self) -> CommandOutcome:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        return self.commander.return_to_launch(self._commander_input())
+
+    # -- offboard setpoints -----------------------------------------------------------
+
+    def _accept_setpoint(self, sp: _Offboard) -> None:
+        self._offboard = sp
+        self.last_setpoint_t_s = sp.t_s
+        self.commander.setpoint_received(sp.t_s)
+
+    def set_position_target_local_ned(
+        self,
+        pos_ned_m: ArrayLike,
+        vel_ned_m_s: ArrayLike = (math.nan, math.nan, math.nan),
+        acc_ned_m_s2: ArrayLike = (math.nan, math.nan, math.nan),
+        yaw_rad: float = math.nan,
+        yaw_rate_rad_s: float = math.nan,
+    ) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED), NaN = ignored field.
+
+        Every axis needs a position, velocity or acceleration, and north/east come in
+        pairs (PX4's rule); otherwise the setpoint is ignored (returns False, not
+        counted as an offboard signal). Yaw NaN holds the heading; a yaw rate is fed
+        forward."""
+        pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
+        vel = np.asarray(vel_ned_m_s, dtype=float).reshape(3)
+        acc = np.asarray(acc_ned_m_s2, dtype=float).reshape(3)
+        finite = np.isfinite(pos) | np.isfinite(vel) | np.isfinite(acc)
+        if not finite.all() or not (_finite_pair(pos) and _finite_pair(vel) and _finite_pair(acc)):
+            return False
+        sp = TrajectorySetpoint(pos, vel, acc, float(yaw_rad), float(yaw_rate_rad_s))
+        self._accept_setpoint(_Offboard(SetpointKind.POSITION, self.t_s, trajectory=sp))
+        return True
+
+    def set_attitude_target(
+        self,
+        q_wxyz: ArrayLike | None,
+        body_rates_frd_rad_s: ArrayLike = (math.nan, math.nan, math.nan),
+        thrust_norm: float = math.nan,
+    ) -> bool:
+        """SET_ATTITUDE_TARGET, decoded: ``q_wxyz`` FRD -> NED (None: attitude ignored),
+        body rates (3,) rad/s FRD (NaN: that rate ignored), collective thrust 0..1.
+
+        With an attitude it drives the attitude controller (a body yaw rate, if given,
+        is fed forward); without, the rate controller (ignored axes hold their current
+        rate). A non-finite thrust or a zero quaternion is ignored (returns False)."""
+        rates = np.asarray(body_rates_frd_rad_s, dtype=float).reshape(3)
+        if not math.isfinite(thrust_norm):
+            return False
+        thrust = min(max(float(thrust_norm), 0.0), 1.0)
+        if q_wxyz is not None:
+            q = np.asarray(q_wxyz, dtype=float).reshape(4)
+            norm = float(np.linalg.norm(q))
+            if not (math.isfinite(norm) and norm > 1e-6):
+                return False
+            sp = _Offboard(
+                SetpointKind.ATTITUDE, self.t_s, q_wxyz=q / norm, rates_frd_rad_s=rates,
+                thrust_norm=thrust,
+            )  # fmt: skip
+        elif np.isfinite(rates).any():
+            sp = _Offboard(SetpointKind.RATES, self.t_s, rates_frd_rad_s=rates, thrust_norm=thrust)
+        else:
+            return False
+        self._accept_setpoint(sp)
+        return True
+
+    def set_actuator_control_target(self, torque_norm: ArrayLike, thrust_norm: float) -> bool:
+        """SET_ACTUATOR_CONTROL_TARGET: normalised torque (3,) FRD in [-1, 1] and
+        collective thrust 0..1, straight to the allocator. PX4 removed this message in
+        v1.14; the SITL keeps it for direct torque control and older autopilots."""
+        torque = np.asarray(torque_norm, dtype=float).reshape(3)
+        if not (np.isfinite(torque).all() and math.isfinite(thrust_norm)):
+            return False
+        sp = _Offboard(
+            SetpointKind.ACTUATOR, self.t_s, torque_norm=np.clip(torque, -1.0, 1.0),
+            thrust_norm=min(max(float(thrust_norm), 0.0), 1.0),
+        )  # fmt: skip
+        self._accept_setpoint(sp)
+        return True
+
+    # -- lifecycle --------------------------------------------------------------------
+
+    def flush_truth_log(self) -> None:
+        """Write the buffered truth-log rows now. The vehicle flushes every simulated
+        second by itself; a driver that may stall in wall-clock time (lockstep waits)
+        can call this on its own wall-clock cadence."""
+        if self._log is not None:
+            self._log.flush()
+
+    def close(self) -> None:
+        """Flush and close the truth log."""
+        if self._log is not None:
+            self._log.close()
+
+    def __enter__(self) -> Vehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals --------------------------------------------------------------------
+
+    def _battery_spec(self) -> BatterySpec:
+        p = self.params
+        return BatterySpec(
+            cells=p.get_int("BAT1_N_CELLS"),
+            capacity_mah=p.get_float("BAT1_CAPACITY"),
+            v_charged_per_cell=p.get_float("BAT1_V_CHARGED"),
+            v_empty_per_cell=p.get_float("BAT1_V_EMPTY"),
+            min_soc=p.get_float("SIM_BAT_MIN_PCT") / 100.0,
+            low_threshold=p.get_float("BAT_LOW_THR"),
+            critical_threshold=p.get_float("BAT_CRIT_THR"),
+            emergency_threshold=p.get_float("BAT_EMERGEN_THR"),
+        )
+
+    def _on_param_changed(self, name: str, value: ParamValue) -> None:
+        if name == "MPC_THR_HOVER":
+            # no thrust jump: the vertical integrator absorbs the change (PX4)
+            self.position_controller.update_hover_thrust(float(value))
+            self._rebuild_cascade(keep_hover=True)
+        elif name in _CASCADE_NAMES:
+            self._rebuild_cascade()
+        elif name.startswith(("BAT", "SIM_BAT")):
+            spec = self._battery_spec()
+            self.battery.spec = replace(spec)
+            self.battery.min_soc = spec.min_soc
+
+    def _rebuild_cascade(self, keep_hover: bool = False) -> None:
+        """New gains for the cascade; the integrators carry over so that a change in
+        flight does not bump the vehicle."""
+        px4 = px4_params_from_table(self.params)
+        old_inner, old_pos = self.inner, self.position_controller
+        self.inner = InnerLoop(self.airframe, px4, rate_hz=self.control_rate_hz)
+        self.position_controller = PositionController(px4)
+        rate_int = getattr(old_inner.rate, "_int", None)
+        if rate_int is not None and hasattr(self.inner.rate, "_int"):
+            self.inner.rate._int = np.array(rate_int, dtype=float)
+        vel_int = getattr(old_pos, "_vel_int", None)
+        if vel_int is not None and hasattr(self.position_controller, "_vel_int"):
+            self.position_controller._vel_int = np.array(vel_int, dtype=float)
+        del keep_hover  # the new controller is built with the new hover thrust already
+
+    def _height_above_ground(self, z: float) -> float:
+        ground = self.plant.ground_down_m
+        return math.inf if ground is None else max(ground - z, 0.0)
+
+    def _commander_input(self, state: PlantState | None = None) -> CommanderInput:
+        s = self.plant.state if state is None else state
+        _, x, y, _ = (float(c) for c in s.q_wxyz)
+        cos_tilt = min(max(1.0 - 2.0 * (x * x + y * y), -1.0), 1.0)
+        pos = (float(s.pos_ned_m[0]), float(s.pos_ned_m[1]), float(s.pos_ned_m[2]))
+        task_landing = self._task is not None and self._task.landing
+        return CommanderInput(
+            t_s=self.t_s,
+            pos_ned_m=pos,
+            vel_ned_m_s=(float(s.vel_ned_m_s[0]), float(s.vel_ned_m_s[1]), float(s.vel_ned_m_s[2])),
+            tilt_rad=math.acos(cos_tilt),
+            rates_xy_rad_s=math.hypot(float(s.rates_frd_rad_s[0]), float(s.rates_frd_rad_s[1])),
+            specific_force_m_s2=float(np.linalg.norm(self.plant.specific_force_frd())),
+            height_above_ground_m=self._height_above_ground(pos[2]),
+            thrust_norm=self._thrust_norm,
+            climb_rate_controlled=self._climb_rate_controlled,
+            in_descend=self._in_descend,
+            task_landing=task_landing,
+            battery_remaining=self.battery.state.remaining,
+            lat_lon_alt=self.lat_lon_alt(s.pos_ned_m),
+        )
+
+    def _task_state(self, s: PlantState) -> TaskState:
+        _, _, yaw = quat_to_euler_zyx(s.q_wxyz)
+        pos = (float(s.pos_ned_m[0]), float(s.pos_ned_m[1]), float(s.pos_ned_m[2]))
+        return TaskState(
+            t_s=self.t_s,
+            pos_ned_m=pos,
+            vel_ned_m_s=(float(s.vel_ned_m_s[0]), float(s.vel_ned_m_s[1]), float(s.vel_ned_m_s[2])),
+            yaw_rad=yaw,
+            height_above_ground_m=self._height_above_ground(pos[2]),
+        )
+
+    def _start_task(self, ts: TaskState) -> None:
+        c = self.commander
+        nav = c.nav_state
+        previous = self._task
+        task: FlightTask | None
+        if nav is NavState.AUTO_LOITER or nav is NavState.POSCTL:
+            if isinstance(previous, TakeoffTask) and previous.done and nav is NavState.AUTO_LOITER:
+                task = HoldTask(ts, self.params, target_ned_m=previous.target_ned_m)
+            else:
+                task = HoldTask(ts, self.params)
+        elif nav is NavState.ALTCTL:
+            task = AltitudeHoldTask(ts, self.params)
+        elif nav is NavState.AUTO_TAKEOFF:
+            target = c.takeoff_target_ned_z_m
+            if target is None:
+                target = c.home.pos_ned_m[2] - self.params.get_float("MIS_TAKEOFF_ALT")
+            task = TakeoffTask(ts, self.params, target)
+        elif nav is NavState.AUTO_LAND:
+            task = LandTask(ts, self.params)
+        elif nav is NavState.AUTO_RTL:
+            task = ReturnTask(ts, self.params, c.home.pos_ned_m)
+        else:
+            task = None  # OFFBOARD, TERMINATION
+        self._task = task
+        self._task_epoch = c.mode_epoch
+
+    def _control_tick(self) -> None:
+        state = self.plant.state
+        if self._tick % self._outer_every == 0:
+            self._outer_update(state)
+        rotor = self._inner_update(state)
+        self._advance_physics(rotor)
+        self._tick += 1
+
+    def _outer_update(self, state: PlantState) -> None:
+        c = self.commander
+        c.update(self._commander_input(state))
+        ts = self._task_state(state)
+        if c.mode_epoch != self._task_epoch:
+            self._start_task(ts)
+        motors = c.motors_enabled
+        if motors and not self._was_motors_enabled:
+            self.position_controller.reset()
+            self.inner.reset()
+        self._was_motors_enabled = motors
+
+        trajectory: TrajectorySetpoint | None = None
+        if c.nav_state is NavState.OFFBOARD:
+            sp = self._offboard
+            if sp is not None and sp.kind is SetpointKind.POSITION:
+                trajectory = sp.trajectory
+        elif self._task is not None:
+            trajectory = self._task.update(ts)
+            if isinstance(self._task, TakeoffTask) and self._task.done:
+                c.takeoff_complete()
+
+        if trajectory is None:
+            self.takeoff.update(self.t_s, motors, c.landed, False)
+        else:
+            want = wants_takeoff(trajectory, state.pos_ned_m)
+            self.takeoff.update(self.t_s, motors, c.landed, want)
+
+        if not motors:
+            self._set_idle(state, position_controlled=True)
+            self._command = _OFF
+            self._trajectory = trajectory
+        elif c.nav_state is NavState.OFFBOARD and trajectory is None:
+            self._trajectory = None
+            self._climb_rate_controlled = False
+            self._in_descend = False
+            self._command = _Command("offboard")  # resolved every tick in _inner_update
+        elif trajectory is None:
+            self._set_idle(state, position_controlled=True)
+        else:
+            self._position_control(state, ts, trajectory)
+
+        self._step_battery()
+
+    def _set_idle(self, state: PlantState, position_controlled: bool) -> None:
+        """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
+        _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
+        self.position_controller.reset()
+        self._command = _Command("attitude", q_wxyz=quat_from_euler_zyx(0.0, 0.0, yaw))
+        self._thrust_norm = 0.0
+        self._climb_rate_controlled = position_controlled
+        self._in_descend = False
+
+    def _position_control(self, state: PlantState, ts: TaskState, sp: TrajectorySetpoint) -> None:
+        self._trajectory = sp
+        vz_sp = float(sp.vel_ned_m_s[2])
+        self._in_descend = math.isfinite(vz_sp) and vz_sp > 0.1
+        self._climb_rate_controlled = True
+        tk = self.takeoff
+        ground_contact = self.commander.land_detector.ground_contact.state
+        if tk.not_taken_off or (tk.state is TakeoffState.FLIGHT and ground_contact):
+            in_descend = self._in_descend
+            self._set_idle(state, position_controlled=True)
+            self._in_descend = in_descend
+            return
+        desired_up = sp.speed_up_max_m_s
+        if not math.isfinite(desired_up):
+            desired_up = self.params.get_float("MPC_Z_VEL_MAX_UP")
+        rampup = tk.state is TakeoffState.RAMPUP
+        pos, vel, acc = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
+        if rampup or math.isfinite(sp.speed_up_max_m_s):
+            pos, vel, acc = limit_climb(
+                sp, state.pos_ned_m, tk.speed_up_limit(desired_up),
+                self.params.get_float("MPC_Z_P"), rampup,
+            )  # fmt: skip
+        try:
+            out = self.position_controller.update(
+                pos, vel, acc, sp.yaw_rad, state.pos_ned_m, state.vel_ned_m_s,
+                self.outer_period_s, yaw_rad=ts.yaw_rad,
+            )  # fmt: skip
+        except ValueError:
+            self._set_idle(state, position_controlled=True)  # invalid setpoint: PX4 idles too
+            return
+        yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
+        self._command = _Command(
+            "attitude",
+            q_wxyz=out.q_sp_wxyz,
+            thrust_norm=out.thrust_norm,
+            yaw_rate_ff_rad_s=yaw_rate,
+        )
+        self._thrust_norm = out.thrust_norm
+
+    def _inner_update(self, state: PlantState) -> Vec:
+        cmd = self._command
+        if cmd.kind == "off":
+            if self._motor_outputs.any():
+                self._motor_outputs = np.zeros(len(self.airframe.rotors))
+            self._attitude_target = AttitudeTarget(state.q_wxyz, np.zeros(3), 0.0)
+            return np.zeros(len(self.airframe.rotors))
+        if cmd.kind == "offboard":
+            cmd = self._offboard_command(state)
+        det = self.commander.land_detector.state
+        landed = det.landed or det.maybe_landed
+        dt = self.control_period_s
+        if cmd.kind == "attitude":
+            assert cmd.q_wxyz is not None
+            rotor = self.inner.step_attitude(
+                cmd.q_wxyz, cmd.thrust_norm, cmd.yaw_rate_ff_rad_s, state, dt, landed
+            )
+            self._attitude_target = AttitudeTarget(
+                cmd.q_wxyz, self.inner.last_rates_sp_frd_rad_s.copy(), cmd.thrust_norm
+            )
+        elif cmd.kind == "rates":
+            assert cmd.rates_frd_rad_s is not None
+            rotor = self.inner.step_rates(cmd.rates_frd_rad_s, cmd.thrust_norm, state, dt, landed)
+            self._attitude_target = AttitudeTarget(
+                state.q_wxyz, self.inner.last_rates_sp_frd_rad_s.copy(), cmd.thrust_norm
+            )
+        else:
+            assert cmd.torque_norm is not None
+            rotor = self.inner.step_torque(cmd.torque_norm, cmd.thrust_norm, state, dt)
+            self._attitude_target = AttitudeTarget(state.q_wxyz, np.zeros(3), cmd.thrust_norm)
+        self._motor_outputs = np.array(self.inner.last_motor_commands, dtype=float)
+        return rotor
+
+    def _offboard_command(self, state: PlantState) -> _Command:
+        sp = self._offboard
+        if sp is None:
+            return _Command("attitude", q_wxyz=state.q_wxyz)
+        self._thrust_norm = sp.thrust_norm
+        if sp.kind is SetpointKind.ATTITUDE:
+            assert sp.q_wxyz is not None and sp.rates_frd_rad_s is not None
+            ff = float(sp.rates_frd_rad_s[2])
+            return _Command(
+                "attitude", q_wxyz=sp.q_wxyz, thrust_norm=sp.thrust_norm,
+                yaw_rate_ff_rad_s=ff if math.isfinite(ff) else 0.0,
+            )  # fmt: skip
+        if sp.kind is SetpointKind.RATES:
+            return _Command("rates", rates_frd_rad_s=sp.rates_frd_rad_s, thrust_norm=sp.thrust_norm)
+        if sp.kind is SetpointKind.ACTUATOR:
+            return _Command("torque", torque_norm=sp.torque_norm, thrust_norm=sp.thrust_norm)
+        # a position setpoint arrived since the last outer update: hold attitude meanwhile
+        return _Command("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
+
+    def _advance_physics(self, rotor: Vec) -> None:
+        remaining = self._physics_per_tick
+        dt = self.plant.dt_s
+        if self._log is None:
+            self.plant.step(rotor, remaining * dt)
+            return
+        while remaining > 0:
+            n = min(remaining, self._log_countdown)
+            self.plant.step(rotor, n * dt)
+            remaining -= n
+            self._log_countdown -= n
+            if self._log_countdown == 0:
+                self._log_countdown = self._log_every
+                if self._log is not None:
+                    self._write_log_row()
+
+    def _step_battery(self) -> None:
+        thrust = float(np.sum(self._motor_outputs)) * self.airframe.max_rotor_thrust_n
+        self.battery.step(thrust, self.outer_period_s)
+
+    def _write_log_row(self) -> None:
+        assert self._log is not None
+        s = self.plant.state
+        c = self.commander
+        task_landing = self._task is not None and self._task.landing
+        self._log.write(
+            t_s=self.t_s,
+            pos_ned_m=s.pos_ned_m,
+            vel_ned_m_s=s.vel_ned_m_s,
+            q_wxyz=s.q_wxyz,
+            rates_frd_rad_s=s.rates_frd_rad_s,
+            wind_accel_ned_m_s2=self.plant.wind.accel_ned(self.t_s),
+            rotor_speeds_rad_s=s.rotor_speeds_rad_s,
+            armed=c.armed,
+            nav_state=int(c.nav_state),
+            custom_main=c.custom_main,
+            custom_sub=c.custom_sub,
+            landed_state=int(c.landed_state(task_landing)),
+        )
+
+
+_CASCADE_NAMES = frozenset(cascade_param_names())

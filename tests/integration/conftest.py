@@ -1,0 +1,202 @@
+"""Helpers for tests that talk MAVLink to the SITL over loopback UDP.
+
+Every test gets its own UDP ports (``free_udp_ports``), so tests can run in parallel
+next to a PX4 or SITL on the default ports. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its dialect
+
+from pymavlink import mavutil  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids
+
+
+def free_udp_ports(count: int) -> list[int]:
+    """``count`` distinct UDP ports that were free a moment ago on 127.0.0.1."""
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+@dataclass
+class SitlProcess:
+    """A ``python -m mission.sitl_launch`` child with its four ports."""
+
+    proc: subprocess.Popen[str]
+    api_port: int  # where the SITL sends the offboard API link (we listen here)
+    gcs_port: int  # where it sends the ground station link (we listen here)
+    api_local_port: int
+    gcs_local_port: int
+    stderr_path: Path
+    stopped: bool = False
+
+    def stop(self, timeout_s: float = 10.0) -> str:
+        """SIGTERM, wait, and return what the SITL printed (kill if it does not exit)."""
+        if not self.stopped:
+            self.stopped = True
+            if self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGTERM)
+                try:
+                    self.proc.wait(timeout=timeout_s)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait(timeout=5)
+        return self.stderr_path.read_text(encoding="utf-8", errors="replace")
+
+    def counters(self) -> dict[str, int]:
+        """The counters the SITL printed when it stopped (call ``stop`` first)."""
+        text = self.stderr_path.read_text(encoding="utf-8", errors="replace")
+        for line in reversed(text.splitlines()):
+            if "stopped at t =" in line:
+                return dict(ast.literal_eval(line[line.index("{") :]))
+        raise AssertionError(f"SITL printed no counters:\n{text}")
+
+
+@pytest.fixture
+def start_sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
+    """Factory: ``start_sitl(*extra_args)`` starts a SITL on fresh ports and waits (10 s at
+    most) for its start line; every SITL started is stopped at teardown."""
+    started: list[SitlProcess] = []
+
+    def start(*extra: str, wait_s: float = 10.0) -> SitlProcess:
+        api, gcs, api_local, gcs_local = free_udp_ports(4)
+        stderr_path = tmp_path / f"sitl-{len(started)}.stderr"
+        args = [
+            sys.executable, "-m", "mission.sitl_launch",
+            "--api-port", str(api), "--gcs-port", str(gcs),
+            "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
+            *extra,
+        ]  # fmt: skip
+        env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        with stderr_path.open("w") as err:
+            proc = subprocess.Popen(
+                args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
+            )
+        sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
+        started.append(sitl)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
+                return sitl
+            if proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
+
+    yield start
+    for sitl in started:
+        sitl.stop()
+
+
+@dataclass
+class Peer:
+    """A pymavlink endpoint listening where the SITL sends one of its links."""
+
+    conn: Any
+    target_system: int = 1
+    target_component: int = 1
+    seen: list[Any] = field(default_factory=list)
+
+    @property
+    def mav(self) -> Any:
+        return self.conn.mav
+
+    def recv(self, timeout_s: float = 0.2) -> Any:
+        return self.conn.recv_match(blocking=True, timeout=timeout_s)
+
+    def wait(
+        self,
+        msg_type: str | Sequence[str],
+        timeout_s: float = 5.0,
+        condition: Callable[[Any], bool] | None = None,
+    ) -> Any:
+        """The next message of ``msg_type`` meeting ``condition``; AssertionError after
+        ``timeout_s`` (wall)."""
+        types = {msg_type} if isinstance(msg_type, str) else set(msg_type)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(blocking=True, timeout=min(0.2, deadline - time.monotonic()))
+            if msg is None:
+                continue
+            if msg.get_type() in types and (condition is None or condition(msg)):
+                return msg
+        raise AssertionError(f"no {sorted(types)} within {timeout_s} s")
+
+    def collect(self, duration_s: float) -> list[Any]:
+        """Every message received during ``duration_s`` (wall)."""
+        out = []
+        deadline = time.monotonic() + duration_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = self.conn.recv_match(blocking=True, timeout=min(0.1, left))
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def command_long(self, command: int, *params: float, target_system: int | None = None,
+                     target_component: int | None = None) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(
+            self.target_system if target_system is None else target_system,
+            self.target_component if target_component is None else target_component,
+            command, 0, *p,
+        )  # fmt: skip
+
+    def acks(self, command: int, count: int, timeout_s: float = 3.0) -> list[int]:
+        """Results of the next ``count`` COMMAND_ACKs for ``command``."""
+        return [
+            self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == command).result
+            for _ in range(count)
+        ]
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def open_peer(port: int, sysid: int = GCS_SYSID, compid: int = GCS_COMPID) -> Peer:
+    """Listen on 127.0.0.1:``port`` as system ``sysid`` / ``compid`` (MAVLink 2)."""
+    conn = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=compid, dialect="common"
+    )
+    return Peer(conn)
+
+
+@pytest.fixture
+def peers() -> Iterator[Callable[..., Peer]]:
+    """Factory of connected ``Peer``s, all closed at teardown."""
+    opened: list[Peer] = []
+
+    def make(port: int, sysid: int = GCS_SYSID, compid: int = GCS_COMPID) -> Peer:
+        """A peer on ``port`` that has heard the SITL's first HEARTBEAT (so it knows
+        where to answer)."""
+        peer = open_peer(port, sysid, compid)
+        opened.append(peer)
+        peer.wait("HEARTBEAT", timeout_s=10.0)
+        return peer
+
+    yield make
+    for peer in opened:
+        peer.close()

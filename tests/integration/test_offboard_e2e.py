@@ -1,0 +1,63 @@
+"""End to end over loopback UDP: the bundled SITL (subprocess, lockstep) and the offboard
+process, judged on the SITL's truth log."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from mission.offboard_run import run_with_sitl
+from mission.schema import ConfigError
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def helix_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict, Path]:
+    out = tmp_path_factory.mktemp("helix")
+    # Torque mode: the paper airframe's inertia (1.25 kg m^2) is beyond what the SITL's
+    # PX4-tuned attitude/rate loops follow; see the report on attitude/rates modes.
+    code, summary = run_with_sitl("helix", out, setpoint_mode="torque", duration_s=8.0)
+    return int(code), summary, out
+
+
+def test_that_a_short_helix_on_the_sitl_tracks_within_decimetres(helix_run):
+    code, summary, out = helix_run
+    assert code == 0
+    assert summary["telemetry_source"] == "truth"
+    assert summary["rmse_m"]["3d"] < 0.3
+    assert summary["timing"]["steps"] >= 700
+    assert (out / "mavlink.tlog").stat().st_size > 10_000
+    assert (out / "truth.csv").exists()
+    stored = json.loads((out / "summary.json").read_text())
+    for key in ("rmse_m", "rmse_after_10s_m", "mission", "control_rate_hz", "faults", "link"):
+        assert key in stored
+
+
+def test_that_flmpc_report_reads_the_finished_run(helix_run, capsys):
+    from mission.cli import main
+
+    _, _, out = helix_run
+    assert main(["report", str(out)]) == 0
+    assert "RMSE" in capsys.readouterr().out
+
+
+def test_that_a_bad_mission_file_exits_2(tmp_path, capsys):
+    import argparse
+
+    from mission.cli import main
+    from mission.offboard_run import run_run_command
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\ntrajectory: {kind: nope}\n")
+    with pytest.raises(ConfigError):
+        run_run_command(argparse.Namespace(mission=str(bad), out=tmp_path / "o", json=False,
+                                           setpoint_mode=None, duration=None, lockstep=None))
+    # Through the CLI once the lead registers the parsers; until then, main's handling.
+    import mission.cli as cli
+
+    parser = cli.build_parser()
+    if "run" in parser._subparsers._group_actions[0].choices:  # type: ignore[union-attr]
+        assert main(["run", str(bad)]) == 2

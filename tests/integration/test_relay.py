@@ -1,0 +1,608 @@
+"""The link-impairment relay over loopback UDP: transparency, each impairment measured at
+the far end against the relay's counters, reproducibility for a seed, prompt stop, CLI.
+
+Every socket binds port 0; every wait is bounded (a few seconds at most)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from mission.relay import (
+    COUNTERS,
+    Direction,
+    Impairment,
+    Mode,
+    Relay,
+    add_relay_parser,
+    relay_from_args,
+    run_relay_command,
+)
+from mission.schema import ConfigError
+
+pytestmark = pytest.mark.integration
+
+LOOPBACK = "127.0.0.1"
+STAMP = struct.Struct("<Id")  # (index, send time: time.monotonic() s)
+CHUNK = 50  # datagrams sent before waiting for the relay: no burst overflows a kernel buffer
+WAIT_S = 3.0
+
+
+def _socket() -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((LOOPBACK, 0))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+    sock.settimeout(0.05)
+    return sock
+
+
+@dataclass
+class Ends:
+    """The two endpoints around a relay: ``client`` (offboard side) and ``vehicle``."""
+
+    relay: Relay
+    client: socket.socket
+    vehicle: socket.socket
+
+    def send_uplink(self, data: bytes) -> None:
+        if self.relay.mode is Mode.CLIENT_FIRST:
+            self.client.sendto(data, self.relay.listen_address)
+        else:  # the offboard process answers the address the vehicle's datagrams come from
+            self.client.sendto(data, self.relay.upstream_address)
+
+    def send_downlink(self, data: bytes) -> None:
+        if self.relay.mode is Mode.CLIENT_FIRST:
+            self.vehicle.sendto(data, self.relay.upstream_address)
+        else:
+            self.vehicle.sendto(data, self.relay.listen_address)
+
+    def receiver(self, direction: Direction) -> socket.socket:
+        return self.vehicle if direction is Direction.UPLINK else self.client
+
+    def sender(self, direction: Direction) -> Callable[[bytes], None]:
+        return self.send_uplink if direction is Direction.UPLINK else self.send_downlink
+
+
+@contextmanager
+def relay_between(
+    mode: Mode = Mode.CLIENT_FIRST,
+    uplink: Impairment | None = None,
+    downlink: Impairment | None = None,
+    seed: int | None = 1,
+) -> Iterator[Ends]:
+    """A started relay between two loopback sockets. In client-first mode the vehicle is
+    the target; in target-first mode the offboard client is, as with PX4 SITL."""
+    client, vehicle = _socket(), _socket()
+    target = vehicle if mode is Mode.CLIENT_FIRST else client
+    relay = Relay(
+        target=target.getsockname(), mode=mode, uplink=uplink, downlink=downlink, seed=seed
+    )
+    try:
+        with relay:
+            yield Ends(relay, client, vehicle)
+    finally:
+        client.close()
+        vehicle.close()
+
+
+def wait_until(condition: Callable[[], bool], timeout_s: float = WAIT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError("timed out waiting for the relay")
+        time.sleep(0.001)
+
+
+def drain(sock: socket.socket) -> list[bytes]:
+    got: list[bytes] = []
+    sock.setblocking(False)
+    try:
+        while True:
+            got.append(sock.recv(65535))
+    except BlockingIOError:
+        pass
+    finally:
+        sock.settimeout(0.05)
+    return got
+
+
+def pump(
+    ends: Ends, direction: Direction, payloads: Sequence[bytes], chunk: int = CHUNK
+) -> list[bytes]:
+    """Send ``payloads`` in one direction, paced by the relay's ``received`` counter, and
+    return what arrived at the far end once the relay has nothing left queued."""
+    send, receiver = ends.sender(direction), ends.receiver(direction)
+    start = ends.relay.stats()[direction]["received"]
+    got: list[bytes] = []
+    for first in range(0, len(payloads), chunk):
+        batch = payloads[first : first + chunk]
+        for data in batch:
+            send(data)
+        done = start + first + len(batch)
+        wait_until(lambda done=done: ends.relay.stats()[direction]["received"] >= done)
+        got += drain(receiver)
+    wait_until(lambda: ends.relay.stats()[direction]["queued"] == 0)
+    time.sleep(0.01)
+    return got + drain(receiver)
+
+
+def stamped(count: int) -> list[bytes]:
+    return [STAMP.pack(i, 0.0) + bytes(24) for i in range(count)]
+
+
+def index_of(data: bytes) -> int:
+    return STAMP.unpack_from(data)[0]
+
+
+def assert_balanced(stats: dict[str, int]) -> None:
+    """Every datagram is accounted for: forwarded, dropped for a reason, or queued."""
+    dropped = sum(v for k, v in stats.items() if k.startswith("dropped_"))
+    assert stats["received"] + stats["duplicated"] == stats["forwarded"] + dropped + stats["queued"]
+
+
+@dataclass
+class Recorder:
+    """Receives on a socket in a thread, time-stamping each datagram on arrival."""
+
+    sock: socket.socket
+    arrivals: list[tuple[float, bytes]] = field(default_factory=list)
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _thread: threading.Thread | None = None
+
+    def __enter__(self) -> Recorder:
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        assert self._thread is not None
+        self._thread.join(1.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65535)
+            except TimeoutError:
+                continue
+            self.arrivals.append((time.monotonic(), data))
+
+
+# ---------------------------------------------------------------------------------------
+# Transparency and topology
+# ---------------------------------------------------------------------------------------
+
+
+def _assorted_payloads(seed: int) -> list[bytes]:
+    rng = np.random.default_rng(seed)
+    sizes = [0, 1, 17, 280, 1472, 1473, 8192, 65507, *rng.integers(1, 300, size=150)]
+    return [rng.bytes(int(n)) for n in sizes]
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_that_an_unimpaired_relay_is_transparent_both_ways(mode):
+    with relay_between(mode) as ends:
+        if mode is Mode.TARGET_FIRST:  # the vehicle speaks first: the relay learns its address
+            assert pump(ends, Direction.DOWNLINK, [b"heartbeat"]) == [b"heartbeat"]
+        up, down = _assorted_payloads(1), _assorted_payloads(2)
+        assert pump(ends, Direction.UPLINK, up, chunk=10) == up
+        assert pump(ends, Direction.DOWNLINK, down, chunk=10) == down
+        stats = ends.relay.stats()
+    for direction in Direction:
+        s = stats[direction]
+        assert s["forwarded"] == s["received"]
+        assert s["bytes_forwarded"] == s["bytes_received"]
+        assert sum(s[name] for name in COUNTERS if name.startswith("dropped_")) == 0
+        assert s["delayed"] == s["reordered"] == s["duplicated"] == s["corrupted"] == 0
+
+
+def test_that_replies_go_to_the_last_client_address_seen():
+    with relay_between() as ends:
+        ends.client.sendto(b"ping", ends.relay.listen_address)
+        data, relay_side = ends.vehicle.recvfrom(100)
+        assert (data, relay_side) == (b"ping", ends.relay.upstream_address)
+        other = _socket()  # a client restarting on a new port
+        try:
+            other.sendto(b"ping2", ends.relay.listen_address)
+            assert ends.vehicle.recvfrom(100)[0] == b"ping2"
+            ends.vehicle.sendto(b"pong", relay_side)
+            data, source = other.recvfrom(100)
+            assert (data, source) == (b"pong", ends.relay.listen_address)
+            assert drain(ends.client) == []
+        finally:
+            other.close()
+
+
+def test_that_target_first_mode_applies_the_uplink_impairment_to_the_offboard_replies():
+    with relay_between(Mode.TARGET_FIRST, uplink=Impairment(loss=1.0)) as ends:
+        telemetry = pump(ends, Direction.DOWNLINK, stamped(50))
+        setpoints = pump(ends, Direction.UPLINK, stamped(50))
+        stats = ends.relay.stats()
+    assert len(telemetry) == 50 and setpoints == []
+    assert stats["uplink"]["dropped_loss"] == 50
+    assert stats["downlink"]["forwarded"] == 50
+
+
+def test_that_datagrams_from_the_target_before_any_client_are_counted_and_dropped():
+    with relay_between() as ends:
+        ends.vehicle.sendto(b"early", ends.relay.upstream_address)
+        wait_until(lambda: ends.relay.stats()["downlink"]["received"] == 1)
+        assert ends.relay.stats()["downlink"]["dropped_no_peer"] == 1
+
+
+# ---------------------------------------------------------------------------------------
+# Loss
+# ---------------------------------------------------------------------------------------
+
+
+def _delivered_indices(impairment: Impairment, seed: int, chunk: int) -> tuple[set[int], dict]:
+    with relay_between(uplink=impairment, seed=seed) as ends:
+        got = pump(ends, Direction.UPLINK, stamped(2000), chunk=chunk)
+        down = pump(ends, Direction.DOWNLINK, stamped(200))
+        stats = ends.relay.stats()
+    assert len(down) == 200  # the downlink is not impaired
+    indices = [index_of(d) for d in got]
+    assert len(indices) == len(set(indices)) == stats["uplink"]["forwarded"]
+    assert_balanced(stats["uplink"])
+    return set(indices), stats
+
+
+def test_that_ten_percent_loss_is_binomial_and_reproducible_for_a_seed():
+    first, stats = _delivered_indices(Impairment(loss=0.1), seed=7, chunk=50)
+    lost = 2000 - len(first)
+    # Binomial(2000, 0.1): mean 200, sigma 13.4; 5 sigma either side
+    assert 133 <= lost <= 267
+    assert stats["uplink"]["dropped_loss"] == lost
+    # Same seed, other pacing and jitter on as well: the same datagrams are lost.
+    again, _ = _delivered_indices(
+        Impairment(loss=0.1, delay_ms=1.0, jitter_ms=1.0), seed=7, chunk=200
+    )
+    assert again == first
+    other, _ = _delivered_indices(Impairment(loss=0.1), seed=8, chunk=50)
+    assert other != first
+    print(f"\nloss 0.1 over 2000 datagrams, seed 7: {lost} lost ({lost / 20:.1f} %)")
+
+
+# ---------------------------------------------------------------------------------------
+# Delay and jitter
+# ---------------------------------------------------------------------------------------
+
+
+def _latencies_ms(ends: Ends, direction: Direction, count: int, spacing_s: float) -> np.ndarray:
+    send = ends.sender(direction)
+    with Recorder(ends.receiver(direction)) as recorder:
+        for i in range(count):
+            send(STAMP.pack(i, time.monotonic()))
+            time.sleep(spacing_s)
+        wait_until(lambda: len(recorder.arrivals) >= count)
+    return np.array([(t - STAMP.unpack_from(d)[1]) * 1e3 for t, d in recorder.arrivals])
+
+
+def test_that_delay_20_ms_with_10_ms_uniform_jitter_is_measured_at_the_far_end():
+    uplink = Impairment(delay_ms=20.0, jitter_ms=10.0)
+    with relay_between(uplink=uplink) as ends:
+        up = _latencies_ms(ends, Direction.UPLINK, 300, 0.001)
+        down = _latencies_ms(ends, Direction.DOWNLINK, 100, 0.001)
+        stats = ends.relay.stats()
+    slack_ms = 5.0  # scheduling: the relay thread, the recorder thread, the test's sleeps
+    assert abs(float(np.median(up)) - 20.0) < 3.0
+    assert up.min() >= 10.0 and up.max() <= 30.0 + slack_ms
+    assert stats["uplink"]["delayed"] == 300
+    assert float(np.median(down)) < 2.0  # the downlink is not delayed
+    print(
+        f"\ndelay 20 +- 10 ms uniform, 300 datagrams: median {np.median(up):.2f} ms, "
+        f"min {up.min():.2f}, max {up.max():.2f}, p99 {np.percentile(up, 99):.2f}; "
+        f"undelayed downlink median {np.median(down):.3f} ms, max {down.max():.3f} ms"
+    )
+
+
+def test_that_gaussian_jitter_has_the_configured_spread():
+    with relay_between(
+        downlink=Impairment(delay_ms=20.0, jitter_ms=5.0, jitter_distribution="gaussian")
+    ) as ends:
+        ends.send_uplink(b"hello")  # the relay learns the client
+        wait_until(lambda: ends.relay.stats()["uplink"]["forwarded"] == 1)
+        down = _latencies_ms(ends, Direction.DOWNLINK, 300, 0.001)
+    assert abs(float(np.median(down)) - 20.0) < 3.0
+    assert 4.0 <= float(np.std(down)) <= 6.5
+    print(
+        f"\ndelay 20 ms, gaussian sigma 5 ms: median {np.median(down):.2f}, std {np.std(down):.2f} ms"
+    )
+
+
+def test_that_the_rate_limit_spaces_datagrams_by_their_serialisation_time():
+    # 100 bytes at 80 kbit/s = 10 ms each
+    with relay_between(uplink=Impairment(rate_kbit_s=80.0, queue_limit_ms=150.0)) as ends:
+        with Recorder(ends.vehicle) as recorder:
+            for i in range(30):
+                ends.send_uplink(STAMP.pack(i, 0.0) + bytes(100 - STAMP.size))
+            wait_until(lambda: ends.relay.stats()["uplink"]["received"] == 30)
+            wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 0)
+            time.sleep(0.02)
+        stats = ends.relay.stats()["uplink"]
+    times = np.array([t for t, _ in recorder.arrivals])
+    # The burst fills the 150 ms queue: about 16 datagrams get through, 10 ms apart.
+    assert 14 <= stats["forwarded"] <= 17
+    assert stats["dropped_rate"] == 30 - stats["forwarded"]
+    assert abs(float(np.median(np.diff(times))) * 1e3 - 10.0) < 1.0
+    assert_balanced(stats)
+
+
+# ---------------------------------------------------------------------------------------
+# Duplication, reordering, corruption
+# ---------------------------------------------------------------------------------------
+
+
+def test_that_duplicates_arrive_as_counted():
+    with relay_between(uplink=Impairment(duplicate=0.25)) as ends:
+        got = pump(ends, Direction.UPLINK, stamped(1000))
+        stats = ends.relay.stats()["uplink"]
+    copies = Counter(index_of(d) for d in got)
+    assert sorted(copies) == list(range(1000))
+    assert set(copies.values()) <= {1, 2}
+    twice = sum(1 for n in copies.values() if n == 2)
+    assert twice == stats["duplicated"]
+    assert 181 <= twice <= 319  # Binomial(1000, 0.25): 250 +- 5 sigma
+    assert len(got) == stats["forwarded"] == 1000 + twice
+    assert_balanced(stats)
+
+
+def _passers(order: list[int]) -> dict[int, int]:
+    """For each datagram delivered late, how many later-sent ones were delivered before it."""
+    seen: list[int] = []
+    late: dict[int, int] = {}
+    for index in order:
+        overtakers = sum(1 for s in seen if s > index)
+        if overtakers:
+            late[index] = overtakers
+        seen.append(index)
+    return late
+
+
+@pytest.mark.parametrize("gap", [1, 3])
+def test_that_reordered_datagrams_arrive_behind_later_ones_as_counted(gap):
+    count = 1000
+    with relay_between(uplink=Impairment(reorder=0.1, reorder_gap=gap)) as ends:
+        got = pump(ends, Direction.UPLINK, stamped(count))
+        stats = ends.relay.stats()["uplink"]
+    order = [index_of(d) for d in got]
+    assert sorted(order) == list(range(count))  # nothing lost, nothing doubled
+    late = _passers(order)
+    assert len(late) == stats["reordered"]
+    assert 50 <= stats["reordered"] <= 150  # ~ 0.1 x 1000, less the holds that time out
+    # Each held datagram is passed by at least `gap` others (except those that time out
+    # at the end of the stream, when no more datagrams come).
+    assert all(n >= gap for index, n in late.items() if index < count - 20)
+    assert_balanced(stats)
+
+
+def test_that_corruption_changes_bytes_but_not_lengths():
+    rng = np.random.default_rng(3)
+    sent = [rng.bytes(int(n)) for n in rng.integers(1, 200, size=600)]
+    with relay_between(uplink=Impairment(corrupt=0.3, corrupt_max_bytes=4)) as ends:
+        got = pump(ends, Direction.UPLINK, sent)
+        stats = ends.relay.stats()["uplink"]
+    assert [len(d) for d in got] == [len(d) for d in sent]
+    flipped = [
+        sum(a != b for a, b in zip(x, y, strict=True)) for x, y in zip(sent, got, strict=True)
+    ]
+    damaged = [n for n in flipped if n]
+    assert len(damaged) == stats["corrupted"]
+    assert 124 <= len(damaged) <= 236  # Binomial(600, 0.3): 180 +- 5 sigma
+    assert all(1 <= n <= 4 for n in damaged)
+    assert max(damaged) == 4
+
+
+# ---------------------------------------------------------------------------------------
+# Outages
+# ---------------------------------------------------------------------------------------
+
+EDGE_S = 0.010  # datagrams sent this close to a window edge may fall either side
+
+
+def _stream_both_ways(
+    ends: Ends, duration_s: float, spacing_s: float, during: Callable[[float], None] | None = None
+):
+    """Send stamped datagrams both ways every ``spacing_s``; returns, per direction, the
+    send times (s from relay start) of those delivered and those not."""
+    t0 = ends.relay.started_at
+    assert t0 is not None
+    sent: dict[Direction, list[float]] = {d: [] for d in Direction}
+    with Recorder(ends.vehicle) as up_rx, Recorder(ends.client) as down_rx:
+        i = 0
+        while (now := time.monotonic()) - t0 < duration_s:
+            if during is not None:
+                during(now - t0)
+            for direction in Direction:
+                sent[direction].append(now - t0)
+                ends.sender(direction)(STAMP.pack(i, now - t0))
+            i += 1
+            time.sleep(spacing_s)
+        wait_until(lambda: all(ends.relay.stats()[d]["queued"] == 0 for d in Direction))
+        time.sleep(0.02)
+    result = {}
+    for direction, recorder in ((Direction.UPLINK, up_rx), (Direction.DOWNLINK, down_rx)):
+        delivered = {STAMP.unpack_from(d)[1] for _, d in recorder.arrivals}
+        result[direction] = (
+            [t for t in sent[direction] if t in delivered],
+            [t for t in sent[direction] if t not in delivered],
+        )
+    return result
+
+
+def _assert_window(
+    delivered: list[float], dropped: list[float], start_s: float, end_s: float
+) -> None:
+    assert dropped, "nothing was dropped"
+    assert all(start_s - EDGE_S <= t <= end_s + EDGE_S for t in dropped)
+    assert not any(start_s + EDGE_S <= t <= end_s - EDGE_S for t in delivered)
+
+
+def test_that_an_outage_window_drops_everything_inside_it_and_nothing_outside():
+    with relay_between(uplink=Impairment(outages=((0.3, 0.3),))) as ends:
+        ends.send_uplink(b"hello")  # so that the downlink has a peer from the start
+        assert ends.vehicle.recv(100) == b"hello"
+        result = _stream_both_ways(ends, 0.9, 0.005)
+        stats = ends.relay.stats()
+    delivered, dropped = result[Direction.UPLINK]
+    _assert_window(delivered, dropped, 0.3, 0.6)
+    assert stats["uplink"]["dropped_outage"] == len(dropped)
+    assert result[Direction.DOWNLINK][1] == []  # the downlink stays up
+    print(f"\noutage 0.3 s + 0.3 s: {len(dropped)} of {len(dropped) + len(delivered)} dropped")
+
+
+def test_that_outage_cuts_both_directions_from_now():
+    window: list[float] = []
+
+    def cut(t_s: float) -> None:
+        if t_s >= 0.2 and not window:
+            ends.relay.outage(0.2)
+            window.append(time.monotonic() - ends.relay.started_at)
+
+    with relay_between() as ends:
+        ends.send_uplink(b"hello")
+        assert ends.vehicle.recv(100) == b"hello"
+        result = _stream_both_ways(ends, 0.6, 0.005, during=cut)
+    for direction in Direction:
+        delivered, dropped = result[direction]
+        _assert_window(delivered, dropped, window[0], window[0] + 0.2)
+
+
+def test_that_an_outage_also_drops_what_would_be_delivered_during_it():
+    with relay_between(uplink=Impairment(delay_ms=100.0)) as ends:
+        got: list[bytes] = []
+        for data in stamped(10):
+            ends.send_uplink(data)
+        wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 10)
+        ends.relay.outage(0.2, Direction.UPLINK)
+        time.sleep(0.15)
+        got = drain(ends.vehicle)
+        stats = ends.relay.stats()["uplink"]
+    assert got == []
+    assert stats["dropped_outage"] == 10
+
+
+# ---------------------------------------------------------------------------------------
+# Lifecycle
+# ---------------------------------------------------------------------------------------
+
+
+def test_that_stop_returns_promptly_with_datagrams_queued_and_frees_the_port():
+    with relay_between(uplink=Impairment(delay_ms=10_000.0)) as ends:
+        for data in stamped(100):
+            ends.send_uplink(data)
+        wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 100)
+        address = ends.relay.listen_address
+        begin = time.monotonic()
+        ends.relay.stop()
+        took_s = time.monotonic() - begin
+        assert not ends.relay.running
+        ends.relay.stop()  # idempotent
+    assert took_s < 0.5
+    rebound = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rebound.bind(address)
+    rebound.close()
+    print(f"\nstop() with 100 datagrams queued: {took_s * 1e3:.2f} ms")
+
+
+def test_that_an_idle_relay_stops_promptly():
+    relay = Relay(target=(LOOPBACK, 9)).start()
+    time.sleep(0.1)
+    begin = time.monotonic()
+    relay.stop()
+    assert time.monotonic() - begin < 0.5
+    with pytest.raises(RuntimeError):
+        relay.start()
+
+
+def test_that_bad_impairments_name_the_field():
+    with pytest.raises(ValueError, match="loss"):
+        Impairment(loss=1.5)
+    with pytest.raises(ValueError, match="outages"):
+        Impairment(outages=((1.0, 0.0),))
+
+
+# ---------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="flmpc")
+    add_relay_parser(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(["relay", *argv])
+
+
+def test_that_per_direction_options_override_the_common_ones():
+    args = _parse(
+        ["--listen", "127.0.0.1:0", "--target", "localhost:14541", "--mode", "target-first",
+         "--loss", "0.1", "--uplink-loss", "0.3", "--delay-ms", "5", "--downlink-jitter-ms", "2",
+         "--outage", "1:2", "--outage", "5:0.5", "--downlink-outage", "3:1", "--seed", "4"]
+    )  # fmt: skip
+    relay = relay_from_args(args)
+    up, down = relay.impairment("uplink"), relay.impairment("downlink")
+    assert (up.loss, up.delay_ms, up.jitter_ms, up.outages) == (0.3, 5.0, 0.0, ((1, 2), (5, 0.5)))
+    assert (down.loss, down.delay_ms, down.jitter_ms, down.outages) == (0.1, 5.0, 2.0, ((3, 1),))
+    assert relay.mode is Mode.TARGET_FIRST and relay.target == ("127.0.0.1", 14541)
+    assert relay.seed == 4
+
+
+def test_that_a_bad_option_value_names_the_flag():
+    args = _parse(["--listen", "127.0.0.1:0", "--target", "127.0.0.1:9", "--uplink-loss", "2"])
+    with pytest.raises(ConfigError, match="--uplink-loss"):
+        run_relay_command(args)
+
+
+def test_that_the_command_runs_for_its_duration_and_prints_the_stats(capsys):
+    args = _parse(
+        ["--listen", "127.0.0.1:0", "--target", "127.0.0.1:9", "--duration", "0.2", "--json"]
+    )
+    begin = time.monotonic()
+    assert run_relay_command(args) == 0
+    assert 0.2 <= time.monotonic() - begin < 1.0
+    summary = json.loads(capsys.readouterr().out)
+    assert set(summary["uplink"]) == set(COUNTERS)
+    assert summary["mode"] == "client-first"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_that_a_signal_stops_the_command_and_prints_the_stats(signum):
+    target = _socket()
+    try:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "mission.relay", "--listen", "127.0.0.1:0",
+             "--target", "{}:{}".format(*target.getsockname()), "--seed", "5"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+        assert process.stderr is not None
+        banner = process.stderr.readline()  # printed once the sockets are bound
+        assert banner.startswith("relay: 127.0.0.1:")
+        listen_port = int(banner.split()[1].rsplit(":", 1)[1])
+        client = _socket()
+        client.sendto(b"x", (LOOPBACK, listen_port))
+        assert target.recv(10) == b"x"
+        client.close()
+        process.send_signal(signum)
+        out, _ = process.communicate(timeout=5)
+    finally:
+        target.close()
+    assert process.returncode == 0
+    assert "seed 5" in out
+    forwarded = next(line for line in out.splitlines() if line.startswith("forwarded"))
+    assert forwarded.split()[1:] == ["1", "0"]
