@@ -7,7 +7,7 @@ list of ``{position_frd_m: [x, y, z], spin: +1 | -1}``. Validation lives here be
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,7 @@ class AirframeSpec:
     drag_n_s_m: float
     rotational_damping_n_m_s_rad: float
     rotors: tuple[RotorSpec, ...]
+    autopilot_params: dict[str, float] = field(default_factory=dict)
 
     def _validate(self) -> None:
         require(bool(self.name.strip()), "name", self.name, "a non-empty name")
@@ -100,6 +101,7 @@ class AirframeSpec:
             drag_n_s_m=self.drag_n_s_m,
             rotational_damping_n_m_s_rad=self.rotational_damping_n_m_s_rad,
             rotors=tuple(Rotor(r.position_frd_m, r.spin) for r in self.rotors),
+            autopilot_params=tuple(sorted(self.autopilot_params.items())),
         )
 
 

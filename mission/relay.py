@@ -103,6 +103,7 @@ COUNTERS: tuple[str, ...] = (
     "corrupted",
     "delayed",  # copies sent later than they arrived (delay, jitter, rate queue, hold-back)
     "queued",  # gauge: copies waiting in the scheduler or held back for reordering
+    "late_max_us",  # gauge: the latest a copy has left after its due time (relay slack)
     "bytes_received",
     "bytes_forwarded",
 )
@@ -228,7 +229,6 @@ class _Leg:
         self.next_index = 0
         self.max_delivered_index = -1
         self.link_free_s = -math.inf  # rate limit: when the last copy has been serialised
-        self.last_due_s = -math.inf
         self.held: list[_Held] = []
         self.lock = threading.Lock()
         self.outages: list[tuple[float, float]] = []  # absolute (start_s, end_s), monotonic
@@ -313,7 +313,7 @@ class Relay:
         self._upstream_sock: socket.socket | None = None
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
-        self._heap: list[tuple[float, int, int, int, float, bytes]] = []
+        self._heap: list[tuple[float, int, int, int, bytes]] = []  # due_s, seq, leg, index, data
         self._seq = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -539,9 +539,8 @@ class Relay:
     ) -> None:
         if due_s > arrival_s:
             self._legs[leg_index].counters["delayed"] += 1
-        self._legs[leg_index].last_due_s = max(self._legs[leg_index].last_due_s, due_s)
         self._seq += 1
-        heapq.heappush(self._heap, (due_s, self._seq, leg_index, index, arrival_s, data))
+        heapq.heappush(self._heap, (due_s, self._seq, leg_index, index, data))
 
     def _overtake(self, leg_index: int, leg: _Leg, due_s: float) -> None:
         """A datagram due at ``due_s`` has passed the held-back ones: release those whose
@@ -575,10 +574,13 @@ class Relay:
         assert self._upstream_sock is not None
         heap = self._heap
         while heap and heap[0][0] <= now:
-            _, _, leg_index, index, _, data = heapq.heappop(heap)
+            due_s, _, leg_index, index, data = heapq.heappop(heap)
             leg = self._legs[leg_index]
             count = leg.counters
             count["queued"] -= 1
+            late_us = int((time.monotonic() - due_s) * 1e6)
+            if late_us > count["late_max_us"]:
+                count["late_max_us"] = late_us
             if leg.in_outage(now):
                 count[f"dropped_{DropReason.OUTAGE}"] += 1
                 continue
@@ -740,26 +742,43 @@ _OPTIONS: tuple[_Option, ...] = (
 )
 
 
+DESCRIPTION = (
+    "Relay UDP between --listen and --target, impairing each direction "
+    "(uplink = offboard client -> vehicle, downlink = vehicle -> client). client-first: "
+    "the offboard client sends to --listen and --target is the vehicle. target-first: "
+    "the vehicle sends to --listen (as PX4 SITL sends to 14540) and --target is the "
+    "offboard process's udpin port. Options apply to both directions; --uplink-X and "
+    "--downlink-X override them for one. The stats are printed at exit, SIGINT or "
+    "SIGTERM. See docs/relay.md."
+)
+
+
 def add_relay_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``flmpc relay``."""
     relay = subparsers.add_parser(
         "relay",
         help="a UDP relay that impairs the link (loss, delay, jitter, outages, ...)",
-        description="Relay UDP between --listen and --target, impairing each direction "
-        "(uplink = offboard client -> vehicle, downlink = vehicle -> client). client-first: "
-        "the offboard client sends to --listen and --target is the vehicle. target-first: "
-        "the vehicle sends to --listen (as PX4 SITL sends to 14540) and --target is the "
-        "offboard process's udpin port. Options apply to both directions; --uplink-X and "
-        "--downlink-X override them for one. The stats are printed at exit, SIGINT or "
-        "SIGTERM. See docs/relay.md.",
+        description=DESCRIPTION,
     )
     configure_relay_arguments(relay)
     relay.set_defaults(handler=run_relay_command)
 
 
 def configure_relay_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--listen", type=_address, required=True, metavar="HOST:PORT")
-    parser.add_argument("--target", type=_address, required=True, metavar="HOST:PORT")
+    parser.add_argument(
+        "--listen",
+        type=_address,
+        required=True,
+        metavar="HOST:PORT",
+        help="where the relay binds: the side that sends first sends here (port 0: any)",
+    )
+    parser.add_argument(
+        "--target",
+        type=_address,
+        required=True,
+        metavar="HOST:PORT",
+        help="where the relay forwards what arrives on --listen",
+    )
     parser.add_argument(
         "--mode",
         choices=[mode.value for mode in Mode],
@@ -774,7 +793,10 @@ def configure_relay_arguments(parser: argparse.ArgumentParser) -> None:
         ("uplink-", "uplink only (client -> vehicle), overriding the above"),
         ("downlink-", "downlink only (vehicle -> client), overriding the above"),
     ):
-        group = parser.add_argument_group(title)
+        group = parser.add_argument_group(
+            title,
+            f"--{prefix}FLAG for each flag above, e.g. --{prefix}loss 0.2" if prefix else None,
+        )
         for option in _OPTIONS:
             repeated = option.field == "outages"
             group.add_argument(
@@ -786,8 +808,6 @@ def configure_relay_arguments(parser: argparse.ArgumentParser) -> None:
                 default=None,
                 help=option.help if not prefix else argparse.SUPPRESS,
             )
-        if prefix:
-            group.description = f"--{prefix}FLAG for each flag above, e.g. --{prefix}loss 0.2"
 
 
 def _dest(prefix: str, option: _Option) -> str:
@@ -882,7 +902,7 @@ def _address_text(address: Address) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m mission.relay ARGS``: the same as ``flmpc relay ARGS``."""
-    parser = argparse.ArgumentParser(prog="python -m mission.relay")
+    parser = argparse.ArgumentParser(prog="python -m mission.relay", description=DESCRIPTION)
     configure_relay_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -130,6 +130,14 @@ def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
             _convert(arg, item, f"{key}[{i}]", source)
             for i, (arg, item) in enumerate(zip(args, data, strict=True))
         )
+    if origin is dict:
+        key_type, value_type = typing.get_args(tp)
+        if not isinstance(data, dict):
+            raise ConfigError(key, data, "a mapping", source)
+        return {
+            _convert(key_type, name, key, source): _convert(value_type, value, _join(key, str(name)), source)
+            for name, value in data.items()
+        }
     if tp is float:
         if isinstance(data, bool) or not isinstance(data, int | float):
             raise ConfigError(key, data, "a number", source)

@@ -153,15 +153,17 @@ def make_setpoint(
             torque_norm_frd=normalize_torque(output.torque_n_m, model),
             thrust_norm=normalize_thrust(output.thrust_n, model),
         )
-    q, w = propagate_attitude(state.q_wxyz, state.rates_rad_s, output.torque_n_m, model, lead_s)
+    flat = flat_attitude_ahead(output, model, lead_s)
+    if flat is None:
+        # A fallback step has no linear state: propagate the rigid body instead.
+        q, w = propagate_attitude(state.q_wxyz, state.rates_rad_s, output.torque_n_m, model, lead_s)
+    else:
+        q, w = flat
     thrust = normalize_thrust(_thrust_ahead(output, period_s, lead_s), model)
     rates_frd = frames.flu_to_frd(w)
     if mode == "rates":
         return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)
     if mode == "attitude":
-        flat = flat_attitude_ahead(output, model, lead_s)
-        if flat is not None:
-            q = flat
         return AttitudeSetpoint(
             q_ned_frd=frames.quat_enu_flu_to_ned_frd(q),
             body_rates_frd=rates_frd,
@@ -170,29 +172,42 @@ def make_setpoint(
     raise ValueError(f"setpoint mode {mode!r}: expected attitude, rates or torque")
 
 
-def flat_attitude_ahead(output: ControlOutput, model: VehicleModel, lead_s: float) -> Vec | None:
-    """Attitude (4,) body FLU -> ENU that the linear model predicts ``lead_s`` ahead:
-    thrust axis along ``a + g e3`` with ``a(t+h) = a + j h + snap h^2 / 2`` from ``W`` and
-    ``V``, heading ``psi + psi_dot h + psi_ddot h^2 / 2``. None if ``W`` is not finite
-    (a fallback step). Equal to the rigid-body propagation to second order, but it does
-    not integrate the measured rate: an attitude target from the measured rate would make
-    a first-order inner loop turn the law's angular acceleration into a rate."""
+def flat_attitude_ahead(
+    output: ControlOutput, model: VehicleModel, lead_s: float
+) -> tuple[Vec, Vec] | None:
+    """Attitude (4,) body FLU -> ENU and body rates (3,) FLU that the linear model
+    predicts ``lead_s`` ahead, by differential flatness: thrust axis along ``a + g e3``
+    with ``a(t+h) = a + j h + snap h^2 / 2``, its turn rate from the jerk
+    ``j + snap h``, the ZYX heading ``psi + psi_dot h + psi_ddot h^2 / 2``. None if ``W``
+    is not finite (a fallback step). It does not integrate the measured rate: an attitude
+    target from the measured rate would make a first-order inner loop turn the law's
+    angular acceleration into a rate."""
     W, V = output.W, output.V
     if not (np.all(np.isfinite(W)) and np.all(np.isfinite(V))):
         return None
     h = lead_s
     acc = W[[2, 6, 10]] + W[[3, 7, 11]] * h + V[:3] * (0.5 * h * h)
-    b3 = acc + np.array([0.0, 0.0, model.gravity_m_s2])
-    norm = float(np.linalg.norm(b3))
-    if norm < 1e-6 or b3[2] <= 0.0:
+    jerk = W[[3, 7, 11]] + V[:3] * h
+    thrust_dir = acc + np.array([0.0, 0.0, model.gravity_m_s2])
+    thrust_per_mass = float(np.linalg.norm(thrust_dir))
+    if thrust_per_mass < 1e-6 or thrust_dir[2] <= 0.0:
         return None
-    b3 /= norm
+    b3 = thrust_dir / thrust_per_mass
     yaw = W[12] + W[13] * h + V[3] * (0.5 * h * h)
-    heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    b2 = np.cross(b3, heading)
-    b2 /= np.linalg.norm(b2)
-    b1 = np.cross(b2, b3)
-    return rotmat_to_quat(np.column_stack([b1, b2, b3]))
+    yaw_rate = W[13] + V[3] * h
+    # b1 orthogonal to the heading's left axis: then the ZYX yaw of [b1 b2 b3] is ``yaw``.
+    b1 = np.cross([-math.sin(yaw), math.cos(yaw), 0.0], b3)
+    b1 /= np.linalg.norm(b1)
+    b2 = np.cross(b3, b1)
+    b3_dot = (jerk - float(np.dot(b3, jerk)) * b3) / thrust_per_mass
+    q_rate = float(np.dot(b3_dot, b1))
+    p_rate = -float(np.dot(b3_dot, b2))
+    # psi_dot = (sin(phi) q + cos(phi) r) / cos(theta) for ZYX angles of [b1 b2 b3]
+    cos_theta = math.hypot(b1[0], b1[1])
+    sin_phi, cos_phi = b2[2] / cos_theta, b3[2] / cos_theta
+    r_rate = (yaw_rate * cos_theta - sin_phi * q_rate) / cos_phi
+    rot = np.column_stack([b1, b2, b3])
+    return rotmat_to_quat(rot), np.array([p_rate, q_rate, r_rate])
 
 
 def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel) -> Setpoint:

@@ -41,6 +41,9 @@ class Airframe:
     drag_n_s_m: float  # linear translational drag, F = -k v
     rotational_damping_n_m_s_rad: float  # tau = -k w
     rotors: tuple[Rotor, ...]
+    # The autopilot's tuning for this airframe (PX4 parameter names), as a real vehicle
+    # carries its own gains; applied by the SITL vehicle over its defaults.
+    autopilot_params: tuple[tuple[str, float], ...] = ()
 
     @property
     def max_rotor_thrust_n(self) -> float:

@@ -62,6 +62,7 @@ HIGHRES_IMU_FIELDS = 0x1BFF
 MAG_NED_GAUSS = (0.216, 0.008, 0.424)
 PWM_DISARMED = 900  # PWM_MAIN_DISn: what PX4 SITL shows for idle / unused outputs
 PWM_MIN, PWM_MAX = 1000, 2000
+MAX_DATAGRAM_BYTES = 1400  # fits an Ethernet MTU: a ground station may be on another host
 SERVO_CHANNELS = 16
 # ODOMETRY covariances: a converged EKF's diagonals (reference capture), upper triangle
 # (indices 0, 6, 11, 15, 18, 20 are the diagonal of x, y, z, roll, pitch, yaw)
@@ -144,6 +145,7 @@ class SitlWireConfig:
     realtime_step_s: float = 0.004  # real time: vehicle advance per step (s)
     max_catch_up_s: float = 0.25  # real time: farther behind than this, the clock resets
     params_per_pass: int = 20  # PARAM_VALUE burst per loop pass and link (PX4 paces too)
+    gcs_quiet_in_lockstep: bool = True  # lockstep: gcs link sends HEARTBEAT only till heard
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 250:
@@ -332,9 +334,10 @@ class _Link:
         self.default_addr = default_addr
         self.peer_addr: Address | None = None
         self.streams: dict[int, _Stream] = {}
-        self.active: list[_Stream] = []  # streams with interval_us > 0
+        self.active: list[_Stream] = []  # the streams sent now (interval_us > 0)
+        self.quiet = False  # only HEARTBEAT until the peer's first valid message
+        self.out = bytearray()  # frames queued for the next datagram
         self.param_queue: deque[int] = deque()
-        self.ping_seq = 0
 
     @property
     def addr(self) -> Address:
@@ -344,7 +347,21 @@ class _Link:
         stream = self.streams[msg_id]
         stream.interval_us = interval_us
         stream.next_us = now_us
-        self.active = [s for s in self.streams.values() if s.interval_us > 0]
+        self.update_active()
+
+    def heard(self, addr: Address) -> None:
+        """A valid frame came from ``addr``: answer there from now on (as PX4)."""
+        self.peer_addr = addr
+        if self.quiet:
+            self.quiet = False
+            self.update_active()
+
+    def update_active(self) -> None:
+        self.active = [
+            s
+            for s in self.streams.values()
+            if s.interval_us > 0 and (not self.quiet or s.msg_id == ml.MAVLINK_MSG_ID_HEARTBEAT)
+        ]
 
 
 # ---------------------------------------------------------------------------------------
@@ -386,6 +403,7 @@ class SitlServer:
                 )
         self._api_odometry_us = -1
         self._home_sent: Any = None
+        self._ping_seq = -1
         self._stop = False
         self._statustext_id = 0
         self._unix0_us = int(time.time() * 1e6)
@@ -486,7 +504,12 @@ class SitlServer:
                 period_us = round(self.config.lockstep_period_s * 1e6)
                 link.streams[ml.MAVLINK_MSG_ID_ODOMETRY].default_us = period_us
                 link.streams[ml.MAVLINK_MSG_ID_ODOMETRY].interval_us = period_us
-            link.active = [s for s in link.streams.values() if s.interval_us > 0]
+            # lockstep is about speed: the ground station link sends only HEARTBEAT until
+            # a ground station speaks (QGC / MAVProxy answer the first heartbeat)
+            link.quiet = (
+                self.config.lockstep and link is self.gcs and self.config.gcs_quiet_in_lockstep
+            )
+            link.update_active()
 
     @property
     def local_ports(self) -> dict[str, int]:
@@ -537,6 +560,7 @@ class SitlServer:
         clock = time.monotonic
         wall0, sim0 = clock(), self.t_us
         self._send_due()
+        self._flush()
         while not self._stop and (end_us is None or self.t_us < end_us):
             target_us = sim0 + (clock() - wall0) * speed_us
             if target_us - self.t_us > max_behind_us:
@@ -559,6 +583,7 @@ class SitlServer:
         clock = time.monotonic
         if gate.sent_ms < 0:
             self._send_due()  # the first tick's telemetry, at the start time
+            self._flush()
         while not self._stop and (end_us is None or self.t_us < end_us):
             if gate.answered:
                 gate.end_wait()
@@ -587,9 +612,10 @@ class SitlServer:
         """While waiting for the peer: heartbeat and the awaited tick's ODOMETRY again
         (a lost datagram or a peer that connected late then still gets its tick)."""
         for link in self._links:
-            self._send_now(link, self._msg_heartbeat())
+            self._send(link, self._msg_heartbeat())
         if self._api_odometry_us == self.t_us:
-            self._send_now(self.api, self._msg_odometry())
+            self._send(self.api, self._msg_odometry())
+        self._flush()
 
     def _advance(self, step_us: int) -> None:
         """Step the vehicle, then send its statustexts and the telemetry now due."""
@@ -607,10 +633,11 @@ class SitlServer:
             msg = self._msg_home_position()
             if msg is not None:
                 for link in self._links:
-                    self._send_now(link, msg)
+                    self._send(link, msg)
         self._send_due()
         if self._params_pending():
             self._send_param_bursts()
+        self._flush()
 
     # -- input ------------------------------------------------------------------------
 
@@ -638,6 +665,7 @@ class SitlServer:
                 self._on_datagram(link, data, addr)
         if handled:
             self._send_param_bursts()
+            self._flush()
         return handled
 
     def _on_datagram(self, link: _Link, data: bytes, addr: Address) -> None:
@@ -656,7 +684,6 @@ class SitlServer:
             return
         if mav.buf_len() > 0:
             counters[WireEvent.TRUNCATED] += 1
-        good = False
         for msg in msgs:
             msg_type = msg.get_type()
             if msg_type == "BAD_DATA":
@@ -668,12 +695,12 @@ class SitlServer:
                 else:
                     counters[WireEvent.BAD_DATA] += 1
                 continue
+            # a valid frame: from now on this link answers where it came from (as PX4)
+            link.heard(addr)
             if msg_type.startswith("UNKNOWN_"):
                 counters[WireEvent.UNKNOWN_MESSAGE] += 1
-                good = True
                 continue
             counters[WireEvent.MESSAGE] += 1
-            good = True
             handler = self._handlers.get(msg_type)
             if handler is None:
                 counters[WireEvent.IGNORED] += 1
@@ -682,8 +709,6 @@ class SitlServer:
                 handler(link, msg)
             except Exception:  # a malformed field must not stop the vehicle
                 counters[WireEvent.HANDLER_ERROR] += 1
-        if good and link.peer_addr != addr:
-            link.peer_addr = addr  # answer the peer where its packets come from
 
     def _for_us(self, target_system: int, target_component: int) -> bool:
         """Setpoint / parameter targeting, as PX4: 0 is a wildcard."""
@@ -741,7 +766,7 @@ class SitlServer:
         ack = link.mav.command_ack_encode(
             command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
-        self._send_now(link, ack)
+        self._send(link, ack)
 
     def _command(self, link: _Link, msg: Any, command: int, p: tuple[float, ...]) -> None:
         """MAV_CMD_* with params ``p`` (param5/6 in degrees for COMMAND_INT)."""
@@ -775,7 +800,7 @@ class SitlServer:
             stream = link.streams.get(msg_id) if msg_id is not None else None
             interval = 0 if stream is None else stream.interval_us
             reply_id = msg_id if msg_id is not None and 0 <= msg_id <= 0xFFFF else 0
-            self._send_now(link, link.mav.message_interval_encode(reply_id, interval))
+            self._send(link, link.mav.message_interval_encode(reply_id, interval))
             self._ack(link, msg, command, MavResult.ACCEPTED)
         elif command == ml.MAV_CMD_REQUEST_MESSAGE:
             self._ack(link, msg, command, self._request_message(link, _finite_int(p[0])))
@@ -811,7 +836,7 @@ class SitlServer:
         msg = encoder()
         if msg is None:
             return MavResult.DENIED  # e.g. HOME_POSITION before there is a home
-        self._send_now(link, msg)
+        self._send(link, msg)
         return MavResult.ACCEPTED
 
     def _on_set_mode(self, link: _Link, msg: Any) -> None:
@@ -947,7 +972,7 @@ class SitlServer:
             params = self.vehicle.params
             for _ in range(min(per_pass, len(queue))):
                 entry = params.entry(params.name_at(queue.popleft()))
-                self._send_now(link, self._param_value(entry))
+                self._send(link, self._param_value(entry))
 
     def _param_value(self, entry: ParamEntry) -> Message:
         count = len(self.vehicle.params)
@@ -972,7 +997,7 @@ class SitlServer:
         except (IndexError, KeyError):
             self.counters[WireEvent.PARAM_UNKNOWN] += 1
             return
-        self._send_now(link, self._param_value(params.entry(name)))
+        self._send(link, self._param_value(params.entry(name)))
 
     def _on_param_set(self, link: _Link, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -1003,20 +1028,20 @@ class SitlServer:
         # PX4 answers with the value now stored, changed or not, on every link
         reply = self._param_value(params.entry(name))
         for out in self._links:
-            self._send_now(out, reply)
+            self._send(out, reply)
 
     # -- small protocols ------------------------------------------------------------------
 
     def _on_timesync(self, link: _Link, msg: Any) -> None:
         if msg.tc1 == 0:  # a request: answer with our (simulated) time in ns
-            self._send_now(link, link.mav.timesync_encode(self.t_us * 1000, msg.ts1))
+            self._send(link, link.mav.timesync_encode(self.t_us * 1000, msg.ts1))
 
     def _on_ping(self, link: _Link, msg: Any) -> None:
         if msg.target_system == 0 and msg.target_component == 0:
             reply = link.mav.ping_encode(
                 msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
             )
-            self._send_now(link, reply)
+            self._send(link, reply)
 
     def _on_mission_request_list(self, link: _Link, msg: Any) -> None:
         """No missions here: an empty plan of the requested type, so ground stations do
@@ -1026,7 +1051,7 @@ class SitlServer:
         reply = link.mav.mission_count_encode(
             msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
         )
-        self._send_now(link, reply)
+        self._send(link, reply)
 
     def _on_mission_clear_all(self, link: _Link, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -1035,7 +1060,7 @@ class SitlServer:
             msg.get_srcSystem(), msg.get_srcComponent(), ml.MAV_MISSION_ACCEPTED,
             getattr(msg, "mission_type", 0),
         )  # fmt: skip
-        self._send_now(link, reply)
+        self._send(link, reply)
 
     def _on_mission_count(self, link: _Link, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -1044,7 +1069,7 @@ class SitlServer:
             msg.get_srcSystem(), msg.get_srcComponent(), ml.MAV_MISSION_UNSUPPORTED,
             getattr(msg, "mission_type", 0),
         )  # fmt: skip
-        self._send_now(link, reply)
+        self._send(link, reply)
 
     def _on_file_transfer_protocol(self, link: _Link, msg: Any) -> None:
         """MAVLink FTP: no file system here; every request gets a NAK (FileNotFound)."""
@@ -1060,18 +1085,34 @@ class SitlServer:
         reply = link.mav.file_transfer_protocol_encode(
             0, msg.get_srcSystem(), msg.get_srcComponent(), payload
         )
-        self._send_now(link, reply)
+        self._send(link, reply)
 
     # -- output -------------------------------------------------------------------------
 
-    def _send_now(self, link: _Link, msg: Message) -> None:
+    def _send(self, link: _Link, msg: Message) -> None:
+        """Queue ``msg`` on ``link``; ``_flush`` sends the queue. Frames are packed into
+        datagrams of up to MAX_DATAGRAM_BYTES, as PX4 fills its network buffer: one
+        tick's telemetry is one datagram, not one system call per message."""
         mav = link.mav
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
+        if len(link.out) + len(buf) > MAX_DATAGRAM_BYTES:
+            self._flush_link(link)
+        link.out += buf
+
+    def _flush_link(self, link: _Link) -> None:
+        if not link.out:
+            return
         try:
-            link.sock.sendto(buf, link.addr)
+            link.sock.sendto(link.out, link.addr)
         except OSError:
             self.counters[WireEvent.SEND_ERROR] += 1
+        link.out.clear()
+
+    def _flush(self) -> None:
+        for link in self._links:
+            if link.out:
+                self._flush_link(link)
 
     def _send_due(self) -> None:
         """Every stream whose time has come, on every link (at most one per stream per
@@ -1099,7 +1140,7 @@ class SitlServer:
                     if msg is None:
                         continue  # nothing to report (no home yet, no position setpoint)
                     cache[msg_id] = msg
-                self._send_now(link, msg)
+                self._send(link, msg)
                 if msg_id == _ODOMETRY and link is api:
                     self._api_odometry_us = t
         self.gate.sent(t // 1000, awaits_answer=self._api_odometry_us == t)
@@ -1114,7 +1155,7 @@ class SitlServer:
             for seq, chunk in enumerate(chunks):
                 msg = ml.MAVLink_statustext_message(int(severity), chunk, msg_id, seq)
                 for link in self._links:
-                    self._send_now(link, msg)
+                    self._send(link, msg)
 
     def _flush_statustexts(self) -> None:
         texts = self.vehicle.pop_statustexts()
@@ -1201,8 +1242,8 @@ class SitlServer:
         return ml.MAVLink_timesync_message(0, self.t_us * 1000)  # a request, as PX4 sends
 
     def _msg_ping(self) -> Message:
-        seq = self._ping_seq = getattr(self, "_ping_seq", -1) + 1
-        return ml.MAVLink_ping_message(self.t_us, seq & 0xFFFFFFFF, 0, 0)
+        self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
+        return ml.MAVLink_ping_message(self.t_us, self._ping_seq, 0, 0)
 
     def _msg_attitude(self) -> Message:
         self._snap()

@@ -434,8 +434,11 @@ def vehicle_params(
     overrides: Mapping[str, ParamValue] | None = None,
     home: tuple[float, float, float] = (47.397743, 8.545594, 489.4),
 ) -> ParamTable:
-    """The ``ParamTable`` of a vehicle (see ``vehicle_param_specs``)."""
-    return ParamTable(vehicle_param_specs(airframe, home), overrides)
+    """The ``ParamTable`` of a vehicle (see ``vehicle_param_specs``): the airframe's own
+    tuning (``autopilot_params``) over the defaults, then ``overrides`` over both."""
+    merged: dict[str, ParamValue] = dict(airframe.autopilot_params)
+    merged.update(overrides or {})
+    return ParamTable(vehicle_param_specs(airframe, home), merged)
 
 
 def px4_params_from_table(table: ParamTable) -> Px4Params:

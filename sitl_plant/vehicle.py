@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
@@ -488,17 +488,17 @@ class Vehicle:
         if name == "MPC_THR_HOVER":
             # no thrust jump: the vertical integrator absorbs the change (PX4)
             self.position_controller.update_hover_thrust(float(value))
-            self._rebuild_cascade(keep_hover=True)
+            self._rebuild_cascade()
         elif name in _CASCADE_NAMES:
             self._rebuild_cascade()
         elif name.startswith(("BAT", "SIM_BAT")):
             spec = self._battery_spec()
-            self.battery.spec = replace(spec)
+            self.battery.spec = spec
             self.battery.min_soc = spec.min_soc
 
-    def _rebuild_cascade(self, keep_hover: bool = False) -> None:
+    def _rebuild_cascade(self) -> None:
         """New gains for the cascade; the integrators carry over so that a change in
-        flight does not bump the vehicle."""
+        flight does not bump the vehicle (px4_control has no public setter for them)."""
         px4 = px4_params_from_table(self.params)
         old_inner, old_pos = self.inner, self.position_controller
         self.inner = InnerLoop(self.airframe, px4, rate_hz=self.control_rate_hz)
@@ -509,7 +509,6 @@ class Vehicle:
         vel_int = getattr(old_pos, "_vel_int", None)
         if vel_int is not None and hasattr(self.position_controller, "_vel_int"):
             self.position_controller._vel_int = np.array(vel_int, dtype=float)
-        del keep_hover  # the new controller is built with the new hover thrust already
 
     def _height_above_ground(self, z: float) -> float:
         ground = self.plant.ground_down_m

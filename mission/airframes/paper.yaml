@@ -25,3 +25,16 @@ rotors:
   - {position_frd_m: [-0.17677669529663687, 0.17677669529663687, 0.0], spin: 1}    # 2: rear-right
   - {position_frd_m: [0.17677669529663687, 0.17677669529663687, 0.0], spin: -1}    # 3: front-right
   - {position_frd_m: [0.17677669529663687, -0.17677669529663687, 0.0], spin: 1}    # 4: front-left
+# The SITL's PX4-style inner loop, tuned for this airframe: its inertia (1.25 kg m^2) is
+# 50 times PX4's SIH quadrotor's while its torque is only twice as large, so PX4's default
+# rate gains would leave it with a 2 s attitude response. Ten times the default rate gains
+# give a 10 deg attitude step 90 % at 0.49 s (PX4 SIH: 0.43 s) without overshoot.
+autopilot_params:
+  MC_ROLLRATE_P: 1.5
+  MC_ROLLRATE_I: 2.0
+  MC_ROLLRATE_D: 0.03
+  MC_PITCHRATE_P: 1.5
+  MC_PITCHRATE_I: 2.0
+  MC_PITCHRATE_D: 0.03
+  MC_YAWRATE_P: 2.0
+  MC_YAWRATE_I: 1.0

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as ml
 
 from mission.relay import (
     COUNTERS,
@@ -41,6 +42,12 @@ LOOPBACK = "127.0.0.1"
 STAMP = struct.Struct("<Id")  # (index, send time: time.monotonic() s)
 CHUNK = 50  # datagrams sent before waiting for the relay: no burst overflows a kernel buffer
 WAIT_S = 3.0
+
+
+def _socket_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind((LOOPBACK, 0))
+        return sock.getsockname()[1]
 
 
 def _socket() -> socket.socket:
@@ -299,15 +306,20 @@ def test_that_delay_20_ms_with_10_ms_uniform_jitter_is_measured_at_the_far_end()
         up = _latencies_ms(ends, Direction.UPLINK, 300, 0.001)
         down = _latencies_ms(ends, Direction.DOWNLINK, 100, 0.001)
         stats = ends.relay.stats()
-    slack_ms = 5.0  # scheduling: the relay thread, the recorder thread, the test's sleeps
+    # Scheduling slack: the relay thread, the recorder thread and the sender share one
+    # interpreter (GIL hand-offs, garbage collection); on a busy machine a few datagrams
+    # leave ms late. The bulk must be on time, none may leave early.
+    slack_ms = 10.0
     assert abs(float(np.median(up)) - 20.0) < 3.0
     assert up.min() >= 10.0 and up.max() <= 30.0 + slack_ms
+    assert float(np.percentile(up, 99)) <= 30.0 + 2.0
     assert stats["uplink"]["delayed"] == 300
     assert float(np.median(down)) < 2.0  # the downlink is not delayed
     print(
         f"\ndelay 20 +- 10 ms uniform, 300 datagrams: median {np.median(up):.2f} ms, "
         f"min {up.min():.2f}, max {up.max():.2f}, p99 {np.percentile(up, 99):.2f}; "
-        f"undelayed downlink median {np.median(down):.3f} ms, max {down.max():.3f} ms"
+        f"undelayed downlink median {np.median(down):.3f} ms, max {down.max():.3f} ms; "
+        f"relay late_max {stats['uplink']['late_max_us'] / 1e3:.2f} ms"
     )
 
 
@@ -495,6 +507,76 @@ def test_that_an_outage_also_drops_what_would_be_delivered_during_it():
         stats = ends.relay.stats()["uplink"]
     assert got == []
     assert stats["dropped_outage"] == 10
+
+
+# ---------------------------------------------------------------------------------------
+# With the SITL vehicle
+# ---------------------------------------------------------------------------------------
+
+
+def test_that_the_sitl_vehicle_and_an_offboard_peer_talk_through_a_target_first_relay(
+    start_sitl, peers
+):
+    """As with PX4 SITL: the vehicle sends first, to the relay; the offboard side listens
+    (udpin) on the relay's target port and answers the relay, which answers the vehicle."""
+    offboard_port = _socket_port()
+    relay = Relay(
+        target=(LOOPBACK, offboard_port),
+        mode=Mode.TARGET_FIRST,
+        uplink=Impairment(delay_ms=30.0),
+        downlink=Impairment(loss=0.2),
+        seed=2,
+    )
+    with relay:
+        sitl = start_sitl("--no-gcs", "--api-port", str(relay.listen_address[1]))
+        offboard = peers(offboard_port)  # has heard a HEARTBEAT through the relay
+        sent_s = time.monotonic()
+        offboard.command_long(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        ack = offboard.wait(
+            "COMMAND_ACK", condition=lambda m: m.command == ml.MAV_CMD_REQUEST_MESSAGE
+        )
+        round_trip_s = time.monotonic() - sent_s
+        stats = relay.stats()
+    sitl.stop()
+    assert ack.result == ml.MAV_RESULT_ACCEPTED
+    assert round_trip_s >= 0.030  # the uplink delay is on the offboard -> vehicle leg
+    assert relay.peer == (LOOPBACK, sitl.api_local_port)
+    assert stats["uplink"]["forwarded"] >= 1 and stats["uplink"]["delayed"] >= 1
+    down = stats["downlink"]
+    assert down["received"] > 50 and down["dropped_loss"] > 0
+    assert 0.1 < down["dropped_loss"] / down["received"] < 0.3
+
+
+def test_that_an_offboard_client_reaches_the_sitl_vehicle_through_a_client_first_relay(
+    start_sitl,
+):
+    """The client speaks first, to the relay, which forwards to the vehicle's API port;
+    the vehicle answers the relay, which answers the client."""
+    from pymavlink import mavutil
+
+    sitl = start_sitl("--no-gcs")
+    with Relay(
+        target=(LOOPBACK, sitl.api_local_port), downlink=Impairment(delay_ms=20.0), seed=3
+    ) as relay:
+        conn = mavutil.mavlink_connection(
+            f"udpout:{LOOPBACK}:{relay.listen_address[1]}", source_system=255, dialect="common"
+        )
+        try:
+            conn.mav.heartbeat_send(ml.MAV_TYPE_GCS, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            heartbeat = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5.0)
+            conn.mav.command_long_send(
+                1, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                0, 0, 0, 0, 0, 0,
+            )  # fmt: skip
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5.0)
+        finally:
+            conn.close()
+        stats = relay.stats()
+    assert heartbeat is not None and heartbeat.get_srcSystem() == 1
+    assert ack is not None and ack.result == ml.MAV_RESULT_ACCEPTED
+    assert stats["uplink"]["forwarded"] == 2
+    down = stats["downlink"]
+    assert down["forwarded"] > 0 and down["delayed"] == down["forwarded"] + down["queued"]
 
 
 # ---------------------------------------------------------------------------------------

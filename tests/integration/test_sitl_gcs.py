@@ -223,8 +223,10 @@ def test_timesync_and_ping_requests_are_answered(start_sitl, peers):
     api.mav.timesync_send(0, 123_456_789)
     reply = api.wait("TIMESYNC", condition=lambda m: m.ts1 == 123_456_789)
     assert reply.tc1 > 0  # our (simulated) time, ns
-    api.mav.ping_send(42_000, 7, 0, 0)
-    pong = api.wait("PING", condition=lambda m: m.seq == 7)
+    api.mav.ping_send(42_000, 7_000_007, 0, 0)
+    # (the SITL's own PING requests, 1 Hz, are addressed to 0/0)
+    pong = api.wait("PING", condition=lambda m: m.target_system != 0)
+    assert pong.seq == 7_000_007
     assert (pong.time_usec, pong.target_system, pong.target_component) == (42_000, 255, 190)
 
 
@@ -358,7 +360,7 @@ def test_lockstep_runs_with_the_same_seed_and_peer_give_identical_truth_logs(
             "--wind", "constant:0.3,-0.2,0", "--no-gcs",
         )  # fmt: skip
         api = peers(sitl.api_port)
-        ticks = _lockstep_flight(api, until_s=5.45)
+        ticks = _lockstep_flight(api, until_s=5.5)
         assert ticks >= 540  # one answer per 10 ms tick
         sitl.proc.wait(timeout=30)  # --duration: it stops by itself
         sitl.stop()

@@ -132,3 +132,21 @@ def test_that_the_hover_setpoint_keeps_the_heading_and_levels():
     sp = hover_setpoint("attitude", q, MODEL)
     assert quat_angle_between(sp.q_ned_frd, q) < 1e-9
     assert hover_setpoint("attitude", tilted, MODEL).thrust_norm == pytest.approx(0.4905)
+
+
+def test_that_the_flat_rates_are_the_derivative_of_the_flat_attitude() -> None:
+    from offboard.rotations import quat_to_rotmat
+    from offboard.setpoints import flat_attitude_ahead
+
+    W = np.array([0.0, 1.0, 1.5, -0.8, 0.0, -0.5, -2.0, 1.1, 0.0, 0.3, 0.7, 0.4, 0.6, 0.9])
+    V = np.array([2.0, -1.0, 0.5, 0.3])
+    output = ControlOutput(
+        t_s=0.0, thrust_n=20.0, torque_n_m=np.zeros(3), V=V, W=W, reference_W=W, d_hat=np.zeros(3),
+        xi1_n=20.0, xi2_n_s=0.0, mpc_status="fast_path", used_solver=False, solve_time_s=0.0, fault=None,
+    )  # fmt: skip
+    h, eps = 0.2, 1e-6
+    q, rates = flat_attitude_ahead(output, MODEL, h)
+    ahead = quat_to_rotmat(flat_attitude_ahead(output, MODEL, h + eps)[0])
+    behind = quat_to_rotmat(flat_attitude_ahead(output, MODEL, h - eps)[0])
+    omega_x = quat_to_rotmat(q).T @ (ahead - behind) / (2 * eps)
+    assert_allclose([omega_x[2, 1], omega_x[0, 2], omega_x[1, 0]], rates, atol=1e-6)

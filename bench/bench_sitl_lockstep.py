@@ -1,0 +1,173 @@
+"""Real-time factor of the SITL in lockstep with a peer that answers every tick at once.
+
+Starts ``python -m mission.sitl_launch --lockstep`` (1 kHz physics by default) and plays
+a minimal pymavlink peer: it decodes only ODOMETRY frames and answers each with a
+SET_ATTITUDE_TARGET stamped with the odometry's time (docs/lockstep.md), arms at 2 s and
+hovers in OFFBOARD, so the vehicle's whole control cascade runs. RTF = simulated
+seconds / wall seconds from the first answer to the last tick; median and p10 (the
+slowest tenth) over ``--runs`` runs.
+
+``--vehicle-only`` times the same flight with ``Vehicle.step`` called directly (no
+MAVLink, no second process): what the vehicle alone costs, for comparison.
+
+    python bench/bench_sitl_lockstep.py [--runs 5] [--duration 20] [--period 0.01]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as ml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+ODOMETRY = ml.MAVLINK_MSG_ID_ODOMETRY
+ARM_AT_S, OFFBOARD_AT_S = 2.1, 2.2
+
+
+def _free_ports(count: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _hover_thrust(airframe: str) -> float:
+    from mission.airframes import load_airframe
+
+    return load_airframe(airframe).hover_thrust_normalized
+
+
+def run_once(args: argparse.Namespace) -> tuple[float, int, str]:
+    """(real-time factor, ticks answered, the SITL's last stderr line)."""
+    api, api_local, gcs, gcs_local = _free_ports(4)
+    cmd = [
+        sys.executable, "-m", "mission.sitl_launch", "--lockstep",
+        "--lockstep-period", str(args.period), "--physics-rate", str(args.physics_rate),
+        "--duration", str(args.duration), "--airframe", args.airframe,
+        "--api-port", str(api), "--api-local-port", str(api_local),
+        "--gcs-port", str(gcs), "--gcs-local-port", str(gcs_local),
+    ]  # fmt: skip
+    if args.control_rate:
+        cmd += ["--control-rate", str(args.control_rate)]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", api))
+    sock.settimeout(10.0)
+    mav = ml.MAVLink(None, srcSystem=245, srcComponent=190)
+    hover = _hover_thrust(args.airframe)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True, env=env)
+    ticks, t_first, t_last, last_ms = 0, None, 0.0, -1
+    armed = offboard = False
+    end_ms = round(args.duration * 1000)
+    try:
+        while last_ms < end_ms:
+            try:
+                data, addr = sock.recvfrom(65535)
+            except TimeoutError:
+                break
+            # a minimal peer: look at the MAVLink 2 header, decode ODOMETRY only
+            if len(data) < 12 or data[0] != 0xFD or data[7] | (data[8] << 8) != ODOMETRY:
+                continue
+            mav.buf, mav.buf_index = bytearray(), 0
+            mav.expected_length = ml.HEADER_LEN_V1 + 2
+            msgs = mav.parse_buffer(data) or []
+            for odo in msgs:
+                if odo.get_type() != "ODOMETRY":
+                    continue
+                t_ms = odo.time_usec // 1000
+                if t_ms <= last_ms:
+                    continue  # a re-send while the SITL waited for us
+                last_ms = t_ms
+                if not armed and t_ms >= ARM_AT_S * 1000:
+                    sock.sendto(mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav), addr)
+                    armed = True
+                if not offboard and t_ms >= OFFBOARD_AT_S * 1000:
+                    sock.sendto(mav.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(mav), addr)
+                    offboard = True
+                thrust = hover * (1.2 if t_ms < 4000 else 1.0)
+                sp = mav.set_attitude_target_encode(t_ms, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, thrust)
+                sock.sendto(sp.pack(mav), addr)
+                ticks += 1
+                now = time.perf_counter()
+                if t_first is None:
+                    t_first, first_ms = now, t_ms
+                t_last = now
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    stderr = proc.stderr.read() if proc.stderr else ""
+    if t_first is None or t_last <= t_first:
+        raise RuntimeError(f"no lockstep ticks answered:\n{stderr}")
+    rtf = (last_ms - first_ms) / 1000.0 / (t_last - t_first)
+    return rtf, ticks, stderr.strip().splitlines()[-1] if stderr.strip() else ""
+
+
+def vehicle_only(args: argparse.Namespace) -> float:
+    """RTF of the same flight with no wire: ``Vehicle.step`` in a loop."""
+    from mission.airframes import load_airframe
+    from mission.sitl_launch import choose_control_rate
+    from sitl_plant.vehicle import Vehicle
+
+    airframe = load_airframe(args.airframe)
+    rate = choose_control_rate(args.physics_rate, args.period, args.control_rate or None)
+    v = Vehicle(airframe, physics_rate_hz=args.physics_rate, control_rate_hz=rate)
+    hover = airframe.hover_thrust_normalized
+    n = round(args.duration / args.period)
+    nan3 = (math.nan, math.nan, math.nan)
+    start = time.perf_counter()
+    for k in range(n):
+        t = k * args.period
+        if abs(t - ARM_AT_S) < args.period / 2:
+            v.command_arm(True)
+        if abs(t - OFFBOARD_AT_S) < args.period / 2:
+            v.command_set_mode(1, 6, 0)
+        v.set_attitude_target((1.0, 0.0, 0.0, 0.0), nan3, hover * (1.2 if t < 4.0 else 1.0))
+        v.step(args.period)
+    return args.duration / (time.perf_counter() - start)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
+    p.add_argument("--period", type=float, default=0.01, help="lockstep period (s)")
+    p.add_argument("--physics-rate", type=float, default=1000.0)
+    p.add_argument("--control-rate", type=float, default=0.0, help="0: the launcher's choice")
+    p.add_argument("--airframe", default="sih-quadx")
+    p.add_argument("--vehicle-only", action="store_true", help="time Vehicle.step alone too")
+    args = p.parse_args()
+
+    rtfs = []
+    for i in range(args.runs):
+        rtf, ticks, last = run_once(args)
+        rtfs.append(rtf)
+        print(f"run {i + 1}: RTF {rtf:6.2f}  ({ticks} ticks answered)  {last}", flush=True)
+    rtfs.sort()
+    p10 = rtfs[max(0, math.ceil(0.1 * len(rtfs)) - 1)]
+    print(
+        f"lockstep RTF over {len(rtfs)} runs of {args.duration:g} s (period {args.period:g} s, "
+        f"physics {args.physics_rate:g} Hz): median {statistics.median(rtfs):.2f}, p10 {p10:.2f}"
+    )
+    if args.vehicle_only:
+        print(f"vehicle alone (no wire): RTF {vehicle_only(args):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
