@@ -45,6 +45,18 @@ def _free_ports(count: int) -> list[int]:
             s.close()
 
 
+def _odometry_frames(mav: ml.MAVLink, data: bytes) -> list:
+    """The ODOMETRY messages of a datagram (several MAVLink 2 frames per datagram, as PX4
+    sends): walk the frame headers, decode only ODOMETRY (a minimal, fast peer)."""
+    out, i, n = [], 0, len(data)
+    while i + 12 <= n and data[i] == 0xFD:
+        size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        if data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16) == ODOMETRY:
+            out.append(mav.decode(bytearray(data[i : i + size])))
+        i += size
+    return out
+
+
 def _hover_thrust(airframe: str) -> float:
     from mission.airframes import load_airframe
 
@@ -79,27 +91,25 @@ def run_once(args: argparse.Namespace) -> tuple[float, int, str]:
                 data, addr = sock.recvfrom(65535)
             except TimeoutError:
                 break
-            # a minimal peer: look at the MAVLink 2 header, decode ODOMETRY only
-            if len(data) < 12 or data[0] != 0xFD or data[7] | (data[8] << 8) != ODOMETRY:
-                continue
-            mav.buf, mav.buf_index = bytearray(), 0
-            mav.expected_length = ml.HEADER_LEN_V1 + 2
-            msgs = mav.parse_buffer(data) or []
-            for odo in msgs:
-                if odo.get_type() != "ODOMETRY":
-                    continue
+            for odo in _odometry_frames(mav, data):
                 t_ms = odo.time_usec // 1000
                 if t_ms <= last_ms:
                     continue  # a re-send while the SITL waited for us
                 last_ms = t_ms
                 if not armed and t_ms >= ARM_AT_S * 1000:
-                    sock.sendto(mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav), addr)
+                    sock.sendto(
+                        mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav), addr
+                    )
                     armed = True
                 if not offboard and t_ms >= OFFBOARD_AT_S * 1000:
-                    sock.sendto(mav.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(mav), addr)
+                    sock.sendto(
+                        mav.command_long_encode(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(mav), addr
+                    )
                     offboard = True
                 thrust = hover * (1.2 if t_ms < 4000 else 1.0)
-                sp = mav.set_attitude_target_encode(t_ms, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, thrust)
+                sp = mav.set_attitude_target_encode(
+                    t_ms, 1, 1, 0b111, [1, 0, 0, 0], 0, 0, 0, thrust
+                )
                 sock.sendto(sp.pack(mav), addr)
                 ticks += 1
                 now = time.perf_counter()

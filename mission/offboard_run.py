@@ -31,6 +31,7 @@ from mission.trajectories import Relative, build_trajectory
 from offboard import frames
 from offboard.controller import FLMPCController
 from offboard.link import MavLink
+from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.setpoints import lead_time_s
 from offboard.state import VehicleState
@@ -38,6 +39,8 @@ from offboard.telemetry import StateEstimator
 
 TLOG_FILE = "mavlink.tlog"
 TRUTH_FILE = "truth.csv"
+FLMPC = "flmpc"
+BASELINE = "px4-position"
 
 
 def _offboard_config(mission: Mission, mode: str, lockstep: bool, duration_s: float) -> OffboardConfig:
@@ -63,6 +66,7 @@ def run_offboard(
     lockstep: bool = True,
     duration_s: float | None = None,
     say: Any = None,
+    controller: str = "flmpc",
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series)."""
@@ -74,15 +78,17 @@ def run_offboard(
     inner = build_trajectory(mission.trajectory, duration)
     cfg = _offboard_config(mission, mode, lockstep, duration)
 
-    def make_controller(start: VehicleState) -> FLMPCController:
+    def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
         trajectory = Relative(inner, tuple(float(x) for x in start.pos_m), yaw)  # type: ignore[arg-type]
-        return FLMPCController(model, mission.controller, trajectory)
+        if controller == BASELINE:
+            return PositionTargetPilot(trajectory)
+        return FlmpcPilot(FLMPCController(model, mission.controller, trajectory), model, cfg.setpoint_mode, cfg.lead_s)
 
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE)
-    process = OffboardProcess(link, model, cfg, make_controller, say=say)
+    process = OffboardProcess(link, model, cfg, make_pilot, say=say)
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -93,6 +99,7 @@ def run_offboard(
         link.close()
     wall = time.perf_counter() - wall0
     summary = _summary(mission, process, wall, code)
+    summary["controller"] = controller
     summary["link"] = link.link_figures()
     if out_dir is not None and process.log.rows["t_s"]:
         write_run(out_dir, process.log.series(), summary)
@@ -123,7 +130,8 @@ def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: Ex
     series = process.log.series()
     t = series["t_s"]
     if t.size:
-        observing = process.controller is not None and process.controller.observer is not None
+        flmpc = process.pilot.controller if isinstance(process.pilot, FlmpcPilot) else None
+        observing = flmpc is not None and flmpc.observer is not None
         summary = tracking_summary(t, series["pos_m"], series["ref_pos_m"])
         solve = series["solve_time_s"]
         extra = {
@@ -132,7 +140,7 @@ def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: Ex
                 "p99": 1e3 * float(np.percentile(solve, 99)),
                 "solver_share": float(np.mean(series["used_solver"])),
             },
-            "faults": process.controller.faults.as_dict() if process.controller else {},
+            "faults": flmpc.faults.as_dict() if flmpc is not None else {},
             "observer": observing,
         }
     else:
@@ -162,7 +170,7 @@ def truth_summary(truth_path: Path, process: OffboardProcess, summary: dict[str,
 
     truth = read_truth_log(truth_path)
     t0 = process.offboard_t0_s
-    if t0 is None or process.controller is None:
+    if t0 is None or process.pilot is None:
         return summary
     t_local = truth["t_s"] - t0
     duration = float(process.log.rows["t_s"][-1]) if process.log.rows["t_s"] else 0.0
@@ -170,7 +178,7 @@ def truth_summary(truth_path: Path, process: OffboardProcess, summary: dict[str,
     if not window.any():
         return summary
     pos = np.array([frames.ned_to_enu(p) for p in truth["pos_ned_m"][window]])
-    ref = process.controller.trajectory.evaluate(t_local[window]).pos_derivs_m[:, 0, :]
+    ref = process.pilot.trajectory.evaluate(t_local[window]).pos_derivs_m[:, 0, :]
     out = dict(summary)
     out.update(tracking_summary(t_local[window], pos, ref))
     out["telemetry_source"] = "truth"
@@ -191,6 +199,7 @@ def run_with_sitl(
     setpoint_mode: str | None = None,
     duration_s: float | None = None,
     lockstep: bool = True,
+    controller: str = "flmpc",
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log."""
@@ -213,7 +222,7 @@ def run_with_sitl(
     try:
         code, summary, process = run_offboard(
             mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
-            lockstep=lockstep, duration_s=duration_s,
+            lockstep=lockstep, duration_s=duration_s, controller=controller,
         )  # fmt: skip
     finally:
         sitl.send_signal(signal.SIGINT)
@@ -239,6 +248,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--setpoint-mode", choices=("attitude", "rates", "torque"),
                    help="what to send (default: the mission's)")
     p.add_argument("--duration", type=float, metavar="S", help="offboard flight time (default: the mission's)")
+    p.add_argument("--controller", choices=(FLMPC, BASELINE), default=FLMPC,
+                   help="flmpc (default), or px4-position: the same reference as position, velocity and "
+                   "acceleration targets to the autopilot's own position controller (the baseline)")
     timing = p.add_mutually_exclusive_group()
     timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
                         help="answer every ODOMETRY with one setpoint (vehicle waits)")
@@ -295,7 +307,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
     code, summary, _ = run_offboard(
         mission, args.connect, out, setpoint_mode=args.setpoint_mode,
         lockstep=False if args.lockstep is False else bool(args.lockstep),
-        duration_s=args.duration,
+        duration_s=args.duration, controller=args.controller,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {args.connect} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)
@@ -308,7 +320,7 @@ def run_run_command(args: argparse.Namespace) -> int:
     out = args.out or _default_out(mission.name)
     code, summary = run_with_sitl(
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,
-        lockstep=args.lockstep is not False,
+        lockstep=args.lockstep is not False, controller=args.controller,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

@@ -35,6 +35,7 @@ import math
 import select
 import signal
 import socket
+import struct
 import sys
 import threading
 import time
@@ -71,6 +72,12 @@ MAX_DATAGRAM = 65535
 RECV_BATCH = 256  # datagrams read per socket per pass, so a flood cannot starve delivery
 SOCKET_BUFFER_BYTES = 4 * 1024 * 1024  # asked for; the kernel caps it at net.core.rmem_max
 STOP_JOIN_S = 2.0
+# Linux SO_TIMESTAMPNS (the asm-generic and x86 value; Python 3.11 does not export it):
+# the kernel's receive time, so that delays and outage windows count from when a
+# datagram reached the host even when the relay thread was not scheduled at once.
+SO_TIMESTAMPNS = 35
+TIMESPEC = struct.Struct("@qq")  # struct timespec on 64-bit Linux
+MAX_KERNEL_QUEUE_S = 5.0  # an older kernel stamp is taken for a clock step: use now
 
 
 class Mode(StrEnum):
@@ -316,11 +323,13 @@ class Relay:
         self._heap: list[tuple[float, int, int, int, bytes]] = []  # due_s, seq, leg, index, data
         self._seq = 0
         self._stop = threading.Event()
+        self._counters_lock = threading.Lock()  # held by the relay thread for each pass
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._stopped_at: float | None = None
         self._listen_bound: Address | None = None
         self._upstream_bound: Address | None = None
+        self._kernel_stamps = False
 
     # -- lifecycle -----------------------------------------------------------------------
 
@@ -341,6 +350,7 @@ class Relay:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._listen_sock, self._upstream_sock = listen, upstream
+        self._kernel_stamps = _enable_kernel_stamps(listen) and _enable_kernel_stamps(upstream)
         self._listen_bound = _sockname(listen)
         self._upstream_bound = _sockname(upstream)
         self.started_at = time.monotonic()
@@ -399,6 +409,11 @@ class Relay:
         return self._upstream_bound
 
     @property
+    def kernel_timestamps(self) -> bool:
+        """Whether arrival times are the kernel's (Linux) rather than the relay thread's."""
+        return self._kernel_stamps
+
+    @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
@@ -414,8 +429,10 @@ class Relay:
 
     def stats(self) -> dict[str, dict[str, int]]:
         """``{"uplink": {...}, "downlink": {...}}``, counters as in ``COUNTERS``."""
-        # dict() of a dict of ints is one C call under the GIL: a consistent-enough snapshot
-        return {leg.direction.value: dict(leg.counters) for leg in (self._uplink, self._downlink)}
+        with self._counters_lock:
+            return {
+                leg.direction.value: dict(leg.counters) for leg in (self._uplink, self._downlink)
+            }
 
     def outage(self, duration_s: float, direction: Direction | str | None = None) -> None:
         """Cut the link now for ``duration_s`` in one direction, or both (None)."""
@@ -451,13 +468,14 @@ class Relay:
                 )
                 if wake in readable:
                     _drain(wake)
-                if listen in readable:
-                    self._receive(listen, 0)
-                if upstream in readable:
-                    self._receive(upstream, 1)
-                now = time.monotonic()
-                self._release_expired_holds(now)
-                self._deliver_due(now)
+                with self._counters_lock:  # stats() sees whole passes: the identity holds
+                    if listen in readable:
+                        self._receive(listen, 0)
+                    if upstream in readable:
+                        self._receive(upstream, 1)
+                    now = time.monotonic()
+                    self._release_expired_holds(now)
+                    self._deliver_due(now)
         except BaseException as exc:  # kept for stop() to re-raise: no silent thread death
             log.exception("relay thread failed")
             self._error = exc
@@ -473,14 +491,19 @@ class Relay:
 
     def _receive(self, sock: socket.socket, leg_index: int) -> None:
         leg = self._legs[leg_index]
+        stamp_space = socket.CMSG_SPACE(TIMESPEC.size) if self._kernel_stamps else 0
         for _ in range(RECV_BATCH):
             try:
-                data, address = sock.recvfrom(MAX_DATAGRAM)
+                if stamp_space:
+                    data, ancillary, _, address = sock.recvmsg(MAX_DATAGRAM, stamp_space)
+                else:
+                    data, address = sock.recvfrom(MAX_DATAGRAM)
+                    ancillary = []
             except (BlockingIOError, InterruptedError):
                 return
             except ConnectionError:  # ICMP port unreachable reported on some systems
                 continue
-            arrival_s = time.monotonic()
+            arrival_s = _kernel_arrival_s(ancillary, time.monotonic())
             if leg_index == 0:
                 self.peer = (address[0], address[1])
             self._ingest(leg_index, leg, data, arrival_s)
@@ -581,7 +604,7 @@ class Relay:
             late_us = int((time.monotonic() - due_s) * 1e6)
             if late_us > count["late_max_us"]:
                 count["late_max_us"] = late_us
-            if leg.in_outage(now):
+            if leg.in_outage(due_s):  # the link as it is when the copy should leave
                 count[f"dropped_{DropReason.OUTAGE}"] += 1
                 continue
             if leg_index == 0:
@@ -610,6 +633,31 @@ def _udp_socket() -> socket.socket:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, option, SOCKET_BUFFER_BYTES)
     return sock
+
+
+def _enable_kernel_stamps(sock: socket.socket) -> bool:
+    """Ask for kernel receive times; False where the platform has none."""
+    if not (sys.platform.startswith("linux") and TIMESPEC.size == 16):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+def _kernel_arrival_s(ancillary: list[tuple[int, int, bytes]], now_s: float) -> float:
+    """The kernel receive time of a datagram as ``time.monotonic()``; ``now_s`` without
+    a usable stamp."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = TIMESPEC.unpack_from(data)
+            # the stamp is CLOCK_REALTIME: moved onto the monotonic clock
+            arrival_s = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+            if now_s - MAX_KERNEL_QUEUE_S <= arrival_s <= now_s:
+                return arrival_s
+            return now_s
+    return now_s
 
 
 def _bind(sock: socket.socket, address: Address) -> None:

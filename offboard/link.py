@@ -31,7 +31,13 @@ from typing import Any, BinaryIO
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from offboard.setpoints import AttitudeSetpoint, RatesSetpoint, Setpoint, TorqueSetpoint
+from offboard.setpoints import (
+    AttitudeSetpoint,
+    PositionSetpoint,
+    RatesSetpoint,
+    Setpoint,
+    TorqueSetpoint,
+)
 from offboard.state import VehicleState
 from offboard.telemetry import StateEstimator
 
@@ -52,8 +58,9 @@ ATT_IGNORE_ROLL_RATE = 1
 ATT_IGNORE_PITCH_RATE = 2
 ATT_IGNORE_YAW_RATE = 4
 ATT_IGNORE_ATTITUDE = 128
-# SET_POSITION_TARGET_LOCAL_NED type_mask: use position + yaw only
+# SET_POSITION_TARGET_LOCAL_NED type_mask: use position + yaw only; or everything
 POS_USE_POSITION_YAW = 0b100111111000
+POS_USE_ALL = 0
 MAV_FRAME_LOCAL_NED = 1
 
 
@@ -367,6 +374,8 @@ class MavLink:
             ok = self.send_attitude_target(time_boot_ms, setpoint)
         elif isinstance(setpoint, TorqueSetpoint):
             ok = self.send_actuator_control_target(time_boot_ms * 1000, setpoint)
+        elif isinstance(setpoint, PositionSetpoint):
+            ok = self.send_position_setpoint(time_boot_ms, setpoint)
         self.sent_setpoints += ok
         return ok
 
@@ -387,6 +396,15 @@ class MavLink:
         controls = [float(x) for x in sp.torque_norm_frd] + [float(sp.thrust_norm)] + [0.0] * 4
         return self._send(self.conn.mav.set_actuator_control_target_send, time_usec, 0,
                           self.target_system, self.target_component, controls)  # fmt: skip
+
+    def send_position_setpoint(self, time_boot_ms: int, sp: PositionSetpoint) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration, yaw, yaw rate."""
+        return self._send(
+            self.conn.mav.set_position_target_local_ned_send, time_boot_ms & 0xFFFFFFFF,
+            self.target_system, self.target_component, MAV_FRAME_LOCAL_NED, POS_USE_ALL,
+            *(float(x) for x in sp.pos_ned_m), *(float(x) for x in sp.vel_ned_m_s),
+            *(float(x) for x in sp.acc_ned_m_s2), float(sp.yaw_ned_rad), float(sp.yaw_rate_ned_rad_s),
+        )  # fmt: skip
 
     def send_position_target_local_ned(
         self, time_boot_ms: int, pos_ned_m: tuple[float, float, float], yaw_ned_rad: float

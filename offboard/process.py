@@ -2,7 +2,7 @@
 position, arm, take off, stream a first setpoint, start OFFBOARD, fly the FL-MPC, hold,
 land, wait for the disarm.
 
-The link and the controller factory are injected; the loop never sleeps inside a
+The link and the pilot factory are injected; the loop never sleeps inside a
 control step. Two timings:
 
 - lockstep: every ODOMETRY is answered by exactly one setpoint stamped with its
@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
-from offboard.controller import ControlOutput, FLMPCController
+from offboard.controller import ControlOutput
 from offboard.link import (
     MAV_RESULT_ACCEPTED,
     CommandAck,
@@ -43,8 +43,9 @@ from offboard.link import (
     ml,
 )
 from offboard.model import VehicleModel
+from offboard.pilots import Pilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
-from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint, make_setpoint
+from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint
 from offboard.state import VehicleState
 
 Array = NDArray[np.float64]
@@ -110,18 +111,20 @@ class FlightLog:
     deadline_misses: int = 0
     setpoint_gaps: int = 0
 
-    def add(self, state: VehicleState, out: ControlOutput, ref: Array, latency_s: float) -> None:
+    def add(self, state: VehicleState, out: ControlOutput | None, ref: Array, latency_s: float) -> None:
+        """One step; ``out`` is None for a pilot without the FL-MPC law (NaN columns)."""
         r = self.rows
         r["t_s"].append(state.t_s)
         r["pos_m"].append(state.pos_m)
         r["vel_m_s"].append(state.vel_m_s)
         r["ref_pos_m"].append(ref)
-        r["d_hat_m_s2"].append(out.d_hat)
-        r["thrust_n"].append(out.thrust_n)
-        r["torque_n_m"].append(out.torque_n_m)
-        r["V"].append(out.V)
-        r["solve_time_s"].append(out.solve_time_s)
-        r["used_solver"].append(float(out.used_solver))
+        nan3, nan4 = np.full(3, np.nan), np.full(4, np.nan)
+        r["d_hat_m_s2"].append(nan3 if out is None else out.d_hat)
+        r["thrust_n"].append(np.nan if out is None else out.thrust_n)
+        r["torque_n_m"].append(nan3 if out is None else out.torque_n_m)
+        r["V"].append(nan4 if out is None else out.V)
+        r["solve_time_s"].append(0.0 if out is None else out.solve_time_s)
+        r["used_solver"].append(0.0 if out is None else float(out.used_solver))
         r["euler_rad"].append(euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)))
         r["latency_s"].append(latency_s)
 
@@ -135,19 +138,19 @@ class MissionAbort(Exception):
         self.code = code
 
 
-ControllerFactory = Callable[[VehicleState], FLMPCController]
+PilotFactory = Callable[[VehicleState], Pilot]
 
 
 class OffboardProcess:
-    """Runs one offboard mission over ``link``. ``make_controller(start_state)`` builds the
-    controller once the offboard start pose is known (the trajectory is relative to it)."""
+    """Runs one offboard mission over ``link``. ``make_pilot(start_state)`` builds what
+    flies the offboard phase once its start pose is known (the trajectory is relative to it)."""
 
     def __init__(
         self,
         link: MavLink,
         model: VehicleModel,
         config: OffboardConfig,
-        make_controller: ControllerFactory,
+        make_pilot: PilotFactory,
         *,
         clock: Callable[[], float] = time.monotonic,
         say: Callable[[str], None] = lambda text: None,
@@ -155,7 +158,7 @@ class OffboardProcess:
         self.link = link
         self.model = model
         self.cfg = config
-        self.make_controller = make_controller
+        self.make_pilot = make_pilot
         self.clock = clock
         self.say = say
         self.phase = Phase.CONNECT
@@ -167,7 +170,7 @@ class OffboardProcess:
         self.global_position: GlobalPosition | None = None
         self.acks: list[CommandAck] = []
         self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
-        self.controller: FLMPCController | None = None
+        self.pilot: Pilot | None = None
         self.offboard_t0_s: float | None = None  # vehicle time at offboard start
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
@@ -202,7 +205,7 @@ class OffboardProcess:
     def _answer_hold(self, event: StateUpdate) -> None:
         """Outside the flight loop, answer each sample with the hold setpoint (lockstep) so
         the vehicle advances and always has a setpoint stream."""
-        if self.phase is Phase.OFFBOARD and self.controller is not None:
+        if self.phase is Phase.OFFBOARD and self.pilot is not None:
             return  # the flight loop answers
         self._send_hold(event.time_boot_ms)
 
@@ -380,7 +383,7 @@ class OffboardProcess:
         _, _, yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))
         self.start_pose = (start.pos_m.copy(), yaw)
         self.offboard_t0_s = start.t_s
-        self.controller = self.make_controller(start)
+        self.pilot = self.make_pilot(start)
         self.say(f"offboard at t = {start.t_s:.2f} s, start ENU {np.round(start.pos_m, 2)}, yaw {yaw:.3f} rad")
         if self.cfg.lockstep:
             self._fly_lockstep()
@@ -388,17 +391,14 @@ class OffboardProcess:
             self._fly_realtime()
 
     def _step(self, state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
-        assert self.controller is not None and self.offboard_t0_s is not None
+        assert self.pilot is not None and self.offboard_t0_s is not None
         local = VehicleState(state.t_s - self.offboard_t0_s, state.pos_m, state.vel_m_s,
                              state.q_wxyz, state.rates_rad_s)  # fmt: skip
-        out = self.controller.update(local)
-        sp = make_setpoint(self.cfg.setpoint_mode, out, local, self.model,
-                           1.0 / self.cfg.rate_hz, self.cfg.lead_s)  # fmt: skip
-        self.link.send_setpoint(stamp_ms, sp)
+        step = self.pilot.step(local)
+        self.link.send_setpoint(stamp_ms, step.setpoint)
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
-        ref = self.controller.trajectory.evaluate(np.array([local.t_s])).pos_derivs_m[0, 0]
-        self.log.add(local, out, ref, latency)
+        self.log.add(local, step.output, step.ref_pos_m, latency)
 
     def _fly_lockstep(self) -> None:
         end = self.cfg.duration_s
@@ -470,7 +470,10 @@ class OffboardProcess:
             self._command(ml.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, math.nan, math.nan, math.nan))
         else:
             self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
-        if not self._wait(lambda: not self._armed(), 120.0, self.cfg.land_timeout_s):
+        # A high vehicle needs longer: descent at the autopilot's ~0.7 m/s, with margin.
+        height = self._height_m() if self.state is not None and self.ground_z_m is not None else 0.0
+        land_timeout = max(self.cfg.land_timeout_s, 30.0 + 2.0 * height / 0.7)
+        if not self._wait(lambda: not self._armed(), max(120.0, land_timeout), land_timeout):
             self.phase = Phase.DONE
             raise MissionAbort(ExitCode.FLIGHT_FAILED, "landing not confirmed (still armed)")
         self.phase = Phase.DONE

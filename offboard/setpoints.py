@@ -64,7 +64,19 @@ class TorqueSetpoint:
     thrust_norm: float
 
 
-Setpoint = AttitudeSetpoint | RatesSetpoint | TorqueSetpoint
+@dataclass(frozen=True)
+class PositionSetpoint:
+    """SET_POSITION_TARGET_LOCAL_NED: position (m), velocity (m/s), acceleration
+    feed-forward (m/s^2), all NED; yaw (rad, from north) and yaw rate (rad/s)."""
+
+    pos_ned_m: Vec
+    vel_ned_m_s: Vec
+    acc_ned_m_s2: Vec
+    yaw_ned_rad: float
+    yaw_rate_ned_rad_s: float
+
+
+Setpoint = AttitudeSetpoint | RatesSetpoint | TorqueSetpoint | PositionSetpoint
 
 
 def normalize_thrust(thrust_n: float, model: VehicleModel) -> float:

@@ -409,14 +409,16 @@ class SitlServer:
         self._unix0_us = int(time.time() * 1e6)
         self._tick_cache: dict[int, Message] = {}
         self._snap_valid = False
-        self._encoders: dict[int, Callable[[], Message]] = {
+        # (ODOMETRY first: the lockstep peer answers it, and a tick's telemetry leaves as
+        # one datagram in this order)
+        self._encoders: dict[int, Callable[[], Message | None]] = {
+            ml.MAVLINK_MSG_ID_ODOMETRY: self._msg_odometry,
             ml.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
             ml.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
             ml.MAVLINK_MSG_ID_SYSTEM_TIME: self._msg_system_time,
             ml.MAVLINK_MSG_ID_TIMESYNC: self._msg_timesync,
             ml.MAVLINK_MSG_ID_ATTITUDE: self._msg_attitude,
             ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._msg_attitude_quaternion,
-            ml.MAVLINK_MSG_ID_ODOMETRY: self._msg_odometry,
             ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._msg_local_position_ned,
             ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._msg_global_position_int,
             ml.MAVLINK_MSG_ID_HIGHRES_IMU: self._msg_highres_imu,

@@ -22,7 +22,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its dialect
 
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids
@@ -156,8 +156,13 @@ class Peer:
                 out.append(msg)
         return out
 
-    def command_long(self, command: int, *params: float, target_system: int | None = None,
-                     target_component: int | None = None) -> None:
+    def command_long(
+        self,
+        command: int,
+        *params: float,
+        target_system: int | None = None,
+        target_component: int | None = None,
+    ) -> None:
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(
             self.target_system if target_system is None else target_system,

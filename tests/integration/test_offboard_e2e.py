@@ -53,8 +53,16 @@ def test_that_a_bad_mission_file_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\ntrajectory: {kind: nope}\n")
     with pytest.raises(ConfigError):
-        run_run_command(argparse.Namespace(mission=str(bad), out=tmp_path / "o", json=False,
-                                           setpoint_mode=None, duration=None, lockstep=None))
+        run_run_command(
+            argparse.Namespace(
+                mission=str(bad),
+                out=tmp_path / "o",
+                json=False,
+                setpoint_mode=None,
+                duration=None,
+                lockstep=None,
+            )
+        )
     # Through the CLI once the lead registers the parsers; until then, main's handling.
     import mission.cli as cli
 

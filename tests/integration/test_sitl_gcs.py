@@ -51,9 +51,7 @@ def test_instance_n_has_system_id_n_plus_1(start_sitl, peers):
     assert hb.get_srcSystem() == 4
 
 
-def test_param_request_list_streams_every_parameter_and_param_set_reads_back(
-    start_sitl, peers
-):
+def test_param_request_list_streams_every_parameter_and_param_set_reads_back(start_sitl, peers):
     sitl = start_sitl()
     gcs = peers(sitl.gcs_port)
     gcs.mav.param_request_list_send(1, 1)
@@ -161,8 +159,14 @@ def test_request_message_answers_autopilot_version_and_refuses_unknown_ids(start
     gcs.wait("UNKNOWN_300")
     assert gcs.acks(ml.MAV_CMD_REQUEST_MESSAGE, 1) == [ml.MAV_RESULT_ACCEPTED]
 
+    gcs.mav.command_int_send(1, 1, 0, ml.MAV_CMD_REQUEST_MESSAGE, 0, 0, 148, 0, 0, 0, 0, 0, 0)
+    assert gcs.wait("AUTOPILOT_VERSION").capabilities == 0xE8FF  # COMMAND_INT works too
+    assert gcs.acks(ml.MAV_CMD_REQUEST_MESSAGE, 1) == [ml.MAV_RESULT_ACCEPTED]
+
     gcs.command_long(ml.MAV_CMD_REQUEST_MESSAGE, 12_345)
     assert gcs.acks(ml.MAV_CMD_REQUEST_MESSAGE, 1) == [ml.MAV_RESULT_DENIED]
+    gcs.command_long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, 12_345, 10_000)
+    assert gcs.acks(ml.MAV_CMD_SET_MESSAGE_INTERVAL, 1) == [ml.MAV_RESULT_FAILED]
     gcs.command_long(ml.MAV_CMD_REQUEST_MESSAGE, math.nan)  # NaN params must not crash
     assert gcs.acks(ml.MAV_CMD_REQUEST_MESSAGE, 1) == [ml.MAV_RESULT_DENIED]
     gcs.command_long(ml.MAV_CMD_DO_SET_SERVO, 1, 1500)
@@ -186,7 +190,9 @@ def _set_offboard(peer) -> None:
 
 def _attitude_setpoint(peer, thrust: float, time_boot_ms: int = 0) -> None:
     ignore_rates = 0b111
-    peer.mav.set_attitude_target_send(time_boot_ms, 1, 1, ignore_rates, [1, 0, 0, 0], 0, 0, 0, thrust)
+    peer.mav.set_attitude_target_send(
+        time_boot_ms, 1, 1, ignore_rates, [1, 0, 0, 0], 0, 0, 0, thrust
+    )
 
 
 def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one(start_sitl, peers):
@@ -297,7 +303,10 @@ def test_malformed_input_is_counted_by_reason_in_process(tmp_path):
     """The same, with the server in this process: exact counts, one datagram at a time."""
     vehicle = Vehicle(load_airframe("sih-quadx"))
     config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9)
-    with SitlServer(vehicle, config) as server, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+    with (
+        SitlServer(vehicle, config) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw,
+    ):
         port = server.local_ports["gcs"]
         mav = ml.MAVLink(None, 255, 190)
         frame = mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav)
@@ -389,3 +398,95 @@ def test_lockstep_waits_for_the_peer_and_times_out_once_it_has_answered(start_si
     assert later.time_usec == second.time_usec + 10_000
     sitl.stop()
     assert sitl.counters().get("lockstep_timeout", 0) >= 1
+
+
+class _RecordingVehicle:
+    """The real vehicle, with every setpoint call recorded (name, args)."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self._vehicle = vehicle
+        self.calls: list[tuple[str, tuple]] = []
+
+    def __getattr__(self, name: str):
+        attr = getattr(self._vehicle, name)
+        if name.startswith("set_"):
+
+            def record(*args):
+                self.calls.append((name, args))
+                return attr(*args)
+
+            return record
+        return attr
+
+
+def test_setpoints_reach_the_vehicle_decoded_with_px4_semantics():
+    vehicle = _RecordingVehicle(Vehicle(load_airframe("sih-quadx")))
+    config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9)
+    with (
+        SitlServer(vehicle, config) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw,
+    ):
+        port = server.local_ports["api"]
+        mav = ml.MAVLink(None, 245, 190)
+
+        def send(msg) -> list:
+            vehicle.calls.clear()
+            raw.sendto(msg.pack(mav) if not isinstance(msg, bytes) else msg, ("127.0.0.1", port))
+            deadline = time.monotonic() + 2.0
+            while not server.poll(0.05) and time.monotonic() < deadline:
+                pass
+            return list(vehicle.calls)
+
+        # attitude + thrust, yaw rate fed forward (roll / pitch rates ignored)
+        (name, (q, rates, thrust)), = send(
+            mav.set_attitude_target_encode(10, 1, 1, 0b011, [1, 0, 0, 0], 0, 0, 0.3, 0.55)
+        )  # fmt: skip
+        assert name == "set_attitude_target" and q == (1, 0, 0, 0)
+        assert math.isnan(rates[0]) and math.isnan(rates[1]) and rates[2] == pytest.approx(0.3)
+        assert thrust == pytest.approx(0.55)
+        # rates + thrust when the attitude is ignored
+        (_, (q, rates, thrust)), = send(
+            mav.set_attitude_target_encode(20, 1, 0, 128, [1, 0, 0, 0], 0.1, -0.2, 0.3, 0.4)
+        )  # fmt: skip
+        assert q is None and rates == pytest.approx((0.1, -0.2, 0.3))
+        # MAVLink 2 extension thrust_body (type_mask bit 32): multicopter thrust = -z
+        base = mav.set_attitude_target_encode(30, 1, 1, 32 | 7, [1, 0, 0, 0], 0, 0, 0, 0.0)
+        payload = struct.pack("<I4f4fBBB", 30, 1, 0, 0, 0, 0, 0, 0, 0.0, 1, 1, 32 | 7)
+        frame = base._pack(mav, base.crc_extra, payload + struct.pack("<3f", 0, 0, -0.6))
+        ((_, (_, _, thrust)),) = send(frame)
+        assert thrust == pytest.approx(0.6)
+        # neither attitude nor rates: dropped, as PX4
+        assert (
+            send(mav.set_attitude_target_encode(40, 1, 1, 128 | 1, [1, 0, 0, 0], 0, 0, 0, 0.5))
+            == []
+        )
+        assert server.counters["invalid_setpoint"] == 1
+        # another system's setpoint is not ours
+        assert send(mav.set_attitude_target_encode(50, 2, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5)) == []
+        assert server.counters["not_for_us"] == 1
+
+        # position + yaw in MAV_FRAME_LOCAL_NED, velocity / acceleration / yaw rate ignored
+        mask = 8 | 16 | 32 | 64 | 128 | 256 | 2048
+        (name, (pos, vel, acc, yaw, yaw_rate)), = send(
+            mav.set_position_target_local_ned_encode(60, 1, 1, 1, mask, 1, 2, -3, 0, 0, 0, 0, 0, 0, 0.5, 0)
+        )  # fmt: skip
+        assert name == "set_position_target_local_ned"
+        assert pos == (1, 2, -3) and all(math.isnan(v) for v in (*vel, *acc, yaw_rate))
+        assert yaw == pytest.approx(0.5)
+        # an unsupported frame is refused with PX4's statustext
+        assert (
+            send(
+                mav.set_position_target_local_ned_encode(
+                    70, 1, 1, 6, 0, 1, 2, -3, 0, 0, 0, 0, 0, 0, 0, 0
+                )
+            )
+            == []
+        )
+        # actuator controls, group 0: roll, pitch, yaw torque and thrust (PX4 < 1.14)
+        (name, (torque, thrust)), = send(
+            mav.set_actuator_control_target_encode(80_000, 0, 1, 1, [0.1, -0.1, 0.05, 0.6, 0, 0, 0, 0])
+        )  # fmt: skip
+        assert name == "set_actuator_control_target"
+        assert torque == pytest.approx((0.1, -0.1, 0.05)) and thrust == pytest.approx(0.6)
+        assert server.counters["handler_error"] == 0
+    vehicle.close()

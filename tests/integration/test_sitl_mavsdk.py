@@ -21,12 +21,12 @@ import pytest
 
 pytest.importorskip("mavsdk.asyncio", reason="needs the native MAVSDK binding (mavsdk >= 4)")
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-from mission.airframes import load_airframe  # noqa: E402
+from mission.airframes import load_airframe
 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
@@ -64,7 +64,11 @@ async def fly(api_port: int) -> dict[str, Any]:
         await mavsdk.add_any_connection(f"udpin://0.0.0.0:{api_port}")
         drone = await mavsdk.first_autopilot(timeout_s=10.0)
         assert drone is not None, "no autopilot within 10 s"
-        telemetry, action, offboard = TelemetryAsync(drone), ActionAsync(drone), OffboardAsync(drone)
+        telemetry, action, offboard = (
+            TelemetryAsync(drone),
+            ActionAsync(drone),
+            OffboardAsync(drone),
+        )
 
         async def record_modes() -> None:
             async for mode in telemetry.subscribe_flight_mode():
@@ -109,7 +113,9 @@ async def fly(api_port: int) -> dict[str, Any]:
                 telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5.0
             )
             await sim_sleep(5.0)
-            report["hover_end_alt_m"] = (await first(telemetry.subscribe_position())).relative_altitude_m
+            report["hover_end_alt_m"] = (
+                await first(telemetry.subscribe_position())
+            ).relative_altitude_m
 
             tilt = math.radians(10.0)
             await offboard.set_attitude(Attitude(10.0, 0.0, yaw_deg, HOVER_THRUST / math.cos(tilt)))

@@ -1,0 +1,77 @@
+"""What flies the offboard phase: one ``step(state)`` per telemetry sample, returning the
+setpoint to send.
+
+- :class:`FlmpcPilot`: the FL-MPC law, its output turned into an attitude, rate or
+  torque setpoint (:mod:`offboard.setpoints`);
+- :class:`PositionTargetPilot`: the baseline a user would otherwise fly: the same
+  reference sent as position, velocity and acceleration targets to the autopilot's own
+  position controller (PX4's, or the SITL's PX4-style one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard import frames
+from offboard.controller import ControlOutput, FLMPCController
+from offboard.model import VehicleModel
+from offboard.reference import Trajectory
+from offboard.setpoints import PositionSetpoint, Setpoint, SetpointMode, make_setpoint
+from offboard.state import VehicleState
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PilotStep:
+    setpoint: Setpoint
+    output: ControlOutput | None  # the FL-MPC's step; None for the baseline
+    ref_pos_m: Array  # reference position now (z-up world)
+
+
+class Pilot(Protocol):
+    trajectory: Trajectory
+
+    def step(self, state: VehicleState) -> PilotStep: ...
+
+
+class FlmpcPilot:
+    def __init__(
+        self, controller: FLMPCController, model: VehicleModel, mode: SetpointMode, lead_s: float
+    ) -> None:
+        self.controller = controller
+        self.trajectory = controller.trajectory
+        self.model = model
+        self.mode = mode
+        self.lead_s = lead_s
+
+    def step(self, state: VehicleState) -> PilotStep:
+        out = self.controller.update(state)
+        setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
+        ref = self.trajectory.evaluate(np.array([state.t_s])).pos_derivs_m[0, 0]
+        return PilotStep(setpoint, out, ref)
+
+
+class PositionTargetPilot:
+    """The reference as SET_POSITION_TARGET_LOCAL_NED with position, velocity,
+    acceleration (feed-forward), yaw and yaw rate."""
+
+    def __init__(self, trajectory: Trajectory) -> None:
+        self.trajectory = trajectory
+
+    def step(self, state: VehicleState) -> PilotStep:
+        ref = self.trajectory.evaluate(np.array([state.t_s]))
+        pos, vel, acc = ref.pos_derivs_m[0, 0], ref.pos_derivs_m[0, 1], ref.pos_derivs_m[0, 2]
+        yaw, yaw_rate = float(ref.yaw_derivs[0, 0]), float(ref.yaw_derivs[0, 1])
+        setpoint = PositionSetpoint(
+            pos_ned_m=frames.enu_to_ned(pos),
+            vel_ned_m_s=frames.enu_to_ned(vel),
+            acc_ned_m_s2=frames.enu_to_ned(acc),
+            yaw_ned_rad=frames.yaw_enu_to_ned(yaw),
+            yaw_rate_ned_rad_s=-yaw_rate,  # ENU yaw turns counter-clockwise, NED clockwise
+        )
+        return PilotStep(setpoint, None, pos)
