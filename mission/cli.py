@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mission.identify import add_identify_parser
 from mission.offboard_run import add_offboard_parsers
 from mission.schema import ConfigError
 from mission.sitl_launch import add_sitl_parser
@@ -108,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
         _sim_parser,
         add_sitl_parser,
         add_offboard_parsers,
+        add_identify_parser,
         _report_parser,
     ]
     for register in registrars:

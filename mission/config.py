@@ -8,7 +8,7 @@ Positions and wind are in the z-up world frame (the paper's).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -115,6 +115,8 @@ class Mission:
     controller: ControllerParams = field(default_factory=ControllerParams)
     setpoint_mode: SetpointMode = "attitude"
     inner_loop: InnerLoopSpec = field(default_factory=InnerLoopSpec)
+    # A file written by `flmpc identify` (relative to the mission file); overrides inner_loop.
+    inner_loop_file: str | None = None
     start: StartSpec = field(default_factory=StartSpec)
     physics_rate_hz: float = 1000.0
     connect: str = "udpin://0.0.0.0:14540"
@@ -147,6 +149,11 @@ def load_mission(name_or_path: str | Path) -> Mission:
 
     path = mission_path(name_or_path)
     mission = build(Mission, read_yaml(path), source=str(path))
+    if mission.inner_loop_file is not None:
+        lag_path = path.parent / mission.inner_loop_file
+        document = read_yaml(lag_path)
+        spec = build(InnerLoopSpec, document.get("inner_loop"), key="inner_loop", source=str(lag_path))
+        mission = replace(mission, inner_loop=spec)
     try:
         load_airframe(mission.airframe)
     except ConfigError as exc:

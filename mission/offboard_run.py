@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -67,6 +68,7 @@ def run_offboard(
     duration_s: float | None = None,
     say: Any = None,
     controller: str = "flmpc",
+    pilot_factory: Callable[[VehicleState], Pilot] | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series)."""
@@ -88,7 +90,7 @@ def run_offboard(
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE)
-    process = OffboardProcess(link, model, cfg, make_pilot, say=say)
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say)
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:

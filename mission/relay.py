@@ -236,6 +236,7 @@ class _Leg:
         self.next_index = 0
         self.max_delivered_index = -1
         self.link_free_s = -math.inf  # rate limit: when the last copy has been serialised
+        self.last_arrival_s = -math.inf
         self.held: list[_Held] = []
         self.lock = threading.Lock()
         self.outages: list[tuple[float, float]] = []  # absolute (start_s, end_s), monotonic
@@ -330,6 +331,7 @@ class Relay:
         self._listen_bound: Address | None = None
         self._upstream_bound: Address | None = None
         self._kernel_stamps = False
+        self._clock = _ClockOffset()
 
     # -- lifecycle -----------------------------------------------------------------------
 
@@ -503,10 +505,24 @@ class Relay:
                 return
             except ConnectionError:  # ICMP port unreachable reported on some systems
                 continue
-            arrival_s = _kernel_arrival_s(ancillary, time.monotonic())
+            arrival_s = self._arrival_s(leg, ancillary, time.monotonic())
             if leg_index == 0:
                 self.peer = (address[0], address[1])
             self._ingest(leg_index, leg, data, arrival_s)
+
+    def _arrival_s(self, leg: _Leg, ancillary: list[tuple[int, int, bytes]], now_s: float) -> float:
+        """When the datagram reached the host: the kernel's stamp where there is one, else
+        now; never later than now nor earlier than the previous one of the direction (so
+        that an undelayed direction stays in order)."""
+        stamp_s = _kernel_stamp_s(ancillary)
+        arrival_s = now_s
+        if stamp_s is not None:
+            converted_s = self._clock.to_monotonic_s(stamp_s, now_s)
+            if now_s - MAX_KERNEL_QUEUE_S <= converted_s <= now_s:  # else a clock step
+                arrival_s = converted_s
+        arrival_s = max(arrival_s, leg.last_arrival_s)
+        leg.last_arrival_s = arrival_s
+        return arrival_s
 
     def _ingest(self, leg_index: int, leg: _Leg, data: bytes, arrival_s: float) -> None:
         imp = leg.impairment
@@ -646,18 +662,46 @@ def _enable_kernel_stamps(sock: socket.socket) -> bool:
     return True
 
 
-def _kernel_arrival_s(ancillary: list[tuple[int, int, bytes]], now_s: float) -> float:
-    """The kernel receive time of a datagram as ``time.monotonic()``; ``now_s`` without
-    a usable stamp."""
+def _kernel_stamp_s(ancillary: list[tuple[int, int, bytes]]) -> float | None:
+    """The SO_TIMESTAMPNS stamp of a datagram (CLOCK_REALTIME seconds), if any."""
     for level, kind, data in ancillary:
-        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= 16:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= TIMESPEC.size:
             sec, nsec = TIMESPEC.unpack_from(data)
-            # the stamp is CLOCK_REALTIME: moved onto the monotonic clock
-            arrival_s = sec + nsec * 1e-9 - (time.time() - time.monotonic())
-            if now_s - MAX_KERNEL_QUEUE_S <= arrival_s <= now_s:
-                return arrival_s
-            return now_s
-    return now_s
+            return float(sec + nsec * 1e-9)
+    return None
+
+
+class _ClockOffset:
+    """``time.time() - time.monotonic()``, to put kernel stamps on the monotonic clock.
+
+    Measured between two monotonic reads (the tightest of a few tries) and held constant
+    for ``REFRESH_S``: re-measuring for every datagram would add the measurement's own
+    noise (a thread switch between the two reads is milliseconds) and reorder datagrams.
+    """
+
+    REFRESH_S = 1.0
+
+    def __init__(self) -> None:
+        self.offset_s = self._measure()
+        self._refresh_at_s = time.monotonic() + self.REFRESH_S
+
+    def to_monotonic_s(self, realtime_s: float, now_s: float) -> float:
+        if now_s >= self._refresh_at_s:
+            self.offset_s = self._measure()
+            self._refresh_at_s = now_s + self.REFRESH_S
+        return realtime_s - self.offset_s
+
+    @staticmethod
+    def _measure(tries: int = 5) -> float:
+        best_width_s, best_offset_s = math.inf, 0.0
+        for _ in range(tries):
+            before_s = time.monotonic()
+            realtime_s = time.time()
+            after_s = time.monotonic()
+            if after_s - before_s < best_width_s:
+                best_width_s = after_s - before_s
+                best_offset_s = realtime_s - (before_s + after_s) / 2
+        return best_offset_s
 
 
 def _bind(sock: socket.socket, address: Address) -> None:

@@ -321,7 +321,7 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
 def run_sitl(args: argparse.Namespace) -> int:
     """Serve until ``--duration`` or SIGINT / SIGTERM; the truth log is closed either way."""
     vehicle, server = build_sitl(args)
-    previous: dict[int, Any] = {}
+    previous: dict[signal.Signals, Any] = {}
 
     def stop(signum: int, frame: FrameType | None) -> None:
         server.request_stop()

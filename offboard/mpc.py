@@ -207,7 +207,7 @@ class ChainMpc:
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.csc_matrix(np.triu(P)), self._q.copy(), sp.csc_matrix(A), self._l.copy(), self._u.copy(),
-            verbose=False, warm_starting=True, polishing=True, eps_abs=eps, eps_rel=eps,
+            verbose=False, warm_starting=True, polishing=False, eps_abs=eps, eps_rel=eps,
             max_iter=max_iter, time_limit=time_limit,
         )  # fmt: skip
 

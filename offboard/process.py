@@ -106,7 +106,7 @@ class FlightLog:
 
     rows: dict[str, list[Any]] = field(default_factory=lambda: {
         k: [] for k in ("t_s", "pos_m", "vel_m_s", "ref_pos_m", "d_hat_m_s2", "thrust_n",
-                        "torque_n_m", "V", "solve_time_s", "used_solver", "euler_rad",
+                        "torque_n_m", "V", "solve_time_s", "used_solver", "euler_rad", "rates_rad_s",
                         "latency_s")})  # fmt: skip
     deadline_misses: int = 0
     setpoint_gaps: int = 0
@@ -126,6 +126,7 @@ class FlightLog:
         r["solve_time_s"].append(0.0 if out is None else out.solve_time_s)
         r["used_solver"].append(0.0 if out is None else float(out.used_solver))
         r["euler_rad"].append(euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)))
+        r["rates_rad_s"].append(state.rates_rad_s)
         r["latency_s"].append(latency_s)
 
     def series(self) -> dict[str, Array]:

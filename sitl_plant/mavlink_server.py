@@ -31,16 +31,20 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as ml
+from pymavlink.dialects.v20.common import MAVLink_message as Message
 
 from sitl_plant.commander import CommandOutcome, MavResult, px4_set_mode_acks
 from sitl_plant.lockstep import GateEvent, LockstepGate
 from sitl_plant.params import ParamEntry, ParamType
 
-Message = ml.MAVLink_message
+if TYPE_CHECKING:
+    from sitl_plant.vehicle import Vehicle
+
 Address = tuple[str, int]
+Vec3 = tuple[float, float, float]
 
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
 MAV_TYPE_QUADROTOR = 2
@@ -379,7 +383,7 @@ class SitlServer:
     lockstep timeouts, ...). ``t_us`` is the simulated time in microseconds.
     """
 
-    def __init__(self, vehicle: Any, config: SitlWireConfig | None = None) -> None:
+    def __init__(self, vehicle: Vehicle, config: SitlWireConfig | None = None) -> None:
         self.vehicle = vehicle
         self.config = config if config is not None else SitlWireConfig()
         self.system_id = self.config.system_id
@@ -547,7 +551,6 @@ class SitlServer:
         """Serve until ``duration_s`` of simulated time has passed (None: until
         ``request_stop``), in lockstep or in real time as configured."""
         end_us = None if duration_s is None else self.t_us + round(duration_s * 1e6)
-        self._stop = False
         if self.config.lockstep:
             self._run_lockstep(end_us)
         else:
@@ -827,7 +830,7 @@ class SitlServer:
             return MavResult.FAILED  # PX4: set_message_interval failed
         if interval == 0:
             interval = stream.default_us
-        link.set_interval(msg_id, interval, self.t_us)
+        link.set_interval(stream.msg_id, interval, self.t_us)
         return MavResult.ACCEPTED
 
     def _request_message(self, link: _Link, msg_id: int | None) -> MavResult:
@@ -920,11 +923,9 @@ class SitlServer:
         if not accepted:
             self.counters[WireEvent.INVALID_SETPOINT] += 1
 
-    def _body_ned_to_local(
-        self, mask: int, vel: tuple[float, ...], acc: tuple[float, ...]
-    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        """MAV_FRAME_BODY_NED as PX4: velocity rotated by yaw, acceleration by the full
-        attitude; an ignored component counts as 0 when the others are given."""
+    def _body_ned_to_local(self, mask: int, vel: Vec3, acc: Vec3) -> tuple[Vec3, Vec3]:
+        """MAV_FRAME_BODY_NED as PX4: velocity rotated by the yaw, acceleration by the
+        attitude, each only when none of its three components is ignored."""
         nan3 = (math.nan, math.nan, math.nan)
         qw, qx, qy, qz = self.vehicle.plant_state.q_wxyz.tolist()
         out_vel = nan3

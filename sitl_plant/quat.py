@@ -3,6 +3,11 @@
 In ``sitl_plant`` the body is FRD and the world NED. Kept separate from
 ``offboard.rotations`` on purpose: the SITL shares no code with the controller, so a
 convention bug cannot hide on both sides of the MAVLink wire.
+
+The ``quat_*`` functions take and return numpy arrays. The ``q*`` functions below them
+(``qmul``, ``qconj``, ``qnormalize``) do the same on plain float tuples: the vehicle's
+control loop calls them a thousand times a second, where numpy's per-call overhead on
+4-element arrays would dominate.
 """
 
 from __future__ import annotations
@@ -13,6 +18,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Vec = NDArray[np.float64]
+Quat = tuple[float, float, float, float]
+
+
+def _floats4(q_wxyz: ArrayLike) -> Quat:
+    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
+    return w, x, y, z
 
 
 def quat_normalize(q_wxyz: ArrayLike) -> Vec:
@@ -26,16 +37,7 @@ def quat_normalize(q_wxyz: ArrayLike) -> Vec:
 
 def quat_multiply(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> Vec:
     """Hamilton product ``a * b`` (rotation ``b`` applied first, then ``a``)."""
-    aw, ax, ay, az = (float(c) for c in np.asarray(a_wxyz, dtype=float))
-    bw, bx, by, bz = (float(c) for c in np.asarray(b_wxyz, dtype=float))
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
+    return np.array(qmul(_floats4(a_wxyz), _floats4(b_wxyz)))
 
 
 def quat_conjugate(q_wxyz: ArrayLike) -> Vec:
@@ -46,7 +48,7 @@ def quat_conjugate(q_wxyz: ArrayLike) -> Vec:
 
 def quat_to_rotation_matrix(q_wxyz: ArrayLike) -> Vec:
     """3x3 matrix R with ``v_world = R @ v_body``; ``q`` need not be unit."""
-    w, x, y, z = quat_normalize(q_wxyz)
+    w, x, y, z = quat_normalize(q_wxyz).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -91,7 +93,7 @@ def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Ve
 
 def quat_to_euler_zyx(q_wxyz: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in rad of an FRD -> NED quaternion; pitch clamped to +-pi/2."""
-    w, x, y, z = (float(c) for c in quat_normalize(q_wxyz))
+    w, x, y, z = qnormalize(_floats4(q_wxyz))
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -103,3 +105,33 @@ def quat_angle_between(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> float:
     rel = quat_multiply(quat_conjugate(quat_normalize(a_wxyz)), quat_normalize(b_wxyz))
     # atan2 instead of acos(w): accurate for tiny angles too
     return 2.0 * math.atan2(float(np.linalg.norm(rel[1:])), abs(float(rel[0])))
+
+
+# -- plain-float forms for the control loop ---------------------------------------------
+
+
+def qmul(a: Quat, b: Quat) -> Quat:
+    """Hamilton product ``a * b`` of float tuples (as ``quat_multiply``)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def qconj(q: Quat) -> Quat:
+    """Conjugate of a float tuple (as ``quat_conjugate``)."""
+    w, x, y, z = q
+    return w, -x, -y, -z
+
+
+def qnormalize(q: Quat) -> Quat:
+    """Unit quaternion of a float tuple (as ``quat_normalize``); ValueError if zero."""
+    w, x, y, z = q
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if not norm > 0.0:
+        raise ValueError(f"cannot normalise quaternion {q!r}")
+    return w / norm, x / norm, y / norm, z / norm

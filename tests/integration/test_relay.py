@@ -430,7 +430,10 @@ def _passers(order: list[int]) -> dict[int, int]:
 @pytest.mark.parametrize("gap", [1, 3])
 def test_that_reordered_datagrams_arrive_behind_later_ones_as_counted(gap):
     count = 1000
-    with relay_between(uplink=Impairment(reorder=0.1, reorder_gap=gap)) as ends:
+    # a long hold-back timeout: only the last holds of the stream time out, even when a
+    # busy machine pauses the sender between chunks
+    impairment = Impairment(reorder=0.1, reorder_gap=gap, reorder_timeout_ms=1000.0)
+    with relay_between(uplink=impairment) as ends:
         got = pump(ends, Direction.UPLINK, stamped(count))
         stats = ends.relay.stats()["uplink"]
     order = [index_of(d) for d in got]

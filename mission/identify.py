@@ -1,0 +1,106 @@
+"""``flmpc identify --connect URL``: fly small attitude and body-rate steps on a vehicle in
+OFFBOARD, fit the autopilot's inner-loop time constants, and write them as the
+``inner_loop`` section a mission can use (``inner_loop: path/to/file.yaml``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from mission.airframes import controller_model, load_airframe
+from mission.config import InnerLoopSpec, Mission, StartSpec
+from mission.offboard_run import run_offboard
+from mission.schema import ConfigError
+from mission.trajectories import Waypoint
+from offboard.identification import StepPlan, StepTestPilot, fit_plan
+from offboard.process import ExitCode
+from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+from offboard.state import VehicleState
+
+
+def identify(
+    url: str, airframe_name: str, takeoff_altitude_m: float, out_dir: Path | None, plan: StepPlan | None = None
+) -> tuple[ExitCode, dict[str, Any]]:
+    """Fly the step plan on the vehicle at ``url`` and fit; returns the exit code and the
+    fitted figures (empty when the flight failed)."""
+    plan = plan or StepPlan()
+    model = controller_model(load_airframe(airframe_name))
+    mission = Mission(
+        name="identify", trajectory=_hold_spec(), airframe=airframe_name, duration_s=plan.duration_s,
+        start=StartSpec(takeoff_altitude_m=takeoff_altitude_m), setpoint_mode="attitude",
+    )  # fmt: skip
+
+    def make_pilot(start: VehicleState) -> StepTestPilot:
+        _, _, yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))
+        hold = Waypoint(target_m=tuple(float(x) for x in start.pos_m), yaw_rad=yaw, duration_s=plan.duration_s)  # type: ignore[arg-type]
+        return StepTestPilot(plan, model, yaw, hold)
+
+    code, _, process = run_offboard(mission, url, out_dir, pilot_factory=make_pilot)
+    series = process.log.series()
+    if code != ExitCode.OK or series["t_s"].size == 0:
+        return code, {}
+    euler = series["euler_rad"]
+    # The log is z-up/FLU; the steps were commanded in FRD: pitch and q change sign.
+    euler_frd = np.column_stack([euler[:, 0], -euler[:, 1], euler[:, 2]])
+    rates_frd = series["rates_rad_s"] * np.array([1.0, -1.0, -1.0])
+    return code, fit_plan(plan, series["t_s"], euler_frd, rates_frd)
+
+
+def _hold_spec() -> Any:
+    from mission.trajectories import WaypointSpec
+
+    return WaypointSpec(kind="waypoint", target_m=(0.0, 0.0, 0.0))
+
+
+def inner_loop_document(fit: dict[str, float], url: str) -> dict[str, Any]:
+    spec = InnerLoopSpec(
+        model_lag=True,
+        attitude_time_constant_s=round(fit["attitude_time_constant_s"], 4),
+        rate_time_constant_s=round(fit["rate_time_constant_s"], 4),
+    )
+    return {"inner_loop": {k: getattr(spec, k) for k in ("model_lag", "attitude_time_constant_s", "rate_time_constant_s")},
+            "identified": {"connect": url, **{k: round(v, 4) for k, v in fit.items()}}}  # fmt: skip
+
+
+def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "identify", help="fit the autopilot's inner-loop lag from small attitude and rate steps",
+        description="Take off, fly 10 deg roll and pitch steps and 60 deg/s rate steps in OFFBOARD, land, "
+        "and write the fitted first-order time constants as a YAML 'inner_loop' section.",
+    )  # fmt: skip
+    p.add_argument("--connect", required=True, metavar="URL")
+    p.add_argument("--airframe", default="sih-quadx", metavar="NAME_OR_FILE", help="for hover thrust (default sih-quadx)")
+    p.add_argument("--takeoff-altitude", type=float, default=5.0, metavar="M")
+    p.add_argument("--output", type=Path, default=Path("inner-loop.yaml"), metavar="FILE")
+    p.add_argument("--out", type=Path, metavar="DIR", help="also keep the flight's run directory")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(handler=run_identify_command)
+
+
+def run_identify_command(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.takeoff_altitude) and 1.0 <= args.takeoff_altitude <= 100.0):
+        raise ConfigError("--takeoff-altitude", args.takeoff_altitude, "1 to 100 m")
+    load_airframe(args.airframe)
+    code, fit = identify(args.connect, args.airframe, args.takeoff_altitude, args.out)
+    if code != ExitCode.OK:
+        return int(code)
+    document = inner_loop_document(fit, args.connect)
+    args.output.write_text("# written by flmpc identify\n" + yaml.safe_dump(document, sort_keys=False), encoding="utf-8")
+    if args.json:
+        print(json.dumps(document, indent=2))
+    else:
+        il = document["inner_loop"]
+        print(f"attitude time constant {il['attitude_time_constant_s']:.3f} s, "
+              f"rate time constant {il['rate_time_constant_s']:.3f} s -> {args.output}")  # fmt: skip
+    print(f"use it in a mission: inner_loop_file: {args.output}", file=sys.stderr)
+    return 0
+
+
+__all__ = ["add_identify_parser", "identify", "inner_loop_document"]

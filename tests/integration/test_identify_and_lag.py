@@ -1,0 +1,50 @@
+"""The autopilot's inner-loop lag: identified from steps flown over MAVLink, and the
+tracking error with the lag modelled in the controller's setpoints and without it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mission.config import load_mission
+from mission.identify import identify, inner_loop_document
+from mission.offboard_run import run_with_sitl
+
+pytestmark = pytest.mark.integration
+
+
+def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(start_sitl, tmp_path: Path) -> None:
+    sitl = start_sitl("--lockstep", "--no-gcs")
+    code, fit = identify(f"udpin://127.0.0.1:{sitl.api_port}", "sih-quadx", 5.0, None)
+    assert code == 0
+    # PX4 SIH measured: attitude 90 % at 0.43 s (first order: delay + 2.3 tau), rate 90 % at 0.14-0.17 s
+    assert 0.15 <= fit["attitude_time_constant_s"] <= 0.35
+    assert 0.03 <= fit["rate_time_constant_s"] <= 0.15
+    lag_file = tmp_path / "inner-loop.yaml"
+    lag_file.write_text(yaml.safe_dump(inner_loop_document(fit, "test")))
+    mission_file = tmp_path / "mission.yaml"
+    mission_file.write_text(
+        "name: m\nairframe: sih-quadx\ntrajectory: {kind: helix}\ninner_loop_file: inner-loop.yaml\n"
+    )
+    mission = load_mission(mission_file)
+    assert mission.inner_loop.attitude_time_constant_s == pytest.approx(fit["attitude_time_constant_s"], abs=1e-3)
+
+
+def _helix_from_hover(tmp_path: Path, model_lag: bool) -> Path:
+    path = tmp_path / f"helix-lag-{model_lag}.yaml"
+    path.write_text(
+        "name: helix-from-hover\nairframe: sih-quadx\nduration_s: 20.0\n"
+        "start: {takeoff_altitude_m: 5.0}\ntrajectory: {kind: helix}\n"
+        f"setpoint_mode: attitude\ninner_loop: {{model_lag: {str(model_lag).lower()}}}\n"
+    )
+    return path
+
+
+def test_that_modelling_the_inner_loop_lag_is_what_makes_attitude_setpoints_track(tmp_path: Path) -> None:
+    with_lag = run_with_sitl(str(_helix_from_hover(tmp_path, True)), tmp_path / "lag")[1]
+    without = run_with_sitl(str(_helix_from_hover(tmp_path, False)), tmp_path / "nolag")[1]
+    print(f"3D RMSE with the lag model {with_lag['rmse_m']['3d']:.4f} m, without {without['rmse_m']['3d']:.4f} m")
+    assert with_lag["rmse_m"]["3d"] <= 0.1
+    assert without["rmse_m"]["3d"] >= 5.0 * with_lag["rmse_m"]["3d"]
