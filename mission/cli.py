@@ -12,6 +12,7 @@ from pathlib import Path
 
 from mission.identify import add_identify_parser
 from mission.offboard_run import add_offboard_parsers
+from mission.relay import add_relay_parser
 from mission.schema import ConfigError
 from mission.sitl_launch import add_sitl_parser
 
@@ -110,6 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_sitl_parser,
         add_offboard_parsers,
         add_identify_parser,
+        add_relay_parser,
         _report_parser,
     ]
     for register in registrars:

@@ -136,7 +136,7 @@ class Impairment:
       are XORed with a random non-zero mask (length unchanged; both copies of a
       duplicate carry the same damage).
     - ``outages``: ``(start_s, duration_s)`` windows from relay start in which the link is
-      down: nothing that arrives is accepted and nothing queued is delivered.
+      down: nothing that arrives is accepted and nothing that falls due is delivered.
     - ``rate_kbit_s``: serialisation at this rate (datagram payload bytes, no IP/UDP
       headers, like a serial radio); a datagram that would wait longer than
       ``queue_limit_ms`` behind the ones before it is dropped. None: unlimited.
@@ -971,7 +971,8 @@ def _announce(relay: Relay) -> None:
     up, down = relay.impairment(Direction.UPLINK), relay.impairment(Direction.DOWNLINK)
     print(
         f"relay: {_address_text(relay.listen_address)} <-> {_address_text(relay.target)} "
-        f"from {_address_text(relay.upstream_address)} ({relay.mode}), seed {relay.seed}\n"
+        f"from {_address_text(relay.upstream_address)} ({relay.mode}), seed {relay.seed}, "
+        f"arrival times from the {'kernel' if relay.kernel_timestamps else 'relay thread'}\n"
         f"  uplink:   {_describe(up)}\n  downlink: {_describe(down)}",
         file=sys.stderr,
         flush=True,

@@ -333,11 +333,12 @@ def run_sitl(args: argparse.Namespace) -> int:
     try:
         cfg = server.config
         ports = server.local_ports
-        mode = (
-            f"lockstep {cfg.lockstep_period_s:g} s"
-            if cfg.lockstep
-            else f"real time x{cfg.speed_factor:g}"
-        )
+        if cfg.lockstep:
+            mode = f"lockstep {cfg.lockstep_period_s:g} s"
+            if args.speed != 1.0:
+                mode += " (--speed does not apply in lockstep)"
+        else:
+            mode = f"real time x{cfg.speed_factor:g}"
         links = f"api {cfg.api_remote[0]}:{cfg.api_remote[1]} (local {ports['api']})"
         if server.gcs is not None:
             links += f", gcs {cfg.gcs_remote[0]}:{cfg.gcs_remote[1]} (local {ports['gcs']})"

@@ -38,9 +38,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.airframe import Airframe
-from sitl_plant.quat import quat_conjugate, quat_multiply, quat_normalize
+from sitl_plant.quat import Quat, qconj, qmul, qnormalize
 
 Vec = NDArray[np.float64]
+V3 = tuple[float, float, float]
 
 G_M_S2 = 9.80665  # PX4 CONSTANTS_ONE_G, used by PositionControl
 
@@ -147,6 +148,64 @@ class Px4Params:
         return replace(cls(), **updates)
 
 
+
+
+# ---------------------------------------------------------------------------------------
+# Plain-float helpers
+# ---------------------------------------------------------------------------------------
+# The cascade runs at 250-1000 Hz on 3- and 4-vectors. numpy costs about a microsecond
+# per call on arrays that small, more than the arithmetic itself, so the hot path works
+# on float tuples; the public methods convert at their boundary and return arrays.
+
+
+def _floats(value: ArrayLike, size: int) -> tuple[float, ...]:
+    """``value`` as a tuple of ``size`` floats (ValueError for another shape)."""
+    out = np.asarray(value, dtype=float).reshape(size).tolist()
+    return tuple(out)
+
+
+def _vec3(value: ArrayLike) -> V3:
+    x, y, z = _floats(value, 3)
+    return x, y, z
+
+
+def _quat4(value: ArrayLike) -> Quat:
+    w, x, y, z = _floats(value, 4)
+    return w, x, y, z
+
+
+def _clamp(value: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float (NaN passes through)."""
+    return min(max(value, lo), hi)
+
+
+def _finite_or_zero(value: float) -> float:
+    return value if math.isfinite(value) else 0.0
+
+
+def _div(a: float, b: float) -> float:
+    """``a / b`` with numpy's semantics for ``b == 0`` (inf or NaN, no exception)."""
+    if b != 0.0:
+        return a / b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.float64(a) / b)
+
+
+def _norm3(v: V3) -> float:
+    x, y, z = v
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def _cross(a: V3, b: V3) -> V3:
+    ax, ay, az = a
+    bx, by, bz = b
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
+def _dot3(a: V3, b: V3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 # ---------------------------------------------------------------------------------------
 # Filters (PX4 mathlib)
 # ---------------------------------------------------------------------------------------
@@ -154,8 +213,8 @@ class Px4Params:
 
 class _LowPass2p:
     """2nd-order Butterworth low-pass (bilinear transform, direct form II), PX4's
-    ``LowPassFilter2p``; vector-valued. Passes through when the cutoff is 0 or not below
-    Nyquist. Coefficients follow the sample period ``dt_s`` of each call."""
+    ``LowPassFilter2p``, on 3-vectors (float tuples). Passes through when the cutoff is
+    0 or not below Nyquist. Coefficients follow the sample period ``dt_s`` of each call."""
 
     def __init__(self, cutoff_hz: float) -> None:
         self._cutoff_hz = float(cutoff_hz)
@@ -163,8 +222,8 @@ class _LowPass2p:
         self._enabled = False
         self._b = (1.0, 0.0, 0.0)
         self._a = (0.0, 0.0)
-        self._d1: Vec | None = None
-        self._d2: Vec | None = None
+        self._d1: V3 | None = None
+        self._d2: V3 | None = None
 
     def _set_sample_period(self, dt_s: float) -> None:
         self._dt_s = dt_s
@@ -179,29 +238,34 @@ class _LowPass2p:
         self._b = (b0, 2.0 * b0, b0)
         self._a = (2.0 * (ohm * ohm - 1.0) / c, (1.0 - k + ohm * ohm) / c)
 
-    def reset(self, sample: ArrayLike | None = None) -> None:
+    def reset(self, sample: V3 | None = None) -> None:
         """Forget the history; with ``sample``, start in steady state at that value."""
         if sample is None or not self._enabled:
             self._d1 = self._d2 = None
             return
-        x = np.asarray(sample, dtype=float)
-        d = x / sum(self._b)
-        self._d1, self._d2 = d.copy(), d.copy()
+        gain = sum(self._b)
+        d = (sample[0] / gain, sample[1] / gain, sample[2] / gain)
+        self._d1 = self._d2 = d
 
-    def apply(self, sample: ArrayLike, dt_s: float) -> Vec:
-        x = np.asarray(sample, dtype=float)
+    def apply(self, sample: V3, dt_s: float) -> V3:
         if dt_s != self._dt_s:
             self._set_sample_period(dt_s)
         if not self._enabled:
-            return x.copy()
+            return sample
         if self._d1 is None or self._d2 is None:
-            self.reset(x)
+            self.reset(sample)
         assert self._d1 is not None and self._d2 is not None
-        d0 = x - self._d1 * self._a[0] - self._d2 * self._a[1]
-        out = d0 * self._b[0] + self._d1 * self._b[1] + self._d2 * self._b[2]
+        a1, a2 = self._a
+        b0, b1, b2 = self._b
+        (x0, x1, x2), (p0, p1, p2), (q0, q1, q2) = sample, self._d1, self._d2
+        d0 = (x0 - p0 * a1 - q0 * a2, x1 - p1 * a1 - q1 * a2, x2 - p2 * a1 - q2 * a2)
         self._d2 = self._d1
         self._d1 = d0
-        return out
+        return (
+            d0[0] * b0 + p0 * b1 + q0 * b2,
+            d0[1] * b0 + p1 * b1 + q1 * b2,
+            d0[2] * b0 + p2 * b1 + q2 * b2,
+        )
 
 
 class _AlphaFilter:
@@ -222,30 +286,38 @@ class _AlphaFilter:
 
 
 class _BlockDerivative:
-    """PX4's ``BlockDerivative``: backward difference through a first-order low-pass
-    (``BlockLowPass``: ``a = b / (1 + b)``, ``b = 2 pi fc dt``); 0 on the first call."""
+    """PX4's ``BlockDerivative`` on 3-vectors: backward difference through a first-order
+    low-pass (``BlockLowPass``: ``a = b / (1 + b)``, ``b = 2 pi fc dt``); 0 on the first
+    call."""
 
-    def __init__(self, cutoff_hz: float, size: int = 3) -> None:
+    def __init__(self, cutoff_hz: float) -> None:
         self._cutoff_hz = float(cutoff_hz)
-        self._size = size
-        self._u: Vec | None = None
-        self._state = np.zeros(size)
+        self._u: V3 | None = None
+        self._state: V3 = (0.0, 0.0, 0.0)
 
     def reset(self) -> None:
         self._u = None
-        self._state = np.zeros(self._size)
+        self._state = (0.0, 0.0, 0.0)
 
-    def update(self, value: ArrayLike, dt_s: float) -> Vec:
-        x = np.asarray(value, dtype=float)
-        raw = np.zeros(self._size) if self._u is None else (x - self._u) / dt_s
-        self._u = x.copy()
+    def update(self, value: V3, dt_s: float) -> V3:
+        u = self._u
+        if u is None:
+            raw = (0.0, 0.0, 0.0)
+        else:
+            raw = ((value[0] - u[0]) / dt_s, (value[1] - u[1]) / dt_s, (value[2] - u[2]) / dt_s)
+        self._u = value
         if self._cutoff_hz > 0.0:
             b = 2.0 * math.pi * self._cutoff_hz * dt_s
             a = b / (1.0 + b)
-            self._state = a * raw + (1.0 - a) * self._state
+            s = self._state
+            self._state = (
+                a * raw[0] + (1.0 - a) * s[0],
+                a * raw[1] + (1.0 - a) * s[1],
+                a * raw[2] + (1.0 - a) * s[2],
+            )
         else:
             self._state = raw
-        return self._state.copy()
+        return self._state
 
 
 # ---------------------------------------------------------------------------------------
@@ -253,65 +325,66 @@ class _BlockDerivative:
 # ---------------------------------------------------------------------------------------
 
 
-def _canonical(q: Vec) -> Vec:
+def _canonical(q: Quat) -> Quat:
     """PX4 ``Quaternion::canonical``: sign such that the first non-zero component is > 0."""
     for c in q:
         if abs(c) > _FLT_EPSILON:
-            return q if c > 0.0 else -q
+            return q if c > 0.0 else (-q[0], -q[1], -q[2], -q[3])
     return q
 
 
-def _dcm_z(q: Vec) -> Vec:
+def _dcm_z(q: Quat) -> V3:
     """Third column of R(q): body z axis in world coordinates."""
     w, x, y, z = q
-    return np.array([2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)])
+    return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
 
 
-def _quat_between(src: Vec, dst: Vec) -> Vec:
+def _quat_between(src: V3, dst: V3) -> Quat:
     """Shortest rotation taking ``src`` to ``dst`` (PX4 ``Quaternion(src, dst)``)."""
-    cr = np.cross(src, dst)
-    dt = float(np.dot(src, dst))
-    if np.linalg.norm(cr) < 1e-5 and dt < 0.0:
+    cr = _cross(src, dst)
+    dt = _dot3(src, dst)
+    if _norm3(cr) < 1e-5 and dt < 0.0:
         # antiparallel: rotate by pi about an axis perpendicular to src
-        a = np.abs(src)
-        if a[0] < a[1]:
-            if a[0] < a[2]:
-                cr = np.array([0.0, src[2], -src[1]])
-            else:
-                cr = np.array([src[1], -src[0], 0.0])
-        elif a[1] < a[2]:
-            cr = np.array([-src[2], 0.0, src[0]])
+        s0, s1, s2 = src
+        a0, a1, a2 = abs(s0), abs(s1), abs(s2)
+        if a0 < a1:
+            axis = (0.0, s2, -s1) if a0 < a2 else (s1, -s0, 0.0)
+        elif a1 < a2:
+            axis = (-s2, 0.0, s0)
         else:
-            cr = np.array([src[1], -src[0], 0.0])
-        cr = cr / np.linalg.norm(cr)
-        q = np.array([0.0, *cr])
+            axis = (s1, -s0, 0.0)
+        n = _norm3(axis)
+        q = (0.0, axis[0] / n, axis[1] / n, axis[2] / n)
     else:
-        w = dt + math.sqrt(float(np.dot(src, src)) * float(np.dot(dst, dst)))
-        q = np.array([w, *cr])
-    return q / np.linalg.norm(q)
+        q = (dt + math.sqrt(_dot3(src, src) * _dot3(dst, dst)), *cr)
+    return qnormalize(q)
 
 
-def _quat_from_dcm(r: Vec) -> Vec:
-    """Unit quaternion (w >= 0 branch choice as PX4 ``Quaternion(Dcm)``) of rotation ``r``."""
-    tr = float(np.trace(r))
+def _quat_from_dcm(r: tuple[V3, V3, V3]) -> Quat:
+    """Unit quaternion (w >= 0 branch choice as PX4 ``Quaternion(Dcm)``) of rotation ``r``
+    (rows)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+    tr = r00 + r11 + r22
+    q: Quat
     if tr > 0.0:
         t = math.sqrt(1.0 + tr)
         s = 0.5 / t
-        q = [0.5 * t, (r[2, 1] - r[1, 2]) * s, (r[0, 2] - r[2, 0]) * s, (r[1, 0] - r[0, 1]) * s]
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        t = math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = (0.5 * t, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s)
+    elif r00 > r11 and r00 > r22:
+        t = math.sqrt(1.0 + r00 - r11 - r22)
         s = 0.5 / t
-        q = [(r[2, 1] - r[1, 2]) * s, 0.5 * t, (r[1, 0] + r[0, 1]) * s, (r[0, 2] + r[2, 0]) * s]
-    elif r[1, 1] > r[2, 2]:
-        t = math.sqrt(1.0 - r[0, 0] + r[1, 1] - r[2, 2])
+        q = ((r21 - r12) * s, 0.5 * t, (r10 + r01) * s, (r02 + r20) * s)
+    elif r11 > r22:
+        t = math.sqrt(1.0 - r00 + r11 - r22)
         s = 0.5 / t
-        q = [(r[0, 2] - r[2, 0]) * s, (r[1, 0] + r[0, 1]) * s, 0.5 * t, (r[2, 1] + r[1, 2]) * s]
+        q = ((r02 - r20) * s, (r10 + r01) * s, 0.5 * t, (r21 + r12) * s)
     else:
-        t = math.sqrt(1.0 - r[0, 0] - r[1, 1] + r[2, 2])
+        t = math.sqrt(1.0 - r00 - r11 + r22)
         s = 0.5 / t
-        q = [(r[1, 0] - r[0, 1]) * s, (r[0, 2] + r[2, 0]) * s, (r[2, 1] + r[1, 2]) * s, 0.5 * t]
-    qa = np.array(q, dtype=float)
-    return qa / np.linalg.norm(qa)
+        q = ((r10 - r01) * s, (r02 + r20) * s, (r21 + r12) * s, 0.5 * t)
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return _div(w, n), _div(x, n), _div(y, n), _div(z, n)
 
 
 # ---------------------------------------------------------------------------------------
@@ -331,12 +404,12 @@ class AttitudeController:
 
     def __init__(self, params: Px4Params) -> None:
         self._yaw_w = min(max(params.mc_yaw_weight, 0.0), 1.0)
-        gain = np.array([params.mc_roll_p, params.mc_pitch_p, params.mc_yaw_p], dtype=float)
-        if self._yaw_w > 1e-4:
-            gain[2] /= self._yaw_w
-        self._gain = gain
-        self._rate_limit = np.radians(
-            [params.mc_rollrate_max, params.mc_pitchrate_max, params.mc_yawrate_max]
+        yaw_gain = params.mc_yaw_p / self._yaw_w if self._yaw_w > 1e-4 else params.mc_yaw_p
+        self._gain: V3 = (float(params.mc_roll_p), float(params.mc_pitch_p), float(yaw_gain))
+        self._rate_limit: V3 = (
+            math.radians(params.mc_rollrate_max),
+            math.radians(params.mc_pitchrate_max),
+            math.radians(params.mc_yawrate_max),
         )
 
     def update(
@@ -349,51 +422,55 @@ class AttitudeController:
         (NaN = none), mapped into the body frame. The result is clamped to
         ``MC_*RATE_MAX``.
         """
-        q = quat_normalize(q_wxyz)
-        qd = quat_normalize(q_sp_wxyz)
+        return np.array(self.rates_sp(_quat4(q_sp_wxyz), _quat4(q_wxyz), yaw_rate_ff_rad_s))
+
+    def rates_sp(self, q_sp_wxyz: Quat, q_wxyz: Quat, yaw_rate_ff_rad_s: float = 0.0) -> V3:
+        """``update`` on float tuples: the body-rate setpoint as a float tuple."""
+        q = qnormalize(q_wxyz)
+        qd = qnormalize(q_sp_wxyz)
 
         # reduced desired attitude: the shortest rotation of the thrust axis, yaw ignored
-        e_z = _dcm_z(q)
-        e_z_d = _dcm_z(qd)
-        qd_red = _quat_between(e_z, e_z_d)
+        qd_red = _quat_between(_dcm_z(q), _dcm_z(qd))
         if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
             # thrust axes opposite: full attitude control gives no yaw input anyway
             qd_red = qd
         else:
-            qd_red = quat_multiply(qd_red, q)
+            qd_red = qmul(qd_red, q)
 
         # qd = qd_red * q_dyaw: scale the remaining yaw rotation by the yaw weight
-        q_mix = _canonical(quat_multiply(quat_conjugate(qd_red), qd))
-        w_mix = min(max(float(q_mix[0]), -1.0), 1.0)
-        z_mix = min(max(float(q_mix[3]), -1.0), 1.0)
-        q_dyaw = np.array(
-            [
-                math.cos(self._yaw_w * math.acos(w_mix)),
-                0.0,
-                0.0,
-                math.sin(self._yaw_w * math.asin(z_mix)),
-            ]
+        q_mix = _canonical(qmul(qconj(qd_red), qd))
+        w_mix = _clamp(q_mix[0], -1.0, 1.0)
+        z_mix = _clamp(q_mix[3], -1.0, 1.0)
+        q_dyaw = (
+            math.cos(self._yaw_w * math.acos(w_mix)),
+            0.0,
+            0.0,
+            math.sin(self._yaw_w * math.asin(z_mix)),
         )
-        qd = quat_multiply(qd_red, q_dyaw)
+        qd = qmul(qd_red, q_dyaw)
 
         # error quaternion, sin(alpha/2)-scaled axis as the error vector
-        qe = _canonical(quat_multiply(quat_conjugate(q), qd))
-        rate_sp = 2.0 * qe[1:] * self._gain
+        _, ex, ey, ez = _canonical(qmul(qconj(q), qd))
+        gx, gy, gz = self._gain
+        rx, ry, rz = 2.0 * ex * gx, 2.0 * ey * gy, 2.0 * ez * gz
 
         if math.isfinite(yaw_rate_ff_rad_s):
             # world z axis expressed in the body frame: third row of R(q)
             w, x, y, z = q
-            z_world_in_body = np.array(
-                [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]
-            )
-            rate_sp = rate_sp + z_world_in_body * yaw_rate_ff_rad_s
+            ff = yaw_rate_ff_rad_s
+            rx += 2.0 * (x * z - w * y) * ff
+            ry += 2.0 * (y * z + w * x) * ff
+            rz += (1.0 - 2.0 * (x * x + y * y)) * ff
 
-        return np.clip(rate_sp, -self._rate_limit, self._rate_limit)
+        lx, ly, lz = self._rate_limit
+        return _clamp(rx, -lx, lx), _clamp(ry, -ly, ly), _clamp(rz, -lz, lz)
 
 
 # ---------------------------------------------------------------------------------------
 # Rate control (lib/rate_control RateControl + mc_rate_control's yaw torque filter)
 # ---------------------------------------------------------------------------------------
+
+_I_FACTOR_RATE = math.radians(400.0)  # PX4: the I gain vanishes at a 400 deg/s error
 
 
 class RateController:
@@ -407,35 +484,44 @@ class RateController:
     """
 
     def __init__(self, params: Px4Params) -> None:
-        k = np.array([params.mc_rollrate_k, params.mc_pitchrate_k, params.mc_yawrate_k])
-        self._p = k * np.array([params.mc_rollrate_p, params.mc_pitchrate_p, params.mc_yawrate_p])
-        self._i = k * np.array([params.mc_rollrate_i, params.mc_pitchrate_i, params.mc_yawrate_i])
-        self._d = k * np.array([params.mc_rollrate_d, params.mc_pitchrate_d, params.mc_yawrate_d])
-        self._ff = np.array([params.mc_rollrate_ff, params.mc_pitchrate_ff, params.mc_yawrate_ff])
-        self._int_lim = np.array([params.mc_rr_int_lim, params.mc_pr_int_lim, params.mc_yr_int_lim])
+        k = (params.mc_rollrate_k, params.mc_pitchrate_k, params.mc_yawrate_k)
+
+        def scaled(roll: float, pitch: float, yaw: float) -> V3:
+            return float(k[0] * roll), float(k[1] * pitch), float(k[2] * yaw)
+
+        self._p = scaled(params.mc_rollrate_p, params.mc_pitchrate_p, params.mc_yawrate_p)
+        self._i = scaled(params.mc_rollrate_i, params.mc_pitchrate_i, params.mc_yawrate_i)
+        self._d = scaled(params.mc_rollrate_d, params.mc_pitchrate_d, params.mc_yawrate_d)
+        self._ff = _vec3((params.mc_rollrate_ff, params.mc_pitchrate_ff, params.mc_yawrate_ff))
+        self._int_lim = _vec3((params.mc_rr_int_lim, params.mc_pr_int_lim, params.mc_yr_int_lim))
         self._yaw_tq_cutoff_hz = params.mc_yaw_tq_cutoff
         self._dgyro_cutoff_hz = params.imu_dgyro_cutoff
         self.reset()
 
     def reset(self) -> None:
         """Zero the integrator and the filters (PX4 does this on disarm)."""
-        self._int = np.zeros(3)
-        self._sat_pos = np.zeros(3, dtype=bool)
-        self._sat_neg = np.zeros(3, dtype=bool)
+        self._int: V3 = (0.0, 0.0, 0.0)
+        self._sat_pos = (False, False, False)
+        self._sat_neg = (False, False, False)
         self._yaw_lpf = _AlphaFilter(self._yaw_tq_cutoff_hz)
         self._accel_lpf = _LowPass2p(self._dgyro_cutoff_hz)
-        self._rates_prev: Vec | None = None
+        self._rates_prev: V3 | None = None
 
     @property
     def integral(self) -> Vec:
         """Integrator state (3,), normalised torque."""
-        return self._int.copy()
+        return np.array(self._int)
+
+    def set_integral(self, values: ArrayLike) -> None:
+        """Overwrite the integrator (3,), e.g. to carry it over to new gains."""
+        self._int = _vec3(values)
 
     def set_saturation(self, positive: ArrayLike, negative: ArrayLike) -> None:
         """Allocator feedback per axis (3,) bool: torque could not be increased
         (``positive``) or decreased (``negative``)."""
-        self._sat_pos = np.asarray(positive, dtype=bool).reshape(3)
-        self._sat_neg = np.asarray(negative, dtype=bool).reshape(3)
+        px, py, pz = np.asarray(positive, dtype=bool).reshape(3).tolist()
+        nx, ny, nz = np.asarray(negative, dtype=bool).reshape(3).tolist()
+        self._sat_pos, self._sat_neg = (px, py, pz), (nx, ny, nz)
 
     def update(
         self,
@@ -451,38 +537,56 @@ class RateController:
         ``IMU_DGYRO_CUTOFF`` Butterworth); None differentiates ``rates_frd_rad_s`` here
         with that filter. ``dt_s`` is clamped to [0.125 ms, 20 ms] as PX4 does.
         """
+        accel = None if angular_accel_frd_rad_s2 is None else _vec3(angular_accel_frd_rad_s2)
+        return np.array(
+            self.torque(_vec3(rates_sp_frd_rad_s), _vec3(rates_frd_rad_s), accel, dt_s, landed)
+        )
+
+    def torque(
+        self, rates_sp: V3, rates: V3, accel: V3 | None, dt_s: float, landed: bool
+    ) -> V3:
+        """``update`` on float tuples: the normalised torque as a float tuple."""
         dt = min(max(float(dt_s), 0.000125), 0.02)
-        rates = np.asarray(rates_frd_rad_s, dtype=float)
-        rates_sp = np.asarray(rates_sp_frd_rad_s, dtype=float)
         # NaN setpoint axes: hold the current rate (PX4's vehicle_rates_setpoint handling)
-        rates_sp = np.where(np.isfinite(rates_sp), rates_sp, rates)
+        sp = tuple(s if math.isfinite(s) else r for s, r in zip(rates_sp, rates, strict=True))
 
-        if angular_accel_frd_rad_s2 is None:
-            raw = np.zeros(3) if self._rates_prev is None else (rates - self._rates_prev) / dt
-            self._rates_prev = rates.copy()
+        if accel is None:
+            prev = self._rates_prev
+            if prev is None:
+                raw: V3 = (0.0, 0.0, 0.0)
+            else:
+                raw = ((rates[0] - prev[0]) / dt, (rates[1] - prev[1]) / dt, (rates[2] - prev[2]) / dt)
+            self._rates_prev = rates
             accel = self._accel_lpf.apply(raw, dt)
-        else:
-            accel = np.asarray(angular_accel_frd_rad_s2, dtype=float)
 
-        error = rates_sp - rates
-        torque = self._p * error + self._int - self._d * accel + self._ff * rates_sp
-
+        error = (sp[0] - rates[0], sp[1] - rates[1], sp[2] - rates[2])
+        p, i, d, ff = self._p, self._i, self._d, self._ff
+        tx, ty, tz = (
+            p[k] * error[k] + i_state - d[k] * accel[k] + ff[k] * sp[k]
+            for k, i_state in enumerate(self._int)
+        )
         if not landed:
             self._update_integral(error, dt)
 
         # mc_rate_control: yaw torque low-pass, against rotor-acceleration torque spikes
-        torque[2] = self._yaw_lpf.update(float(torque[2]), dt)
-        return np.where(np.isfinite(torque), torque, 0.0)
+        tz = self._yaw_lpf.update(tz, dt)
+        return _finite_or_zero(tx), _finite_or_zero(ty), _finite_or_zero(tz)
 
-    def _update_integral(self, error: Vec, dt: float) -> None:
-        e = error.copy()
-        e = np.where(self._sat_pos, np.minimum(e, 0.0), e)
-        e = np.where(self._sat_neg, np.maximum(e, 0.0), e)
-        # reduce the I gain for large errors (no bounce-back after flips)
-        i_factor = np.maximum(0.0, 1.0 - (e / math.radians(400.0)) ** 2)
-        candidate = self._int + i_factor * self._i * e * dt
-        ok = np.isfinite(candidate)
-        self._int = np.where(ok, np.clip(candidate, -self._int_lim, self._int_lim), self._int)
+    def _update_integral(self, error: V3, dt: float) -> None:
+        new = []
+        for k in range(3):
+            e = error[k]
+            if self._sat_pos[k]:
+                e = min(e, 0.0)
+            if self._sat_neg[k]:
+                e = max(e, 0.0)
+            # reduce the I gain for large errors (no bounce-back after flips)
+            r = e / _I_FACTOR_RATE
+            i_factor = max(0.0, 1.0 - r * r)
+            candidate = self._int[k] + i_factor * self._i[k] * e * dt
+            lim = self._int_lim[k]
+            new.append(_clamp(candidate, -lim, lim) if math.isfinite(candidate) else self._int[k])
+        self._int = (new[0], new[1], new[2])
 
 
 # ---------------------------------------------------------------------------------------
@@ -508,6 +612,22 @@ class AllocatorSaturation:
         return bool(float(np.dot(self.unallocated_torque, self.unallocated_torque)) < 1e-6)
 
 
+class _Allocation(NamedTuple):
+    """``ControlAllocator.allocate_floats``' result, float / bool tuples."""
+
+    motor_commands: tuple[float, ...]
+    unallocated_torque: V3
+    positive: tuple[bool, bool, bool]
+    negative: tuple[bool, bool, bool]
+
+    def saturation(self) -> AllocatorSaturation:
+        return AllocatorSaturation(
+            np.array(self.unallocated_torque),
+            np.array(self.positive, dtype=bool),
+            np.array(self.negative, dtype=bool),
+        )
+
+
 def rotor_effectiveness(airframe: Airframe) -> Vec:
     """PX4 effectiveness matrix (6, n) of the rotors: motor command (0..1) ->
     ``[tau_x, tau_y, tau_z, F_x, F_y, F_z]`` (N m, N; body FRD).
@@ -526,6 +646,40 @@ def rotor_effectiveness(airframe: Airframe) -> Vec:
         moment = ct * np.cross(p, axis) - ct * km * axis
         columns.append(np.concatenate((moment, ct * axis)))
     return np.array(columns, dtype=float).T
+
+
+def _desaturation_gain(direction: tuple[float, ...], u: list[float], lo: float, hi: float) -> float:
+    k_min = 0.0
+    k_max = 0.0
+    for d, ui in zip(direction, u, strict=True):
+        # weak actuators would need large gains: PX4 skips them
+        if abs(d) < 0.2:
+            continue
+        if ui < lo:
+            k = (lo - ui) / d
+            k_min = min(k_min, k)
+            k_max = max(k_max, k)
+        if ui > hi:
+            k = (hi - ui) / d
+            k_min = min(k_min, k)
+            k_max = max(k_max, k)
+    return k_min + k_max
+
+
+def _desaturate(
+    u: list[float], direction: tuple[float, ...], hi: float, increase_only: bool = False
+) -> None:
+    """Move ``u`` along ``direction`` to reduce saturation of [0, ``hi``] (in place): one
+    full step, then a half step, as PX4 (which balances over- and under-shoot)."""
+    gain = _desaturation_gain(direction, u, 0.0, hi)
+    if gain == 0.0 or (increase_only and gain < 0.0):
+        return  # nothing saturated (the common case): u stays as it is
+    for i, d in enumerate(direction):
+        u[i] += gain * d
+    gain = 0.5 * _desaturation_gain(direction, u, 0.0, hi)
+    if gain != 0.0:
+        for i, d in enumerate(direction):
+            u[i] += gain * d
 
 
 class ControlAllocator:
@@ -555,8 +709,14 @@ class ControlAllocator:
         mix[np.abs(mix) < 1e-3] = 0.0
         self.mix = mix
         self.mix.setflags(write=False)
-        self._u_min = np.zeros(self._n)
-        self._u_max = np.ones(self._n)
+        # float copies for the per-tick work: mixer rows and columns, torque rows of the
+        # effectiveness with their scale
+        self._mix_rows: tuple[tuple[float, ...], ...] = tuple(map(tuple, mix.tolist()))
+        self._mix_cols: tuple[tuple[float, ...], ...] = tuple(map(tuple, mix.T.tolist()))
+        self._torque_rows = tuple(map(tuple, self.effectiveness[:3].tolist()))
+        self._torque_scale = tuple(self.scale[:3].tolist())
+        # yaw (column 2) is mixed separately unless MC_AIRMODE = 2
+        self._first_pass = (0, 1, 2, 3, 4, 5) if airmode == 2 else (0, 1, 3, 4, 5)
 
     @staticmethod
     def _allocation_scale(mix: Vec) -> Vec:
@@ -585,79 +745,55 @@ class ControlAllocator:
         ``torque_norm_frd`` (3,): normalised roll/pitch/yaw torque; ``thrust_norm_frd``
         (3,): normalised body thrust, ``(0, 0, -T)`` for collective thrust ``T``.
         """
-        c = np.concatenate(
-            (np.asarray(torque_norm_frd, dtype=float), np.asarray(thrust_norm_frd, dtype=float))
-        )
-        c = np.where(np.isfinite(c), c, 0.0)
-        mix = self.mix
+        result = self.allocate_floats(_vec3(torque_norm_frd), _vec3(thrust_norm_frd))
+        return np.array(result.motor_commands), result.saturation()
+
+    def allocate_floats(self, torque_norm_frd: V3, thrust_norm_frd: V3) -> _Allocation:
+        """``allocate`` on float tuples."""
+        c = tuple(_finite_or_zero(v) for v in (*torque_norm_frd, *thrust_norm_frd))
+        cols = self._mix_cols
+        u = [sum(row[j] * c[j] for j in self._first_pass) for row in self._mix_rows]
         if self._airmode == 0:
-            u = mix[:, [0, 1, 3, 4, 5]] @ c[[0, 1, 3, 4, 5]]
-            self._desaturate(u, mix[:, 5], increase_only=True)  # only reduce thrust
-            self._desaturate(u, mix[:, 0])
-            self._desaturate(u, mix[:, 1])
+            _desaturate(u, cols[5], 1.0, increase_only=True)  # only reduce thrust
+            _desaturate(u, cols[0], 1.0)
+            _desaturate(u, cols[1], 1.0)
             self._mix_yaw(u, c[2])
         elif self._airmode == 1:
-            u = mix[:, [0, 1, 3, 4, 5]] @ c[[0, 1, 3, 4, 5]]
-            self._desaturate(u, mix[:, 5])
+            _desaturate(u, cols[5], 1.0)
             self._mix_yaw(u, c[2])
         else:
-            u = mix @ c
-            self._desaturate(u, mix[:, 5])
-            self._desaturate(u, mix[:, 2])  # roll/pitch before yaw
-        u = np.clip(u, self._u_min, self._u_max)
+            _desaturate(u, cols[5], 1.0)
+            _desaturate(u, cols[2], 1.0)  # roll/pitch before yaw
+        commands = tuple(_clamp(v, 0.0, 1.0) for v in u)
 
-        achieved = (self.effectiveness @ u) * self.scale
-        unallocated = c[:3] - achieved[:3]
-        achieved_all = float(np.dot(unallocated, unallocated)) < 1e-6
-        positive = np.zeros(3, dtype=bool)
-        negative = np.zeros(3, dtype=bool)
-        if not achieved_all:
-            positive = unallocated > _FLT_EPSILON
-            negative = unallocated < -_FLT_EPSILON
-        return u, AllocatorSaturation(unallocated, positive, negative)
+        unallocated = tuple(
+            c[axis] - sum(e * v for e, v in zip(row, commands, strict=True)) * scale
+            for axis, (row, scale) in enumerate(zip(self._torque_rows, self._torque_scale))
+        )
+        ux, uy, uz = unallocated
+        if ux * ux + uy * uy + uz * uz < 1e-6:
+            positive = negative = (False, False, False)
+        else:
+            positive = (ux > _FLT_EPSILON, uy > _FLT_EPSILON, uz > _FLT_EPSILON)
+            negative = (ux < -_FLT_EPSILON, uy < -_FLT_EPSILON, uz < -_FLT_EPSILON)
+        return _Allocation(commands, (ux, uy, uz), positive, negative)
 
     def rotor_speeds(self, motor_commands: ArrayLike) -> Vec:
         """Rotor speed commands (n,) in rad/s for the motor commands (see
         ``rotor_speeds_from_commands``)."""
         return rotor_speeds_from_commands(motor_commands, self._rotor_speed_max_rad_s)
 
-    def _mix_yaw(self, u: Vec, yaw: float) -> None:
-        u += self.mix[:, 2] * yaw
+    def rotor_speeds_floats(self, motor_commands: tuple[float, ...]) -> list[float]:
+        """``rotor_speeds`` on floats."""
+        w_max = self._rotor_speed_max_rad_s
+        return [w_max * math.sqrt(_clamp(u, 0.0, 1.0)) for u in motor_commands]
+
+    def _mix_yaw(self, u: list[float], yaw: float) -> None:
+        for i, m in enumerate(self._mix_cols[2]):
+            u[i] += m * yaw
         # cut yaw (not roll/pitch) to unsaturate, allowing some yaw at full throttle
-        u_max = self._u_max
-        self._u_max = u_max + 0.15 * (u_max - self._u_min)
-        try:
-            self._desaturate(u, self.mix[:, 2])
-        finally:
-            self._u_max = u_max
-        self._desaturate(u, self.mix[:, 5], increase_only=True)
-
-    def _desaturate(self, u: Vec, direction: Vec, increase_only: bool = False) -> None:
-        """Move ``u`` along ``direction`` to reduce saturation (in place): one full step,
-        then a half step, as PX4 (which balances over- and under-shoot)."""
-        gain = self._desaturation_gain(direction, u)
-        if increase_only and gain < 0.0:
-            return
-        u += gain * direction
-        u += 0.5 * self._desaturation_gain(direction, u) * direction
-
-    def _desaturation_gain(self, direction: Vec, u: Vec) -> float:
-        k_min = 0.0
-        k_max = 0.0
-        for i in range(self._n):
-            d = direction[i]
-            # weak actuators would need large gains: PX4 skips them
-            if abs(d) < 0.2:
-                continue
-            if u[i] < self._u_min[i]:
-                k = (self._u_min[i] - u[i]) / d
-                k_min = min(k_min, k)
-                k_max = max(k_max, k)
-            if u[i] > self._u_max[i]:
-                k = (self._u_max[i] - u[i]) / d
-                k_min = min(k_min, k)
-                k_max = max(k_max, k)
-        return k_min + k_max
+        _desaturate(u, self._mix_cols[2], 1.0 + 0.15 * (1.0 - 0.0))
+        _desaturate(u, self._mix_cols[5], 1.0, increase_only=True)
 
 
 def rotor_speeds_from_commands(motor_commands: ArrayLike, rotor_speed_max_rad_s: float) -> Vec:
@@ -675,70 +811,82 @@ def rotor_speeds_from_commands(motor_commands: ArrayLike, rotor_speed_max_rad_s:
 # Position control (mc_pos_control PositionControl + ControlMath)
 # ---------------------------------------------------------------------------------------
 
+_NAN3: V3 = (math.nan, math.nan, math.nan)
+
 
 def thrust_to_attitude(thrust_ned: ArrayLike, yaw_sp_rad: float) -> tuple[Vec, float]:
     """Attitude (FRD -> NED quaternion, wxyz) whose body ``-z`` points along the thrust
     vector ``thrust_ned`` (3,) with heading ``yaw_sp_rad``, and the collective thrust
     ``|thrust_ned|`` (normalised): PX4's ``ControlMath::bodyzToAttitude``."""
-    thr = np.asarray(thrust_ned, dtype=float)
-    body_z = -thr
-    if float(np.dot(body_z, body_z)) < _FLT_EPSILON:
-        body_z = np.array([0.0, 0.0, 1.0])  # no direction: level
-    body_z = body_z / np.linalg.norm(body_z)
+    q, thrust = _thrust_to_attitude(_vec3(thrust_ned), float(yaw_sp_rad))
+    return np.array(q), thrust
+
+
+def _thrust_to_attitude(thrust_ned: V3, yaw_sp_rad: float) -> tuple[Quat, float]:
+    tx, ty, tz = thrust_ned
+    body_z: V3 = (-tx, -ty, -tz)
+    if _dot3(body_z, body_z) < _FLT_EPSILON:
+        body_z = (0.0, 0.0, 1.0)  # no direction: level
+    n = _norm3(body_z)
+    body_z = (body_z[0] / n, body_z[1] / n, body_z[2] / n)
     # desired yaw direction in the horizontal plane, rotated by pi/2
-    y_c = np.array([-math.sin(yaw_sp_rad), math.cos(yaw_sp_rad), 0.0])
-    body_x = np.cross(y_c, body_z)
+    y_c = (-math.sin(yaw_sp_rad), math.cos(yaw_sp_rad), 0.0)
+    bx, by, bz = _cross(y_c, body_z)
     if body_z[2] < 0.0:
-        body_x = -body_x  # keep the nose forward when inverted
+        bx, by, bz = -bx, -by, -bz  # keep the nose forward when inverted
     if abs(body_z[2]) < 1e-6:
-        body_x = np.array([0.0, 0.0, 1.0])  # thrust horizontal: yaw undefined
-    body_x = body_x / np.linalg.norm(body_x)
-    body_y = np.cross(body_z, body_x)
-    r = np.column_stack((body_x, body_y, body_z))
-    return _quat_from_dcm(r), float(np.linalg.norm(thr))
+        bx, by, bz = 0.0, 0.0, 1.0  # thrust horizontal: yaw undefined
+    n = math.sqrt(bx * bx + by * by + bz * bz)
+    body_x = (_div(bx, n), _div(by, n), _div(bz, n))
+    body_y = _cross(body_z, body_x)
+    rows = tuple((body_x[i], body_y[i], body_z[i]) for i in range(3))
+    return _quat_from_dcm(rows), _norm3(thrust_ned)  # type: ignore[arg-type]
 
 
-def _add_if_not_nan(setpoint: Vec, addition: Vec) -> Vec:
-    """PX4 ``ControlMath::addIfNotNan`` per element: NaN setpoint takes the addition, NaN
-    addition leaves the setpoint."""
-    out = setpoint.copy()
-    both = np.isfinite(setpoint) & np.isfinite(addition)
-    out[both] += addition[both]
-    sp_nan = ~np.isfinite(setpoint)
-    out[sp_nan] = addition[sp_nan]
-    return out
+def _add_if_not_nan(setpoint: float, addition: float) -> float:
+    """PX4 ``ControlMath::addIfNotNan``: a NaN setpoint takes the addition, a NaN addition
+    leaves the setpoint."""
+    if not math.isfinite(setpoint):
+        return addition
+    return setpoint + addition if math.isfinite(addition) else setpoint
 
 
-def _constrain_xy(v0: Vec, v1: Vec, max_norm: float) -> Vec:
+def _constrain_xy(
+    v0: tuple[float, float], v1: tuple[float, float], max_norm: float
+) -> tuple[float, float]:
     """PX4 ``ControlMath::constrainXY``: ``v0 + v1`` limited to ``max_norm``, keeping as
     much of ``v0`` (the priority part) as possible."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        total = v0 + v1
-        n0 = float(np.linalg.norm(v0))
-        if float(np.linalg.norm(total)) <= max_norm:
-            return total
-        if n0 >= max_norm:
-            return v0 / n0 * max_norm
-        if float(np.linalg.norm(v1 - v0)) < 0.001:
-            return v0 / n0 * max_norm
-        if n0 < 0.001:
-            return v1 / np.linalg.norm(v1) * max_norm
-        u1 = v1 / np.linalg.norm(v1)
-        m = float(np.dot(u1, v0))
-        c = float(np.dot(v0, v0)) - max_norm * max_norm
-        s = -m + math.sqrt(m * m - c)
-        return v0 + u1 * s
+    (x0, y0), (x1, y1) = v0, v1
+    tx, ty = x0 + x1, y0 + y1
+    n0 = math.sqrt(x0 * x0 + y0 * y0)
+    if math.sqrt(tx * tx + ty * ty) <= max_norm:
+        return tx, ty
+    dx, dy = x1 - x0, y1 - y0
+    if n0 >= max_norm or math.sqrt(dx * dx + dy * dy) < 0.001:
+        return _div(x0, n0) * max_norm, _div(y0, n0) * max_norm
+    n1 = math.sqrt(x1 * x1 + y1 * y1)
+    ux, uy = _div(x1, n1), _div(y1, n1)
+    if n0 < 0.001:
+        return ux * max_norm, uy * max_norm
+    m = ux * x0 + uy * y0
+    c = (x0 * x0 + y0 * y0) - max_norm * max_norm
+    s = -m + math.sqrt(m * m - c)
+    return x0 + ux * s, y0 + uy * s
 
 
-def _limit_tilt(body_unit: Vec, world_unit: Vec, max_angle_rad: float) -> Vec:
+def _limit_tilt(body_unit: V3, world_unit: V3, max_angle_rad: float) -> V3:
     """PX4 ``ControlMath::limitTilt``: rotate ``body_unit`` towards ``world_unit`` until
     the angle between them is at most ``max_angle_rad``."""
-    dot = float(np.dot(body_unit, world_unit))
-    angle = min(math.acos(min(max(dot, -1.0), 1.0)), max_angle_rad)
-    rejection = body_unit - dot * world_unit
-    if float(np.dot(rejection, rejection)) < _FLT_EPSILON:
-        rejection = np.array([1.0, 0.0, 0.0])
-    return math.cos(angle) * world_unit + math.sin(angle) * rejection / np.linalg.norm(rejection)
+    dot = _dot3(body_unit, world_unit)
+    angle = min(math.acos(_clamp(dot, -1.0, 1.0)), max_angle_rad)
+    rejection = tuple(b - dot * w for b, w in zip(body_unit, world_unit, strict=True))
+    if _dot3(rejection, rejection) < _FLT_EPSILON:  # type: ignore[arg-type]
+        rejection = (1.0, 0.0, 0.0)
+    n = _norm3(rejection)  # type: ignore[arg-type]
+    c, s = math.cos(angle), math.sin(angle)
+    wx, wy, wz = world_unit
+    rx, ry, rz = rejection
+    return c * wx + s * rx / n, c * wy + s * ry / n, c * wz + s * rz / n
 
 
 class PositionControlOutput(NamedTuple):
@@ -761,15 +909,15 @@ class PositionController:
     """
 
     def __init__(self, params: Px4Params) -> None:
-        self._gain_pos = np.array([params.mpc_xy_p, params.mpc_xy_p, params.mpc_z_p])
-        self._gain_vel_p = np.array(
-            [params.mpc_xy_vel_p_acc, params.mpc_xy_vel_p_acc, params.mpc_z_vel_p_acc]
+        self._gain_pos = _vec3((params.mpc_xy_p, params.mpc_xy_p, params.mpc_z_p))
+        self._gain_vel_p = _vec3(
+            (params.mpc_xy_vel_p_acc, params.mpc_xy_vel_p_acc, params.mpc_z_vel_p_acc)
         )
-        self._gain_vel_i = np.array(
-            [params.mpc_xy_vel_i_acc, params.mpc_xy_vel_i_acc, params.mpc_z_vel_i_acc]
+        self._gain_vel_i = _vec3(
+            (params.mpc_xy_vel_i_acc, params.mpc_xy_vel_i_acc, params.mpc_z_vel_i_acc)
         )
-        self._gain_vel_d = np.array(
-            [params.mpc_xy_vel_d_acc, params.mpc_xy_vel_d_acc, params.mpc_z_vel_d_acc]
+        self._gain_vel_d = _vec3(
+            (params.mpc_xy_vel_d_acc, params.mpc_xy_vel_d_acc, params.mpc_z_vel_d_acc)
         )
         self._lim_vel_xy = params.mpc_xy_vel_max
         self._lim_vel_up = params.mpc_z_vel_max_up
@@ -785,24 +933,48 @@ class PositionController:
 
     def reset(self) -> None:
         """Zero the velocity integrator and the velocity-derivative filter."""
-        self._vel_int = np.zeros(3)
+        self._vel_int: V3 = (0.0, 0.0, 0.0)
         self._vel_deriv = _BlockDerivative(self._veld_lp_hz)
-        self.vel_sp_ned_m_s = np.full(3, math.nan)
-        self.acc_sp_ned_m_s2 = np.full(3, math.nan)
-        self.thrust_sp_ned = np.full(3, math.nan)
+        self._vel_sp: V3 = _NAN3
+        self._acc_sp: V3 = _NAN3
+        self._thr_sp: V3 = _NAN3
+
+    @property
+    def vel_sp_ned_m_s(self) -> Vec:
+        """Velocity setpoint (3,) of the last update (NED, m/s; NaN: not controlled)."""
+        return np.array(self._vel_sp)
+
+    @property
+    def acc_sp_ned_m_s2(self) -> Vec:
+        """Acceleration setpoint (3,) of the last update (NED, m/s^2)."""
+        return np.array(self._acc_sp)
+
+    @property
+    def thrust_sp_ned(self) -> Vec:
+        """Thrust vector (3,) of the last update (NED, normalised)."""
+        return np.array(self._thr_sp)
 
     @property
     def hover_thrust(self) -> float:
         return self._hover_thrust
 
+    @property
+    def velocity_integral(self) -> Vec:
+        """Velocity integrator state (3,), m/s^2."""
+        return np.array(self._vel_int)
+
+    def set_velocity_integral(self, values: ArrayLike) -> None:
+        """Overwrite the velocity integrator (3,), e.g. to carry it over to new gains."""
+        self._vel_int = _vec3(values)
+
     def update_hover_thrust(self, hover_thrust_new: float) -> None:
         """Change the hover thrust without a thrust jump (PX4 ``updateHoverThrust``: the
         vertical integrator absorbs the difference)."""
         if hover_thrust_new > _FLT_EPSILON:
-            a_z = float(self.acc_sp_ned_m_s2[2]) if math.isfinite(self.acc_sp_ned_m_s2[2]) else 0.0
-            self._vel_int[2] += (
-                (a_z - G_M_S2) * self._hover_thrust / hover_thrust_new + G_M_S2 - a_z
-            )
+            a_z = self._acc_sp[2] if math.isfinite(self._acc_sp[2]) else 0.0
+            ix, iy, iz = self._vel_int
+            iz += (a_z - G_M_S2) * self._hover_thrust / hover_thrust_new + G_M_S2 - a_z
+            self._vel_int = (ix, iy, iz)
             self._hover_thrust = float(hover_thrust_new)
 
     def update(
@@ -821,11 +993,24 @@ class PositionController:
         ``yaw_sp_rad`` NaN holds the current heading ``yaw_rad`` (then required).
         ``dt_s`` is clamped to [2 ms, 40 ms] as PX4 does (PX4 runs this at 50-100 Hz).
         """
-        pos_sp = np.asarray(pos_sp_ned_m, dtype=float).copy()
-        vel_sp = np.asarray(vel_sp_ned_m_s, dtype=float).copy()
-        acc_sp = np.asarray(acc_sp_ned_m_s2, dtype=float).copy()
-        pos = np.asarray(pos_ned_m, dtype=float)
-        vel = np.asarray(vel_ned_m_s, dtype=float)
+        q, thrust, yaw = self.update_floats(
+            _vec3(pos_sp_ned_m), _vec3(vel_sp_ned_m_s), _vec3(acc_sp_ned_m_s2),
+            float(yaw_sp_rad), _vec3(pos_ned_m), _vec3(vel_ned_m_s), dt_s, float(yaw_rad),
+        )  # fmt: skip
+        return PositionControlOutput(np.array(q), thrust, yaw)
+
+    def update_floats(
+        self,
+        pos_sp: V3,
+        vel_sp: V3,
+        acc_sp: V3,
+        yaw_sp_rad: float,
+        pos: V3,
+        vel: V3,
+        dt_s: float,
+        yaw_rad: float = math.nan,
+    ) -> tuple[Quat, float, float]:
+        """``update`` on float tuples: ``(q_sp_wxyz, thrust_norm, yaw_sp_rad)``."""
         self._check_setpoint(pos_sp, vel_sp, acc_sp, pos, vel)
         if not math.isfinite(yaw_sp_rad):
             if not math.isfinite(yaw_rad):
@@ -838,90 +1023,97 @@ class PositionController:
         vel_sp = self._position_control(pos_sp, vel_sp, pos)
         acc_sp, thr_sp = self._velocity_control(vel_sp, acc_sp, vel, vel_dot, dt)
 
-        self.vel_sp_ned_m_s = vel_sp
-        self.acc_sp_ned_m_s2 = acc_sp
-        self.thrust_sp_ned = thr_sp
-        q_sp, thrust_norm = thrust_to_attitude(thr_sp, yaw_sp_rad)
-        return PositionControlOutput(q_sp, thrust_norm, float(yaw_sp_rad))
+        self._vel_sp = vel_sp
+        self._acc_sp = acc_sp
+        self._thr_sp = thr_sp
+        q_sp, thrust_norm = _thrust_to_attitude(thr_sp, yaw_sp_rad)
+        return q_sp, thrust_norm, yaw_sp_rad
 
     @staticmethod
-    def _check_setpoint(pos_sp: Vec, vel_sp: Vec, acc_sp: Vec, pos: Vec, vel: Vec) -> None:
-        fp, fv, fa = np.isfinite(pos_sp), np.isfinite(vel_sp), np.isfinite(acc_sp)
+    def _check_setpoint(pos_sp: V3, vel_sp: V3, acc_sp: V3, pos: V3, vel: V3) -> None:
+        isfinite = math.isfinite
+        fp, fv, fa = (tuple(isfinite(v) for v in sp) for sp in (pos_sp, vel_sp, acc_sp))
         for i, name in enumerate("xyz"):
             if not (fp[i] or fv[i] or fa[i]):
                 raise ValueError(f"axis {name}: no finite position, velocity or acceleration")
-            if fp[i] and not math.isfinite(pos[i]):
+            if fp[i] and not isfinite(pos[i]):
                 raise ValueError(f"axis {name}: position controlled but the position is NaN")
-            if fv[i] and not math.isfinite(vel[i]):
+            if fv[i] and not isfinite(vel[i]):
                 raise ValueError(f"axis {name}: velocity controlled but the velocity is NaN")
         for label, finite in (("position", fp), ("velocity", fv), ("acceleration", fa)):
             if finite[0] != finite[1]:
                 raise ValueError(f"{label} setpoint: x and y must both be finite or both NaN")
 
-    def _position_control(self, pos_sp: Vec, vel_sp: Vec, pos: Vec) -> Vec:
-        vel_sp_position = (pos_sp - pos) * self._gain_pos
-        vel_sp = _add_if_not_nan(vel_sp, vel_sp_position)
-        vel_sp_position = np.where(np.isfinite(vel_sp_position), vel_sp_position, 0.0)
+    def _position_control(self, pos_sp: V3, vel_sp: V3, pos: V3) -> V3:
+        gain = self._gain_pos
+        from_pos = [(pos_sp[i] - pos[i]) * gain[i] for i in range(3)]
+        vel = [_add_if_not_nan(vel_sp[i], from_pos[i]) for i in range(3)]
+        from_pos = [_finite_or_zero(v) for v in from_pos]
         # horizontal limit: keep the part towards the position setpoint first
-        vel_sp[:2] = _constrain_xy(
-            vel_sp_position[:2], (vel_sp - vel_sp_position)[:2], self._lim_vel_xy
+        vx, vy = _constrain_xy(
+            (from_pos[0], from_pos[1]),
+            (vel[0] - from_pos[0], vel[1] - from_pos[1]),
+            self._lim_vel_xy,
         )
-        # NaN (velocity not controlled) passes through np.clip
-        vel_sp[2] = np.clip(vel_sp[2], -self._lim_vel_up, self._lim_vel_down)
-        return vel_sp
+        # NaN (velocity not controlled) passes through the clamp
+        return vx, vy, _clamp(vel[2], -self._lim_vel_up, self._lim_vel_down)
 
     def _velocity_control(
-        self, vel_sp: Vec, acc_sp: Vec, vel: Vec, vel_dot: Vec, dt: float
-    ) -> tuple[Vec, Vec]:
-        vel_error = vel_sp - vel
-        acc_sp_velocity = vel_error * self._gain_vel_p + self._vel_int - vel_dot * self._gain_vel_d
-        acc_sp = _add_if_not_nan(acc_sp, acc_sp_velocity)
-        thr_sp = self._acceleration_control(acc_sp)
+        self, vel_sp: V3, acc_sp: V3, vel: V3, vel_dot: V3, dt: float
+    ) -> tuple[V3, V3]:
+        gp, gi, gd = self._gain_vel_p, self._gain_vel_i, self._gain_vel_d
+        vel_int = self._vel_int
+        vel_error = [vel_sp[i] - vel[i] for i in range(3)]
+        acc = tuple(
+            _add_if_not_nan(acc_sp[i], vel_error[i] * gp[i] + vel_int[i] - vel_dot[i] * gd[i])
+            for i in range(3)
+        )
+        thr = list(self._acceleration_control(acc))  # type: ignore[arg-type]
 
         # vertical anti-windup: stop integrating into a saturated thrust
-        if (thr_sp[2] >= -self._lim_thr_min and vel_error[2] >= 0.0) or (
-            thr_sp[2] <= -self._lim_thr_max and vel_error[2] <= 0.0
+        if (thr[2] >= -self._lim_thr_min and vel_error[2] >= 0.0) or (
+            thr[2] <= -self._lim_thr_max and vel_error[2] <= 0.0
         ):
             vel_error[2] = 0.0
 
         # vertical priority, keeping a horizontal margin
-        thr_xy = thr_sp[:2].copy()
-        thr_xy_norm = float(np.linalg.norm(thr_xy))
+        thr_x, thr_y = thr[0], thr[1]
+        thr_xy_norm = math.sqrt(thr_x * thr_x + thr_y * thr_y)
         thr_max_sq = self._lim_thr_max**2
         allocated_xy = min(thr_xy_norm, self._lim_thr_xy_margin)
-        thr_sp[2] = max(thr_sp[2], -math.sqrt(thr_max_sq - allocated_xy**2))
-        thr_max_xy_sq = thr_max_sq - thr_sp[2] ** 2
+        thr[2] = max(thr[2], -math.sqrt(thr_max_sq - allocated_xy**2))
+        thr_max_xy_sq = thr_max_sq - thr[2] ** 2
         thr_max_xy = math.sqrt(thr_max_xy_sq) if thr_max_xy_sq > 0.0 else 0.0
         if thr_xy_norm > thr_max_xy:
-            thr_sp[:2] = thr_xy / thr_xy_norm * thr_max_xy
+            thr[0] = thr_x / thr_xy_norm * thr_max_xy
+            thr[1] = thr_y / thr_xy_norm * thr_max_xy
 
         # horizontal tracking anti-windup (Rundqwist 1990), only while saturated
-        acc_xy_produced = thr_sp[:2] * (G_M_S2 / self._hover_thrust)
-        arw_gain = 2.0 / self._gain_vel_p[0]
-        acc_xy = acc_sp[:2]
-        acc_limited_xy = (
-            acc_xy_produced
-            if float(np.dot(acc_xy, acc_xy)) > float(np.dot(acc_xy_produced, acc_xy_produced))
-            else acc_xy
-        )
-        vel_error[:2] = vel_error[:2] - arw_gain * (acc_xy - acc_limited_xy)
+        to_acc = G_M_S2 / self._hover_thrust
+        produced_x, produced_y = thr[0] * to_acc, thr[1] * to_acc
+        arw_gain = _div(2.0, gp[0])
+        acc_x, acc_y = acc[0], acc[1]
+        if acc_x * acc_x + acc_y * acc_y > produced_x * produced_x + produced_y * produced_y:
+            limited_x, limited_y = produced_x, produced_y
+        else:
+            limited_x, limited_y = acc_x, acc_y
+        vel_error[0] = vel_error[0] - arw_gain * (acc_x - limited_x)
+        vel_error[1] = vel_error[1] - arw_gain * (acc_y - limited_y)
 
-        vel_error = np.where(np.isfinite(vel_error), vel_error, 0.0)
-        self._vel_int = self._vel_int + vel_error * self._gain_vel_i * dt
-        self._vel_int[2] = math.copysign(min(abs(self._vel_int[2]), G_M_S2), self._vel_int[2])
-        return acc_sp, thr_sp
+        ix, iy, iz = (vel_int[i] + _finite_or_zero(vel_error[i]) * gi[i] * dt for i in range(3))
+        self._vel_int = (ix, iy, math.copysign(min(abs(iz), G_M_S2), iz))
+        return acc, (thr[0], thr[1], thr[2])  # type: ignore[return-value]
 
-    def _acceleration_control(self, acc_sp: Vec) -> Vec:
+    def _acceleration_control(self, acc_sp: V3) -> V3:
         # attitude from the horizontal demand, assuming gravity vertically
-        body_z = np.array([-acc_sp[0], -acc_sp[1], G_M_S2])
-        body_z = _limit_tilt(
-            body_z / np.linalg.norm(body_z), np.array([0.0, 0.0, 1.0]), self._lim_tilt
-        )
+        bx, by, bz = -acc_sp[0], -acc_sp[1], G_M_S2
+        n = math.sqrt(bx * bx + by * by + bz * bz)
+        body_z = _limit_tilt((bx / n, by / n, bz / n), (0.0, 0.0, 1.0), self._lim_tilt)
         # hover thrust produces 1 g
         collective = acc_sp[2] * (self._hover_thrust / G_M_S2) - self._hover_thrust
-        collective /= body_z[2]  # project onto the planned attitude
+        collective = _div(collective, body_z[2])  # project onto the planned attitude
         collective = min(collective, -self._lim_thr_min)
-        return body_z * collective
+        return body_z[0] * collective, body_z[1] * collective, body_z[2] * collective
 
 
 # ---------------------------------------------------------------------------------------
@@ -947,14 +1139,18 @@ class _GyroFilter:
     def __init__(self, params: Px4Params) -> None:
         self._rate_lpf = _LowPass2p(params.imu_gyro_cutoff)
         self._accel_lpf = _LowPass2p(params.imu_dgyro_cutoff)
-        self._prev: Vec | None = None
+        self._prev: V3 | None = None
 
-    def update(self, rates_frd_rad_s: ArrayLike, dt_s: float) -> tuple[Vec, Vec]:
+    def update(self, rates_frd_rad_s: V3, dt_s: float) -> tuple[V3, V3]:
         dt = min(max(float(dt_s), 0.0002), 0.02)  # PX4's guard
-        raw = np.asarray(rates_frd_rad_s, dtype=float)
-        accel_raw = np.zeros(3) if self._prev is None else (raw - self._prev) / dt
-        self._prev = raw.copy()
-        return self._rate_lpf.apply(raw, dt), self._accel_lpf.apply(accel_raw, dt)
+        x, y, z = rates_frd_rad_s
+        prev = self._prev
+        if prev is None:
+            accel_raw: V3 = (0.0, 0.0, 0.0)
+        else:
+            accel_raw = ((x - prev[0]) / dt, (y - prev[1]) / dt, (z - prev[2]) / dt)
+        self._prev = rates_frd_rad_s
+        return self._rate_lpf.apply(rates_frd_rad_s, dt), self._accel_lpf.apply(accel_raw, dt)
 
 
 class InnerLoop:
@@ -965,7 +1161,8 @@ class InnerLoop:
     the same period with the returned rotor speeds (rad/s, ``Plant.step``). The period
     must be a whole number of physics steps: ``Plant.step`` rounds durations (400 Hz on a
     1000 Hz plant would advance 2 ms per 2.5 ms tick). Thrust is normalised collective
-    thrust in [0, 1] (``u * max_rotor_thrust`` per rotor).
+    thrust in [0, 1] (``u * max_rotor_thrust`` per rotor). The ``*_floats`` forms take
+    the state as float tuples and return a list, for a caller that runs every tick.
 
     On sih-quadx at 250-1000 Hz this reproduces PX4 SITL's measured steps within 10 %
     (10 deg roll/pitch: 90 % at 0.42 s, PX4 0.434 s; 60 deg/s rate: 90 % at 0.132 s,
@@ -984,10 +1181,41 @@ class InnerLoop:
         self.rate = RateController(self.params)
         self.allocator = ControlAllocator(airframe, airmode=self.params.mc_airmode)
         self._gyro = _GyroFilter(self.params)
-        self.last_rates_sp_frd_rad_s = np.zeros(3)
-        self.last_torque_norm = np.zeros(3)
-        self.last_motor_commands = np.zeros(self.allocator.effectiveness.shape[1])
-        self.last_saturation: AllocatorSaturation | None = None
+        self._last_rates_sp: V3 = (0.0, 0.0, 0.0)
+        self._last_torque: V3 = (0.0, 0.0, 0.0)
+        self._last_allocation: _Allocation | None = None
+
+    @property
+    def last_rates_sp_frd_rad_s(self) -> Vec:
+        """Rate setpoint (3,) of the last tick (rad/s, FRD; as given to ``step_rates``)."""
+        return np.array(self._last_rates_sp)
+
+    @property
+    def last_rates_sp_floats(self) -> V3:
+        return self._last_rates_sp
+
+    @property
+    def last_torque_norm(self) -> Vec:
+        """Normalised torque (3,) of the last tick."""
+        return np.array(self._last_torque)
+
+    @property
+    def last_motor_commands(self) -> Vec:
+        """Motor commands (n,) of the last tick, 0..1."""
+        return np.array(self.last_motor_commands_floats)
+
+    @property
+    def last_motor_commands_floats(self) -> tuple[float, ...]:
+        if self._last_allocation is None:
+            return (0.0,) * self.allocator.effectiveness.shape[1]
+        return self._last_allocation.motor_commands
+
+    @property
+    def last_saturation(self) -> AllocatorSaturation | None:
+        """The allocator's saturation report of the last tick (None before the first)."""
+        if self._last_allocation is None:
+            return None
+        return self._last_allocation.saturation()
 
     def reset(self) -> None:
         """Back to the initial state (PX4 on disarm)."""
@@ -1004,8 +1232,26 @@ class InnerLoop:
         landed: bool = False,
     ) -> Vec:
         """Attitude setpoint (FRD -> NED) + collective thrust -> rotor speeds (n,) rad/s."""
-        rates_sp = self.attitude.update(q_sp_wxyz, state.q_wxyz, yaw_rate_ff_rad_s)
-        return self.step_rates(rates_sp, thrust_norm, state, dt_s, landed)
+        return np.array(
+            self.step_attitude_floats(
+                _quat4(q_sp_wxyz), thrust_norm, yaw_rate_ff_rad_s,
+                _quat4(state.q_wxyz), _vec3(state.rates_frd_rad_s), dt_s, landed,
+            )
+        )  # fmt: skip
+
+    def step_attitude_floats(
+        self,
+        q_sp_wxyz: Quat,
+        thrust_norm: float,
+        yaw_rate_ff_rad_s: float,
+        q_wxyz: Quat,
+        rates_frd_rad_s: V3,
+        dt_s: float,
+        landed: bool = False,
+    ) -> list[float]:
+        """``step_attitude`` with the attitude and the body rates as float tuples."""
+        rates_sp = self.attitude.rates_sp(q_sp_wxyz, q_wxyz, yaw_rate_ff_rad_s)
+        return self.step_rates_floats(rates_sp, thrust_norm, rates_frd_rad_s, dt_s, landed)
 
     def step_rates(
         self,
@@ -1016,22 +1262,47 @@ class InnerLoop:
         landed: bool = False,
     ) -> Vec:
         """Body-rate setpoint (3,) rad/s FRD + collective thrust -> rotor speeds (n,)."""
-        rates, accel = self._gyro.update(state.rates_frd_rad_s, dt_s)
-        self.last_rates_sp_frd_rad_s = np.asarray(rates_sp_frd_rad_s, dtype=float).copy()
-        torque = self.rate.update(rates_sp_frd_rad_s, rates, accel, dt_s, landed)
+        return np.array(
+            self.step_rates_floats(
+                _vec3(rates_sp_frd_rad_s), thrust_norm, _vec3(state.rates_frd_rad_s), dt_s,
+                landed,
+            )
+        )  # fmt: skip
+
+    def step_rates_floats(
+        self,
+        rates_sp_frd_rad_s: V3,
+        thrust_norm: float,
+        rates_frd_rad_s: V3,
+        dt_s: float,
+        landed: bool = False,
+    ) -> list[float]:
+        """``step_rates`` with the setpoint and the body rates as float tuples."""
+        rates, accel = self._gyro.update(rates_frd_rad_s, dt_s)
+        self._last_rates_sp = rates_sp_frd_rad_s
+        torque = self.rate.torque(rates_sp_frd_rad_s, rates, accel, dt_s, landed)
         return self._allocate(torque, thrust_norm)
 
     def step_torque(
         self, torque_norm: ArrayLike, thrust_norm: float, state: VehicleState, dt_s: float
     ) -> Vec:
         """Normalised torque (3,) FRD + collective thrust -> rotor speeds (n,) rad/s."""
-        self._gyro.update(state.rates_frd_rad_s, dt_s)  # keep the filters warm
-        return self._allocate(np.asarray(torque_norm, dtype=float), thrust_norm)
+        return np.array(
+            self.step_torque_floats(
+                _vec3(torque_norm), thrust_norm, _vec3(state.rates_frd_rad_s), dt_s
+            )
+        )
 
-    def _allocate(self, torque: Vec, thrust_norm: float) -> Vec:
-        u, saturation = self.allocator.allocate(torque, (0.0, 0.0, -float(thrust_norm)))
-        self.rate.set_saturation(saturation.positive, saturation.negative)
-        self.last_torque_norm = torque.copy()
-        self.last_motor_commands = u
-        self.last_saturation = saturation
-        return self.allocator.rotor_speeds(u)
+    def step_torque_floats(
+        self, torque_norm: V3, thrust_norm: float, rates_frd_rad_s: V3, dt_s: float
+    ) -> list[float]:
+        """``step_torque`` with the torque and the body rates as float tuples."""
+        self._gyro.update(rates_frd_rad_s, dt_s)  # keep the filters warm
+        return self._allocate(torque_norm, thrust_norm)
+
+    def _allocate(self, torque: V3, thrust_norm: float) -> list[float]:
+        result = self.allocator.allocate_floats(torque, (0.0, 0.0, -float(thrust_norm)))
+        self.rate.set_saturation_flags(result.positive, result.negative)
+        self._last_torque = torque
+        self._last_allocation = result
+        return self.allocator.rotor_speeds_floats(result.motor_commands)

@@ -7,6 +7,7 @@ Each test starts its own SITL on its own ports; every wait is bounded.
 from __future__ import annotations
 
 import math
+import signal
 import socket
 import struct
 import time
@@ -15,6 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import common as ml
 
 from mission.airframes import load_airframe
+from sitl_plant.lockstep import GateEvent, LockstepGate
 from sitl_plant.mavlink_server import SitlServer, SitlWireConfig
 from sitl_plant.truth_log import read_truth_log
 from sitl_plant.vehicle import Vehicle
@@ -490,3 +492,38 @@ def test_setpoints_reach_the_vehicle_decoded_with_px4_semantics():
         assert torque == pytest.approx((0.1, -0.1, 0.05)) and thrust == pytest.approx(0.6)
         assert server.counters["handler_error"] == 0
     vehicle.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_sitl_cleanly_with_its_truth_log_closed(
+    start_sitl, peers, tmp_path, sig
+):
+    log = tmp_path / "truth.csv"
+    sitl = start_sitl("--truth-log", str(log), "--speed", "4")
+    peers(sitl.api_port).wait("ODOMETRY", condition=lambda m: m.time_usec > 1_000_000)
+    sitl.proc.send_signal(sig)
+    assert sitl.proc.wait(timeout=10) == 0
+    truth = read_truth_log(log)
+    assert truth["t_s"][-1] > 1.0
+    assert log.read_text().endswith("\n")  # flushed and closed: no cut row
+
+
+def test_lockstep_gate_waits_for_an_echo_of_the_awaited_tick():
+    """The pure handshake (sitl_plant.lockstep), no sockets: wall times are passed in."""
+    gate = LockstepGate(timeout_s=2.0, resend_s=0.5)
+    gate.sent(0, awaits_answer=True)
+    assert not gate.answered
+    gate.start_wait(100.0)
+    assert not gate.timed_out(200.0)  # no timeout before the peer's first answer
+    assert gate.due_resend(100.6) and not gate.due_resend(100.7)
+    assert gate.answer(10) is GateEvent.FUTURE  # later than any tick sent: not an echo
+    assert gate.answer(0) is GateEvent.ANSWERED and gate.answered
+    gate.end_wait()
+    gate.sent(10, awaits_answer=False)  # a tick without ODOMETRY needs no answer
+    assert gate.answered
+    gate.sent(20, awaits_answer=True)
+    assert gate.answer(0) is GateEvent.STALE and not gate.answered
+    gate.start_wait(300.0)
+    assert gate.deadline_s() == pytest.approx(300.5)
+    assert not gate.timed_out(301.9)
+    assert gate.timed_out(302.0) and gate.answered and gate.timeouts == 1
