@@ -105,6 +105,19 @@ class InnerLoopSpec:
 
 
 @dataclass(frozen=True)
+class LinkSpec:
+    """How the offboard process treats its link. With telemetry stale for longer than
+    ``stale_telemetry_s`` in flight it stops commanding (the vehicle's offboard-loss
+    failsafe holds, then lands); ``resume_on_link`` flies on when telemetry returns."""
+
+    stale_telemetry_s: float = 0.5
+    resume_on_link: bool = False
+
+    def _validate(self) -> None:
+        require(0.05 <= self.stale_telemetry_s <= 10, "stale_telemetry_s", self.stale_telemetry_s, "0.05 to 10 s")
+
+
+@dataclass(frozen=True)
 class Mission:
     name: str
     trajectory: TrajectorySpec
@@ -120,6 +133,7 @@ class Mission:
     start: StartSpec = field(default_factory=StartSpec)
     physics_rate_hz: float = 1000.0
     connect: str = "udpin://0.0.0.0:14540"
+    link: LinkSpec = field(default_factory=LinkSpec)
 
     def _validate(self) -> None:
         require(

@@ -16,9 +16,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -55,6 +55,8 @@ def _offboard_config(mission: Mission, mode: str, lockstep: bool, duration_s: fl
         takeoff_altitude_m=mission.start.takeoff_altitude_m,
         lead_s=lead,
         lockstep=lockstep,
+        telemetry_loss_s=mission.link.stale_telemetry_s,
+        resume_on_link=mission.link.resume_on_link,
     )
 
 

@@ -63,7 +63,8 @@ class ExitCode(enum.IntEnum):
     NO_VEHICLE = 3  # no heartbeat / no valid position in time
     ARM_DENIED = 4
     OFFBOARD_REJECTED = 5
-    FLIGHT_FAILED = 6  # takeoff not completed, telemetry lost, landing not confirmed
+    FLIGHT_FAILED = 6  # takeoff not completed, landing not confirmed
+    LINK_LOST = 7  # telemetry stale in flight: commanding stopped, the vehicle's failsafe flew
     INTERRUPTED = 130
 
 
@@ -73,6 +74,7 @@ class Phase(enum.Enum):
     TAKEOFF = "takeoff"
     PRE_OFFBOARD = "pre_offboard"
     OFFBOARD = "offboard"
+    LINK_LOST = "link_lost"  # not commanding: the vehicle's offboard-loss failsafe flies it
     HOLD = "hold"
     LAND = "land"
     DONE = "done"
@@ -95,7 +97,8 @@ class OffboardConfig:
     pre_offboard_stream_s: float = 0.6  # vehicle time of hover setpoints before OFFBOARD
     hold_s: float = 2.0  # vehicle time in HOLD after the trajectory
     land_timeout_s: float = 60.0  # vehicle time until disarm
-    telemetry_loss_s: float = 0.5  # vehicle/wall time without a state: fault, abort
+    telemetry_loss_s: float = 0.5  # wall time without a valid state in flight: stop commanding
+    resume_on_link: bool = False  # after a link loss, fly on when telemetry returns
     wall_limit_s: float = 600.0  # whole mission, wall
     land_on_stop: bool = True
 
@@ -177,6 +180,7 @@ class OffboardProcess:
         self.log = FlightLog()
         self.stop_requested = False
         self.answered_ms = -1
+        self.link_losses = 0
         self.wall_start = clock()
         self.statustexts: list[str] = []
 
@@ -208,6 +212,8 @@ class OffboardProcess:
         the vehicle advances and always has a setpoint stream."""
         if self.phase is Phase.OFFBOARD and self.pilot is not None:
             return  # the flight loop answers
+        if self.phase is Phase.LINK_LOST:
+            return  # not commanding
         self._send_hold(event.time_boot_ms)
 
     def _send_hold(self, stamp_ms: int) -> None:
@@ -225,7 +231,7 @@ class OffboardProcess:
     def _pump(self, timeout_s: float) -> None:
         for event in self.link.poll(timeout_s):
             self._on_event(event)
-        if not self.cfg.lockstep and self.state is not None and self.phase is not Phase.OFFBOARD:
+        if not self.cfg.lockstep and self.state is not None and self.phase not in (Phase.OFFBOARD, Phase.LINK_LOST):
             # Real time: keep a setpoint stream (>= 2 Hz required) outside the flight loop.
             now_ms = int(self.state.t_s * 1000)
             if self.clock() - getattr(self, "_last_hold_wall", -math.inf) > 0.05:
@@ -414,7 +420,7 @@ class OffboardProcess:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                    f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
             if self.clock() - self.state_wall_s > max(2.0, self.cfg.telemetry_loss_s):
-                raise MissionAbort(ExitCode.FLIGHT_FAILED, "telemetry lost during the offboard flight")
+                self._link_lost()
             if self.clock() - self.wall_start > self.cfg.wall_limit_s:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")
 
@@ -435,7 +441,9 @@ class OffboardProcess:
                 self.log.setpoint_gaps += 1  # no new sample since the last step
             last_stamp = self.state_stamp_ms
             if self.clock() - self.state_wall_s > self.cfg.telemetry_loss_s:
-                raise MissionAbort(ExitCode.FLIGHT_FAILED, "telemetry lost during the offboard flight")
+                self._link_lost()
+                wall0, k = self.clock(), 0
+                continue
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)
             if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
                 return
@@ -448,9 +456,48 @@ class OffboardProcess:
                 for event in self.link.poll(remaining):
                     self._on_event(event)
 
+    def _link_lost(self) -> None:
+        """Telemetry went stale in flight: stop commanding at once (the vehicle's
+        offboard-loss failsafe holds, then lands). Returns when the flight resumes
+        (``resume_on_link`` and the link came back with the vehicle airborne); otherwise
+        raises LINK_LOST once the vehicle has disarmed or the wait ends."""
+        stale = self.clock() - self.state_wall_s
+        self.link_losses += 1
+        self.phase = Phase.LINK_LOST
+        self.say(f"telemetry stale for {stale:.2f} s: stopped commanding, the vehicle's failsafe takes over")
+        wall_end = self.clock() + max(120.0, self.cfg.land_timeout_s)
+        while not self.stop_requested and self.clock() < wall_end:
+            for event in self.link.poll(0.05):
+                self._on_event(event)
+            fresh = self.clock() - self.state_wall_s < self.cfg.telemetry_loss_s
+            if fresh and not self._armed():
+                break  # the failsafe landed and disarmed the vehicle
+            if fresh and self.cfg.resume_on_link and self._height_m() > 1.0:
+                self._resume()
+                return
+        raise MissionAbort(ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over")
+
+    def _resume(self) -> None:
+        """Stream setpoints again and ask for OFFBOARD (``resume_on_link``)."""
+        self.say("telemetry back: resuming the trajectory (resume_on_link)")
+        self.phase = Phase.OFFBOARD
+        assert self.state is not None and self.pilot is not None and self.offboard_t0_s is not None
+        for _ in range(20):  # 0.2 s of the law's setpoints, as PX4 wants a stream first
+            self._step(self.state, self.state_stamp_ms, self.state_wall_s)
+            for event in self.link.poll(0.01):
+                self._on_event(event)
+        result = self._set_mode(PX4_OFFBOARD)
+        if result != MAV_RESULT_ACCEPTED:
+            raise MissionAbort(ExitCode.LINK_LOST, f"OFFBOARD refused after the link returned (MAV_RESULT {result})")
+
     def _finish(self) -> None:
-        """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm."""
+        """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a
+        link loss it commands nothing: the failsafe is flying, only watch it land."""
         if not self._armed():
+            self.phase = Phase.DONE
+            return
+        if self.phase is Phase.LINK_LOST:
+            self._wait(lambda: not self._armed(), max(120.0, self.cfg.land_timeout_s), self.cfg.land_timeout_s)
             self.phase = Phase.DONE
             return
         airborne = self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
@@ -493,7 +540,9 @@ class OffboardProcess:
                 "p99": 1e3 * float(np.percentile(lat, 99)) if lat.size else None,
             },
             "deadline_misses": self.log.deadline_misses,
+            "deadline_miss_share": self.log.deadline_misses / max(1, int(lat.size) + self.log.deadline_misses),
             "steps_without_new_telemetry": self.log.setpoint_gaps,
+            "link_losses": self.link_losses,
             "offboard_t0_s": self.offboard_t0_s,
             "telemetry_rejections": self.link.estimator.rejections_dict(),
             "statustexts": self.statustexts[-20:],

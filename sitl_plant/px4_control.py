@@ -1,4 +1,4 @@
-"""PX4's multicopter control cascade, ported to numpy: the SITL vehicle's autopilot.
+"""PX4's multicopter control cascade, ported to Python: the SITL vehicle's autopilot.
 
 A faithful re-implementation (not a copy) of the structure, formulas and normalisation of
 PX4 (v1.15+ layout), with PX4's default gains:
@@ -148,8 +148,6 @@ class Px4Params:
         return replace(cls(), **updates)
 
 
-
-
 # ---------------------------------------------------------------------------------------
 # Plain-float helpers
 # ---------------------------------------------------------------------------------------
@@ -204,6 +202,13 @@ def _cross(a: V3, b: V3) -> V3:
 
 def _dot3(a: V3, b: V3) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _dot(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    total = 0.0
+    for x, y in zip(a, b, strict=True):
+        total += x * y
+    return total
 
 
 # ---------------------------------------------------------------------------------------
@@ -354,10 +359,12 @@ def _quat_between(src: V3, dst: V3) -> Quat:
         else:
             axis = (s1, -s0, 0.0)
         n = _norm3(axis)
-        q = (0.0, axis[0] / n, axis[1] / n, axis[2] / n)
+        q = (0.0, _div(axis[0], n), _div(axis[1], n), _div(axis[2], n))
     else:
         q = (dt + math.sqrt(_dot3(src, src) * _dot3(dst, dst)), *cr)
-    return qnormalize(q)
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return _div(w, n), _div(x, n), _div(y, n), _div(z, n)
 
 
 def _quat_from_dcm(r: tuple[V3, V3, V3]) -> Quat:
@@ -523,6 +530,12 @@ class RateController:
         nx, ny, nz = np.asarray(negative, dtype=bool).reshape(3).tolist()
         self._sat_pos, self._sat_neg = (px, py, pz), (nx, ny, nz)
 
+    def set_saturation_flags(
+        self, positive: tuple[bool, bool, bool], negative: tuple[bool, bool, bool]
+    ) -> None:
+        """``set_saturation`` with bool tuples."""
+        self._sat_pos, self._sat_neg = positive, negative
+
     def update(
         self,
         rates_sp_frd_rad_s: ArrayLike,
@@ -542,29 +555,32 @@ class RateController:
             self.torque(_vec3(rates_sp_frd_rad_s), _vec3(rates_frd_rad_s), accel, dt_s, landed)
         )
 
-    def torque(
-        self, rates_sp: V3, rates: V3, accel: V3 | None, dt_s: float, landed: bool
-    ) -> V3:
+    def torque(self, rates_sp: V3, rates: V3, accel: V3 | None, dt_s: float, landed: bool) -> V3:
         """``update`` on float tuples: the normalised torque as a float tuple."""
         dt = min(max(float(dt_s), 0.000125), 0.02)
+        rx, ry, rz = rates
         # NaN setpoint axes: hold the current rate (PX4's vehicle_rates_setpoint handling)
-        sp = tuple(s if math.isfinite(s) else r for s, r in zip(rates_sp, rates, strict=True))
+        sx, sy, sz = rates_sp
+        isfinite = math.isfinite
+        sx, sy, sz = (
+            sx if isfinite(sx) else rx,
+            sy if isfinite(sy) else ry,
+            sz if isfinite(sz) else rz,
+        )
 
         if accel is None:
             prev = self._rates_prev
-            if prev is None:
-                raw: V3 = (0.0, 0.0, 0.0)
-            else:
-                raw = ((rates[0] - prev[0]) / dt, (rates[1] - prev[1]) / dt, (rates[2] - prev[2]) / dt)
+            raw: V3 = (0.0, 0.0, 0.0)
+            if prev is not None:
+                raw = ((rx - prev[0]) / dt, (ry - prev[1]) / dt, (rz - prev[2]) / dt)
             self._rates_prev = rates
             accel = self._accel_lpf.apply(raw, dt)
 
-        error = (sp[0] - rates[0], sp[1] - rates[1], sp[2] - rates[2])
-        p, i, d, ff = self._p, self._i, self._d, self._ff
-        tx, ty, tz = (
-            p[k] * error[k] + i_state - d[k] * accel[k] + ff[k] * sp[k]
-            for k, i_state in enumerate(self._int)
-        )
+        error = (sx - rx, sy - ry, sz - rz)
+        p, d, ff, integral = self._p, self._d, self._ff, self._int
+        tx = p[0] * error[0] + integral[0] - d[0] * accel[0] + ff[0] * sx
+        ty = p[1] * error[1] + integral[1] - d[1] * accel[1] + ff[1] * sy
+        tz = p[2] * error[2] + integral[2] - d[2] * accel[2] + ff[2] * sz
         if not landed:
             self._update_integral(error, dt)
 
@@ -648,6 +664,10 @@ def rotor_effectiveness(airframe: Airframe) -> Vec:
     return np.array(columns, dtype=float).T
 
 
+_U_MIN, _U_MAX = 0.0, 1.0  # motor command range
+_U_MAX_YAW = _U_MAX + 0.15 * (_U_MAX - _U_MIN)  # yaw may use 15 % above full throttle
+
+
 def _desaturation_gain(direction: tuple[float, ...], u: list[float], lo: float, hi: float) -> float:
     k_min = 0.0
     k_max = 0.0
@@ -671,12 +691,12 @@ def _desaturate(
 ) -> None:
     """Move ``u`` along ``direction`` to reduce saturation of [0, ``hi``] (in place): one
     full step, then a half step, as PX4 (which balances over- and under-shoot)."""
-    gain = _desaturation_gain(direction, u, 0.0, hi)
+    gain = _desaturation_gain(direction, u, _U_MIN, hi)
     if gain == 0.0 or (increase_only and gain < 0.0):
         return  # nothing saturated (the common case): u stays as it is
     for i, d in enumerate(direction):
         u[i] += gain * d
-    gain = 0.5 * _desaturation_gain(direction, u, 0.0, hi)
+    gain = 0.5 * _desaturation_gain(direction, u, _U_MIN, hi)
     if gain != 0.0:
         for i, d in enumerate(direction):
             u[i] += gain * d
@@ -715,8 +735,12 @@ class ControlAllocator:
         self._mix_cols: tuple[tuple[float, ...], ...] = tuple(map(tuple, mix.T.tolist()))
         self._torque_rows = tuple(map(tuple, self.effectiveness[:3].tolist()))
         self._torque_scale = tuple(self.scale[:3].tolist())
-        # yaw (column 2) is mixed separately unless MC_AIRMODE = 2
-        self._first_pass = (0, 1, 2, 3, 4, 5) if airmode == 2 else (0, 1, 3, 4, 5)
+        # (column, coefficient) per rotor for the first mixing pass, zeros left out; yaw
+        # (column 2) is mixed separately unless MC_AIRMODE = 2
+        first_pass = (0, 1, 2, 3, 4, 5) if airmode == 2 else (0, 1, 3, 4, 5)
+        self._first_pass_rows = tuple(
+            tuple((j, row[j]) for j in first_pass if row[j] != 0.0) for row in self._mix_rows
+        )
 
     @staticmethod
     def _allocation_scale(mix: Vec) -> Vec:
@@ -752,25 +776,29 @@ class ControlAllocator:
         """``allocate`` on float tuples."""
         c = tuple(_finite_or_zero(v) for v in (*torque_norm_frd, *thrust_norm_frd))
         cols = self._mix_cols
-        u = [sum(row[j] * c[j] for j in self._first_pass) for row in self._mix_rows]
+        u = []
+        for row in self._first_pass_rows:
+            total = 0.0
+            for j, m in row:
+                total += m * c[j]
+            u.append(total)
         if self._airmode == 0:
-            _desaturate(u, cols[5], 1.0, increase_only=True)  # only reduce thrust
-            _desaturate(u, cols[0], 1.0)
-            _desaturate(u, cols[1], 1.0)
+            _desaturate(u, cols[5], _U_MAX, increase_only=True)  # only reduce thrust
+            _desaturate(u, cols[0], _U_MAX)
+            _desaturate(u, cols[1], _U_MAX)
             self._mix_yaw(u, c[2])
         elif self._airmode == 1:
-            _desaturate(u, cols[5], 1.0)
+            _desaturate(u, cols[5], _U_MAX)
             self._mix_yaw(u, c[2])
         else:
-            _desaturate(u, cols[5], 1.0)
-            _desaturate(u, cols[2], 1.0)  # roll/pitch before yaw
-        commands = tuple(_clamp(v, 0.0, 1.0) for v in u)
+            _desaturate(u, cols[5], _U_MAX)
+            _desaturate(u, cols[2], _U_MAX)  # roll/pitch before yaw
+        commands = tuple(_clamp(v, _U_MIN, _U_MAX) for v in u)
 
-        unallocated = tuple(
-            c[axis] - sum(e * v for e, v in zip(row, commands, strict=True)) * scale
-            for axis, (row, scale) in enumerate(zip(self._torque_rows, self._torque_scale))
-        )
-        ux, uy, uz = unallocated
+        (row_x, row_y, row_z), (scale_x, scale_y, scale_z) = self._torque_rows, self._torque_scale
+        ux = c[0] - _dot(row_x, commands) * scale_x
+        uy = c[1] - _dot(row_y, commands) * scale_y
+        uz = c[2] - _dot(row_z, commands) * scale_z
         if ux * ux + uy * uy + uz * uz < 1e-6:
             positive = negative = (False, False, False)
         else:
@@ -792,8 +820,8 @@ class ControlAllocator:
         for i, m in enumerate(self._mix_cols[2]):
             u[i] += m * yaw
         # cut yaw (not roll/pitch) to unsaturate, allowing some yaw at full throttle
-        _desaturate(u, self._mix_cols[2], 1.0 + 0.15 * (1.0 - 0.0))
-        _desaturate(u, self._mix_cols[5], 1.0, increase_only=True)
+        _desaturate(u, self._mix_cols[2], _U_MAX_YAW)
+        _desaturate(u, self._mix_cols[5], _U_MAX, increase_only=True)
 
 
 def rotor_speeds_from_commands(motor_commands: ArrayLike, rotor_speed_max_rad_s: float) -> Vec:
