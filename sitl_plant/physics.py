@@ -38,7 +38,7 @@ def _frozen_vector(value: ArrayLike, size: int | None, name: str) -> Vec:
 
 @dataclass(frozen=True, eq=False)
 class PlantState:
-    """Vehicle state. Arrays are copied and read-only.
+    """Vehicle state. Arrays are copied and read-only (so one snapshot may be shared).
 
     pos_ned_m (3,): position, world NED (m). vel_ned_m_s (3,): velocity, NED (m/s).
     q_wxyz (4,): attitude, body FRD -> NED. rates_frd_rad_s (3,): body rates, FRD (rad/s).
@@ -76,6 +76,21 @@ def _rotor_coefficients(airframe: Airframe) -> tuple[tuple[float, ...], ...]:
         (*(float(v) for v in mixer[:, i]), -ip * rotor.spin)
         for i, rotor in enumerate(airframe.rotors)
     )
+
+
+def _steady_wrench(
+    rotors: tuple[tuple[float, ...], ...], speeds: list[float]
+) -> tuple[float, float, float, float, float]:
+    """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` of rotors held at ``speeds`` (rad/s)."""
+    thrust = tau_x = tau_y = tau_z = h_z = 0.0
+    for (mt, mx, my, mz, hk), w in zip(rotors, speeds, strict=True):
+        sq = w * w
+        thrust += mt * sq
+        tau_x += mx * sq
+        tau_y += my * sq
+        tau_z += mz * sq
+        h_z += hk * w
+    return thrust, tau_x, tau_y, tau_z, h_z
 
 
 def _wrench_coefficients(
@@ -158,6 +173,7 @@ class Plant:
             *(float(v) for v in state.rates_frd_rad_s),
         ]
         self._w = [float(v) for v in state.rotor_speeds_rad_s]
+        self._snapshot: PlantState | None = None
         self._t0_s = float(t_s)
         self._steps = 0
         self.last_touchdown_speed_m_s = None
@@ -175,15 +191,23 @@ class Plant:
 
     @property
     def state(self) -> PlantState:
-        """A snapshot of the current state (NED / FRD)."""
-        y = self._y
-        return PlantState(
-            pos_ned_m=np.array(y[0:3]),
-            vel_ned_m_s=np.array(y[3:6]),
-            q_wxyz=np.array(y[6:10]),
-            rates_frd_rad_s=np.array(y[10:13]),
-            rotor_speeds_rad_s=np.array(self._w),
-        )
+        """A snapshot of the current state (NED / FRD); the same (read-only) object until
+        the plant steps or is reset."""
+        if self._snapshot is None:
+            y = self._y
+            self._snapshot = PlantState(
+                pos_ned_m=np.array(y[0:3]),
+                vel_ned_m_s=np.array(y[3:6]),
+                q_wxyz=np.array(y[6:10]),
+                rates_frd_rad_s=np.array(y[10:13]),
+                rotor_speeds_rad_s=np.array(self._w),
+            )
+        return self._snapshot
+
+    def rigid_body_state(self) -> tuple[float, ...]:
+        """The 13 rigid-body states as floats, without building a ``PlantState``:
+        position NED (3), velocity NED (3), ``q_wxyz`` (4), body rates FRD (3)."""
+        return tuple(self._y)
 
     @property
     def on_ground(self) -> bool:
@@ -209,7 +233,7 @@ class Plant:
         if duration_s < 0.0:
             raise ValueError(f"duration_s must be >= 0, got {duration_s!r}")
         count = round(duration_s * self.physics_rate_hz)
-        cmd = [float(v) for v in np.asarray(rotor_speed_cmd_rad_s, dtype=float).reshape(-1)]
+        cmd = _float_list(rotor_speed_cmd_rad_s)
         if len(cmd) != self._n:
             raise ValueError(f"expected {self._n} rotor speed commands, got {len(cmd)}")
         af = self.airframe
@@ -220,12 +244,18 @@ class Plant:
             offset = [w - c for w, c in zip(self._w, target, strict=True)]
         else:
             offset = [0.0] * self._n
+        self._snapshot = None
         if count == 0:
             if tau_m == 0.0:
                 self._w = target
             return
-        ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
         lagging = any(offset)
+        if lagging:
+            ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
+        else:
+            # rotors at their targets: the wrench is constant over the whole call
+            ca = _steady_wrench(self._rotor_coeffs, target)
+            cb = cc = (0.0, 0.0, 0.0, 0.0, 0.0)
         e_half = math.exp(-0.5 * self.dt_s / tau_m) if tau_m > 0.0 else 0.0
         e = 1.0  # offset decay factor at the start of the current physics step
 
@@ -245,7 +275,7 @@ class Plant:
         ground = self.ground_down_m
         h = self.dt_s
         y = self._y
-        wr_end = wrench(1.0)
+        wr_end = wrench(1.0) if lagging else ca
         t_start = self.t_s
         wd_end = const_wind if const_wind is not None else wind(t_start)
         for k in range(count):
@@ -294,6 +324,10 @@ class Plant:
     def specific_force_frd(self) -> Vec:
         """What an accelerometer measures now (m/s^2, body FRD): acceleration minus
         gravity, i.e. the non-gravitational forces (thrust, drag, wind, ground) over m."""
+        return np.array(self.specific_force_frd_floats())
+
+    def specific_force_frd_floats(self) -> tuple[float, float, float]:
+        """``specific_force_frd`` as a float tuple."""
         y = self._y
         qw, qx, qy, qz = y[6:10]
         if self._resting:
@@ -314,8 +348,7 @@ class Plant:
     # -- helpers -----------------------------------------------------------------------
 
     def _wrench_now(self) -> tuple[float, ...]:
-        a, _, _ = _wrench_coefficients(self._rotor_coeffs, self._w, [0.0] * self._n)
-        return a
+        return _steady_wrench(self._rotor_coeffs, self._w)
 
     def _wind_at(self, t_s: float) -> tuple[float, float, float]:
         if self._constant_wind is not None:
@@ -329,6 +362,7 @@ class Plant:
         return -wr[0] * r33 + m * (G_M_S2 + wd[2]) < 0.0
 
     def _rest(self) -> None:
+        self._snapshot = None
         y = list(self._y)
         y[3] = y[4] = y[5] = 0.0
         y[10] = y[11] = y[12] = 0.0
@@ -336,6 +370,17 @@ class Plant:
             y[2] = self.ground_down_m
         self._y = y
         self._resting = True
+
+
+def _float_list(values: ArrayLike) -> list[float]:
+    """``values`` flattened to a list of floats; a flat list or tuple (what the vehicle
+    passes every tick) skips the numpy round trip."""
+    if isinstance(values, list | tuple):
+        try:
+            return [float(v) for v in values]
+        except TypeError:
+            pass  # nested: numpy flattens it
+    return np.asarray(values, dtype=float).reshape(-1).tolist()
 
 
 def _third_column(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
@@ -349,15 +394,17 @@ def _third_column(qw: float, qx: float, qy: float, qz: float) -> tuple[float, fl
 
 def _rotate_to_body(
     qw: float, qx: float, qy: float, qz: float, v: tuple[float, float, float]
-) -> Vec:
-    r = np.array(
-        [
-            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-            [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-            [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
-        ]
+) -> tuple[float, float, float]:
+    """``R(q)^T v`` for a unit quaternion: a world vector in the body frame."""
+    vx, vy, vz = v
+    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
+    r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
+    r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+    return (
+        r00 * vx + r10 * vy + r20 * vz,
+        r01 * vx + r11 * vy + r21 * vz,
+        r02 * vx + r12 * vy + r22 * vz,
     )
-    return r.T @ np.asarray(v, dtype=float)
 
 
 def _make_rk4(airframe: Airframe, h: float):

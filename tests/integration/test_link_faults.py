@@ -1,0 +1,76 @@
+"""The link under faults, through the impairment relay between the SITL and the offboard
+process: a total outage mid-flight ends in the vehicle's failsafe (hold, then land), and
+neither process crashes."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mission.config import load_mission
+from mission.offboard_run import run_offboard
+from mission.relay import Mode, Relay
+from sitl_plant.truth_log import read_truth_log
+
+from .conftest import free_udp_ports
+
+pytestmark = pytest.mark.integration
+
+PX4_AUTO = 4
+PX4_OFFBOARD = 6
+LOITER, LAND = 3, 6
+
+
+def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(start_sitl, tmp_path: Path) -> None:
+    relay_port, offboard_port = free_udp_ports(2)
+    truth = tmp_path / "truth.csv"
+    sitl = None
+    relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=1)
+    with relay:
+        sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
+        outage_started: list[float] = []
+
+        def cut_when_flying() -> None:
+            # Wait until the offboard flight has run a few seconds, then cut both ways.
+            import time
+
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                if truth.exists() and truth.stat().st_size > 0:
+                    data = read_truth_log(truth)
+                    offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
+                    if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > 3.0:
+                        outage_started.append(float(data["t_s"][-1]))
+                        relay.outage(2.0)
+                        return
+                time.sleep(0.1)
+
+        cutter = threading.Thread(target=cut_when_flying, daemon=True)
+        cutter.start()
+        mission = load_mission("helix-sih")
+        code, summary, _ = run_offboard(
+            mission, f"udpin://127.0.0.1:{offboard_port}", tmp_path / "run", lockstep=False, duration_s=40.0
+        )
+        cutter.join(timeout=5)
+    log = sitl.stop()
+    assert outage_started, "the outage never started"
+    assert code == 7, f"exit code {code}: {summary}"
+    assert sitl.proc.returncode in (0, -15), log
+    data = read_truth_log(truth)
+    t = data["t_s"]
+    after = t >= outage_started[0] - 0.5
+    mode_main, mode_sub = data["custom_main"][after], data["custom_sub"][after]
+    t_after = t[after]
+    left = np.flatnonzero(mode_main != PX4_OFFBOARD)
+    assert left.size, "the vehicle never left OFFBOARD"
+    # The last setpoint reached the vehicle just before the cut: the failsafe within 1.0 + 0.2 s.
+    assert t_after[left[0]] - outage_started[0] <= 1.0 + 0.2 + 0.1
+    assert (mode_main[left[0]], mode_sub[left[0]]) == (PX4_AUTO, LOITER)
+    assert np.any((mode_main == PX4_AUTO) & (mode_sub == LAND)), "no landing after the hold"
+    assert data["armed"][-1] == 0
+    on_ground = np.flatnonzero(-data["pos_d_m"] < 0.05)
+    touchdown = on_ground[on_ground > np.flatnonzero(after)[0]][0]
+    assert data["vel_d_m_s"][max(touchdown - 2, 0) : touchdown + 1].max() < 1.0
