@@ -1,7 +1,8 @@
 """Cost of the SITL vehicle core per inner-loop tick: ``Vehicle.step`` with no MAVLink.
 
 Two flights on ``--airframe`` (default ``paper``), physics 1 kHz, inner loop 250 Hz,
-``Vehicle.step(0.01)`` called ``--duration / 0.01`` times (4 inner-loop ticks per call):
+``Vehicle.step(0.01)`` called ``--duration / 0.01`` times (2 or 3 inner-loop ticks per
+call, an outer-loop update every 5 ticks):
 
 - ``offboard-attitude``: armed in OFFBOARD, a SET_ATTITUDE_TARGET before every call
   (hover thrust, a slow +-5 deg roll/pitch sweep and a yaw-rate feed-forward);
@@ -95,21 +96,27 @@ MODES: dict[str, Callable[[str], tuple[Vehicle, Callable[[float], None]]]] = {
 }
 
 
-def run_once(mode: str, airframe: str, duration_s: float) -> tuple[list[float], float]:
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.thread_time}
+
+
+def run_once(
+    mode: str, airframe: str, duration_s: float, clock: Callable[[], float] = time.perf_counter
+) -> tuple[list[float], float]:
     """(seconds per tick of every step call, total seconds) of one timed flight."""
     vehicle, before_step = MODES[mode](airframe)
-    ticks_per_call = round(PERIOD_S * vehicle.control_rate_hz)
     per_tick: list[float] = []
     t0 = vehicle.t_s
     total = 0.0
-    clock = time.perf_counter
     for k in range(round(duration_s / PERIOD_S)):
         before_step(t0 + k * PERIOD_S)
+        t_before = vehicle.t_s
         start = clock()
         vehicle.step(PERIOD_S)
         elapsed = clock() - start
         total += elapsed
-        per_tick.append(elapsed / ticks_per_call)
+        # 10 ms at 250 Hz is 2.5 ticks: the calls alternate between 2 and 3
+        ticks = round((vehicle.t_s - t_before) * vehicle.control_rate_hz)
+        per_tick.append(elapsed / ticks)
     if mode == "offboard-attitude" and vehicle.status.nav_state is not NavState.OFFBOARD:
         raise RuntimeError(f"left OFFBOARD: {vehicle.status.mode}")
     if mode == "loiter" and vehicle.status.nav_state is not NavState.AUTO_LOITER:
@@ -128,6 +135,12 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
     p.add_argument("--airframe", default="paper")
     p.add_argument("--mode", choices=[*MODES, "all"], default="all")
+    p.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default="wall",
+        help="wall: perf_counter; cpu: this thread's CPU time (steadier on a loaded machine)",
+    )
     args = p.parse_args()
     if args.repeats < 1:
         p.error("--repeats must be >= 1")
@@ -137,7 +150,7 @@ def main() -> int:
         samples: list[float] = []
         totals: list[float] = []
         for _ in range(args.repeats):
-            per_tick, total = run_once(mode, args.airframe, args.duration)
+            per_tick, total = run_once(mode, args.airframe, args.duration, CLOCKS[args.clock])
             samples += per_tick
             totals.append(total)
         samples.sort()

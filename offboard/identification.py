@@ -84,8 +84,8 @@ class StepTestPilot:
         self.yaw_ned = frames.yaw_enu_to_ned(start_yaw_enu_rad)
         self.segments = plan.segments()
 
-    def step(self, state: VehicleState) -> PilotStep:
-        t = state.t_s
+    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        t = state.t_s + age_s
         angles = [0.0, 0.0]
         for start, end, kind, axis in self.segments:
             if start <= t < end:

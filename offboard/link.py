@@ -439,6 +439,11 @@ class MavLink:
         # Vehicle time at the midpoint of the exchange minus ours then.
         self.timesync_offset_ns = tc1 - (ts1 + rtt_ns / 2.0)
 
+    def one_way_latency_s(self) -> float:
+        """Half the median of the last TIMESYNC round trips (0 before any)."""
+        recent = sorted(self.timesync_rtt_s[-9:])
+        return 0.5 * recent[len(recent) // 2] if recent else 0.0
+
     def link_figures(self) -> dict[str, Any]:
         rtt = sorted(self.timesync_rtt_s)
         return {

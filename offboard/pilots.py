@@ -10,6 +10,7 @@ setpoint to send.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -20,10 +21,12 @@ from offboard import frames
 from offboard.controller import ControlOutput, FLMPCController
 from offboard.model import VehicleModel
 from offboard.reference import Trajectory
+from offboard.rotations import quat_multiply
 from offboard.setpoints import PositionSetpoint, Setpoint, SetpointMode, make_setpoint
 from offboard.state import VehicleState
 
 Array = NDArray[np.float64]
+MAX_PREDICTION_S = 0.2  # older telemetry is not extrapolated further (stale-link logic acts)
 
 
 @dataclass(frozen=True)
@@ -36,7 +39,31 @@ class PilotStep:
 class Pilot(Protocol):
     trajectory: Trajectory
 
-    def step(self, state: VehicleState) -> PilotStep: ...
+    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        """The setpoint for a state measured ``age_s`` ago (link latency and waiting)."""
+        ...
+
+
+def predict_state(state: VehicleState, age_s: float, acc_m_s2: Array) -> VehicleState:
+    """The state ``age_s`` later with constant acceleration (world) and body rates: what
+    the vehicle is doing now, when its telemetry took ``age_s`` to be used."""
+    if age_s <= 0.0:
+        return state
+    w = state.rates_rad_s
+    angle = float(np.linalg.norm(w)) * age_s
+    if angle > 1e-12:
+        axis = w / np.linalg.norm(w)
+        turn = np.concatenate([[math.cos(angle / 2.0)], math.sin(angle / 2.0) * axis])
+        q = quat_multiply(state.q_wxyz, turn)
+    else:
+        q = state.q_wxyz
+    return VehicleState(
+        t_s=state.t_s + age_s,
+        pos_m=state.pos_m + state.vel_m_s * age_s + 0.5 * acc_m_s2 * age_s * age_s,
+        vel_m_s=state.vel_m_s + acc_m_s2 * age_s,
+        q_wxyz=q,
+        rates_rad_s=w,
+    )
 
 
 class FlmpcPilot:
@@ -48,9 +75,14 @@ class FlmpcPilot:
         self.model = model
         self.mode = mode
         self.lead_s = lead_s
+        self._last_acc: Array | None = None
 
-    def step(self, state: VehicleState) -> PilotStep:
+    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        if age_s > 0.0 and self._last_acc is not None:
+            state = predict_state(state, min(age_s, MAX_PREDICTION_S), self._last_acc)
         out = self.controller.update(state)
+        if np.all(np.isfinite(out.W)):
+            self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
         ref = self.trajectory.evaluate(np.array([state.t_s])).pos_derivs_m[0, 0]
         return PilotStep(setpoint, out, ref)
@@ -63,8 +95,9 @@ class PositionTargetPilot:
     def __init__(self, trajectory: Trajectory) -> None:
         self.trajectory = trajectory
 
-    def step(self, state: VehicleState) -> PilotStep:
-        ref = self.trajectory.evaluate(np.array([state.t_s]))
+    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        # The autopilot controls on its own, current estimate: the reference is for now.
+        ref = self.trajectory.evaluate(np.array([state.t_s + age_s]))
         pos, vel, acc = ref.pos_derivs_m[0, 0], ref.pos_derivs_m[0, 1], ref.pos_derivs_m[0, 2]
         yaw, yaw_rate = float(ref.yaw_derivs[0, 0]), float(ref.yaw_derivs[0, 1])
         setpoint = PositionSetpoint(

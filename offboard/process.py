@@ -401,7 +401,9 @@ class OffboardProcess:
         assert self.pilot is not None and self.offboard_t0_s is not None
         local = VehicleState(state.t_s - self.offboard_t0_s, state.pos_m, state.vel_m_s,
                              state.q_wxyz, state.rates_rad_s)  # fmt: skip
-        step = self.pilot.step(local)
+        # Real time: the sample is older than its arrival (link) plus the wait for the tick.
+        age = 0.0 if self.cfg.lockstep else self.clock() - received_wall_s + self.link.one_way_latency_s()
+        step = self.pilot.step(local, age)
         self.link.send_setpoint(stamp_ms, step.setpoint)
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
@@ -451,6 +453,8 @@ class OffboardProcess:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                    f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
             k += 1
+            if k % int(self.cfg.rate_hz) == 0:
+                self.link.send_timesync()  # keeps the latency estimate current
             # Between steps only: take in telemetry until the next deadline.
             while (remaining := wall0 + k * period - self.clock()) > 0:
                 for event in self.link.poll(remaining):

@@ -109,6 +109,11 @@ class Battery:
         self._consumed_mah = min(consumed, (1.0 - self.min_soc) * s.capacity_mah)
 
     @property
+    def remaining(self) -> float:
+        """State of charge now, 0..1 (``state.remaining`` without building the state)."""
+        return self._soc()
+
+    @property
     def state(self) -> BatteryState:
         s = self.spec
         soc = self._soc()

@@ -105,6 +105,11 @@ def _brake(speed: float, decel: float, tau_s: float) -> tuple[float, float]:
     return speed * tau_s - 0.5 * decel * tau_s * tau_s, speed - decel * tau_s
 
 
+def _stop_time(speed: float, decel: float) -> float:
+    """When ``_brake`` reaches its end state: ``-inf`` if it starts there."""
+    return speed / decel if speed > 0.0 and decel > 0.0 else -math.inf
+
+
 class HoldTask(FlightTask):
     """Brake to a stop, then hold that point (or hold ``target_ned_m`` when given)."""
 
@@ -127,6 +132,11 @@ class HoldTask(FlightTask):
         self._acc_xy = params.get_float("MPC_ACC_HOR")
         # moving down is stopped by accelerating up, and the other way round
         self._acc_z = params.get_float("MPC_ACC_UP_MAX" if v[2] > 0 else "MPC_ACC_DOWN_MAX")
+        # from this time on (s) both brakes have stopped and the setpoint no longer changes
+        self._t_stopped = max(
+            _stop_time(self._speed_xy, self._acc_xy), _stop_time(abs(self._vz), self._acc_z)
+        )
+        self._held: TrajectorySetpoint | None = None
 
     @property
     def target_ned_m(self) -> Vec:
@@ -141,8 +151,11 @@ class HoldTask(FlightTask):
         return p
 
     def update(self, s: TaskState) -> TrajectorySetpoint:
+        if self._held is not None:
+            return self._held  # read-only, so it can be handed out again
         if self._target is not None:
-            return TrajectorySetpoint(pos_ned_m=self._target, yaw_rad=self._yaw)
+            self._held = TrajectorySetpoint(pos_ned_m=self._target, yaw_rad=self._yaw)
+            return self._held
         tau = s.t_s - self._t0
         d_xy, v_xy = _brake(self._speed_xy, self._acc_xy, tau)
         d_z, v_z = _brake(abs(self._vz), self._acc_z, tau)
@@ -154,9 +167,10 @@ class HoldTask(FlightTask):
         a_xy = self._acc_xy if v_xy > 0.0 else 0.0
         a_z = self._acc_z if v_z > 0.0 else 0.0
         acc = np.array([*(-self._dir_xy * a_xy), -math.copysign(a_z, self._vz)])
-        return TrajectorySetpoint(
-            pos_ned_m=pos, vel_ned_m_s=vel, acc_ned_m_s2=acc, yaw_rad=self._yaw
-        )
+        sp = TrajectorySetpoint(pos_ned_m=pos, vel_ned_m_s=vel, acc_ned_m_s2=acc, yaw_rad=self._yaw)
+        if tau >= self._t_stopped:
+            self._held = sp
+        return sp
 
 
 class AltitudeHoldTask(FlightTask):
@@ -333,7 +347,7 @@ class TakeoffState(IntEnum):
 
 def wants_takeoff(sp: TrajectorySetpoint, pos_ned_m: ArrayLike) -> bool:
     """PX4 ``FlightTask::_checkTakeoff``: a setpoint asks to leave the ground."""
-    z = float(np.asarray(pos_ned_m, dtype=float)[2])
+    z = float(pos_ned_m[2]) if isinstance(pos_ned_m, tuple) else float(np.asarray(pos_ned_m)[2])
     pz, vz, az = float(sp.pos_ned_m[2]), float(sp.vel_ned_m_s[2]), float(sp.acc_ned_m_s2[2])
     return (
         (math.isfinite(pz) and pz < z - TAKEOFF_TRIGGER_ALT_M)

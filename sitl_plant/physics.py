@@ -209,6 +209,10 @@ class Plant:
         position NED (3), velocity NED (3), ``q_wxyz`` (4), body rates FRD (3)."""
         return tuple(self._y)
 
+    def rotor_speeds_floats(self) -> tuple[float, ...]:
+        """Rotor speeds (n,) in rad/s as floats."""
+        return tuple(self._w)
+
     @property
     def on_ground(self) -> bool:
         """True while resting on the ground (held by it)."""
@@ -242,32 +246,34 @@ class Plant:
         tau_m = af.motor_time_constant_s
         if tau_m > 0.0:
             offset = [w - c for w, c in zip(self._w, target, strict=True)]
+            lagging = any(offset)
         else:
             offset = [0.0] * self._n
+            lagging = False
         self._snapshot = None
         if count == 0:
             if tau_m == 0.0:
                 self._w = target
             return
-        lagging = any(offset)
+        e = 1.0  # offset decay factor at the start of the current physics step
         if lagging:
             ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
+            e_half = math.exp(-0.5 * self.dt_s / tau_m)
+
+            def wrench(decay: float) -> tuple[float, float, float, float, float]:
+                d2 = decay * decay
+                return (
+                    ca[0] + cb[0] * decay + cc[0] * d2,
+                    ca[1] + cb[1] * decay + cc[1] * d2,
+                    ca[2] + cb[2] * decay + cc[2] * d2,
+                    ca[3] + cb[3] * decay + cc[3] * d2,
+                    ca[4] + cb[4] * decay,
+                )
+
+            wr_end = wrench(1.0)
         else:
             # rotors at their targets: the wrench is constant over the whole call
-            ca = _steady_wrench(self._rotor_coeffs, target)
-            cb = cc = (0.0, 0.0, 0.0, 0.0, 0.0)
-        e_half = math.exp(-0.5 * self.dt_s / tau_m) if tau_m > 0.0 else 0.0
-        e = 1.0  # offset decay factor at the start of the current physics step
-
-        def wrench(decay: float) -> tuple[float, float, float, float, float]:
-            d2 = decay * decay
-            return (
-                ca[0] + cb[0] * decay + cc[0] * d2,
-                ca[1] + cb[1] * decay + cc[1] * d2,
-                ca[2] + cb[2] * decay + cc[2] * d2,
-                ca[3] + cb[3] * decay + cc[3] * d2,
-                ca[4] + cb[4] * decay,
-            )
+            wr_end = _steady_wrench(self._rotor_coeffs, target)
 
         rk4 = self._rk4
         wind = self.wind.accel_ned
@@ -275,9 +281,7 @@ class Plant:
         ground = self.ground_down_m
         h = self.dt_s
         y = self._y
-        wr_end = wrench(1.0) if lagging else ca
-        t_start = self.t_s
-        wd_end = const_wind if const_wind is not None else wind(t_start)
+        wd_end = const_wind if const_wind is not None else wind(self.t_s)
         for k in range(count):
             wr0 = wr_end
             wd0 = wd_end

@@ -173,8 +173,9 @@ def _quat4(value: ArrayLike) -> Quat:
 
 
 def _clamp(value: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float (NaN passes through)."""
-    return min(max(value, lo), hi)
+    """``np.clip`` of one float, ``lo <= hi`` (NaN passes through). Comparisons rather
+    than ``min(max())``: the control loop clamps dozens of values per tick."""
+    return lo if value < lo else hi if value > hi else value
 
 
 def _finite_or_zero(value: float) -> float:
@@ -557,7 +558,7 @@ class RateController:
 
     def torque(self, rates_sp: V3, rates: V3, accel: V3 | None, dt_s: float, landed: bool) -> V3:
         """``update`` on float tuples: the normalised torque as a float tuple."""
-        dt = min(max(float(dt_s), 0.000125), 0.02)
+        dt = _clamp(float(dt_s), 0.000125, 0.02)
         rx, ry, rz = rates
         # NaN setpoint axes: hold the current rate (PX4's vehicle_rates_setpoint handling)
         sx, sy, sz = rates_sp
@@ -592,13 +593,15 @@ class RateController:
         new = []
         for k in range(3):
             e = error[k]
-            if self._sat_pos[k]:
-                e = min(e, 0.0)
-            if self._sat_neg[k]:
-                e = max(e, 0.0)
+            if self._sat_pos[k] and e > 0.0:
+                e = 0.0
+            if self._sat_neg[k] and e < 0.0:
+                e = 0.0
             # reduce the I gain for large errors (no bounce-back after flips)
             r = e / _I_FACTOR_RATE
-            i_factor = max(0.0, 1.0 - r * r)
+            i_factor = 1.0 - r * r
+            if not i_factor > 0.0:
+                i_factor = 0.0
             candidate = self._int[k] + i_factor * self._i[k] * e * dt
             lim = self._int_lim[k]
             new.append(_clamp(candidate, -lim, lim) if math.isfinite(candidate) else self._int[k])
@@ -691,9 +694,11 @@ def _desaturate(
 ) -> None:
     """Move ``u`` along ``direction`` to reduce saturation of [0, ``hi``] (in place): one
     full step, then a half step, as PX4 (which balances over- and under-shoot)."""
+    if min(u) >= _U_MIN and max(u) <= hi:
+        return  # nothing saturated (the common case)
     gain = _desaturation_gain(direction, u, _U_MIN, hi)
     if gain == 0.0 or (increase_only and gain < 0.0):
-        return  # nothing saturated (the common case): u stays as it is
+        return
     for i, d in enumerate(direction):
         u[i] += gain * d
     gain = 0.5 * _desaturation_gain(direction, u, _U_MIN, hi)
@@ -774,7 +779,8 @@ class ControlAllocator:
 
     def allocate_floats(self, torque_norm_frd: V3, thrust_norm_frd: V3) -> _Allocation:
         """``allocate`` on float tuples."""
-        c = tuple(_finite_or_zero(v) for v in (*torque_norm_frd, *thrust_norm_frd))
+        isfinite = math.isfinite
+        c = [v if isfinite(v) else 0.0 for v in (*torque_norm_frd, *thrust_norm_frd)]
         cols = self._mix_cols
         u = []
         for row in self._first_pass_rows:
@@ -782,18 +788,22 @@ class ControlAllocator:
             for j, m in row:
                 total += m * c[j]
             u.append(total)
+        # the desaturation steps change nothing while every command is in range
+        in_range = min(u) >= _U_MIN and max(u) <= _U_MAX
         if self._airmode == 0:
-            _desaturate(u, cols[5], _U_MAX, increase_only=True)  # only reduce thrust
-            _desaturate(u, cols[0], _U_MAX)
-            _desaturate(u, cols[1], _U_MAX)
+            if not in_range:
+                _desaturate(u, cols[5], _U_MAX, increase_only=True)  # only reduce thrust
+                _desaturate(u, cols[0], _U_MAX)
+                _desaturate(u, cols[1], _U_MAX)
             self._mix_yaw(u, c[2])
         elif self._airmode == 1:
-            _desaturate(u, cols[5], _U_MAX)
+            if not in_range:
+                _desaturate(u, cols[5], _U_MAX)
             self._mix_yaw(u, c[2])
-        else:
+        elif not in_range:
             _desaturate(u, cols[5], _U_MAX)
             _desaturate(u, cols[2], _U_MAX)  # roll/pitch before yaw
-        commands = tuple(_clamp(v, _U_MIN, _U_MAX) for v in u)
+        commands = tuple([_clamp(v, _U_MIN, _U_MAX) for v in u])
 
         (row_x, row_y, row_z), (scale_x, scale_y, scale_z) = self._torque_rows, self._torque_scale
         ux = c[0] - _dot(row_x, commands) * scale_x
@@ -867,8 +877,12 @@ def _thrust_to_attitude(thrust_ned: V3, yaw_sp_rad: float) -> tuple[Quat, float]
     n = math.sqrt(bx * bx + by * by + bz * bz)
     body_x = (_div(bx, n), _div(by, n), _div(bz, n))
     body_y = _cross(body_z, body_x)
-    rows = tuple((body_x[i], body_y[i], body_z[i]) for i in range(3))
-    return _quat_from_dcm(rows), _norm3(thrust_ned)  # type: ignore[arg-type]
+    rows = (
+        (body_x[0], body_y[0], body_z[0]),
+        (body_x[1], body_y[1], body_z[1]),
+        (body_x[2], body_y[2], body_z[2]),
+    )
+    return _quat_from_dcm(rows), _norm3(thrust_ned)
 
 
 def _add_if_not_nan(setpoint: float, addition: float) -> float:
@@ -907,12 +921,12 @@ def _limit_tilt(body_unit: V3, world_unit: V3, max_angle_rad: float) -> V3:
     the angle between them is at most ``max_angle_rad``."""
     dot = _dot3(body_unit, world_unit)
     angle = min(math.acos(_clamp(dot, -1.0, 1.0)), max_angle_rad)
-    rejection = tuple(b - dot * w for b, w in zip(body_unit, world_unit, strict=True))
-    if _dot3(rejection, rejection) < _FLT_EPSILON:  # type: ignore[arg-type]
+    (bx, by, bz), (wx, wy, wz) = body_unit, world_unit
+    rejection = (bx - dot * wx, by - dot * wy, bz - dot * wz)
+    if _dot3(rejection, rejection) < _FLT_EPSILON:
         rejection = (1.0, 0.0, 0.0)
-    n = _norm3(rejection)  # type: ignore[arg-type]
+    n = _norm3(rejection)
     c, s = math.cos(angle), math.sin(angle)
-    wx, wy, wz = world_unit
     rx, ry, rz = rejection
     return c * wx + s * rx / n, c * wy + s * ry / n, c * wz + s * rz / n
 
@@ -1060,7 +1074,9 @@ class PositionController:
     @staticmethod
     def _check_setpoint(pos_sp: V3, vel_sp: V3, acc_sp: V3, pos: V3, vel: V3) -> None:
         isfinite = math.isfinite
-        fp, fv, fa = (tuple(isfinite(v) for v in sp) for sp in (pos_sp, vel_sp, acc_sp))
+        fp = [isfinite(v) for v in pos_sp]
+        fv = [isfinite(v) for v in vel_sp]
+        fa = [isfinite(v) for v in acc_sp]
         for i, name in enumerate("xyz"):
             if not (fp[i] or fv[i] or fa[i]):
                 raise ValueError(f"axis {name}: no finite position, velocity or acceleration")
@@ -1091,12 +1107,14 @@ class PositionController:
     ) -> tuple[V3, V3]:
         gp, gi, gd = self._gain_vel_p, self._gain_vel_i, self._gain_vel_d
         vel_int = self._vel_int
-        vel_error = [vel_sp[i] - vel[i] for i in range(3)]
-        acc = tuple(
-            _add_if_not_nan(acc_sp[i], vel_error[i] * gp[i] + vel_int[i] - vel_dot[i] * gd[i])
-            for i in range(3)
+        vel_error = [vel_sp[0] - vel[0], vel_sp[1] - vel[1], vel_sp[2] - vel[2]]
+        from_vel = [vel_error[i] * gp[i] + vel_int[i] - vel_dot[i] * gd[i] for i in range(3)]
+        acc: V3 = (
+            _add_if_not_nan(acc_sp[0], from_vel[0]),
+            _add_if_not_nan(acc_sp[1], from_vel[1]),
+            _add_if_not_nan(acc_sp[2], from_vel[2]),
         )
-        thr = list(self._acceleration_control(acc))  # type: ignore[arg-type]
+        thr = list(self._acceleration_control(acc))
 
         # vertical anti-windup: stop integrating into a saturated thrust
         if (thr[2] >= -self._lim_thr_min and vel_error[2] >= 0.0) or (
@@ -1128,9 +1146,9 @@ class PositionController:
         vel_error[0] = vel_error[0] - arw_gain * (acc_x - limited_x)
         vel_error[1] = vel_error[1] - arw_gain * (acc_y - limited_y)
 
-        ix, iy, iz = (vel_int[i] + _finite_or_zero(vel_error[i]) * gi[i] * dt for i in range(3))
+        ix, iy, iz = [vel_int[i] + _finite_or_zero(vel_error[i]) * gi[i] * dt for i in range(3)]
         self._vel_int = (ix, iy, math.copysign(min(abs(iz), G_M_S2), iz))
-        return acc, (thr[0], thr[1], thr[2])  # type: ignore[return-value]
+        return acc, (thr[0], thr[1], thr[2])
 
     def _acceleration_control(self, acc_sp: V3) -> V3:
         # attitude from the horizontal demand, assuming gravity vertically
@@ -1170,7 +1188,7 @@ class _GyroFilter:
         self._prev: V3 | None = None
 
     def update(self, rates_frd_rad_s: V3, dt_s: float) -> tuple[V3, V3]:
-        dt = min(max(float(dt_s), 0.0002), 0.02)  # PX4's guard
+        dt = _clamp(float(dt_s), 0.0002, 0.02)  # PX4's guard
         x, y, z = rates_frd_rad_s
         prev = self._prev
         if prev is None:

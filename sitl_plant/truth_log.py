@@ -65,6 +65,16 @@ def _fmt(value: float) -> str:
     return f"{value:.9g}"
 
 
+def _float_list(values: ArrayLike) -> list[float]:
+    """``values`` flattened to floats; flat tuples and lists skip the numpy round trip."""
+    if isinstance(values, tuple | list):
+        try:
+            return [float(v) for v in values]
+        except TypeError:
+            pass  # nested: numpy flattens it
+    return np.asarray(values, dtype=float).reshape(-1).tolist()
+
+
 class TruthLogWriter:
     """Buffered CSV writer. ``write`` one sample at a time; ``close`` at the end (or use
     it as a context manager)."""
@@ -110,7 +120,7 @@ class TruthLogWriter:
             (wind_accel_ned_m_s2, 3),
             (rotor_speeds_rad_s, self.rotor_count),
         ):
-            values = np.asarray(group, dtype=float).reshape(-1).tolist()
+            values = _float_list(group)
             if len(values) != size:
                 raise ValueError(f"expected {size} values, got {len(values)}")
             floats.extend(values)

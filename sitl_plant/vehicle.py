@@ -27,6 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -66,11 +67,12 @@ from sitl_plant.params import (
 )
 from sitl_plant.physics import Plant, PlantState
 from sitl_plant.px4_control import InnerLoop, PositionController
-from sitl_plant.quat import quat_from_euler_zyx, quat_to_euler_zyx
+from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
 from sitl_plant.truth_log import TruthLogWriter
 from sitl_plant.wind import WindModel
 
 Vec = NDArray[np.float64]
+V3 = tuple[float, float, float]
 
 __all__ = [
     "AttitudeTarget",
@@ -98,10 +100,8 @@ class SetpointKind(Enum):
 class _Offboard:
     kind: SetpointKind
     t_s: float
-    trajectory: TrajectorySetpoint | None = None
-    q_wxyz: Vec | None = None
-    rates_frd_rad_s: Vec | None = None
-    torque_norm: Vec | None = None
+    trajectory: TrajectorySetpoint | None = None  # POSITION
+    command: _Command | None = None  # ATTITUDE, RATES, ACTUATOR: what the inner loop runs
     thrust_norm: float = 0.0
 
 
@@ -141,17 +141,38 @@ class VehicleStatus:
 
 @dataclass(frozen=True)
 class _Command:
-    """What the inner loop does each tick until the next outer update."""
+    """What the inner loop does each tick until the next outer update (float tuples)."""
 
-    kind: str  # "off", "attitude", "rates", "torque"
-    q_wxyz: Vec | None = None
-    rates_frd_rad_s: Vec | None = None
-    torque_norm: Vec | None = None
+    kind: str  # "off", "offboard", "attitude", "rates", "torque"
+    q_wxyz: Quat | None = None
+    rates_frd_rad_s: V3 | None = None
+    torque_norm: V3 | None = None
     thrust_norm: float = 0.0
     yaw_rate_ff_rad_s: float = 0.0
 
 
 _OFF = _Command("off")
+_ZERO3: V3 = (0.0, 0.0, 0.0)
+
+
+class _Kinematics(NamedTuple):
+    """The plant's rigid-body state at the start of a control tick, as float tuples
+    (cheaper than a ``PlantState`` with its read-only arrays, built every tick)."""
+
+    pos_ned_m: V3
+    vel_ned_m_s: V3
+    q_wxyz: Quat
+    rates_frd_rad_s: V3
+
+
+def _as_quat(q: Vec) -> Quat:
+    w, x, y, z = q.tolist()
+    return w, x, y, z
+
+
+def _as_v3(v: Vec) -> V3:
+    x, y, z = v.tolist()
+    return x, y, z
 
 
 def _finite_pair(v: Vec) -> bool:
@@ -225,9 +246,12 @@ class Vehicle:
         self._climb_rate_controlled = True
         self._in_descend = False
         self._was_motors_enabled = False
-        self._motor_outputs = np.zeros(len(airframe.rotors))
+        self._zero_outputs = (0.0,) * len(airframe.rotors)
+        self._motor_outputs = self._zero_outputs
         self._trajectory: TrajectorySetpoint | None = None
-        self._attitude_target = AttitudeTarget(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), 0.0)
+        # (q_wxyz, body rates, thrust) of ATTITUDE_TARGET; the dataclass is built on demand
+        self._target_floats: tuple[Quat, V3, float] = ((1.0, 0.0, 0.0, 0.0), _ZERO3, 0.0)
+        self._attitude_target: AttitudeTarget | None = None
         self.last_setpoint_t_s: float | None = None
 
         self._log: TruthLogWriter | None = None
@@ -274,15 +298,18 @@ class Vehicle:
     @property
     def height_above_ground_m(self) -> float:
         """Distance from the vehicle down to the ground (m; DISTANCE_SENSOR)."""
-        return self._height_above_ground(float(self.plant.state.pos_ned_m[2]))
+        return self._height_above_ground(self.plant.rigid_body_state()[2])
 
     @property
     def motor_outputs(self) -> Vec:
         """Motor commands (n,), normalised 0..1 (0 when disarmed)."""
-        return self._motor_outputs.copy()
+        return np.array(self._motor_outputs)
 
     @property
     def attitude_target(self) -> AttitudeTarget:
+        if self._attitude_target is None:
+            q, rates, thrust = self._target_floats
+            self._attitude_target = AttitudeTarget(np.array(q), np.array(rates), thrust)
         return self._attitude_target
 
     @property
@@ -331,11 +358,14 @@ class Vehicle:
     def lat_lon_alt(self, pos_ned_m: ArrayLike | None = None) -> tuple[float, float, float]:
         """(lat deg, lon deg, alt m AMSL) of ``pos_ned_m`` (default: the vehicle), by a
         flat-earth projection around the NED origin (``home_*``)."""
-        pos = self.plant.state.pos_ned_m if pos_ned_m is None else np.asarray(pos_ned_m)
-        lat = self.home_lat_deg + math.degrees(float(pos[0]) / EARTH_RADIUS_M)
+        pos = self.plant.rigid_body_state() if pos_ned_m is None else np.asarray(pos_ned_m)
+        return self._geodetic(float(pos[0]), float(pos[1]), float(pos[2]))
+
+    def _geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+        lat = self.home_lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
         coslat = math.cos(math.radians(self.home_lat_deg))
-        lon = self.home_lon_deg + math.degrees(float(pos[1]) / (EARTH_RADIUS_M * coslat))
-        return lat, lon, self.home_alt_m - float(pos[2])
+        lon = self.home_lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * coslat))
+        return lat, lon, self.home_alt_m - down_m
 
     def ned_from_lat_lon_alt(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec:
         """Inverse of ``lat_lon_alt``: NED (3,) in m of a WGS-84 position (alt AMSL)."""
@@ -424,12 +454,15 @@ class Vehicle:
             norm = float(np.linalg.norm(q))
             if not (math.isfinite(norm) and norm > 1e-6):
                 return False
-            sp = _Offboard(
-                SetpointKind.ATTITUDE, self.t_s, q_wxyz=q / norm, rates_frd_rad_s=rates,
-                thrust_norm=thrust,
+            ff = float(rates[2])  # a body yaw rate is fed forward
+            command = _Command(
+                "attitude", q_wxyz=_as_quat(q / norm), thrust_norm=thrust,
+                yaw_rate_ff_rad_s=ff if math.isfinite(ff) else 0.0,
             )  # fmt: skip
+            sp = _Offboard(SetpointKind.ATTITUDE, self.t_s, command=command, thrust_norm=thrust)
         elif np.isfinite(rates).any():
-            sp = _Offboard(SetpointKind.RATES, self.t_s, rates_frd_rad_s=rates, thrust_norm=thrust)
+            command = _Command("rates", rates_frd_rad_s=_as_v3(rates), thrust_norm=thrust)
+            sp = _Offboard(SetpointKind.RATES, self.t_s, command=command, thrust_norm=thrust)
         else:
             return False
         self._accept_setpoint(sp)
@@ -442,10 +475,11 @@ class Vehicle:
         torque = np.asarray(torque_norm, dtype=float).reshape(3)
         if not (np.isfinite(torque).all() and math.isfinite(thrust_norm)):
             return False
-        sp = _Offboard(
-            SetpointKind.ACTUATOR, self.t_s, torque_norm=np.clip(torque, -1.0, 1.0),
-            thrust_norm=min(max(float(thrust_norm), 0.0), 1.0),
-        )  # fmt: skip
+        thrust = min(max(float(thrust_norm), 0.0), 1.0)
+        command = _Command(
+            "torque", torque_norm=_as_v3(np.clip(torque, -1.0, 1.0)), thrust_norm=thrust
+        )
+        sp = _Offboard(SetpointKind.ACTUATOR, self.t_s, command=command, thrust_norm=thrust)
         self._accept_setpoint(sp)
         return True
 
@@ -498,53 +532,53 @@ class Vehicle:
 
     def _rebuild_cascade(self) -> None:
         """New gains for the cascade; the integrators carry over so that a change in
-        flight does not bump the vehicle (px4_control has no public setter for them)."""
+        flight does not bump the vehicle."""
         px4 = px4_params_from_table(self.params)
         old_inner, old_pos = self.inner, self.position_controller
         self.inner = InnerLoop(self.airframe, px4, rate_hz=self.control_rate_hz)
         self.position_controller = PositionController(px4)
-        rate_int = getattr(old_inner.rate, "_int", None)
-        if rate_int is not None and hasattr(self.inner.rate, "_int"):
-            self.inner.rate._int = np.array(rate_int, dtype=float)
-        vel_int = getattr(old_pos, "_vel_int", None)
-        if vel_int is not None and hasattr(self.position_controller, "_vel_int"):
-            self.position_controller._vel_int = np.array(vel_int, dtype=float)
+        self.inner.rate.set_integral(old_inner.rate.integral)
+        self.position_controller.set_velocity_integral(old_pos.velocity_integral)
 
     def _height_above_ground(self, z: float) -> float:
         ground = self.plant.ground_down_m
         return math.inf if ground is None else max(ground - z, 0.0)
 
-    def _commander_input(self, state: PlantState | None = None) -> CommanderInput:
-        s = self.plant.state if state is None else state
-        _, x, y, _ = (float(c) for c in s.q_wxyz)
+    def _kinematics(self) -> _Kinematics:
+        y = self.plant.rigid_body_state()
+        return _Kinematics(y[0:3], y[3:6], y[6:10], y[10:13])  # type: ignore[arg-type]
+
+    def _commander_input(self, state: _Kinematics | None = None) -> CommanderInput:
+        s = self._kinematics() if state is None else state
+        _, x, y, _ = s.q_wxyz
         cos_tilt = min(max(1.0 - 2.0 * (x * x + y * y), -1.0), 1.0)
-        pos = (float(s.pos_ned_m[0]), float(s.pos_ned_m[1]), float(s.pos_ned_m[2]))
+        pos = s.pos_ned_m
+        fx, fy, fz = self.plant.specific_force_frd_floats()
         task_landing = self._task is not None and self._task.landing
         return CommanderInput(
             t_s=self.t_s,
             pos_ned_m=pos,
-            vel_ned_m_s=(float(s.vel_ned_m_s[0]), float(s.vel_ned_m_s[1]), float(s.vel_ned_m_s[2])),
+            vel_ned_m_s=s.vel_ned_m_s,
             tilt_rad=math.acos(cos_tilt),
-            rates_xy_rad_s=math.hypot(float(s.rates_frd_rad_s[0]), float(s.rates_frd_rad_s[1])),
-            specific_force_m_s2=float(np.linalg.norm(self.plant.specific_force_frd())),
+            rates_xy_rad_s=math.hypot(s.rates_frd_rad_s[0], s.rates_frd_rad_s[1]),
+            specific_force_m_s2=math.sqrt(fx * fx + fy * fy + fz * fz),
             height_above_ground_m=self._height_above_ground(pos[2]),
             thrust_norm=self._thrust_norm,
             climb_rate_controlled=self._climb_rate_controlled,
             in_descend=self._in_descend,
             task_landing=task_landing,
-            battery_remaining=self.battery.state.remaining,
-            lat_lon_alt=self.lat_lon_alt(s.pos_ned_m),
+            battery_remaining=self.battery.remaining,
+            lat_lon_alt=self._geodetic(*pos),
         )
 
-    def _task_state(self, s: PlantState) -> TaskState:
+    def _task_state(self, s: _Kinematics) -> TaskState:
         _, _, yaw = quat_to_euler_zyx(s.q_wxyz)
-        pos = (float(s.pos_ned_m[0]), float(s.pos_ned_m[1]), float(s.pos_ned_m[2]))
         return TaskState(
             t_s=self.t_s,
-            pos_ned_m=pos,
-            vel_ned_m_s=(float(s.vel_ned_m_s[0]), float(s.vel_ned_m_s[1]), float(s.vel_ned_m_s[2])),
+            pos_ned_m=s.pos_ned_m,
+            vel_ned_m_s=s.vel_ned_m_s,
             yaw_rad=yaw,
-            height_above_ground_m=self._height_above_ground(pos[2]),
+            height_above_ground_m=self._height_above_ground(s.pos_ned_m[2]),
         )
 
     def _start_task(self, ts: TaskState) -> None:
@@ -574,14 +608,14 @@ class Vehicle:
         self._task_epoch = c.mode_epoch
 
     def _control_tick(self) -> None:
-        state = self.plant.state
+        state = self._kinematics()
         if self._tick % self._outer_every == 0:
             self._outer_update(state)
         rotor = self._inner_update(state)
         self._advance_physics(rotor)
         self._tick += 1
 
-    def _outer_update(self, state: PlantState) -> None:
+    def _outer_update(self, state: _Kinematics) -> None:
         c = self.commander
         c.update(self._commander_input(state))
         ts = self._task_state(state)
@@ -625,16 +659,16 @@ class Vehicle:
 
         self._step_battery()
 
-    def _set_idle(self, state: PlantState, position_controlled: bool) -> None:
+    def _set_idle(self, state: _Kinematics, position_controlled: bool) -> None:
         """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
         _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
         self.position_controller.reset()
-        self._command = _Command("attitude", q_wxyz=quat_from_euler_zyx(0.0, 0.0, yaw))
+        self._command = _Command("attitude", q_wxyz=_as_quat(quat_from_euler_zyx(0.0, 0.0, yaw)))
         self._thrust_norm = 0.0
         self._climb_rate_controlled = position_controlled
         self._in_descend = False
 
-    def _position_control(self, state: PlantState, ts: TaskState, sp: TrajectorySetpoint) -> None:
+    def _position_control(self, state: _Kinematics, ts: TaskState, sp: TrajectorySetpoint) -> None:
         self._trajectory = sp
         vz_sp = float(sp.vel_ned_m_s[2])
         self._in_descend = math.isfinite(vz_sp) and vz_sp > 0.1
@@ -657,75 +691,65 @@ class Vehicle:
                 self.params.get_float("MPC_Z_P"), rampup,
             )  # fmt: skip
         try:
-            out = self.position_controller.update(
-                pos, vel, acc, sp.yaw_rad, state.pos_ned_m, state.vel_ned_m_s,
-                self.outer_period_s, yaw_rad=ts.yaw_rad,
+            q_sp, thrust, _ = self.position_controller.update_floats(
+                _as_v3(pos), _as_v3(vel), _as_v3(acc), sp.yaw_rad, state.pos_ned_m,
+                state.vel_ned_m_s, self.outer_period_s, yaw_rad=ts.yaw_rad,
             )  # fmt: skip
         except ValueError:
             self._set_idle(state, position_controlled=True)  # invalid setpoint: PX4 idles too
             return
         yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
         self._command = _Command(
-            "attitude",
-            q_wxyz=out.q_sp_wxyz,
-            thrust_norm=out.thrust_norm,
-            yaw_rate_ff_rad_s=yaw_rate,
+            "attitude", q_wxyz=q_sp, thrust_norm=thrust, yaw_rate_ff_rad_s=yaw_rate
         )
-        self._thrust_norm = out.thrust_norm
+        self._thrust_norm = thrust
 
-    def _inner_update(self, state: PlantState) -> Vec:
+    def _inner_update(self, state: _Kinematics) -> list[float]:
         cmd = self._command
+        self._attitude_target = None
         if cmd.kind == "off":
-            if self._motor_outputs.any():
-                self._motor_outputs = np.zeros(len(self.airframe.rotors))
-            self._attitude_target = AttitudeTarget(state.q_wxyz, np.zeros(3), 0.0)
-            return np.zeros(len(self.airframe.rotors))
+            self._motor_outputs = self._zero_outputs
+            self._target_floats = (state.q_wxyz, _ZERO3, 0.0)
+            return list(self._zero_outputs)
         if cmd.kind == "offboard":
             cmd = self._offboard_command(state)
-        det = self.commander.land_detector.state
-        landed = det.landed or det.maybe_landed
+        detector = self.commander.land_detector
+        landed = detector.landed.state or detector.maybe_landed.state
         dt = self.control_period_s
+        inner = self.inner
         if cmd.kind == "attitude":
             assert cmd.q_wxyz is not None
-            rotor = self.inner.step_attitude(
-                cmd.q_wxyz, cmd.thrust_norm, cmd.yaw_rate_ff_rad_s, state, dt, landed
-            )
-            self._attitude_target = AttitudeTarget(
-                cmd.q_wxyz, self.inner.last_rates_sp_frd_rad_s.copy(), cmd.thrust_norm
-            )
+            rotor = inner.step_attitude_floats(
+                cmd.q_wxyz, cmd.thrust_norm, cmd.yaw_rate_ff_rad_s, state.q_wxyz,
+                state.rates_frd_rad_s, dt, landed,
+            )  # fmt: skip
+            self._target_floats = (cmd.q_wxyz, inner.last_rates_sp_floats, cmd.thrust_norm)
         elif cmd.kind == "rates":
             assert cmd.rates_frd_rad_s is not None
-            rotor = self.inner.step_rates(cmd.rates_frd_rad_s, cmd.thrust_norm, state, dt, landed)
-            self._attitude_target = AttitudeTarget(
-                state.q_wxyz, self.inner.last_rates_sp_frd_rad_s.copy(), cmd.thrust_norm
+            rotor = inner.step_rates_floats(
+                cmd.rates_frd_rad_s, cmd.thrust_norm, state.rates_frd_rad_s, dt, landed
             )
+            self._target_floats = (state.q_wxyz, inner.last_rates_sp_floats, cmd.thrust_norm)
         else:
             assert cmd.torque_norm is not None
-            rotor = self.inner.step_torque(cmd.torque_norm, cmd.thrust_norm, state, dt)
-            self._attitude_target = AttitudeTarget(state.q_wxyz, np.zeros(3), cmd.thrust_norm)
-        self._motor_outputs = np.array(self.inner.last_motor_commands, dtype=float)
+            rotor = inner.step_torque_floats(
+                cmd.torque_norm, cmd.thrust_norm, state.rates_frd_rad_s, dt
+            )
+            self._target_floats = (state.q_wxyz, _ZERO3, cmd.thrust_norm)
+        self._motor_outputs = inner.last_motor_commands_floats
         return rotor
 
-    def _offboard_command(self, state: PlantState) -> _Command:
+    def _offboard_command(self, state: _Kinematics) -> _Command:
         sp = self._offboard
         if sp is None:
             return _Command("attitude", q_wxyz=state.q_wxyz)
         self._thrust_norm = sp.thrust_norm
-        if sp.kind is SetpointKind.ATTITUDE:
-            assert sp.q_wxyz is not None and sp.rates_frd_rad_s is not None
-            ff = float(sp.rates_frd_rad_s[2])
-            return _Command(
-                "attitude", q_wxyz=sp.q_wxyz, thrust_norm=sp.thrust_norm,
-                yaw_rate_ff_rad_s=ff if math.isfinite(ff) else 0.0,
-            )  # fmt: skip
-        if sp.kind is SetpointKind.RATES:
-            return _Command("rates", rates_frd_rad_s=sp.rates_frd_rad_s, thrust_norm=sp.thrust_norm)
-        if sp.kind is SetpointKind.ACTUATOR:
-            return _Command("torque", torque_norm=sp.torque_norm, thrust_norm=sp.thrust_norm)
+        if sp.command is not None:
+            return sp.command
         # a position setpoint arrived since the last outer update: hold attitude meanwhile
         return _Command("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
 
-    def _advance_physics(self, rotor: Vec) -> None:
+    def _advance_physics(self, rotor: list[float]) -> None:
         remaining = self._physics_per_tick
         dt = self.plant.dt_s
         if self._log is None:
@@ -742,12 +766,14 @@ class Vehicle:
                     self._write_log_row()
 
     def _step_battery(self) -> None:
-        thrust = float(np.sum(self._motor_outputs)) * self.airframe.max_rotor_thrust_n
-        self.battery.step(thrust, self.outer_period_s)
+        total = 0.0
+        for u in self._motor_outputs:
+            total += u
+        self.battery.step(total * self.airframe.max_rotor_thrust_n, self.outer_period_s)
 
     def _write_log_row(self) -> None:
         assert self._log is not None
-        s = self.plant.state
+        s = self._kinematics()
         c = self.commander
         task_landing = self._task is not None and self._task.landing
         self._log.write(
@@ -757,7 +783,7 @@ class Vehicle:
             q_wxyz=s.q_wxyz,
             rates_frd_rad_s=s.rates_frd_rad_s,
             wind_accel_ned_m_s2=self.plant.wind.accel_ned(self.t_s),
-            rotor_speeds_rad_s=s.rotor_speeds_rad_s,
+            rotor_speeds_rad_s=self.plant.rotor_speeds_floats(),
             armed=c.armed,
             nav_state=int(c.nav_state),
             custom_main=c.custom_main,

@@ -74,3 +74,47 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(start_sitl
     on_ground = np.flatnonzero(-data["pos_d_m"] < 0.05)
     touchdown = on_ground[on_ground > np.flatnonzero(after)[0]][0]
     assert data["vel_d_m_s"][max(touchdown - 2, 0) : touchdown + 1].max() < 1.0
+
+
+def _realtime_helix(start_sitl, tmp_path: Path, name: str, mode: str, impairment=None) -> dict:
+    from mission.offboard_run import truth_summary
+    from mission.relay import Impairment
+
+    relay_port, offboard_port = free_udp_ports(2)
+    relay = Relay(
+        ("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=3,
+        uplink=impairment or Impairment(), downlink=impairment or Impairment(),
+    )  # fmt: skip
+    with relay:
+        sitl = start_sitl("--no-gcs", "--airframe", "paper", "--truth-log", str(tmp_path / f"{name}.csv"),
+                          "--api-port", str(relay_port))  # fmt: skip
+        code, summary, process = run_offboard(
+            load_mission("helix"), f"udpin://127.0.0.1:{offboard_port}", tmp_path / name,
+            lockstep=False, duration_s=30.0, setpoint_mode=mode,
+        )  # fmt: skip
+        stats = relay.stats()
+    sitl.stop()
+    assert code == 0, summary
+    summary = truth_summary(tmp_path / f"{name}.csv", process, summary)
+    summary["relay"] = stats
+    return summary
+
+
+def test_that_the_helix_flies_in_real_time_within_its_deadlines(start_sitl, tmp_path: Path) -> None:
+    clean = _realtime_helix(start_sitl, tmp_path, "attitude", "attitude")
+    timing = clean["timing"]
+    print(f"real time, attitude setpoints, 30 s helix: {clean['rmse_m']['3d']:.4f} m, "
+          f"deadline misses {timing['deadline_misses']} of {timing['steps']}")  # fmt: skip
+    assert clean["rmse_m"]["3d"] <= 0.25
+    assert timing["deadline_miss_share"] < 0.001
+
+
+def test_that_a_lossy_delayed_link_at_most_doubles_the_tracking_error(start_sitl, tmp_path: Path) -> None:
+    from mission.relay import Impairment
+
+    clean = _realtime_helix(start_sitl, tmp_path, "clean", "torque")
+    lossy = _realtime_helix(start_sitl, tmp_path, "lossy", "torque", Impairment(loss=0.1, delay_ms=20.0, jitter_ms=10.0))
+    print(f"real time, torque setpoints, 30 s helix: clean {clean['rmse_m']['3d']:.4f} m, "
+          f"10 % loss + 20 +- 10 ms each way {lossy['rmse_m']['3d']:.4f} m")  # fmt: skip
+    assert lossy["relay"]["uplink"]["dropped_loss"] > 100 and lossy["relay"]["downlink"]["dropped_loss"] > 100
+    assert lossy["rmse_m"]["3d"] <= 2.0 * clean["rmse_m"]["3d"]
