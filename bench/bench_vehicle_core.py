@@ -13,11 +13,19 @@ per-tick figure is the call's time over its tick count. Printed per mode: the me
 and p99 per tick over all calls of ``--repeats`` runs (each on a fresh vehicle), the
 median run's total, and the speed-up over the baseline below.
 
-Baseline (before the vehicle-core optimisation; this script, same machine, 2 cores,
-Python 3.11, numpy 2.4, ``--repeats 5 --duration 10``):
+Baseline (what the speed-up is relative to; ``paper``, default rates): the code before
+the vehicle-core optimisation that moved the control loop to plain floats, measured with
+this script on the same machine (2 cores, Python 3.11, numpy 2.4, ``--repeats 10
+--duration 10``; ``wall``: median of three runs). The machine was shared with other jobs:
+medians were steady (+-5 %), p99 was not.
 
-    offboard-attitude: median 0.337 ms/tick, p99 0.454 ms/tick
-    loiter:            median 0.342 ms/tick, p99 0.469 ms/tick
+    wall  offboard-attitude  median 0.204 ms/tick  p99 0.395 ms/tick
+          loiter             median 0.267 ms/tick  p99 0.508 ms/tick
+    cpu   offboard-attitude  median 0.216 ms/tick  p99 0.368 ms/tick
+          loiter             median 0.272 ms/tick  p99 0.573 ms/tick
+
+After it, measured the same way: wall median 0.062 / 0.073 ms/tick (3.3x / 3.7x), p99
+0.10 / 0.15 ms/tick.
 
     python bench/bench_vehicle_core.py [--repeats 5] [--duration 10] [--airframe paper]
 """
@@ -41,10 +49,10 @@ from sitl_plant.commander import MainMode, ModeFlag, NavState  # noqa: E402
 from sitl_plant.quat import quat_from_euler_zyx  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
 
-# ms per inner-loop tick before the optimisation (see the docstring)
+# (median, p99) ms per inner-loop tick before the optimisation, per clock (see the docstring)
 BASELINE_MS = {
-    "offboard-attitude": (0.337, 0.454),
-    "loiter": (0.342, 0.469),
+    "wall": {"offboard-attitude": (0.204, 0.395), "loiter": (0.267, 0.508)},
+    "cpu": {"offboard-attitude": (0.216, 0.368), "loiter": (0.272, 0.573)},
 }
 PERIOD_S = 0.01
 CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
@@ -156,7 +164,7 @@ def main() -> int:
         samples.sort()
         median_ms = 1e3 * statistics.median(samples)
         p99_ms = 1e3 * _percentile(samples, 0.99)
-        base_median, base_p99 = BASELINE_MS[mode]
+        base_median, base_p99 = BASELINE_MS[args.clock][mode]
         print(
             f"{mode:18s} median {median_ms:.4f} ms/tick  p99 {p99_ms:.4f} ms/tick  "
             f"run {statistics.median(totals):.3f} s per {args.duration:g} s simulated  "

@@ -377,7 +377,8 @@ class OffboardProcess:
         in_offboard = lambda: self._custom_mode() == PX4_OFFBOARD  # noqa: E731
         if result == MAV_RESULT_ACCEPTED:
             # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
-            self._wait(lambda: rejected() or in_offboard(), 3.0, 2.0)
+            # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
+            self._wait(lambda: rejected() or in_offboard(), 6.0, 3.5)
         if result != MAV_RESULT_ACCEPTED or rejected() or not in_offboard():
             raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
                                f"OFFBOARD rejected (MAV_RESULT {result}): "

@@ -347,7 +347,10 @@ class TakeoffState(IntEnum):
 
 def wants_takeoff(sp: TrajectorySetpoint, pos_ned_m: ArrayLike) -> bool:
     """PX4 ``FlightTask::_checkTakeoff``: a setpoint asks to leave the ground."""
-    z = float(pos_ned_m[2]) if isinstance(pos_ned_m, tuple) else float(np.asarray(pos_ned_m)[2])
+    if isinstance(pos_ned_m, tuple):  # the vehicle's own float tuple
+        z = float(pos_ned_m[2])
+    else:
+        z = float(np.asarray(pos_ned_m, dtype=float)[2])
     pz, vz, az = float(sp.pos_ned_m[2]), float(sp.vel_ned_m_s[2]), float(sp.acc_ned_m_s2[2])
     return (
         (math.isfinite(pz) and pz < z - TAKEOFF_TRIGGER_ALT_M)

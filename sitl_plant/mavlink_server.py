@@ -493,6 +493,11 @@ class SitlServer:
             raise
         mav = ml.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
         mav.robust_parsing = True
+        try:  # resolve a host name once, not at every sendto
+            remote = (socket.gethostbyname(remote[0]), remote[1])
+        except OSError:
+            sock.close()
+            raise
         link = _Link(name, sock, mav, remote)
         self._links.append(link)
         return link

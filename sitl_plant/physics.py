@@ -78,13 +78,14 @@ def _rotor_coefficients(airframe: Airframe) -> tuple[tuple[float, ...], ...]:
     )
 
 
-def _steady_wrench(
-    rotors: tuple[tuple[float, ...], ...], speeds: list[float]
+def _rotor_sums(
+    rotors: tuple[tuple[float, ...], ...], squares: list[float], speeds: list[float]
 ) -> tuple[float, float, float, float, float]:
-    """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` of rotors held at ``speeds`` (rad/s)."""
+    """``(T, tau_x, tau_y, tau_z, h_z)`` summed over the rotors: ``squares`` (a rotor
+    speed squared, or a term of it) weight the mixer columns, ``speeds`` the angular
+    momentum."""
     thrust = tau_x = tau_y = tau_z = h_z = 0.0
-    for (mt, mx, my, mz, hk), w in zip(rotors, speeds, strict=True):
-        sq = w * w
+    for (mt, mx, my, mz, hk), sq, w in zip(rotors, squares, speeds, strict=True):
         thrust += mt * sq
         tau_x += mx * sq
         tau_y += my * sq
@@ -93,24 +94,24 @@ def _steady_wrench(
     return thrust, tau_x, tau_y, tau_z, h_z
 
 
+def _steady_wrench(
+    rotors: tuple[tuple[float, ...], ...], speeds: list[float]
+) -> tuple[float, float, float, float, float]:
+    """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` of rotors held at ``speeds`` (rad/s)."""
+    return _rotor_sums(rotors, [w * w for w in speeds], speeds)
+
+
 def _wrench_coefficients(
     rotors: tuple[tuple[float, ...], ...], target: list[float], offset: list[float]
 ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
     """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` as ``A + B E + C E^2`` for rotor speeds
     ``w_i = target_i + offset_i E`` (E = exp(-t / tau_m)); h_z: rotor angular momentum
     along z_FRD (N m s)."""
-    a = [0.0] * 5
-    b = [0.0] * 5
-    c = [0.0] * 5
-    for (mt, mx, my, mz, hk), wc, wd in zip(rotors, target, offset, strict=True):
-        sq_a, sq_b, sq_c = wc * wc, 2.0 * wc * wd, wd * wd
-        for row, m in enumerate((mt, mx, my, mz)):
-            a[row] += m * sq_a
-            b[row] += m * sq_b
-            c[row] += m * sq_c
-        a[4] += hk * wc
-        b[4] += hk * wd
-    return tuple(a), tuple(b), tuple(c)
+    cross = [2.0 * wc * wd for wc, wd in zip(target, offset, strict=True)]
+    a = _steady_wrench(rotors, target)
+    b = _rotor_sums(rotors, cross, offset)
+    c = _rotor_sums(rotors, [wd * wd for wd in offset], [0.0] * len(offset))
+    return a, b, c
 
 
 class Plant:

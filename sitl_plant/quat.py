@@ -48,7 +48,7 @@ def quat_conjugate(q_wxyz: ArrayLike) -> Vec:
 
 def quat_to_rotation_matrix(q_wxyz: ArrayLike) -> Vec:
     """3x3 matrix R with ``v_world = R @ v_body``; ``q`` need not be unit."""
-    w, x, y, z = quat_normalize(q_wxyz).tolist()
+    w, x, y, z = quat_normalize(q_wxyz)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

@@ -766,7 +766,7 @@ class Vehicle:
                     self._write_log_row()
 
     def _step_battery(self) -> None:
-        total = 0.0
+        total = 0.0  # summed in order, as numpy's sum of a few values does
         for u in self._motor_outputs:
             total += u
         self.battery.step(total * self.airframe.max_rotor_thrust_n, self.outer_period_s)
