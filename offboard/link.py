@@ -70,6 +70,7 @@ class LinkEvent(enum.Enum):
     PARSER_ERROR = "parser_error"  # the parser raised (garbage it could not skip)
     DECODE_ERROR = "decode_error"  # a message whose fields we could not use
     NOT_FROM_VEHICLE = "not_from_vehicle"  # telemetry from another system
+    FOREIGN_ADDRESS = "foreign_address"  # a datagram from another address than the vehicle's
     SEND_ERROR = "send_error"
     COMMAND_RETRY = "command_retry"
     COMMAND_TIMEOUT = "command_timeout"
@@ -180,6 +181,7 @@ class MavLink:
         self.target_system = 0
         self.target_component = 0
         self.vehicle: Heartbeat | None = None
+        self._vehicle_address: Any = None  # pinned at the vehicle's first heartbeat
         self.statustexts: list[StatusText] = []
         self._next_heartbeat_s = -math.inf
         self.sent_setpoints = 0
@@ -219,9 +221,22 @@ class MavLink:
                     return events
                 self._wait_readable(min(0.01, max(0.0, deadline - self.clock())))
                 continue
+            if not self._from_vehicle_address():
+                continue
             event = self._decode(msg)
             if event is not None:
                 events.append(event)
+
+    def _from_vehicle_address(self) -> bool:
+        """On a UDP server link pymavlink answers whoever sent last: once the vehicle is
+        known, its address is pinned, so a stranger on our port can neither be heard nor
+        redirect our setpoints to itself."""
+        source = getattr(self.conn, "last_address", None)
+        if source is None or self._vehicle_address is None or source == self._vehicle_address:
+            return True
+        self.conn.last_address = self._vehicle_address
+        self.counters[LinkEvent.FOREIGN_ADDRESS] += 1
+        return False
 
     def _wait_readable(self, timeout_s: float) -> None:
         fd = getattr(self.conn, "fd", None)
@@ -262,6 +277,7 @@ class MavLink:
                            msg.base_mode, msg.custom_mode, msg.system_status)  # fmt: skip
             if self.target_system == 0:
                 self.target_system, self.target_component = hb.system_id, hb.component_id
+                self._vehicle_address = getattr(self.conn, "last_address", None)
             if hb.system_id != self.target_system:
                 self.counters[LinkEvent.NOT_FROM_VEHICLE] += 1
                 return None
