@@ -29,7 +29,16 @@ HOVER_THRUST = load_airframe("sih-quadx").hover_thrust_normalized
 
 
 def rate_hz(messages: list, msg_type: str, duration_s: float) -> float:
+    """Messages per wall second."""
     return sum(1 for m in messages if m.get_type() == msg_type) / duration_s
+
+
+def odometry_rate_hz(messages: list) -> float:
+    """ODOMETRY per simulated second, from its own stamps (rates are simulated time; a
+    loaded machine that falls behind real time does not change them)."""
+    stamps = [m.time_usec for m in messages if m.get_type() == "ODOMETRY"]
+    assert len(stamps) >= 10, f"only {len(stamps)} ODOMETRY"
+    return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-6)
 
 
 def test_heartbeat_is_a_px4_quadrotor_starting_in_auto_loiter(start_sitl, peers):
@@ -104,11 +113,12 @@ def test_param_request_list_streams_every_parameter_and_param_set_reads_back(sta
 def test_set_message_interval_changes_the_measured_rate(start_sitl, peers):
     sitl = start_sitl()
     api = peers(sitl.api_port)
-    before = rate_hz(api.collect(2.0), "ODOMETRY", 2.0)
+    before = odometry_rate_hz(api.collect(2.0))
     assert before == pytest.approx(30.0, rel=0.15)  # reference: 29.3 measured
     api.command_long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ml.MAVLINK_MSG_ID_ODOMETRY, 10_000)
     assert api.acks(ml.MAV_CMD_SET_MESSAGE_INTERVAL, 1) == [ml.MAV_RESULT_ACCEPTED]
-    after = rate_hz(api.collect(2.0), "ODOMETRY", 2.0)
+    api.collect(0.05)
+    after = odometry_rate_hz(api.collect(2.0))
     assert after == pytest.approx(100.0, rel=0.15)  # reference: 98.4 achieved
 
     api.command_long(ml.MAV_CMD_GET_MESSAGE_INTERVAL, ml.MAVLINK_MSG_ID_ODOMETRY)
@@ -122,7 +132,7 @@ def test_set_message_interval_changes_the_measured_rate(start_sitl, peers):
     assert rate_hz(api.collect(1.0), "ODOMETRY", 1.0) == 0.0
     api.command_long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ml.MAVLINK_MSG_ID_ODOMETRY, 0)  # default
     assert api.acks(ml.MAV_CMD_SET_MESSAGE_INTERVAL, 1) == [ml.MAV_RESULT_ACCEPTED]
-    assert rate_hz(api.collect(2.0), "ODOMETRY", 2.0) == pytest.approx(30.0, rel=0.15)
+    assert odometry_rate_hz(api.collect(2.0)) == pytest.approx(30.0, rel=0.15)
 
     # ODOMETRY goes to the api link only by default (reference odometry_by_default)
     gcs = peers(sitl.gcs_port)
@@ -227,7 +237,7 @@ def test_timesync_and_ping_requests_are_answered(start_sitl, peers):
     sitl = start_sitl()
     api = peers(sitl.api_port)
     request = api.wait("TIMESYNC", condition=lambda m: m.tc1 == 0)  # PX4 asks too, 10 Hz
-    assert request.ts1 > 0
+    assert request.ts1 >= 0 and request.ts1 % 1000 == 0  # simulated time (us) in ns
     api.mav.timesync_send(0, 123_456_789)
     reply = api.wait("TIMESYNC", condition=lambda m: m.ts1 == 123_456_789)
     assert reply.tc1 > 0  # our (simulated) time, ns
