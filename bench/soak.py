@@ -54,9 +54,26 @@ def main() -> None:
     samples: dict[str, list[tuple[float, float]]] = {"offboard": [], "sitl": []}
     done = threading.Event()
 
-    def watch() -> None:
+    def offboard_flight_over(truth: Path) -> bool:
+        """The truth log's last row left OFFBOARD (6) after having been in it."""
+        try:
+            with truth.open("rb") as handle:
+                handle.seek(max(0, truth.stat().st_size - 4096))
+                tail = handle.read().decode("ascii", "replace").splitlines()
+        except OSError:
+            return False
+        header = truth.open().readline().strip().split(",") if truth.exists() else []
+        if "custom_main" not in header or len(tail) < 2:
+            return False
+        mode = float(tail[-2].split(",")[header.index("custom_main")])
+        seen["offboard"] = seen["offboard"] or mode == 6
+        return seen["offboard"] and mode != 6
+
+    seen = {"offboard": False}
+
+    def watch(truth: Path) -> None:
         start = time.monotonic()
-        while not done.wait(5.0):
+        while not done.wait(5.0) and not offboard_flight_over(truth):
             pid = sitl_pid()
             samples["offboard"].append((time.monotonic() - start, rss_mb(os.getpid())))
             if pid is not None:
@@ -68,7 +85,7 @@ def main() -> None:
             "name": "soak", "airframe": "sih-quadx", "duration_s": duration,
             "trajectory": {"kind": "figure-eight", "amplitude_m": 3.0, "peak_speed_m_s": 2.0, "ramp_s": 5.0},
         }))  # fmt: skip
-        watcher = threading.Thread(target=watch, daemon=True)
+        watcher = threading.Thread(target=watch, args=(Path(tmp) / "run" / "truth.csv",), daemon=True)
         watcher.start()
         wall = time.perf_counter()
         code, summary = run_with_sitl(str(mission), Path(tmp) / "run")

@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import enum
 import math
+import tempfile
 import time
+from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -103,37 +105,52 @@ class OffboardConfig:
     land_on_stop: bool = True
 
 
-@dataclass
 class FlightLog:
-    """Per-step series of the offboard phase (z-up world) and timing figures."""
+    """Per-step series of the offboard phase (z-up world) and timing figures.
 
-    rows: dict[str, list[Any]] = field(default_factory=lambda: {
-        k: [] for k in ("t_s", "pos_m", "vel_m_s", "ref_pos_m", "d_hat_m_s2", "thrust_n",
-                        "torque_n_m", "V", "solve_time_s", "used_solver", "euler_rad", "rates_rad_s",
-                        "latency_s")})  # fmt: skip
-    deadline_misses: int = 0
-    setpoint_gaps: int = 0
+    Rows stream to a CSV file (one per step, buffered) instead of staying in memory, so an
+    hour-long flight does not grow the process; only time and latency stay in memory, as
+    8-byte arrays (for the summary's figures). ``series()`` reads the file back.
+    """
+
+    COLUMNS = (("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
+               ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1), ("used_solver", 1),
+               ("euler_rad", 3), ("rates_rad_s", 3), ("latency_s", 1))  # fmt: skip
+
+    def __init__(self) -> None:
+        # Lives as long as the log; the OS removes it when it is closed or collected.
+        self._file = tempfile.TemporaryFile("w+", encoding="ascii")  # noqa: SIM115
+        self.rows: dict[str, array[float]] = {"t_s": array("d"), "latency_s": array("d")}
+        self.deadline_misses = 0
+        self.setpoint_gaps = 0
 
     def add(self, state: VehicleState, out: ControlOutput | None, ref: Array, latency_s: float) -> None:
         """One step; ``out`` is None for a pilot without the FL-MPC law (NaN columns)."""
-        r = self.rows
-        r["t_s"].append(state.t_s)
-        r["pos_m"].append(state.pos_m)
-        r["vel_m_s"].append(state.vel_m_s)
-        r["ref_pos_m"].append(ref)
-        nan3, nan4 = np.full(3, np.nan), np.full(4, np.nan)
-        r["d_hat_m_s2"].append(nan3 if out is None else out.d_hat)
-        r["thrust_n"].append(np.nan if out is None else out.thrust_n)
-        r["torque_n_m"].append(nan3 if out is None else out.torque_n_m)
-        r["V"].append(nan4 if out is None else out.V)
-        r["solve_time_s"].append(0.0 if out is None else out.solve_time_s)
-        r["used_solver"].append(0.0 if out is None else float(out.used_solver))
-        r["euler_rad"].append(euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)))
-        r["rates_rad_s"].append(state.rates_rad_s)
-        r["latency_s"].append(latency_s)
+        nan3, nan4 = (math.nan,) * 3, (math.nan,) * 4
+        values = [
+            state.t_s, *state.pos_m, *state.vel_m_s, *ref,
+            *(nan3 if out is None else out.d_hat), math.nan if out is None else out.thrust_n,
+            *(nan3 if out is None else out.torque_n_m), *(nan4 if out is None else out.V),
+            0.0 if out is None else out.solve_time_s, 0.0 if out is None else float(out.used_solver),
+            *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s, latency_s,
+        ]  # fmt: skip
+        self._file.write(",".join(f"{float(v):.9g}" for v in values) + "\n")
+        self.rows["t_s"].append(state.t_s)
+        self.rows["latency_s"].append(latency_s)
 
     def series(self) -> dict[str, Array]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.rows.items()}
+        width = sum(w for _, w in self.COLUMNS)
+        self._file.flush()
+        self._file.seek(0)
+        text = self._file.read()
+        self._file.seek(0, 2)
+        table = np.array([[float(v) for v in line.split(",")] for line in text.splitlines()]).reshape(-1, width)
+        out: dict[str, Array] = {}
+        column = 0
+        for name, w in self.COLUMNS:
+            out[name] = table[:, column] if w == 1 else table[:, column : column + w]
+            column += w
+        return out
 
 
 class MissionAbort(Exception):
