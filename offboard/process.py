@@ -198,6 +198,7 @@ class OffboardProcess:
         self.stop_requested = False
         self.answered_ms = -1
         self.link_losses = 0
+        self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
         self.statustexts: list[str] = []
 
@@ -410,10 +411,14 @@ class OffboardProcess:
         self.offboard_t0_s = start.t_s
         self.pilot = self.make_pilot(start)
         self.say(f"offboard at t = {start.t_s:.2f} s, start ENU {np.round(start.pos_m, 2)}, yaw {yaw:.3f} rad")
-        if self.cfg.lockstep:
-            self._fly_lockstep()
-        else:
-            self._fly_realtime()
+        wall0 = self.clock()
+        try:
+            if self.cfg.lockstep:
+                self._fly_lockstep()
+            else:
+                self._fly_realtime()
+        finally:
+            self.offboard_wall_s = self.clock() - wall0
 
     def _step(self, state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
         assert self.pilot is not None and self.offboard_t0_s is not None
@@ -565,6 +570,7 @@ class OffboardProcess:
             "deadline_miss_share": self.log.deadline_misses / max(1, int(lat.size) + self.log.deadline_misses),
             "steps_without_new_telemetry": self.log.setpoint_gaps,
             "link_losses": self.link_losses,
+            "offboard_wall_s": self.offboard_wall_s,
             "offboard_t0_s": self.offboard_t0_s,
             "telemetry_rejections": self.link.estimator.rejections_dict(),
             "statustexts": self.statustexts[-20:],
