@@ -282,6 +282,9 @@ class OffboardProcess:
             retries=self.cfg.command_retries if retries is None else retries, on_event=self._on_event,
         )  # fmt: skip
 
+    def _vehicle_time_s(self) -> float:
+        return self.state.t_s if self.state is not None else -math.inf
+
     def _custom_mode(self) -> int | None:
         return None if self.heartbeat is None else self.heartbeat.custom_mode & 0xFFFF0000
 
@@ -330,6 +333,7 @@ class OffboardProcess:
                                f"no vehicle heartbeat on {self.link.url} within "
                                f"{self.cfg.heartbeat_timeout_s:g} s: is the autopilot running "
                                f"and sending to this address?")  # fmt: skip
+        assert self.heartbeat is not None
         self.say(f"vehicle: system {self.link.target_system}, autopilot {self.heartbeat.autopilot}")
         self.telemetry = self.link.request_telemetry(
             self.cfg.rate_hz, timeout_s=self.cfg.command_timeout_s,
@@ -355,8 +359,8 @@ class OffboardProcess:
                 if self._armed():
                     return
             # PX4 refuses arming for ~2 s after boot: let vehicle time pass and retry.
-            t = self.state.t_s if self.state else 0.0
-            self._wait(lambda t=t: self.state is not None and self.state.t_s > t + 1.0, 3.0)
+            retry_after_s = (self.state.t_s if self.state else 0.0) + 1.0
+            self._wait(lambda: self._vehicle_time_s() > retry_after_s, 3.0)  # noqa: B023
             del attempt
         raise MissionAbort(ExitCode.ARM_DENIED,
                            f"arming denied (MAV_RESULT {result}): {self._last_text('no reason given')}")  # fmt: skip
@@ -386,7 +390,7 @@ class OffboardProcess:
         assert self.state is not None
         self.hold_setpoint = self._level_hover()
         t0 = self.state.t_s
-        self._wait(lambda: self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
+        self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
         if self.stop_requested:
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
         self.statustexts.clear()
@@ -439,6 +443,7 @@ class OffboardProcess:
                 self._on_event(event)
                 if isinstance(event, StateUpdate):
                     self._step(event.state, event.time_boot_ms, self.state_wall_s)
+            assert self.offboard_t0_s is not None
             if self.state is not None and self.state.t_s - self.offboard_t0_s >= end:
                 return
             if self._custom_mode() not in (PX4_OFFBOARD, None):
@@ -470,6 +475,7 @@ class OffboardProcess:
                 wall0, k = self.clock(), 0
                 continue
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)
+            assert self.offboard_t0_s is not None
             if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
                 return
             if self._custom_mode() not in (PX4_OFFBOARD, None):

@@ -80,7 +80,8 @@ class StateEstimator:
         """ODOMETRY. Velocity is in ``child_frame_id`` (MAVLink's rule): body FRD is
         rotated into NED with the sample's attitude; LOCAL_NED is taken as it is."""
         if frame_id not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD):
-            return self._reject(Rejection.UNSUPPORTED_FRAME)
+            self._reject(Rejection.UNSUPPORTED_FRAME)
+            return None
         q = self._check_quat(q_wxyz)
         if q is None:
             return None
@@ -88,7 +89,8 @@ class StateEstimator:
         if child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED):
             vel = quat_to_rotmat(q) @ vel if np.all(np.isfinite(vel)) else vel
         elif child_frame_id != MAV_FRAME_LOCAL_NED:
-            return self._reject(Rejection.UNSUPPORTED_FRAME)
+            self._reject(Rejection.UNSUPPORTED_FRAME)
+            return None
         return self._accept(time_usec * 1e-6, np.asarray(pos_ned_m, float), vel, q,
                             np.asarray(rates_frd_rad_s, float))  # fmt: skip
 
@@ -120,7 +122,8 @@ class StateEstimator:
         """LOCAL_POSITION_NED, paired with the newest attitude."""
         t = time_boot_ms * 1e-3
         if self._attitude is None or abs(t - self._attitude[0]) > self.limits.attitude_pair_max_s:
-            return self._reject(Rejection.NO_ATTITUDE)
+            self._reject(Rejection.NO_ATTITUDE)
+            return None
         _, q, rates = self._attitude
         return self._accept(
             t, np.asarray(pos_ned_m, float), np.asarray(vel_ned_m_s, float), q, rates
@@ -137,15 +140,16 @@ class StateEstimator:
 
     def _reject(self, reason: Rejection) -> None:
         self.rejections[reason] += 1
-        return None
 
     def _check_quat(self, q_wxyz: tuple[float, ...]) -> Vec | None:
         q = np.asarray(q_wxyz, dtype=float)
         if q.shape != (4,) or not np.all(np.isfinite(q)):
-            return self._reject(Rejection.NONFINITE)
+            self._reject(Rejection.NONFINITE)
+            return None
         norm = float(np.linalg.norm(q))
         if abs(norm - 1.0) > self.limits.quat_norm_tolerance:
-            return self._reject(Rejection.ABSURD)
+            self._reject(Rejection.ABSURD)
+            return None
         return q / norm
 
     def _store_attitude(self, t: float, q: Vec, rates: Vec) -> None:
@@ -164,15 +168,16 @@ class StateEstimator:
     def _accept(self, t: float, pos: Vec, vel: Vec, q: Vec, rates: Vec) -> VehicleState | None:
         if not (math.isfinite(t) and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))
                 and np.all(np.isfinite(rates))):  # fmt: skip
-            return self._reject(Rejection.NONFINITE)
+            self._reject(Rejection.NONFINITE)
+            return None
         lim = self.limits
         if (np.max(np.abs(pos)) > lim.position_m or np.linalg.norm(vel) > lim.speed_m_s
                 or np.max(np.abs(rates)) > lim.rate_rad_s):  # fmt: skip
-            return self._reject(Rejection.ABSURD)
+            self._reject(Rejection.ABSURD)
+            return None
         if self.state is not None and t <= self.state.t_s:
-            return self._reject(
-                Rejection.DUPLICATE if t == self.state.t_s else Rejection.OUT_OF_ORDER
-            )
+            self._reject(Rejection.DUPLICATE if t == self.state.t_s else Rejection.OUT_OF_ORDER)
+            return None
         self.state = VehicleState(
             t_s=t,
             pos_m=frames.ned_to_enu(pos),

@@ -18,19 +18,30 @@ runs in lockstep with the api peer (``docs/lockstep.md``, ``sitl_plant.lockstep`
 
 The wire contents, PX4's measured behaviour they copy and the deviations:
 ``docs/sitl-wire.md``. This is the only ``sitl_plant`` module that imports pymavlink.
+
+MAVLink 2 signing (``SitlWireConfig.signing_key``, ``docs/signing.md``): with a key the
+vehicle signs every frame it sends (one link id per link) and drops every received frame
+that is not signed with the key, except unsigned HEARTBEAT and RADIO_STATUS, counting the
+drops by reason (``unsigned``, ``bad_signature``, ``replayed``). The check is ours, in the
+MAVLink C library's order (signature first, then the stream's timestamp), not pymavlink's,
+which records a frame's timestamp before it has checked the signature.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import select
 import socket
 import struct
+import sys
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as ml
@@ -96,6 +107,15 @@ _INT32_MAX_AS_FLOAT = float(2**31)  # float32(INT32_MAX) rounds to 2^31
 
 _ODOMETRY = ml.MAVLINK_MSG_ID_ODOMETRY
 
+# MAVLink 2 signing
+SIGNING_EPOCH_UNIX_S = 1420070400  # signing timestamps: 10 us units since 2015-01-01 UTC
+SIGNATURE_LEN = 13  # link id (1), timestamp (6), signature (6)
+NEW_STREAM_MAX_AGE = 6_000_000  # 60 s in 10 us: an older first frame of a stream is stale
+# Accepted unsigned even with a key (PX4's and ArduPilot's allowlists share these two):
+# discovery and radio modems that cannot sign. They never move a link's peer address.
+UNSIGNED_ALLOWED_IDS = frozenset({ml.MAVLINK_MSG_ID_HEARTBEAT, ml.MAVLINK_MSG_ID_RADIO_STATUS})
+SIGNING_WARN_INTERVAL_S = 1.0  # at most one stderr warning per drop reason per second
+
 
 class WireEvent(StrEnum):
     """What ``SitlServer.counters`` counts (keys compare equal to their string values)."""
@@ -120,6 +140,15 @@ class WireEvent(StrEnum):
     LOCKSTEP_TIMEOUT = "lockstep_timeout"
     LOCKSTEP_FUTURE_STAMP = "lockstep_future_stamp"  # stamped later than any tick sent
     REALTIME_OVERRUN = "realtime_overrun"  # real time could not be kept: clock reset
+    # signing (only with a key): verdicts on frames that parsed
+    SIGNED = "signed"  # signed with our key, timestamp fresh: accepted
+    UNSIGNED_ALLOWED = "unsigned_allowed"  # unsigned HEARTBEAT / RADIO_STATUS: accepted
+    UNSIGNED = "unsigned"  # unsigned (or MAVLink 1) anything else: dropped
+    BAD_SIGNATURE = "bad_signature"  # signed, but not with our key (or altered): dropped
+    REPLAYED = "replayed"  # validly signed, timestamp not newer than its stream's: dropped
+
+
+_SIGNING_DROPS = frozenset({WireEvent.UNSIGNED, WireEvent.BAD_SIGNATURE, WireEvent.REPLAYED})
 
 
 # ---------------------------------------------------------------------------------------
@@ -150,8 +179,21 @@ class SitlWireConfig:
     max_catch_up_s: float = 0.25  # real time: farther behind than this, the clock resets
     params_per_pass: int = 20  # PARAM_VALUE burst per loop pass and link (PX4 paces too)
     gcs_quiet_in_lockstep: bool = True  # lockstep: gcs link sends HEARTBEAT only till heard
+    # MAVLink 2 signing: the 32-byte secret (None: no signing; never in repr) and where
+    # the signing timestamps start at the earliest (10 us since 2015; the wall clock if
+    # later), so that a restart never reuses one (``docs/signing.md``)
+    signing_key: bytes | None = field(default=None, repr=False)
+    signing_initial_timestamp: int = 0
 
     def __post_init__(self) -> None:
+        if self.signing_key is not None and (
+            not isinstance(self.signing_key, bytes) or len(self.signing_key) != 32
+        ):
+            raise ValueError("signing_key must be 32 bytes")  # its content stays out
+        if not 0 <= self.signing_initial_timestamp < 1 << 48:
+            raise ValueError(
+                f"signing_initial_timestamp must be in [0, 2^48), got {self.signing_initial_timestamp!r}"
+            )
         if not 0 <= self.instance <= 250:
             raise ValueError(f"instance must be in [0, 250], got {self.instance}")
         for name in ("api_port", "gcs_port", "api_local_port", "gcs_local_port"):
@@ -331,10 +373,18 @@ class _Link:
     """One UDP link: its socket, its MAVLink instance (own sequence numbers) and its
     telemetry schedule."""
 
-    def __init__(self, name: str, sock: socket.socket, mav: ml.MAVLink, default_addr: Address):
+    def __init__(
+        self,
+        name: str,
+        sock: socket.socket,
+        mav: ml.MAVLink,
+        default_addr: Address,
+        rx: ml.MAVLink | None = None,
+    ):
         self.name = name
         self.sock = sock
-        self.mav = mav
+        self.mav = mav  # sends (and signs, with a key)
+        self.rx = rx if rx is not None else mav  # parses (never checks signatures itself)
         self.default_addr = default_addr
         self.peer_addr: Address | None = None
         self.streams: dict[int, _Stream] = {}
@@ -353,9 +403,12 @@ class _Link:
         stream.next_us = now_us
         self.update_active()
 
-    def heard(self, addr: Address) -> None:
-        """A valid frame came from ``addr``: answer there from now on (as PX4)."""
-        self.peer_addr = addr
+    def heard(self, addr: Address, move_peer: bool = True) -> None:
+        """A valid frame came from ``addr``: answer there from now on (as PX4). With
+        signing, only a signed frame moves the peer (``move_peer``): an unsigned
+        HEARTBEAT must not redirect the vehicle's telemetry to a stranger."""
+        if move_peer:
+            self.peer_addr = addr
         if self.quiet:
             self.quiet = False
             self.update_active()
@@ -366,6 +419,110 @@ class _Link:
             for s in self.streams.values()
             if s.interval_us > 0 and (not self.quiet or s.msg_id == ml.MAVLINK_MSG_ID_HEARTBEAT)
         ]
+
+
+# ---------------------------------------------------------------------------------------
+# Signing
+# ---------------------------------------------------------------------------------------
+
+
+def signing_timestamp_now(unix_s: float | None = None) -> int:
+    """The wall clock (or ``unix_s``) as a signing timestamp: 10 us since 2015-01-01."""
+    t = time.time() if unix_s is None else unix_s
+    return max(0, int((t - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+class SignatureCheck:
+    """The receiving half of MAVLink 2 signing, as the MAVLink C library does it
+    (``mavlink_signature_check``): the signature first, then the timestamp against the
+    last one accepted from the same stream (link id, system, component); a stream's
+    first frame may be at most 60 s older than our own time. One table for every link
+    of the vehicle (as PX4 and ArduPilot share theirs), so a frame captured on one link
+    cannot be replayed on another.
+
+    Pure but for ``wall`` (unix seconds, injectable). ``check(frame)`` returns the
+    verdict; only SIGNED frames update the table and raise ``timestamp_floor`` (our
+    next outgoing timestamp is at least the newest accepted one, as in the C library).
+    """
+
+    def __init__(
+        self, key: bytes, initial_timestamp: int = 0, wall: Callable[[], float] = time.time
+    ) -> None:
+        self._key = key
+        self._wall = wall
+        self._floor = initial_timestamp  # highest timestamp accepted or started from
+        self.streams: dict[tuple[int, int, int], int] = {}
+
+    def timestamp_floor(self) -> int:
+        """What no outgoing timestamp may be below: the wall clock, the start value,
+        and the newest timestamp accepted from a peer."""
+        return max(self._floor, signing_timestamp_now(self._wall()))
+
+    def check(self, frame: bytes | bytearray) -> WireEvent:
+        """SIGNED, UNSIGNED_ALLOWED, UNSIGNED, BAD_SIGNATURE or REPLAYED for one whole
+        frame (as parsed: header, payload, CRC, signature)."""
+        if frame[0] != ml.PROTOCOL_MARKER_V2:
+            msg_id = frame[5] if len(frame) > 5 else -1  # MAVLink 1 cannot be signed
+            signed = False
+        else:
+            msg_id = frame[7] | frame[8] << 8 | frame[9] << 16 if len(frame) > 9 else -1
+            signed = bool(frame[2] & ml.MAVLINK_IFLAG_SIGNED) and len(frame) >= 12 + SIGNATURE_LEN
+        if not signed:
+            return WireEvent.UNSIGNED_ALLOWED if msg_id in UNSIGNED_ALLOWED_IDS else WireEvent.UNSIGNED
+        data = bytes(frame)
+        expected = hashlib.sha256(self._key + data[:-6]).digest()[:6]
+        if not hmac.compare_digest(expected, data[-6:]):
+            return WireEvent.BAD_SIGNATURE
+        timestamp = int.from_bytes(data[-12:-6], "little")
+        stream = (data[-13], data[5], data[6])
+        last = self.streams.get(stream)
+        if last is None:
+            if timestamp + NEW_STREAM_MAX_AGE < self.timestamp_floor():
+                return WireEvent.REPLAYED  # a new stream starting in the past
+        elif timestamp <= last:
+            return WireEvent.REPLAYED
+        self.streams[stream] = timestamp
+        if timestamp > self._floor:
+            self._floor = timestamp
+        return WireEvent.SIGNED
+
+
+class _DropWarnings:
+    """A stderr line per signing drop reason at most every ``interval_s`` (wall), with
+    the number suppressed since the last one. Says who sent what, never to the sender."""
+
+    _WHAT = {
+        WireEvent.UNSIGNED: "an unsigned frame",
+        WireEvent.BAD_SIGNATURE: "a frame with a bad signature",
+        WireEvent.REPLAYED: "a replayed frame",
+    }
+
+    def __init__(
+        self,
+        warn: Callable[[str], None],
+        interval_s: float = SIGNING_WARN_INTERVAL_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._warn = warn
+        self._interval_s = interval_s
+        self._clock = clock
+        self._last: dict[WireEvent, float] = {}
+        self._suppressed: Counter[WireEvent] = Counter()
+
+    def drop(self, reason: WireEvent, describe: Callable[[], str]) -> None:
+        now = self._clock()
+        last = self._last.get(reason)
+        if last is not None and now - last < self._interval_s:
+            self._suppressed[reason] += 1
+            return
+        self._last[reason] = now
+        more = self._suppressed.pop(reason, 0)
+        tail = f" ({more} more since the last warning)" if more else ""
+        self._warn(f"signing: dropped {self._WHAT[reason]}: {describe()}{tail}")
+
+
+def _stderr_warning(text: str) -> None:
+    print(f"flmpc sitl: {text}", file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------------------------
@@ -381,13 +538,29 @@ class SitlServer:
     ``tick()`` advances one lockstep period and sends what is due, and ``poll(timeout_s)``
     handles what has arrived. ``counters`` counts ``WireEvent``s (drops by reason,
     lockstep timeouts, ...). ``t_us`` is the simulated time in microseconds.
+
+    With ``config.signing_key`` every frame sent is signed and every frame received is
+    checked (module docstring); ``warn`` gets the rate-limited drop warnings (default:
+    stderr). ``signing_timestamp`` is the next signing timestamp (to store at exit).
     """
 
-    def __init__(self, vehicle: Vehicle, config: SitlWireConfig | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        config: SitlWireConfig | None = None,
+        *,
+        warn: Callable[[str], None] | None = None,
+    ) -> None:
         self.vehicle = vehicle
         self.config = config if config is not None else SitlWireConfig()
         self.system_id = self.config.system_id
         self.counters: Counter[str] = Counter()
+        key = self.config.signing_key
+        self.signature_check: SignatureCheck | None = None
+        if key is not None:
+            self.signature_check = SignatureCheck(key, self.config.signing_initial_timestamp)
+        self._drop_warnings = _DropWarnings(warn if warn is not None else _stderr_warning)
+        self._closed_signing_timestamp = 0
         # simulated time (us); the vehicle may have run before the server took over
         self.t_us = round(float(vehicle.t_s) * 1e6)
         self._period_us = round(self.config.lockstep_period_s * 1e6)
@@ -493,12 +666,23 @@ class SitlServer:
             raise
         mav = ml.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
         mav.robust_parsing = True
+        rx = None
+        if self.signature_check is not None:
+            # pymavlink signs what ``mav`` packs; a key-less twin parses, so that
+            # pymavlink's own check (timestamp recorded before the signature is
+            # verified) never runs and ours sees every frame with its reason
+            mav.signing.secret_key = self.config.signing_key
+            mav.signing.sign_outgoing = True
+            mav.signing.link_id = len(self._links)  # api 0, gcs 1
+            mav.signing.timestamp = self.signature_check.timestamp_floor()
+            rx = ml.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
+            rx.robust_parsing = True
         try:  # resolve a host name once, not at every sendto
             remote = (socket.gethostbyname(remote[0]), remote[1])
         except OSError:
             sock.close()
             raise
-        link = _Link(name, sock, mav, remote)
+        link = _Link(name, sock, mav, remote, rx)
         self._links.append(link)
         return link
 
@@ -535,7 +719,18 @@ class SitlServer:
         """Make ``run`` return at its next loop pass (safe from a signal handler)."""
         self._stop = True
 
+    @property
+    def signing_timestamp(self) -> int:
+        """The next signing timestamp any link would use (0 without signing): store it
+        at exit and start the next run past it (``SitlWireConfig.signing_initial_timestamp``)."""
+        if self.signature_check is None:
+            return 0
+        current = max((link.mav.signing.timestamp for link in self._links), default=0)
+        return max(current, self._closed_signing_timestamp, self.signature_check.timestamp_floor())
+
     def close(self) -> None:
+        if self.signature_check is not None and self._links:
+            self._closed_signing_timestamp = self.signing_timestamp
         for link in self._links:
             link.sock.close()
         self._links = []
@@ -681,7 +876,7 @@ class SitlServer:
     def _on_datagram(self, link: _Link, data: bytes, addr: Address) -> None:
         counters = self.counters
         counters[WireEvent.DATAGRAM] += 1
-        mav = link.mav
+        mav = link.rx
         # one datagram is whole frames: never let a cut frame swallow the next datagram
         mav.buf = bytearray()
         mav.buf_index = 0
@@ -705,8 +900,18 @@ class SitlServer:
                 else:
                     counters[WireEvent.BAD_DATA] += 1
                 continue
+            trusted = True
+            check = self.signature_check
+            if check is not None:
+                # before anything acts on it (handlers, the lockstep gate, the peer address)
+                verdict = check.check(msg.get_msgbuf())
+                counters[verdict] += 1
+                if verdict in _SIGNING_DROPS:
+                    self._drop_warnings.drop(verdict, partial(_describe, link, msg, addr))
+                    continue
+                trusted = verdict is WireEvent.SIGNED
             # a valid frame: from now on this link answers where it came from (as PX4)
-            link.heard(addr)
+            link.heard(addr, move_peer=trusted)
             if msg_type.startswith("UNKNOWN_"):
                 counters[WireEvent.UNKNOWN_MESSAGE] += 1
                 continue
@@ -1102,6 +1307,12 @@ class SitlServer:
         datagrams of up to MAX_DATAGRAM_BYTES, as PX4 fills its network buffer: one
         tick's telemetry is one datagram, not one system call per message."""
         mav = link.mav
+        check = self.signature_check
+        if check is not None:
+            # pymavlink adds 1 per frame; the wall clock (and what peers used) may be ahead
+            floor = check.timestamp_floor()
+            if mav.signing.timestamp < floor:
+                mav.signing.timestamp = floor
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
         if len(link.out) + len(buf) > MAX_DATAGRAM_BYTES:
@@ -1418,6 +1629,18 @@ class SitlServer:
             PX4_CAPABILITIES, PX4_FLIGHT_SW_VERSION, PX4_FLIGHT_SW_VERSION, PX4_OS_SW_VERSION, 1,
             list(PX4_CUSTOM_VERSION), list(PX4_CUSTOM_VERSION), [0] * 8, 0, 0, uid, [0] * 18,
         )  # fmt: skip
+
+
+def _describe(link: _Link, msg: Message, addr: Address) -> str:
+    """Who sent a dropped frame, for the operator (type, address, ids, link)."""
+    buf = msg.get_msgbuf()
+    if buf and buf[0] == ml.PROTOCOL_MARKER_V2 and len(buf) > 6:
+        ids = f"system {buf[5]} component {buf[6]}"
+    elif len(buf) > 4:
+        ids = f"system {buf[3]} component {buf[4]} (MAVLink 1)"
+    else:
+        ids = "unknown ids"
+    return f"{msg.get_type()} from {addr[0]}:{addr[1]}, {ids}, {link.name} link"
 
 
 # ---------------------------------------------------------------------------------------
