@@ -237,7 +237,9 @@ class Vehicle:
         self.params.subscribe(self._on_param_changed)
 
         self._tick = 0
-        self._pending_s = 0.0
+        self._pending_physics = 0.0  # fraction of a physics step carried between calls
+        self._physics_to_tick = 0  # physics steps left before the next control tick
+        self._rotor: list[float] = []
         self._task: FlightTask | None = None
         self._task_epoch = -1
         self._offboard: _Offboard | None = None
@@ -269,15 +271,23 @@ class Vehicle:
         return self.plant.t_s
 
     def step(self, duration_s: float) -> None:
-        """Advance ``duration_s`` (s) of simulated time, in whole control ticks; a
-        remainder shorter than a tick is carried to the next call."""
+        """Advance ``duration_s`` (s) of simulated time in whole physics steps (a remainder
+        is carried to the next call). The control loops tick on their own grid, as an
+        autopilot's do, whatever the caller's step: a 10 ms step with a 250 Hz loop stops
+        between two ticks, the rotors keep the last command."""
         if duration_s < 0.0 or not math.isfinite(duration_s):
             raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-        self._pending_s += duration_s
-        ticks = math.floor(self._pending_s * self.control_rate_hz + 1e-9)
-        self._pending_s = max(0.0, self._pending_s - ticks * self.control_period_s)
-        for _ in range(ticks):
-            self._control_tick()
+        self._pending_physics += duration_s * self.plant.physics_rate_hz
+        steps = math.floor(self._pending_physics + 1e-6)
+        self._pending_physics = max(0.0, self._pending_physics - steps)
+        while steps > 0:
+            if self._physics_to_tick == 0:
+                self._rotor = self._control_update()
+                self._physics_to_tick = self._physics_per_tick
+            n = min(steps, self._physics_to_tick)
+            self._advance_physics(self._rotor, n)
+            self._physics_to_tick -= n
+            steps -= n
 
     def run_until(self, t_s: float) -> None:
         """Advance to simulated time ``t_s`` (s)."""
@@ -607,13 +617,14 @@ class Vehicle:
         self._task = task
         self._task_epoch = c.mode_epoch
 
-    def _control_tick(self) -> None:
+    def _control_update(self) -> list[float]:
+        """One control tick: outer loop when due, inner loop; the rotor command to hold."""
         state = self._kinematics()
         if self._tick % self._outer_every == 0:
             self._outer_update(state)
         rotor = self._inner_update(state)
-        self._advance_physics(rotor)
         self._tick += 1
+        return rotor
 
     def _outer_update(self, state: _Kinematics) -> None:
         c = self.commander
@@ -749,8 +760,8 @@ class Vehicle:
         # a position setpoint arrived since the last outer update: hold attitude meanwhile
         return _Command("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
 
-    def _advance_physics(self, rotor: list[float]) -> None:
-        remaining = self._physics_per_tick
+    def _advance_physics(self, rotor: list[float], steps: int) -> None:
+        remaining = steps
         dt = self.plant.dt_s
         if self._log is None:
             self.plant.step(rotor, remaining * dt)

@@ -351,11 +351,16 @@ def test_that_lat_lon_alt_is_a_flat_earth_projection_around_home(airframe):
     assert_allclose(vehicle.ned_from_lat_lon_alt(lat, lon, alt), [111.19492664455873, 0, -10])
 
 
-def test_that_step_accumulates_durations_shorter_than_a_tick(airframe):
+def test_that_step_advances_to_the_exact_time_with_the_loops_on_their_own_grid(airframe):
     vehicle = Vehicle(airframe)
-    for _ in range(10):
-        vehicle.step(0.001)  # a quarter of a 250 Hz tick each
-    assert vehicle.t_s == pytest.approx(0.008)
+    for _ in range(20):
+        vehicle.step(0.0005)  # half a physics step each: carried over
+    assert vehicle.t_s == pytest.approx(0.010)
+    assert vehicle._tick == 3  # 250 Hz ticks at 0, 4 and 8 ms
+    vehicle.step(0.002)
+    assert vehicle.t_s == pytest.approx(0.012) and vehicle._tick == 3
+    vehicle.step(0.001)
+    assert vehicle._tick == 4
 
 
 def test_that_the_truth_log_records_the_flight_every_10_ms(airframe, tmp_path):
