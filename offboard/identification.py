@@ -104,14 +104,20 @@ class StepTestPilot:
 def fit_plan(plan: StepPlan, t_s: Array, euler_frd_rad: Array, rates_frd_rad_s: Array) -> dict[str, float]:
     """Time constants and delays from a flown plan: the mean over roll and pitch."""
     attitude, rate = [], []
+    t90: dict[str, float] = {}
     for start, end, kind, axis in plan.segments():
         window = (t_s >= start) & (t_s < end)
         t = t_s[window] - start
         if kind == "attitude":
-            attitude.append(fit_first_order(t, euler_frd_rad[window, axis] / plan.angle_rad))
+            response = euler_frd_rad[window, axis] / plan.angle_rad
+            attitude.append(fit_first_order(t, response))
         else:
-            rate.append(fit_first_order(t, rates_frd_rad_s[window, axis] / plan.rate_rad_s))
+            response = rates_frd_rad_s[window, axis] / plan.rate_rad_s
+            rate.append(fit_first_order(t, response))
+        reached = np.flatnonzero(response >= 0.9)
+        t90[f"{kind}_{'roll' if axis == 0 else 'pitch'}_t90_s"] = float(t[reached[0]]) if reached.size else math.nan
     return {
+        **t90,
         "attitude_time_constant_s": float(np.mean([f.tau_s + f.delay_s for f in attitude])),
         "rate_time_constant_s": float(np.mean([f.tau_s + f.delay_s for f in rate])),
         "attitude_delay_s": float(np.mean([f.delay_s for f in attitude])),

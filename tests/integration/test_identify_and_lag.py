@@ -19,7 +19,12 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(start_si
     sitl = start_sitl("--lockstep", "--no-gcs")
     code, fit = identify(f"udpin://127.0.0.1:{sitl.api_port}", "sih-quadx", 5.0, None)
     assert code == 0
-    # PX4 SIH measured: attitude 90 % at 0.43 s (first order: delay + 2.3 tau), rate 90 % at 0.14-0.17 s
+    # The inner loops behave like PX4's, flown over MAVLink: PX4 SIH reaches 90 % of a
+    # 10 deg roll or pitch step at 0.434 s and of a 60 deg/s rate step at 0.143-0.173 s.
+    print({k: round(v, 3) for k, v in fit.items()})
+    for axis in ("roll", "pitch"):
+        assert 0.7 * 0.434 <= fit[f"attitude_{axis}_t90_s"] <= 1.3 * 0.434
+        assert 0.7 * 0.143 <= fit[f"rate_{axis}_t90_s"] <= 1.3 * 0.173
     assert 0.15 <= fit["attitude_time_constant_s"] <= 0.35
     assert 0.03 <= fit["rate_time_constant_s"] <= 0.15
     lag_file = tmp_path / "inner-loop.yaml"
