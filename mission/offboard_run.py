@@ -3,14 +3,21 @@
 
 The CLI only parses; :func:`run_offboard` and :func:`run_with_sitl` do the work and are
 what tests call. Register with ``add_offboard_parsers(subparsers)``.
+
+MAVLink 2 signing (``docs/signing.md``): both commands take ``--signing-key-file`` /
+``--signing-key-env`` (or ``$FLMPC_SIGNING_KEY``); ``run`` hands the key to its SITL
+child in an environment variable (``mission.signing.CHILD_KEY_ENV``), never on its
+command line, so ``ps`` does not show it.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
 import json
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -28,10 +35,20 @@ from mission.config import Mission, load_mission, mission_path
 from mission.metrics import format_table, tracking_summary
 from mission.runs import write_run
 from mission.schema import ConfigError
+from mission.signing import (
+    CHILD_KEY_ENV,
+    DEFAULT_KEY_ENV,
+    SigningKey,
+    add_signing_arguments,
+    require_signed_telemetry,
+    signing_key_from_args,
+    start_timestamp,
+    write_timestamp_file,
+)
 from mission.trajectories import Relative, build_trajectory
 from offboard import frames
 from offboard.controller import FLMPCController
-from offboard.link import MavLink
+from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.setpoints import lead_time_s
@@ -71,9 +88,13 @@ def run_offboard(
     say: Any = None,
     controller: str = "flmpc",
     pilot_factory: Callable[[VehicleState], Pilot] | None = None,
+    signing: LinkSigning | None = None,
+    signing_timestamp_file: Path | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
-    Returns the exit code, the summary and the process (for its series)."""
+    Returns the exit code, the summary and the process (for its series). ``signing``
+    signs the link and checks what arrives (``docs/signing.md``); the next signing
+    timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened."""
     say = say or (lambda text: print(f"flmpc: {text}", file=sys.stderr, flush=True))
     mode = setpoint_mode or mission.setpoint_mode
     duration = mission.duration_s if duration_s is None else duration_s
@@ -91,7 +112,8 @@ def run_offboard(
 
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
-    link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE)
+    link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE,
+                   signing=signing)  # fmt: skip
     process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say)
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
@@ -101,7 +123,11 @@ def run_offboard(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         link.close()
+        if signing_timestamp_file is not None and link.signing_timestamp:
+            write_timestamp_file(signing_timestamp_file, link.signing_timestamp)
     wall = time.perf_counter() - wall0
+    if code is ExitCode.NO_VEHICLE and signing is not None:
+        _explain_signing_drops(link, say)
     summary = _summary(mission, process, wall, code)
     summary["controller"] = controller
     summary["link"] = link.link_figures()
@@ -110,6 +136,20 @@ def run_offboard(
     elif out_dir is not None:
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return code, summary, process
+
+
+def _explain_signing_drops(link: MavLink, say: Any) -> None:
+    """No vehicle heard with signing on: say whether its frames were dropped, and why."""
+    c = link.counters
+    if c[LinkEvent.UNSIGNED]:
+        say(f"signing: dropped {c[LinkEvent.UNSIGNED]} unsigned frames from the vehicle: does it "
+            f"sign (has it the key)? --allow-unsigned-telemetry accepts one that does not")  # fmt: skip
+    if c[LinkEvent.BAD_SIGNATURE]:
+        say(f"signing: dropped {c[LinkEvent.BAD_SIGNATURE]} frames signed with another key: "
+            f"is it the same key on both sides?")  # fmt: skip
+    if c[LinkEvent.REPLAYED]:
+        say(f"signing: dropped {c[LinkEvent.REPLAYED]} frames with stale timestamps: is the "
+            f"vehicle's signing clock more than a minute behind ours?")  # fmt: skip
 
 
 def _yaw_of(state: VehicleState) -> tuple[float, float, float]:
@@ -190,6 +230,51 @@ def truth_summary(truth_path: Path, process: OffboardProcess, summary: dict[str,
     return out
 
 
+def sitl_child(
+    mission: Mission,
+    mission_file: Path,
+    api_port: int,
+    truth_path: Path,
+    *,
+    lockstep: bool,
+    signing_key: SigningKey | None,
+    environ: dict[str, str] | None = None,
+) -> tuple[list[str], dict[str, str]]:
+    """The command line and environment of ``run``'s SITL child. The key travels in the
+    environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
+    the variable: ``ps`` shows command lines to every user. Without a key the child gets
+    none either (``$FLMPC_SIGNING_KEY`` is removed from its environment)."""
+    cmd = [
+        sys.executable, "-m", "mission.sitl_launch", "--airframe", mission.airframe,
+        "--api-port", str(api_port), "--api-local-port", "0", "--no-gcs",
+        "--truth-log", str(truth_path), "--physics-rate", f"{mission.physics_rate_hz:g}",
+    ]  # fmt: skip
+    if lockstep:
+        cmd.append("--lockstep")
+    if not mission.wind.is_calm:
+        cmd += ["--wind", str(mission_file)]
+    env = dict(os.environ if environ is None else environ)
+    # the child signs exactly when we do: no key of the caller's environment decides
+    env.pop(CHILD_KEY_ENV, None)
+    env.pop(DEFAULT_KEY_ENV, None)
+    if signing_key is not None:
+        env[CHILD_KEY_ENV] = signing_key.as_hex()
+        cmd += ["--signing-key-env", CHILD_KEY_ENV]
+    return cmd, env
+
+
+def sitl_counters(log_text: str) -> dict[str, int] | None:
+    """The counters the SITL printed when it stopped (its last 'stopped at' line)."""
+    for line in reversed(log_text.splitlines()):
+        if "stopped at t =" in line and "{" in line:
+            try:
+                counters = ast.literal_eval(line[line.index("{") :])
+            except (ValueError, SyntaxError):
+                return None
+            return counters if isinstance(counters, dict) else None
+    return None
+
+
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
@@ -204,29 +289,38 @@ def run_with_sitl(
     duration_s: float | None = None,
     lockstep: bool = True,
     controller: str = "flmpc",
+    signing_key: SigningKey | None = None,
+    require_signed: bool | None = None,
+    signing_timestamp_file: Path | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
-    flight on the SITL's truth log."""
+    flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
+    side drops unsigned telemetry unless ``require_signed`` is False, and starts its
+    timestamps past the one stored in ``signing_timestamp_file`` (updated at the end).
+    The summary's ``sitl_counters`` are the SITL's wire counters (signing drops among
+    them)."""
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
     out_dir.mkdir(parents=True, exist_ok=True)
     port = _free_udp_port()
     truth_path = out_dir / TRUTH_FILE
-    cmd = [
-        sys.executable, "-m", "mission.sitl_launch", "--airframe", mission.airframe,
-        "--api-port", str(port), "--api-local-port", "0", "--no-gcs",
-        "--truth-log", str(truth_path), "--physics-rate", f"{mission.physics_rate_hz:g}",
-    ]  # fmt: skip
-    if lockstep:
-        cmd.append("--lockstep")
-    if not mission.wind.is_calm:
-        cmd += ["--wind", str(path)]
-    log = (out_dir / "sitl.log").open("w")
-    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    cmd, env = sitl_child(
+        mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key
+    )
+    signing = None
+    if signing_key is not None:
+        signing = LinkSigning(
+            signing_key.secret, require_signed_telemetry(signing_key, require_signed),
+            initial_timestamp=start_timestamp(signing_timestamp_file),
+        )  # fmt: skip
+    log_path = out_dir / "sitl.log"
+    log = log_path.open("w")
+    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     try:
         code, summary, process = run_offboard(
             mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
-            lockstep=lockstep, duration_s=duration_s, controller=controller,
+            lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
+            signing_timestamp_file=signing_timestamp_file if signing is not None else None,
         )  # fmt: skip
     finally:
         sitl.send_signal(signal.SIGINT)
@@ -236,9 +330,12 @@ def run_with_sitl(
             sitl.kill()
             sitl.wait()
         log.close()
+    summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
     if truth_path.exists() and process.log.rows["t_s"]:
         summary = truth_summary(truth_path, process, summary)
         write_run(out_dir, process.log.series(), summary)
+    else:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return code, summary
 
 
@@ -260,6 +357,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                         help="answer every ODOMETRY with one setpoint (vehicle waits)")
     timing.add_argument("--realtime", dest="lockstep", action="store_false",
                         help="fixed-rate loop on the wall clock")
+    add_signing_arguments(p, telemetry=True)
 
 
 def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
@@ -288,6 +386,20 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
 
 
+def _signing_from_args(args: argparse.Namespace) -> tuple[SigningKey | None, bool, Path | None]:
+    """The key, whether unsigned telemetry is dropped, and the timestamp file."""
+    key = signing_key_from_args(args)
+    require = require_signed_telemetry(key, getattr(args, "require_signed_telemetry", None))
+    timestamp_file = getattr(args, "signing_timestamp_file", None)
+    if timestamp_file is not None and key is None:
+        raise ConfigError("--signing-timestamp-file", str(timestamp_file), "a signing key as well")
+    if key is not None:
+        start_timestamp(timestamp_file)  # a bad file fails here, before anything starts
+        drops = "unsigned telemetry dropped" if require else "unsigned telemetry accepted"
+        print(f"flmpc: signing on (key from {key.origin}), {drops}", file=sys.stderr, flush=True)
+    return key, require, timestamp_file
+
+
 def _default_out(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -302,16 +414,32 @@ def _print(summary: dict[str, Any], as_json: bool, title: str) -> None:
         print(f"{timing['mode']}, {timing['setpoint_mode']} setpoints, {timing['steps']} steps; "
               f"telemetry->setpoint median {lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms; "
               f"deadline misses {timing['deadline_misses']}; exit {summary['exit_code']}")  # fmt: skip
+    link = summary.get("link", {})
+    if link.get("signing", {}).get("enabled"):
+        c = link.get("counters", {})
+        line = (f"signing: {c.get('signed', 0)} frames verified; dropped unsigned {c.get('unsigned', 0)}, "
+                f"bad signature {c.get('bad_signature', 0)}, replayed {c.get('replayed', 0)}")  # fmt: skip
+        sitl = summary.get("sitl_counters") or {}
+        if sitl:
+            line += (f"; vehicle dropped unsigned {sitl.get('unsigned', 0)}, bad signature "
+                     f"{sitl.get('bad_signature', 0)}, replayed {sitl.get('replayed', 0)}")  # fmt: skip
+        print(line)
 
 
 def run_offboard_command(args: argparse.Namespace) -> int:
     _check_args(args)
     mission = load_mission(args.mission)
+    key, require, timestamp_file = _signing_from_args(args)
+    signing = None
+    if key is not None:
+        initial = start_timestamp(timestamp_file)
+        signing = LinkSigning(key.secret, require, initial_timestamp=initial)
     out = args.out or _default_out(mission.name)
     code, summary, _ = run_offboard(
         mission, args.connect, out, setpoint_mode=args.setpoint_mode,
         lockstep=False if args.lockstep is False else bool(args.lockstep),
-        duration_s=args.duration, controller=args.controller,
+        duration_s=args.duration, controller=args.controller, signing=signing,
+        signing_timestamp_file=timestamp_file,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {args.connect} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)
@@ -321,10 +449,12 @@ def run_offboard_command(args: argparse.Namespace) -> int:
 def run_run_command(args: argparse.Namespace) -> int:
     _check_args(args)
     mission = load_mission(args.mission)
+    key, require, timestamp_file = _signing_from_args(args)
     out = args.out or _default_out(mission.name)
     code, summary = run_with_sitl(
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,
         lockstep=args.lockstep is not False, controller=args.controller,
+        signing_key=key, require_signed=require, signing_timestamp_file=timestamp_file,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

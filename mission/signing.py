@@ -18,8 +18,8 @@ modules take the 32 bytes (``SigningKey.secret``): ``sitl_plant`` must not impor
 ``mission``, so this module is where the launchers turn options into bytes.
 
 Signing timestamps count 10 us since 2015-01-01 00:00 UTC. A process starts from the wall
-clock, or from just past the last timestamp it used if that is later (``--signing-
-timestamp-file``), so a restart never reuses a timestamp the peer has already seen.
+clock, or from just past the last timestamp it used if that is later
+(``--signing-timestamp-file``), so a restart never reuses a timestamp a peer has seen.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ __all__ = [
     "CHILD_KEY_ENV",
     "DEFAULT_KEY_ENV",
     "MAX_KEY_FILE_BYTES",
+    "SigningConfigError",
     "SigningKey",
     "add_signing_arguments",
     "key_from_text",
@@ -63,6 +64,15 @@ _HEX_KEY = re.compile(r"[0-9a-fA-F]{64}")
 _FILE_OPTION = "--signing-key-file"
 _ENV_OPTION = "--signing-key-env"
 _TIMESTAMP_OPTION = "--signing-timestamp-file"
+
+
+class SigningConfigError(ConfigError):
+    """A ConfigError about a signing option. Its value is a path or a variable name (never
+    a key or a passphrase) and is shown whole: a cut path would not say which file."""
+
+    def __init__(self, key: str, value: str, expected: str) -> None:
+        super().__init__(key, value, expected)
+        self.args = (f"{key}: got {value!r}, expected {expected}",)
 
 
 class SigningKey:
@@ -113,7 +123,9 @@ def key_from_text(text: str, origin: str, option: str) -> SigningKey:
     Surrounding whitespace is ignored; nothing left is a ConfigError naming ``option``."""
     value = text.strip()
     if not value:
-        raise ConfigError(option, origin, "a 64-hex-character key or a passphrase, not empty")
+        raise SigningConfigError(
+            option, origin, "a 64-hex-character key or a passphrase, not empty"
+        )
     if _HEX_KEY.fullmatch(value):
         return SigningKey(bytes.fromhex(value), origin)
     return SigningKey(hashlib.sha256(value.encode("utf-8")).digest(), origin)
@@ -147,7 +159,9 @@ def load_key_file(path: str | Path, option: str = _FILE_OPTION) -> SigningKey:
                 # offending byte, a piece of the secret, and must not ride along
                 why = "not UTF-8 text: 64 hex characters or a passphrase expected"
     if why is not None or text is None:
-        raise ConfigError(option, shown, f"a readable key file of at most {MAX_KEY_FILE_BYTES} bytes ({why})")
+        raise SigningConfigError(
+            option, shown, f"a readable key file of at most {MAX_KEY_FILE_BYTES} bytes ({why})"
+        )
     return key_from_text(text, f"file {shown}", option)
 
 
@@ -166,13 +180,19 @@ def _key_file_problem(path: str | Path) -> str | None:
     return None
 
 
-def load_key_env(name: str, environ: Mapping[str, str] | None = None, option: str = _ENV_OPTION) -> SigningKey:
+def load_key_env(
+    name: str, environ: Mapping[str, str] | None = None, option: str = _ENV_OPTION
+) -> SigningKey:
     """The key in environment variable ``name``; unset or empty is a ConfigError."""
     env = os.environ if environ is None else environ
     value = env.get(name)
     if value is None or not value.strip():
         state = "unset" if value is None else "empty"
-        raise ConfigError(option, name, f"the name of a set environment variable holding a key or passphrase (it is {state})")
+        raise SigningConfigError(
+            option,
+            name,
+            f"the name of a set environment variable holding a key or passphrase (it is {state})",
+        )
     return key_from_text(value, f"environment variable {name}", option)
 
 
@@ -186,7 +206,9 @@ def signing_key_from_options(
     signing), else None (no signing)."""
     env = os.environ if environ is None else environ
     if key_file is not None and key_env is not None:
-        raise ConfigError(_FILE_OPTION, str(key_file), f"either {_FILE_OPTION} or {_ENV_OPTION}, not both")
+        raise SigningConfigError(
+            _FILE_OPTION, str(key_file), f"either {_FILE_OPTION} or {_ENV_OPTION}, not both"
+        )
     if key_file is not None:
         return load_key_file(key_file)
     if key_env is not None:
@@ -196,7 +218,9 @@ def signing_key_from_options(
     return None
 
 
-def signing_key_from_args(args: argparse.Namespace, environ: Mapping[str, str] | None = None) -> SigningKey | None:
+def signing_key_from_args(
+    args: argparse.Namespace, environ: Mapping[str, str] | None = None
+) -> SigningKey | None:
     """:func:`signing_key_from_options` for parsed ``add_signing_arguments`` options."""
     return signing_key_from_options(
         getattr(args, "signing_key_file", None), getattr(args, "signing_key_env", None), environ
@@ -222,10 +246,16 @@ def read_timestamp_file(path: str | Path | None) -> int:
     except FileNotFoundError:
         return 0
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(_TIMESTAMP_OPTION, str(path), f"a readable file ({exc.__class__.__name__})") from None
+        raise SigningConfigError(
+            _TIMESTAMP_OPTION, str(path), f"a readable file ({exc.__class__.__name__})"
+        ) from None
     value = text.strip()
     if not value.isdigit() or int(value) >= 1 << 48:
-        raise ConfigError(_TIMESTAMP_OPTION, str(path), "a file holding one integer: 10 us units since 2015-01-01, < 2^48")
+        raise SigningConfigError(
+            _TIMESTAMP_OPTION,
+            str(path),
+            "a file holding one integer: 10 us units since 2015-01-01, < 2^48",
+        )
     return int(value)
 
 
@@ -287,8 +317,8 @@ def require_signed_telemetry(key: SigningKey | None, requested: bool | None) -> 
     (PX4 and ArduPilot sign everything once they have one); asking for it without a key
     is a ConfigError (nothing could be verified)."""
     if requested and key is None:
-        raise ConfigError(
-            "--require-signed-telemetry", True,
+        raise SigningConfigError(
+            "--require-signed-telemetry", "given without a key",
             f"a key as well ({_FILE_OPTION}, {_ENV_OPTION} or ${DEFAULT_KEY_ENV})",
         )  # fmt: skip
     return key is not None if requested is None else requested

@@ -14,6 +14,10 @@ Examples::
 Wind is given in the z-up world frame like in mission files (``constant:x,y,z`` in
 m/s^2, or a YAML file holding a mission's ``wind:`` section or a whole mission) and
 converted to the vehicle's NED through ``offboard.frames``, the one frame module.
+
+MAVLink 2 signing: ``--signing-key-file PATH``, ``--signing-key-env NAME`` or
+``$FLMPC_SIGNING_KEY`` (``mission.signing``, ``docs/signing.md``); the key never appears
+on the command line nor in anything printed.
 """
 
 from __future__ import annotations
@@ -29,6 +33,12 @@ from types import FrameType
 from typing import Any
 
 from mission.schema import ConfigError
+from mission.signing import (
+    add_signing_arguments,
+    signing_key_from_args,
+    start_timestamp,
+    write_timestamp_file,
+)
 
 DEFAULT_AIRFRAME = "sih-quadx"
 DEFAULT_HOME = (47.397743, 8.545594, 489.4)  # PX4 SIH's default location
@@ -153,6 +163,7 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a vehicle parameter at start (repeatable)")  # fmt: skip
+    add_signing_arguments(p)
 
 
 # ---------------------------------------------------------------------------------------
@@ -284,6 +295,10 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
     control_rate = choose_control_rate(args.physics_rate, step_s, args.control_rate)
     # real time: the smallest whole number of control ticks of at least REALTIME_STEP_S
     ticks = max(1, math.ceil(REALTIME_STEP_S * control_rate - 1e-9))
+    key = signing_key_from_args(args)
+    timestamp_file = getattr(args, "signing_timestamp_file", None)
+    if timestamp_file is not None and key is None:
+        raise ConfigError("--signing-timestamp-file", str(timestamp_file), "a signing key as well")
     config = SitlWireConfig(
         host=args.host,
         instance=args.instance,
@@ -297,7 +312,10 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
         lockstep_timeout_s=args.lockstep_timeout,
         speed_factor=args.speed,
         realtime_step_s=ticks / control_rate,
+        signing_key=None if key is None else key.secret,
+        signing_initial_timestamp=0 if key is None else start_timestamp(timestamp_file),
     )
+    args.signing_origin = None if key is None else key.origin  # for the start line only
     vehicle = Vehicle(
         airframe,
         wind=wind,
@@ -342,10 +360,12 @@ def run_sitl(args: argparse.Namespace) -> int:
         links = f"api {cfg.api_remote[0]}:{cfg.api_remote[1]} (local {ports['api']})"
         if server.gcs is not None:
             links += f", gcs {cfg.gcs_remote[0]}:{cfg.gcs_remote[1]} (local {ports['gcs']})"
+        origin = getattr(args, "signing_origin", None)
+        signing = "signing off" if origin is None else f"signing on (key from {origin})"
         print(
             f"flmpc sitl: {vehicle.airframe.name}, system id {server.system_id}, {links}, "
             f"{mode}, physics {vehicle.plant.physics_rate_hz:g} Hz, control "
-            f"{vehicle.control_rate_hz:g} Hz",
+            f"{vehicle.control_rate_hz:g} Hz, {signing}",
             file=sys.stderr,
             flush=True,
         )
@@ -355,6 +375,9 @@ def run_sitl(args: argparse.Namespace) -> int:
         vehicle.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        timestamp_file = getattr(args, "signing_timestamp_file", None)
+        if timestamp_file is not None and server.signing_timestamp:
+            write_timestamp_file(timestamp_file, server.signing_timestamp)
     counts = {str(k): v for k, v in sorted(server.counters.items())}
     print(f"flmpc sitl: stopped at t = {server.t_us / 1e6:.3f} s; {counts}", file=sys.stderr)
     return 0

@@ -10,19 +10,29 @@ pymavlink object leaves this module. Telemetry fields go to the injected
 URLs: ``udpin://host:port`` (listen), ``udpout://host:port`` (send first), ``udp://``
 (as MAVSDK: listen; empty host = all interfaces), ``tcp://host:port``,
 ``serial:///dev/ttyX:baud``.
+
+MAVLink 2 signing (:class:`LinkSigning`, ``docs/signing.md``): everything we send is
+signed; every frame received is checked before it is used, in the MAVLink C library's
+order (signature, then the stream's timestamp). Wrongly signed and replayed frames are
+always dropped; unsigned ones too unless ``require_signed`` is off. Drops are counted by
+reason (``unsigned``, ``bad_signature``, ``replayed``). The check is this module's own,
+not pymavlink's (which records a frame's timestamp before it verifies the signature)
+nor the SITL's (the SITL shares no code with the controller side).
 """
 
 from __future__ import annotations
 
 import contextlib
 import enum
+import hashlib
+import hmac
 import math
 import os
 import struct
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -74,6 +84,79 @@ class LinkEvent(enum.Enum):
     SEND_ERROR = "send_error"
     COMMAND_RETRY = "command_retry"
     COMMAND_TIMEOUT = "command_timeout"
+    # signing (only with a key): verdicts on frames that parsed
+    SIGNED = "signed"  # signed with our key, fresh timestamp: used
+    UNSIGNED_ALLOWED = "unsigned_allowed"  # unsigned, used (require_signed off)
+    UNSIGNED = "unsigned"  # unsigned (or MAVLink 1): dropped (require_signed)
+    BAD_SIGNATURE = "bad_signature"  # signed, not with our key: dropped
+    REPLAYED = "replayed"  # validly signed, not newer than its stream's last: dropped
+
+
+_SIGNING_DROPS = frozenset({LinkEvent.UNSIGNED, LinkEvent.BAD_SIGNATURE, LinkEvent.REPLAYED})
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 UTC; signing timestamps count 10 us from it
+_NEW_STREAM_MAX_AGE = 6_000_000  # 60 s in 10 us units (MAVLink signing spec)
+
+
+@dataclass(frozen=True)
+class LinkSigning:
+    """MAVLink 2 signing of one link. ``secret_key``: the 32-byte key (never in repr);
+    ``require_signed``: drop unsigned frames from the vehicle; ``link_id``: ours in the
+    signature; ``initial_timestamp``: where our timestamps start at the earliest (10 us
+    since 2015-01-01; the wall clock if later)."""
+
+    secret_key: bytes = field(repr=False)
+    require_signed: bool = True
+    link_id: int = 0
+    initial_timestamp: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.secret_key, bytes) or len(self.secret_key) != 32:
+            raise ValueError("secret_key must be 32 bytes")  # its content stays out
+        if not 0 <= self.link_id <= 255:
+            raise ValueError(f"link_id must be in [0, 255], got {self.link_id}")
+        if not 0 <= self.initial_timestamp < 1 << 48:
+            raise ValueError("initial_timestamp must be in [0, 2^48)")
+
+
+def _signing_now() -> int:
+    return max(0, int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+class _SignatureCheck:
+    """Verifies received frames (MAVLink C library order): signature, then the
+    timestamp against the last accepted of the stream (link id, system, component); a
+    new stream's first frame at most 60 s behind our time. Only accepted frames update
+    the table and raise ``floor`` (our next timestamp is at least the newest seen)."""
+
+    def __init__(self, key: bytes, require_signed: bool, initial_timestamp: int) -> None:
+        self._key = key
+        self._require_signed = require_signed
+        self.floor_ts = initial_timestamp
+        self.streams: dict[tuple[int, int, int], int] = {}
+
+    def floor(self) -> int:
+        return max(self.floor_ts, _signing_now())
+
+    def check(self, frame: bytes | bytearray) -> LinkEvent:
+        signed = (
+            len(frame) >= 25 and frame[0] == 0xFD and bool(frame[2] & 0x01)
+        )  # MAVLink 2 with the signed flag (MAVLink 1 cannot be signed)
+        if not signed:
+            return LinkEvent.UNSIGNED if self._require_signed else LinkEvent.UNSIGNED_ALLOWED
+        data = bytes(frame)
+        if not hmac.compare_digest(hashlib.sha256(self._key + data[:-6]).digest()[:6], data[-6:]):
+            return LinkEvent.BAD_SIGNATURE
+        timestamp = int.from_bytes(data[-12:-6], "little")
+        stream = (data[-13], data[5], data[6])
+        last = self.streams.get(stream)
+        if last is None:
+            if timestamp + _NEW_STREAM_MAX_AGE < self.floor():
+                return LinkEvent.REPLAYED
+        elif timestamp <= last:
+            return LinkEvent.REPLAYED
+        self.streams[stream] = timestamp
+        self.floor_ts = max(self.floor_ts, timestamp)
+        return LinkEvent.SIGNED
 
 
 @dataclass(frozen=True)
@@ -156,6 +239,7 @@ class MavLink:
         system_id: int = DEFAULT_SYSTEM_ID,
         tlog_path: Path | None = None,
         clock: Callable[[], float] = time.monotonic,
+        signing: LinkSigning | None = None,
     ) -> None:
         device, baud = mavutil_address(url)
         self.url = url
@@ -172,12 +256,30 @@ class MavLink:
             kwargs["baud"] = baud
         self.conn: Any = mavutil.mavlink_connection(device, **kwargs)
         self.conn.mav.robust_parsing = True
+        # What we send goes through ``self.mav``. With signing it is a second MAVLink
+        # instance that signs; ``conn.mav`` then only parses, without a key, so that
+        # pymavlink's own check never runs and ours sees every frame.
+        self.mav: Any = self.conn.mav
+        self.signing = signing
+        self._check: _SignatureCheck | None = None
+        self._trusted_address: Any = None  # source of the last frame that passed the check
+        if signing is not None:
+            self._check = _SignatureCheck(
+                signing.secret_key, signing.require_signed, signing.initial_timestamp
+            )
+            self.mav = ml.MAVLink(
+                self.conn, srcSystem=system_id, srcComponent=MAV_COMP_ID_ONBOARD_COMPUTER
+            )
+            self.mav.signing.secret_key = signing.secret_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = signing.link_id
+            self.mav.signing.timestamp = self._check.floor()
         self._tlog: BinaryIO | None = None
         if tlog_path is not None:
             # mavutil logs what it receives; we add what we send to the same file.
             self.conn.setup_logfile(str(tlog_path), mode="wb")
             self._tlog = self.conn.logfile
-            self.conn.mav.set_send_callback(self._log_sent)
+            self.mav.set_send_callback(self._log_sent)
         self.target_system = 0
         self.target_component = 0
         self.vehicle: Heartbeat | None = None
@@ -256,6 +358,16 @@ class MavLink:
         if kind == "BAD_DATA":
             self.counters[LinkEvent.BAD_DATA] += 1
             return None
+        if self._check is not None:
+            verdict = self._check.check(msg.get_msgbuf())
+            self.counters[verdict] += 1
+            if verdict in _SIGNING_DROPS:
+                # mavutil already answers whoever sent it: point it back at the vehicle
+                if self._trusted_address is not None:
+                    self.conn.last_address = self._trusted_address
+                return None
+            if verdict is LinkEvent.SIGNED:
+                self._trusted_address = getattr(self.conn, "last_address", None)
         self.counters[LinkEvent.MESSAGE] += 1
         try:
             return self._decode_known(kind, msg)
@@ -321,6 +433,11 @@ class MavLink:
     # -- sending --------------------------------------------------------------------------
 
     def _send(self, send: Callable[..., None], *args: Any) -> bool:
+        if self._check is not None:
+            # pymavlink adds 1 per frame; the wall clock (and the vehicle's) may be ahead
+            floor = self._check.floor()
+            if self.mav.signing.timestamp < floor:
+                self.mav.signing.timestamp = floor
         try:
             send(*args)
             return True
@@ -332,12 +449,12 @@ class MavLink:
         now = self.clock()
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + 1.0
-            self._send(self.conn.mav.heartbeat_send, MAV_TYPE_ONBOARD_CONTROLLER,
+            self._send(self.mav.heartbeat_send, MAV_TYPE_ONBOARD_CONTROLLER,
                        MAV_AUTOPILOT_INVALID, 0, 0, 4)  # fmt: skip  (MAV_STATE_ACTIVE)
 
     def send_command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> bool:
         p = tuple(params) + (0.0,) * (7 - len(params))
-        return self._send(self.conn.mav.command_long_send, self.target_system,
+        return self._send(self.mav.command_long_send, self.target_system,
                           self.target_component, command, confirmation, *p)  # fmt: skip
 
     def command_long(
@@ -403,20 +520,20 @@ class MavLink:
             mask, q = 0, [float(x) for x in sp.q_ned_frd]
         else:
             mask, q = ATT_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0]
-        return self._send(self.conn.mav.set_attitude_target_send, time_boot_ms & 0xFFFFFFFF,
+        return self._send(self.mav.set_attitude_target_send, time_boot_ms & 0xFFFFFFFF,
                           self.target_system, self.target_component, mask, q, *rates,
                           float(sp.thrust_norm))  # fmt: skip
 
     def send_actuator_control_target(self, time_usec: int, sp: TorqueSetpoint) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET group 0: roll, pitch, yaw torque, thrust."""
         controls = [float(x) for x in sp.torque_norm_frd] + [float(sp.thrust_norm)] + [0.0] * 4
-        return self._send(self.conn.mav.set_actuator_control_target_send, time_usec, 0,
+        return self._send(self.mav.set_actuator_control_target_send, time_usec, 0,
                           self.target_system, self.target_component, controls)  # fmt: skip
 
     def send_position_setpoint(self, time_boot_ms: int, sp: PositionSetpoint) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration, yaw, yaw rate."""
         return self._send(
-            self.conn.mav.set_position_target_local_ned_send, time_boot_ms & 0xFFFFFFFF,
+            self.mav.set_position_target_local_ned_send, time_boot_ms & 0xFFFFFFFF,
             self.target_system, self.target_component, MAV_FRAME_LOCAL_NED, POS_USE_ALL,
             *(float(x) for x in sp.pos_ned_m), *(float(x) for x in sp.vel_ned_m_s),
             *(float(x) for x in sp.acc_ned_m_s2), float(sp.yaw_ned_rad), float(sp.yaw_rate_ned_rad_s),
@@ -427,7 +544,7 @@ class MavLink:
     ) -> bool:
         """SET_POSITION_TARGET_LOCAL_NED: position + yaw only."""
         return self._send(
-            self.conn.mav.set_position_target_local_ned_send, time_boot_ms & 0xFFFFFFFF,
+            self.mav.set_position_target_local_ned_send, time_boot_ms & 0xFFFFFFFF,
             self.target_system, self.target_component, MAV_FRAME_LOCAL_NED, POS_USE_POSITION_YAW,
             *pos_ned_m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned_rad, 0.0,
         )  # fmt: skip
@@ -440,11 +557,11 @@ class MavLink:
         self._timesync_pending[now_ns] = self.clock()
         if len(self._timesync_pending) > 16:
             self._timesync_pending.pop(next(iter(self._timesync_pending)))
-        self._send(self.conn.mav.timesync_send, 0, now_ns)
+        self._send(self.mav.timesync_send, 0, now_ns)
 
     def _on_timesync(self, tc1: int, ts1: int) -> None:
         if tc1 == 0:  # a request from the vehicle: answer with our time
-            self._send(self.conn.mav.timesync_send, time.monotonic_ns(), ts1)
+            self._send(self.mav.timesync_send, time.monotonic_ns(), ts1)
             return
         if ts1 not in self._timesync_pending:
             return
@@ -460,10 +577,23 @@ class MavLink:
         recent = sorted(self.timesync_rtt_s[-9:])
         return 0.5 * recent[len(recent) // 2] if recent else 0.0
 
+    @property
+    def signing_timestamp(self) -> int:
+        """Our next signing timestamp (0 without signing): store it at exit."""
+        if self._check is None:
+            return 0
+        return max(int(self.mav.signing.timestamp), self._check.floor())
+
     def link_figures(self) -> dict[str, Any]:
         rtt = sorted(self.timesync_rtt_s)
+        signing = self.signing
         return {
             "url": self.url,
+            "signing": {
+                "enabled": signing is not None,
+                "require_signed_telemetry": signing is not None and signing.require_signed,
+                "link_id": None if signing is None else signing.link_id,
+            },
             "counters": {event.value: self.counters[event] for event in LinkEvent},
             "setpoints_sent": self.sent_setpoints,
             "timesync_rtt_ms_median": 1e3 * rtt[len(rtt) // 2] if rtt else None,

@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import partial
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from pymavlink.dialects.v20 import common as ml
 from pymavlink.dialects.v20.common import MAVLink_message as Message
@@ -468,7 +468,8 @@ class SignatureCheck:
             msg_id = frame[7] | frame[8] << 8 | frame[9] << 16 if len(frame) > 9 else -1
             signed = bool(frame[2] & ml.MAVLINK_IFLAG_SIGNED) and len(frame) >= 12 + SIGNATURE_LEN
         if not signed:
-            return WireEvent.UNSIGNED_ALLOWED if msg_id in UNSIGNED_ALLOWED_IDS else WireEvent.UNSIGNED
+            allowed = msg_id in UNSIGNED_ALLOWED_IDS
+            return WireEvent.UNSIGNED_ALLOWED if allowed else WireEvent.UNSIGNED
         data = bytes(frame)
         expected = hashlib.sha256(self._key + data[:-6]).digest()[:6]
         if not hmac.compare_digest(expected, data[-6:]):
@@ -491,7 +492,7 @@ class _DropWarnings:
     """A stderr line per signing drop reason at most every ``interval_s`` (wall), with
     the number suppressed since the last one. Says who sent what, never to the sender."""
 
-    _WHAT = {
+    _WHAT: ClassVar[dict[WireEvent, str]] = {
         WireEvent.UNSIGNED: "an unsigned frame",
         WireEvent.BAD_SIGNATURE: "a frame with a bad signature",
         WireEvent.REPLAYED: "a replayed frame",
