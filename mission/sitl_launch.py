@@ -241,12 +241,14 @@ def choose_control_rate(
     physics_rate_hz: float, step_s: float, requested_hz: float | None = None
 ) -> float:
     """The vehicle's inner-loop rate: ``requested_hz`` if given, else the lowest rate of at
-    least 250 Hz that divides ``physics_rate_hz`` and whose period divides ``step_s``
-    (ConfigError if there is none)."""
+    least 250 Hz that divides ``physics_rate_hz``. The loops tick on their own grid
+    (``Vehicle.step``), so the lockstep period need only be whole physics steps."""
 
     def whole(x: float) -> bool:
         return x >= 1.0 - 1e-9 and abs(x - round(x)) < 1e-6
 
+    if not whole(step_s * physics_rate_hz):
+        raise ConfigError("--lockstep-period", step_s, f"a multiple of the physics step 1/{physics_rate_hz:g} s")
     if requested_hz is not None:
         if not (requested_hz >= MIN_CONTROL_RATE_HZ and whole(physics_rate_hz / requested_hz)):
             raise ConfigError(
@@ -255,14 +257,9 @@ def choose_control_rate(
             )  # fmt: skip
         return requested_hz
     divisor = math.floor(physics_rate_hz / MIN_CONTROL_RATE_HZ + 1e-9)
-    for k in range(divisor, 0, -1):
-        rate = physics_rate_hz / k
-        if whole(step_s * rate):
-            return rate
-    raise ConfigError(
-        "--lockstep-period", step_s, f"a multiple of a control period (>= 250 Hz, dividing "
-        f"the physics rate {physics_rate_hz:g} Hz)",
-    )  # fmt: skip
+    if divisor < 1:
+        raise ConfigError("--physics-rate", physics_rate_hz, f">= {MIN_CONTROL_RATE_HZ:g} Hz")
+    return physics_rate_hz / divisor
 
 
 # ---------------------------------------------------------------------------------------

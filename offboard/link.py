@@ -274,9 +274,19 @@ class MavLink:
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = signing.link_id
             self.mav.signing.timestamp = self._check.floor()
+        # A UDP server link (udpin): we read its datagrams ourselves (see _recv_udp).
+        self._udp_server = bool(getattr(self.conn, "udp_server", False)) and hasattr(
+            self.conn, "port"
+        )
+        self._rx: Any = ml.MAVLink(
+            None, srcSystem=system_id, srcComponent=MAV_COMP_ID_ONBOARD_COMPUTER
+        )
+        self._rx.robust_parsing = True  # parses only, without a key: _SignatureCheck checks
+        self._rx_address: Any = None  # source of the datagram being decoded (UDP server)
         self._tlog: BinaryIO | None = None
         if tlog_path is not None:
-            # mavutil logs what it receives; we add what we send to the same file.
+            # mavutil logs what it receives on stream links; on a UDP server link we read
+            # the datagrams ourselves and log them (_recv_udp). What we send: _log_sent.
             self.conn.setup_logfile(str(tlog_path), mode="wb")
             self._tlog = self.conn.logfile
             self.mav.set_send_callback(self._log_sent)
@@ -313,11 +323,18 @@ class MavLink:
         events: list[Event] = []
         deadline = self.clock() + timeout_s
         while True:
-            try:
-                msg = self.conn.recv_msg()
-            except Exception:  # pymavlink raises on some garbage even with robust parsing
-                self.counters[LinkEvent.PARSER_ERROR] += 1
+            if self._udp_server:
+                got = self._recv_udp()
+                if got is not None:
+                    events += got
+                    continue
                 msg = None
+            else:
+                try:
+                    msg = self.conn.recv_msg()
+                except Exception:  # pymavlink raises on some garbage even with robust parsing
+                    self.counters[LinkEvent.PARSER_ERROR] += 1
+                    msg = None
             if msg is None:
                 if events or self.clock() >= deadline:
                     return events
@@ -328,6 +345,66 @@ class MavLink:
             event = self._decode(msg)
             if event is not None:
                 events.append(event)
+
+    def _recv_udp(self) -> list[Event] | None:
+        """One datagram of a UDP server link as events (None: nothing to read). Once the
+        vehicle is pinned, datagrams from any other address are counted and dropped
+        before parsing; each datagram is parsed on its own (a cut frame cannot swallow
+        the next datagram), and is logged to the tlog."""
+        conn = self.conn
+        try:
+            data, addr = conn.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:  # e.g. ECONNREFUSED after an ICMP error: nothing to read
+            return None
+        if self._vehicle_address is not None and addr != self._vehicle_address:
+            self.counters[LinkEvent.FOREIGN_ADDRESS] += 1
+            return []
+        if self._vehicle_address is None:
+            # not pinned yet: answer everyone heard (as mavutil would)
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        rx = self._rx
+        rx.buf = bytearray()
+        rx.buf_index = 0
+        rx.expected_length = ml.HEADER_LEN_V1 + 2
+        rx.have_prefix_error = False
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some garbage even with robust parsing
+            self.counters[LinkEvent.PARSER_ERROR] += 1
+            return []
+        events: list[Event] = []
+        self._rx_address = addr
+        try:
+            for msg in msgs:
+                if msg.get_type() != "BAD_DATA":
+                    self._log_received(msg)
+                    with contextlib.suppress(Exception):
+                        conn.post_message(msg)  # mavutil's per-system state, as recv_msg
+                event = self._decode(msg)
+                if event is not None:
+                    events.append(event)
+        finally:
+            self._rx_address = None
+        return events
+
+    def _log_received(self, msg: Any) -> None:
+        if self._tlog is not None and not self._tlog.closed:
+            usec = int(time.time() * 1.0e6) & ~3  # as mavutil's recv_msg
+            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+
+    def _pin_vehicle_address(self) -> None:
+        if self._udp_server:
+            addr = self._rx_address
+            self._vehicle_address = addr
+            if addr is not None:
+                # from now on we send to the vehicle only
+                self.conn.clients = {addr}
+                self.conn.clients_last_alive = {addr: time.time()}
+        else:
+            self._vehicle_address = getattr(self.conn, "last_address", None)
 
     def _from_vehicle_address(self) -> bool:
         """On a UDP server link pymavlink answers whoever sent last: once the vehicle is
@@ -389,7 +466,7 @@ class MavLink:
                            msg.base_mode, msg.custom_mode, msg.system_status)  # fmt: skip
             if self.target_system == 0:
                 self.target_system, self.target_component = hb.system_id, hb.component_id
-                self._vehicle_address = getattr(self.conn, "last_address", None)
+                self._pin_vehicle_address()
             if hb.system_id != self.target_system:
                 self.counters[LinkEvent.NOT_FROM_VEHICLE] += 1
                 return None

@@ -104,6 +104,8 @@ POS_IGNORE_YAW = 1024
 POS_IGNORE_YAW_RATE = 2048
 FORCE_ARM_MAGIC = 21196
 _INT32_MAX_AS_FLOAT = float(2**31)  # float32(INT32_MAX) rounds to 2^31
+_INT32_MAX = 2**31 - 1
+PEER_SILENT_S = 5.0  # wall seconds of silence before another address may take a link over
 
 _ODOMETRY = ml.MAVLINK_MSG_ID_ODOMETRY
 
@@ -387,6 +389,7 @@ class _Link:
         self.rx = rx if rx is not None else mav  # parses (never checks signatures itself)
         self.default_addr = default_addr
         self.peer_addr: Address | None = None
+        self.peer_heard_s = -math.inf  # wall monotonic time the peer was last heard
         self.streams: dict[int, _Stream] = {}
         self.active: list[_Stream] = []  # the streams sent now (interval_us > 0)
         self.quiet = False  # only HEARTBEAT until the peer's first valid message
@@ -403,12 +406,24 @@ class _Link:
         stream.next_us = now_us
         self.update_active()
 
-    def heard(self, addr: Address, move_peer: bool = True) -> None:
-        """A valid frame came from ``addr``: answer there from now on (as PX4). With
-        signing, only a signed frame moves the peer (``move_peer``): an unsigned
-        HEARTBEAT must not redirect the vehicle's telemetry to a stranger."""
+    def heard(self, addr: Address, move_peer: bool = True, targeted: bool = False) -> None:
+        """A valid frame for us came from ``addr``. The first such sender is pinned as
+        the peer (PX4's mavlink_receiver partner logic): another address takes over only
+        with a frame that targets this system explicitly (``targeted``: a GCS that came
+        back on a new port) or once the peer has been silent for ``PEER_SILENT_S``
+        (wall); untargeted frames (HEARTBEAT, TIMESYNC) never move a pinned peer. With
+        signing, only a signed frame may pin or move the peer (``move_peer``): an
+        unsigned HEARTBEAT must not redirect the vehicle's telemetry to a stranger."""
         if move_peer:
-            self.peer_addr = addr
+            now = time.monotonic()
+            if (
+                self.peer_addr is None
+                or addr == self.peer_addr
+                or targeted
+                or now - self.peer_heard_s > PEER_SILENT_S
+            ):
+                self.peer_addr = addr
+                self.peer_heard_s = now
         if self.quiet:
             self.quiet = False
             self.update_active()
@@ -566,18 +581,16 @@ class SitlServer:
         self.t_us = round(float(vehicle.t_s) * 1e6)
         self._period_us = round(self.config.lockstep_period_s * 1e6)
         self._step_us = round(self.config.realtime_step_s * 1e6)
-        control_period_s = getattr(vehicle, "control_period_s", None)
-        if control_period_s is not None:
-            # the vehicle advances in whole control ticks: a step that is not a multiple
-            # would leave its state behind the time stamps by a varying remainder
-            tick_us = control_period_s * 1e6
+        physics_rate_hz = getattr(getattr(vehicle, "plant", None), "physics_rate_hz", None)
+        if physics_rate_hz is not None:
+            # the vehicle advances in whole physics steps (its loops tick on their own grid)
             step_us = self._period_us if self.config.lockstep else self._step_us
-            if abs(step_us / tick_us - round(step_us / tick_us)) > 1e-6 or step_us < tick_us:
+            steps = step_us * 1e-6 * physics_rate_hz
+            if abs(steps - round(steps)) > 1e-6 or steps < 1.0 - 1e-9:
                 what = "lockstep_period_s" if self.config.lockstep else "realtime_step_s"
                 raise ValueError(
-                    f"{what} {step_us / 1e6:g} s is not a whole multiple of the vehicle's "
-                    f"control period {control_period_s:g} s (control rate "
-                    f"{1 / control_period_s:g} Hz)"
+                    f"{what} {step_us / 1e6:g} s is not a whole multiple of the physics "
+                    f"step {1 / physics_rate_hz:g} s"
                 )
         self._api_odometry_us = -1
         self._home_sent: Any = None
@@ -911,11 +924,14 @@ class SitlServer:
                     self._drop_warnings.drop(verdict, partial(_describe, link, msg, addr))
                     continue
                 trusted = verdict is WireEvent.SIGNED
-            # a valid frame: from now on this link answers where it came from (as PX4)
-            link.heard(addr, move_peer=trusted)
             if msg_type.startswith("UNKNOWN_"):
                 counters[WireEvent.UNKNOWN_MESSAGE] += 1
                 continue
+            if self._addressed_to_us(msg):
+                # a known frame for us: the link answers its sender if it is (or may
+                # become) the pinned peer
+                targeted = getattr(msg, "target_system", 0) == self.system_id
+                link.heard(addr, move_peer=trusted, targeted=targeted)
             counters[WireEvent.MESSAGE] += 1
             handler = self._handlers.get(msg_type)
             if handler is None:
@@ -925,6 +941,12 @@ class SitlServer:
                 handler(link, msg)
             except Exception:  # a malformed field must not stop the vehicle
                 counters[WireEvent.HANDLER_ERROR] += 1
+
+    def _addressed_to_us(self, msg: Any) -> bool:
+        """No target, or a target of 0 (broadcast) or ours; counts nothing."""
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        return target_system in (0, self.system_id) and target_component in (0, COMPONENT_ID)
 
     def _for_us(self, target_system: int, target_component: int) -> bool:
         """Setpoint / parameter targeting, as PX4: 0 is a wildcard."""
@@ -1015,6 +1037,7 @@ class SitlServer:
             msg_id = _finite_int(p[0])
             stream = link.streams.get(msg_id) if msg_id is not None else None
             interval = 0 if stream is None else stream.interval_us
+            interval = max(-1, min(_INT32_MAX, interval))  # int32 on the wire
             reply_id = msg_id if msg_id is not None and 0 <= msg_id <= 0xFFFF else 0
             self._send(link, link.mav.message_interval_encode(reply_id, interval))
             self._ack(link, msg, command, MavResult.ACCEPTED)
@@ -1037,8 +1060,8 @@ class SitlServer:
     def _set_message_interval(self, link: _Link, p1: float, p2: float) -> MavResult:
         msg_id, interval = _finite_int(p1), _finite_int(p2)
         stream = link.streams.get(msg_id) if msg_id is not None else None
-        if stream is None or interval is None or interval < -1:
-            return MavResult.FAILED  # PX4: set_message_interval failed
+        if stream is None or interval is None or not -1 <= interval <= _INT32_MAX:
+            return MavResult.FAILED  # PX4: set_message_interval failed (int32 interval)
         if interval == 0:
             interval = stream.default_us
         link.set_interval(stream.msg_id, interval, self.t_us)

@@ -529,14 +529,6 @@ def test_that_the_sitl_counts_a_strangers_frames_and_keeps_running(sitl_stranger
     _assert_sitl_counted(sitl_stranger, stranger_frames_for_sitl())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: every frame pymavlink accepts from the stranger (valid frames for another "
-    "system; unknown ids, CRC unchecked) moves the SITL's api link to the stranger's "
-    "address (SitlServer._on_datagram -> _Link.heard): the ticks go there and lockstep "
-    "stalls while the stranger sends (arming denied, or lockstep timeouts and a late "
-    "flight). PX4 pins its first UDP partner; see tests/sitl_plant/test_wire_fuzz.py",
-)
 def test_that_the_helix_flies_as_clean_while_a_stranger_sends_frames_not_for_the_vehicle(
     sitl_stranger: Flight, clean_rmse_m: float
 ) -> None:
@@ -564,15 +556,6 @@ def test_that_both_processes_survive_10000_malformed_datagrams_each(both_fuzzed:
     assert link["bad_data"] + link["foreign_address"] > 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG (offboard/link.py): with pymavlink 2.4.50 the vehicle-address pin never "
-    "engages (a udpin mavudp leaves last_address None), so foreign_address stays 0 and "
-    "the stranger's datagrams are parsed as the vehicle's: one byte stream across "
-    "datagrams (a cut frame swallows the vehicle's next one), spoofed heartbeats / ACKs "
-    "/ ODOMETRY taken as the vehicle's; the flight is perturbed or aborted. See "
-    "tests/offboard/test_link_fuzz.py",
-)
 def test_that_the_offboard_link_counts_every_strangers_datagram_as_foreign_and_flies_on(
     both_fuzzed: Flight, clean_rmse_m: float
 ) -> None:

@@ -426,14 +426,6 @@ STRANGER_DATAGRAMS = [
 ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: the vehicle-address pin is dead code with pymavlink 2.4.50: a udpin "
-    "mavudp never sets last_address (it keeps a set of clients), so _vehicle_address "
-    "stays None, FOREIGN_ADDRESS is never counted and a stranger's spoofed heartbeat, "
-    "ACK or statustext is taken as the vehicle's. Fix in offboard/link.py: read UDP "
-    "datagrams with recvfrom and drop (count) foreign ones before parsing",
-)
 def test_that_datagrams_from_a_stranger_are_counted_as_foreign_and_never_heard(wire: Wire) -> None:
     before = _counts(wire.link)
     for datagram in STRANGER_DATAGRAMS:
@@ -444,14 +436,6 @@ def test_that_datagrams_from_a_stranger_are_counted_as_foreign_and_never_heard(w
     assert added == Counter({LinkEvent.FOREIGN_ADDRESS: len(STRANGER_DATAGRAMS)})
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: mavutil's UDP connection parses one byte stream across datagrams, so "
-    "a cut frame from anyone swallows the start of the vehicle's next datagram (in "
-    "lockstep: its ODOMETRY, the tick then stalls for a re-send). Fix in "
-    "offboard/link.py: parse each datagram on its own (reset the parser buffer per "
-    "datagram, as SitlServer._on_datagram does)",
-)
 def test_that_a_cut_frame_does_not_swallow_the_vehicles_next_datagram(wire: Wire) -> None:
     odometry = packed(ml.MAVLink_odometry_message(
         2_000_000, 1, 1, 1.0, 2.0, -3.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -463,13 +447,6 @@ def test_that_a_cut_frame_does_not_swallow_the_vehicles_next_datagram(wire: Wire
     assert len(states) == 1 and states[0].time_boot_ms == 2000
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a udpin mavudp writes every frame to every address it has ever heard "
-    "from, so a stranger that sent us one datagram receives all our setpoints and "
-    "commands. Fix in offboard/link.py: once the vehicle is pinned, send to its "
-    "address only (conn.clients = {vehicle address}, or sendto directly)",
-)
 def test_that_a_stranger_does_not_receive_our_setpoints(wire: Wire) -> None:
     wire.send(b"hello", stranger=True)
     wire.drain()

@@ -545,12 +545,6 @@ def test_that_a_valid_frame_after_a_cut_one_is_handled(served: _Served) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a frame of an unknown message id (pymavlink cannot check its CRC: any "
-    "corrupted msgid byte makes one) moves the link's answer address; "
-    "SitlServer._on_datagram calls link.heard(addr) before its UNKNOWN_ check",
-)
 def test_that_a_frame_of_unknown_id_does_not_move_the_telemetry_address(served: _Served) -> None:
     served.feed(packed(ml.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)), PEER)
     heartbeat = bytearray(packed(ml.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)))
@@ -560,13 +554,6 @@ def test_that_a_frame_of_unknown_id_does_not_move_the_telemetry_address(served: 
     assert served.server.peers["api"] == PEER
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: any valid frame from a second address, even one addressed to another "
-    "system, takes over the link's telemetry (lockstep then stalls: ticks go to the "
-    "stranger); PX4 pins its first UDP partner (mavlink_receiver: "
-    "set_client_source_initialized). _Link.heard should not move a pinned peer",
-)
 def test_that_a_strangers_frame_not_for_us_does_not_take_over_the_link(served: _Served) -> None:
     served.feed(packed(ml.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)), PEER)
     not_for_us = packed(ml.MAVLink_command_long_message(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), sys=77)
@@ -574,12 +561,6 @@ def test_that_a_strangers_frame_not_for_us_does_not_take_over_the_link(served: _
     assert served.server.peers["api"] == PEER
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: SET_MESSAGE_INTERVAL accepts intervals beyond int32 (e.g. 3e9 us); "
-    "GET_MESSAGE_INTERVAL then raises struct.error packing MESSAGE_INTERVAL.interval_us "
-    "(handler_error, no reply, no ACK); _set_message_interval should refuse > 2**31 - 1",
-)
 def test_that_get_message_interval_answers_after_a_huge_interval_was_set(served: _Served) -> None:
     mav = ml.MAVLink(None, 245, 190)
     attitude = float(ml.MAVLINK_MSG_ID_ATTITUDE)
