@@ -218,9 +218,14 @@ class FLMPCController:
             return self._hover_hold(t, state, singular)
 
         W = lin.W
+        if not np.all(np.isfinite(W)):
+            return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         if self.observer is not None:
             drag = self.model.drag_per_mass_1_s * state.vel_m_s
             d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]] - drag)
+            if not np.all(np.isfinite(d_hat)):  # never let one bad sample poison later steps
+                self.observer.reset()
+                d_hat = self.observer.d_hat
         else:
             d_hat = np.zeros(3)
         W_ref = np.concatenate([pd[:, 0:4, 0], pd[:, 0:4, 1], pd[:, 0:4, 2], yd[:, 0:2]], axis=1)

@@ -54,3 +54,24 @@ def test_that_a_failed_qp_uses_the_shifted_plan_and_is_counted() -> None:
     assert out.fault is Fault.QP_FAILED
     assert controller.faults.count(Fault.QP_FAILED) == 1
     assert math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_n_m))
+
+
+def test_that_a_qp_over_its_time_budget_uses_the_shifted_plan_and_is_counted() -> None:
+    controller = FLMPCController(MODEL, ControllerParams(), Helix())
+    controller.update(state(pos=(0.0, 0.0, -3.0), t=0.0))
+    for chain in controller.mpc.chains:
+        chain._solver.update_settings(time_limit=1e-9)
+    controller.mpc.fast_path = False
+    out = controller.update(state(pos=(0.0, 0.0, -3.0), t=0.01))
+    assert out.fault is Fault.QP_TIME_BUDGET
+    assert controller.faults.count(Fault.QP_TIME_BUDGET) == 1
+    assert math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_n_m))
+
+
+def test_that_a_non_finite_law_output_falls_back_to_hover_hold() -> None:
+    controller = FLMPCController(MODEL, ControllerParams(), Helix())
+    controller.xi2 = math.inf  # a corrupted thrust ramp makes the law's output non-finite
+    out = controller.update(state())
+    assert out.fault in (Fault.NONFINITE_OUTPUT, Fault.NONFINITE_STATE)
+    assert math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_n_m))
+    assert controller.update(state(t=1.01)).fault is None  # and the loop goes on
