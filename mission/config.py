@@ -40,11 +40,18 @@ class WindSpec:
     gust_seed: int = 0
 
     def _validate(self) -> None:
+        limit = 2.0 * 9.81  # more than 2 g of wind is a typo
+        for i, value in enumerate(self.constant_m_s2):
+            require(abs(value) <= limit, f"constant_m_s2[{i}]", value, f"|value| <= {limit:g} m/s^2")
+        for axis in ("sines_x", "sines_y", "sines_z"):
+            for i, (amplitude, omega, _) in enumerate(getattr(self, axis)):
+                require(abs(amplitude) <= limit, f"{axis}[{i}][0]", amplitude, f"|amplitude| <= {limit:g} m/s^2")
+                require(0 <= omega <= 100, f"{axis}[{i}][1]", omega, "0 to 100 rad/s")
         require(
-            all(s >= 0 for s in self.gust_sigma_m_s2),
+            all(0 <= s <= limit for s in self.gust_sigma_m_s2),
             "gust_sigma_m_s2",
             self.gust_sigma_m_s2,
-            "values >= 0",
+            f"values in 0..{limit:g}",
         )
         require(
             self.gust_correlation_time_s > 0,
@@ -136,6 +143,7 @@ class Mission:
     link: LinkSpec = field(default_factory=LinkSpec)
 
     def _validate(self) -> None:
+        require(bool(self.name.strip()), "name", self.name, "a non-empty name")
         require(
             0 < self.duration_s <= 7200, "duration_s", self.duration_s, "0 < duration <= 7200 s"
         )

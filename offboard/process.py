@@ -449,7 +449,9 @@ class OffboardProcess:
             if self._custom_mode() not in (PX4_OFFBOARD, None):
                 raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                    f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
-            if self.clock() - self.state_wall_s > max(2.0, self.cfg.telemetry_loss_s):
+            # Lockstep: the vehicle waits for us, so only a dead link (or a starved
+            # machine) leaves us without telemetry; allow for the latter.
+            if self.clock() - self.state_wall_s > max(5.0, self.cfg.telemetry_loss_s):
                 self._link_lost()
             if self.clock() - self.wall_start > self.cfg.wall_limit_s:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")
