@@ -315,7 +315,9 @@ def run_with_sitl(
         )  # fmt: skip
     log_path = out_dir / "sitl.log"
     log = log_path.open("w")
-    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+    # Its own session: a terminal's Ctrl-C reaches this process only, which then lands the
+    # vehicle and stops the SITL itself, instead of the vehicle vanishing mid-flight.
+    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     try:
         code, summary, process = run_offboard(
             mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,

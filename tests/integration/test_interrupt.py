@@ -1,0 +1,56 @@
+"""Ctrl-C mid-flight: the offboard process ends offboard cleanly; the vehicle ends holding
+or landing and disarmed, never armed without setpoints or a mode that flies it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_plant.truth_log import read_truth_log
+
+from .conftest import REPO
+
+pytestmark = pytest.mark.integration
+PX4_OFFBOARD, PX4_AUTO = 6, 4
+
+
+def test_that_ctrl_c_mid_flight_holds_lands_and_disarms(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission.cli", "run", "helix-sih", "--out", str(out)],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    truth = out / "truth.csv"
+    deadline = time.monotonic() + 90.0
+    interrupted_at = None
+    while time.monotonic() < deadline and proc.poll() is None:
+        if truth.exists() and truth.stat().st_size > 0:
+            data = read_truth_log(truth)
+            offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
+            if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > 3.0:
+                interrupted_at = float(data["t_s"][-1])
+                proc.send_signal(signal.SIGINT)
+                break
+        time.sleep(0.1)
+    assert interrupted_at is not None, "the flight never reached OFFBOARD"
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    data = read_truth_log(truth)
+    after = data["t_s"] > interrupted_at
+    main_mode, sub_mode = data["custom_main"][after], data["custom_sub"][after]
+    left = np.flatnonzero(main_mode != PX4_OFFBOARD)
+    assert left.size, "still in OFFBOARD after the interrupt"
+    assert data["t_s"][after][left[0]] - interrupted_at < 1.0  # offboard ended at once
+    modes = set(zip(main_mode[left[0] :].astype(int), sub_mode[left[0] :].astype(int), strict=True))
+    assert modes <= {(PX4_AUTO, 3), (PX4_AUTO, 6)}, modes  # only HOLD or LAND after it
+    assert (PX4_AUTO, 6) in modes  # and it landed
+    assert data["armed"][-1] == 0
