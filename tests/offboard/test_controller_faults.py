@@ -59,12 +59,13 @@ def test_that_a_failed_qp_uses_the_shifted_plan_and_is_counted() -> None:
 def test_that_a_qp_over_its_time_budget_uses_the_shifted_plan_and_is_counted() -> None:
     controller = FLMPCController(MODEL, ControllerParams(), Helix())
     controller.update(state(pos=(0.0, 0.0, -3.0), t=0.0))
+    before = controller.faults.count(Fault.QP_TIME_BUDGET)  # a loaded machine may already hit it
     for chain in controller.mpc.chains:
         chain._solver.update_settings(time_limit=1e-9)
     controller.mpc.fast_path = False
     out = controller.update(state(pos=(0.0, 0.0, -3.0), t=0.01))
     assert out.fault is Fault.QP_TIME_BUDGET
-    assert controller.faults.count(Fault.QP_TIME_BUDGET) == 1
+    assert controller.faults.count(Fault.QP_TIME_BUDGET) == before + 1
     assert math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_n_m))
 
 
