@@ -74,6 +74,8 @@ def _offboard_config(mission: Mission, mode: str, lockstep: bool, duration_s: fl
         lockstep=lockstep,
         telemetry_loss_s=mission.link.stale_telemetry_s,
         resume_on_link=mission.link.resume_on_link,
+        # A long mission in real time takes its duration and more: never cut it short.
+        wall_limit_s=600.0 + 2.0 * duration_s,
     )
 
 
