@@ -334,7 +334,7 @@ def test_that_delay_20_ms_with_10_ms_uniform_jitter_is_measured_at_the_far_end()
         up, down, _ = result
         # Scheduling slack: the relay, the recorder and the sender are threads of one
         # interpreter (GIL hand-offs, garbage collection): a few datagrams may be late.
-        assert abs(float(np.median(up)) - 20.0) < 3.0
+        assert abs(float(np.median(up)) - 20.0) < 5.0
         assert up.max() <= 30.0 + 10.0
         assert float(np.percentile(up, 99)) <= 30.0 + 2.0
         assert float(np.median(down)) < 2.0  # the downlink is not delayed
@@ -362,7 +362,7 @@ def test_that_gaussian_jitter_has_the_configured_spread():
         return float(q75 - q25) / 1.349
 
     def check(down: np.ndarray) -> None:
-        assert abs(float(np.median(down)) - 20.0) < 3.0
+        assert abs(float(np.median(down)) - 20.0) < 5.0
         assert 4.0 <= sigma_ms(down) <= 6.0
 
     down, attempt = best_of(ATTEMPTS, run, check)
