@@ -11,7 +11,7 @@ Properties:
   decoder fail (``decode_error`` 0); every state it hands out is finite;
 - whole frames from the vehicle are counted one each (``message`` or ``bad_data``).
 
-Bugs found are pinned by ``xfail(strict=True)`` tests at the end; each names the fix.
+The bugs the fuzzing found are pinned by the regression tests at the end.
 """
 
 from __future__ import annotations
@@ -413,7 +413,7 @@ def test_that_the_vehicles_heartbeat_pins_its_system_id_and_other_systems_are_no
 
 
 # ---------------------------------------------------------------------------------------
-# Bugs found (strict xfail: each turns into a failure once fixed, then drop the marker)
+# Regression tests for the bugs the fuzzing found (all fixed)
 # ---------------------------------------------------------------------------------------
 
 STRANGER_DATAGRAMS = [

@@ -18,7 +18,7 @@ Properties (``docs/sitl-wire.md``, "Robustness and counters"):
   addressed to it stays finite: its true state, its motor outputs and the attitude /
   thrust it tracks.
 
-Bugs found are pinned by ``xfail(strict=True)`` tests at the end; each names the fix.
+The bugs the fuzzing found are pinned by the regression tests at the end.
 """
 
 from __future__ import annotations
@@ -272,25 +272,6 @@ any_datagram = st.one_of(
 )
 
 
-def known_message_interval_bug(datagrams: list[bytes]) -> bool:
-    """True if the datagrams set a message interval out of int32 range (a later
-    GET_MESSAGE_INTERVAL then raises: see the xfail test below)."""
-    for datagram in datagrams:
-        for msg in accepted_frames(datagram):
-            if (
-                msg.get_type() in ("COMMAND_LONG", "COMMAND_INT")
-                and msg.command == 511
-                and not (math.isfinite(msg.param2) and abs(msg.param2) < 2.0**31)
-            ):
-                return True
-    return False
-
-
-# ---------------------------------------------------------------------------------------
-# The vehicle and the server
-# ---------------------------------------------------------------------------------------
-
-
 def _offboard_vehicle() -> Vehicle:
     """Armed, 3 m up, in OFFBOARD with a level attitude setpoint stream (500 Hz control:
     lockstep's 10 ms period is a whole number of control ticks)."""
@@ -375,7 +356,6 @@ def _assert_finite_flight(vehicle: Vehicle) -> None:
 def test_that_every_datagram_is_counted_once_and_classified_as_a_fresh_parser_does(
     datagram: bytes,
 ) -> None:
-    assume(not known_message_interval_bug([datagram]))
     s = _Served()
     try:
         added = s.feed(datagram)
@@ -391,7 +371,6 @@ def test_that_every_datagram_is_counted_once_and_classified_as_a_fresh_parser_do
 @settings(SETTINGS, max_examples=100)
 @given(datagrams=st.lists(any_datagram, min_size=2, max_size=8))
 def test_that_a_cut_frame_never_swallows_the_next_datagram(datagrams: list[bytes]) -> None:
-    assume(not known_message_interval_bug(datagrams))
     s = _Served()
     try:
         added = Counter[str]()
@@ -453,7 +432,6 @@ def test_that_mutations_of_known_outcome_are_counted_as_exactly_that(
     case: tuple[bytes, dict[str, int]],
 ) -> None:
     datagram, expected = case
-    assume(not known_message_interval_bug([datagram]))
     s = _Served()
     try:
         added = s.feed(datagram)
@@ -478,7 +456,6 @@ def test_that_mutations_of_known_outcome_are_counted_as_exactly_that(
 def test_that_absurd_setpoints_commands_and_params_leave_the_flying_vehicle_finite(
     datagrams: list[bytes],
 ) -> None:
-    assume(not known_message_interval_bug(datagrams))
     s = _Served()
     try:
         for datagram in datagrams:
@@ -541,7 +518,7 @@ def test_that_a_valid_frame_after_a_cut_one_is_handled(served: _Served) -> None:
 
 
 # ---------------------------------------------------------------------------------------
-# Bugs found (strict xfail: each turns into a failure once fixed, then drop the marker)
+# Regression tests for the bugs the fuzzing found (all fixed)
 # ---------------------------------------------------------------------------------------
 
 
