@@ -28,6 +28,7 @@ import hashlib
 import hmac
 import math
 import os
+import socket
 import struct
 import time
 from collections import Counter
@@ -278,6 +279,9 @@ class MavLink:
         self._udp_server = bool(getattr(self.conn, "udp_server", False)) and hasattr(
             self.conn, "port"
         )
+        if self._udp_server:
+            # a burst (telemetry after a stall, a flood) must queue, not drop in the kernel
+            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self._rx: Any = ml.MAVLink(
             None, srcSystem=system_id, srcComponent=MAV_COMP_ID_ONBOARD_COMPUTER
         )

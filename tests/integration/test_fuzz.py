@@ -562,7 +562,15 @@ def test_that_the_offboard_link_counts_every_strangers_datagram_as_foreign_and_f
     fz, link = both_fuzzed.fuzzer, both_fuzzed.link
     assert fz.finished_in_flight, "the flight ended before the fuzzer did"
     assert fz.drops_offboard is not None
-    assert link["foreign_address"] == fz.sent_offboard - fz.drops_offboard
+    # the socket's drop count also takes in the vehicle's own datagrams lost in a burst,
+    # so with drops the stranger's share is bounded, not known
+    if fz.drops_offboard == 0:
+        assert link["foreign_address"] == fz.sent_offboard
+    else:
+        assert fz.sent_offboard - fz.drops_offboard <= link["foreign_address"] <= fz.sent_offboard
+        assert fz.drops_offboard <= 0.05 * fz.sent_offboard, (
+            f"{fz.drops_offboard} lost in the kernel"
+        )
     assert fz.heard_from[fz.offboard_port] == 0, "the offboard process sent to the stranger"
     for never in ("bad_data", "parser_error", "decode_error", "not_from_vehicle"):
         assert link[never] == 0, (never, link)
