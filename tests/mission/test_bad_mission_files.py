@@ -80,6 +80,8 @@ SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[Healt
 def test_that_a_wrong_value_is_one_line_and_exit_2(tmp_path, capsys, path, value, command) -> None:
     if path == ("name",) and isinstance(value, str) and value.strip():
         return  # any non-empty text is a valid name
+    if path == ("wind",) and value == {}:
+        return  # an empty wind section is still air
     doc = copy.deepcopy(VALID)
     _set(doc, path, value)
     text = yaml.safe_dump(doc)
