@@ -119,6 +119,9 @@ class LinkSpec:
 
     stale_telemetry_s: float = 0.5
     resume_on_link: bool = False
+    # SET_MESSAGE_INTERVAL -1 for the vehicle's streams the process does not read. Off by
+    # default: on a link shared with others (mavlink-router) they may need them.
+    quiet_unused_streams: bool = False
 
     def _validate(self) -> None:
         require(0.05 <= self.stale_telemetry_s <= 10, "stale_telemetry_s", self.stale_telemetry_s, "0.05 to 10 s")

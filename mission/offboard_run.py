@@ -61,7 +61,9 @@ FLMPC = "flmpc"
 BASELINE = "px4-position"
 
 
-def _offboard_config(mission: Mission, mode: str, lockstep: bool, duration_s: float) -> OffboardConfig:
+def _offboard_config(
+    mission: Mission, mode: str, lockstep: bool, duration_s: float, quiet_streams: bool
+) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
     lead = lead_time_s(mode, 1.0 / rate, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag)  # type: ignore[arg-type]
@@ -74,6 +76,7 @@ def _offboard_config(mission: Mission, mode: str, lockstep: bool, duration_s: fl
         lockstep=lockstep,
         telemetry_loss_s=mission.link.stale_telemetry_s,
         resume_on_link=mission.link.resume_on_link,
+        quiet_unused_streams=quiet_streams,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
     )
@@ -92,18 +95,22 @@ def run_offboard(
     pilot_factory: Callable[[VehicleState], Pilot] | None = None,
     signing: LinkSigning | None = None,
     signing_timestamp_file: Path | None = None,
+    quiet_streams: bool | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
     signs the link and checks what arrives (``docs/signing.md``); the next signing
-    timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened."""
+    timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened.
+    ``quiet_streams`` (default: the mission's ``link.quiet_unused_streams``) turns off the
+    vehicle's streams the process does not read."""
     say = say or (lambda text: print(f"flmpc: {text}", file=sys.stderr, flush=True))
     mode = setpoint_mode or mission.setpoint_mode
     duration = mission.duration_s if duration_s is None else duration_s
     airframe = load_airframe(mission.airframe)
     model = controller_model(airframe)
     inner = build_trajectory(mission.trajectory, duration)
-    cfg = _offboard_config(mission, mode, lockstep, duration)
+    quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
+    cfg = _offboard_config(mission, mode, lockstep, duration, quiet)
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
@@ -325,6 +332,7 @@ def run_with_sitl(
             mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
             lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
+            quiet_streams=True,  # the SITL's api link is ours alone
         )  # fmt: skip
     finally:
         sitl.send_signal(signal.SIGINT)
@@ -374,6 +382,9 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     off.add_argument("--connect", required=True, metavar="URL",
                      help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud")
+    off.add_argument("--quiet-streams", action="store_true", default=None,
+                     help="turn off the vehicle's streams on this link that flmpc does not read "
+                     "(default: the mission's link.quiet_unused_streams); not on a shared link")
     _common(off)
     off.set_defaults(handler=run_offboard_command)
     run = subparsers.add_parser(
@@ -443,7 +454,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         mission, args.connect, out, setpoint_mode=args.setpoint_mode,
         lockstep=False if args.lockstep is False else bool(args.lockstep),
         duration_s=args.duration, controller=args.controller, signing=signing,
-        signing_timestamp_file=timestamp_file,
+        signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {args.connect} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)

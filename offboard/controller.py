@@ -118,6 +118,7 @@ class ControlOutput:
     V: Vec  # (4,) linear input applied
     W: Vec  # (14,) linear state (NaN on a fault before linearization)
     reference_W: Vec  # (14,) reference at this instant (acceleration shifted by -d_hat)
+    ref_pos_m: Vec  # (3,) the trajectory's position at this instant, as given
     d_hat: Vec  # (3,) disturbance estimate, m/s^2
     xi1_n: float
     xi2_n_s: float
@@ -253,6 +254,7 @@ class FLMPCController:
         thrust = self._advance_thrust(u1)
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=W_ref[0],
+            ref_pos_m=pd[0, 0].copy(),
             d_hat=d_hat.copy(), xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status=solution.status,
             used_solver=solution.used_solver, solve_time_s=solution.solve_time_s, fault=fault,
         )  # fmt: skip
@@ -292,6 +294,8 @@ class FLMPCController:
         nan_w = np.full(14, np.nan)
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=np.zeros(4), W=nan_w, reference_W=nan_w,
+            ref_pos_m=self.trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
+            if math.isfinite(t) else np.full(3, np.nan),
             d_hat=self.d_hat, xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status="skipped",
             used_solver=False, solve_time_s=0.0, fault=fault,
         )  # fmt: skip

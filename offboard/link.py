@@ -229,6 +229,23 @@ def mavutil_address(url: str) -> tuple[str, int | None]:
     raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}")
 
 
+# SET_MESSAGE_INTERVAL's "disable this stream" (PX4 and ArduPilot).
+STREAM_OFF_US = -1
+# Streams PX4 sends on an onboard link by default that the offboard process never reads.
+UNUSED_STREAMS = (
+    ml.MAVLINK_MSG_ID_HIGHRES_IMU, ml.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    ml.MAVLINK_MSG_ID_ATTITUDE_TARGET, ml.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    ml.MAVLINK_MSG_ID_VFR_HUD, ml.MAVLINK_MSG_ID_ALTITUDE, ml.MAVLINK_MSG_ID_GPS_RAW_INT,
+    ml.MAVLINK_MSG_ID_SYSTEM_TIME, ml.MAVLINK_MSG_ID_MISSION_CURRENT,
+    ml.MAVLINK_MSG_ID_SCALED_PRESSURE, ml.MAVLINK_MSG_ID_VIBRATION,
+    ml.MAVLINK_MSG_ID_ESTIMATOR_STATUS, ml.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+)  # fmt: skip
+# What carries the state without ODOMETRY: attitude (either form) and local position.
+STATE_PAIR_STREAMS = (
+    ml.MAVLINK_MSG_ID_ATTITUDE, ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+)  # fmt: skip
+
+
 class MavLink:
     """One MAVLink connection to one vehicle. ``clock`` is wall monotonic seconds."""
 
@@ -557,20 +574,42 @@ class MavLink:
             self.send_command_long(command, params, confirmation=attempt)
             deadline = self.clock() + timeout_s
             while self.clock() < deadline:
+                result: int | None = None
                 for event in self.poll(min(0.02, max(0.0, deadline - self.clock()))):
-                    if isinstance(event, CommandAck) and event.command == command:
+                    if isinstance(event, CommandAck) and event.command == command and result is None:
                         if event.result != MAV_RESULT_IN_PROGRESS:
-                            return event.result
+                            result = event.result
                     elif on_event is not None:
+                        # also what came after the ACK: a lockstep vehicle waits for the
+                        # answer to an ODOMETRY of the same batch
                         on_event(event)
+                if result is not None:
+                    return result
         self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
         return None
 
     def request_message_interval(self, msg_id: int, rate_hz: float, **kwargs: Any) -> bool:
-        """MAV_CMD_SET_MESSAGE_INTERVAL; True if accepted."""
-        interval_us = round(1e6 / rate_hz)
+        """MAV_CMD_SET_MESSAGE_INTERVAL at ``rate_hz`` (0: off); True if accepted."""
+        interval_us = round(1e6 / rate_hz) if rate_hz > 0 else STREAM_OFF_US
         result = self.command_long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us), **kwargs)
         return result == MAV_RESULT_ACCEPTED
+
+    def silence_unused_streams(self, telemetry: str, **kwargs: Any) -> list[str]:
+        """Turn off the vehicle's streams on this link that nothing here reads
+        (``UNUSED_STREAMS``, and the attitude/position pair when ODOMETRY carries the
+        state); returns the names of those the vehicle turned off. Every stream left
+        costs a decode per message on the companion computer and, in lockstep, on the
+        vehicle's side of each round trip."""
+        unused = UNUSED_STREAMS + (STATE_PAIR_STREAMS if telemetry == "odometry" else ())
+        # read once, at takeoff (the home altitude): 1 Hz is plenty
+        self.request_message_interval(ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0, **kwargs)
+        return [ml.mavlink_map[msg_id].msgname for msg_id in unused
+                if self.request_message_interval(msg_id, 0.0, **kwargs)]  # fmt: skip
+
+    def set_state_rate(self, telemetry: str, rate_hz: float, **kwargs: Any) -> bool:
+        """The rate of the stream(s) that carry the state (``request_telemetry``'s answer)."""
+        ids = (ml.MAVLINK_MSG_ID_ODOMETRY,) if telemetry == "odometry" else STATE_PAIR_STREAMS[1:]
+        return all([self.request_message_interval(msg_id, rate_hz, **kwargs) for msg_id in ids])
 
     def request_telemetry(self, rate_hz: float, **kwargs: Any) -> str:
         """ODOMETRY at ``rate_hz``, else LOCAL_POSITION_NED + ATTITUDE_QUATERNION; returns

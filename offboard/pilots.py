@@ -84,8 +84,7 @@ class FlmpcPilot:
         if np.all(np.isfinite(out.W)):
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
-        ref = self.trajectory.evaluate(np.array([state.t_s])).pos_derivs_m[0, 0]
-        return PilotStep(setpoint, out, ref)
+        return PilotStep(setpoint, out, out.ref_pos_m)
 
 
 class PositionTargetPilot:

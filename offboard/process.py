@@ -103,14 +103,20 @@ class OffboardConfig:
     resume_on_link: bool = False  # after a link loss, fly on when telemetry returns
     wall_limit_s: float = 600.0  # whole mission, wall
     land_on_stop: bool = True
+    # Turn off the vehicle's streams nothing here reads (only on a link of our own).
+    quiet_unused_streams: bool = False
+    # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every
+    # sample is a round trip the vehicle waits for; these phases need no 100 Hz.
+    idle_rate_hz: float = 10.0
 
 
 class FlightLog:
     """Per-step series of the offboard phase (z-up world) and timing figures.
 
-    Rows stream to a CSV file (one per step, buffered) instead of staying in memory, so an
-    hour-long flight does not grow the process; only time and latency stay in memory, as
-    8-byte arrays (for the summary's figures). ``series()`` reads the file back.
+    Rows stream to a temporary file (one row of float64 per step, buffered) instead of
+    staying in memory, so an hour-long flight does not grow the process; only time and
+    latency stay in memory, as 8-byte arrays (for the summary's figures). ``series()``
+    reads the file back.
     """
 
     COLUMNS = (("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
@@ -119,7 +125,7 @@ class FlightLog:
 
     def __init__(self) -> None:
         # Lives as long as the log; the OS removes it when it is closed or collected.
-        self._file = tempfile.TemporaryFile("w+", encoding="ascii")  # noqa: SIM115
+        self._file = tempfile.TemporaryFile("w+b")  # noqa: SIM115
         self.rows: dict[str, array[float]] = {"t_s": array("d"), "latency_s": array("d")}
         self.deadline_misses = 0
         self.setpoint_gaps = 0
@@ -134,7 +140,7 @@ class FlightLog:
             0.0 if out is None else out.solve_time_s, 0.0 if out is None else float(out.used_solver),
             *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s, latency_s,
         ]  # fmt: skip
-        self._file.write(",".join(f"{float(v):.9g}" for v in values) + "\n")
+        array("d", values).tofile(self._file)  # binary: formatting text cost more than the step
         self.rows["t_s"].append(state.t_s)
         self.rows["latency_s"].append(latency_s)
 
@@ -142,9 +148,8 @@ class FlightLog:
         width = sum(w for _, w in self.COLUMNS)
         self._file.flush()
         self._file.seek(0)
-        text = self._file.read()
+        table = np.frombuffer(self._file.read(), dtype=np.float64).reshape(-1, width)
         self._file.seek(0, 2)
-        table = np.array([[float(v) for v in line.split(",")] for line in text.splitlines()]).reshape(-1, width)
         out: dict[str, Array] = {}
         column = 0
         for name, w in self.COLUMNS:
@@ -201,6 +206,7 @@ class OffboardProcess:
         self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
         self.statustexts: list[str] = []
+        self.telemetry = "none"  # which streams carry the state (MavLink.request_telemetry)
 
     # -- events -----------------------------------------------------------------------------
 
@@ -295,6 +301,16 @@ class OffboardProcess:
         assert self.state is not None and self.ground_z_m is not None
         return float(self.state.pos_m[2] - self.ground_z_m)
 
+    def _state_rate_hz(self) -> float:
+        flying = self.phase in (Phase.PRE_OFFBOARD, Phase.OFFBOARD)
+        return self.cfg.rate_hz if flying or not self.cfg.lockstep else min(self.cfg.idle_rate_hz, self.cfg.rate_hz)
+
+    def _apply_state_rate(self) -> None:
+        """The state stream at the phase's rate (a no-op in real time: always the loop's)."""
+        if self.cfg.lockstep and self.cfg.idle_rate_hz < self.cfg.rate_hz:
+            self.link.set_state_rate(self.telemetry, self._state_rate_hz(), timeout_s=self.cfg.command_timeout_s,
+                                     retries=self.cfg.command_retries, on_event=self._on_event)  # fmt: skip
+
     def _set_mode(self, custom_mode: int) -> int | None:
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
         return self._command(ml.MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
@@ -336,9 +352,14 @@ class OffboardProcess:
         assert self.heartbeat is not None
         self.say(f"vehicle: system {self.link.target_system}, autopilot {self.heartbeat.autopilot}")
         self.telemetry = self.link.request_telemetry(
-            self.cfg.rate_hz, timeout_s=self.cfg.command_timeout_s,
+            self._state_rate_hz(), timeout_s=self.cfg.command_timeout_s,
             retries=self.cfg.command_retries, on_event=self._on_event,
         )  # fmt: skip
+        if self.cfg.quiet_unused_streams:
+            # one try each: a stream the autopilot does not have may go unanswered
+            self.link.silence_unused_streams(
+                self.telemetry, timeout_s=self.cfg.command_timeout_s, retries=1, on_event=self._on_event
+            )
         if not self._wait(lambda: self.state is not None, self.cfg.position_timeout_s):
             raise MissionAbort(ExitCode.NO_VEHICLE,
                                f"no valid position from the vehicle within "
@@ -387,6 +408,7 @@ class OffboardProcess:
 
     def _pre_offboard(self) -> None:
         self.phase = Phase.PRE_OFFBOARD
+        self._apply_state_rate()
         assert self.state is not None
         self.hold_setpoint = self._level_hover()
         t0 = self.state.t_s
@@ -541,6 +563,7 @@ class OffboardProcess:
         if self.state is not None:
             self.hold_setpoint = self._level_hover()
         self.phase = Phase.HOLD
+        self._apply_state_rate()
         if airborne:
             self._set_mode(PX4_AUTO_LOITER)
             if not self.stop_requested:

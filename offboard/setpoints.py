@@ -21,6 +21,7 @@ Normalisation (one place, :func:`normalize_thrust` and :func:`normalize_torque`)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -197,29 +198,50 @@ def flat_attitude_ahead(
     W, V = output.W, output.V
     if not (np.all(np.isfinite(W)) and np.all(np.isfinite(V))):
         return None
+    # Plain floats: this runs every step, and 3-vector numpy calls cost microseconds each.
+    w = W.tolist()
+    v = V.tolist()
     h = lead_s
-    acc = W[[2, 6, 10]] + W[[3, 7, 11]] * h + V[:3] * (0.5 * h * h)
-    jerk = W[[3, 7, 11]] + V[:3] * h
-    thrust_dir = acc + np.array([0.0, 0.0, model.gravity_m_s2])
-    thrust_per_mass = float(np.linalg.norm(thrust_dir))
-    if thrust_per_mass < 1e-6 or thrust_dir[2] <= 0.0:
+    hh = 0.5 * h * h
+    ax = w[2] + w[3] * h + v[0] * hh
+    ay = w[6] + w[7] * h + v[1] * hh
+    az = w[10] + w[11] * h + v[2] * hh + model.gravity_m_s2  # thrust direction: a + g e3
+    jx, jy, jz = w[3] + v[0] * h, w[7] + v[1] * h, w[11] + v[2] * h
+    thrust_per_mass = math.sqrt(ax * ax + ay * ay + az * az)
+    if thrust_per_mass < 1e-6 or az <= 0.0:
         return None
-    b3 = thrust_dir / thrust_per_mass
-    yaw = W[12] + W[13] * h + V[3] * (0.5 * h * h)
-    yaw_rate = W[13] + V[3] * h
+    b3 = (ax / thrust_per_mass, ay / thrust_per_mass, az / thrust_per_mass)
+    yaw = w[12] + w[13] * h + v[3] * hh
+    yaw_rate = w[13] + v[3] * h
     # b1 orthogonal to the heading's left axis: then the ZYX yaw of [b1 b2 b3] is ``yaw``.
-    b1 = np.cross([-math.sin(yaw), math.cos(yaw), 0.0], b3)
-    b1 /= np.linalg.norm(b1)
-    b2 = np.cross(b3, b1)
-    b3_dot = (jerk - float(np.dot(b3, jerk)) * b3) / thrust_per_mass
-    q_rate = float(np.dot(b3_dot, b1))
-    p_rate = -float(np.dot(b3_dot, b2))
+    b1 = _unit(_cross((-math.sin(yaw), math.cos(yaw), 0.0), b3))
+    b2 = _cross(b3, b1)
+    along = _dot(b3, (jx, jy, jz))
+    b3_dot = tuple((j - along * b) / thrust_per_mass for j, b in zip((jx, jy, jz), b3, strict=True))
+    q_rate = _dot(b3_dot, b1)
+    p_rate = -_dot(b3_dot, b2)
     # psi_dot = (sin(phi) q + cos(phi) r) / cos(theta) for ZYX angles of [b1 b2 b3]
     cos_theta = math.hypot(b1[0], b1[1])
     sin_phi, cos_phi = b2[2] / cos_theta, b3[2] / cos_theta
     r_rate = (yaw_rate * cos_theta - sin_phi * q_rate) / cos_phi
-    rot = np.column_stack([b1, b2, b3])
+    rot = np.array([b1, b2, b3]).T
     return rotmat_to_quat(rot), np.array([p_rate, q_rate, r_rate])
+
+
+Float3 = tuple[float, float, float]
+
+
+def _cross(a: Sequence[float], b: Sequence[float]) -> Float3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _unit(a: Float3) -> Float3:
+    n = math.sqrt(_dot(a, a))
+    return (a[0] / n, a[1] / n, a[2] / n)
 
 
 def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel) -> Setpoint:

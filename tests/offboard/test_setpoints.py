@@ -43,7 +43,7 @@ def _hover_state(yaw_enu: float = 0.0) -> VehicleState:
 def _output(thrust_n: float, torque: np.ndarray) -> ControlOutput:
     nan = np.full(14, np.nan)
     return ControlOutput(
-        t_s=0.0, thrust_n=thrust_n, torque_n_m=torque, V=np.zeros(4), W=nan, reference_W=nan,
+        t_s=0.0, thrust_n=thrust_n, torque_n_m=torque, V=np.zeros(4), W=nan, reference_W=nan, ref_pos_m=np.zeros(3),
         d_hat=np.zeros(3), xi1_n=thrust_n, xi2_n_s=0.0, mpc_status="ok", used_solver=False,
         solve_time_s=0.0, fault=None,
     )  # fmt: skip
@@ -141,7 +141,7 @@ def test_that_the_flat_rates_are_the_derivative_of_the_flat_attitude() -> None:
     W = np.array([0.0, 1.0, 1.5, -0.8, 0.0, -0.5, -2.0, 1.1, 0.0, 0.3, 0.7, 0.4, 0.6, 0.9])
     V = np.array([2.0, -1.0, 0.5, 0.3])
     output = ControlOutput(
-        t_s=0.0, thrust_n=20.0, torque_n_m=np.zeros(3), V=V, W=W, reference_W=W, d_hat=np.zeros(3),
+        t_s=0.0, thrust_n=20.0, torque_n_m=np.zeros(3), V=V, W=W, reference_W=W, ref_pos_m=np.zeros(3), d_hat=np.zeros(3),
         xi1_n=20.0, xi2_n_s=0.0, mpc_status="fast_path", used_solver=False, solve_time_s=0.0, fault=None,
     )  # fmt: skip
     h, eps = 0.2, 1e-6

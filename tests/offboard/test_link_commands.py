@@ -1,0 +1,123 @@
+"""``MavLink`` commands over a real loopback socket, against a scripted vehicle: what
+arrives in the same batch as a COMMAND_ACK still reaches the caller, and the stream
+requests carry the intervals the MAVLink spec gives them (-1 is off)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as ml
+
+from offboard.link import STATE_PAIR_STREAMS, UNUSED_STREAMS, Event, MavLink, StateUpdate
+from offboard.telemetry import StateEstimator
+
+
+class ScriptedVehicle:
+    """A UDP socket that speaks as system 1 / component 1 (a PX4 autopilot)."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.mav = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.parser = ml.MAVLink(None)
+        self.parser.robust_parsing = True
+
+    def frame(self, msg: Any) -> bytes:
+        return bytes(msg.pack(self.mav))
+
+    def heartbeat(self) -> bytes:
+        return self.frame(
+            ml.MAVLink_heartbeat_message(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_PX4, 1, 0, 3, 3)
+        )
+
+    def odometry(self, time_usec: int) -> bytes:
+        return self.frame(ml.MAVLink_odometry_message(
+            time_usec, ml.MAV_FRAME_LOCAL_NED, ml.MAV_FRAME_BODY_FRD, 1.0, 2.0, -3.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 21, [0.0] * 21, 0,
+        ))  # fmt: skip
+
+    def ack(self, command: int, result: int = ml.MAV_RESULT_ACCEPTED) -> bytes:
+        return self.frame(ml.MAVLink_command_ack_message(command, result))
+
+    def commands(self) -> Iterator[tuple[Any, tuple[str, int]]]:
+        """COMMAND_LONGs as they arrive, with the sender's address."""
+        while True:
+            data, addr = self.sock.recvfrom(65535)
+            for msg in self.parser.parse_buffer(data) or []:
+                if msg.get_type() == "COMMAND_LONG":
+                    yield msg, addr
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[MavLink, ScriptedVehicle]]:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    link = MavLink(f"udpin://127.0.0.1:{port}", StateEstimator())
+    vehicle = ScriptedVehicle()
+    vehicle.sock.sendto(vehicle.heartbeat(), ("127.0.0.1", port))
+    for _ in range(20):
+        if link.target_system:
+            break
+        link.poll(0.1)
+    assert link.target_system == 1
+    yield link, vehicle
+    link.close()
+    vehicle.sock.close()
+
+
+def _answer_in_thread(vehicle: ScriptedVehicle, replies: int, datagram_of: Any) -> list[Any]:
+    """Answer the next ``replies`` commands with ``datagram_of(command)``; returns the
+    list the commands are appended to as they arrive."""
+    seen: list[Any] = []
+
+    def run() -> None:
+        for msg, addr in vehicle.commands():
+            seen.append(msg)
+            vehicle.sock.sendto(datagram_of(msg), addr)
+            if len(seen) == replies:
+                return
+
+    threading.Thread(target=run, daemon=True).start()
+    return seen
+
+
+def test_that_a_telemetry_sample_after_the_ack_in_one_datagram_reaches_the_caller(pair) -> None:
+    link, vehicle = pair
+    _answer_in_thread(
+        vehicle, 1, lambda msg: vehicle.ack(msg.command) + vehicle.odometry(2_340_000)
+    )
+    events: list[Event] = []
+    result = link.command_long(
+        ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), timeout_s=2.0, on_event=events.append
+    )
+    assert result == ml.MAV_RESULT_ACCEPTED
+    # the sample may still be in the socket if the ACK came alone: take what is left
+    events += [e for _ in range(5) for e in link.poll(0.05)]
+    states = [e for e in events if isinstance(e, StateUpdate)]
+    assert [s.time_boot_ms for s in states] == [2340]
+    assert states[0].state.pos_m.tolist() == pytest.approx([2.0, 1.0, 3.0])  # NED (1, 2, -3) in ENU
+
+
+def test_that_unused_streams_are_turned_off_with_interval_minus_one(pair) -> None:
+    link, vehicle = pair
+    expected = len(UNUSED_STREAMS) + len(STATE_PAIR_STREAMS) + 1  # + GLOBAL_POSITION_INT at 1 Hz
+    seen = _answer_in_thread(vehicle, expected, lambda msg: vehicle.ack(msg.command))
+    names = link.silence_unused_streams("odometry", timeout_s=2.0, retries=1)
+    assert len(names) == expected - 1
+    intervals = {int(m.param1): m.param2 for m in seen}
+    assert all(m.command == ml.MAV_CMD_SET_MESSAGE_INTERVAL for m in seen)
+    assert intervals.pop(ml.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == 1e6
+    assert set(intervals) == set(UNUSED_STREAMS + STATE_PAIR_STREAMS)
+    assert set(intervals.values()) == {-1.0}
+    assert (
+        ml.MAVLINK_MSG_ID_ODOMETRY not in intervals and ml.MAVLINK_MSG_ID_HEARTBEAT not in intervals
+    )
