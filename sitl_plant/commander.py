@@ -16,10 +16,11 @@ What it mirrors (PX4 v1.18, checked against the SIH capture in
   first ``PREARM_READY_S`` (no home yet; PX4 measured 2.04 s), when not on the ground,
   tilted, battery critical, outside the geofence, or in a mode that cannot run;
   ``force`` (param2 21196) skips every check. Disarm is refused in the air unless forced;
-- OFFBOARD: only while a setpoint arrived within ``COM_OF_LOSS_T``; otherwise
-  TEMPORARILY_REJECTED with "Switching to Offboard is currently not available" (PX4 sends
-  ACCEPTED first, then that: see ``px4_set_mode_acks``);
-- offboard loss (no setpoint for more than ``COM_OF_LOSS_T`` while armed in OFFBOARD):
+- OFFBOARD: only while a setpoint arrived less than ``COM_OF_LOSS_T`` ago (PX4's strict
+  comparison: 0 s means never); otherwise TEMPORARILY_REJECTED with "Switching to
+  Offboard is currently not available" (PX4 sends ACCEPTED first, then that: see
+  ``px4_set_mode_acks``);
+- offboard loss (no setpoint for ``COM_OF_LOSS_T`` or more while armed in OFFBOARD):
   "Failsafe activated", then ``COM_OBL_RC_ACT``; the default (0) holds (AUTO.LOITER) for
   ``COM_FAIL_ACT_T`` and then lands. As PX4's mode fallback, the failsafe clears when
   the stream comes back (back to OFFBOARD) or a mode is commanded;
@@ -602,9 +603,11 @@ class Commander:
         return LandedState.IN_AIR
 
     def offboard_signal_ok(self, t_s: float) -> bool:
-        """A setpoint arrived within COM_OF_LOSS_T (s) of ``t_s``."""
+        """A setpoint arrived less than COM_OF_LOSS_T (s) before ``t_s``. Strictly less,
+        as PX4's offboard check (``now < last + COM_OF_LOSS_T``): with COM_OF_LOSS_T = 0
+        no stream is ever valid, even one arriving in the same tick."""
         last = self._offboard_last_t_s
-        return last is not None and t_s - last <= self.params.get_float("COM_OF_LOSS_T")
+        return last is not None and t_s - last < self.params.get_float("COM_OF_LOSS_T")
 
     # -- inputs -----------------------------------------------------------------------
 

@@ -327,6 +327,41 @@ def test_that_offboard_is_accepted_within_com_of_loss_t_of_a_setpoint(params):
     )
 
 
+def test_that_the_offboard_signal_is_valid_strictly_less_than_com_of_loss_t(params):
+    # PX4's offboardCheck: valid while now < last setpoint + COM_OF_LOSS_T
+    params.set("COM_OF_LOSS_T", 0.5)
+    c = airborne_commander(params)
+    c.setpoint_received(3.0)
+    assert c.offboard_signal_ok(3.49) and not c.offboard_signal_ok(3.5)
+    assert c.set_mode(hovering(3.5), CUSTOM, MainMode.OFFBOARD, 0).result is (
+        MavResult.TEMPORARILY_REJECTED
+    )
+    assert c.set_mode(hovering(3.49), CUSTOM, MainMode.OFFBOARD, 0).accepted
+
+
+def test_that_com_of_loss_t_0_never_validates_an_offboard_signal(params):
+    params.set("COM_OF_LOSS_T", 0.0)
+    c = airborne_commander(params)
+    c.setpoint_received(3.0)  # in the same instant as the request: still not valid
+    assert c.set_mode(hovering(3.0), CUSTOM, MainMode.OFFBOARD, 0).result is (
+        MavResult.TEMPORARILY_REJECTED
+    )
+    assert texts(c) == ["Switching to Offboard is currently not available\t"]
+    assert c.nav_state is NavState.AUTO_LOITER
+    # Left in OFFBOARD on the ground (set while the timeout was 1 s): arming is refused.
+    params.set("COM_OF_LOSS_T", 1.0)
+    d = Commander(params, origin_alt_m=489.4)
+    run(d, 0.0, 2.5, ground)
+    d.setpoint_received(2.5)
+    assert d.set_mode(ground(2.5), CUSTOM, MainMode.OFFBOARD, 0).accepted
+    params.set("COM_OF_LOSS_T", 0.0)
+    d.setpoint_received(2.52)
+    outcome = d.arm(ground(2.52))
+    assert outcome.result is MavResult.TEMPORARILY_REJECTED
+    assert outcome.text == ArmDenial.MODE.value
+    assert not d.armed
+
+
 def test_that_pilot_modes_and_missions_are_not_available(params):
     c = airborne_commander(params)
     for main, sub in ((MainMode.MANUAL, 0), (MainMode.STABILIZED, 0), (MainMode.AUTO, 4)):
