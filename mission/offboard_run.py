@@ -117,7 +117,8 @@ def run_offboard(
         trajectory = Relative(inner, tuple(float(x) for x in start.pos_m), yaw)  # type: ignore[arg-type]
         if controller == BASELINE:
             return PositionTargetPilot(trajectory)
-        return FlmpcPilot(FLMPCController(model, mission.controller, trajectory), model, cfg.setpoint_mode, cfg.lead_s)
+        law = FLMPCController(model, mission.controller, trajectory, inner_loop=cfg.setpoint_mode != "torque")
+        return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s)
 
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,10 @@ from offboard.validation import require
 Vec = NDArray[np.float64]
 
 
+JERK_FEEDBACK = ("auto", "measured", "planned")
+JERK = [3, 7, 11]  # jerk entries of W
+
+
 @dataclass(frozen=True)
 class MpcParams:
     """MPC settings; see docs/controller-parameters.md for why each value."""
@@ -99,9 +103,14 @@ class ControllerParams:
     mpc: MpcParams = field(default_factory=MpcParams)
     observer: ObserverParams = field(default_factory=ObserverParams)
     tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)
+    # Where the chains' jerk comes from: "measured" (the body rates), "planned" (the
+    # controller's own plan, propagated), or "auto": planned when an autopilot's attitude
+    # or rate loop sits between the law and the rotors, measured in torque mode.
+    jerk_feedback: str = "auto"
 
     def _validate(self) -> None:
         require(self.rate_hz > 0, "rate_hz", self.rate_hz, "a positive number")
+        require(self.jerk_feedback in JERK_FEEDBACK, "jerk_feedback", self.jerk_feedback, " or ".join(JERK_FEEDBACK))
         require(
             0 < self.tilt_guard_deg < 89, "tilt_guard_deg", self.tilt_guard_deg, "0 < guard < 89"
         )
@@ -129,12 +138,27 @@ class ControlOutput:
 
 
 class FLMPCController:
-    """FL-MPC tracking ``trajectory`` (z-up world), one ``update`` per control period."""
+    """FL-MPC tracking ``trajectory`` (z-up world), one ``update`` per control period.
+
+    ``inner_loop``: the output goes to an autopilot's attitude or rate loop (attitude and
+    rates setpoints), not to the rotors. That loop, not the law, then decides the body
+    rates, so the jerk they imply is not the chain's state: with ``jerk_feedback``
+    "auto" the chains take the plan's own jerk instead. Fed back through a delayed
+    link, the measured jerk is a high-gain path that the plan keeps reacting to (the
+    paper's helix in attitude mode, 20 +- 10 ms delay and 10 % loss each way: 1.1 m RMSE
+    measured, 0.045 m planned; docs/controller-parameters.md)."""
 
     def __init__(
-        self, model: VehicleModel, params: ControllerParams, trajectory: Trajectory
+        self,
+        model: VehicleModel,
+        params: ControllerParams,
+        trajectory: Trajectory,
+        *,
+        inner_loop: bool = False,
     ) -> None:
         self.model = model
+        feedback = params.jerk_feedback
+        self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
         self.params = params
         self.trajectory = trajectory
         self.period_s = 1.0 / params.rate_hz
@@ -194,6 +218,7 @@ class FLMPCController:
         """Start from hover thrust (or ``xi1_n``), as the paper's runs do."""
         self.xi1 = self.model.hover_thrust_n if xi1_n is None else xi1_n
         self.xi2 = xi2_n_s
+        self._next_jerk: Vec | None = None  # the plan's jerk at the next step (planned_jerk)
         if self.observer is not None:
             self.observer.reset()
 
@@ -221,6 +246,9 @@ class FLMPCController:
         W = lin.W
         if not np.all(np.isfinite(W)):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
+        if self.planned_jerk and self._next_jerk is not None:
+            W = W.copy()
+            W[JERK] = self._next_jerk
         if self.observer is not None:
             drag = self.model.drag_per_mass_1_s * state.vel_m_s
             d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]] - drag)
@@ -252,6 +280,8 @@ class FLMPCController:
         if not (math.isfinite(u1) and np.all(np.isfinite(torque))):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         thrust = self._advance_thrust(u1)
+        # constant snap over the period: exact
+        self._next_jerk = W[JERK] + solution.V[:3] * self.period_s
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=W_ref[0],
             ref_pos_m=pd[0, 0].copy(),
@@ -291,6 +321,7 @@ class FLMPCController:
             )
         self.xi1 = thrust
         self.xi2 = 0.0
+        self._next_jerk = None  # the next plan starts from the measured jerk
         nan_w = np.full(14, np.nan)
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=np.zeros(4), W=nan_w, reference_W=nan_w,

@@ -1,0 +1,125 @@
+"""The FL-MPC flying the SITL vehicle's PX4 cascade in process, through a link with
+delay, jitter and loss each way (1 ms resolution, seeded): attitude setpoints stay
+robust when the chains take the plan's jerk, not the one implied by delayed body rates.
+
+The same figures over real UDP through the relay are tests/integration/test_link_faults.py;
+this one is deterministic and needs no sockets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from mission.airframes import controller_model, load_airframe
+from mission.config import load_mission
+from mission.sim import vehicle_state_from_truth
+from mission.trajectories import Relative, build_trajectory
+from offboard.controller import FLMPCController
+from offboard.pilots import FlmpcPilot
+from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+from offboard.setpoints import AttitudeSetpoint, lead_time_s
+from sitl_plant.commander import MainMode, ModeFlag
+from sitl_plant.vehicle import Vehicle
+
+DURATION_S = 15.0
+TICK_S = 0.001
+
+
+def _hovering_in_offboard(airframe_name: str) -> Vehicle:
+    vehicle = Vehicle(load_airframe(airframe_name))
+    hover = vehicle.airframe.hover_thrust_normalized
+    level, free = (1.0, 0.0, 0.0, 0.0), (math.nan,) * 3
+    vehicle.run_until(2.1)
+    assert vehicle.command_arm(True).accepted
+    for _ in range(20):
+        vehicle.set_attitude_target(level, free, 1.2 * hover)
+        vehicle.step(0.01)
+    assert vehicle.command_set_mode(
+        int(ModeFlag.CUSTOM_MODE_ENABLED), MainMode.OFFBOARD, 0
+    ).accepted
+    while vehicle.t_s < 8.0:  # climb to ~4 m, then settle in a hover
+        vehicle.set_attitude_target(
+            level, free, 1.05 * hover if vehicle.height_above_ground_m < 4.0 else hover
+        )
+        vehicle.step(0.01)
+    return vehicle
+
+
+def fly(
+    jerk_feedback: str, delay_ms: float = 0.0, jitter_ms: float = 0.0, loss: float = 0.0
+) -> float:
+    """Whole-run 3D RMSE (m, true state) of the helix in attitude mode."""
+    mission = load_mission("helix")
+    params = dataclasses.replace(mission.controller, jerk_feedback=jerk_feedback)
+    model = controller_model(load_airframe(mission.airframe))
+    vehicle = _hovering_in_offboard(mission.airframe)
+    period = 1.0 / params.rate_hz
+    il = mission.inner_loop
+    lead = lead_time_s(
+        "attitude", period, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag
+    )
+    start = vehicle_state_from_truth(0.0, vehicle.plant_state)
+    yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
+    trajectory = Relative(build_trajectory(mission.trajectory, DURATION_S), tuple(start.pos_m), yaw)
+    pilot = FlmpcPilot(
+        FLMPCController(model, params, trajectory, inner_loop=True), model, "attitude", lead
+    )
+    rng = np.random.default_rng(7)
+    downlink: deque = deque()
+    uplink: deque = deque()
+    t0, latest, errors = vehicle.t_s, None, []
+    per_period = round(period / TICK_S)
+
+    def arrival(t: float) -> float:
+        return t + 1e-3 * max(0.0, delay_ms + rng.uniform(-jitter_ms, jitter_ms))
+
+    for k in range(round(DURATION_S / period)):
+        for j in range(per_period):
+            t = vehicle.t_s - t0
+            if j == 0:
+                sample = vehicle_state_from_truth(t, vehicle.plant_state)
+                if rng.random() >= loss:
+                    downlink.append((arrival(t), sample))
+                ref = trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
+                errors.append(float(np.linalg.norm(sample.pos_m - ref)))
+            while downlink and downlink[0][0] <= t + 1e-9:
+                latest = downlink.popleft()[1]
+            if j == 0 and latest is not None:
+                step = pilot.step(latest, t - latest.t_s)  # its age, as the process predicts
+                if rng.random() >= loss:
+                    uplink.append((arrival(t), step.setpoint))
+            while uplink and uplink[0][0] <= t + 1e-9:
+                sp = uplink.popleft()[1]
+                assert isinstance(sp, AttitudeSetpoint)
+                vehicle.set_attitude_target(sp.q_ned_frd, sp.body_rates_frd, sp.thrust_norm)
+            vehicle.step(TICK_S)
+        del k
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+@pytest.fixture(scope="module")
+def clean_rmse_m() -> float:
+    return fly("auto")
+
+
+def test_that_attitude_setpoints_through_a_lossy_delayed_link_at_most_double_the_error(
+    clean_rmse_m: float,
+) -> None:
+    lossy = fly("auto", delay_ms=20.0, jitter_ms=10.0, loss=0.1)
+    print(
+        f"attitude mode, helix {DURATION_S:g} s: clean {clean_rmse_m:.4f} m, 20 +- 10 ms and 10 % loss each way {lossy:.4f} m"
+    )
+    assert clean_rmse_m <= 0.06
+    assert lossy <= 2.0 * clean_rmse_m
+
+
+def test_that_the_measured_jerk_through_the_same_link_is_what_failed(clean_rmse_m: float) -> None:
+    """Why ``auto`` takes the plan's jerk with an inner loop: the measured one, through
+    the same link, multiplies the error (1.1 m in the investigation, 25x)."""
+    measured = fly("measured", delay_ms=20.0, jitter_ms=10.0, loss=0.1)
+    assert measured >= 5.0 * clean_rmse_m
