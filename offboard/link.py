@@ -229,6 +229,9 @@ def mavutil_address(url: str) -> tuple[str, int | None]:
     raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}")
 
 
+STATUSTEXT_CHUNK = 50  # characters of text per STATUSTEXT
+STATUSTEXT_MAX_CHUNKS = 20
+STATUSTEXT_PENDING = 8  # chunked texts being put together at once
 # SET_MESSAGE_INTERVAL's "disable this stream" (PX4 and ArduPilot).
 STREAM_OFF_US = -1
 # Streams PX4 sends on an onboard link by default that the offboard process never reads.
@@ -316,6 +319,7 @@ class MavLink:
         self.vehicle: Heartbeat | None = None
         self._vehicle_address: Any = None  # pinned at the vehicle's first heartbeat
         self.statustexts: list[StatusText] = []
+        self._text_chunks: dict[int, dict[int, str]] = {}  # STATUSTEXT id -> chunks so far
         self._next_heartbeat_s = -math.inf
         self.sent_setpoints = 0
         self.timesync_rtt_s: list[float] = []
@@ -515,9 +519,7 @@ class MavLink:
                                               (msg.vx, msg.vy, msg.vz))  # fmt: skip
             return None if state is None else StateUpdate(state, msg.time_boot_ms)
         if kind == "STATUSTEXT":
-            text = StatusText(msg.severity, str(msg.text).rstrip("\t\x00 "))
-            self.statustexts.append(text)
-            return text
+            return self._on_statustext(msg.severity, str(msg.text), msg.id, msg.chunk_seq)
         if kind == "COMMAND_ACK":
             return CommandAck(msg.command, msg.result)
         if kind == "EXTENDED_SYS_STATE":
@@ -527,6 +529,23 @@ class MavLink:
         if kind == "TIMESYNC":
             self._on_timesync(msg.tc1, msg.ts1)
         return None
+
+    def _on_statustext(self, severity: int, text: str, text_id: int, chunk_seq: int) -> StatusText | None:
+        """A text over 50 characters arrives as chunks of one ``id`` (``chunk_seq`` 0, 1,
+        ...), the last one shorter than 50; ``id`` 0 is a text of one chunk. A chunk lost
+        on the way leaves a gap, marked, rather than a text cut to its tail."""
+        if text_id != 0:
+            parts = self._text_chunks.pop(text_id, {})
+            parts[chunk_seq] = text
+            if len(text) == STATUSTEXT_CHUNK and len(parts) < STATUSTEXT_MAX_CHUNKS:
+                self._text_chunks[text_id] = parts
+                while len(self._text_chunks) > STATUSTEXT_PENDING:
+                    del self._text_chunks[next(iter(self._text_chunks))]  # the oldest, never finished
+                return None
+            text = "".join(parts.get(seq, "[...]") for seq in range(max(parts) + 1))
+        status = StatusText(severity, text.rstrip("\t\x00 "))
+        self.statustexts.append(status)
+        return status
 
     # -- sending --------------------------------------------------------------------------
 

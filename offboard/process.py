@@ -158,6 +158,14 @@ class FlightLog:
         return out
 
 
+def result_name(result: int | None) -> str:
+    """``MAV_RESULT_TEMPORARILY_REJECTED`` for 1; "no answer" for None (a timeout)."""
+    if result is None:
+        return "no answer"
+    entry = ml.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
 class MissionAbort(Exception):
     def __init__(self, code: ExitCode, message: str) -> None:
         super().__init__(message)
@@ -384,7 +392,7 @@ class OffboardProcess:
             self._wait(lambda: self._vehicle_time_s() > retry_after_s, 3.0)  # noqa: B023
             del attempt
         raise MissionAbort(ExitCode.ARM_DENIED,
-                           f"arming denied (MAV_RESULT {result}): {self._last_text('no reason given')}")  # fmt: skip
+                           f"arming denied ({result_name(result)}): {self._last_text('no reason given')}")  # fmt: skip
 
     def _takeoff(self) -> None:
         self.phase = Phase.TAKEOFF
@@ -396,7 +404,7 @@ class OffboardProcess:
         result = self._command(ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, amsl))
         if result != MAV_RESULT_ACCEPTED:
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"takeoff refused (MAV_RESULT {result}): {self._last_text('')}")  # fmt: skip
+                               f"takeoff refused ({result_name(result)}): {self._last_text('')}")  # fmt: skip
         near = lambda: (self._custom_mode() == PX4_AUTO_LOITER  # noqa: E731
                         and abs(self._height_m() - alt) < max(0.5, 0.1 * alt))  # fmt: skip
         if not self._wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
@@ -424,8 +432,11 @@ class OffboardProcess:
             # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
             self._wait(lambda: rejected() or in_offboard(), 6.0, 3.5)
         if result != MAV_RESULT_ACCEPTED or rejected() or not in_offboard():
+            # PX4 answers ACCEPTED, then the verdict: report the refusing one
+            refusals = [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]
+            result = refusals[-1] if refusals else result
             raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
-                               f"OFFBOARD rejected (MAV_RESULT {result}): "
+                               f"OFFBOARD rejected ({result_name(result)}): "
                                f"{self._last_text('vehicle did not switch')}")  # fmt: skip
 
     def _fly(self) -> None:
@@ -545,7 +556,7 @@ class OffboardProcess:
                 self._on_event(event)
         result = self._set_mode(PX4_OFFBOARD)
         if result != MAV_RESULT_ACCEPTED:
-            raise MissionAbort(ExitCode.LINK_LOST, f"OFFBOARD refused after the link returned (MAV_RESULT {result})")
+            raise MissionAbort(ExitCode.LINK_LOST, f"OFFBOARD refused after the link returned ({result_name(result)})")
 
     def _finish(self) -> None:
         """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a

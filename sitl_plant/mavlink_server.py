@@ -1393,8 +1393,11 @@ class SitlServer:
         for severity, text in texts:
             raw = text.encode("utf-8", errors="replace")
             chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)] or [b""]
-            msg_id = self._statustext_id
-            self._statustext_id = (self._statustext_id + 1) & 0xFFFF
+            # id 0 is a text of one chunk; a chunked text needs an id of its own (MAVLink)
+            msg_id = 0
+            if len(chunks) > 1:
+                self._statustext_id = self._statustext_id % 0xFFFF + 1
+                msg_id = self._statustext_id
             for seq, chunk in enumerate(chunks):
                 msg = ml.MAVLink_statustext_message(int(severity), chunk, msg_id, seq)
                 for link in self._links:

@@ -172,11 +172,6 @@ def test_that_refused_arming_exits_4_with_one_line_and_no_traceback(arm_refused)
     assert "\t" not in lines[0]  # PX4's trailing tab is not shown
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="product bug: offboard/link.py keeps each STATUSTEXT chunk as a text of its own, "
-    "so a reason longer than 50 characters shows only its last chunk ('d signal)')",
-)
 def test_that_the_arming_line_carries_the_vehicles_whole_reason(arm_refused):
     (line,) = arm_refused.lines_with("arming denied")
     assert ARM_REASON in line, line
@@ -210,12 +205,6 @@ def test_that_rejected_offboard_exits_5_with_the_vehicles_reason(offboard_reject
     assert "\t" not in lines[0]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="product bug: offboard/process.py prints the first ACK's result, "
-    "'OFFBOARD rejected (MAV_RESULT 0)', 0 being ACCEPTED, not the TEMPORARILY_REJECTED (1) "
-    "that followed",
-)
 def test_that_the_offboard_line_gives_the_rejecting_result(offboard_rejected):
     (line,) = offboard_rejected.lines_with("OFFBOARD rejected")
     assert "MAV_RESULT 0" not in line and "ACCEPTED" not in line, line

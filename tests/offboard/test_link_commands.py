@@ -121,3 +121,47 @@ def test_that_unused_streams_are_turned_off_with_interval_minus_one(pair) -> Non
     assert (
         ml.MAVLINK_MSG_ID_ODOMETRY not in intervals and ml.MAVLINK_MSG_ID_HEARTBEAT not in intervals
     )
+
+
+def _texts(link: MavLink) -> list[str]:
+    for _ in range(10):
+        link.poll(0.02)
+    return [t.text for t in link.statustexts]
+
+
+def _statustext(vehicle: ScriptedVehicle, text: bytes, text_id: int, seq: int) -> bytes:
+    return vehicle.frame(
+        ml.MAVLink_statustext_message(ml.MAV_SEVERITY_CRITICAL, text, text_id, seq)
+    )
+
+
+REASON = b"Arming denied: current mode cannot run (no offboard signal)\t"
+
+
+def test_that_a_chunked_statustext_is_put_back_together(pair) -> None:
+    link, vehicle = pair
+    chunks = [REASON[i : i + 50] for i in range(0, len(REASON), 50)]
+    assert len(chunks) == 2
+    addr = ("127.0.0.1", link.conn.port.getsockname()[1])
+    vehicle.sock.sendto(_statustext(vehicle, b"Takeoff detected", 0, 0), addr)
+    for seq, chunk in enumerate(chunks):
+        vehicle.sock.sendto(_statustext(vehicle, chunk, 7, seq), addr)
+    assert _texts(link) == ["Takeoff detected", REASON.decode().rstrip("\t")]
+
+
+def test_that_a_lost_chunk_leaves_a_marked_gap(pair) -> None:
+    link, vehicle = pair
+    text = b"x" * 50 + b"y" * 50 + b"end"
+    addr = ("127.0.0.1", link.conn.port.getsockname()[1])
+    vehicle.sock.sendto(_statustext(vehicle, text[:50], 3, 0), addr)
+    vehicle.sock.sendto(_statustext(vehicle, text[100:], 3, 2), addr)  # chunk 1 lost
+    assert _texts(link) == ["x" * 50 + "[...]" + "end"]
+
+
+def test_that_texts_never_finished_do_not_pile_up(pair) -> None:
+    link, vehicle = pair
+    addr = ("127.0.0.1", link.conn.port.getsockname()[1])
+    for text_id in range(1, 40):
+        vehicle.sock.sendto(_statustext(vehicle, b"z" * 50, text_id, 0), addr)
+    assert _texts(link) == []
+    assert len(link._text_chunks) <= 8
