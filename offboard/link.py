@@ -582,11 +582,13 @@ class MavLink:
         timeout_s: float = 1.0,
         retries: int = 3,
         on_event: Callable[[Event], None] | None = None,
+        while_waiting: Callable[[], None] | None = None,
     ) -> int | None:
         """Send a COMMAND_LONG and wait (wall ``timeout_s`` per try) for its ACK, re-sending
         with the confirmation counter raised; returns MAV_RESULT, or None after ``retries``
         unanswered tries. Other events go to ``on_event`` while waiting (keep a lockstep
-        peer answered through it)."""
+        peer answered through it); ``while_waiting`` runs every 20 ms or sooner (keep a
+        setpoint stream going)."""
         for attempt in range(retries):
             if attempt:
                 self.counters[LinkEvent.COMMAND_RETRY] += 1
@@ -604,6 +606,8 @@ class MavLink:
                         on_event(event)
                 if result is not None:
                     return result
+                if while_waiting is not None:
+                    while_waiting()
         self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
         return None
 

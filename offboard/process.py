@@ -214,6 +214,7 @@ class OffboardProcess:
         self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
         self.statustexts: list[str] = []
+        self._last_hold_wall = -math.inf  # real time: when the hold setpoint last went out
         self.telemetry = "none"  # which streams carry the state (MavLink.request_telemetry)
 
     # -- events -----------------------------------------------------------------------------
@@ -263,16 +264,21 @@ class OffboardProcess:
     def _pump(self, timeout_s: float) -> None:
         for event in self.link.poll(timeout_s):
             self._on_event(event)
-        if not self.cfg.lockstep and self.state is not None and self.phase not in (Phase.OFFBOARD, Phase.LINK_LOST):
-            # Real time: keep a setpoint stream (>= 2 Hz required) outside the flight loop.
-            now_ms = int(self.state.t_s * 1000)
-            if self.clock() - getattr(self, "_last_hold_wall", -math.inf) > 0.05:
-                self._last_hold_wall = self.clock()
-                if self.hold_setpoint is None:
-                    self.hold_setpoint = self._level_hover()
-                self.link.send_setpoint(now_ms, self.hold_setpoint)
+        self._stream_hold()
         if self.clock() - self.wall_start > self.cfg.wall_limit_s:
             raise MissionAbort(ExitCode.FLIGHT_FAILED, f"wall-clock limit {self.cfg.wall_limit_s:g} s")
+
+    def _stream_hold(self) -> None:
+        """Real time, outside the flight loop: keep the hold setpoint streaming at 20 Hz
+        (PX4 wants >= 2 Hz), also while a command waits for its ACK: a lost ACK must not
+        starve the stream that OFFBOARD needs."""
+        if self.cfg.lockstep or self.state is None or self.phase in (Phase.OFFBOARD, Phase.LINK_LOST):
+            return
+        if self.clock() - self._last_hold_wall > 0.05:
+            self._last_hold_wall = self.clock()
+            if self.hold_setpoint is None:
+                self.hold_setpoint = self._level_hover()
+            self.link.send_setpoint(int(self.state.t_s * 1000), self.hold_setpoint)
 
     def _wait(self, done: Callable[[], bool], wall_timeout_s: float, vehicle_timeout_s: float = math.inf) -> bool:
         wall_end = self.clock() + wall_timeout_s
@@ -294,6 +300,7 @@ class OffboardProcess:
         return self.link.command_long(
             command, params, timeout_s=self.cfg.command_timeout_s,
             retries=self.cfg.command_retries if retries is None else retries, on_event=self._on_event,
+            while_waiting=self._stream_hold,
         )  # fmt: skip
 
     def _vehicle_time_s(self) -> float:

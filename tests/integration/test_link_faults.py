@@ -4,6 +4,10 @@ neither process crashes."""
 
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -24,11 +28,18 @@ PX4_OFFBOARD = 6
 LOITER, LAND = 3, 6
 
 
-def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(start_sitl, tmp_path: Path) -> None:
+def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
+    start_sitl, tmp_path: Path
+) -> None:
     relay_port, offboard_port = free_udp_ports(2)
     truth = tmp_path / "truth.csv"
     sitl = None
-    relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=1)
+    relay = Relay(
+        ("127.0.0.1", offboard_port),
+        listen=("127.0.0.1", relay_port),
+        mode=Mode.TARGET_FIRST,
+        seed=1,
+    )
     with relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
         outage_started: list[float] = []
@@ -52,7 +63,11 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(start_sitl
         cutter.start()
         mission = load_mission("helix-sih")
         code, summary, _ = run_offboard(
-            mission, f"udpin://127.0.0.1:{offboard_port}", tmp_path / "run", lockstep=False, duration_s=40.0
+            mission,
+            f"udpin://127.0.0.1:{offboard_port}",
+            tmp_path / "run",
+            lockstep=False,
+            duration_s=40.0,
         )
         cutter.join(timeout=5)
     log = sitl.stop()
@@ -76,46 +91,56 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(start_sitl
     assert data["vel_d_m_s"][max(touchdown - 2, 0) : touchdown + 1].max() < 1.0
 
 
-def _realtime_helix(start_sitl, tmp_path: Path, name: str, mode: str, impairment=None) -> dict:
+def _realtime_helix(
+    start_sitl, tmp_path: Path, name: str, mode: str, impairment: list[str] | None = None
+) -> dict:
+    """The helix for 20 s in real time, the SITL and the offboard process talking through
+    ``flmpc relay`` (its own process, as a user runs it: a relay thread in this process
+    would share the interpreter with the offboard loop) with ``impairment`` flags."""
     from mission.offboard_run import truth_summary
-    from mission.relay import Impairment
 
     relay_port, offboard_port = free_udp_ports(2)
-    relay = Relay(
-        ("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=3,
-        uplink=impairment or Impairment(), downlink=impairment or Impairment(),
+    relay = subprocess.Popen(
+        [sys.executable, "-m", "mission.cli", "relay", "--listen", f"127.0.0.1:{relay_port}",
+         "--target", f"127.0.0.1:{offboard_port}", "--mode", "target-first", "--seed", "3", "--json",
+         *(impairment or [])],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    with relay:
+    try:
         sitl = start_sitl("--no-gcs", "--airframe", "paper", "--truth-log", str(tmp_path / f"{name}.csv"),
                           "--api-port", str(relay_port))  # fmt: skip
         code, summary, process = run_offboard(
             load_mission("helix"), f"udpin://127.0.0.1:{offboard_port}", tmp_path / name,
             lockstep=False, duration_s=20.0, setpoint_mode=mode,
         )  # fmt: skip
-        stats = relay.stats()
-    sitl.stop()
+        sitl.stop()
+    finally:
+        relay.send_signal(signal.SIGINT)
+        out, err = relay.communicate(timeout=10)
     assert code == 0, summary
+    assert out.strip(), f"the relay printed no stats: {err}"
     summary = truth_summary(tmp_path / f"{name}.csv", process, summary)
-    summary["relay"] = stats
+    summary["relay"] = json.loads(out)
     return summary
 
 
-def test_that_the_helix_flies_in_real_time(start_sitl, tmp_path: Path) -> None:
-    clean = _realtime_helix(start_sitl, tmp_path, "attitude", "attitude")
+def test_that_the_helix_flies_in_real_time_and_a_lossy_delayed_link_at_most_doubles_its_error(
+    start_sitl, tmp_path: Path
+) -> None:
+    """Attitude setpoints (the default), 1x wall clock, through the relay: clean, then with
+    10 % loss and 20 +- 10 ms delay each way."""
+    clean = _realtime_helix(start_sitl, tmp_path, "clean", "attitude")
     timing = clean["timing"]
-    print(f"real time, attitude setpoints, 20 s helix: {clean['rmse_m']['3d']:.4f} m, "
-          f"deadline misses {timing['deadline_misses']} of {timing['steps']}")  # fmt: skip
-    assert clean["rmse_m"]["3d"] <= 0.25
     # Deadline misses are counted; their rate on a quiet machine is bench/bench_realtime.py's.
     assert timing["steps"] >= 0.75 * 20.0 * 100.0  # most periods ran, even on a loaded machine
-
-
-def test_that_a_lossy_delayed_link_at_most_doubles_the_tracking_error(start_sitl, tmp_path: Path) -> None:
-    from mission.relay import Impairment
-
-    clean = _realtime_helix(start_sitl, tmp_path, "clean", "torque")
-    lossy = _realtime_helix(start_sitl, tmp_path, "lossy", "torque", Impairment(loss=0.1, delay_ms=20.0, jitter_ms=10.0))
-    print(f"real time, torque setpoints, 20 s helix: clean {clean['rmse_m']['3d']:.4f} m, "
+    assert clean["rmse_m"]["3d"] <= 0.25
+    lossy = _realtime_helix(start_sitl, tmp_path, "lossy", "attitude",
+                            ["--loss", "0.1", "--delay-ms", "20", "--jitter-ms", "10"])  # fmt: skip
+    print(f"real time, attitude setpoints, 20 s helix: clean {clean['rmse_m']['3d']:.4f} m "
+          f"(deadline misses {timing['deadline_misses']} of {timing['steps']}), "
           f"10 % loss + 20 +- 10 ms each way {lossy['rmse_m']['3d']:.4f} m")  # fmt: skip
-    assert lossy["relay"]["uplink"]["dropped_loss"] > 100 and lossy["relay"]["downlink"]["dropped_loss"] > 100
+    assert (
+        lossy["relay"]["uplink"]["dropped_loss"] > 100
+        and lossy["relay"]["downlink"]["dropped_loss"] > 100
+    )
     assert lossy["rmse_m"]["3d"] <= 2.0 * clean["rmse_m"]["3d"]

@@ -4,6 +4,7 @@ requests carry the intervals the MAVLink spec gives them (-1 is off)."""
 
 from __future__ import annotations
 
+import itertools
 import os
 import socket
 import threading
@@ -165,3 +166,15 @@ def test_that_texts_never_finished_do_not_pile_up(pair) -> None:
         vehicle.sock.sendto(_statustext(vehicle, b"z" * 50, text_id, 0), addr)
     assert _texts(link) == []
     assert len(link._text_chunks) <= 8
+
+
+def test_that_waiting_for_a_lost_ack_keeps_calling_while_waiting(pair) -> None:
+    """A lost ACK must not stop what the caller streams meanwhile (PX4 drops OFFBOARD
+    after COM_OF_LOSS_T without setpoints)."""
+    link, _ = pair
+    stamps: list[float] = []
+    result = link.command_long(ml.MAV_CMD_DO_SET_MODE, (1.0, 6.0), timeout_s=0.3, retries=2,
+                               while_waiting=lambda: stamps.append(link.clock()))  # fmt: skip
+    assert result is None
+    assert len(stamps) >= 0.6 / 0.05
+    assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.1
