@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -44,6 +45,10 @@ DEFAULT_AIRFRAME = "sih-quadx"
 DEFAULT_HOME = (47.397743, 8.545594, 489.4)  # PX4 SIH's default location
 MIN_CONTROL_RATE_HZ = 250.0  # the vehicle's lower bound
 REALTIME_STEP_S = 0.004  # vehicle advance per real-time step (a multiple of the tick)
+# Without --sensor-noise / --no-sensor-noise, "1" turns sensor noise on and "0" off (unset:
+# the airframe's SIM_SENS_NOISE): how a caller that starts the SITL as a child process
+# (``flmpc run``) can choose it without a command-line option of its own.
+SENSOR_NOISE_ENV = "FLMPC_SITL_SENSOR_NOISE"
 
 
 def add_sitl_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -149,6 +154,21 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="seed of the vehicle and of gusty wind (default: the wind file's, 0)",
     )
+    p.add_argument(
+        "--sensor-noise",
+        dest="sensor_noise",
+        action="store_true",
+        default=None,
+        help="PX4 SIH's sensor noise and an EKF2-like estimator: the loops and the telemetry "
+        "use the estimate (docs/sitl-vehicle.md; default: the airframe's SIM_SENS_NOISE, 0; "
+        f"also ${SENSOR_NOISE_ENV}=1)",
+    )
+    p.add_argument(
+        "--no-sensor-noise",
+        dest="sensor_noise",
+        action="store_false",
+        help="the true state for the loops and the telemetry, whatever the airframe sets",
+    )
     p.add_argument("--truth-log", type=Path, metavar="PATH", help="CSV of the true state")
     p.add_argument(
         "--duration",
@@ -248,7 +268,9 @@ def choose_control_rate(
         return x >= 1.0 - 1e-9 and abs(x - round(x)) < 1e-6
 
     if not whole(step_s * physics_rate_hz):
-        raise ConfigError("--lockstep-period", step_s, f"a multiple of the physics step 1/{physics_rate_hz:g} s")
+        raise ConfigError(
+            "--lockstep-period", step_s, f"a multiple of the physics step 1/{physics_rate_hz:g} s"
+        )
     if requested_hz is not None:
         if not (requested_hz >= MIN_CONTROL_RATE_HZ and whole(physics_rate_hz / requested_hz)):
             raise ConfigError(
@@ -288,6 +310,12 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
     wind = parse_wind(args.wind, args.seed)
     params = parse_params(args.param)
     params.setdefault("MAV_SYS_ID", args.instance + 1)
+    sensor_noise = getattr(args, "sensor_noise", None)
+    if sensor_noise is None:
+        env = os.environ.get(SENSOR_NOISE_ENV, "")
+        if env not in ("", "0", "1"):
+            raise ConfigError(f"${SENSOR_NOISE_ENV}", env, "0 or 1")
+        sensor_noise = {"1": True, "0": False}.get(env)
     step_s = args.lockstep_period if args.lockstep else REALTIME_STEP_S
     control_rate = choose_control_rate(args.physics_rate, step_s, args.control_rate)
     # real time: the smallest whole number of control ticks of at least REALTIME_STEP_S
@@ -324,6 +352,7 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
         params=params,
         truth_log_path=args.truth_log,
         seed=0 if args.seed is None else args.seed,
+        sensor_noise=sensor_noise,
     )
     try:
         server = SitlServer(vehicle, config)
@@ -362,7 +391,8 @@ def run_sitl(args: argparse.Namespace) -> int:
         print(
             f"flmpc sitl: {vehicle.airframe.name}, system id {server.system_id}, {links}, "
             f"{mode}, physics {vehicle.plant.physics_rate_hz:g} Hz, control "
-            f"{vehicle.control_rate_hz:g} Hz, {signing}",
+            f"{vehicle.control_rate_hz:g} Hz, "
+            f"{'sensor noise + estimator' if vehicle.sensor_noise else 'true state'}, {signing}",
             file=sys.stderr,
             flush=True,
         )

@@ -1161,7 +1161,7 @@ class SitlServer:
         """MAV_FRAME_BODY_NED as PX4: velocity rotated by the yaw, acceleration by the
         attitude, each only when none of its three components is ignored."""
         nan3 = (math.nan, math.nan, math.nan)
-        qw, qx, qy, qz = self.vehicle.plant_state.q_wxyz.tolist()
+        qw, qx, qy, qz = self.vehicle.navigation_state.q_wxyz  # PX4: its estimate
         out_vel = nan3
         if not mask & (POS_IGNORE_VXYZ[0] | POS_IGNORE_VXYZ[1] | POS_IGNORE_VXYZ[2]):
             yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
@@ -1411,14 +1411,15 @@ class SitlServer:
     # -- telemetry contents ---------------------------------------------------------------
 
     def _snap(self) -> None:
-        """Read the vehicle's state once per step (floats, NED / FRD)."""
+        """Read the vehicle's state once per step (floats, NED / FRD): what the autopilot
+        knows (the true state, or its estimate with sensor noise), as PX4 sends EKF2's."""
         if self._snap_valid:
             return
-        st = self.vehicle.plant_state
-        self._pos = st.pos_ned_m.tolist()
-        self._vel = st.vel_ned_m_s.tolist()
-        self._q = st.q_wxyz.tolist()
-        self._rates = st.rates_frd_rad_s.tolist()
+        st = self.vehicle.navigation_state
+        self._pos = list(st.pos_ned_m)
+        self._vel = list(st.vel_ned_m_s)
+        self._q = list(st.q_wxyz)
+        self._rates = list(st.rates_frd_rad_s)
         qw, qx, qy, qz = self._q
         self._euler = (
             math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
@@ -1432,7 +1433,7 @@ class SitlServer:
     def _lat_lon_alt(self) -> tuple[float, float, float]:
         self._snap()
         if self._global is None:
-            lat, lon, alt = self.vehicle.lat_lon_alt()
+            lat, lon, alt = self.vehicle.lat_lon_alt(self._pos)
             self._global = (float(lat), float(lon), float(alt))
         return self._global
 
@@ -1539,20 +1540,44 @@ class SitlServer:
 
     def _msg_highres_imu(self) -> Message:
         self._snap()
-        ax, ay, az = (float(a) for a in self.vehicle.specific_force_frd())
-        wx, wy, wz = self._rates
-        qw, qx, qy, qz = self._q
-        mx, my, mz = _rotate_inverse(qw, qx, qy, qz, MAG_NED_GAUSS)
-        alt = self._lat_lon_alt()[2]
+        sensors = self.vehicle.sensors
+        if sensors is not None and sensors.latest_imu is not None:
+            # the simulated sensors' last samples
+            ax, ay, az = sensors.latest_imu.accel_frd_m_s2
+            wx, wy, wz = sensors.latest_imu.gyro_frd_rad_s
+            mag = sensors.latest_mag
+            if mag is not None:
+                mx, my, mz = mag.field_frd_gauss
+            else:
+                qw, qx, qy, qz = self._q
+                mx, my, mz = _rotate_inverse(qw, qx, qy, qz, MAG_NED_GAUSS)
+            pressure_hpa, alt = self._baro()
+        else:
+            ax, ay, az = (float(a) for a in self.vehicle.specific_force_frd())
+            wx, wy, wz = self._rates
+            qw, qx, qy, qz = self._q
+            mx, my, mz = _rotate_inverse(qw, qx, qy, qz, MAG_NED_GAUSS)
+            alt = self._lat_lon_alt()[2]
+            pressure_hpa = _pressure_hpa(alt)
         return ml.MAVLink_highres_imu_message(
-            self.t_us, ax, ay, az, wx, wy, wz, mx, my, mz, _pressure_hpa(alt), 0.0, alt, 15.0,
+            self.t_us, ax, ay, az, wx, wy, wz, mx, my, mz, pressure_hpa, 0.0, alt, 15.0,
             HIGHRES_IMU_FIELDS, 0,
         )  # fmt: skip
 
-    def _msg_scaled_pressure(self) -> Message:
+    def _baro(self) -> tuple[float, float]:
+        """(pressure hPa, pressure altitude m AMSL): the barometer's last sample with
+        sensor noise, else the ISA at the vehicle's altitude."""
+        sensors = self.vehicle.sensors
+        if sensors is not None and sensors.latest_baro is not None:
+            baro = sensors.latest_baro
+            return baro.pressure_pa / 100.0, baro.altitude_m
         alt = self._lat_lon_alt()[2]
+        return _pressure_hpa(alt), alt
+
+    def _msg_scaled_pressure(self) -> Message:
+        pressure_hpa, _ = self._baro()
         return ml.MAVLink_scaled_pressure_message(
-            self.time_boot_ms & 0xFFFFFFFF, _pressure_hpa(alt), 0.0, 1500, 0
+            self.time_boot_ms & 0xFFFFFFFF, pressure_hpa, 0.0, 1500, 0
         )
 
     def _msg_extended_sys_state(self) -> Message:
@@ -1634,8 +1659,14 @@ class SitlServer:
         )
 
     def _msg_gps_raw_int(self) -> Message:
-        lat, lon, alt = self._lat_lon_alt()
-        vx, vy, _ = self._vel
+        sensors = self.vehicle.sensors
+        fix = None if sensors is None else sensors.latest_gps
+        if fix is not None:  # the receiver's last fix
+            lat, lon, alt = fix.lat_deg, fix.lon_deg, fix.alt_m
+            vx, vy, _ = fix.vel_ned_m_s
+        else:
+            lat, lon, alt = self._lat_lon_alt()
+            vx, vy, _ = self._vel
         cog = round(math.degrees(math.atan2(vy, vx)) * 100.0) % 36000
         alt_mm = round(alt * 1000.0)
         return ml.MAVLink_gps_raw_int_message(

@@ -325,6 +325,18 @@ _VEHICLE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SYS_HAS_BARO", INT, 1, 0, 1, "", "Barometer present", INFO),
     ParamSpec("EKF2_HGT_REF", INT, 1, 0, 3, "", "Height reference (1: GPS)", INFO),
     ParamSpec("SDLOG_MODE", INT, 1, -1, 4, "", "Logging mode", INFO),
+    # -- simulation -----------------------------------------------------------------
+    ParamSpec(
+        "SIM_SENS_NOISE",
+        INT,
+        0,
+        0,
+        1,
+        "",
+        "Sensors and estimator: 0 perfect state, 1 PX4 SIH sensors + EKF2-like estimate (at start)",
+        RO,
+        values=((0, "perfect state"), (1, "PX4 SIH sensors, estimated state")),
+    ),
 )
 
 # The control cascade's parameters: PX4 names are px4_control.Px4Params's fields in

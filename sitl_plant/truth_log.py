@@ -16,7 +16,9 @@ what really happened rather than against what the wire said. Format:
 Columns: ``t_s``; position NED (m); velocity NED (m/s); attitude quaternion FRD -> NED;
 body rates FRD (rad/s); wind acceleration NED (m/s^2); rotor speeds (rad/s); ``armed``
 (0/1); ``nav_state`` (PX4 NAVIGATION_STATE_*), ``custom_main`` / ``custom_sub`` (PX4
-custom mode); ``landed_state`` (MAV_LANDED_STATE).
+custom mode); ``landed_state`` (MAV_LANDED_STATE). A vehicle with sensor noise adds its
+estimate (what its loops and telemetry used, ``sitl_plant.estimator``) at the end:
+``est_pos_*_m``, ``est_vel_*_m_s`` (NED), ``est_q_w..est_q_z``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ STATUS_COLUMNS: tuple[str, ...] = (
     "custom_sub",
     "landed_state",
 )
+ESTIMATE_COLUMNS: tuple[str, ...] = (
+    "est_pos_n_m", "est_pos_e_m", "est_pos_d_m",
+    "est_vel_n_m_s", "est_vel_e_m_s", "est_vel_d_m_s",
+    "est_q_w", "est_q_x", "est_q_y", "est_q_z",
+)  # fmt: skip
 
 # Grouped views that read_truth_log adds: name -> its columns.
 _GROUPS: dict[str, tuple[str, ...]] = {
@@ -51,13 +58,18 @@ _GROUPS: dict[str, tuple[str, ...]] = {
     "q_wxyz": ("q_w", "q_x", "q_y", "q_z"),
     "rates_frd_rad_s": ("rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s"),
     "wind_accel_ned_m_s2": ("wind_n_m_s2", "wind_e_m_s2", "wind_d_m_s2"),
+    "est_pos_ned_m": ("est_pos_n_m", "est_pos_e_m", "est_pos_d_m"),
+    "est_vel_ned_m_s": ("est_vel_n_m_s", "est_vel_e_m_s", "est_vel_d_m_s"),
+    "est_q_wxyz": ("est_q_w", "est_q_x", "est_q_y", "est_q_z"),
 }
 
 
-def truth_log_columns(rotor_count: int) -> tuple[str, ...]:
-    """All column names of a log of a vehicle with ``rotor_count`` rotors."""
+def truth_log_columns(rotor_count: int, estimate: bool = False) -> tuple[str, ...]:
+    """All column names of a log of a vehicle with ``rotor_count`` rotors (and its
+    estimate, ``estimate``)."""
     rotors = tuple(f"rotor{i}_rad_s" for i in range(rotor_count))
-    return TRUTH_LOG_COLUMNS + rotors + STATUS_COLUMNS
+    extra = ESTIMATE_COLUMNS if estimate else ()
+    return TRUTH_LOG_COLUMNS + rotors + STATUS_COLUMNS + extra
 
 
 def _fmt(value: float) -> str:
@@ -79,7 +91,13 @@ class TruthLogWriter:
     """Buffered CSV writer. ``write`` one sample at a time; ``close`` at the end (or use
     it as a context manager)."""
 
-    def __init__(self, path: str | Path, rotor_count: int, flush_period_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        rotor_count: int,
+        flush_period_s: float = 1.0,
+        estimate: bool = False,
+    ) -> None:
         if rotor_count < 1:
             raise ValueError(f"rotor_count must be >= 1, got {rotor_count}")
         if not flush_period_s > 0.0:
@@ -87,7 +105,8 @@ class TruthLogWriter:
         self.path = Path(path)
         self.rotor_count = rotor_count
         self.flush_period_s = float(flush_period_s)
-        self.columns = truth_log_columns(rotor_count)
+        self.estimate = bool(estimate)
+        self.columns = truth_log_columns(rotor_count, self.estimate)
         self._file: TextIO | None = self.path.open("w", encoding="ascii", newline="\n")
         self._rows: list[str] = [",".join(self.columns)]
         self._last_flush_t_s = -math.inf
@@ -107,8 +126,11 @@ class TruthLogWriter:
         custom_main: int,
         custom_sub: int,
         landed_state: int,
+        estimate: tuple[ArrayLike, ArrayLike, ArrayLike, ArrayLike] | None = None,
     ) -> None:
-        """Append one sample (SI units, NED/FRD; see the module docstring)."""
+        """Append one sample (SI units, NED/FRD; see the module docstring). ``estimate``
+        ``(pos, vel, q_wxyz, ...)`` is required by a writer made with ``estimate=True``
+        (its first three entries are written) and ignored otherwise."""
         if self._file is None:
             raise ValueError(f"truth log {self.path} is closed")
         floats = [float(t_s)]
@@ -131,7 +153,18 @@ class TruthLogWriter:
             int(custom_sub),
             int(landed_state),
         )
-        self._rows.append(",".join([*map(_fmt, floats), *(str(i) for i in ints)]))
+        fields = [*map(_fmt, floats), *(str(i) for i in ints)]
+        if self.estimate:
+            if estimate is None:
+                raise ValueError("this truth log records the estimate: pass estimate=")
+            est: list[float] = []
+            for group, size in ((estimate[0], 3), (estimate[1], 3), (estimate[2], 4)):
+                values = _float_list(group)
+                if len(values) != size:
+                    raise ValueError(f"expected {size} estimate values, got {len(values)}")
+                est.extend(values)
+            fields.extend(map(_fmt, est))
+        self._rows.append(",".join(fields))
         self.rows_written += 1
         if t_s - self._last_flush_t_s >= self.flush_period_s:
             self.flush()

@@ -27,7 +27,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,6 +44,7 @@ from sitl_plant.commander import (
     NavState,
     px4_mode_string,
 )
+from sitl_plant.estimator import EstimatedState, Estimator, EstimatorSpec
 from sitl_plant.flight_tasks import (
     AltitudeHoldTask,
     FlightTask,
@@ -68,6 +68,7 @@ from sitl_plant.params import (
 from sitl_plant.physics import Plant, PlantState
 from sitl_plant.px4_control import InnerLoop, PositionController
 from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
+from sitl_plant.sensors import Sensors, SensorSpec
 from sitl_plant.truth_log import TruthLogWriter
 from sitl_plant.wind import WindModel
 
@@ -78,6 +79,7 @@ __all__ = [
     "AttitudeTarget",
     "CommandOutcome",
     "MavResult",
+    "NavigationState",
     "SetpointKind",
     "Vehicle",
     "VehicleStatus",
@@ -155,14 +157,11 @@ _OFF = _Command("off")
 _ZERO3: V3 = (0.0, 0.0, 0.0)
 
 
-class _Kinematics(NamedTuple):
-    """The plant's rigid-body state at the start of a control tick, as float tuples
-    (cheaper than a ``PlantState`` with its read-only arrays, built every tick)."""
-
-    pos_ned_m: V3
-    vel_ned_m_s: V3
-    q_wxyz: Quat
-    rates_frd_rad_s: V3
+# The rigid-body state as the autopilot knows it, float tuples (NED / FRD): the true
+# state, or with sensor noise the estimate (``sitl_plant.estimator``) that the loops and
+# the telemetry use, as PX4 uses EKF2's. One type for both: the loops take either.
+NavigationState = EstimatedState
+_Kinematics = NavigationState  # the control tick's state (true or estimated)
 
 
 def _as_quat(q: Vec) -> Quat:
@@ -185,9 +184,12 @@ class Vehicle:
     ``airframe``: the vehicle; ``wind``: a ``sitl_plant.wind`` model (NED acceleration);
     ``home_*``: the NED origin (WGS-84 deg, m AMSL; PX4 SIH's default location);
     ``params``: parameter overrides (PX4 names); ``truth_log_path``: CSV of the true
-    state every ``truth_log_period_s`` (s, simulated); ``seed``: reserved for stochastic
-    vehicle models (none yet; wind models carry their own seed). The vehicle starts at
-    the origin, on the ground, disarmed, in AUTO.LOITER.
+    state every ``truth_log_period_s`` (s, simulated); ``seed``: the sensor noise's (wind
+    models carry their own seed); ``sensor_noise``: PX4 SIH's sensors and an EKF2-like
+    estimator (``sitl_plant.sensors``, ``sitl_plant.estimator``) instead of the true
+    state for the loops and the telemetry; None takes the parameter ``SIM_SENS_NOISE``
+    (the airframe's ``autopilot_params`` or ``params`` may set it). The vehicle starts
+    at the origin, on the ground, disarmed, in AUTO.LOITER.
     """
 
     def __init__(
@@ -204,6 +206,7 @@ class Vehicle:
         truth_log_path: str | Path | None = None,
         truth_log_period_s: float = 0.01,
         seed: int = 0,
+        sensor_noise: bool | None = None,
     ) -> None:
         if not control_rate_hz >= 250.0:
             raise ValueError(f"control_rate_hz {control_rate_hz!r}: must be >= 250 Hz")
@@ -218,8 +221,11 @@ class Vehicle:
         self.home_lat_deg = float(home_lat_deg)
         self.home_lon_deg = float(home_lon_deg)
         self.home_alt_m = float(home_alt_m)
+        overrides = dict(params or {})
+        if sensor_noise is not None:
+            overrides["SIM_SENS_NOISE"] = int(bool(sensor_noise))
         self.params = vehicle_params(
-            airframe, params, home=(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
+            airframe, overrides, home=(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
         )
         self.plant = Plant(airframe, wind, physics_rate_hz=physics_rate_hz)
         self.control_rate_hz = float(control_rate_hz)
@@ -256,11 +262,30 @@ class Vehicle:
         self._attitude_target: AttitudeTarget | None = None
         self.last_setpoint_t_s: float | None = None
 
+        self.sensor_noise = self.params.get_int("SIM_SENS_NOISE") == 1
+        self.sensors: Sensors | None = None
+        self.estimator: Estimator | None = None
+        self._nav: NavigationState | None = None  # the estimate of the last control tick
+        if self.sensor_noise:
+            self.sensors = Sensors(
+                SensorSpec(), self.seed, home_lat_deg=self.home_lat_deg,
+                home_lon_deg=self.home_lon_deg, home_alt_m=self.home_alt_m,
+                earth_radius_m=EARTH_RADIUS_M,
+            )  # fmt: skip
+            self.estimator = Estimator(
+                EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
+                mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
+                earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s,
+            )  # fmt: skip
+            self._nav = self.estimator.state
+
         self._log: TruthLogWriter | None = None
         self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
         self._log_countdown = self._log_every
         if truth_log_path is not None:
-            self._log = TruthLogWriter(truth_log_path, len(airframe.rotors))
+            self._log = TruthLogWriter(
+                truth_log_path, len(airframe.rotors), estimate=self.sensor_noise
+            )
             self._write_log_row()
 
     # -- time -------------------------------------------------------------------------
@@ -301,8 +326,20 @@ class Vehicle:
         """True state (NED/FRD)."""
         return self.plant.state
 
+    @property
+    def navigation_state(self) -> NavigationState:
+        """The state the autopilot knows (NED / FRD float tuples): the true state now, or
+        with ``sensor_noise`` the estimate of the last control tick, which the loops used
+        and the telemetry sends."""
+        if self._nav is not None:
+            return self._nav
+        return self._kinematics()
+
     def specific_force_frd(self) -> Vec:
-        """Accelerometer reading (m/s^2, body FRD)."""
+        """Accelerometer reading (m/s^2, body FRD): the true specific force, or with
+        ``sensor_noise`` the last IMU sample."""
+        if self.sensors is not None and self.sensors.latest_imu is not None:
+            return np.array(self.sensors.latest_imu.accel_frd_m_s2)
         return self.plant.specific_force_frd()
 
     @property
@@ -558,12 +595,38 @@ class Vehicle:
         y = self.plant.rigid_body_state()
         return _Kinematics(y[0:3], y[3:6], y[6:10], y[10:13])  # type: ignore[arg-type]
 
+    def _distance_to_ground(self, nav_down_m: float) -> float:
+        """Height over the ground as the autopilot knows it: from ``nav_down_m`` on the
+        true state; with sensor noise the distance sensor's (SIH's is noise-free: the
+        true height)."""
+        if self._nav is not None:
+            return self._height_above_ground(self.plant.rigid_body_state()[2])
+        return self._height_above_ground(nav_down_m)
+
+    def _accelerometer(self) -> tuple[float, float, float]:
+        if self.sensors is not None and self.sensors.latest_imu is not None:
+            return self.sensors.latest_imu.accel_frd_m_s2
+        return self.plant.specific_force_frd_floats()
+
+    def _navigate(self, truth: _Kinematics) -> _Kinematics:
+        """Sample the sensors on this control tick and update the estimate."""
+        sensors, estimator = self.sensors, self.estimator
+        assert sensors is not None and estimator is not None
+        t = self.t_s
+        imu = sensors.imu(
+            t, self.plant.specific_force_frd_floats(), truth.rates_frd_rad_s, truth.q_wxyz
+        )
+        gps, baro, mag = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
+        estimator.update(imu, gps, baro, mag)
+        nav = self._nav = estimator.state
+        return nav
+
     def _commander_input(self, state: _Kinematics | None = None) -> CommanderInput:
-        s = self._kinematics() if state is None else state
+        s = self.navigation_state if state is None else state
         _, x, y, _ = s.q_wxyz
         cos_tilt = min(max(1.0 - 2.0 * (x * x + y * y), -1.0), 1.0)
         pos = s.pos_ned_m
-        fx, fy, fz = self.plant.specific_force_frd_floats()
+        fx, fy, fz = self._accelerometer()
         task_landing = self._task is not None and self._task.landing
         return CommanderInput(
             t_s=self.t_s,
@@ -572,7 +635,7 @@ class Vehicle:
             tilt_rad=math.acos(cos_tilt),
             rates_xy_rad_s=math.hypot(s.rates_frd_rad_s[0], s.rates_frd_rad_s[1]),
             specific_force_m_s2=math.sqrt(fx * fx + fy * fy + fz * fz),
-            height_above_ground_m=self._height_above_ground(pos[2]),
+            height_above_ground_m=self._distance_to_ground(pos[2]),
             thrust_norm=self._thrust_norm,
             climb_rate_controlled=self._climb_rate_controlled,
             in_descend=self._in_descend,
@@ -588,7 +651,7 @@ class Vehicle:
             pos_ned_m=s.pos_ned_m,
             vel_ned_m_s=s.vel_ned_m_s,
             yaw_rad=yaw,
-            height_above_ground_m=self._height_above_ground(s.pos_ned_m[2]),
+            height_above_ground_m=self._distance_to_ground(s.pos_ned_m[2]),
         )
 
     def _start_task(self, ts: TaskState) -> None:
@@ -620,6 +683,8 @@ class Vehicle:
     def _control_update(self) -> list[float]:
         """One control tick: outer loop when due, inner loop; the rotor command to hold."""
         state = self._kinematics()
+        if self.estimator is not None:
+            state = self._navigate(state)
         if self._tick % self._outer_every == 0:
             self._outer_update(state)
         rotor = self._inner_update(state)
@@ -800,6 +865,7 @@ class Vehicle:
             custom_main=c.custom_main,
             custom_sub=c.custom_sub,
             landed_state=int(c.landed_state(task_landing)),
+            estimate=self._nav,
         )
 
 

@@ -1,0 +1,172 @@
+"""The baseline flight of ``flmpc run helix-sih --controller px4-position``, flown in
+process: the vehicle's own PX4-style position controller tracks the paper's helix (No.3,
+10 s ramp from a hover at 5 m) from SET_POSITION_TARGET_LOCAL_NED at 50 Hz.
+
+With sensor noise the controller flies on its estimate, as PX4 flies on EKF2's; real
+PX4 SIH measured 0.47 m whole-run 3D RMSE against its own estimate with position,
+velocity and acceleration targets (1.21 m with position only). The figures here are
+the SITL's, measured the same way (against the estimate the vehicle reports) and
+against the truth.
+
+Run as a script for the figures of several seeds (about 10 s a flight)::
+
+    python tests/sitl_plant/test_baseline_on_estimate.py [--seeds 0 1 2] [--position-only]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+if str(REPO) not in sys.path:  # run as a script
+    sys.path.insert(0, str(REPO))
+
+from mission.airframes import load_airframe  # noqa: E402
+from mission.config import load_mission  # noqa: E402
+from mission.trajectories import Relative, build_trajectory  # noqa: E402
+from offboard import frames  # noqa: E402
+from sitl_plant.commander import MainMode, ModeFlag, NavState  # noqa: E402
+from sitl_plant.quat import quat_to_euler_zyx  # noqa: E402
+from sitl_plant.vehicle import Vehicle  # noqa: E402
+
+CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
+SETPOINT_PERIOD_S = 0.02  # 50 Hz, as the PX4 measurement
+HOVER_BEFORE_OFFBOARD_S = 3.0
+
+
+@dataclass(frozen=True)
+class BaselineFigures:
+    estimate_rmse_m: float  # whole-run 3D RMSE, position the vehicle reports vs reference
+    truth_rmse_m: float  # the same against the true position
+    estimate_error_rms_m: float  # |estimate - truth| RMS over the flight
+
+
+def fly_baseline(
+    *,
+    sensor_noise: bool,
+    seed: int = 0,
+    position_only: bool = False,
+    duration_s: float | None = None,
+) -> BaselineFigures:
+    """Take off to 5 m, hover, then stream the helix-sih reference as position targets
+    (plus velocity and acceleration unless ``position_only``) at 50 Hz in OFFBOARD."""
+    mission = load_mission("helix-sih")
+    duration = mission.duration_s if duration_s is None else duration_s
+    inner = build_trajectory(mission.trajectory, duration)
+    vehicle = Vehicle(load_airframe(mission.airframe), sensor_noise=sensor_noise, seed=seed)
+    vehicle.run_until(2.1)
+    assert vehicle.command_arm(True).accepted
+    assert vehicle.command_takeoff(vehicle.home_alt_m + mission.start.takeoff_altitude_m).accepted
+    while vehicle.nav_state is not NavState.AUTO_LOITER:
+        vehicle.step(0.1)
+        assert vehicle.t_s < 30.0, "no loiter after the takeoff"
+    vehicle.step(HOVER_BEFORE_OFFBOARD_S)
+
+    nav = vehicle.navigation_state
+    start_enu = frames.ned_to_enu(np.array(nav.pos_ned_m))
+    yaw_enu = frames.yaw_ned_to_enu(quat_to_euler_zyx(nav.q_wxyz)[2])
+    trajectory = Relative(inner, tuple(float(x) for x in start_enu), yaw_enu)  # type: ignore[arg-type]
+    nan3 = (math.nan, math.nan, math.nan)
+
+    def send(t_local: float) -> None:
+        ref = trajectory.evaluate(np.array([t_local]))
+        pos, vel, acc = (frames.enu_to_ned(ref.pos_derivs_m[0, k]) for k in range(3))
+        yaw = frames.yaw_enu_to_ned(float(ref.yaw_derivs[0, 0]))
+        if position_only:
+            ok = vehicle.set_position_target_local_ned(pos, nan3, nan3, yaw, math.nan)
+        else:
+            ok = vehicle.set_position_target_local_ned(
+                pos, vel, acc, yaw, -float(ref.yaw_derivs[0, 1])
+            )
+        assert ok
+
+    t0 = vehicle.t_s
+    send(0.0)
+    assert vehicle.command_set_mode(CUSTOM, MainMode.OFFBOARD, 0).accepted
+    est, truth, ref_pos = [], [], []
+    steps = round(duration / SETPOINT_PERIOD_S)
+    for k in range(steps):
+        send(vehicle.t_s - t0)
+        vehicle.step(SETPOINT_PERIOD_S)
+        t_local = vehicle.t_s - t0
+        est.append(vehicle.navigation_state.pos_ned_m)
+        truth.append(vehicle.plant_state.pos_ned_m.tolist())
+        ref = trajectory.evaluate(np.array([t_local])).pos_derivs_m[0, 0]
+        ref_pos.append(frames.enu_to_ned(ref))
+        if k % 50 == 0:
+            assert vehicle.nav_state is NavState.OFFBOARD, "left OFFBOARD"
+    e, r, tr = np.array(est), np.array(ref_pos), np.array(truth)
+
+    def rmse(pos: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((pos - r) ** 2, axis=1))))
+
+    return BaselineFigures(
+        estimate_rmse_m=rmse(e),
+        truth_rmse_m=rmse(tr),
+        estimate_error_rms_m=float(np.sqrt(np.mean(np.sum((e - tr) ** 2, axis=1)))),
+    )
+
+
+# Real PX4 SIH (v1.18 development), measured against its own estimate: see
+# docs/sitl-vehicle.md ("Sensor noise and the estimator") for why the SITL stays below.
+PX4_PVA_RMSE_M = 0.47
+PX4_POSITION_ONLY_RMSE_M = 1.21
+
+
+def test_the_baseline_on_the_true_state_tracks_the_helix_to_a_seventh_of_a_metre():
+    figures = fly_baseline(sensor_noise=False)
+    assert figures.estimate_rmse_m == pytest.approx(figures.truth_rmse_m, abs=1e-9)
+    assert 0.12 < figures.truth_rmse_m < 0.16  # flmpc run: 0.137 m
+
+
+def test_the_baseline_flying_on_its_estimate_tracks_worse_and_the_estimate_stays_close():
+    perfect = fly_baseline(sensor_noise=False)
+    noisy = fly_baseline(sensor_noise=True, seed=0)
+    # the estimate's errors reach the tracking, against the estimate and more so the truth
+    assert noisy.estimate_rmse_m > perfect.estimate_rmse_m + 0.01
+    assert noisy.truth_rmse_m > noisy.estimate_rmse_m
+    # measured: 0.154-0.166 m against the estimate over seeds 0-2 (PX4: 0.47 m)
+    assert 0.14 < noisy.estimate_rmse_m < 0.20
+    assert noisy.estimate_rmse_m < PX4_PVA_RMSE_M
+    # a converged GPS-aided estimate: about a decimetre from the truth
+    assert 0.05 < noisy.estimate_error_rms_m < 0.16
+
+
+def test_the_baseline_with_position_targets_only_lags_by_about_a_metre_as_px4():
+    noisy = fly_baseline(sensor_noise=True, seed=0, position_only=True)
+    # MPC_XY_P / MPC_Z_P 0.95 / 1 m/s per m: 1 m/s of climb alone lags 1 m
+    assert PX4_POSITION_ONLY_RMSE_M * 0.8 < noisy.estimate_rmse_m < PX4_POSITION_ONLY_RMSE_M * 1.1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--position-only", action="store_true")
+    args = parser.parse_args(argv)
+    kind = "position only" if args.position_only else "position + velocity + acceleration"
+    perfect = fly_baseline(sensor_noise=False, position_only=args.position_only)
+    print(f"{kind}; true state: RMSE {perfect.truth_rmse_m:.3f} m")
+    rows = []
+    for seed in args.seeds:
+        f = fly_baseline(sensor_noise=True, seed=seed, position_only=args.position_only)
+        rows.append((f.estimate_rmse_m, f.truth_rmse_m, f.estimate_error_rms_m))
+        print(
+            f"seed {seed}: RMSE vs estimate {f.estimate_rmse_m:.3f} m, vs truth "
+            f"{f.truth_rmse_m:.3f} m, |estimate - truth| RMS {f.estimate_error_rms_m:.3f} m"
+        )
+    mean = np.mean(rows, axis=0)
+    print(
+        f"mean: vs estimate {mean[0]:.3f} m, vs truth {mean[1]:.3f} m, estimate error {mean[2]:.3f} m"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

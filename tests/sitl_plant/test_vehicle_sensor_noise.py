@@ -1,0 +1,137 @@
+"""The vehicle with sensor noise: its loops and its telemetry use the estimate, its truth
+log keeps the truth (and adds the estimate), and a seed makes it reproducible."""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mission.airframes import load_airframe
+from sitl_plant.commander import MainMode, ModeFlag, NavState
+from sitl_plant.mavlink_server import SitlServer, SitlWireConfig
+from sitl_plant.truth_log import ESTIMATE_COLUMNS, read_truth_log
+from sitl_plant.vehicle import Vehicle
+
+CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
+HOLD = (0.5, -0.3, -3.0)
+
+
+@pytest.fixture(scope="module")
+def airframe():
+    return load_airframe("sih-quadx")
+
+
+def _hovering(airframe, seed: int = 0, **kwargs) -> Vehicle:
+    vehicle = Vehicle(airframe, sensor_noise=True, seed=seed, **kwargs)
+    vehicle.run_until(2.1)
+    assert vehicle.command_arm(True).accepted
+    for _ in range(25):
+        vehicle.set_position_target_local_ned(HOLD)
+        vehicle.step(0.02)
+    assert vehicle.command_set_mode(CUSTOM, MainMode.OFFBOARD, 0).accepted
+    for _ in range(500):  # 10 s
+        vehicle.set_position_target_local_ned(HOLD)
+        vehicle.step(0.02)
+    return vehicle
+
+
+@pytest.fixture(scope="module")
+def hovering(airframe):
+    return _hovering(airframe)
+
+
+def test_that_noise_is_off_unless_asked_for(airframe):
+    assert not Vehicle(airframe).sensor_noise
+    assert Vehicle(airframe).sensors is None
+    assert Vehicle(airframe, params={"SIM_SENS_NOISE": 1}).sensor_noise
+    own = replace(airframe, autopilot_params=(("SIM_SENS_NOISE", 1.0),))
+    assert Vehicle(own).sensor_noise  # an airframe file's autopilot_params
+    assert not Vehicle(own, sensor_noise=False).sensor_noise  # the argument wins
+    vehicle = Vehicle(airframe, sensor_noise=True)
+    assert vehicle.params.get("SIM_SENS_NOISE") == 1  # PARAM_VALUE tells what runs
+    assert vehicle.params.set("SIM_SENS_NOISE", 0) == (False, 1)  # chosen at start only
+
+
+def test_that_the_vehicle_flies_on_its_estimate(hovering):
+    vehicle = copy.deepcopy(hovering)
+    assert vehicle.nav_state is NavState.OFFBOARD
+    truth, nav = [], []
+    for _ in range(250):  # 5 s of hold
+        vehicle.set_position_target_local_ned(HOLD)
+        vehicle.step(0.02)
+        truth.append(vehicle.plant_state.pos_ned_m.copy())
+        nav.append(vehicle.navigation_state.pos_ned_m)
+    truth_a, nav_a = np.array(truth), np.array(nav)
+    # the estimate holds the setpoint (it is what is controlled) ...
+    assert np.abs(nav_a - HOLD).max() < 0.15
+    # ... the truth wanders with the estimate's error, a decimetre or so
+    error = np.linalg.norm(truth_a - nav_a, axis=1)
+    assert 0.005 < np.sqrt(np.mean(error**2)) < 0.3
+    assert not np.allclose(truth_a, nav_a, atol=1e-3)
+    # the estimated attitude differs from the true one by a few mrad
+    est_q = np.array(vehicle.navigation_state.q_wxyz)
+    true_q = vehicle.plant_state.q_wxyz
+    assert 0.0 < 2.0 * math.acos(min(1.0, abs(float(est_q @ true_q)))) < 0.03
+
+
+def test_that_the_telemetry_sends_the_estimate_and_the_sensors(hovering):
+    vehicle = copy.deepcopy(hovering)
+    config = SitlWireConfig(api_local_port=0, api_port=9, gcs_enabled=False, lockstep=True)
+    server = SitlServer(vehicle, config)
+    try:
+        server._snap_valid = False
+        odometry = server._msg_odometry()
+        nav = vehicle.navigation_state
+        assert (odometry.x, odometry.y, odometry.z) == pytest.approx(nav.pos_ned_m, abs=1e-5)
+        assert (odometry.vx, odometry.vy, odometry.vz) == pytest.approx(nav.vel_ned_m_s, abs=1e-5)
+        assert list(odometry.q) == pytest.approx(list(nav.q_wxyz), abs=1e-6)
+        local = server._msg_local_position_ned()
+        assert local.x == pytest.approx(nav.pos_ned_m[0], abs=1e-5)
+        position = server._msg_global_position_int()
+        lat, lon, _ = vehicle.lat_lon_alt(nav.pos_ned_m)
+        assert position.lat == round(lat * 1e7) and position.lon == round(lon * 1e7)
+        # GPS_RAW_INT is the receiver's fix, HIGHRES_IMU the raw IMU, SCALED_PRESSURE the baro
+        fix = vehicle.sensors.latest_gps
+        gps = server._msg_gps_raw_int()
+        assert (gps.lat, gps.lon) == (round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7))
+        imu = server._msg_highres_imu()
+        sample = vehicle.sensors.latest_imu
+        assert (imu.xacc, imu.xgyro) == pytest.approx(
+            (sample.accel_frd_m_s2[0], sample.gyro_frd_rad_s[0])
+        )
+        pressure = server._msg_scaled_pressure()
+        assert pressure.press_abs == pytest.approx(vehicle.sensors.latest_baro.pressure_pa / 100.0)
+    finally:
+        server.close()
+
+
+def test_that_the_truth_log_keeps_the_truth_adds_the_estimate_and_is_reproducible(
+    airframe, tmp_path
+):
+    def fly(seed: int, name: str) -> bytes:
+        path = tmp_path / name
+        vehicle = _hovering(airframe, seed=seed, truth_log_path=path)
+        vehicle.close()
+        return path.read_bytes()
+
+    first, again, other = fly(3, "a.csv"), fly(3, "b.csv"), fly(4, "c.csv")
+    assert first == again
+    assert first != other
+    data = read_truth_log(tmp_path / "a.csv")
+    header = (tmp_path / "a.csv").read_text().split("\n", 1)[0].split(",")
+    assert tuple(header[-len(ESTIMATE_COLUMNS) :]) == ESTIMATE_COLUMNS
+    flying = data["t_s"] > 5.0
+    gap = np.linalg.norm(data["est_pos_ned_m"][flying] - data["pos_ned_m"][flying], axis=1)
+    assert 0.0 < gap.max() < 0.5
+    assert np.abs(data["pos_ned_m"][-1] - HOLD).max() < 0.5  # the true position, flown there
+
+
+def test_that_a_noiseless_truth_log_has_no_estimate_columns(airframe, tmp_path):
+    with Vehicle(airframe, truth_log_path=tmp_path / "t.csv") as vehicle:
+        vehicle.step(0.1)
+    data = read_truth_log(tmp_path / "t.csv")
+    assert "est_pos_n_m" not in data
