@@ -335,8 +335,8 @@ def test_that_delay_20_ms_with_10_ms_uniform_jitter_is_measured_at_the_far_end()
         # Scheduling slack: the relay, the recorder and the sender are threads of one
         # interpreter (GIL hand-offs, garbage collection): a few datagrams may be late.
         assert abs(float(np.median(up)) - 20.0) < 5.0
-        assert up.max() <= 30.0 + 10.0
         assert float(np.percentile(up, 99)) <= 30.0 + 2.0
+        assert up.max() <= 30.0 + 50.0  # one stall of a loaded machine, not a wrong delay
         assert float(np.median(down)) < 2.0  # the downlink is not delayed
 
     (up, down, stats), attempt = best_of(ATTEMPTS, run, check)

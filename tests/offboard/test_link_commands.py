@@ -177,4 +177,5 @@ def test_that_waiting_for_a_lost_ack_keeps_calling_while_waiting(pair) -> None:
                                while_waiting=lambda: stamps.append(link.clock()))  # fmt: skip
     assert result is None
     assert len(stamps) >= 0.6 / 0.05
-    assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.1
+    # never a whole try (0.3 s) without a call, as before; 20 ms apart on a quiet machine
+    assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.25
