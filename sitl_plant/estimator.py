@@ -325,7 +325,7 @@ class Estimator:
             q = np.array([0.0, qv, qa, qbg, qba])
             p0 = np.diag(
                 [
-                    max(0.9, spec.gps_pos_noise) ** 2,
+                    spec.gps_pos_noise**2,  # until the alignment resets it to the first fix
                     spec.gps_vel_noise**2,
                     spec.angle_err_init_rad**2,
                     spec.gyro_bias_init_rad_s**2,
@@ -344,7 +344,12 @@ class Estimator:
             a,
             np.array([0.0, qv, qba, spec.baro_bias_nsd**2]),
             np.diag(
-                [1.78**2, spec.gps_vel_noise**2, spec.accel_bias_init_m_s2**2, spec.baro_noise**2]
+                [
+                    (1.5 * spec.gps_pos_noise) ** 2,  # until the alignment (first fix)
+                    spec.gps_vel_noise**2,
+                    spec.accel_bias_init_m_s2**2,
+                    spec.baro_noise**2,
+                ]
             ),
             self.dt_s,
         )
@@ -488,9 +493,14 @@ class Estimator:
         yaw = _heading_from_mag(q, self._latest_mag.field_frd_gauss, self._declination)
         q = _qnorm(_qmul((math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)), q))
         pos: V3 = (0.0, 0.0, 0.0)
-        if self._latest_gps is not None:
-            north, east, _ = self._latest_gps.pos_ned_m
-            pos = (north, east, self.home_alt_m - self._latest_gps.alt_m)
+        gps = self._latest_gps
+        if gps is not None:  # EKF2 resets the position to the fix, with its variance
+            north, east, _ = gps.pos_ned_m
+            pos = (north, east, self.home_alt_m - gps.alt_m)
+            spec = self.spec
+            pos_var = max(gps.eph_m, spec.gps_pos_noise) ** 2
+            self._kf_n.p[0, 0] = self._kf_e.p[0, 0] = pos_var
+            self._kf_d.p[0, 0] = max(gps.epv_m, 1.5 * spec.gps_pos_noise) ** 2
         if self._latest_baro is not None:
             self._baro_offset = self._latest_baro.altitude_m - (self.home_alt_m - pos[2])
         self._qc = self._qo = q

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -135,3 +136,72 @@ def test_that_a_noiseless_truth_log_has_no_estimate_columns(airframe, tmp_path):
         vehicle.step(0.1)
     data = read_truth_log(tmp_path / "t.csv")
     assert "est_pos_n_m" not in data
+
+
+def _lockstep_run(tmp_path, name: str, seed: int) -> bytes:
+    """``flmpc sitl --lockstep --sensor-noise`` with a scripted peer: every ODOMETRY
+    answered at once with a position setpoint stamped with its time; arm at 2.2 s,
+    OFFBOARD at 2.4 s, take off for 1 m up; the SITL stops itself at 5.5 s."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as ml
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    log = tmp_path / name
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    peer = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mission.sitl_launch", "--lockstep", "--sensor-noise",
+         "--seed", str(seed), "--duration", "5.5", "--truth-log", str(log), "--no-gcs",
+         "--api-port", str(port), "--api-local-port", "0"],
+        cwd=repo, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        armed = offboard = False
+        mask = 0b0000_1101_1111_1000  # position only, yaw rate ignored
+        while proc.poll() is None:
+            odo = peer.recv_match(type="ODOMETRY", blocking=True, timeout=5.0)
+            if odo is None:
+                continue
+            t_ms = odo.time_usec // 1000
+            if t_ms >= 2200 and not armed:
+                peer.mav.command_long_send(
+                    1, 1, ml.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                )
+                armed = True
+            if t_ms >= 2400 and not offboard:
+                peer.mav.command_long_send(1, 1, ml.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+                offboard = True
+            peer.mav.set_position_target_local_ned_send(
+                t_ms, 1, 1, ml.MAV_FRAME_LOCAL_NED, mask, 0.0, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert "lockstep_timeout" not in err.splitlines()[-1], err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        peer.close()
+    return log.read_bytes()
+
+
+@pytest.mark.integration
+def test_that_lockstep_runs_with_sensor_noise_and_one_seed_give_identical_truth_logs(tmp_path):
+    first = _lockstep_run(tmp_path, "a.csv", seed=7)
+    assert first == _lockstep_run(tmp_path, "b.csv", seed=7)
+    assert first != _lockstep_run(tmp_path, "c.csv", seed=8)
+    data = read_truth_log(tmp_path / "a.csv")
+    assert data["t_s"][-1] == pytest.approx(5.5, abs=0.011)
+    assert data["custom_main"][-1] == 6.0 and data["armed"][-1] == 1.0  # OFFBOARD, flying
+    # off the ground on PX4's takeoff ramp (1 s spool-up, MPC_TKO_RAMP_T 3 s), climbing
+    assert data["pos_d_m"][-1] < -0.05 and data["vel_d_m_s"][-1] < -0.1
+    assert np.abs(data["est_pos_d_m"][-1] - data["pos_d_m"][-1]) < 0.5
