@@ -23,3 +23,6 @@ rotors:
   - {position_frd_m: [-0.2, -0.2, 0.0], spin: 1}   # 1: rear-left
   - {position_frd_m: [0.2, -0.2, 0.0], spin: -1}   # 2: front-left
   - {position_frd_m: [-0.2, 0.2, 0.0], spin: -1}   # 3: rear-right
+# PX4 SIH's sensor noise and an EKF2-like estimator for the loops and the telemetry (off
+# by default, docs/sitl-vehicle.md): uncomment, or `flmpc sitl --sensor-noise`.
+# autopilot_params: {SIM_SENS_NOISE: 1}
