@@ -47,8 +47,9 @@ What it leaves out (documented approximations):
   yawing while biased) are not in the covariance;
 - the covariance is propagated at the fusion events over the elapsed ticks (exactly,
   for this linear model) instead of every 10 ms;
-- EKF2's GPS quality checks and the 10 s they take, fake-position fusion before GPS,
-  zero-velocity updates at rest, the range finder and terrain estimator (SIH's distance
+- EKF2's GPS quality checks, fake-position fusion before GPS, zero-velocity updates at
+  rest, the inhibition of accelerometer-bias learning (EKF2 learns a bias axis only at
+  rest or while that axis carries the specific force), the range finder and terrain estimator (SIH's distance
   sensor is noise-free: the vehicle reads the true height for it), the 3D magnetic
   field states (earth field, magnetometer biases), drag fusion (off in SIH), the yaw
   emergency estimator, resets and covariance limits;
