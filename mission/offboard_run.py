@@ -249,6 +249,7 @@ def sitl_child(
     lockstep: bool,
     signing_key: SigningKey | None,
     environ: dict[str, str] | None = None,
+    sensor_noise: bool = False,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
@@ -261,6 +262,8 @@ def sitl_child(
     ]  # fmt: skip
     if lockstep:
         cmd.append("--lockstep")
+    if sensor_noise:
+        cmd.append("--sensor-noise")
     if not mission.wind.is_calm:
         cmd += ["--wind", str(mission_file)]
     env = dict(os.environ if environ is None else environ)
@@ -302,6 +305,7 @@ def run_with_sitl(
     signing_key: SigningKey | None = None,
     require_signed: bool | None = None,
     signing_timestamp_file: Path | None = None,
+    sensor_noise: bool = False,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
@@ -315,8 +319,9 @@ def run_with_sitl(
     port = _free_udp_port()
     truth_path = out_dir / TRUTH_FILE
     cmd, env = sitl_child(
-        mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key
-    )
+        mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key,
+        sensor_noise=sensor_noise,
+    )  # fmt: skip
     signing = None
     if signing_key is not None:
         signing = LinkSigning(
@@ -393,6 +398,9 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         description="Start the bundled SITL in lockstep on free ports, fly the mission over "
         "MAVLink, stop the SITL and print the table computed against its truth log.",
     )  # fmt: skip
+    run.add_argument("--sensor-noise", action="store_true",
+                     help="the SITL flies on an EKF2-like estimate from PX4 SIH's noisy sensors "
+                     "(docs/sitl-vehicle.md); the table stays on the true state")
     _common(run)
     run.set_defaults(handler=run_run_command)
 
@@ -471,6 +479,7 @@ def run_run_command(args: argparse.Namespace) -> int:
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,
         lockstep=args.lockstep is not False, controller=args.controller,
         signing_key=key, require_signed=require, signing_timestamp_file=timestamp_file,
+        sensor_noise=args.sensor_noise,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

@@ -70,7 +70,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_plant.quat import Quat
+from sitl_plant.quat import Quat, qmul, qnormalize
 from sitl_plant.sensors import BaroSample, GpsSample, ImuSample, MagSample
 
 V3 = tuple[float, float, float]
@@ -130,23 +130,6 @@ class EstimatedState(NamedTuple):
 # -- quaternion helpers on float tuples (body -> world, Hamilton) --------------------------
 
 
-def _qmul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def _qnorm(q: Quat) -> Quat:
-    w, x, y, z = q
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    return w * n, x * n, y * n, z * n
-
-
 def _qexp(rx: float, ry: float, rz: float) -> Quat:
     """Quaternion of the rotation vector (rx, ry, rz) (rad)."""
     angle2 = rx * rx + ry * ry + rz * rz
@@ -199,7 +182,7 @@ def _heading_from_mag(q: Quat, mag_frd: V3, declination_rad: float) -> float:
     read ``mag_frd``."""
     yaw = _yaw(q)
     # remove the yaw of q: q_tilt = yaw^-1 * q (body -> level frame)
-    q_tilt = _qmul((math.cos(0.5 * yaw), 0.0, 0.0, -math.sin(0.5 * yaw)), q)
+    q_tilt = qmul((math.cos(0.5 * yaw), 0.0, 0.0, -math.sin(0.5 * yaw)), q)
     lx, ly, _ = _rotate(q_tilt, mag_frd)
     return _wrap_pi(math.atan2(-ly, lx) + declination_rad)
 
@@ -492,7 +475,7 @@ class Estimator:
         q = _tilt_quat((s[0] / n, s[1] / n, s[2] / n))
         assert self._latest_mag is not None
         yaw = _heading_from_mag(q, self._latest_mag.field_frd_gauss, self._declination)
-        q = _qnorm(_qmul((math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)), q))
+        q = qnormalize(qmul((math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)), q))
         pos: V3 = (0.0, 0.0, 0.0)
         gps = self._latest_gps
         if gps is not None:  # EKF2 resets the position to the fix, with its variance
@@ -610,7 +593,7 @@ class Estimator:
         p = self._pc
         self._pc = (p[0] + (vn + nn) * h, p[1] + (ve + ne) * h, p[2] + (vd + nd) * h)
         self._vc = (nn, ne, nd)
-        self._qc = _qnorm(_qmul(self._qc, _qexp(rx, ry, rz)))
+        self._qc = qnormalize(qmul(self._qc, _qexp(rx, ry, rz)))
         self._core_t = self._acc_t
         self._core_tick += self._acc_ticks
         self._acc_dang = _ZERO3
@@ -721,7 +704,7 @@ class Estimator:
 
     def _rotate_core(self, rn: float, re: float, rd: float) -> None:
         """Rotate the core attitude by a small world-frame rotation vector."""
-        self._qc = _qnorm(_qmul(_qexp(rn, re, rd), self._qc))
+        self._qc = qnormalize(qmul(_qexp(rn, re, rd), self._qc))
 
     def _add_gyro_bias_world(self, bn: float, be: float, bd: float) -> None:
         # the error model's bias error is world-frame with d(tilt)/dt = -bias error, so a
@@ -749,7 +732,7 @@ class Estimator:
         p_old = (p_raw[0] + c[3], p_raw[1] + c[4], p_raw[2] + c[5])
         # attitude: delta angle that rotates the output onto the core, applied per IMU tick
         qw, qx, qy, qz = self._qc
-        err = _qmul((qw, -qx, -qy, -qz), q_old)
+        err = qmul((qw, -qx, -qy, -qz), q_old)
         scalar = -2.0 if err[0] >= 0.0 else 2.0
         delay = max(self._delay_ticks * self.dt_s, self.dt_s)
         att_gain = 0.5 * self.dt_s / delay
