@@ -28,6 +28,9 @@ Vec = NDArray[np.float64]
 
 JERK_FEEDBACK = ("auto", "measured", "planned")
 JERK = [3, 7, 11]  # jerk entries of W
+# Tilt makes the horizontal jerk, and the autopilot turns the vehicle: those are the
+# planned ones. Vertical jerk is the law's own thrust rate (xi2): measured is exact.
+PLANNED_JERK = [3, 7]
 
 
 @dataclass(frozen=True)
@@ -103,9 +106,9 @@ class ControllerParams:
     mpc: MpcParams = field(default_factory=MpcParams)
     observer: ObserverParams = field(default_factory=ObserverParams)
     tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)
-    # Where the chains' jerk comes from: "measured" (the body rates), "planned" (the
-    # controller's own plan, propagated), or "auto": planned when an autopilot's attitude
-    # or rate loop sits between the law and the rotors, measured in torque mode.
+    # Where the x and y chains' jerk comes from: "measured" (the body rates), "planned"
+    # (the controller's own plan, propagated), or "auto": planned when an autopilot's
+    # attitude or rate loop sits between the law and the rotors, measured in torque mode.
     jerk_feedback: str = "auto"
 
     def _validate(self) -> None:
@@ -142,8 +145,8 @@ class FLMPCController:
 
     ``inner_loop``: the output goes to an autopilot's attitude or rate loop (attitude and
     rates setpoints), not to the rotors. That loop, not the law, then decides the body
-    rates, so the jerk they imply is not the chain's state: with ``jerk_feedback``
-    "auto" the chains take the plan's own jerk instead. Fed back through a delayed
+    rates, so the horizontal jerk they imply is not the chain's state: with
+    ``jerk_feedback`` "auto" the x and y chains take the plan's own jerk instead. Fed back through a delayed
     link, the measured jerk is a high-gain path that the plan keeps reacting to (the
     paper's helix in attitude mode, 20 +- 10 ms delay and 10 % loss each way: 1.1 m RMSE
     measured, 0.045 m planned; docs/controller-parameters.md)."""
@@ -218,7 +221,7 @@ class FLMPCController:
         """Start from hover thrust (or ``xi1_n``), as the paper's runs do."""
         self.xi1 = self.model.hover_thrust_n if xi1_n is None else xi1_n
         self.xi2 = xi2_n_s
-        self._next_jerk: Vec | None = None  # the plan's jerk at the next step (planned_jerk)
+        self._next_jerk: Vec | None = None  # the plan's x, y jerk at the next step (planned_jerk)
         if self.observer is not None:
             self.observer.reset()
 
@@ -248,7 +251,7 @@ class FLMPCController:
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         if self.planned_jerk and self._next_jerk is not None:
             W = W.copy()
-            W[JERK] = self._next_jerk
+            W[PLANNED_JERK] = self._next_jerk
         if self.observer is not None:
             drag = self.model.drag_per_mass_1_s * state.vel_m_s
             d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]] - drag)
@@ -281,7 +284,7 @@ class FLMPCController:
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         thrust = self._advance_thrust(u1)
         # constant snap over the period: exact
-        self._next_jerk = W[JERK] + solution.V[:3] * self.period_s
+        self._next_jerk = W[PLANNED_JERK] + solution.V[:2] * self.period_s
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=W_ref[0],
             ref_pos_m=pd[0, 0].copy(),

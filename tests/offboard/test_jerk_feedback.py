@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Helix
-from offboard.controller import JERK, ControllerParams, FLMPCController
+from offboard.controller import JERK, PLANNED_JERK, ControllerParams, FLMPCController
 from offboard.model import VehicleModel
 from offboard.state import VehicleState
 from offboard.validation import InvalidValue
@@ -21,16 +21,28 @@ def _spinning(t: float) -> VehicleState:
     )
 
 
+def _still(t: float) -> VehicleState:
+    return VehicleState(t, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+
+
+def _measured_jerk(state: VehicleState) -> np.ndarray:
+    return FLMPCController(MODEL, ControllerParams(), Helix()).update(state).W[JERK]
+
+
 def test_that_with_an_inner_loop_the_second_step_starts_from_the_plans_jerk() -> None:
     controller = FLMPCController(MODEL, ControllerParams(), Helix(), inner_loop=True)
     assert controller.planned_jerk
     first = controller.update(_spinning(0.0))
-    second = controller.update(_spinning(PERIOD))
-    # the first step has no plan yet: measured; the second: the first plan, one period on
-    measured = FLMPCController(MODEL, ControllerParams(), Helix()).update(_spinning(0.0)).W[JERK]
-    np.testing.assert_allclose(first.W[JERK], measured, atol=1e-12)
-    np.testing.assert_allclose(second.W[JERK], first.W[JERK] + first.V[:3] * PERIOD, atol=1e-12)
-    assert np.max(np.abs(second.W[JERK] - measured)) > 1.0  # it did ignore the rates
+    # the rates stop (the autopilot's doing): the measured jerk drops, the plan's does not
+    second = controller.update(_still(PERIOD))
+    np.testing.assert_allclose(first.W[JERK], _measured_jerk(_spinning(0.0)), atol=1e-12)
+    expected = first.W[PLANNED_JERK] + first.V[:2] * PERIOD
+    np.testing.assert_allclose(second.W[PLANNED_JERK], expected, atol=1e-12)
+    assert np.min(np.abs(second.W[PLANNED_JERK] - _measured_jerk(_still(PERIOD))[:2])) > 1.0
+    # vertical jerk is the law's own thrust rate: measured, as in torque mode
+    torque_mode = FLMPCController(MODEL, ControllerParams(), Helix())
+    torque_mode.update(_spinning(0.0))
+    assert second.W[11] == torque_mode.update(_still(PERIOD)).W[11]
 
 
 def test_that_torque_mode_feeds_back_the_measured_jerk() -> None:
