@@ -1445,7 +1445,8 @@ class SitlServer:
         return self._status_now
 
     def _home(self) -> Any:
-        return self._status().home
+        # checked every tick: straight from the commander, not a whole status snapshot
+        return self.vehicle.commander.home
 
     def _msg_heartbeat(self) -> Message:
         s = self._status()

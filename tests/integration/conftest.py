@@ -76,6 +76,34 @@ class SitlProcess:
         raise AssertionError(f"SITL printed no counters:\n{text}")
 
 
+def launch_sitl(
+    out_dir: Path, *extra: str, wait_s: float = 10.0, name: str = "sitl"
+) -> SitlProcess:
+    """A SITL on fresh ports (``extra``: more ``flmpc sitl`` options), once it has printed
+    its start line (``wait_s`` at most); its stderr goes to ``out_dir/NAME.stderr``. The
+    caller stops it (``start_sitl`` does for a test; module fixtures call ``stop``)."""
+    api, gcs, api_local, gcs_local = free_udp_ports(4)
+    stderr_path = out_dir / f"{name}.stderr"
+    args = [
+        sys.executable, "-m", "mission.sitl_launch",
+        "--api-port", str(api), "--gcs-port", str(gcs),
+        "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
+        *extra,
+    ]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    with stderr_path.open("w") as err:
+        proc = subprocess.Popen(
+            args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
+        )
+    sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
+            return sitl
+        time.sleep(0.02)
+    raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
+
+
 @pytest.fixture
 def start_sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
     """Factory: ``start_sitl(*extra_args)`` starts a SITL on fresh ports and waits (10 s at
@@ -83,29 +111,9 @@ def start_sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
     started: list[SitlProcess] = []
 
     def start(*extra: str, wait_s: float = 10.0) -> SitlProcess:
-        api, gcs, api_local, gcs_local = free_udp_ports(4)
-        stderr_path = tmp_path / f"sitl-{len(started)}.stderr"
-        args = [
-            sys.executable, "-m", "mission.sitl_launch",
-            "--api-port", str(api), "--gcs-port", str(gcs),
-            "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
-            *extra,
-        ]  # fmt: skip
-        env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        with stderr_path.open("w") as err:
-            proc = subprocess.Popen(
-                args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
-            )
-        sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
+        sitl = launch_sitl(tmp_path, *extra, wait_s=wait_s, name=f"sitl-{len(started)}")
         started.append(sitl)
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline:
-            if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
-                return sitl
-            if proc.poll() is not None:
-                break
-            time.sleep(0.02)
-        raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
+        return sitl
 
     yield start
     for sitl in started:

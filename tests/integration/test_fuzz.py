@@ -25,7 +25,6 @@ import os
 import random
 import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -41,7 +40,7 @@ from mission.config import load_mission
 from mission.offboard_run import run_offboard, run_with_sitl, truth_summary
 from offboard.process import OffboardProcess
 
-from .conftest import REPO, SitlProcess, free_udp_ports
+from .conftest import launch_sitl
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as ml
@@ -363,27 +362,6 @@ class Flight:
                 f"offboard link {self.summary.get('link', {}).get('counters')}")  # fmt: skip
 
 
-def _start_sitl(out: Path, *extra: str) -> SitlProcess:
-    """``python -m mission.sitl_launch`` on fresh ports (the conftest's ``start_sitl``,
-    for a module-scoped flight)."""
-    api, gcs, api_local, gcs_local = free_udp_ports(4)
-    stderr_path = out / "sitl.stderr"
-    args = [sys.executable, "-m", "mission.sitl_launch", "--api-port", str(api), "--gcs-port", str(gcs),
-            "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local), *extra]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with stderr_path.open("w") as err:
-        proc = subprocess.Popen(
-            args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
-        )
-    sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline and proc.poll() is None:
-        if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
-            return sitl
-        time.sleep(0.02)
-    raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
-
-
 @contextlib.contextmanager
 def _bounded_missions(wall_s: float) -> Iterator[None]:
     """Every OffboardProcess run here ends within about ``wall_s``: its own wall-clock
@@ -410,7 +388,7 @@ def fly_fuzzed(out: Path, to_sitl: tuple[bytes, ...], to_offboard: tuple[bytes, 
     has pinned the vehicle (its ``vehicle: ...`` line)."""
     out.mkdir(parents=True, exist_ok=True)
     truth = out / "truth.csv"
-    sitl = _start_sitl(out, "--airframe", "paper", "--lockstep", "--no-gcs", "--physics-rate", "1000",
+    sitl = launch_sitl(out, "--airframe", "paper", "--lockstep", "--no-gcs", "--physics-rate", "1000",
                        "--truth-log", str(truth))  # fmt: skip
     try:
         fuzzer = Fuzzer(sitl.api_local_port, sitl.api_port, to_sitl, to_offboard)
@@ -580,7 +558,7 @@ def test_that_the_offboard_link_counts_every_strangers_datagram_as_foreign_and_f
 
 def test_that_the_stop_line_counters_are_read(tmp_path: Path) -> None:
     """The harness itself: SIGTERM gives the stop line, parsed into a dict."""
-    sitl = _start_sitl(tmp_path, "--no-gcs", "--lockstep")
+    sitl = launch_sitl(tmp_path, "--no-gcs", "--lockstep")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         for datagram in (b"", b"\x01\x02", b"\xfd\x09"):
             sock.sendto(datagram, ("127.0.0.1", sitl.api_local_port))

@@ -42,7 +42,7 @@ from pymavlink.dialects.v20 import common as ml
 
 from sitl_plant.truth_log import read_truth_log
 
-from .conftest import REPO, Peer, SitlProcess, free_udp_ports, open_peer
+from .conftest import REPO, Peer, launch_sitl, open_peer
 
 pytestmark = pytest.mark.integration
 
@@ -69,31 +69,6 @@ class Outcome:
         return [line for line in self.proc.stderr.splitlines() if needle in line]
 
 
-def _start_sitl(out: Path) -> SitlProcess:
-    """``python -m mission.sitl_launch --lockstep`` on fresh ports with a truth log (the
-    conftest's ``start_sitl``, for a module-scoped scenario)."""
-    api, gcs, api_local, gcs_local = free_udp_ports(4)
-    stderr_path = out / "sitl.stderr"
-    args = [
-        sys.executable, "-m", "mission.sitl_launch", "--lockstep",
-        "--truth-log", str(out / "truth.csv"),
-        "--api-port", str(api), "--gcs-port", str(gcs),
-        "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
-    ]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with stderr_path.open("w") as err:
-        proc = subprocess.Popen(
-            args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
-        )
-    sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
-    deadline = time.monotonic() + 10.0
-    while time.monotonic() < deadline and proc.poll() is None:
-        if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
-            return sitl
-        time.sleep(0.02)
-    raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
-
-
 def _set_param(gcs: Peer, name: str, value: float) -> float:
     """PARAM_SET a REAL32 from the ground station; the value the vehicle now stores."""
     gcs.mav.param_set_send(1, 1, name.encode(), value, ml.MAV_PARAM_TYPE_REAL32)
@@ -117,7 +92,7 @@ def _scenario(out: Path, *, left_in_offboard: bool) -> Outcome:
     """A SITL whose ground station sets ``COM_OF_LOSS_T`` to 0 (after leaving it in
     OFFBOARD if asked), then ``flmpc offboard --connect udpin://...:API_PORT step
     --lockstep`` run to its end; the SITL stopped, its truth log read."""
-    sitl = _start_sitl(out)
+    sitl = launch_sitl(out, "--lockstep", "--truth-log", str(out / "truth.csv"))
     gcs = open_peer(sitl.gcs_port)
     try:
         gcs.wait("HEARTBEAT", timeout_s=10.0)

@@ -42,13 +42,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-pytest.importorskip("MAVProxy", reason="needs MAVProxy (pip install MAVProxy; in the dev extra)")
+pytest.importorskip(
+    "MAVProxy", reason="needs MAVProxy: pip install --no-deps MAVProxy pyserial (as .ci/run does)"
+)
 
 from pymavlink import mavutil
 
 from sitl_plant.truth_log import read_truth_log
 
-from .conftest import REPO, SitlProcess, free_udp_ports
+from .conftest import SitlProcess, launch_sitl
 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
@@ -169,25 +171,10 @@ class Console:
 
 
 def _start_sitl(out: Path, truth: Path) -> SitlProcess:
-    """``python -m mission.sitl_launch`` in real time on fresh ports (the conftest's
-    ``start_sitl``, for a module-scoped flight)."""
-    api, gcs, api_local, gcs_local = free_udp_ports(4)
-    stderr_path = out / "sitl.stderr"
-    args = [sys.executable, "-m", "mission.sitl_launch", "--api-port", str(api), "--gcs-port", str(gcs),
-            "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
-            "--home", f"47.397743,8.545594,{HOME_ALT_M}", "--truth-log", str(truth)]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with stderr_path.open("w") as err:
-        proc = subprocess.Popen(
-            args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
-        )
-    sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
-    deadline = time.monotonic() + 15.0
-    while time.monotonic() < deadline and proc.poll() is None:
-        if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
-            return sitl
-        time.sleep(0.02)
-    raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
+    """The SITL in real time on fresh ports, with a home whose altitude is known."""
+    return launch_sitl(
+        out, "--home", f"47.397743,8.545594,{HOME_ALT_M}", "--truth-log", str(truth), wait_s=15.0
+    )
 
 
 def _sitl_param_count(api_port: int) -> int:
