@@ -1031,6 +1031,9 @@ class SitlServer:
             self._ack_outcome(link, msg, command, v.command_land())
         elif command == ml.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._ack_outcome(link, msg, command, v.command_return_to_launch())
+        elif command == ml.MAV_CMD_DO_LAND_START:
+            # PX4's navigator: no landing sequence in the mission (we fly none), nothing to start
+            self._ack(link, msg, command, MavResult.CANCELLED)
         elif command == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(link, msg, command, self._set_message_interval(link, p[0], p[1]))
         elif command == ml.MAV_CMD_GET_MESSAGE_INTERVAL:

@@ -183,6 +183,11 @@ def test_request_message_answers_autopilot_version_and_refuses_unknown_ids(start
     assert gcs.acks(ml.MAV_CMD_REQUEST_MESSAGE, 1) == [ml.MAV_RESULT_DENIED]
     gcs.command_long(ml.MAV_CMD_DO_SET_SERVO, 1, 1500)
     assert gcs.acks(ml.MAV_CMD_DO_SET_SERVO, 1) == [ml.MAV_RESULT_UNSUPPORTED]
+    # MAVProxy's `land`: PX4's navigator has no mission landing to start
+    gcs.command_long(ml.MAV_CMD_DO_LAND_START)
+    assert gcs.acks(ml.MAV_CMD_DO_LAND_START, 1) == [
+        6
+    ]  # MAV_RESULT_CANCELLED (newer than pymavlink 2.4's enum)
 
 
 def test_commands_for_another_system_or_component_are_ignored(start_sitl, peers):

@@ -288,8 +288,10 @@ def _fly(out: Path) -> Flight:
         console.expect(r"^Mode LAND", start, 4.0)
 
         mark("land")  # MAVProxy's `land`: MAV_CMD_DO_LAND_START (a mission landing)
-        start = console.send("land")
-        expect(r"COMMAND_ACK: DO_LAND_START", start, 5.0)
+        # PX4 answers CANCELLED (6: no mission landing); pymavlink 2.4's MAV_RESULT has no
+        # name for 6, so MAVProxy prints no ACK line: tests/integration/test_sitl_gcs.py
+        # checks the ACK itself
+        console.send("land")
         time.sleep(1.5)
 
         # LAND through MAVProxy's generic COMMAND_LONG, with the numbers MAVProxy's own
@@ -458,29 +460,10 @@ def test_mavproxy_mode_command_switches_the_px4_mode(flight: Flight) -> None:
 def test_land_without_a_mission_landing_does_not_land(flight: Flight) -> None:
     """MAVProxy's `land` is MAV_CMD_DO_LAND_START: "land by the mission's landing sequence".
     With no mission PX4 stays where it is; so does the SITL."""
-    assert flight.find(r"COMMAND_ACK: DO_LAND_START: ", "land", "set_mode_land"), _ctx(flight)
     assert not flight.find(r"^Mode ", "land", "set_mode_land")
     window = flight.truth_window("land", "set_mode_land")
     assert flight.modes(window) == [LOITER]
     assert (-flight.truth["pos_d_m"][window]).min() > TAKEOFF_AGL_M - 0.2
-
-
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason=(
-        "SITL incompatibility: MAV_CMD_DO_LAND_START (MAVProxy's `land`) without a mission "
-        "landing is answered MAV_RESULT_UNSUPPORTED (sitl_plant/mavlink_server.py: any command "
-        "it does not handle); PX4's navigator handles it and, with no landing sequence in the "
-        "mission, answers MAV_RESULT_CANCELLED ('planned mission landing not available'; "
-        "navigator_main.cpp of current PX4, older PX4 answered ACCEPTED). The vehicle's "
-        "behaviour, not landing, is the same (checked above)"
-    ),
-)
-def test_land_without_a_mission_landing_is_acked_as_px4(flight: Flight) -> None:
-    assert flight.find(r"COMMAND_ACK: DO_LAND_START: CANCELLED", "land", "set_mode_land"), (
-        flight.text("land", "set_mode_land")
-    )
 
 
 def test_land_mode_lands_and_the_vehicle_disarms_by_itself(flight: Flight) -> None:
