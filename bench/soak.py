@@ -49,6 +49,7 @@ def sitl_pid() -> int | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0)
+    parser.add_argument("--out", type=Path, help="keep the run directory here (default: a temporary one)")
     args = parser.parse_args()
     duration = 3600.0 * args.hours
     samples: dict[str, list[tuple[float, float]]] = {"offboard": [], "sitl": []}
@@ -79,7 +80,9 @@ def main() -> None:
             if pid is not None:
                 samples["sitl"].append((time.monotonic() - start, rss_mb(pid)))
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = str(args.out) if args.out is not None else scratch
+        Path(tmp).mkdir(parents=True, exist_ok=True)
         mission = Path(tmp) / "soak.yaml"
         mission.write_text(yaml.safe_dump({
             "name": "soak", "airframe": "sih-quadx", "duration_s": duration,

@@ -141,7 +141,7 @@ def run_offboard(
     summary = _summary(mission, process, wall, code)
     summary["controller"] = controller
     summary["link"] = link.link_figures()
-    if out_dir is not None and process.log.rows["t_s"]:
+    if out_dir is not None and process.log.steps:
         write_run(out_dir, process.log.series(), summary)
     elif out_dir is not None:
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
@@ -227,7 +227,7 @@ def truth_summary(truth_path: Path, process: OffboardProcess, summary: dict[str,
     if t0 is None or process.pilot is None:
         return summary
     t_local = truth["t_s"] - t0
-    duration = float(process.log.rows["t_s"][-1]) if process.log.rows["t_s"] else 0.0
+    duration = process.log.last_t_s or 0.0
     window = (t_local >= 0.0) & (t_local <= duration + 1e-9)
     if not window.any():
         return summary
@@ -349,7 +349,7 @@ def run_with_sitl(
             sitl.wait()
         log.close()
     summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
-    if truth_path.exists() and process.log.rows["t_s"]:
+    if truth_path.exists() and process.log.steps:
         summary = truth_summary(truth_path, process, summary)
         write_run(out_dir, process.log.series(), summary)
     else:

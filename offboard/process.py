@@ -110,13 +110,48 @@ class OffboardConfig:
     idle_rate_hz: float = 10.0
 
 
+class LatencyHistogram:
+    """Quantiles of a stream of durations in fixed memory: log-spaced bins from 1 us to
+    100 s, ``PER_DECADE`` a decade (a bin is 1.2 % wide; a quantile is its bin's centre)."""
+
+    PER_DECADE = 200
+    LOW_S = 1e-6
+    BINS = 8 * PER_DECADE
+
+    def __init__(self) -> None:
+        self.counts = [0] * self.BINS
+        self.count = 0
+        self.max_s = 0.0
+
+    def add(self, seconds: float) -> None:
+        if not seconds > 0.0:  # also NaN: the smallest bin
+            index = 0
+        else:
+            index = min(self.BINS - 1, max(0, int(math.log10(seconds / self.LOW_S) * self.PER_DECADE)))
+        self.counts[index] += 1
+        self.count += 1
+        self.max_s = max(self.max_s, seconds)
+
+    def quantile(self, q: float) -> float | None:
+        """The ``q`` quantile (0..1), None before the first sample."""
+        if self.count == 0:
+            return None
+        rank = q * (self.count - 1)
+        seen = 0
+        for index, n in enumerate(self.counts):
+            seen += n
+            if seen > rank:
+                return self.LOW_S * 10.0 ** ((index + 0.5) / self.PER_DECADE)
+        return self.max_s
+
+
 class FlightLog:
     """Per-step series of the offboard phase (z-up world) and timing figures.
 
     Rows stream to a temporary file (one row of float64 per step, buffered) instead of
-    staying in memory, so an hour-long flight does not grow the process; only time and
-    latency stay in memory, as 8-byte arrays (for the summary's figures). ``series()``
-    reads the file back.
+    staying in memory, so an hour-long flight does not grow the process; in memory stay
+    only the step count, the last time and a fixed-size latency histogram (for the
+    summary's figures). ``series()`` reads the file back.
     """
 
     COLUMNS = (("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
@@ -126,7 +161,9 @@ class FlightLog:
     def __init__(self) -> None:
         # Lives as long as the log; the OS removes it when it is closed or collected.
         self._file = tempfile.TemporaryFile("w+b")  # noqa: SIM115
-        self.rows: dict[str, array[float]] = {"t_s": array("d"), "latency_s": array("d")}
+        self.steps = 0
+        self.last_t_s: float | None = None
+        self.latency = LatencyHistogram()
         self.deadline_misses = 0
         self.setpoint_gaps = 0
 
@@ -141,8 +178,9 @@ class FlightLog:
             *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s, latency_s,
         ]  # fmt: skip
         array("d", values).tofile(self._file)  # binary: formatting text cost more than the step
-        self.rows["t_s"].append(state.t_s)
-        self.rows["latency_s"].append(latency_s)
+        self.steps += 1
+        self.last_t_s = state.t_s
+        self.latency.add(latency_s)
 
     def series(self) -> dict[str, Array]:
         width = sum(w for _, w in self.COLUMNS)
@@ -605,18 +643,20 @@ class OffboardProcess:
     # -- figures ----------------------------------------------------------------------------
 
     def timing_figures(self) -> dict[str, Any]:
-        lat = np.asarray(self.log.rows["latency_s"], dtype=float)
+        lat = self.log.latency
+        median, p99 = lat.quantile(0.5), lat.quantile(0.99)
         return {
             "mode": "lockstep" if self.cfg.lockstep else "realtime",
             "setpoint_mode": self.cfg.setpoint_mode,
             "lead_s": self.cfg.lead_s,
-            "steps": int(lat.size),
-            "telemetry_to_setpoint_ms": {
-                "median": 1e3 * float(np.median(lat)) if lat.size else None,
-                "p99": 1e3 * float(np.percentile(lat, 99)) if lat.size else None,
+            "steps": self.log.steps,
+            "telemetry_to_setpoint_ms": {  # from LatencyHistogram: 1.2 % bins
+                "median": None if median is None else 1e3 * median,
+                "p99": None if p99 is None else 1e3 * p99,
+                "max": 1e3 * lat.max_s if lat.count else None,
             },
             "deadline_misses": self.log.deadline_misses,
-            "deadline_miss_share": self.log.deadline_misses / max(1, int(lat.size) + self.log.deadline_misses),
+            "deadline_miss_share": self.log.deadline_misses / max(1, self.log.steps + self.log.deadline_misses),
             "steps_without_new_telemetry": self.log.setpoint_gaps,
             "link_losses": self.link_losses,
             "offboard_wall_s": self.offboard_wall_s,

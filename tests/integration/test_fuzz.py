@@ -414,7 +414,7 @@ def fly_fuzzed(out: Path, to_sitl: tuple[bytes, ...], to_offboard: tuple[bytes, 
         alive = sitl.proc.poll() is None
     finally:
         sitl.stop()
-    if truth.exists() and process.log.rows["t_s"]:
+    if truth.exists() and process.log.steps:
         summary = truth_summary(truth, process, summary)
     return Flight(int(code), summary, sitl.counters(), alive, sitl.proc.returncode, fuzzer, wall)
 
