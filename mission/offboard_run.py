@@ -45,6 +45,7 @@ from mission.signing import (
     start_timestamp,
     write_timestamp_file,
 )
+from mission.status_line import StatusLine
 from mission.trajectories import Relative, build_trajectory
 from offboard import frames
 from offboard.controller import FLMPCController
@@ -103,7 +104,13 @@ def run_offboard(
     timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened.
     ``quiet_streams`` (default: the mission's ``link.quiet_unused_streams``) turns off the
     vehicle's streams the process does not read."""
-    say = say or (lambda text: print(f"flmpc: {text}", file=sys.stderr, flush=True))
+    status = StatusLine(sys.stderr)
+
+    def say_on_stderr(text: str) -> None:
+        status.clear()
+        print(f"flmpc: {text}", file=sys.stderr, flush=True)
+
+    say = say or say_on_stderr
     mode = setpoint_mode or mission.setpoint_mode
     duration = mission.duration_s if duration_s is None else duration_s
     airframe = load_airframe(mission.airframe)
@@ -124,7 +131,7 @@ def run_offboard(
         out_dir.mkdir(parents=True, exist_ok=True)
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE,
                    signing=signing)  # fmt: skip
-    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say)
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=status)
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -132,6 +139,7 @@ def run_offboard(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        status.clear()
         link.close()
         if signing_timestamp_file is not None and link.signing_timestamp:
             write_timestamp_file(signing_timestamp_file, link.signing_timestamp)

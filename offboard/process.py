@@ -204,6 +204,16 @@ def result_name(result: int | None) -> str:
     return entry.name if entry is not None else f"MAV_RESULT {result}"
 
 
+@dataclass(frozen=True)
+class Progress:
+    """What a live status shows after an offboard step."""
+
+    t_s: float  # trajectory time
+    error_m: float  # 3D distance to the reference, from the state the step used
+    custom_mode: int | None  # the vehicle's, from its last heartbeat
+    steps: int  # offboard steps so far
+
+
 class MissionAbort(Exception):
     def __init__(self, code: ExitCode, message: str) -> None:
         super().__init__(message)
@@ -226,6 +236,7 @@ class OffboardProcess:
         *,
         clock: Callable[[], float] = time.monotonic,
         say: Callable[[str], None] = lambda text: None,
+        progress: Callable[[Progress], None] | None = None,
     ) -> None:
         self.link = link
         self.model = model
@@ -233,6 +244,7 @@ class OffboardProcess:
         self.make_pilot = make_pilot
         self.clock = clock
         self.say = say
+        self.progress = progress  # after every offboard step (a live status line)
         self.phase = Phase.CONNECT
         self.state: VehicleState | None = None  # vehicle time
         self.state_stamp_ms = -1
@@ -513,6 +525,10 @@ class OffboardProcess:
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
         self.log.add(local, step.output, step.ref_pos_m, latency)
+        if self.progress is not None:
+            error = float(np.linalg.norm(local.pos_m - step.ref_pos_m))
+            mode = None if self.heartbeat is None else self.heartbeat.custom_mode
+            self.progress(Progress(local.t_s, error, mode, self.log.steps))
 
     def _fly_lockstep(self) -> None:
         end = self.cfg.duration_s
