@@ -260,6 +260,7 @@ class OffboardProcess:
         self.log = FlightLog()
         self.stop_requested = False
         self.answered_ms = -1
+        self._unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
         self.link_losses = 0
         self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
@@ -278,7 +279,7 @@ class OffboardProcess:
             self.state_stamp_ms = event.time_boot_ms
             self.state_wall_s = self.clock()
             if self.cfg.lockstep:
-                self._answer_hold(event)
+                self._note_tick(event)
         elif isinstance(event, Heartbeat):
             self.heartbeat = event
         elif isinstance(event, StatusText):
@@ -290,14 +291,22 @@ class OffboardProcess:
         elif isinstance(event, GlobalPosition):
             self.global_position = event
 
-    def _answer_hold(self, event: StateUpdate) -> None:
-        """Outside the flight loop, answer each sample with the hold setpoint (lockstep) so
-        the vehicle advances and always has a setpoint stream."""
+    def _note_tick(self, event: StateUpdate) -> None:
+        """Lockstep, outside the flight loop: each sample is answered with the hold
+        setpoint, so the vehicle advances and always has a setpoint stream; but only once
+        the sequence has looked at it (``_wait``) and sent what it decided (a command):
+        the vehicle waits for the answer, so a command always acts before the next tick,
+        whatever the wall clock does (deterministic runs)."""
         if self.phase is Phase.OFFBOARD and self.pilot is not None:
             return  # the flight loop answers
         if self.phase is Phase.LINK_LOST:
             return  # not commanding
-        self._send_hold(event.time_boot_ms)
+        self._unanswered_ms = event.time_boot_ms
+
+    def _answer_tick(self) -> None:
+        if self._unanswered_ms is not None:
+            self._send_hold(self._unanswered_ms)
+            self._unanswered_ms = None
 
     def _send_hold(self, stamp_ms: int) -> None:
         if self.hold_setpoint is None and self.state is not None:
@@ -312,6 +321,7 @@ class OffboardProcess:
                               frames.quat_enu_flu_to_ned_frd(self.state.q_wxyz), self.model)  # fmt: skip
 
     def _pump(self, timeout_s: float) -> None:
+        self._answer_tick()
         for event in self.link.poll(timeout_s):
             self._on_event(event)
         self._stream_hold()
@@ -333,7 +343,11 @@ class OffboardProcess:
     def _wait(self, done: Callable[[], bool], wall_timeout_s: float, vehicle_timeout_s: float = math.inf) -> bool:
         wall_end = self.clock() + wall_timeout_s
         t_start = self.state.t_s if self.state is not None else None
-        while not done():
+        while True:
+            # lockstep: decide on a tick (the vehicle waits for our answer), not between
+            decide = not self.cfg.lockstep or self.state is None or self._unanswered_ms is not None
+            if decide and done():
+                return True
             if self.stop_requested and self.phase not in (Phase.HOLD, Phase.LAND):
                 return False
             if self.clock() > wall_end:
@@ -532,6 +546,10 @@ class OffboardProcess:
 
     def _fly_lockstep(self) -> None:
         end = self.cfg.duration_s
+        if self._unanswered_ms is not None and self.state is not None:
+            # the tick the sequence switched on: the law's first step answers it
+            stamp, self._unanswered_ms = self._unanswered_ms, None
+            self._step(self.state, stamp, self.state_wall_s)
         while not self.stop_requested:
             for event in self.link.poll(0.05):
                 self._on_event(event)
@@ -593,6 +611,7 @@ class OffboardProcess:
         stale = self.clock() - self.state_wall_s
         self.link_losses += 1
         self.phase = Phase.LINK_LOST
+        self._unanswered_ms = None  # not commanding
         self.say(f"telemetry stale for {stale:.2f} s: stopped commanding, the vehicle's failsafe takes over")
         wall_end = self.clock() + max(120.0, self.cfg.land_timeout_s)
         while not self.stop_requested and self.clock() < wall_end:

@@ -1,9 +1,9 @@
 """Bad input everywhere, in flight: while the bundled SITL (subprocess, lockstep) and the
-offboard process fly the helix for 10 s, a stranger's socket sends 10,000 malformed
+offboard process fly the helix for 30 s, a stranger's socket sends 10,000 malformed
 datagrams to each of them (random bytes, cut and garbled frames of every message the
 receiver handles, broken CRCs, unknown message ids, wrong target ids, absurd values,
 empty datagrams and datagrams of 65,507 bytes), 2,000 a second (the mission, connect to
-landed, takes 7 s of wall time or more).
+landed, takes longer than the fuzzer's 5 s of wall time).
 
 What must hold: both processes keep running and the mission completes (exit code 0);
 the counters account for what was sent (the SITL's stop line by reason, exactly as a
@@ -48,7 +48,7 @@ from pymavlink.dialects.v20 import common as ml
 pytestmark = pytest.mark.integration
 
 MISSION = "helix"
-DURATION_S = 10.0  # offboard flight, simulated
+DURATION_S = 30.0  # offboard flight, simulated: the mission outlasts the fuzzer (5 s wall)
 DATAGRAMS = 10_000  # to each process
 RATE_HZ = 2000.0  # datagrams per second to each process: all sent within the flight
 OVERSIZED = 20  # of them 65,507 bytes long (each fills a third of a default socket buffer)
