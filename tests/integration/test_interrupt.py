@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mission.runs import read_run
 from sitl_plant.truth_log import read_truth_log
 
 from .conftest import REPO
@@ -49,7 +50,12 @@ def test_that_ctrl_c_mid_flight_holds_lands_and_disarms(tmp_path: Path) -> None:
     main_mode, sub_mode = data["custom_main"][after], data["custom_sub"][after]
     left = np.flatnonzero(main_mode != PX4_OFFBOARD)
     assert left.size, "still in OFFBOARD after the interrupt"
-    assert data["t_s"][after][left[0]] - interrupted_at < 1.0  # offboard ended at once
+    # offboard ended at once: the vehicle left OFFBOARD right after the last setpoint of
+    # the law (in lockstep the truth file, read above, lags the vehicle by its buffer)
+    series, summary = read_run(out)
+    last_setpoint_s = summary["timing"]["offboard_t0_s"] + float(series["t_s"][-1])
+    assert interrupted_at <= last_setpoint_s
+    assert -0.02 <= data["t_s"][after][left[0]] - last_setpoint_s <= 0.1
     modes = set(zip(main_mode[left[0] :].astype(int), sub_mode[left[0] :].astype(int), strict=True))
     assert modes <= {(PX4_AUTO, 3), (PX4_AUTO, 6)}, modes  # only HOLD or LAND after it
     assert (PX4_AUTO, 6) in modes  # and it landed
