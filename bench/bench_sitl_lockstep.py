@@ -7,10 +7,15 @@ hovers in OFFBOARD, so the vehicle's whole control cascade runs. RTF = simulated
 seconds / wall seconds from the first answer to the last tick; median and p10 (the
 slowest tenth) over ``--runs`` runs.
 
-``--vehicle-only`` times the same flight with ``Vehicle.step`` called directly (no
-MAVLink, no second process): what the vehicle alone costs, for comparison.
+``--quiet`` (also in ``--streams both``, the default) has the peer first turn off every
+stream but ODOMETRY with SET_MESSAGE_INTERVAL -1, as flmpc's offboard process does on
+``flmpc run`` (``link.quiet_unused_streams``): PX4's default api streams are ~450
+messages a second the SITL encodes and sends.
 
-    python bench/bench_sitl_lockstep.py [--runs 5] [--duration 20] [--period 0.01]
+``--vehicle-only`` times the same flight with ``Vehicle.step`` called directly (no
+MAVLink, no second process): what the vehicle alone costs, the baseline of the ratios.
+
+    python bench/bench_sitl_lockstep.py [--runs 5] [--duration 20] [--period 0.01] [--streams default|quiet|both]
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as ml
+
+from sitl_plant.mavlink_server import API_RATES_HZ
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -63,7 +70,7 @@ def _hover_thrust(airframe: str) -> float:
     return load_airframe(airframe).hover_thrust_normalized
 
 
-def run_once(args: argparse.Namespace) -> tuple[float, int, str]:
+def run_once(args: argparse.Namespace, quiet: bool) -> tuple[float, int, str]:
     """(real-time factor, ticks answered, the SITL's last stderr line)."""
     api, api_local, gcs, gcs_local = _free_ports(4)
     cmd = [
@@ -84,6 +91,7 @@ def run_once(args: argparse.Namespace) -> tuple[float, int, str]:
     proc = subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True, env=env)
     ticks, t_first, t_last, last_ms = 0, None, 0.0, -1
     armed = offboard = False
+    silenced = not quiet
     end_ms = round(args.duration * 1000)
     try:
         while last_ms < end_ms:
@@ -96,6 +104,12 @@ def run_once(args: argparse.Namespace) -> tuple[float, int, str]:
                 if t_ms <= last_ms:
                     continue  # a re-send while the SITL waited for us
                 last_ms = t_ms
+                if not silenced:
+                    for msg_id in API_RATES_HZ:
+                        if msg_id not in (ODOMETRY, ml.MAVLINK_MSG_ID_HEARTBEAT):
+                            cmd_off = mav.command_long_encode(1, 1, 511, 0, msg_id, -1, 0, 0, 0, 0, 0)
+                            sock.sendto(cmd_off.pack(mav), addr)
+                    silenced = True
                 if not armed and t_ms >= ARM_AT_S * 1000:
                     sock.sendto(
                         mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav), addr
@@ -161,21 +175,28 @@ def main() -> int:
     p.add_argument("--control-rate", type=float, default=0.0, help="0: the launcher's choice")
     p.add_argument("--airframe", default="sih-quadx")
     p.add_argument("--vehicle-only", action="store_true", help="time Vehicle.step alone too")
+    p.add_argument("--streams", choices=("default", "quiet", "both"), default="both")
     args = p.parse_args()
 
-    rtfs = []
-    for i in range(args.runs):
-        rtf, ticks, last = run_once(args)
-        rtfs.append(rtf)
-        print(f"run {i + 1}: RTF {rtf:6.2f}  ({ticks} ticks answered)  {last}", flush=True)
-    rtfs.sort()
-    p10 = rtfs[max(0, math.ceil(0.1 * len(rtfs)) - 1)]
-    print(
-        f"lockstep RTF over {len(rtfs)} runs of {args.duration:g} s (period {args.period:g} s, "
-        f"physics {args.physics_rate:g} Hz): median {statistics.median(rtfs):.2f}, p10 {p10:.2f}"
-    )
+    medians = {}
+    for quiet in {"default": [False], "quiet": [True], "both": [False, True]}[args.streams]:
+        label = "quiet streams" if quiet else "default streams"
+        rtfs = []
+        for i in range(args.runs):
+            rtf, ticks, last = run_once(args, quiet)
+            rtfs.append(rtf)
+            print(f"{label} run {i + 1}: RTF {rtf:6.2f}  ({ticks} ticks answered)  {last}", flush=True)
+        rtfs.sort()
+        p10 = rtfs[max(0, math.ceil(0.1 * len(rtfs)) - 1)]
+        medians[label] = statistics.median(rtfs)
+        print(
+            f"lockstep RTF, {label}, over {len(rtfs)} runs of {args.duration:g} s (period "
+            f"{args.period:g} s, physics {args.physics_rate:g} Hz): median {medians[label]:.2f}, p10 {p10:.2f}"
+        )
     if args.vehicle_only:
-        print(f"vehicle alone (no wire): RTF {vehicle_only(args):.2f}")
+        alone = vehicle_only(args)
+        ratios = ", ".join(f"{label} {m / alone:.2f}" for label, m in medians.items())
+        print(f"vehicle alone (no wire): RTF {alone:.2f}; lockstep / alone: {ratios}")
     return 0
 
 

@@ -1,0 +1,34 @@
+"""Every benchmark runs, briefly, and prints its figures (the figures themselves are the
+benches' business: timing targets do not belong in tests)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.integration
+
+BENCHES = [
+    (["bench_controller.py", "--repeats", "1"], ["median", "ratio", "real-time factor"]),
+    (["bench_latency.py", "--duration", "2", "--repeats", "1", "--modes", "torque"], ["telemetry->setpoint median"]),
+    (["bench_realtime.py", "--duration", "3", "--runs", "1"], ["deadline"]),
+    (["bench_sitl_lockstep.py", "--runs", "1", "--duration", "2", "--streams", "quiet", "--vehicle-only"],
+     ["lockstep RTF, quiet streams", "lockstep / alone"]),
+    (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
+    (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("args", "expected"), BENCHES, ids=[b[0][0] for b in BENCHES])
+def test_that_the_bench_runs_and_prints_its_figures(args: list[str], expected: list[str]) -> None:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, str(REPO / "bench" / args[0]), *args[1:]], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for text in expected:
+        assert text in proc.stdout, proc.stdout
