@@ -24,6 +24,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -57,6 +58,8 @@ from offboard.state import VehicleState
 from offboard.telemetry import StateEstimator
 
 TLOG_FILE = "mavlink.tlog"
+OSQP_NO_TIME_LIMIT_S = 1e10  # OSQP's own "no limit" (it refuses 0)
+RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an answer
 TRUTH_FILE = "truth.csv"
 FLMPC = "flmpc"
 BASELINE = "px4-position"
@@ -97,13 +100,15 @@ def run_offboard(
     signing: LinkSigning | None = None,
     signing_timestamp_file: Path | None = None,
     quiet_streams: bool | None = None,
+    on_flown: Callable[[], None] | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
     signs the link and checks what arrives (``docs/signing.md``); the next signing
     timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened.
     ``quiet_streams`` (default: the mission's ``link.quiet_unused_streams``) turns off the
-    vehicle's streams the process does not read."""
+    vehicle's streams the process does not read. ``on_flown`` runs as soon as the
+    mission has ended, before the summary and the figures (``run`` stops its SITL there)."""
     status = StatusLine(sys.stderr)
 
     def say_on_stderr(text: str) -> None:
@@ -124,7 +129,12 @@ def run_offboard(
         trajectory = Relative(inner, tuple(float(x) for x in start.pos_m), yaw)  # type: ignore[arg-type]
         if controller == BASELINE:
             return PositionTargetPilot(trajectory)
-        law = FLMPCController(model, mission.controller, trajectory, inner_loop=cfg.setpoint_mode != "torque")
+        params = mission.controller
+        if lockstep:
+            # The vehicle waits for us: a wall-clock budget on the solver would only make
+            # the run depend on the machine's load (OSQP's iteration limit still bounds it).
+            params = replace(params, mpc=replace(params.mpc, solver_time_limit_s=OSQP_NO_TIME_LIMIT_S))
+        law = FLMPCController(model, params, trajectory, inner_loop=cfg.setpoint_mode != "torque")
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s)
 
     if out_dir is not None:
@@ -143,6 +153,8 @@ def run_offboard(
         link.close()
         if signing_timestamp_file is not None and link.signing_timestamp:
             write_timestamp_file(signing_timestamp_file, link.signing_timestamp)
+        if on_flown is not None:
+            on_flown()
     wall = time.perf_counter() - wall0
     if code is ExitCode.NO_VEHICLE and signing is not None:
         _explain_signing_drops(link, say)
@@ -269,7 +281,10 @@ def sitl_child(
         "--truth-log", str(truth_path), "--physics-rate", f"{mission.physics_rate_hz:g}",
     ]  # fmt: skip
     if lockstep:
-        cmd.append("--lockstep")
+        # Our own child, stopped by us: a stall of a loaded machine (the controller's
+        # set-up, a starved process) must not let it run ahead, or the run is not
+        # deterministic. A dead peer is the offboard process's own link-loss check.
+        cmd += ["--lockstep", "--lockstep-timeout", f"{RUN_LOCKSTEP_TIMEOUT_S:g}"]
     if sensor_noise:
         cmd.append("--sensor-noise")
     if not mission.wind.is_calm:
@@ -341,20 +356,26 @@ def run_with_sitl(
     # Its own session: a terminal's Ctrl-C reaches this process only, which then lands the
     # vehicle and stops the SITL itself, instead of the vehicle vanishing mid-flight.
     sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+    def stop_sitl() -> None:
+        if sitl.poll() is None:
+            sitl.send_signal(signal.SIGINT)
+        try:
+            sitl.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+            sitl.wait()
+
     try:
         code, summary, process = run_offboard(
             mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
             lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
             quiet_streams=True,  # the SITL's api link is ours alone
+            on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
         )  # fmt: skip
     finally:
-        sitl.send_signal(signal.SIGINT)
-        try:
-            sitl.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sitl.kill()
-            sitl.wait()
+        stop_sitl()
         log.close()
     summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
     if truth_path.exists() and process.log.steps:

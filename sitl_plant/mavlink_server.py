@@ -828,10 +828,13 @@ class SitlServer:
         self._advance(self._period_us if period_us is None else period_us)
 
     def _resend_awaited(self) -> None:
-        """While waiting for the peer: heartbeat and the awaited tick's ODOMETRY again
-        (a lost datagram or a peer that connected late then still gets its tick)."""
-        for link in self._links:
-            self._send(link, self._msg_heartbeat())
+        """While waiting for the peer: the awaited tick's ODOMETRY again (a lost datagram
+        then still gets its tick) and, until the peer's first answer, HEARTBEAT (a peer
+        that starts late finds the vehicle). Not after: an extra heartbeat, sent when the
+        wall clock says, could show a peer a mode change ticks early (not deterministic)."""
+        if not self.gate.peer_seen:
+            for link in self._links:
+                self._send(link, self._msg_heartbeat())
         if self._api_odometry_us == self.t_us:
             self._send(self.api, self._msg_odometry())
         self._flush()
