@@ -654,6 +654,10 @@ class OffboardProcess:
         if self.state is not None:
             self.hold_setpoint = self._level_hover()
         self.phase = Phase.HOLD
+        # Lockstep: command only on a tick not yet answered (the flight loop answered its
+        # last one; a command sent now could reach the vehicle before or after its next
+        # tick, depending on the wall clock: docs/lockstep.md)
+        self._wait(lambda: True, 5.0)
         self._apply_state_rate()
         if airborne:
             self._set_mode(PX4_AUTO_LOITER)
