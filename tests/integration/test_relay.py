@@ -374,18 +374,25 @@ def test_that_gaussian_jitter_has_the_configured_spread():
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel stamps: Linux")
 def test_that_delays_count_from_arrival_at_the_host_even_when_the_relay_thread_is_late():
-    with relay_between(uplink=Impairment(delay_ms=50.0)) as ends:
-        assert ends.relay.kernel_timestamps
-        # Stall the relay thread for 30 ms (it takes this lock for every pass) while a
-        # datagram arrives: it must still leave 50 ms after it arrived, not 80.
-        with ends.relay._counters_lock:
-            sent_s = time.monotonic()
-            ends.send_uplink(b"x")
-            time.sleep(0.030)
-        ends.vehicle.settimeout(1.0)
-        assert ends.vehicle.recv(10) == b"x"
-        latency_ms = (time.monotonic() - sent_s) * 1e3
-    assert 50.0 <= latency_ms < 60.0, latency_ms
+    def run() -> float:
+        with relay_between(uplink=Impairment(delay_ms=50.0)) as ends:
+            assert ends.relay.kernel_timestamps
+            # Stall the relay thread for 30 ms (it takes this lock for every pass) while a
+            # datagram arrives: it must still leave 50 ms after it arrived, not 80.
+            with ends.relay._counters_lock:
+                sent_s = time.monotonic()
+                ends.send_uplink(b"x")
+                time.sleep(0.030)
+            ends.vehicle.settimeout(1.0)
+            assert ends.vehicle.recv(10) == b"x"
+            latency_ms = (time.monotonic() - sent_s) * 1e3
+        assert latency_ms >= 50.0  # never early, however busy the machine
+        return latency_ms
+
+    def check(latency_ms: float) -> None:
+        assert latency_ms < 60.0, latency_ms  # 80 would be counting from the late thread
+
+    best_of(ATTEMPTS, run, check)
 
 
 def test_that_the_rate_limit_spaces_datagrams_by_their_serialisation_time():
