@@ -95,8 +95,9 @@ class ObserverParams:
     bandwidth_rad_s: float = 2.0
 
     def _validate(self) -> None:
+        # above ~100 rad/s the estimate follows sensor noise, not the wind
         require(
-            self.bandwidth_rad_s > 0, "bandwidth_rad_s", self.bandwidth_rad_s, "a positive number"
+            0 < self.bandwidth_rad_s <= 100, "bandwidth_rad_s", self.bandwidth_rad_s, "0 < bandwidth <= 100 rad/s"
         )
 
 
@@ -112,7 +113,7 @@ class ControllerParams:
     jerk_feedback: str = "auto"
 
     def _validate(self) -> None:
-        require(self.rate_hz > 0, "rate_hz", self.rate_hz, "a positive number")
+        require(1 <= self.rate_hz <= 1000, "rate_hz", self.rate_hz, "1 to 1000 Hz")
         require(self.jerk_feedback in JERK_FEEDBACK, "jerk_feedback", self.jerk_feedback, " or ".join(JERK_FEEDBACK))
         require(
             0 < self.tilt_guard_deg < 89, "tilt_guard_deg", self.tilt_guard_deg, "0 < guard < 89"

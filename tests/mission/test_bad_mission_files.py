@@ -4,6 +4,7 @@ exit code 2, and nothing started (no simulation, no SITL process, no link)."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,9 @@ from hypothesis import strategies as st
 
 import mission.sim
 from mission.cli import main
+from mission.config import Mission, WindSpec
+from mission.trajectories import FigureEightSpec
+from offboard.controller import ControllerParams
 
 VALID: dict[str, Any] = {
     "name": "generated",
@@ -37,6 +41,12 @@ BAD_VALUES = st.one_of(
     st.text(max_size=8),
     st.integers(min_value=-(10**6), max_value=0),
 )
+
+
+FIELDS = {
+    where: {f.name for f in dataclasses.fields(spec)}
+    for where, spec in (("", Mission), ("controller", ControllerParams), ("trajectory", FigureEightSpec), ("wind", WindSpec))
+}  # fmt: skip
 
 
 def _set(doc: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
@@ -103,8 +113,8 @@ def test_that_a_missing_key_is_one_line_and_exit_2(tmp_path, capsys, path) -> No
 def test_that_an_unknown_key_is_one_line_and_exit_2(tmp_path, capsys, key, where) -> None:
     doc = copy.deepcopy(VALID)
     node = doc if not where else doc[where]
-    if key in node or (where == "controller" and key in ("mpc", "observer")):
-        return
+    if key in node or key in FIELDS[where]:
+        return  # a real key of that section (an optional one is valid with a number)
     node[key] = 1.0
     _check(tmp_path, yaml.safe_dump(doc), capsys, "sim")
 
