@@ -43,7 +43,7 @@ LOOPBACK = "127.0.0.1"
 STAMP = struct.Struct("<Id")  # (index, send time: time.monotonic() s)
 CHUNK = 50  # datagrams sent before waiting for the relay: no burst overflows a kernel buffer
 WAIT_S = 3.0
-ATTEMPTS = 3  # for the timing bounds only (best_of)
+ATTEMPTS = 6  # for the timing bounds only (best_of): the suite runs 4 workers on 2 cores
 T = TypeVar("T")
 
 
