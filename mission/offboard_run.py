@@ -141,7 +141,9 @@ def run_offboard(
         out_dir.mkdir(parents=True, exist_ok=True)
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE,
                    signing=signing)  # fmt: skip
-    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=status)
+    # the status line costs a step nothing unless it is shown (stderr a terminal)
+    progress = status if status.enabled else None
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress)
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
