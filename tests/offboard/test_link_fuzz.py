@@ -20,7 +20,6 @@ import math
 import os
 import select
 import socket
-import struct
 from collections import Counter
 from collections.abc import Iterator
 from typing import Any
@@ -36,6 +35,7 @@ from pymavlink.dialects.v20 import common as ml
 from offboard.link import Event, LinkEvent, MavLink, StateUpdate
 from offboard.state import VehicleState
 from offboard.telemetry import Limits, Rejection, StateEstimator
+from tests.helpers import mavlink_frames
 
 VEHICLE_SYSID = 1
 TELEMETRY = (
@@ -56,17 +56,9 @@ SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[Heal
 # ---------------------------------------------------------------------------------------
 
 
-def frame(
-    msg_id: int, payload: bytes, *, sys: int = VEHICLE_SYSID, comp: int = 1, crc_extra: int = 0
-) -> bytes:
-    """A MAVLink 2 frame around ``payload``, CRC right for ``msg_id``'s CRC_EXTRA."""
-    header = struct.pack(
-        "<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, sys, comp, msg_id & 0xFFFF, msg_id >> 16
-    )
-    extra = ml.mavlink_map[msg_id].crc_extra if msg_id in ml.mavlink_map else crc_extra
-    crc = ml.x25crc(header[1:] + payload)
-    crc.accumulate(bytes([extra]))
-    return header + payload + struct.pack("<H", crc.crc)
+def frame(msg_id: int, payload: bytes, *, sys: int = VEHICLE_SYSID, comp: int = 1, crc_extra: int = 0) -> bytes:
+    """A MAVLink 2 frame from the vehicle (by default) around ``payload``."""
+    return mavlink_frames.frame(msg_id, payload, sys=sys, comp=comp, crc_extra=crc_extra)
 
 
 def _ints(ctype: str) -> st.SearchStrategy[int]:
@@ -128,58 +120,12 @@ telemetry_frames = st.builds(
 )
 
 
-@st.composite
-def mutated(draw: st.DrawFn) -> bytes:
-    """A valid telemetry frame mutated (bit flips, cut, extended, bytes inserted or
-    deleted, length, CRC, message id, two glued), random bytes, or nothing."""
-    base = bytearray(draw(telemetry_frames))
-    n = len(base)
-    kind = draw(
-        st.sampled_from(
-            (
-                "same",
-                "bitflip",
-                "cut",
-                "extend",
-                "insert",
-                "delete",
-                "length",
-                "crc",
-                "msgid",
-                "glue",
-                "random",
-                "empty",
-            )
-        )
-    )
-    if kind == "bitflip":
-        for _ in range(draw(st.integers(1, 8))):
-            i = draw(st.integers(0, n - 1))
-            base[i] ^= 1 << draw(st.integers(0, 7))
-    elif kind == "cut":
-        base = base[: draw(st.integers(1, n - 1))]
-    elif kind == "extend":
-        base += draw(st.binary(min_size=1, max_size=64))
-    elif kind == "insert":
-        i = draw(st.integers(0, n))
-        base[i:i] = draw(st.binary(min_size=1, max_size=8))
-    elif kind == "delete":
-        i = draw(st.integers(0, n - 1))
-        del base[i : i + draw(st.integers(1, 8))]
-    elif kind == "length":
-        base[1] = draw(st.integers(0, 255))
-    elif kind == "crc":
-        base[-draw(st.integers(1, 2))] ^= draw(st.integers(1, 255))
-    elif kind == "msgid":
-        msg_id = draw(st.one_of(st.sampled_from(sorted(ml.mavlink_map)), st.integers(0, 2**24 - 1)))
-        base = bytearray(frame(msg_id, bytes(base[10:-2]), sys=base[5], comp=base[6]))
-    elif kind == "glue":
-        base += draw(telemetry_frames)
-    elif kind == "random":
-        base = bytearray(draw(st.binary(min_size=1, max_size=1400)))
-    elif kind == "empty":
-        base = bytearray()
-    return bytes(base)
+# A valid telemetry frame mutated (as the SITL's fuzz test, less its incompat flags).
+TELEMETRY_MUTATIONS = tuple(kind for kind in mavlink_frames.MUTATIONS if kind != "incompat")
+
+
+def mutated() -> st.SearchStrategy[bytes]:
+    return mavlink_frames.mutated(telemetry_frames, st.integers(0, 2**24 - 1), TELEMETRY_MUTATIONS)
 
 
 def _assert_plausible(state: VehicleState, limits: Limits) -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import copy
 import math
-import struct
 from collections import Counter
 from collections.abc import Iterator
 from functools import cache
@@ -41,6 +40,7 @@ from mission.airframes import load_airframe
 from sitl_plant.commander import MainMode, ModeFlag, NavState
 from sitl_plant.mavlink_server import SitlServer, SitlWireConfig, WireEvent
 from sitl_plant.vehicle import Vehicle
+from tests.helpers import mavlink_frames
 
 SYSID = 1  # the SITL's system id (instance 0)
 PEER = ("127.0.0.1", 14540)  # the offboard peer's address
@@ -76,25 +76,9 @@ SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[Heal
 # ---------------------------------------------------------------------------------------
 
 
-def frame(
-    msg_id: int,
-    payload: bytes,
-    *,
-    sys: int = 245,
-    comp: int = 190,
-    seq: int = 0,
-    incompat: int = 0,
-    crc_extra: int | None = None,
-) -> bytes:
-    """A MAVLink 2 frame around ``payload`` whose CRC is right for ``msg_id`` (with its
-    dialect's CRC_EXTRA, or ``crc_extra`` for an id the dialect lacks)."""
-    header = struct.pack(
-        "<BBBBBBBHB", 0xFD, len(payload), incompat, 0, seq, sys, comp, msg_id & 0xFFFF, msg_id >> 16
-    )
-    extra = ml.mavlink_map[msg_id].crc_extra if msg_id in ml.mavlink_map else (crc_extra or 0)
-    crc = ml.x25crc(header[1:] + payload)
-    crc.accumulate(bytes([extra]))
-    return header + payload + struct.pack("<H", crc.crc)
+def frame(msg_id: int, payload: bytes, *, sys: int = 245, comp: int = 190, **header: int) -> bytes:
+    """A MAVLink 2 frame from a ground station (by default) around ``payload``."""
+    return mavlink_frames.frame(msg_id, payload, sys=sys, comp=comp, **header)
 
 
 def classify(datagram: bytes) -> Counter[str]:
@@ -224,47 +208,8 @@ valid_frames = st.builds(packed, handled_message(targeted=False)) | st.builds(
 )
 
 
-@st.composite
-def mutated(draw: st.DrawFn, frames: st.SearchStrategy[bytes] = valid_frames) -> bytes:
-    """A valid frame mutated: bit flips, cut, extended, bytes inserted or deleted, length
-    field changed, CRC broken, message id changed (CRC kept right), incompat flags, two
-    frames glued; or random bytes, or nothing."""
-    base = bytearray(draw(frames))
-    kind = draw(st.sampled_from((
-        "same", "bitflip", "cut", "extend", "insert", "delete", "length", "crc", "msgid",
-        "incompat", "glue", "random", "empty",
-    )))  # fmt: skip
-    n = len(base)
-    if kind == "bitflip":
-        for _ in range(draw(st.integers(1, 8))):
-            i = draw(st.integers(0, n - 1))
-            base[i] ^= 1 << draw(st.integers(0, 7))
-    elif kind == "cut":
-        base = base[: draw(st.integers(1, n - 1))]
-    elif kind == "extend":
-        base += draw(st.binary(min_size=1, max_size=64))
-    elif kind == "insert":
-        i = draw(st.integers(0, n))
-        base[i:i] = draw(st.binary(min_size=1, max_size=8))
-    elif kind == "delete":
-        i = draw(st.integers(0, n - 1))
-        del base[i : i + draw(st.integers(1, 8))]
-    elif kind == "length":
-        base[1] = draw(st.integers(0, 255))
-    elif kind == "crc":
-        base[-draw(st.integers(1, 2))] ^= draw(st.integers(1, 255))
-    elif kind == "msgid":
-        msg_id = draw(st.one_of(st.sampled_from(sorted(ml.mavlink_map)), UNKNOWN_IDS))
-        base = bytearray(frame(msg_id, bytes(base[10:-2]), sys=base[5], comp=base[6]))
-    elif kind == "incompat":
-        base[2] = draw(st.integers(1, 255))
-    elif kind == "glue":
-        base += draw(frames)
-    elif kind == "random":
-        base = bytearray(draw(st.binary(min_size=1, max_size=1400)))
-    elif kind == "empty":
-        base = bytearray()
-    return bytes(base)
+def mutated(frames: st.SearchStrategy[bytes] = valid_frames) -> st.SearchStrategy[bytes]:
+    return mavlink_frames.mutated(frames, UNKNOWN_IDS)
 
 
 any_datagram = st.one_of(
