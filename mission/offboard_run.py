@@ -101,6 +101,7 @@ def run_offboard(
     signing_timestamp_file: Path | None = None,
     quiet_streams: bool | None = None,
     on_flown: Callable[[], None] | None = None,
+    amend_summary: Callable[[dict[str, Any], OffboardProcess], dict[str, Any]] | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -108,7 +109,9 @@ def run_offboard(
     timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened.
     ``quiet_streams`` (default: the mission's ``link.quiet_unused_streams``) turns off the
     vehicle's streams the process does not read. ``on_flown`` runs as soon as the
-    mission has ended, before the summary and the figures (``run`` stops its SITL there)."""
+    mission has ended, before the summary and the figures (``run`` stops its SITL there);
+    ``amend_summary`` then completes the summary before the run directory is written
+    (``run`` adds the figures against the SITL's truth log)."""
     status = StatusLine(sys.stderr)
 
     def say_on_stderr(text: str) -> None:
@@ -163,6 +166,8 @@ def run_offboard(
     summary = _summary(mission, process, wall, code)
     summary["controller"] = controller
     summary["link"] = link.link_figures()
+    if amend_summary is not None:
+        summary = amend_summary(summary, process)
     if out_dir is not None and process.log.steps:
         write_run(out_dir, process.log.series(), summary)
     elif out_dir is not None:
@@ -368,23 +373,24 @@ def run_with_sitl(
             sitl.kill()
             sitl.wait()
 
+    def against_truth(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
+        summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
+        if truth_path.exists() and process.log.steps:
+            summary = truth_summary(truth_path, process, summary)
+        return summary
+
     try:
-        code, summary, process = run_offboard(
+        code, summary, _ = run_offboard(
             mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
             lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
             quiet_streams=True,  # the SITL's api link is ours alone
             on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
+            amend_summary=against_truth,
         )  # fmt: skip
     finally:
         stop_sitl()
         log.close()
-    summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
-    if truth_path.exists() and process.log.steps:
-        summary = truth_summary(truth_path, process, summary)
-        write_run(out_dir, process.log.series(), summary)
-    else:
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     return code, summary
 
 

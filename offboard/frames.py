@@ -3,64 +3,64 @@ NED world and FRD body on MAVLink.
 
 ``p_ned = [p_y, p_x, -p_z]``; body ``v_frd = [v_x, -v_y, -v_z]``. Both maps are their
 own inverse. An attitude ``q`` (body -> world) converts as
-``q_ned_frd = q_ENU_TO_NED * q_enu_flu * q_FLU_TO_FRD``.
+``q_ned_frd = q_ENU_TO_NED * q_enu_flu * q_FLU_TO_FRD`` with q_ENU_TO_NED the half-turn
+about (x + y)/sqrt(2) and q_FLU_TO_FRD the half-turn about body x.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.rotations import quat_multiply
-
 Vec = NDArray[np.float64]
-
-# Rotation by pi about (x + y)/sqrt(2): maps ENU axes onto NED axes.
-_Q_ENU_TO_NED = np.array([0.0, math.sqrt(0.5), math.sqrt(0.5), 0.0])
-# Rotation by pi about body x: maps FLU axes onto FRD axes.
-_Q_FLU_TO_FRD = np.array([0.0, 1.0, 0.0, 0.0])
+Floats = Sequence[float] | Vec  # what telemetry hands over (tuples) or the law keeps (arrays)
 
 
-def enu_to_ned(v_enu: Vec) -> Vec:
+def enu_to_ned(v_enu: Floats) -> Vec:
     """World vector (position, velocity, acceleration, wind) from ENU (z up) to NED."""
-    v = np.asarray(v_enu, dtype=float)
-    return np.array([v[1], v[0], -v[2]])
+    x, y, z = v_enu
+    return np.array([y, x, -z], dtype=float)
 
 
-def ned_to_enu(v_ned: Vec) -> Vec:
+def ned_to_enu(v_ned: Floats) -> Vec:
     """World vector from NED to ENU (z up)."""
-    v = np.asarray(v_ned, dtype=float)
-    return np.array([v[1], v[0], -v[2]])
+    x, y, z = v_ned
+    return np.array([y, x, -z], dtype=float)
 
 
-def flu_to_frd(v_flu: Vec) -> Vec:
+def flu_to_frd(v_flu: Floats) -> Vec:
     """Body vector (rates, torques, forces) from FLU to FRD."""
-    v = np.asarray(v_flu, dtype=float)
-    return np.array([v[0], -v[1], -v[2]])
+    x, y, z = v_flu
+    return np.array([x, -y, -z], dtype=float)
 
 
-def frd_to_flu(v_frd: Vec) -> Vec:
+def frd_to_flu(v_frd: Floats) -> Vec:
     """Body vector from FRD to FLU."""
-    v = np.asarray(v_frd, dtype=float)
-    return np.array([v[0], -v[1], -v[2]])
+    x, y, z = v_frd
+    return np.array([x, -y, -z], dtype=float)
 
 
-def _canonical(q: Vec) -> Vec:
-    q = q / np.linalg.norm(q)
-    return q if q[0] >= 0.0 else -q
+def _swap_attitude_frames(q: Floats) -> Vec:
+    """``q_ENU_TO_NED * q * q_FLU_TO_FRD``, normalised with w >= 0: the same map both
+    ways (both fixed rotations are half-turns). Expanded into its signed 4x4 matrix,
+    which is a step's worth faster than two quaternion products on arrays."""
+    w, x, y, z = q
+    out = np.array([-(w + z), -(x + y), y - x, z - w], dtype=float)
+    out /= math.sqrt(float(out @ out))
+    return out if out[0] >= 0.0 else -out
 
 
-def quat_enu_flu_to_ned_frd(q_enu_flu: Vec) -> Vec:
+def quat_enu_flu_to_ned_frd(q_enu_flu: Floats) -> Vec:
     """Attitude (body FLU -> ENU) to attitude (body FRD -> NED), ``[w, x, y, z]``."""
-    return _canonical(quat_multiply(quat_multiply(_Q_ENU_TO_NED, q_enu_flu), _Q_FLU_TO_FRD))
+    return _swap_attitude_frames(q_enu_flu)
 
 
-def quat_ned_frd_to_enu_flu(q_ned_frd: Vec) -> Vec:
+def quat_ned_frd_to_enu_flu(q_ned_frd: Floats) -> Vec:
     """Attitude (body FRD -> NED) to attitude (body FLU -> ENU), ``[w, x, y, z]``."""
-    # Both fixed rotations are half-turns, so each is its own inverse up to sign.
-    return _canonical(quat_multiply(quat_multiply(_Q_ENU_TO_NED, q_ned_frd), _Q_FLU_TO_FRD))
+    return _swap_attitude_frames(q_ned_frd)
 
 
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
+from offboard.frames import Floats
 from offboard.rotations import quat_to_rotmat, rotmat_from_euler_zyx, rotmat_to_quat
 from offboard.state import VehicleState
 
@@ -31,6 +32,10 @@ MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_NED = 8  # (deprecated) body axes, used by some for velocity
 MAV_FRAME_LOCAL_FRD = 20
 MAV_FRAME_BODY_FRD = 12
+
+
+def _all_finite(values: Floats) -> bool:
+    return all(math.isfinite(v) for v in values)
 
 
 class Rejection(enum.Enum):
@@ -62,7 +67,7 @@ class StateEstimator:
         self.rejections: Counter[Rejection] = Counter()
         self.accepted = 0
         self.state: VehicleState | None = None  # t_s: vehicle time, s
-        self._attitude: tuple[float, Vec, Vec] | None = None  # (t, q_ned_frd, rates_frd)
+        self._attitude: tuple[float, Vec, Floats] | None = None  # (t, q_ned_frd, rates_frd)
         self._attitude_t = -math.inf
 
     # -- sources ------------------------------------------------------------------------
@@ -91,8 +96,7 @@ class StateEstimator:
         elif child_frame_id != MAV_FRAME_LOCAL_NED:
             self._reject(Rejection.UNSUPPORTED_FRAME)
             return None
-        return self._accept(time_usec * 1e-6, np.asarray(pos_ned_m, float), vel, q,
-                            np.asarray(rates_frd_rad_s, float))  # fmt: skip
+        return self._accept(time_usec * 1e-6, pos_ned_m, vel, q, rates_frd_rad_s)
 
     def on_attitude_quaternion(
         self, time_boot_ms: int, q_wxyz: tuple[float, float, float, float],
@@ -101,7 +105,7 @@ class StateEstimator:
         """ATTITUDE_QUATERNION: kept until the next LOCAL_POSITION_NED."""
         q = self._check_quat(q_wxyz)
         if q is not None:
-            self._store_attitude(time_boot_ms * 1e-3, q, np.asarray(rates_frd_rad_s, float))
+            self._store_attitude(time_boot_ms * 1e-3, q, rates_frd_rad_s)
 
     def on_attitude(
         self, time_boot_ms: int, roll_rad: float, pitch_rad: float, yaw_rad: float,
@@ -113,7 +117,7 @@ class StateEstimator:
             self._reject(Rejection.NONFINITE)
             return
         q = rotmat_to_quat(rotmat_from_euler_zyx(*angles))
-        self._store_attitude(time_boot_ms * 1e-3, q, np.asarray(rates_frd_rad_s, float))
+        self._store_attitude(time_boot_ms * 1e-3, q, rates_frd_rad_s)
 
     def on_local_position_ned(
         self, time_boot_ms: int, pos_ned_m: tuple[float, float, float],
@@ -125,9 +129,7 @@ class StateEstimator:
             self._reject(Rejection.NO_ATTITUDE)
             return None
         _, q, rates = self._attitude
-        return self._accept(
-            t, np.asarray(pos_ned_m, float), np.asarray(vel_ned_m_s, float), q, rates
-        )
+        return self._accept(t, pos_ned_m, vel_ned_m_s, q, rates)
 
     # -- checks -------------------------------------------------------------------------
 
@@ -141,22 +143,22 @@ class StateEstimator:
     def _reject(self, reason: Rejection) -> None:
         self.rejections[reason] += 1
 
-    def _check_quat(self, q_wxyz: tuple[float, ...]) -> Vec | None:
-        q = np.asarray(q_wxyz, dtype=float)
-        if q.shape != (4,) or not np.all(np.isfinite(q)):
+    def _check_quat(self, q_wxyz: Floats) -> Vec | None:
+        # plain floats: numpy's per-call overhead on four numbers was a fifth of a step
+        if len(q_wxyz) != 4 or not _all_finite(q_wxyz):
             self._reject(Rejection.NONFINITE)
             return None
-        norm = float(np.linalg.norm(q))
+        norm = math.sqrt(sum(c * c for c in q_wxyz))
         if abs(norm - 1.0) > self.limits.quat_norm_tolerance:
             self._reject(Rejection.ABSURD)
             return None
-        return q / norm
+        return np.array(q_wxyz, dtype=float) / norm
 
-    def _store_attitude(self, t: float, q: Vec, rates: Vec) -> None:
-        if not np.all(np.isfinite(rates)):
+    def _store_attitude(self, t: float, q: Vec, rates: Floats) -> None:
+        if not _all_finite(rates):
             self._reject(Rejection.NONFINITE)
             return
-        if np.max(np.abs(rates)) > self.limits.rate_rad_s:
+        if max(abs(c) for c in rates) > self.limits.rate_rad_s:
             self._reject(Rejection.ABSURD)
             return
         if t <= self._attitude_t:
@@ -165,14 +167,15 @@ class StateEstimator:
         self._attitude_t = t
         self._attitude = (t, q, rates)
 
-    def _accept(self, t: float, pos: Vec, vel: Vec, q: Vec, rates: Vec) -> VehicleState | None:
-        if not (math.isfinite(t) and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))
-                and np.all(np.isfinite(rates))):  # fmt: skip
+    def _accept(self, t: float, pos: Floats, vel: Floats, q: Vec,
+                rates: Floats) -> VehicleState | None:  # fmt: skip
+        if not (math.isfinite(t) and _all_finite(pos) and _all_finite(vel) and _all_finite(rates)):
             self._reject(Rejection.NONFINITE)
             return None
         lim = self.limits
-        if (np.max(np.abs(pos)) > lim.position_m or np.linalg.norm(vel) > lim.speed_m_s
-                or np.max(np.abs(rates)) > lim.rate_rad_s):  # fmt: skip
+        if (max(abs(c) for c in pos) > lim.position_m
+                or math.sqrt(sum(c * c for c in vel)) > lim.speed_m_s
+                or max(abs(c) for c in rates) > lim.rate_rad_s):  # fmt: skip
             self._reject(Rejection.ABSURD)
             return None
         if self.state is not None and t <= self.state.t_s:

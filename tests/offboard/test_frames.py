@@ -38,6 +38,9 @@ def test_that_attitudes_round_trip_and_match_the_matrix_form() -> None:
         expected = ENU_TO_NED @ quat_to_rotmat(q) @ FLU_TO_FRD
         np.testing.assert_allclose(quat_to_rotmat(q_ned), expected, atol=1e-12)
         assert quat_angle_between(frames.quat_ned_frd_to_enu_flu(q_ned), q) < 1e-7
+        assert q_ned[0] >= 0.0 and np.linalg.norm(q_ned) == pytest.approx(1.0, abs=1e-15)
+        # telemetry hands plain tuples of floats over; same result
+        np.testing.assert_array_equal(frames.quat_enu_flu_to_ned_frd(tuple(q)), q_ned)
 
 
 def test_that_known_attitudes_convert() -> None:
