@@ -248,7 +248,7 @@ class FLMPCController:
             return self._hover_hold(t, state, singular)
 
         W = lin.W
-        if not np.all(np.isfinite(W)):
+        if not np.isfinite(W).all():
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         if self.planned_jerk and self._next_jerk is not None:
             W = W.copy()
@@ -256,7 +256,7 @@ class FLMPCController:
         if self.observer is not None:
             drag = self.model.drag_per_mass_1_s * state.vel_m_s
             d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]] - drag)
-            if not np.all(np.isfinite(d_hat)):  # never let one bad sample poison later steps
+            if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
                 self.observer.reset()
                 d_hat = self.observer.d_hat
         else:
@@ -281,7 +281,7 @@ class FLMPCController:
             self.faults.record(fault)
 
         u1, torque = inverse(lin, solution.V, self.model)
-        if not (math.isfinite(u1) and np.all(np.isfinite(torque))):
+        if not (math.isfinite(u1) and np.isfinite(torque).all()):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         thrust = self._advance_thrust(u1)
         # constant snap over the period: exact

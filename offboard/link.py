@@ -307,6 +307,9 @@ class MavLink:
         )
         self._rx.robust_parsing = True  # parses only, without a key: _SignatureCheck checks
         self._rx_address: Any = None  # source of the datagram being decoded (UDP server)
+        # received frames whose bookkeeping (tlog, mavutil's state) waits until our answer
+        # has left: (wall time of arrival in us, message)
+        self._unsettled: list[tuple[int, Any]] = []
         self._tlog: BinaryIO | None = None
         if tlog_path is not None:
             # mavutil logs what it receives on stream links; on a UDP server link we read
@@ -329,12 +332,14 @@ class MavLink:
     # -- lifecycle ------------------------------------------------------------------------
 
     def close(self) -> None:
+        self._settle_received()
         with contextlib.suppress(OSError):
             self.conn.close()
         if self._tlog is not None and not self._tlog.closed:
             self._tlog.close()
 
     def _log_sent(self, msg: Any, *_: Any) -> None:
+        self._settle_received()  # the tlog keeps the order: what we answered, then the answer
         if self._tlog is not None and not self._tlog.closed:
             usec = int(time.time() * 1.0e6)
             self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
@@ -344,6 +349,7 @@ class MavLink:
     def poll(self, timeout_s: float = 0.0) -> list[Event]:
         """Everything that arrived (waiting up to ``timeout_s`` for the first), as events.
         Sends our heartbeat when due. Never raises on bad input."""
+        self._settle_received()
         self.heartbeat_if_due()
         events: list[Event] = []
         deadline = self.clock() + timeout_s
@@ -402,12 +408,11 @@ class MavLink:
             return []
         events: list[Event] = []
         self._rx_address = addr
+        arrival_us = int(time.time() * 1.0e6) & ~3  # as mavutil's recv_msg stamps the tlog
         try:
             for msg in msgs:
                 if msg.get_type() != "BAD_DATA":
-                    self._log_received(msg)
-                    with contextlib.suppress(Exception):
-                        conn.post_message(msg)  # mavutil's per-system state, as recv_msg
+                    self._unsettled.append((arrival_us, msg))
                 event = self._decode(msg)
                 if event is not None:
                     events.append(event)
@@ -415,10 +420,18 @@ class MavLink:
             self._rx_address = None
         return events
 
-    def _log_received(self, msg: Any) -> None:
-        if self._tlog is not None and not self._tlog.closed:
-            usec = int(time.time() * 1.0e6) & ~3  # as mavutil's recv_msg
-            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+    def _settle_received(self) -> None:
+        """The bookkeeping of what arrived, off the telemetry -> setpoint path: the tlog
+        entry (stamped with the arrival) and mavutil's per-system state (as recv_msg)."""
+        if not self._unsettled:
+            return
+        pending, self._unsettled = self._unsettled, []
+        tlog = self._tlog if self._tlog is not None and not self._tlog.closed else None
+        for usec, msg in pending:
+            if tlog is not None:
+                tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+            with contextlib.suppress(Exception):
+                self.conn.post_message(msg)
 
     def _pin_vehicle_address(self) -> None:
         if self._udp_server:
@@ -561,6 +574,8 @@ class MavLink:
         except OSError:
             self.counters[LinkEvent.SEND_ERROR] += 1
             return False
+        finally:
+            self._settle_received()
 
     def heartbeat_if_due(self) -> None:
         now = self.clock()

@@ -255,7 +255,7 @@ class ChainMpc:
         if status == "solved inaccurate":
             status = "solved"
         x = result.x
-        if status == "solved" and (x is None or not np.all(np.isfinite(x))):
+        if status == "solved" and (x is None or not np.isfinite(x).all()):
             status = "failed"
         if status == "solved":
             self.last_x, self.last_y = np.asarray(x), np.asarray(result.y)

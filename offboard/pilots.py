@@ -81,7 +81,7 @@ class FlmpcPilot:
         if age_s > 0.0 and self._last_acc is not None:
             state = predict_state(state, min(age_s, MAX_PREDICTION_S), self._last_acc)
         out = self.controller.update(state)
-        if np.all(np.isfinite(out.W)):
+        if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
         return PilotStep(setpoint, out, out.ref_pos_m)

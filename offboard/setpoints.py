@@ -196,7 +196,7 @@ def flat_attitude_ahead(
     target from the measured rate would make a first-order inner loop turn the law's
     angular acceleration into a rate."""
     W, V = output.W, output.V
-    if not (np.all(np.isfinite(W)) and np.all(np.isfinite(V))):
+    if not (np.isfinite(W).all() and np.isfinite(V).all()):
         return None
     # Plain floats: this runs every step, and 3-vector numpy calls cost microseconds each.
     w = W.tolist()

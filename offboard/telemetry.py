@@ -92,7 +92,7 @@ class StateEstimator:
             return None
         vel = np.asarray(vel_m_s, dtype=float)
         if child_frame_id in (MAV_FRAME_BODY_FRD, MAV_FRAME_BODY_NED):
-            vel = quat_to_rotmat(q) @ vel if np.all(np.isfinite(vel)) else vel
+            vel = quat_to_rotmat(q) @ vel if np.isfinite(vel).all() else vel
         elif child_frame_id != MAV_FRAME_LOCAL_NED:
             self._reject(Rejection.UNSUPPORTED_FRAME)
             return None

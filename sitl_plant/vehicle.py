@@ -23,7 +23,7 @@ the vehicle time on arrival (``last_setpoint_t_s``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
@@ -74,6 +74,7 @@ from sitl_plant.wind import WindModel
 
 Vec = NDArray[np.float64]
 V3 = tuple[float, float, float]
+Floats = Sequence[float] | Vec  # a decoded message's fields, or an array
 
 __all__ = [
     "AttitudeTarget",
@@ -482,8 +483,8 @@ class Vehicle:
 
     def set_attitude_target(
         self,
-        q_wxyz: ArrayLike | None,
-        body_rates_frd_rad_s: ArrayLike = (math.nan, math.nan, math.nan),
+        q_wxyz: Floats | None,
+        body_rates_frd_rad_s: Floats = (math.nan, math.nan, math.nan),
         thrust_norm: float = math.nan,
     ) -> bool:
         """SET_ATTITUDE_TARGET, decoded: ``q_wxyz`` FRD -> NED (None: attitude ignored),
@@ -492,40 +493,41 @@ class Vehicle:
         With an attitude it drives the attitude controller (a body yaw rate, if given,
         is fed forward); without, the rate controller (ignored axes hold their current
         rate). A non-finite thrust or a zero quaternion is ignored (returns False)."""
-        rates = np.asarray(body_rates_frd_rad_s, dtype=float).reshape(3)
+        # plain floats: a setpoint arrives every lockstep tick, numpy's call overhead on
+        # three or four numbers is most of the handling
+        roll_rate, pitch_rate, yaw_rate = (float(r) for r in body_rates_frd_rad_s)
         if not math.isfinite(thrust_norm):
             return False
         thrust = min(max(float(thrust_norm), 0.0), 1.0)
         if q_wxyz is not None:
-            q = np.asarray(q_wxyz, dtype=float).reshape(4)
-            norm = float(np.linalg.norm(q))
+            w, x, y, z = (float(c) for c in q_wxyz)
+            norm = math.sqrt(w * w + x * x + y * y + z * z)
             if not (math.isfinite(norm) and norm > 1e-6):
                 return False
-            ff = float(rates[2])  # a body yaw rate is fed forward
             command = _Command(
-                "attitude", q_wxyz=_as_quat(q / norm), thrust_norm=thrust,
-                yaw_rate_ff_rad_s=ff if math.isfinite(ff) else 0.0,
+                "attitude", q_wxyz=(w / norm, x / norm, y / norm, z / norm), thrust_norm=thrust,
+                yaw_rate_ff_rad_s=yaw_rate if math.isfinite(yaw_rate) else 0.0,  # fed forward
             )  # fmt: skip
             sp = _Offboard(SetpointKind.ATTITUDE, self.t_s, command=command, thrust_norm=thrust)
-        elif np.isfinite(rates).any():
-            command = _Command("rates", rates_frd_rad_s=_as_v3(rates), thrust_norm=thrust)
+        elif any(math.isfinite(r) for r in (roll_rate, pitch_rate, yaw_rate)):
+            command = _Command("rates", rates_frd_rad_s=(roll_rate, pitch_rate, yaw_rate),
+                               thrust_norm=thrust)  # fmt: skip
             sp = _Offboard(SetpointKind.RATES, self.t_s, command=command, thrust_norm=thrust)
         else:
             return False
         self._accept_setpoint(sp)
         return True
 
-    def set_actuator_control_target(self, torque_norm: ArrayLike, thrust_norm: float) -> bool:
+    def set_actuator_control_target(self, torque_norm: Floats, thrust_norm: float) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET: normalised torque (3,) FRD in [-1, 1] and
         collective thrust 0..1, straight to the allocator. PX4 removed this message in
         v1.14; the SITL keeps it for direct torque control and older autopilots."""
-        torque = np.asarray(torque_norm, dtype=float).reshape(3)
-        if not (np.isfinite(torque).all() and math.isfinite(thrust_norm)):
+        torque = [float(c) for c in torque_norm]
+        if len(torque) != 3 or not all(math.isfinite(c) for c in (*torque, thrust_norm)):
             return False
         thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        command = _Command(
-            "torque", torque_norm=_as_v3(np.clip(torque, -1.0, 1.0)), thrust_norm=thrust
-        )
+        roll, pitch, yaw = (min(max(c, -1.0), 1.0) for c in torque)
+        command = _Command("torque", torque_norm=(roll, pitch, yaw), thrust_norm=thrust)
         sp = _Offboard(SetpointKind.ACTUATOR, self.t_s, command=command, thrust_norm=thrust)
         self._accept_setpoint(sp)
         return True
