@@ -100,6 +100,7 @@ def run_offboard(
     signing: LinkSigning | None = None,
     signing_timestamp_file: Path | None = None,
     quiet_streams: bool | None = None,
+    on_link_open: Callable[[], None] | None = None,
     on_flown: Callable[[], None] | None = None,
     amend_summary: Callable[[dict[str, Any], OffboardProcess], dict[str, Any]] | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
@@ -108,7 +109,8 @@ def run_offboard(
     signs the link and checks what arrives (``docs/signing.md``); the next signing
     timestamp is stored in ``signing_timestamp_file`` at the end, whatever happened.
     ``quiet_streams`` (default: the mission's ``link.quiet_unused_streams``) turns off the
-    vehicle's streams the process does not read. ``on_flown`` runs as soon as the
+    vehicle's streams the process does not read. ``on_link_open`` runs once our end of
+    the link is open (``run`` starts its SITL there); ``on_flown`` runs as soon as the
     mission has ended, before the summary and the figures (``run`` stops its SITL there);
     ``amend_summary`` then completes the summary before the run directory is written
     (``run`` adds the figures against the SITL's truth log)."""
@@ -144,6 +146,12 @@ def run_offboard(
         out_dir.mkdir(parents=True, exist_ok=True)
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE,
                    signing=signing)  # fmt: skip
+    if on_link_open is not None:
+        try:
+            on_link_open()
+        except BaseException:
+            link.close()
+            raise
     # the status line costs a step nothing unless it is shown (stderr a terminal)
     progress = status if status.enabled else None
     process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress)
@@ -360,18 +368,25 @@ def run_with_sitl(
         )  # fmt: skip
     log_path = out_dir / "sitl.log"
     log = log_path.open("w")
-    # Its own session: a terminal's Ctrl-C reaches this process only, which then lands the
-    # vehicle and stops the SITL itself, instead of the vehicle vanishing mid-flight.
-    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    children: list[subprocess.Popen[bytes]] = []
+
+    def start_sitl() -> None:
+        # Once our socket is bound: the vehicle's first heartbeat then finds it (a lockstep
+        # vehicle re-sends it only every 0.5 s). Its own session: a terminal's Ctrl-C
+        # reaches this process only, which then lands the vehicle and stops the SITL
+        # itself, instead of the vehicle vanishing mid-flight.
+        children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                         start_new_session=True))  # fmt: skip
 
     def stop_sitl() -> None:
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGINT)
-        try:
-            sitl.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sitl.kill()
-            sitl.wait()
+        for sitl in children:
+            if sitl.poll() is None:
+                sitl.send_signal(signal.SIGINT)
+            try:
+                sitl.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sitl.kill()
+                sitl.wait()
 
     def against_truth(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
         summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
@@ -385,6 +400,7 @@ def run_with_sitl(
             lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
             quiet_streams=True,  # the SITL's api link is ours alone
+            on_link_open=start_sitl,
             on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
             amend_summary=against_truth,
         )  # fmt: skip

@@ -107,7 +107,7 @@ class OffboardConfig:
     quiet_unused_streams: bool = False
     # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every
     # sample is a round trip the vehicle waits for; these phases need no 100 Hz.
-    idle_rate_hz: float = 10.0
+    idle_rate_hz: float = 2.0
 
 
 class LatencyHistogram:
