@@ -34,7 +34,7 @@ import numpy as np
 from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, load_mission, mission_path
 from mission.metrics import format_table, tracking_summary
-from mission.runs import write_run
+from mission.runs import SeriesWriter, write_run, write_summary
 from mission.schema import ConfigError
 from mission.signing import (
     CHILD_KEY_ENV,
@@ -154,7 +154,15 @@ def run_offboard(
             raise
     # the status line costs a step nothing unless it is shown (stderr a terminal)
     progress = status if status.enabled else None
-    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress)
+    writers: list[SeriesWriter] = []
+
+    def write_series_meanwhile() -> None:
+        # the time series and figures, drawn by a child process while the vehicle lands
+        if out_dir is not None and process.log.steps:
+            writers.append(SeriesWriter(out_dir, process.log.series()))
+
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress,
+                              on_flight_end=write_series_meanwhile)  # fmt: skip
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -176,7 +184,10 @@ def run_offboard(
     summary["link"] = link.link_figures()
     if amend_summary is not None:
         summary = amend_summary(summary, process)
-    if out_dir is not None and process.log.steps:
+    if out_dir is not None and writers:
+        writers[0].finish()
+        write_summary(out_dir, summary)
+    elif out_dir is not None and process.log.steps:
         write_run(out_dir, process.log.series(), summary)
     elif out_dir is not None:
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")

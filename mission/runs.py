@@ -1,11 +1,18 @@
 """Run directories: time series (CSV), ``summary.json`` and, with the plot extra, the
-paper's figures (per-axis position against reference, 3D path, disturbance estimate)."""
+paper's figures (per-axis position against reference, 3D path, disturbance estimate).
+
+``SeriesWriter`` writes the series and draws the figures in a child process
+(``python -m mission.runs RUN_DIR``) while the caller goes on: ``flmpc run`` starts it
+when the flight ends, so the figures are drawn on the idle core while the vehicle lands.
+"""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +22,8 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 SERIES_FILE = "timeseries.csv"
 SUMMARY_FILE = "summary.json"
+HANDOVER_FILE = ".series.npz"  # the series handed to the child, removed by it
+WRITER_TIMEOUT_S = 120.0
 
 
 def _columns(series: dict[str, Array]) -> tuple[list[str], Array]:
@@ -30,8 +39,8 @@ def _columns(series: dict[str, Array]) -> tuple[list[str], Array]:
     return names, np.hstack(blocks)
 
 
-def write_run(run_dir: Path, series: dict[str, Array], summary: dict[str, Any]) -> list[Path]:
-    """Write a run; returns the files written (figures only where matplotlib is present)."""
+def write_series(run_dir: Path, series: dict[str, Array]) -> list[Path]:
+    """``timeseries.csv`` and the figures; returns the files written."""
     run_dir.mkdir(parents=True, exist_ok=True)
     names, table = _columns(series)
     series_path = run_dir / SERIES_FILE
@@ -39,11 +48,66 @@ def write_run(run_dir: Path, series: dict[str, Array], summary: dict[str, Any]) 
         writer = csv.writer(handle)
         writer.writerow(names)
         writer.writerows([f"{v:.9g}" for v in row] for row in table)
+    return [series_path, *draw_figures(run_dir, series)]
+
+
+def write_summary(run_dir: Path, summary: dict[str, Any]) -> Path:
+    run_dir.mkdir(parents=True, exist_ok=True)
     summary_path = run_dir / SUMMARY_FILE
     summary_path.write_text(
         json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8"
     )
-    return [series_path, summary_path, *draw_figures(run_dir, series)]
+    return summary_path
+
+
+def write_run(run_dir: Path, series: dict[str, Array], summary: dict[str, Any]) -> list[Path]:
+    """Write a run; returns the files written (figures only where matplotlib is present)."""
+    return [*write_series(run_dir, series), write_summary(run_dir, summary)]
+
+
+class SeriesWriter:
+    """``write_series`` in a child process, started now; ``finish`` waits for it. If the
+    child cannot start or fails, ``finish`` writes the series here instead: the run
+    directory is complete either way."""
+
+    def __init__(self, run_dir: Path, series: dict[str, Array]) -> None:
+        self.run_dir = run_dir
+        self.series = series
+        self._child: subprocess.Popen[bytes] | None = None
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            np.savez(run_dir / HANDOVER_FILE, **series)  # type: ignore[arg-type]
+            self._child = subprocess.Popen(
+                [sys.executable, "-m", "mission.runs", str(run_dir)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            )  # fmt: skip
+        except OSError:
+            self._child = None
+
+    def finish(self) -> None:
+        child, self._child = self._child, None
+        ok = False
+        if child is not None:
+            try:
+                _, err = child.communicate(timeout=WRITER_TIMEOUT_S)
+                ok = child.returncode == 0
+                if not ok and err:
+                    print(f"flmpc: series writer: {err.decode(errors='replace').strip()}", file=sys.stderr)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+        (self.run_dir / HANDOVER_FILE).unlink(missing_ok=True)
+        if not ok:
+            write_series(self.run_dir, self.series)
+
+
+def _write_handed_over(run_dir: Path) -> int:
+    handover = run_dir / HANDOVER_FILE
+    with np.load(handover) as data:
+        series = {name: data[name] for name in data.files}
+    write_series(run_dir, series)
+    handover.unlink(missing_ok=True)
+    return 0
 
 
 def _json_default(value: Any) -> Any:
@@ -122,3 +186,7 @@ def _save(fig: Any, path: Path) -> Path:
 
     plt.close(fig)
     return path
+
+
+if __name__ == "__main__":
+    sys.exit(_write_handed_over(Path(sys.argv[1])))

@@ -237,6 +237,7 @@ class OffboardProcess:
         clock: Callable[[], float] = time.monotonic,
         say: Callable[[str], None] = lambda text: None,
         progress: Callable[[Progress], None] | None = None,
+        on_flight_end: Callable[[], None] | None = None,
     ) -> None:
         self.link = link
         self.model = model
@@ -245,6 +246,7 @@ class OffboardProcess:
         self.clock = clock
         self.say = say
         self.progress = progress  # after every offboard step (a live status line)
+        self.on_flight_end = on_flight_end  # the flight log is complete; hold and land follow
         self.phase = Phase.CONNECT
         self.state: VehicleState | None = None  # vehicle time
         self.state_stamp_ms = -1
@@ -410,6 +412,8 @@ class OffboardProcess:
             self._pre_offboard()
             self._fly()
             code = ExitCode.INTERRUPTED if self.stop_requested else ExitCode.OK
+            if self.on_flight_end is not None:
+                self.on_flight_end()
         except MissionAbort as abort:
             self.say(str(abort))
             code = abort.code

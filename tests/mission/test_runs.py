@@ -1,0 +1,52 @@
+"""Run directories: what write_run and the background SeriesWriter leave behind, read back."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mission import runs
+
+
+def flight_series(steps: int = 50) -> dict[str, np.ndarray]:
+    t = np.arange(steps) * 0.01
+    pos = np.column_stack([np.sin(t), np.cos(t), t])
+    return {"t_s": t, "pos_m": pos, "ref_pos_m": pos + 0.01, "thrust_n": 9.81 + 0.0 * t}
+
+
+def assert_series_equal(read: dict[str, np.ndarray], written: dict[str, np.ndarray]) -> None:
+    assert set(read) == set(written)
+    for name, values in written.items():
+        np.testing.assert_allclose(read[name], values, rtol=1e-8, atol=1e-12)
+
+
+def test_that_a_run_reads_back_as_written(tmp_path: Path) -> None:
+    series = flight_series()
+    runs.write_run(tmp_path, series, {"rmse_m": {"3d": 0.01}})
+    read, summary = runs.read_run(tmp_path)
+    assert_series_equal(read, series)
+    assert summary == {"rmse_m": {"3d": 0.01}}
+
+
+def test_that_the_series_writer_writes_in_a_child_and_cleans_up(tmp_path: Path) -> None:
+    series = flight_series()
+    writer = runs.SeriesWriter(tmp_path, series)
+    writer.finish()
+    runs.write_summary(tmp_path, {"exit_code": 0})
+    read, _ = runs.read_run(tmp_path)
+    assert_series_equal(read, series)
+    assert not (tmp_path / runs.HANDOVER_FILE).exists()
+
+
+@pytest.mark.parametrize("executable", ["/bin/false", "/nonexistent/python"])
+def test_that_a_failed_child_leaves_a_complete_run_anyway(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, executable: str
+) -> None:
+    monkeypatch.setattr(runs.sys, "executable", executable)
+    series = flight_series()
+    writer = runs.SeriesWriter(tmp_path, series)
+    writer.finish()  # the child failed (exit 1) or never started: written here instead
+    runs.write_summary(tmp_path, {})
+    read, _ = runs.read_run(tmp_path)
+    assert_series_equal(read, series)
+    assert not (tmp_path / runs.HANDOVER_FILE).exists()
