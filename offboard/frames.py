@@ -47,7 +47,7 @@ def _swap_attitude_frames(q: Floats) -> Vec:
     """``q_ENU_TO_NED * q * q_FLU_TO_FRD``, normalised with w >= 0: the same map both
     ways (both fixed rotations are half-turns). Expanded into its signed 4x4 matrix,
     which is a step's worth faster than two quaternion products on arrays."""
-    w, x, y, z = q
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else q
     out = np.array([-(w + z), -(x + y), y - x, z - w], dtype=float)
     out /= math.sqrt(float(out @ out))
     return out if out[0] >= 0.0 else -out

@@ -171,11 +171,11 @@ class FlightLog:
         """One step; ``out`` is None for a pilot without the FL-MPC law (NaN columns)."""
         nan3, nan4 = (math.nan,) * 3, (math.nan,) * 4
         values = [
-            state.t_s, *state.pos_m, *state.vel_m_s, *ref,
-            *(nan3 if out is None else out.d_hat), math.nan if out is None else out.thrust_n,
-            *(nan3 if out is None else out.torque_n_m), *(nan4 if out is None else out.V),
+            state.t_s, *state.pos_m.tolist(), *state.vel_m_s.tolist(), *ref.tolist(),
+            *(nan3 if out is None else out.d_hat.tolist()), math.nan if out is None else out.thrust_n,
+            *(nan3 if out is None else out.torque_n_m.tolist()), *(nan4 if out is None else out.V.tolist()),
             0.0 if out is None else out.solve_time_s, 0.0 if out is None else float(out.used_solver),
-            *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s, latency_s,
+            *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s.tolist(), latency_s,
         ]  # fmt: skip
         array("d", values).tofile(self._file)  # binary: formatting text cost more than the step
         self.steps += 1

@@ -16,7 +16,10 @@ Vec = NDArray[np.float64]
 
 def quat_to_rotmat(q_wxyz: Vec) -> Vec:
     """3x3 rotation matrix of a (not necessarily unit) quaternion."""
-    w, x, y, z = np.asarray(q_wxyz, dtype=float) / math.sqrt(float(np.dot(q_wxyz, q_wxyz)))
+    # plain floats: numpy scalar arithmetic is several times slower on nine entries
+    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
+    scale = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * scale, x * scale, y * scale, z * scale
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
