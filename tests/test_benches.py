@@ -17,6 +17,7 @@ BENCHES = [
     (["bench_controller.py", "--repeats", "1"], ["median", "ratio", "real-time factor"]),
     (["bench_latency.py", "--duration", "2", "--repeats", "1", "--modes", "torque"], ["telemetry->setpoint median"]),
     (["bench_realtime.py", "--duration", "3", "--runs", "1"], ["deadline"]),
+    (["bench_run.py", "--mission", "step", "--runs", "1"], ["flmpc run step, median of 1", "ratio to real time"]),
     (["bench_sitl_lockstep.py", "--runs", "1", "--duration", "2", "--streams", "quiet", "--vehicle-only"],
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
