@@ -49,6 +49,7 @@ from mission.signing import (
 from mission.status_line import StatusLine
 from mission.trajectories import Relative, build_trajectory
 from offboard import frames
+from offboard.autopilot import AUTOPILOT_CHOICES, profile_named
 from offboard.controller import FLMPCController
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
@@ -66,7 +67,8 @@ BASELINE = "px4-position"
 
 
 def _offboard_config(
-    mission: Mission, mode: str, lockstep: bool, duration_s: float, quiet_streams: bool
+    mission: Mission, mode: str, lockstep: bool, duration_s: float, quiet_streams: bool,
+    set_thrust_option: bool = False,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
@@ -81,6 +83,7 @@ def _offboard_config(
         telemetry_loss_s=mission.link.stale_telemetry_s,
         resume_on_link=mission.link.resume_on_link,
         quiet_unused_streams=quiet_streams,
+        set_thrust_option=set_thrust_option,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
     )
@@ -103,6 +106,8 @@ def run_offboard(
     on_link_open: Callable[[], None] | None = None,
     on_flown: Callable[[], None] | None = None,
     amend_summary: Callable[[dict[str, Any], OffboardProcess], dict[str, Any]] | None = None,
+    autopilot: str = "auto",
+    set_guid_options: bool = False,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -113,7 +118,10 @@ def run_offboard(
     the link is open (``run`` starts its SITL there); ``on_flown`` runs as soon as the
     mission has ended, before the summary and the figures (``run`` stops its SITL there);
     ``amend_summary`` then completes the summary before the run directory is written
-    (``run`` adds the figures against the SITL's truth log)."""
+    (``run`` adds the figures against the SITL's truth log). ``autopilot``: "auto" (from
+    the vehicle's heartbeat), "px4" or "ardupilot" (``offboard.autopilot``);
+    ``set_guid_options`` sets ArduPilot's GUID_OPTIONS thrust bit instead of refusing
+    (``docs/ardupilot.md``)."""
     status = StatusLine(sys.stderr)
 
     def say_on_stderr(text: str) -> None:
@@ -127,7 +135,8 @@ def run_offboard(
     model = controller_model(airframe)
     inner = build_trajectory(mission.trajectory, duration)
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
-    cfg = _offboard_config(mission, mode, lockstep, duration, quiet)
+    profile = profile_named(autopilot)  # ValueError before anything opens
+    cfg = _offboard_config(mission, mode, lockstep, duration, quiet, set_guid_options)
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
@@ -162,7 +171,7 @@ def run_offboard(
             writers.append(SeriesWriter(out_dir, process.log.series()))
 
     process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress,
-                              on_flight_end=write_series_meanwhile)  # fmt: skip
+                              on_flight_end=write_series_meanwhile, autopilot=profile)  # fmt: skip
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -258,6 +267,8 @@ def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: Ex
             "exit_code": int(code),
             "timing": process.timing_figures(),
             "telemetry_source": "estimate",
+            "autopilot": process.profile.name,
+            "telemetry_streams": process.telemetry,
         }
     )
     return summary
@@ -445,13 +456,20 @@ def _common(p: argparse.ArgumentParser) -> None:
 def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     """``flmpc offboard`` and ``flmpc run``."""
     off = subparsers.add_parser(
-        "offboard", help="fly a mission on a vehicle over MAVLink (PX4, the bundled SITL)",
-        description="Connect to a vehicle, take off, fly the mission in OFFBOARD with the FL-MPC, "
-        "hold, land. Exit codes: 2 bad input, 3 no vehicle, 4 arming denied, 5 offboard "
-        "rejected, 6 flight failed, 130 interrupted.",
+        "offboard", help="fly a mission on a vehicle over MAVLink (PX4, ArduPilot, the bundled SITL)",
+        description="Connect to a vehicle, take off, fly the mission with the FL-MPC (PX4: OFFBOARD, "
+        "ArduPilot: GUIDED), hold, land. Exit codes: 2 bad input, 3 no vehicle, 4 arming denied, "
+        "5 OFFBOARD/GUIDED rejected, 6 flight failed, 7 link lost, 8 vehicle parameter to set "
+        "(ArduPilot's GUID_OPTIONS), 130 interrupted.",
     )  # fmt: skip
     off.add_argument("--connect", required=True, metavar="URL",
                      help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud")
+    off.add_argument("--autopilot", choices=AUTOPILOT_CHOICES, default="auto",
+                     help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
+                     "else PX4), px4 or ardupilot (docs/ardupilot.md)")
+    off.add_argument("--set-guid-options", action="store_true",
+                     help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
+                     "vehicle and read it back, instead of refusing to fly without it")
     off.add_argument("--quiet-streams", action="store_true", default=None,
                      help="turn off the vehicle's streams on this link that flmpc does not read "
                      "(default: the mission's link.quiet_unused_streams); not on a shared link")
@@ -528,6 +546,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         lockstep=False if args.lockstep is False else bool(args.lockstep),
         duration_s=args.duration, controller=args.controller, signing=signing,
         signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
+        autopilot=args.autopilot, set_guid_options=args.set_guid_options,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {args.connect} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)

@@ -206,7 +206,17 @@ class GlobalPosition:
     relative_alt_m: float
 
 
-Event = Heartbeat | StateUpdate | StatusText | CommandAck | LandedState | GlobalPosition
+@dataclass(frozen=True)
+class ParamValue:
+    """PARAM_VALUE. ``value`` as sent: ArduPilot casts integers to the float (GUID_OPTIONS
+    8 arrives as 8.0); PX4 copies their bytes, so read only floats from PX4 this way."""
+
+    name: str
+    value: float
+    param_type: int
+
+
+Event = Heartbeat | StateUpdate | StatusText | CommandAck | LandedState | GlobalPosition | ParamValue
 
 
 def mavutil_address(url: str) -> tuple[str, int | None]:
@@ -247,6 +257,12 @@ UNUSED_STREAMS = (
 STATE_PAIR_STREAMS = (
     ml.MAVLINK_MSG_ID_ATTITUDE, ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
 )  # fmt: skip
+# request_telemetry's answers and their streams (the attitude one first)
+TELEMETRY_STREAMS = {
+    "odometry": (ml.MAVLINK_MSG_ID_ODOMETRY,),
+    "local_position+attitude_quaternion": STATE_PAIR_STREAMS[1:],
+    "local_position+attitude": (ml.MAVLINK_MSG_ID_ATTITUDE, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+}
 
 
 class MavLink:
@@ -543,6 +559,9 @@ class MavLink:
             return LandedState(msg.landed_state)
         if kind == "GLOBAL_POSITION_INT":
             return GlobalPosition(msg.alt * 1e-3, msg.relative_alt * 1e-3)
+        if kind == "PARAM_VALUE":
+            name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+            return ParamValue(name.rstrip("\x00"), float(msg.param_value), int(msg.param_type))
         if kind == "TIMESYNC":
             self._on_timesync(msg.tc1, msg.ts1)
         return None
@@ -630,6 +649,53 @@ class MavLink:
         self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
         return None
 
+    def _await_param(
+        self,
+        send: Callable[[], bool],
+        name: str,
+        *,
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        on_event: Callable[[Event], None] | None = None,
+        while_waiting: Callable[[], None] | None = None,
+    ) -> float | None:
+        """``send`` (a request naming ``name``) until its PARAM_VALUE arrives, as
+        :meth:`command_long` waits for an ACK; the value, or None after ``retries``."""
+        for attempt in range(retries):
+            if attempt:
+                self.counters[LinkEvent.COMMAND_RETRY] += 1
+            send()
+            deadline = self.clock() + timeout_s
+            while self.clock() < deadline:
+                value: float | None = None
+                for event in self.poll(min(0.02, max(0.0, deadline - self.clock()))):
+                    if isinstance(event, ParamValue) and event.name == name and value is None:
+                        value = event.value
+                    elif on_event is not None:
+                        on_event(event)
+                if value is not None:
+                    return value
+                if while_waiting is not None:
+                    while_waiting()
+        self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
+        return None
+
+    def read_param(self, name: str, **kwargs: Any) -> float | None:
+        """PARAM_REQUEST_READ of ``name`` (at most 16 characters); its value, or None."""
+        def send() -> bool:
+            return self._send(self.mav.param_request_read_send, self.target_system,
+                              self.target_component, name.encode("ascii"), -1)  # fmt: skip
+
+        return self._await_param(send, name, **kwargs)
+
+    def set_param(self, name: str, value: float, param_type: int, **kwargs: Any) -> float | None:
+        """PARAM_SET; the value the vehicle answers with (what it now holds), or None."""
+        def send() -> bool:
+            return self._send(self.mav.param_set_send, self.target_system, self.target_component,
+                              name.encode("ascii"), float(value), param_type)  # fmt: skip
+
+        return self._await_param(send, name, **kwargs)
+
     def request_message_interval(self, msg_id: int, rate_hz: float, **kwargs: Any) -> bool:
         """MAV_CMD_SET_MESSAGE_INTERVAL at ``rate_hz`` (0: off); True if accepted."""
         interval_us = round(1e6 / rate_hz) if rate_hz > 0 else STREAM_OFF_US
@@ -650,17 +716,20 @@ class MavLink:
 
     def set_state_rate(self, telemetry: str, rate_hz: float, **kwargs: Any) -> bool:
         """The rate of the stream(s) that carry the state (``request_telemetry``'s answer)."""
-        ids = (ml.MAVLINK_MSG_ID_ODOMETRY,) if telemetry == "odometry" else STATE_PAIR_STREAMS[1:]
+        ids = TELEMETRY_STREAMS.get(telemetry, ())
         return all([self.request_message_interval(msg_id, rate_hz, **kwargs) for msg_id in ids])
 
-    def request_telemetry(self, rate_hz: float, **kwargs: Any) -> str:
-        """ODOMETRY at ``rate_hz``, else LOCAL_POSITION_NED + ATTITUDE_QUATERNION; returns
-        which ("odometry" or "local_position+attitude_quaternion", "none")."""
-        if self.request_message_interval(ml.MAVLINK_MSG_ID_ODOMETRY, rate_hz, **kwargs):
+    def request_telemetry(self, rate_hz: float, *, odometry: bool = True, **kwargs: Any) -> str:
+        """ODOMETRY at ``rate_hz`` (unless ``odometry`` is off), else LOCAL_POSITION_NED
+        with ATTITUDE_QUATERNION, or ATTITUDE if that is refused; returns which (a key of
+        ``TELEMETRY_STREAMS``, or "none")."""
+        if odometry and self.request_message_interval(ml.MAVLINK_MSG_ID_ODOMETRY, rate_hz, **kwargs):
             return "odometry"
         ok_pos = self.request_message_interval(ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, **kwargs)
-        ok_att = self.request_message_interval(ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, rate_hz, **kwargs)
-        return "local_position+attitude_quaternion" if ok_pos and ok_att else "none"
+        for telemetry in ("local_position+attitude_quaternion", "local_position+attitude"):
+            if self.request_message_interval(TELEMETRY_STREAMS[telemetry][0], rate_hz, **kwargs):
+                return telemetry if ok_pos else "none"
+        return "none"
 
     def send_setpoint(self, time_boot_ms: int, setpoint: Setpoint) -> bool:
         """The setpoint's message, stamped ``time_boot_ms`` (the lockstep answer)."""

@@ -2,6 +2,11 @@
 position, arm, take off, stream a first setpoint, start OFFBOARD, fly the FL-MPC, hold,
 land, wait for the disarm.
 
+What differs between autopilots comes from an :class:`~offboard.autopilot.AutopilotProfile`
+(chosen from the vehicle's heartbeat unless given). ArduPilot: its thrust option checked,
+GUIDED before arming, NAV_TAKEOFF in GUIDED, the FL-MPC in GUIDED, BRAKE, LAND
+(``docs/ardupilot.md``).
+
 The link and the pilot factory are injected; the loop never sleeps inside a
 control step. Two timings:
 
@@ -31,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
+from offboard.autopilot import PX4, AutopilotProfile, profile_for
 from offboard.controller import ControlOutput
 from offboard.link import (
     MAV_RESULT_ACCEPTED,
@@ -52,11 +58,9 @@ from offboard.state import VehicleState
 
 Array = NDArray[np.float64]
 
-PX4_OFFBOARD = 6 << 16
-PX4_AUTO_LOITER = 4 << 16 | 3 << 24
-PX4_AUTO_TAKEOFF = 4 << 16 | 2 << 24
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_LANDED_STATE_ON_GROUND = 1
+MAV_PARAM_TYPE_INT32 = 6
+HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
 
 
 class ExitCode(enum.IntEnum):
@@ -67,6 +71,7 @@ class ExitCode(enum.IntEnum):
     OFFBOARD_REJECTED = 5
     FLIGHT_FAILED = 6  # takeoff not completed, landing not confirmed
     LINK_LOST = 7  # telemetry stale in flight: commanding stopped, the vehicle's failsafe flew
+    VEHICLE_SETUP = 8  # a vehicle parameter must change first (ArduPilot's GUID_OPTIONS)
     INTERRUPTED = 130
 
 
@@ -108,6 +113,9 @@ class OffboardConfig:
     # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every
     # sample is a round trip the vehicle waits for; these phases need no 100 Hz.
     idle_rate_hz: float = 2.0
+    # Set the profile's thrust option bit on the vehicle (and read it back) instead of
+    # refusing (ArduPilot: GUID_OPTIONS bit 3).
+    set_thrust_option: bool = False
 
 
 class LatencyHistogram:
@@ -238,6 +246,7 @@ class OffboardProcess:
         say: Callable[[str], None] = lambda text: None,
         progress: Callable[[Progress], None] | None = None,
         on_flight_end: Callable[[], None] | None = None,
+        autopilot: AutopilotProfile | None = None,
     ) -> None:
         self.link = link
         self.model = model
@@ -269,6 +278,10 @@ class OffboardProcess:
         self.statustexts: list[str] = []
         self._last_hold_wall = -math.inf  # real time: when the hold setpoint last went out
         self.telemetry = "none"  # which streams carry the state (MavLink.request_telemetry)
+        # None: from the vehicle's heartbeat at connect; PX4's until then
+        self._profile_given = autopilot is not None
+        self.profile: AutopilotProfile = autopilot or PX4
+        self.hover_thrust_param_value: float | None = None
 
     # -- events -----------------------------------------------------------------------------
 
@@ -336,6 +349,8 @@ class OffboardProcess:
         starve the stream that OFFBOARD needs."""
         if self.cfg.lockstep or self.state is None or self.phase in (Phase.OFFBOARD, Phase.LINK_LOST):
             return
+        if not self.profile.setpoints_before_switch:
+            return  # ArduPilot GUIDED would fly the hold setpoint instead of its takeoff
         if self.clock() - self._last_hold_wall > 0.05:
             self._last_hold_wall = self.clock()
             if self.hold_setpoint is None:
@@ -373,7 +388,7 @@ class OffboardProcess:
         return self.state.t_s if self.state is not None else -math.inf
 
     def _custom_mode(self) -> int | None:
-        return None if self.heartbeat is None else self.heartbeat.custom_mode & 0xFFFF0000
+        return None if self.heartbeat is None else self.heartbeat.custom_mode & self.profile.custom_mode_mask
 
     def _armed(self) -> bool:
         return self.heartbeat is not None and self.heartbeat.armed
@@ -393,8 +408,26 @@ class OffboardProcess:
                                      retries=self.cfg.command_retries, on_event=self._on_event)  # fmt: skip
 
     def _set_mode(self, custom_mode: int) -> int | None:
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        return self._command(ml.MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub))
+        return self._command(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(custom_mode))
+
+    def _switch_mode(self, custom_mode: int, name: str) -> None:
+        """DO_SET_MODE and watch the verdict and the heartbeat; OFFBOARD_REJECTED unless
+        the vehicle is in ``custom_mode`` within the wait."""
+        self.statustexts.clear()
+        result = self._set_mode(custom_mode)
+        rejected = lambda: any(a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0 for a in self.acks)  # noqa: E731
+        in_mode = lambda: self._custom_mode() == custom_mode  # noqa: E731
+        if result == MAV_RESULT_ACCEPTED:
+            # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
+            # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
+            self._wait(lambda: rejected() or in_mode(), 6.0, 3.5)
+        if result != MAV_RESULT_ACCEPTED or rejected() or not in_mode():
+            # PX4 answers ACCEPTED, then the verdict: report the refusing one
+            refusals = [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]
+            result = refusals[-1] if refusals else result
+            raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
+                               f"{name} rejected ({result_name(result)}): "
+                               f"{self._last_text('vehicle did not switch')}")  # fmt: skip
 
     def _last_text(self, default: str) -> str:
         return self.statustexts[-1] if self.statustexts else default
@@ -407,6 +440,7 @@ class OffboardProcess:
         code = ExitCode.FLIGHT_FAILED
         try:
             self._connect()
+            self._check_setup()
             self._arm()
             self._takeoff()
             self._pre_offboard()
@@ -434,9 +468,10 @@ class OffboardProcess:
                                f"and sending to this address?")  # fmt: skip
         assert self.heartbeat is not None
         self.say(f"vehicle: system {self.link.target_system}, autopilot {self.heartbeat.autopilot}")
+        self._choose_profile(self.heartbeat.autopilot)
         self.telemetry = self.link.request_telemetry(
-            self._state_rate_hz(), timeout_s=self.cfg.command_timeout_s,
-            retries=self.cfg.command_retries, on_event=self._on_event,
+            self._state_rate_hz(), odometry=self.profile.request_odometry,
+            timeout_s=self.cfg.command_timeout_s, retries=self.cfg.command_retries, on_event=self._on_event,
         )  # fmt: skip
         if self.cfg.quiet_unused_streams:
             # one try each: a stream the autopilot does not have may go unanswered
@@ -451,10 +486,86 @@ class OffboardProcess:
         self.ground_z_m = float(self.state.pos_m[2])
         self.link.send_timesync()
 
+    def _choose_profile(self, heartbeat_autopilot: int) -> None:
+        """The profile from the heartbeat (unless given), and what it cannot fly."""
+        if not self._profile_given:
+            self.profile = profile_for(heartbeat_autopilot)
+        p = self.profile
+        self.say(f"autopilot profile: {p.name} (fly in {p.fly_mode_name}, hold in {p.hold_mode_name})")
+        if self.cfg.lockstep and not p.lockstep:
+            raise MissionAbort(ExitCode.BAD_INPUT,
+                               f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): "
+                               f"use --realtime")  # fmt: skip
+        if self.cfg.setpoint_mode not in p.setpoint_modes:
+            raise MissionAbort(ExitCode.BAD_INPUT,
+                               f"{p.name} {p.fly_mode_name} takes no {self.cfg.setpoint_mode} setpoints: "
+                               f"use --setpoint-mode {' or '.join(p.setpoint_modes)}")  # fmt: skip
+
+    def _read_param(self, name: str) -> float | None:
+        return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s, retries=self.cfg.command_retries,
+                                    on_event=self._on_event, while_waiting=self._stream_hold)  # fmt: skip
+
+    def _check_setup(self) -> None:
+        """Before arming: the profile's thrust option must be set (ArduPilot reads
+        SET_ATTITUDE_TARGET.thrust as a climb rate without GUID_OPTIONS bit 3). It is
+        set only when asked (``set_thrust_option``), and then read back."""
+        if self.profile.thrust_option is None:
+            return
+        name, bit = self.profile.thrust_option
+        value = self._read_param(name)
+        if value is None:
+            raise MissionAbort(ExitCode.VEHICLE_SETUP, f"could not read {name} from the vehicle (no PARAM_VALUE)")
+        current = int(value)
+        if current & bit:
+            self.say(f"{name} = {current}: bit {bit.bit_length() - 1} ({bit}) set, thrust is normalised thrust")
+            return
+        wanted = current | bit
+        if not self.cfg.set_thrust_option:
+            raise MissionAbort(ExitCode.VEHICLE_SETUP,
+                               f"{name} is {current}: bit {bit.bit_length() - 1} (value {bit}) is not set, so "
+                               f"{self.profile.fly_mode_name} reads SET_ATTITUDE_TARGET's thrust as a climb rate; "
+                               f"set {name} to {wanted} on the vehicle (MAVProxy: param set {name} {wanted}), "
+                               f"or run with --set-guid-options")  # fmt: skip
+        answer = self.link.set_param(name, float(wanted), MAV_PARAM_TYPE_INT32, timeout_s=self.cfg.command_timeout_s,
+                                     retries=self.cfg.command_retries, on_event=self._on_event)  # fmt: skip
+        back = self._read_param(name)
+        if answer is None or back is None or not int(back) & bit:
+            raise MissionAbort(ExitCode.VEHICLE_SETUP,
+                               f"setting {name} to {wanted} did not hold (the vehicle answers "
+                               f"{'nothing' if back is None else int(back)})")  # fmt: skip
+        self.say(f"{name} set from {current} to {int(back)} (read back)")
+
+    def _check_hover_thrust(self) -> None:
+        """Once airborne (ArduPilot learns MOT_THST_HOVER in flight, slowly): the
+        vehicle's hover thrust against the airframe model's; a warning, not a refusal (the
+        disturbance observer takes a constant difference up)."""
+        name = self.profile.hover_thrust_param
+        if name is None:
+            return
+        value = self._read_param(name)
+        self.hover_thrust_param_value = value
+        model = self.model.hover_thrust_normalized
+        if value is None:
+            self.say(f"warning: could not read {name}; flying on the airframe model's hover thrust {model:.3f}")
+            return
+        if value <= 0.0 or abs(value - model) > HOVER_THRUST_TOLERANCE * model:
+            self.say(f"warning: {name} {value:.3f}, the airframe model's hover thrust {model:.3f} "
+                     f"({100.0 * (value - model) / model:+.0f} %): the thrust setpoints follow the model; the "
+                     f"observer takes a constant difference up as a vertical disturbance. {name} is learned in "
+                     f"flight (about 10 s time constant), so this early value may still move; if the difference "
+                     f"stays, fix the airframe file (mass, thrust_max)")  # fmt: skip
+        else:
+            self.say(f"{name} {value:.3f}, the airframe model's hover thrust {model:.3f}")
+
     def _arm(self) -> None:
         self.phase = Phase.ARM
+        if self.profile.takeoff == "guided":
+            # never armed without a mode that flies it: GUIDED first (accepted disarmed)
+            self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
         result = None
-        for attempt in range(self.cfg.arm_retries):
+        attempt = 0
+        first_try_s = self._vehicle_time_s()
+        while True:
             if self.stop_requested:
                 raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before arming")
             result = self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
@@ -462,25 +573,35 @@ class OffboardProcess:
                 self._wait(self._armed, 3.0)
                 if self._armed():
                     return
-            # PX4 refuses arming for ~2 s after boot: let vehicle time pass and retry.
+            # PX4 refuses arming for ~2 s after boot, ArduPilot for ~35 s: let vehicle
+            # time pass and retry.
             retry_after_s = (self.state.t_s if self.state else 0.0) + 1.0
             self._wait(lambda: self._vehicle_time_s() > retry_after_s, 3.0)  # noqa: B023
-            del attempt
-        raise MissionAbort(ExitCode.ARM_DENIED,
-                           f"arming denied ({result_name(result)}): {self._last_text('no reason given')}")  # fmt: skip
+            attempt += 1
+            tried_s = self._vehicle_time_s() - first_try_s
+            if attempt >= self.cfg.arm_retries and not tried_s < self.profile.arm_window_s:
+                break
+        message = f"arming denied ({result_name(result)}): {self._last_text('no reason given')}"
+        if self.profile.arm_window_s > 0:
+            message += f" ({attempt} tries over {tried_s:.0f} s of vehicle time; {self.profile.arm_hint})"
+        raise MissionAbort(ExitCode.ARM_DENIED, message)
 
     def _takeoff(self) -> None:
         self.phase = Phase.TAKEOFF
         alt = self.cfg.takeoff_altitude_m
-        amsl = math.nan
-        if self.global_position is not None:
-            gp = self.global_position
-            amsl = gp.alt_amsl_m - gp.relative_alt_m + alt
-        result = self._command(ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, amsl))
+        if self.profile.takeoff == "guided":
+            target = alt  # ArduCopter: param7 is the altitude above home
+        else:
+            target = math.nan  # PX4: AMSL, NaN for its default
+            if self.global_position is not None:
+                gp = self.global_position
+                target = gp.alt_amsl_m - gp.relative_alt_m + alt
+        result = self._command(ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target))
         if result != MAV_RESULT_ACCEPTED:
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                f"takeoff refused ({result_name(result)}): {self._last_text('')}")  # fmt: skip
-        near = lambda: (self._custom_mode() == PX4_AUTO_LOITER  # noqa: E731
+        done_mode = self.profile.takeoff_done_mode
+        near = lambda: (self._custom_mode() == done_mode  # noqa: E731
                         and abs(self._height_m() - alt) < max(0.5, 0.1 * alt))  # fmt: skip
         if not self._wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
             if self.stop_requested:
@@ -494,25 +615,20 @@ class OffboardProcess:
         self._apply_state_rate()
         assert self.state is not None
         self.hold_setpoint = self._level_hover()
-        t0 = self.state.t_s
-        self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
+        if self.profile.setpoints_before_switch:
+            t0 = self.state.t_s
+            self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
         if self.stop_requested:
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
-        self.statustexts.clear()
-        result = self._set_mode(PX4_OFFBOARD)
-        rejected = lambda: any(a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0 for a in self.acks)  # noqa: E731
-        in_offboard = lambda: self._custom_mode() == PX4_OFFBOARD  # noqa: E731
-        if result == MAV_RESULT_ACCEPTED:
-            # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
-            # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
-            self._wait(lambda: rejected() or in_offboard(), 6.0, 3.5)
-        if result != MAV_RESULT_ACCEPTED or rejected() or not in_offboard():
-            # PX4 answers ACCEPTED, then the verdict: report the refusing one
-            refusals = [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]
-            result = refusals[-1] if refusals else result
-            raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
-                               f"OFFBOARD rejected ({result_name(result)}): "
-                               f"{self._last_text('vehicle did not switch')}")  # fmt: skip
+        self._check_hover_thrust()
+        if self.profile.takeoff == "guided":
+            # in the fly mode since before arming; the first setpoint takes over from its hold
+            if self._custom_mode() != self.profile.fly_mode:
+                raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                                   f"vehicle left {self.profile.fly_mode_name} after takeoff (mode "
+                                   f"{self._custom_mode()}): {self._last_text('mode changed')}")  # fmt: skip
+            return
+        self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
 
     def _fly(self) -> None:
         assert self.state is not None
@@ -562,9 +678,9 @@ class OffboardProcess:
             assert self.offboard_t0_s is not None
             if self.state is not None and self.state.t_s - self.offboard_t0_s >= end:
                 return
-            if self._custom_mode() not in (PX4_OFFBOARD, None):
+            if self._custom_mode() not in (self.profile.fly_mode, None):
                 raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                                   f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
+                                   f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
             # Lockstep: the vehicle waits for us, so only a dead link (or a starved
             # machine) leaves us without telemetry; allow for the latter.
             if self.clock() - self.state_wall_s > max(5.0, self.cfg.telemetry_loss_s):
@@ -596,9 +712,9 @@ class OffboardProcess:
             assert self.offboard_t0_s is not None
             if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
                 return
-            if self._custom_mode() not in (PX4_OFFBOARD, None):
+            if self._custom_mode() not in (self.profile.fly_mode, None):
                 raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                                   f"vehicle left OFFBOARD: {self._last_text('mode changed')}")  # fmt: skip
+                                   f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
             k += 1
             if k % int(self.cfg.rate_hz) == 0:
                 self.link.send_timesync()  # keeps the latency estimate current
@@ -617,6 +733,9 @@ class OffboardProcess:
         self.phase = Phase.LINK_LOST
         self._unanswered_ms = None  # not commanding
         self.say(f"telemetry stale for {stale:.2f} s: stopped commanding, the vehicle's failsafe takes over")
+        if self.profile.link_loss_mode is not None:
+            # its setpoint timeout only levels the vehicle: ask once, unanswered, for a mode that lands
+            self.link.send_command_long(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(self.profile.link_loss_mode))
         wall_end = self.clock() + max(120.0, self.cfg.land_timeout_s)
         while not self.stop_requested and self.clock() < wall_end:
             for event in self.link.poll(0.05):
@@ -638,9 +757,10 @@ class OffboardProcess:
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)
             for event in self.link.poll(0.01):
                 self._on_event(event)
-        result = self._set_mode(PX4_OFFBOARD)
+        result = self._set_mode(self.profile.fly_mode)
         if result != MAV_RESULT_ACCEPTED:
-            raise MissionAbort(ExitCode.LINK_LOST, f"OFFBOARD refused after the link returned ({result_name(result)})")
+            raise MissionAbort(ExitCode.LINK_LOST,
+                               f"{self.profile.fly_mode_name} refused after the link returned ({result_name(result)})")
 
     def _finish(self) -> None:
         """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a
@@ -664,14 +784,16 @@ class OffboardProcess:
         self._wait(lambda: True, 5.0)
         self._apply_state_rate()
         if airborne:
-            self._set_mode(PX4_AUTO_LOITER)
+            self._set_mode(self.profile.hold_mode)
             if not self.stop_requested:
                 t0 = self.state.t_s if self.state else 0.0
                 self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.hold_s, 30.0)
             if self.stop_requested and not self.cfg.land_on_stop:
                 return
         self.phase = Phase.LAND
-        if airborne:
+        if airborne and self.profile.land_mode is not None:
+            self._set_mode(self.profile.land_mode)
+        elif airborne:
             self._command(ml.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, math.nan, math.nan, math.nan))
         else:
             self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))

@@ -1,0 +1,116 @@
+"""What differs between autopilots in the offboard sequence, as data: one frozen
+:class:`AutopilotProfile` per autopilot. :mod:`offboard.process` reads its modes,
+its takeoff and its checks from the profile and has no autopilot constants of its own.
+
+The profile is chosen from the vehicle's ``HEARTBEAT.autopilot`` (:func:`profile_for`)
+unless the user names one (``flmpc offboard --autopilot``). ArduPilot facts are from
+ArduCopter's documentation and source and a measured ArduCopter 4.8 SITL
+(``docs/ardupilot.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+
+# PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31
+PX4_OFFBOARD = 6 << 16
+PX4_AUTO_LOITER = 4 << 16 | 3 << 24
+PX4_AUTO_TAKEOFF = 4 << 16 | 2 << 24
+# ArduCopter custom_mode: the mode number
+COPTER_GUIDED = 4
+COPTER_LOITER = 5
+COPTER_LAND = 9
+COPTER_BRAKE = 17
+
+Takeoff = Literal["px4_auto", "guided"]
+# DO_SET_MODE: PX4 takes main and sub mode in params 2 and 3, ArduPilot the mode number
+ModeEncoding = Literal["px4_main_sub", "number"]
+
+
+@dataclass(frozen=True)
+class AutopilotProfile:
+    name: str  # "px4", "ardupilot": what ``--autopilot`` takes
+    fly_mode: int  # custom_mode the trajectory is flown in
+    fly_mode_name: str
+    hold_mode: int  # after the trajectory, while airborne
+    hold_mode_name: str
+    land_mode: int | None  # None: MAV_CMD_NAV_LAND (PX4 switches to AUTO.LAND itself)
+    # "px4_auto": NAV_TAKEOFF (AMSL altitude) from any mode, done in AUTO.LOITER; the fly
+    # mode is entered afterwards. "guided": the fly mode before arming, NAV_TAKEOFF in it
+    # (altitude above home), done when the height is reached in the fly mode.
+    takeoff: Takeoff
+    # PX4 OFFBOARD needs a setpoint stream before the switch (and keeps it outside the
+    # flight). ArduPilot GUIDED would fly any SET_ATTITUDE_TARGET instead of its takeoff.
+    setpoints_before_switch: bool
+    request_odometry: bool  # ask for ODOMETRY first (else LOCAL_POSITION_NED + attitude)
+    custom_mode_mask: int  # the bits of custom_mode that name the mode
+    mode_encoding: ModeEncoding
+    setpoint_modes: tuple[str, ...]  # what the fly mode takes
+    # (parameter, bit) that must be set for SET_ATTITUDE_TARGET.thrust to be a thrust
+    thrust_option: tuple[str, int] | None
+    hover_thrust_param: str | None  # read and compared with the airframe model
+    arm_window_s: float  # keep retrying arming this long (vehicle time) after the first try
+    arm_hint: str  # added to the message when arming stays denied
+    link_loss_mode: int | None  # asked for once when telemetry goes stale in flight
+    lockstep: bool  # can run lockstep with us (the bundled SITL)
+
+    def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
+        """MAV_CMD_DO_SET_MODE params 1-3 for ``custom_mode``."""
+        if self.mode_encoding == "px4_main_sub":
+            return (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+        return (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0)
+
+    @property
+    def takeoff_done_mode(self) -> int:
+        """The mode the vehicle is in once its takeoff is complete."""
+        return PX4_AUTO_LOITER if self.takeoff == "px4_auto" else self.fly_mode
+
+
+PX4 = AutopilotProfile(
+    name="px4", fly_mode=PX4_OFFBOARD, fly_mode_name="OFFBOARD",
+    hold_mode=PX4_AUTO_LOITER, hold_mode_name="AUTO.LOITER", land_mode=None,
+    takeoff="px4_auto", setpoints_before_switch=True, request_odometry=True,
+    custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=("attitude", "rates", "torque"),
+    # PX4 estimates its hover thrust in flight; the sequence does not read MPC_THR_HOVER.
+    thrust_option=None, hover_thrust_param=None,
+    arm_window_s=0.0, arm_hint="", link_loss_mode=None,  # PX4's offboard-loss failsafe flies
+    lockstep=True,
+)  # fmt: skip
+
+ARDUPILOT = AutopilotProfile(
+    name="ardupilot", fly_mode=COPTER_GUIDED, fly_mode_name="GUIDED",
+    hold_mode=COPTER_BRAKE, hold_mode_name="BRAKE", land_mode=COPTER_LAND,
+    takeoff="guided", setpoints_before_switch=False, request_odometry=False,
+    custom_mode_mask=0xFFFFFFFF, mode_encoding="number",
+    setpoint_modes=("attitude", "rates"),  # no SET_ACTUATOR_CONTROL_TARGET in GUIDED
+    thrust_option=("GUID_OPTIONS", 8), hover_thrust_param="MOT_THST_HOVER",
+    # measured on ArduCopter SITL: "Need Position Estimate" for 31-37 s after start
+    arm_window_s=60.0,
+    arm_hint="ArduPilot refuses arming until its EKF has a position (about 35 s after a SITL starts)",
+    # GUIDED's own timeout (GUID_TIMEOUT) only levels the vehicle and holds its height
+    link_loss_mode=COPTER_LAND,
+    lockstep=False,
+)  # fmt: skip
+
+PROFILES: dict[str, AutopilotProfile] = {p.name: p for p in (PX4, ARDUPILOT)}
+AUTOPILOT_CHOICES = ("auto", *PROFILES)
+
+
+def profile_for(heartbeat_autopilot: int) -> AutopilotProfile:
+    """ArduPilot for MAV_AUTOPILOT_ARDUPILOTMEGA, PX4 for everything else (the bundled
+    SITL reports PX4; any other autopilot was flown as PX4 before profiles existed)."""
+    return ARDUPILOT if heartbeat_autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA else PX4
+
+
+def profile_named(name: str) -> AutopilotProfile | None:
+    """The profile ``--autopilot NAME`` names; None for "auto" (from the heartbeat)."""
+    if name == "auto":
+        return None
+    if name not in PROFILES:
+        raise ValueError(f"autopilot {name!r}: expected one of {', '.join(AUTOPILOT_CHOICES)}")
+    return PROFILES[name]
