@@ -644,6 +644,10 @@ class OffboardProcess:
             if self.cfg.lockstep:
                 self._fly_lockstep()
             else:
+                # building the pilot (OSQP set-up: 0.2 s here, more on a loaded or small
+                # computer) took no telemetry in: what queued meanwhile is fresh, not a loss
+                for event in self.link.poll(0.0):
+                    self._on_event(event)
                 self._fly_realtime()
         finally:
             self.offboard_wall_s = self.clock() - wall0

@@ -1,0 +1,202 @@
+"""``flmpc offboard`` against a scripted ArduCopter-like vehicle over loopback UDP
+(``tests/helpers/ardupilot_vehicle.py``; there is no ArduPilot SITL here): the profile
+is chosen from the heartbeat, GUID_OPTIONS is checked before anything flies, and a short
+flight goes GUIDED -> arm (refused at first, as ArduPilot does after boot) -> NAV_TAKEOFF
+-> SET_ATTITUDE_TARGET in GUIDED -> BRAKE -> LAND -> disarm. What the vehicle received
+is what is judged."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from mission.airframes import controller_model, load_airframe
+from offboard.autopilot import ARDUPILOT
+from offboard.link import MavLink
+from offboard.process import ExitCode, OffboardConfig, OffboardProcess
+from offboard.telemetry import StateEstimator
+from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
+
+REPO = Path(__file__).resolve().parents[2]
+HOVER = controller_model(load_airframe("sih-quadx")).hover_thrust_normalized
+TAKEOFF_M = 1.5
+FLY_S = 2.0
+RATE_HZ = 100.0  # the mission's controller rate (default)
+ARM, TAKEOFF, SET_MODE = 400, 22, 176  # MAV_CMD
+MISSION = f"""name: ardupilot-hover
+airframe: sih-quadx
+duration_s: {FLY_S}
+start: {{airborne: false, takeoff_altitude_m: {TAKEOFF_M}}}
+trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
+"""
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+@dataclass
+class Flight:
+    proc: subprocess.CompletedProcess[str]
+    vehicle: ArduCopterLike
+    run_dir: Path
+    wall_s: float
+
+    def lines_with(self, needle: str) -> list[str]:
+        return [line for line in self.proc.stderr.splitlines() if needle in line]
+
+
+def _fly(tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehicle_options) -> Flight:
+    """``flmpc offboard --connect udpin://... MISSION`` (a subprocess, as a user runs it)
+    against the scripted vehicle; returns when the process has exited."""
+    mission = tmp / "mission.yaml"
+    mission.write_text(MISSION)
+    port = _free_port()
+    vehicle = ArduCopterLike(port, hover_thrust=HOVER, heartbeat_s=0.25, **vehicle_options).start()
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("FLMPC_DEBUG", None)
+    run_dir = tmp / "run"
+    cmd = [sys.executable, "-m", "mission.cli", "offboard", "--connect", f"udpin://127.0.0.1:{port}",
+           str(mission), "--out", str(run_dir), *extra]  # fmt: skip
+    t0 = time.monotonic()
+    try:
+        child = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if interrupt_after_s is not None:
+            while vehicle.height_m() < interrupt_after_s and child.poll() is None and time.monotonic() - t0 < 20:
+                time.sleep(0.02)
+            child.send_signal(signal.SIGINT)
+        out, err = child.communicate(timeout=40)
+    finally:
+        vehicle.stop()
+    proc = subprocess.CompletedProcess(cmd, child.returncode, out, err)
+    return Flight(proc, vehicle, run_dir, time.monotonic() - t0)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    # GUID_OPTIONS 0 on the vehicle: --set-guid-options sets bit 3 and reads it back
+    yield _fly(tmp_path_factory.mktemp("ardupilot"), "--set-guid-options", guid_options=0, arm_refusals=1)
+
+
+def test_that_the_flight_ends_with_exit_0_and_the_ardupilot_profile_from_the_heartbeat(flight):
+    assert flight.proc.returncode == 0, flight.proc.stderr
+    assert flight.lines_with("autopilot profile: ardupilot (fly in GUIDED, hold in BRAKE)")
+    summary = json.loads((flight.run_dir / "summary.json").read_text())
+    assert summary["autopilot"] == "ardupilot"
+    assert summary["telemetry_streams"] == "local_position+attitude"  # no quaternion on this vehicle
+    assert summary["exit_code"] == 0
+    assert summary["rmse_m"]["3d"] < 0.3  # a hover on a point mass, on the estimated state
+    assert flight.wall_s < 25.0
+
+
+def test_that_guid_options_was_set_and_read_back_before_arming(flight):
+    assert flight.vehicle.param_sets == [("GUID_OPTIONS", 8.0)]
+    assert flight.lines_with("GUID_OPTIONS set from 0 to 8 (read back)")
+    first_arm = next(i for i, (c, _) in enumerate(flight.vehicle.commands) if c == ARM)
+    assert flight.vehicle.events[0][1] == f"mode {GUIDED}"  # before any arming
+    assert first_arm > 0
+
+
+def test_that_the_modes_are_commanded_in_order_and_the_vehicle_disarms(flight):
+    v = flight.vehicle
+    assert v.modes_requested == [GUIDED, BRAKE, LAND]
+    kinds = [e for _, e in v.events]
+    assert kinds == [f"mode {GUIDED}", "armed", "takeoff", f"mode {BRAKE}", f"mode {LAND}", "disarmed"]
+    arms = [p for c, p in v.commands if c == ARM]
+    assert len(arms) == 2 and all(p[0] == 1.0 for p in arms)  # refused once ("PreArm"), then accepted
+    assert flight.lines_with("MOT_THST_HOVER")  # read once airborne; it matches the model here
+    assert not flight.lines_with("warning: MOT_THST_HOVER")
+
+
+def test_that_takeoff_asks_for_the_height_above_home(flight):
+    (params,) = [p for c, p in flight.vehicle.commands if c == TAKEOFF]
+    assert params[6] == pytest.approx(TAKEOFF_M)
+
+
+def test_that_the_setpoints_are_attitude_and_normalised_thrust_only_in_the_flight(flight):
+    v = flight.vehicle
+    sps = v.setpoints
+    takeoff_t = next(t for t, e in v.events if e == "takeoff")
+    brake_t = next(t for t, e in v.events if e == f"mode {BRAKE}")
+    assert sps, "no SET_ATTITUDE_TARGET arrived"
+    # none during the takeoff (GUIDED would fly it instead) nor after the hold began
+    assert takeoff_t < sps[0].t_s and sps[-1].t_s <= brake_t
+    timing = json.loads((flight.run_dir / "summary.json").read_text())["timing"]
+    t0 = timing["offboard_t0_s"]  # vehicle time, the scripted vehicle's clock
+    assert t0 <= sps[0].t_s < t0 + 1.0  # after the pilot is built (OSQP set-up)
+    assert sps[-1].t_s == pytest.approx(t0 + FLY_S, abs=0.3)
+    # one SET_ATTITUDE_TARGET a step; a loaded machine misses deadlines (2 cores, 4 workers)
+    assert len(sps) >= 0.98 * timing["steps"]
+    assert timing["steps"] >= 0.5 * RATE_HZ * FLY_S
+    for sp in sps:
+        assert sp.type_mask == 0  # attitude, body rates and thrust all used
+        assert math.isclose(math.sqrt(sum(c * c for c in sp.q)), 1.0, abs_tol=1e-3)  # ArduCopter's check
+        assert 0.0 <= sp.thrust <= 1.0
+    mean_thrust = sum(sp.thrust for sp in sps) / len(sps)
+    assert mean_thrust == pytest.approx(HOVER, rel=0.15)
+    tilts = [2.0 * math.acos(min(1.0, abs(sp.q[0]))) for sp in sps]
+    assert max(tilts) < math.radians(20.0)
+
+
+def test_that_a_vehicle_without_guid_options_bit_3_is_refused_before_anything_moves(tmp_path):
+    flight = _fly(tmp_path, guid_options=1)
+    assert flight.proc.returncode == ExitCode.VEHICLE_SETUP == 8
+    (line,) = flight.lines_with("GUID_OPTIONS is 1")
+    assert "bit 3 (value 8) is not set" in line
+    assert "set GUID_OPTIONS to 9" in line and "--set-guid-options" in line
+    assert "Traceback" not in flight.proc.stderr
+    assert flight.vehicle.param_sets == []  # the user's vehicle is not changed
+    assert flight.vehicle.modes_requested == []
+    assert not any(e == "armed" for _, e in flight.vehicle.events)
+    assert flight.wall_s < 10.0
+
+
+def test_that_ctrl_c_during_takeoff_brakes_lands_and_disarms(tmp_path):
+    flight = _fly(tmp_path, interrupt_after_s=0.5, guid_options=8)
+    assert flight.proc.returncode == ExitCode.INTERRUPTED
+    v = flight.vehicle
+    assert v.modes_requested == [GUIDED, BRAKE, LAND]
+    assert [e for _, e in v.events][-1] == "disarmed"
+    assert v.setpoints == []  # interrupted before the flight phase: nothing streamed
+    assert v.height_m() == 0.0
+
+
+def test_that_arming_refused_throughout_gives_the_vehicles_reason_and_the_window():
+    port = _free_port()
+    link = MavLink(f"udpin://127.0.0.1:{port}", StateEstimator())
+    vehicle = ArduCopterLike(port, guid_options=8, arm_refused_s=1e9, heartbeat_s=0.1).start()
+    said: list[str] = []
+    cfg = OffboardConfig(setpoint_mode="attitude", rate_hz=50.0, duration_s=1.0, takeoff_altitude_m=1.5,
+                         lead_s=0.02, lockstep=False, arm_retries=2)  # fmt: skip
+    model = controller_model(load_airframe("sih-quadx"))
+    profile = dataclasses.replace(ARDUPILOT, arm_window_s=1.5)  # 60 s on a real vehicle
+    process = OffboardProcess(link, model, cfg, lambda s: None, say=said.append, autopilot=profile)  # type: ignore[arg-type,return-value]
+    try:
+        t0 = time.monotonic()
+        code = process.run()
+        wall = time.monotonic() - t0
+    finally:
+        link.close()
+        vehicle.stop()
+    assert code is ExitCode.ARM_DENIED
+    (line,) = [s for s in said if s.startswith("arming denied")]
+    assert "MAV_RESULT_FAILED" in line and "PreArm: Need Position Estimate" in line
+    assert "tries over" in line and "EKF has a position" in line
+    arms = [c for c, _ in vehicle.commands if c == ARM]
+    assert 2 <= len(arms) <= 4  # one a second of vehicle time for 1.5 s
+    assert 1.0 < wall < 8.0
+    assert not vehicle.armed and vehicle.modes_requested == [GUIDED]
