@@ -144,7 +144,7 @@ def run_offboard(
         if controller == BASELINE:
             return PositionTargetPilot(trajectory)
         params = mission.controller
-        if lockstep:
+        if process.cfg.lockstep:  # not with an autopilot that cannot (process._choose_profile)
             # The vehicle waits for us: a wall-clock budget on the solver would only make
             # the run depend on the machine's load (OSQP's iteration limit still bounds it).
             params = replace(params, mpc=replace(params.mpc, solver_time_limit_s=OSQP_NO_TIME_LIMIT_S))

@@ -23,6 +23,7 @@ keep streaming whenever the vehicle is armed.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import tempfile
@@ -493,9 +494,10 @@ class OffboardProcess:
         p = self.profile
         self.say(f"autopilot profile: {p.name} (fly in {p.fly_mode_name}, hold in {p.hold_mode_name})")
         if self.cfg.lockstep and not p.lockstep:
-            raise MissionAbort(ExitCode.BAD_INPUT,
-                               f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): "
-                               f"use --realtime")  # fmt: skip
+            # lockstep answers every state sample, also outside the flight: GUIDED would
+            # fly those answers instead of its takeoff. Nothing has been sent yet.
+            self.cfg = dataclasses.replace(self.cfg, lockstep=False)
+            self.say(f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time")
         if self.cfg.setpoint_mode not in p.setpoint_modes:
             raise MissionAbort(ExitCode.BAD_INPUT,
                                f"{p.name} {p.fly_mode_name} takes no {self.cfg.setpoint_mode} setpoints: "

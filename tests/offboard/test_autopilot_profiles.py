@@ -94,14 +94,24 @@ def test_that_a_named_profile_wins_over_the_heartbeat():
     assert process.profile is PX4
 
 
-@pytest.mark.parametrize(("lockstep", "mode", "needle"), [(True, "attitude", "use --realtime"),
-                                                         (False, "torque", "no torque setpoints")])  # fmt: skip
-def test_that_ardupilot_refuses_lockstep_and_torque_before_anything_flies(lockstep, mode, needle):
-    process, _ = _process(lockstep=lockstep, setpoint_mode=mode)
+def test_that_ardupilot_refuses_torque_setpoints_before_anything_flies():
+    process, _ = _process(setpoint_mode="torque")
     with pytest.raises(MissionAbort) as abort:
         process._choose_profile(3)
     assert abort.value.code is ExitCode.BAD_INPUT
-    assert needle in str(abort.value)
+    assert "GUIDED takes no torque setpoints: use --setpoint-mode attitude or rates" in str(abort.value)
+
+
+def test_that_lockstep_becomes_real_time_on_ardupilot_and_stays_on_px4():
+    # flmpc identify flies lockstep; on ArduPilot that would answer every sample with a
+    # hold setpoint during the takeoff
+    process, said = _process(lockstep=True)
+    process._choose_profile(3)
+    assert process.cfg.lockstep is False
+    assert said[-1] == "ardupilot does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
+    process, said = _process(lockstep=True)
+    process._choose_profile(12)
+    assert process.cfg.lockstep is True and len(said) == 1
 
 
 # -- the link against the scripted vehicle -----------------------------------------------
