@@ -497,6 +497,7 @@ class OffboardProcess:
             # lockstep answers every state sample, also outside the flight: GUIDED would
             # fly those answers instead of its takeoff. Nothing has been sent yet.
             self.cfg = dataclasses.replace(self.cfg, lockstep=False)
+            self._unanswered_ms = None  # a sample that came with the heartbeat: no answer
             self.say(f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time")
         if self.cfg.setpoint_mode not in p.setpoint_modes:
             raise MissionAbort(ExitCode.BAD_INPUT,
