@@ -422,10 +422,6 @@ class MavLink:
         except Exception:  # pymavlink raises on some garbage even with robust parsing
             self.counters[LinkEvent.PARSER_ERROR] += 1
             return []
-        if self.target_system == 0:
-            # the vehicle is not known yet: its heartbeat first, so the state that shares
-            # its datagram (a lockstep vehicle's first tick) is not dropped as a stranger's
-            msgs.sort(key=lambda m: m.get_type() != "HEARTBEAT")
         events: list[Event] = []
         self._rx_address = addr
         arrival_us = int(time.time() * 1.0e6) & ~3  # as mavutil's recv_msg stamps the tlog

@@ -600,11 +600,12 @@ class SitlServer:
         self._unix0_us = int(time.time() * 1e6)
         self._tick_cache: dict[int, Message] = {}
         self._snap_valid = False
-        # (ODOMETRY first: the lockstep peer answers it, and a tick's telemetry leaves as
-        # one datagram in this order)
+        # A tick's telemetry leaves as one datagram in this order: HEARTBEAT (when due)
+        # first, so a peer that meets the vehicle in that datagram knows it before the
+        # ODOMETRY it must answer; then ODOMETRY, then the rest.
         self._encoders: dict[int, Callable[[], Message | None]] = {
-            ml.MAVLINK_MSG_ID_ODOMETRY: self._msg_odometry,
             ml.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
+            ml.MAVLINK_MSG_ID_ODOMETRY: self._msg_odometry,
             ml.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
             ml.MAVLINK_MSG_ID_SYSTEM_TIME: self._msg_system_time,
             ml.MAVLINK_MSG_ID_TIMESYNC: self._msg_timesync,
