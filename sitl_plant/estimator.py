@@ -57,7 +57,42 @@ What it leaves out (documented approximations):
   origin, which offsets PX4's local frame from the truth by that fix's error);
 - the vertical "alternative" output filter (EKF2 publishes the same vertical velocity).
 
-Every step is deterministic given the sensor samples.
+The output velocity error (an empirical fit to the capture, not EKF2):
+
+In the reference capture's AUTO.LOITER hover (10.5-22.5 s, a fixed position target)
+EKF2's published velocity is not the rate of change of its published position: their
+difference (1 s means) is 0.148 / 0.307 / 0.055 m/s RMS (north / east / down); its
+horizontal velocity barely correlates with the GPS velocity (-0.14 / +0.05) while its
+position's derivative does (0.70 / 0.85); and PX4 holds its own estimate to 0.186 /
+0.327 / 0.047 m RMS, what a velocity error b does through PX4's cascade (an offset
+b / ``MPC_XY_P`` from the estimate). This filter, on the same sensors, shows 0.04 m/s and
+0.05 m. No EKF2 parameter sets that error and its cause is not modelled here, so with a
+``seed`` the published velocity carries one drawn from a model (``OutputVelocityError``):
+per axis, white noise through two equal first-order lags (``output_vel_err_tau_s``
+1.5 s, correlation ``(1 + t / tau) exp(-t / tau)``) of steady-state SD
+``output_vel_err_sd_m_s`` 0.16 / 0.32 / 0.03 m/s. Two lags, not one (a first-order
+Gauss-Markov error), because the capture's error is slow: 0.03 m/s of it is faster than
+its 1 s mean, as this filter's own output, where a first-order error of the same SD and
+time constant gives 0.06 / 0.11 m/s (north / east). The position output does not
+integrate it (in the capture the position's derivative follows the GPS velocity, the
+velocity does not); the filter, its fusion and the output predictor never see it; the
+rate loop reads the gyro. It grows only in flight (``in_air``) and fades on the ground,
+where EKF2's velocity in the capture is within 0.04 m/s RMS of zero.
+
+Calibrated on the hover, not on any helix figure: in a 60 s AUTO.LOITER hover at 2.5 m
+after the takeoff, as the capture's, measured the same way
+(``tests/sitl_plant/test_output_velocity_error.py``), seeds 0-11 give a hold error of
+0.171 / 0.319 / 0.052 m and a mismatch of 0.164 / 0.307 / 0.055 m/s RMS (each seed
+0.68-1.34x of the capture per axis). What it does not reproduce: whether the north / east
+split (0.16 / 0.32) belongs to EKF2 on SIH or to the capture's one 12 s window, one
+capture cannot tell (the model keeps it in the NED frame); the capture's mismatch stays
+correlated longer (0.68 / 0.36 at 1 / 2 s within its window, here 0.57 / 0.15); the
+vertical output is rougher here (0.045 m/s faster than 1 s, the capture 0.008, with or
+without the error); and the error is coupled to nothing (in the capture it came with a
+roll error EKF2 did not see, about 30 mrad in the level hold that followed), so the
+attitude estimate stays about 2 mrad from the truth (RMS, hover).
+
+Every step is deterministic given the sensor samples and the seed.
 """
 
 from __future__ import annotations
@@ -71,16 +106,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sitl_plant.quat import Quat, qmul, qnormalize
-from sitl_plant.sensors import BaroSample, GpsSample, ImuSample, MagSample
+from sitl_plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, NoiseStream
 
 V3 = tuple[float, float, float]
 Mat = NDArray[np.float64]
 
-__all__ = ["EstimatedState", "Estimator", "EstimatorSpec"]
+__all__ = ["EstimatedState", "Estimator", "EstimatorSpec", "OutputVelocityError"]
 
 CONSTANTS_ONE_G = 9.80665  # PX4's gravity, as EKF2 uses it
 _ZERO3: V3 = (0.0, 0.0, 0.0)
 _MAX_CACHED_TICKS = 256
+_OUTPUT_VEL_ERR_STREAM = 5  # the seed's noise stream (the sensors draw streams 1-4)
 
 
 @dataclass(frozen=True)
@@ -109,11 +145,24 @@ class EstimatorSpec:
     accel_bias_init_m_s2: float = 0.2  # EKF2_ABIAS_INIT
     align_s: float = 0.2  # accelerometer / magnetometer averaging before the first state
     gravity_m_s2: float = CONSTANTS_ONE_G
+    # the published velocity's error in flight: not EKF2 parameters, an empirical fit to
+    # the capture's hover (module docstring, "The output velocity error")
+    output_vel_err_sd_m_s: V3 = (0.16, 0.32, 0.03)  # steady-state SD, m/s, per axis N, E, D
+    output_vel_err_tau_s: float = 1.5  # time constant of each of its two lags, s
 
     def __post_init__(self) -> None:
         for name in ("delay_max_s", "predict_period_s", "tau_vel_s", "tau_pos_s", "align_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        sd = self.output_vel_err_sd_m_s
+        if len(sd) != 3 or not all(0.0 <= x < math.inf for x in sd):
+            raise ValueError(
+                f"output_vel_err_sd_m_s must be three finite values >= 0 (N, E, D), got {sd!r}"
+            )
+        if not 0.0 < self.output_vel_err_tau_s < math.inf:
+            raise ValueError(
+                f"output_vel_err_tau_s must be finite and > 0, got {self.output_vel_err_tau_s!r}"
+            )
 
 
 class EstimatedState(NamedTuple):
@@ -264,11 +313,53 @@ class _ErrorFilter:
         return result
 
 
+class OutputVelocityError:
+    """The published velocity's error (module docstring, "The output velocity error"),
+    NED floats: per axis, white noise through two equal first-order lags of
+    ``spec.output_vel_err_tau_s``, scaled to the steady-state SD
+    ``spec.output_vel_err_sd_m_s``; ``step`` once per IMU tick of ``dt_s``. Drawn from the
+    seed's noise stream 5 (the sensors draw 1-4). On the ground it fades without drive:
+    EKF2 at rest shows no such error (0.04 m/s RMS before the capture's takeoff)."""
+
+    __slots__ = ("_decay", "_drive", "_noise", "_stage", "value")
+
+    def __init__(self, spec: EstimatorSpec, dt_s: float, seed: int) -> None:
+        self._noise = NoiseStream(seed, _OUTPUT_VEL_ERR_STREAM)
+        a = self._decay = math.exp(-dt_s / spec.output_vel_err_tau_s)
+        # the second lag's steady-state variance is (1 - a)^2 (1 + a^2) / (1 - a^2)^3 times
+        # the drive's: scale the drive so that the error's SD is the spec's
+        gain = math.sqrt((1.0 - a * a) ** 3 / (1.0 + a * a)) / (1.0 - a)
+        sn, se, sd = spec.output_vel_err_sd_m_s
+        self._drive: V3 = (sn * gain, se * gain, sd * gain)
+        self._stage: V3 = _ZERO3  # the first lag's output
+        self.value: V3 = _ZERO3
+
+    def step(self, in_air: bool) -> V3:
+        """The error after one more tick."""
+        a = self._decay
+        sn, se, sd = self._stage
+        if in_air:
+            wn, we, wd = self._noise.normal3(*self._drive)
+            sn, se, sd = a * sn + wn, a * se + we, a * sd + wd
+        else:
+            sn, se, sd = a * sn, a * se, a * sd
+        self._stage = (sn, se, sd)
+        b = 1.0 - a
+        en, ee, ed = self.value
+        value = self.value = (a * en + b * sn, a * ee + b * se, a * ed + b * sd)
+        return value
+
+
 class Estimator:
     """EKF2-like estimator fed by ``sitl_plant.sensors`` (see the module docstring).
 
     Per control tick (IMU sample, period ``dt_s``): ``update(imu, gps, baro, mag)`` with
     the slow samples that arrived on that tick; then ``state`` is the estimate for now.
+
+    ``seed`` draws the ``OutputVelocityError`` that the published velocity carries;
+    without a seed the estimator publishes the filter's output alone. ``in_air`` is
+    EKF2's in-air status (``set_in_air_status``, from the land detector): the error
+    grows only in flight.
     """
 
     def __init__(
@@ -279,6 +370,7 @@ class Estimator:
         home_alt_m: float,
         mag_field_ned_gauss: V3,
         earth_rate_ned_rad_s: V3 = (0.0, 0.0, 0.0),
+        seed: int | None = None,
     ) -> None:
         self.spec = spec
         self.dt_s = float(dt_s)
@@ -386,6 +478,8 @@ class Estimator:
         self._output_history: deque[tuple[Quat, V3, V3]] = deque()
         self._history_offset = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._rates: V3 = (0.0, 0.0, 0.0)
+        self.in_air = False
+        self._vel_err = None if seed is None else OutputVelocityError(spec, self.dt_s, seed)
         self.fusions = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
         self.rejections = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
 
@@ -465,7 +559,16 @@ class Estimator:
                 self._predict_core()
                 self._fuse_due()
                 self._correct_output()
-        self._state = EstimatedState(self._po, self._vo, self._qo, self._rates)
+        v = self._vo
+        if self._vel_err is not None:
+            en, ee, ed = self._vel_err.step(self.in_air)
+            v = (v[0] + en, v[1] + ee, v[2] + ed)
+        self._state = EstimatedState(self._po, v, self._qo, self._rates)
+
+    @property
+    def output_vel_err_ned_m_s(self) -> V3:
+        """The error the published velocity carries now (zero without a seed)."""
+        return _ZERO3 if self._vel_err is None else self._vel_err.value
 
     # -- alignment -------------------------------------------------------------------
 

@@ -6,7 +6,9 @@ With sensor noise the controller flies on its estimate, as PX4 flies on EKF2's; 
 PX4 SIH measured 0.47 m whole-run 3D RMSE against its own estimate with position,
 velocity and acceleration targets (1.21 m with position only). The figures here are
 the SITL's, measured the same way (against the estimate the vehicle reports) and
-against the truth.
+against the truth; the requirement is PX4's within a factor of two. Most of the
+difference from the true state is the estimator's output velocity error, fitted to the
+capture's hover (``test_output_velocity_error.py``), not to these figures.
 
 Run as a script for the figures of several seeds (about 10 s a flight)::
 
@@ -114,34 +116,38 @@ def fly_baseline(
     )
 
 
-# Real PX4 SIH (v1.18 development), measured against its own estimate: see
-# docs/sitl-vehicle.md ("Sensor noise and the estimator") for why the SITL stays below.
+# Real PX4 SIH (v1.18 development), measured against its own estimate (docs/sitl-vehicle.md,
+# "Sensor noise and the estimator")
 PX4_PVA_RMSE_M = 0.47
 PX4_POSITION_ONLY_RMSE_M = 1.21
 
 
-def test_the_baseline_on_the_true_state_tracks_the_helix_to_a_seventh_of_a_metre():
-    figures = fly_baseline(sensor_noise=False)
-    assert figures.estimate_rmse_m == pytest.approx(figures.truth_rmse_m, abs=1e-9)
-    assert 0.12 < figures.truth_rmse_m < 0.16  # flmpc run: 0.137 m
+@pytest.fixture(scope="module")
+def perfect() -> BaselineFigures:
+    return fly_baseline(sensor_noise=False)
 
 
-def test_the_baseline_flying_on_its_estimate_tracks_worse_and_the_estimate_stays_close():
-    perfect = fly_baseline(sensor_noise=False)
+def test_the_baseline_on_the_true_state_tracks_the_helix_to_a_seventh_of_a_metre(perfect):
+    assert perfect.estimate_rmse_m == pytest.approx(perfect.truth_rmse_m, abs=1e-9)
+    assert 0.12 < perfect.truth_rmse_m < 0.16  # flmpc run: 0.137 m
+
+
+def test_the_baseline_flying_on_its_estimate_tracks_within_a_factor_of_two_of_px4(perfect):
     noisy = fly_baseline(sensor_noise=True, seed=0)
+    # measured: 0.360-0.412 m against the estimate over seeds 0-3 (PX4: 0.47 m)
+    assert PX4_PVA_RMSE_M / 2.0 < noisy.estimate_rmse_m < PX4_PVA_RMSE_M * 2.0
     # the estimate's errors reach the tracking, against the estimate and more so the truth
-    assert noisy.estimate_rmse_m > perfect.estimate_rmse_m + 0.01
+    assert noisy.estimate_rmse_m > perfect.estimate_rmse_m + 0.1
     assert noisy.truth_rmse_m > noisy.estimate_rmse_m
-    # measured: 0.154-0.166 m against the estimate over seeds 0-2 (PX4: 0.47 m)
-    assert 0.14 < noisy.estimate_rmse_m < 0.20
-    assert noisy.estimate_rmse_m < PX4_PVA_RMSE_M
-    # a converged GPS-aided estimate: about a decimetre from the truth
+    # the velocity error does not reach the position: about a decimetre from the truth
     assert 0.05 < noisy.estimate_error_rms_m < 0.16
 
 
 def test_the_baseline_with_position_targets_only_lags_by_about_a_metre_as_px4():
     noisy = fly_baseline(sensor_noise=True, seed=0, position_only=True)
-    # MPC_XY_P / MPC_Z_P 0.95 / 1 m/s per m: 1 m/s of climb alone lags 1 m
+    # measured: 1.105-1.166 m over seeds 0-3; MPC_XY_P / MPC_Z_P 0.95 / 1 m/s per m:
+    # 1 m/s of climb alone lags 1 m
+    assert PX4_POSITION_ONLY_RMSE_M / 2.0 < noisy.estimate_rmse_m < PX4_POSITION_ONLY_RMSE_M * 2.0
     assert PX4_POSITION_ONLY_RMSE_M * 0.8 < noisy.estimate_rmse_m < PX4_POSITION_ONLY_RMSE_M * 1.1
 
 
