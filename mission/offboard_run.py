@@ -191,6 +191,12 @@ def run_offboard(
     summary = _summary(mission, process, wall, code)
     summary["controller"] = controller
     summary["link"] = link.link_figures()
+    if process.profile.hover_thrust_param is not None:
+        summary["hover_thrust"] = {
+            "param": process.profile.hover_thrust_param,
+            "vehicle": process.hover_thrust_param_value,  # None: not read (or not airborne)
+            "model": model.hover_thrust_normalized,
+        }
     if amend_summary is not None:
         summary = amend_summary(summary, process)
     if out_dir is not None and writers:

@@ -54,6 +54,7 @@ class AutopilotProfile:
     # (parameter, bit) that must be set for SET_ATTITUDE_TARGET.thrust to be a thrust
     thrust_option: tuple[str, int] | None
     hover_thrust_param: str | None  # read and compared with the airframe model
+    hover_thrust_note: str  # added to a disagreement warning: how the autopilot sets it
     arm_window_s: float  # keep retrying arming this long (vehicle time) after the first try
     arm_hint: str  # added to the message when arming stays denied
     link_loss_mode: int | None  # asked for once when telemetry goes stale in flight
@@ -76,8 +77,9 @@ PX4 = AutopilotProfile(
     hold_mode=PX4_AUTO_LOITER, hold_mode_name="AUTO.LOITER", land_mode=None,
     takeoff="px4_auto", setpoints_before_switch=True, request_odometry=True,
     custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=("attitude", "rates", "torque"),
-    # PX4 estimates its hover thrust in flight; the sequence does not read MPC_THR_HOVER.
-    thrust_option=None, hover_thrust_param=None,
+    thrust_option=None, hover_thrust_param="MPC_THR_HOVER",
+    hover_thrust_note="MPC_THR_HOVER is the airframe's setting (PX4's hover-thrust estimator "
+    "works from it in flight)",
     arm_window_s=0.0, arm_hint="", link_loss_mode=None,  # PX4's offboard-loss failsafe flies
     lockstep=True,
 )  # fmt: skip
@@ -89,6 +91,8 @@ ARDUPILOT = AutopilotProfile(
     custom_mode_mask=0xFFFFFFFF, mode_encoding="number",
     setpoint_modes=("attitude", "rates"),  # no SET_ACTUATOR_CONTROL_TARGET in GUIDED
     thrust_option=("GUID_OPTIONS", 8), hover_thrust_param="MOT_THST_HOVER",
+    hover_thrust_note="MOT_THST_HOVER is learned in flight (about 10 s time constant), so this "
+    "early value may still move",
     # measured on ArduCopter SITL: "Need Position Estimate" for 31-37 s after start
     arm_window_s=60.0,
     arm_hint="ArduPilot refuses arming until its EKF has a position (about 35 s after a SITL starts)",

@@ -540,8 +540,8 @@ class OffboardProcess:
 
     def _check_hover_thrust(self) -> None:
         """Once airborne (ArduPilot learns MOT_THST_HOVER in flight, slowly): the
-        vehicle's hover thrust against the airframe model's; a warning, not a refusal (the
-        disturbance observer takes a constant difference up)."""
+        vehicle's hover thrust parameter against the airframe model's; a warning beyond
+        10 %, not a refusal (the disturbance observer takes a constant difference up)."""
         name = self.profile.hover_thrust_param
         if name is None:
             return
@@ -554,9 +554,9 @@ class OffboardProcess:
         if value <= 0.0 or abs(value - model) > HOVER_THRUST_TOLERANCE * model:
             self.say(f"warning: {name} {value:.3f}, the airframe model's hover thrust {model:.3f} "
                      f"({100.0 * (value - model) / model:+.0f} %): the thrust setpoints follow the model; the "
-                     f"observer takes a constant difference up as a vertical disturbance. {name} is learned in "
-                     f"flight (about 10 s time constant), so this early value may still move; if the difference "
-                     f"stays, fix the airframe file (mass, thrust_max)")  # fmt: skip
+                     f"observer takes a constant difference up as a vertical disturbance. "
+                     f"{self.profile.hover_thrust_note}; if the difference is real, fix the airframe file "
+                     f"(mass, thrust_max)")  # fmt: skip
         else:
             self.say(f"{name} {value:.3f}, the airframe model's hover thrust {model:.3f}")
 
