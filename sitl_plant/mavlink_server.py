@@ -29,6 +29,7 @@ which records a frame's timestamp before it has checked the signature.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import math
@@ -664,6 +665,11 @@ class SitlServer:
             self.close()
             raise
         self._socks = [link.sock for link in self._links]
+        # request_stop wakes a poll that waits (select resumes after a signal otherwise:
+        # a lockstep vehicle waiting for an answer would stop only at its timeout)
+        self._wake_rx, self._wake_tx = socket.socketpair()
+        for end in (self._wake_rx, self._wake_tx):
+            end.setblocking(False)
         self._link_of = {link.sock.fileno(): link for link in self._links}
         self._configure_streams()
 
@@ -733,6 +739,8 @@ class SitlServer:
     def request_stop(self) -> None:
         """Make ``run`` return at its next loop pass (safe from a signal handler)."""
         self._stop = True
+        with contextlib.suppress(OSError):  # full (already woken) or closed
+            self._wake_tx.send(b"\0")
 
     @property
     def signing_timestamp(self) -> int:
@@ -749,6 +757,8 @@ class SitlServer:
         for link in self._links:
             link.sock.close()
         self._links = []
+        self._wake_rx.close()
+        self._wake_tx.close()
 
     def __enter__(self) -> SitlServer:
         return self
@@ -870,11 +880,15 @@ class SitlServer:
         if not self._socks:
             return 0
         try:
-            readable, _, _ = select.select(self._socks, [], [], timeout_s)
+            readable, _, _ = select.select([*self._socks, self._wake_rx], [], [], timeout_s)
         except InterruptedError:
             return 0
         handled = 0
         for sock in readable:
+            if sock is self._wake_rx:
+                with contextlib.suppress(OSError):
+                    sock.recv(64)
+                continue
             link = self._link_of[sock.fileno()]
             for _ in range(1024):  # bounded: a flood cannot starve the vehicle
                 try:

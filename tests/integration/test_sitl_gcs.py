@@ -523,6 +523,19 @@ def test_a_signal_stops_the_sitl_cleanly_with_its_truth_log_closed(
     assert log.read_text().endswith("\n")  # flushed and closed: no cut row
 
 
+def test_a_signal_stops_a_lockstep_sitl_waiting_for_its_peer_at_once(start_sitl, peers):
+    # waiting for an answer that never comes, in select(): the signal must wake it, not
+    # the lockstep timeout (60 s here) or the 0.5 s re-send
+    sitl = start_sitl("--lockstep", "--lockstep-timeout", "60")
+    api = peers(sitl.api_port)
+    api.wait("ODOMETRY")
+    api.wait("ODOMETRY")  # the re-send: the next one is 0.5 s away
+    t0 = time.monotonic()
+    sitl.proc.send_signal(signal.SIGINT)
+    assert sitl.proc.wait(timeout=10) == 0
+    assert time.monotonic() - t0 < 0.25
+
+
 def test_lockstep_gate_waits_for_an_echo_of_the_awaited_tick():
     """The pure handshake (sitl_plant.lockstep), no sockets: wall times are passed in."""
     gate = LockstepGate(timeout_s=2.0, resend_s=0.5)
