@@ -32,7 +32,7 @@ def test_that_the_px4_profile_holds_the_constants_the_sequence_used_before_profi
     assert PX4.set_mode_params(PX4.hold_mode) == (1, 4, 3)
     assert PX4.custom_mode_mask == 0xFFFF0000
     assert PX4.setpoints_before_switch and PX4.request_odometry and PX4.lockstep
-    assert PX4.thrust_option is None and PX4.hover_thrust_param is None
+    assert PX4.thrust_option is None and PX4.hover_thrust_param == "MPC_THR_HOVER"
     assert PX4.arm_window_s == 0.0 and PX4.link_loss_mode is None
     assert set(PX4.setpoint_modes) == {"attitude", "rates", "torque"}
 
