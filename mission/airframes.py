@@ -15,6 +15,7 @@ import numpy as np
 from mission.schema import build, bundled_names, read_yaml, require, resolve_bundled
 from offboard.model import VehicleModel
 from sitl_plant.airframe import Airframe, Rotor
+from sitl_plant.px4_control import ControlAllocator
 
 AIRFRAME_DIR = Path(__file__).resolve().parent / "airframes"
 
@@ -134,6 +135,8 @@ def controller_model(airframe: Airframe) -> VehicleModel:
         airframe.rotor_speed_max_rad_s**2 - hover, hover - airframe.rotor_speed_min_rad_s**2
     )
     torque_frd = np.abs(airframe.mixer_matrix()[1:]) @ margin
+    # what a normalised torque setpoint means to PX4's allocator (the bundled SITL's)
+    per_unit = ControlAllocator(airframe).torque_per_unit_n_m
     return VehicleModel(
         mass_kg=airframe.mass_kg,
         inertia_kg_m2=airframe.inertia_kg_m2,
@@ -141,4 +144,5 @@ def controller_model(airframe: Airframe) -> VehicleModel:
         thrust_max_n=airframe.max_thrust_n,
         torque_max_n_m=(float(torque_frd[0]), float(torque_frd[1]), float(torque_frd[2])),
         drag_per_mass_1_s=airframe.drag_n_s_m / airframe.mass_kg,
+        torque_per_unit_n_m=(abs(per_unit[0]), abs(per_unit[1]), abs(per_unit[2])),
     )

@@ -22,6 +22,9 @@ class VehicleModel:
     thrust_max_n: float
     torque_max_n_m: tuple[float, float, float]  # body FLU, what the rotors can give at hover
     drag_per_mass_1_s: float = 0.0  # linear translational drag k/m: v_dot = a - (k/m) v + d
+    # per axis, the torque (N m) the autopilot's mixer makes of a normalised torque of 1
+    # (torque setpoints); None: torque_max_n_m
+    torque_per_unit_n_m: tuple[float, float, float] | None = None
     gravity_m_s2: float = GRAVITY_M_S2
 
     @property

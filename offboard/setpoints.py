@@ -11,11 +11,12 @@ Normalisation (one place, :func:`normalize_thrust` and :func:`normalize_torque`)
 
 - thrust: ``U1 / model.thrust_max_n``, clipped to 0..1 (linear rotor model,
   PX4 ``THR_MDL_FAC = 0``);
-- torque: ``tau_i / model.torque_max_n_m[i]`` per FRD axis, clipped to -1..1. This is an
-  ASSUMPTION: it makes 1 the torque the rotors can add around hover. PX4's (and the
-  SITL's) allocator scales normalised torque by its pseudo-inverse norm instead, which
-  differs from this by a per-airframe constant factor; torque mode is therefore a
-  proportional approximation until that factor is calibrated.
+- torque: ``tau_i / model.torque_per_unit_n_m[i]`` per FRD axis, clipped to -1..1: the
+  torque the autopilot's mixer makes of a normalised 1 (PX4's control allocation
+  normalises its pseudo-inverse per axis, so 1 is not the torque the rotors can add
+  around hover: 8 against 3.5 N m on the paper airframe; ``controller_model`` computes
+  it from the airframe as the bundled SITL's PX4 allocator does). Without it,
+  ``torque_max_n_m``.
 """
 
 from __future__ import annotations
@@ -89,7 +90,8 @@ def normalize_thrust(thrust_n: float, model: VehicleModel) -> float:
 
 def normalize_torque(torque_flu_n_m: Vec, model: VehicleModel) -> Vec:
     """Body torque (3,) N m FLU -> normalised torque (3,) FRD in -1..1 (module docstring)."""
-    limits = np.asarray(model.torque_max_n_m, dtype=float)
+    per_unit = model.torque_per_unit_n_m or model.torque_max_n_m
+    limits = np.asarray(per_unit, dtype=float)
     torque_frd = frames.flu_to_frd(torque_flu_n_m)
     # FLU -> FRD only flips signs, so the per-axis limits apply unchanged.
     return np.clip(torque_frd / limits, -1.0, 1.0)

@@ -747,6 +747,14 @@ class ControlAllocator:
             tuple((j, row[j]) for j in first_pass if row[j] != 0.0) for row in self._mix_rows
         )
 
+    @property
+    def torque_per_unit_n_m(self) -> V3:
+        """Body torque (N m, FRD, per axis) a normalised torque of 1 asks of the rotors
+        (through the normalised mixer and the linear command-to-thrust map): what
+        SET_ACTUATOR_CONTROL_TARGET's torque means on this airframe."""
+        roll, pitch, yaw = (float(self.effectiveness[i] @ self.mix[:, i]) for i in range(3))
+        return roll, pitch, yaw
+
     @staticmethod
     def _allocation_scale(mix: Vec) -> Vec:
         scale = np.ones(6)

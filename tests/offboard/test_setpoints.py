@@ -150,3 +150,27 @@ def test_that_the_flat_rates_are_the_derivative_of_the_flat_attitude() -> None:
     behind = quat_to_rotmat(flat_attitude_ahead(output, MODEL, h - eps)[0])
     omega_x = quat_to_rotmat(q).T @ (ahead - behind) / (2 * eps)
     assert_allclose([omega_x[2, 1], omega_x[0, 2], omega_x[1, 0]], rates, atol=1e-6)
+
+
+@pytest.mark.parametrize("airframe_name", ["paper", "sih-quadx"])
+def test_that_a_normalised_torque_comes_back_as_the_same_torque_through_the_sitls_mixer(airframe_name):
+    """The law's torque, normalised for SET_ACTUATOR_CONTROL_TARGET, through the bundled
+    SITL's PX4 allocator (motor commands), rotor speeds and the airframe's own mixer
+    matrix: the body torque the rotors then give is the law's (a unit mismatch here had
+    torque mode fly 2.3x the planned roll torque on the paper airframe)."""
+    from mission.airframes import controller_model, load_airframe
+    from sitl_plant.px4_control import ControlAllocator
+
+    airframe = load_airframe(airframe_name)
+    model = controller_model(airframe)
+    allocator = ControlAllocator(airframe)
+    hover = model.hover_thrust_normalized
+    for torque_flu in ([0.2, 0.0, 0.0], [0.0, -0.3, 0.0], [0.0, 0.0, 0.05], [0.1, 0.15, -0.03]):
+        scaled = np.asarray(torque_flu) * model.torque_max_n_m[0] / 3.0  # well inside saturation
+        scaled[2] = torque_flu[2] * model.torque_max_n_m[2] / 0.2
+        norm = normalize_torque(scaled, model)
+        result = allocator.allocate_floats(tuple(norm.tolist()), (0.0, 0.0, -hover))
+        assert min(result.motor_commands) > 0.0 and max(result.motor_commands) < 1.0
+        speeds = np.array(allocator.rotor_speeds_floats(result.motor_commands))
+        wrench = airframe.mixer_matrix() @ speeds**2  # [T, tau_frd]
+        assert_allclose(frames.frd_to_flu(wrench[1:]), scaled, rtol=1e-9, atol=1e-9)
