@@ -35,7 +35,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, TypeVar
 
 # pymavlink picks MAVLink 1 or 2 dialect modules from this variable when a dialect is set;
 # ODOMETRY (id 331) exists only in MAVLink 2.
@@ -54,6 +54,8 @@ from offboard.telemetry import StateEstimator
 
 mavutil.set_dialect("common")
 ml: Any = mavutil.mavlink
+
+_T = TypeVar("_T")
 
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
@@ -623,23 +625,46 @@ class MavLink:
         unanswered tries. Other events go to ``on_event`` while waiting (keep a lockstep
         peer answered through it); ``while_waiting`` runs every 20 ms or sooner (keep a
         setpoint stream going)."""
+        def send(attempt: int) -> None:
+            self.send_command_long(command, params, confirmation=attempt)
+
+        def answer(event: Event) -> tuple[bool, int | None]:
+            if isinstance(event, CommandAck) and event.command == command:
+                # IN_PROGRESS is ours but not the answer: the final ACK follows
+                return True, None if event.result == MAV_RESULT_IN_PROGRESS else event.result
+            return False, None
+
+        return self._request(send, answer, timeout_s, retries, on_event, while_waiting)
+
+    def _request(
+        self,
+        send: Callable[[int], object],
+        answer: Callable[[Event], tuple[bool, _T | None]],
+        timeout_s: float,
+        retries: int,
+        on_event: Callable[[Event], None] | None,
+        while_waiting: Callable[[], None] | None,
+    ) -> _T | None:
+        """``send(attempt)`` until the answer arrives (wall ``timeout_s`` per try,
+        ``retries`` tries); the value, or None. ``answer(event)`` says whether an event
+        is ours and the value it carries (None: ours, not final). Every other event goes
+        to ``on_event``, also what came after the answer in the same batch (a lockstep
+        vehicle waits for the answer to an ODOMETRY of it)."""
         for attempt in range(retries):
             if attempt:
                 self.counters[LinkEvent.COMMAND_RETRY] += 1
-            self.send_command_long(command, params, confirmation=attempt)
+            send(attempt)
             deadline = self.clock() + timeout_s
             while self.clock() < deadline:
-                result: int | None = None
+                value: _T | None = None
                 for event in self.poll(min(0.02, max(0.0, deadline - self.clock()))):
-                    if isinstance(event, CommandAck) and event.command == command and result is None:
-                        if event.result != MAV_RESULT_IN_PROGRESS:
-                            result = event.result
+                    ours, got = answer(event) if value is None else (False, None)
+                    if ours:
+                        value = got
                     elif on_event is not None:
-                        # also what came after the ACK: a lockstep vehicle waits for the
-                        # answer to an ODOMETRY of the same batch
                         on_event(event)
-                if result is not None:
-                    return result
+                if value is not None:
+                    return value
                 if while_waiting is not None:
                     while_waiting()
         self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
@@ -657,24 +682,13 @@ class MavLink:
     ) -> float | None:
         """``send`` (a request naming ``name``) until its PARAM_VALUE arrives, as
         :meth:`command_long` waits for an ACK; the value, or None after ``retries``."""
-        for attempt in range(retries):
-            if attempt:
-                self.counters[LinkEvent.COMMAND_RETRY] += 1
-            send()
-            deadline = self.clock() + timeout_s
-            while self.clock() < deadline:
-                value: float | None = None
-                for event in self.poll(min(0.02, max(0.0, deadline - self.clock()))):
-                    if isinstance(event, ParamValue) and event.name == name and value is None:
-                        value = event.value
-                    elif on_event is not None:
-                        on_event(event)
-                if value is not None:
-                    return value
-                if while_waiting is not None:
-                    while_waiting()
-        self.counters[LinkEvent.COMMAND_TIMEOUT] += 1
-        return None
+
+        def answer(event: Event) -> tuple[bool, float | None]:
+            if isinstance(event, ParamValue) and event.name == name:
+                return True, event.value
+            return False, None
+
+        return self._request(lambda attempt: send(), answer, timeout_s, retries, on_event, while_waiting)
 
     def read_param(self, name: str, **kwargs: Any) -> float | None:
         """PARAM_REQUEST_READ of ``name`` (at most 16 characters); its value, or None."""
