@@ -77,9 +77,11 @@ class SeriesWriter:
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
             np.savez(run_dir / HANDOVER_FILE, **series)  # type: ignore[arg-type]
+            # its own session: a terminal's Ctrl-C (the landing goes on) does not kill it
             self._child = subprocess.Popen(
                 [sys.executable, "-m", "mission.runs", str(run_dir)],
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                start_new_session=True,
             )  # fmt: skip
         except OSError:
             self._child = None
