@@ -61,6 +61,10 @@ from offboard.telemetry import StateEstimator
 TLOG_FILE = "mavlink.tlog"
 OSQP_NO_TIME_LIMIT_S = 1e10  # OSQP's own "no limit" (it refuses 0)
 RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an answer
+# `flmpc run` owns both ends of its lockstep link: each side looks for the other's answer
+# without sleeping this long before it sleeps (`--lockstep-spin`; docs/lockstep.md)
+RUN_LOCKSTEP_SPIN_S = 0.001
+MAX_LOCKSTEP_SPIN_S = 0.01
 TRUTH_FILE = "truth.csv"
 FLMPC = "flmpc"
 BASELINE = "px4-position"
@@ -108,6 +112,7 @@ def run_offboard(
     amend_summary: Callable[[dict[str, Any], OffboardProcess], dict[str, Any]] | None = None,
     autopilot: str = "auto",
     set_guid_options: bool = False,
+    lockstep_spin_s: float = 0.0,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -137,6 +142,8 @@ def run_offboard(
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
     profile = profile_named(autopilot)  # ValueError before anything opens
     cfg = _offboard_config(mission, mode, lockstep, duration, quiet, set_guid_options)
+    if lockstep_spin_s:
+        cfg = replace(cfg, lockstep_spin_s=lockstep_spin_s)
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
@@ -313,6 +320,7 @@ def sitl_child(
     signing_key: SigningKey | None,
     environ: dict[str, str] | None = None,
     sensor_noise: bool = False,
+    lockstep_spin_s: float = RUN_LOCKSTEP_SPIN_S,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
@@ -327,7 +335,8 @@ def sitl_child(
         # Our own child, stopped by us: a stall of a loaded machine (the controller's
         # set-up, a starved process) must not let it run ahead, or the run is not
         # deterministic. A dead peer is the offboard process's own link-loss check.
-        cmd += ["--lockstep", "--lockstep-timeout", f"{RUN_LOCKSTEP_TIMEOUT_S:g}"]
+        cmd += ["--lockstep", "--lockstep-timeout", f"{RUN_LOCKSTEP_TIMEOUT_S:g}",
+                "--lockstep-spin", f"{lockstep_spin_s:g}"]  # fmt: skip
     if sensor_noise:
         cmd.append("--sensor-noise")
     if not mission.wind.is_calm:
@@ -372,6 +381,7 @@ def run_with_sitl(
     require_signed: bool | None = None,
     signing_timestamp_file: Path | None = None,
     sensor_noise: bool = False,
+    lockstep_spin_s: float = RUN_LOCKSTEP_SPIN_S,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
@@ -386,7 +396,7 @@ def run_with_sitl(
     truth_path = out_dir / TRUTH_FILE
     cmd, env = sitl_child(
         mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key,
-        sensor_noise=sensor_noise,
+        sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
     )  # fmt: skip
     signing = None
     if signing_key is not None:
@@ -428,6 +438,7 @@ def run_with_sitl(
             lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
             quiet_streams=True,  # the SITL's api link is ours alone
+            lockstep_spin_s=lockstep_spin_s,
             on_link_open=start_sitl,
             on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
             amend_summary=against_truth,
@@ -489,6 +500,9 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--sensor-noise", action="store_true",
                      help="the SITL flies on an EKF2-like estimate from PX4 SIH's noisy sensors "
                      "(docs/sitl-vehicle.md); the table stays on the true state")
+    run.add_argument("--lockstep-spin", type=float, default=RUN_LOCKSTEP_SPIN_S, metavar="S",
+                     help=f"lockstep: each process looks for the other's answer without sleeping "
+                     f"this long first (default {RUN_LOCKSTEP_SPIN_S:g}; 0 on a loaded, shared machine)")
     _common(run)
     run.set_defaults(handler=run_run_command)
 
@@ -496,6 +510,9 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
 def _check_args(args: argparse.Namespace) -> None:
     if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 7200):
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
+    spin = getattr(args, "lockstep_spin", 0.0)
+    if not (math.isfinite(spin) and 0.0 <= spin <= MAX_LOCKSTEP_SPIN_S):
+        raise ConfigError("--lockstep-spin", spin, f"0 <= spin <= {MAX_LOCKSTEP_SPIN_S:g} s")
 
 
 def _signing_from_args(args: argparse.Namespace) -> tuple[SigningKey | None, bool, Path | None]:
@@ -568,7 +585,7 @@ def run_run_command(args: argparse.Namespace) -> int:
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,
         lockstep=args.lockstep is not False, controller=args.controller,
         signing_key=key, require_signed=require, signing_timestamp_file=timestamp_file,
-        sensor_noise=args.sensor_noise,
+        sensor_noise=args.sensor_noise, lockstep_spin_s=args.lockstep_spin,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

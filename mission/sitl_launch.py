@@ -123,6 +123,14 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
         help="wall time to wait for an answer before advancing anyway (default 2)",
     )
     p.add_argument(
+        "--lockstep-spin",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="look for the answer without sleeping this long first (default 0: sleep at "
+        "once); on a machine of its own a fraction of a millisecond saves the wake-ups",
+    )
+    p.add_argument(
         "--speed",
         type=float,
         default=1.0,
@@ -335,6 +343,7 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
         lockstep=args.lockstep,
         lockstep_period_s=args.lockstep_period,
         lockstep_timeout_s=args.lockstep_timeout,
+        lockstep_spin_s=args.lockstep_spin,
         speed_factor=args.speed,
         realtime_step_s=ticks / control_rate,
         signing_key=None if key is None else key.secret,

@@ -328,6 +328,7 @@ class MavLink:
         # received frames whose bookkeeping (tlog, mavutil's state) waits until our answer
         # has left: (wall time of arrival in us, message)
         self._unsettled: list[tuple[int, Any]] = []
+        self.spin_missed = False  # the last poll spun, then had to sleep
         self._tlog: BinaryIO | None = None
         if tlog_path is not None:
             # mavutil logs what it receives on stream links; on a UDP server link we read
@@ -364,13 +365,17 @@ class MavLink:
 
     # -- receiving ------------------------------------------------------------------------
 
-    def poll(self, timeout_s: float = 0.0) -> list[Event]:
+    def poll(self, timeout_s: float = 0.0, spin_s: float = 0.0) -> list[Event]:
         """Everything that arrived (waiting up to ``timeout_s`` for the first), as events.
-        Sends our heartbeat when due. Never raises on bad input."""
+        Sends our heartbeat when due. Never raises on bad input. ``spin_s``: look without
+        sleeping this long first (lockstep: an answer due within a fraction of a
+        millisecond then costs its sender no wake-up of a sleeping process)."""
         self._settle_received()
         self.heartbeat_if_due()
         events: list[Event] = []
         deadline = self.clock() + timeout_s
+        spin_until = self.clock() + min(spin_s, timeout_s)
+        self.spin_missed = False
         while True:
             if self._udp_server:
                 got = self._recv_udp()
@@ -385,9 +390,13 @@ class MavLink:
                     self.counters[LinkEvent.PARSER_ERROR] += 1
                     msg = None
             if msg is None:
-                if events or self.clock() >= deadline:
+                now = self.clock()
+                if events or now >= deadline:
                     return events
-                self._wait_readable(min(0.01, max(0.0, deadline - self.clock())))
+                if now < spin_until:
+                    continue
+                self.spin_missed = spin_s > 0.0  # the wait outlasted the spin
+                self._wait_readable(min(0.01, max(0.0, deadline - now)))
                 continue
             if not self._from_vehicle_address():
                 continue

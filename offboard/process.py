@@ -61,6 +61,7 @@ Array = NDArray[np.float64]
 
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_PARAM_TYPE_INT32 = 6
+SPIN_BACKOFF_POLLS = 50  # lockstep flight: polls without spinning after one the spin missed
 HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
 
 
@@ -114,6 +115,10 @@ class OffboardConfig:
     # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every
     # sample is a round trip the vehicle waits for; these phases need no 100 Hz.
     idle_rate_hz: float = 2.0
+    # Lockstep flight: wait for the next tick without sleeping this long (s) first; the
+    # vehicle's answer comes within it, and a process that is awake costs the sender no
+    # wake-up (on a VM ~60 us a datagram). 0: sleep at once (a shared, loaded machine).
+    lockstep_spin_s: float = 0.0
     # Set the profile's thrust option bit on the vehicle (and read it back) instead of
     # refusing (ArduPilot: GUID_OPTIONS bit 3).
     set_thrust_option: bool = False
@@ -677,8 +682,15 @@ class OffboardProcess:
             # the tick the sequence switched on: the law's first step answers it
             stamp, self._unanswered_ms = self._unanswered_ms, None
             self._step(self.state, stamp, self.state_wall_s)
+        spin_skip = 0  # polls left without spinning: a wait that outlasted the spin (a
+        # loaded machine) turns it off for a while, it would only take CPU from the vehicle
         while not self.stop_requested:
-            for event in self.link.poll(0.05):
+            spin = self.cfg.lockstep_spin_s if spin_skip == 0 else 0.0
+            spin_skip = max(0, spin_skip - 1)
+            events = self.link.poll(0.05, spin_s=spin)
+            if self.link.spin_missed:
+                spin_skip = SPIN_BACKOFF_POLLS
+            for event in events:
                 self._on_event(event)
                 if isinstance(event, StateUpdate):
                     self._step(event.state, event.time_boot_ms, self.state_wall_s)

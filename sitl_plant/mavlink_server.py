@@ -176,6 +176,9 @@ class SitlWireConfig:
     lockstep: bool = False
     lockstep_period_s: float = 0.01  # vehicle advance per lockstep tick (s)
     lockstep_timeout_s: float = 2.0  # wall clock, once the peer has answered once
+    # wait for the answer without sleeping this long (wall) first: a peer that answers
+    # within it then costs no wake-up of a sleeping process (docs/lockstep.md)
+    lockstep_spin_s: float = 0.0
     lockstep_resend_s: float = 0.5  # wall clock: re-send while waiting
     speed_factor: float = 1.0  # real time: simulated seconds per wall second
     realtime_step_s: float = 0.004  # real time: vehicle advance per step (s)
@@ -211,6 +214,8 @@ class SitlWireConfig:
             )
         if not self.lockstep_timeout_s > 0 or not self.lockstep_resend_s > 0:
             raise ValueError("lockstep_timeout_s and lockstep_resend_s must be > 0")
+        if not 0.0 <= self.lockstep_spin_s <= 0.01:
+            raise ValueError(f"lockstep_spin_s must be 0 to 0.01 s, got {self.lockstep_spin_s!r}")
         if not self.speed_factor > 0:
             raise ValueError(f"speed_factor must be > 0, got {self.speed_factor!r}")
         if not 1e-4 <= self.realtime_step_s <= 0.1:
@@ -245,6 +250,7 @@ class SitlWireConfig:
 # reference capture measured (idle_stream.*.messages_per_s, rounded to PX4's configured
 # rate; e.g. ATTITUDE measured 94.9 on 14540 for 100 configured). GLOBAL_POSITION_INT
 # measured 42 (PX4's global position topic updates slower); ours is always fresh: 50.
+SPIN_BACKOFF_WAITS = 50  # lockstep: waits without spinning after one the spin missed
 API_RATES_HZ: dict[int, float] = {
     ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     ml.MAVLINK_MSG_ID_ATTITUDE: 100.0,
@@ -667,6 +673,7 @@ class SitlServer:
         self._socks = [link.sock for link in self._links]
         # request_stop wakes a poll that waits (select resumes after a signal otherwise:
         # a lockstep vehicle waiting for an answer would stop only at its timeout)
+        self._spin_skip = 0  # waits left without spinning (_spin_for_answer)
         self._wake_rx, self._wake_tx = socket.socketpair()
         for end in (self._wake_rx, self._wake_tx):
             end.setblocking(False)
@@ -827,11 +834,33 @@ class SitlServer:
                 continue
             if gate.due_resend(now):
                 self._resend_awaited()
+            if self._spin_for_answer(now):
+                continue
             deadline = gate.deadline_s()
             timeout = 0.5 if deadline is None else deadline - now
             if self._params_pending():
                 timeout = min(timeout, 0.001)
             self.poll(max(0.0, timeout))
+
+    def _spin_for_answer(self, now: float) -> bool:
+        """Look for the peer's answer without sleeping, up to ``lockstep_spin_s`` after
+        the wait began; True when something arrived. A wait that outlasts the spin (a
+        slow or starved peer) turns spinning off for the next ``SPIN_BACKOFF_WAITS``
+        waits: on a loaded machine the spin would only take CPU from the peer."""
+        spin = self.config.lockstep_spin_s
+        started = self.gate.wait_started_s
+        if spin <= 0.0 or started is None or now - started > spin:
+            return False
+        if self._spin_skip > 0:
+            self._spin_skip -= 1
+            return False
+        clock = time.monotonic
+        end = started + spin
+        while clock() < end:
+            if self.poll(0.0) or self._stop:  # (a stop request's wake-up is read here)
+                return True
+        self._spin_skip = SPIN_BACKOFF_WAITS
+        return False
 
     def tick(self, period_us: int | None = None) -> None:
         """One lockstep tick without waiting: advance the vehicle ``period_us`` (default

@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as ml
 
 from mission.airframes import load_airframe
 from sitl_plant.lockstep import GateEvent, LockstepGate
-from sitl_plant.mavlink_server import SitlServer, SitlWireConfig
+from sitl_plant.mavlink_server import SPIN_BACKOFF_WAITS, SitlServer, SitlWireConfig
 from sitl_plant.truth_log import read_truth_log
 from sitl_plant.vehicle import Vehicle
 
@@ -534,6 +534,33 @@ def test_a_signal_stops_a_lockstep_sitl_waiting_for_its_peer_at_once(start_sitl,
     sitl.proc.send_signal(signal.SIGINT)
     assert sitl.proc.wait(timeout=10) == 0
     assert time.monotonic() - t0 < 0.25
+
+
+def test_a_lockstep_vehicle_stops_spinning_for_a_while_after_a_wait_outlasts_its_spin():
+    """A peer that does not answer within ``lockstep_spin_s``: that wait spins, then the
+    next SPIN_BACKOFF_WAITS waits sleep at once (a starved peer gets the CPU back)."""
+    vehicle = Vehicle(load_airframe("sih-quadx"))
+    config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9,
+                            lockstep=True, lockstep_spin_s=0.005)  # fmt: skip
+    with SitlServer(vehicle, config) as server:
+        server.tick()
+        now = time.monotonic()
+        server.gate.start_wait(now)
+        assert server._spin_for_answer(now) is False  # nothing came within 5 ms
+        assert time.monotonic() - now >= 0.005
+        backoff_start = time.monotonic()
+        for _ in range(SPIN_BACKOFF_WAITS):
+            server.gate.end_wait()
+            t0 = time.monotonic()
+            server.gate.start_wait(t0)
+            assert server._spin_for_answer(t0) is False
+        # spinning, these waits would take 50 x 5 ms; without, microseconds each
+        assert time.monotonic() - backoff_start < 0.1
+        server.gate.end_wait()
+        t0 = time.monotonic()
+        server.gate.start_wait(t0)
+        assert server._spin_for_answer(t0) is False
+        assert time.monotonic() - t0 >= 0.005  # spins again once the backoff is over
 
 
 def test_lockstep_gate_waits_for_an_echo_of_the_awaited_tick():

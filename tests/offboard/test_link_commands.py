@@ -179,3 +179,20 @@ def test_that_waiting_for_a_lost_ack_keeps_calling_while_waiting(pair) -> None:
     assert len(stamps) >= 0.6 / 0.05
     # never a whole try (0.3 s) without a call, as before; 20 ms apart on a quiet machine
     assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.25
+
+
+def test_that_a_spinning_poll_takes_a_sample_that_comes_within_the_spin_and_says_when_it_slept(pair) -> None:
+    link, vehicle = pair
+    address = ("127.0.0.1", link.conn.port.getsockname()[1])
+    # the sample is sent while the poll spins: taken without sleeping, nothing missed
+    timer = threading.Timer(0.01, lambda: vehicle.sock.sendto(vehicle.odometry(5_000_000), address))
+    timer.start()
+    events = link.poll(1.0, spin_s=0.5)
+    timer.join()
+    assert [e.time_boot_ms for e in events if isinstance(e, StateUpdate)] == [5000]
+    assert not link.spin_missed
+    # nothing within the spin: the poll goes to sleep (and says so) until its timeout
+    assert link.poll(0.05, spin_s=0.01) == []
+    assert link.spin_missed
+    link.poll(0.01)  # no spin asked for: nothing to miss
+    assert not link.spin_missed
