@@ -2,13 +2,15 @@
 imports, the SITL child, the flight in lockstep, the landing, the run directory), split
 into its phases from the summary and the stderr lines' arrival times.
 
-    python bench/bench_run.py [--mission helix] [--runs 5] [--setpoint-mode attitude]
+    python bench/bench_run.py [--mission helix] [--runs 5] [--setpoint-mode attitude] [--compare-spin]
 
 Printed per run and as medians over the runs: total wall; start-up (process start to
 the offboard switch); the offboard flight (``timing.offboard_wall_s``) and its
 real-time factor; the rest (hold, landing, summary, run directory). The baseline is
 the mission's own duration at 1x wall clock (what a real-time run takes), given as a
-ratio; the issue's target for the helix is under 10 s in total.
+ratio; the issue's target for the helix is under 10 s in total. ``--compare-spin`` also
+runs the mission with ``--lockstep-spin 0`` (both processes sleep at once while waiting),
+alternating with the default runs, and prints the ratio of the medians.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ import time
 from pathlib import Path
 
 
-def one_run(mission: str, setpoint_mode: str | None) -> dict[str, float]:
+def one_run(mission: str, setpoint_mode: str | None, extra: tuple[str, ...] = ()) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "mission.cli", "run", mission, "--out", str(Path(tmp) / "run"), "--json"]
+        cmd = [sys.executable, "-m", "mission.cli", "run", mission, "--out", str(Path(tmp) / "run"), "--json",
+               *extra]  # fmt: skip
         if setpoint_mode:
             cmd += ["--setpoint-mode", setpoint_mode]
         t0 = time.perf_counter()
@@ -58,9 +61,13 @@ def main() -> int:
     parser.add_argument("--mission", default="helix")
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--setpoint-mode", choices=("attitude", "rates", "torque"))
+    parser.add_argument("--compare-spin", action="store_true", help="also run with --lockstep-spin 0")
     args = parser.parse_args()
     runs = []
+    sleeping = []
     for k in range(args.runs):
+        if args.compare_spin:
+            sleeping.append(one_run(args.mission, args.setpoint_mode, ("--lockstep-spin", "0")))
         r = one_run(args.mission, args.setpoint_mode)
         runs.append(r)
         print(f"run {k + 1}: total {r['total']:.2f} s = start-up {r['startup']:.2f} + flight {r['flight']:.2f} "
@@ -71,6 +78,11 @@ def main() -> int:
           f"start-up {med['startup']:.2f} s, flight {med['flight']:.2f} s (RTF {med['flight_rtf']:.1f}), "
           f"hold/land/write {med['rest']:.2f} s")  # fmt: skip
     print(f"ratio to real time ({med['sim_s']:g} s mission at 1x): {med['sim_s'] / med['total']:.1f}x faster")
+    if sleeping:
+        base = {key: statistics.median(r[key] for r in sleeping) for key in ("total", "flight")}
+        print(f"--lockstep-spin 0 (baseline), median of {len(sleeping)}: total {base['total']:.2f} s, flight "
+              f"{base['flight']:.2f} s; ratio baseline / default: total {base['total'] / med['total']:.2f}x, "
+              f"flight {base['flight'] / med['flight']:.2f}x")  # fmt: skip
     return 0
 
 
