@@ -320,7 +320,7 @@ def sitl_child(
     signing_key: SigningKey | None,
     environ: dict[str, str] | None = None,
     sensor_noise: bool = False,
-    lockstep_spin_s: float = RUN_LOCKSTEP_SPIN_S,
+    lockstep_spin_s: float = 0.0,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
@@ -381,14 +381,16 @@ def run_with_sitl(
     require_signed: bool | None = None,
     signing_timestamp_file: Path | None = None,
     sensor_noise: bool = False,
-    lockstep_spin_s: float = RUN_LOCKSTEP_SPIN_S,
+    lockstep_spin_s: float = 0.0,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
     side drops unsigned telemetry unless ``require_signed`` is False, and starts its
     timestamps past the one stored in ``signing_timestamp_file`` (updated at the end).
     The summary's ``sitl_counters`` are the SITL's wire counters (signing drops among
-    them)."""
+    them). ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
+    (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
+    once, as the test suite, would only take CPU from each other)."""
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,8 @@
 """``flmpc run`` in lockstep is deterministic end to end: the same mission gives the same
 truth log, byte for byte, whatever the wall clock did (commands act at the tick they were
-decided on: the vehicle waits for the tick's answer, which follows them)."""
+decided on: the vehicle waits for the tick's answer, which follows them), and whether
+the two processes sleep while they wait or spin (``flmpc run``'s default) changes
+nothing."""
 
 from __future__ import annotations
 
@@ -8,15 +10,15 @@ from pathlib import Path
 
 import pytest
 
-from mission.offboard_run import run_with_sitl
+from mission.offboard_run import RUN_LOCKSTEP_SPIN_S, run_with_sitl
 
 pytestmark = pytest.mark.integration
 
 
 def test_that_two_runs_of_a_mission_write_identical_truth_logs(tmp_path: Path) -> None:
     logs, counters = [], []
-    for name in ("first", "second"):
-        code, summary = run_with_sitl("helix", tmp_path / name, duration_s=4.0)
+    for name, spin in (("sleeping", 0.0), ("spinning", RUN_LOCKSTEP_SPIN_S)):
+        code, summary = run_with_sitl("helix", tmp_path / name, duration_s=4.0, lockstep_spin_s=spin)
         assert code == 0, summary
         logs.append((tmp_path / name / "truth.csv").read_bytes().splitlines())
         counters.append((summary["sitl_counters"], summary["link"]["counters"]))
