@@ -29,6 +29,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from pymavlink.dialects.v20 import common as ml
 
@@ -82,6 +83,8 @@ def run_once(args: argparse.Namespace, quiet: bool) -> tuple[float, int, str]:
     ]  # fmt: skip
     if args.control_rate:
         cmd += ["--control-rate", str(args.control_rate)]
+    if args.spin:
+        cmd += ["--lockstep-spin", str(args.spin)]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", api))
     sock.settimeout(10.0)
@@ -96,7 +99,7 @@ def run_once(args: argparse.Namespace, quiet: bool) -> tuple[float, int, str]:
     try:
         while last_ms < end_ms:
             try:
-                data, addr = sock.recvfrom(65535)
+                data, addr = _receive(sock, args.spin)
             except TimeoutError:
                 break
             for odo in _odometry_frames(mav, data):
@@ -142,6 +145,23 @@ def run_once(args: argparse.Namespace, quiet: bool) -> tuple[float, int, str]:
     return rtf, ticks, stderr.strip().splitlines()[-1] if stderr.strip() else ""
 
 
+def _receive(sock: socket.socket, spin_s: float) -> tuple[bytes, Any]:
+    """The next datagram; looked for without sleeping for ``spin_s`` first (as the
+    SITL's ``--lockstep-spin`` and ``flmpc run``'s offboard side do)."""
+    if spin_s > 0.0:
+        end = time.perf_counter() + spin_s
+        sock.setblocking(False)
+        try:
+            while time.perf_counter() < end:
+                try:
+                    return sock.recvfrom(65535)
+                except BlockingIOError:
+                    pass
+        finally:
+            sock.settimeout(10.0)
+    return sock.recvfrom(65535)
+
+
 def vehicle_only(args: argparse.Namespace) -> float:
     """RTF of the same flight with no wire: ``Vehicle.step`` in a loop."""
     from mission.airframes import load_airframe
@@ -176,6 +196,9 @@ def main() -> int:
     p.add_argument("--airframe", default="sih-quadx")
     p.add_argument("--vehicle-only", action="store_true", help="time Vehicle.step alone too")
     p.add_argument("--streams", choices=("default", "quiet", "both"), default="both")
+    p.add_argument("--spin", type=float, default=0.0, metavar="S",
+                   help="both sides look for the answer without sleeping this long first "
+                   "(the SITL's --lockstep-spin; default 0: both sleep at once)")
     args = p.parse_args()
 
     medians = {}
