@@ -502,18 +502,29 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--sensor-noise", action="store_true",
                      help="the SITL flies on an EKF2-like estimate from PX4 SIH's noisy sensors "
                      "(docs/sitl-vehicle.md); the table stays on the true state")
-    run.add_argument("--lockstep-spin", type=float, default=RUN_LOCKSTEP_SPIN_S, metavar="S",
+    run.add_argument("--lockstep-spin", type=float, default=None, metavar="S",
                      help=f"lockstep: each process looks for the other's answer without sleeping "
-                     f"this long first (default {RUN_LOCKSTEP_SPIN_S:g}; 0 on a loaded, shared machine)")
+                     f"this long first (default {RUN_LOCKSTEP_SPIN_S:g} with two CPUs or more, else 0; "
+                     f"0 on a loaded, shared machine)")
     _common(run)
     run.set_defaults(handler=run_run_command)
+
+
+def _lockstep_spin(requested: float | None) -> float:
+    """``--lockstep-spin``, or the default: spinning needs a CPU for each process (on one,
+    the spinner would hold the CPU its peer needs to answer)."""
+    if requested is not None:
+        return requested
+    affinity = getattr(os, "sched_getaffinity", None)  # Linux; elsewhere the CPU count
+    cpus = len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+    return RUN_LOCKSTEP_SPIN_S if cpus >= 2 else 0.0
 
 
 def _check_args(args: argparse.Namespace) -> None:
     if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 7200):
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
-    spin = getattr(args, "lockstep_spin", 0.0)
-    if not (math.isfinite(spin) and 0.0 <= spin <= MAX_LOCKSTEP_SPIN_S):
+    spin = getattr(args, "lockstep_spin", None)
+    if spin is not None and not (math.isfinite(spin) and 0.0 <= spin <= MAX_LOCKSTEP_SPIN_S):
         raise ConfigError("--lockstep-spin", spin, f"0 <= spin <= {MAX_LOCKSTEP_SPIN_S:g} s")
 
 
@@ -587,7 +598,7 @@ def run_run_command(args: argparse.Namespace) -> int:
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,
         lockstep=args.lockstep is not False, controller=args.controller,
         signing_key=key, require_signed=require, signing_timestamp_file=timestamp_file,
-        sensor_noise=args.sensor_noise, lockstep_spin_s=args.lockstep_spin,
+        sensor_noise=args.sensor_noise, lockstep_spin_s=_lockstep_spin(args.lockstep_spin),
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

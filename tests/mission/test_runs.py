@@ -50,3 +50,14 @@ def test_that_a_failed_child_leaves_a_complete_run_anyway(
     read, _ = runs.read_run(tmp_path)
     assert_series_equal(read, series)
     assert not (tmp_path / runs.HANDOVER_FILE).exists()
+
+
+def test_that_flmpc_run_spins_in_lockstep_only_with_a_cpu_for_each_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mission import offboard_run
+
+    monkeypatch.setattr(offboard_run.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert offboard_run._lockstep_spin(None) == offboard_run.RUN_LOCKSTEP_SPIN_S
+    assert offboard_run._lockstep_spin(0.0) == 0.0  # asked for: as asked
+    monkeypatch.setattr(offboard_run.os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert offboard_run._lockstep_spin(None) == 0.0  # one CPU: the spinner would hold it
+    assert offboard_run._lockstep_spin(0.002) == 0.002
