@@ -10,6 +10,7 @@ import math
 import signal
 import socket
 import struct
+import threading
 import time
 
 import pytest
@@ -523,17 +524,21 @@ def test_a_signal_stops_the_sitl_cleanly_with_its_truth_log_closed(
     assert log.read_text().endswith("\n")  # flushed and closed: no cut row
 
 
-def test_a_signal_stops_a_lockstep_sitl_waiting_for_its_peer_at_once(start_sitl, peers):
-    # waiting for an answer that never comes, in select(): the signal must wake it, not
-    # the lockstep timeout (60 s here) or the 0.5 s re-send
-    sitl = start_sitl("--lockstep", "--lockstep-timeout", "60")
-    api = peers(sitl.api_port)
-    api.wait("ODOMETRY")
-    api.wait("ODOMETRY")  # the re-send: the next one is 0.5 s away
-    t0 = time.monotonic()
-    sitl.proc.send_signal(signal.SIGINT)
-    assert sitl.proc.wait(timeout=10) == 0
-    assert time.monotonic() - t0 < 0.25
+def test_a_stop_request_ends_a_lockstep_wait_for_the_peer_at_once():
+    # waiting in select() for an answer that never comes: the request (what the SIGINT
+    # handler calls) must wake it, not the 0.5 s re-send or the lockstep timeout (60 s)
+    vehicle = Vehicle(load_airframe("sih-quadx"))
+    config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9,
+                            lockstep=True, lockstep_timeout_s=60.0)  # fmt: skip
+    with SitlServer(vehicle, config) as server:
+        serving = threading.Thread(target=server.run)
+        serving.start()
+        time.sleep(0.1)  # in its wait: no peer answers
+        t0 = time.monotonic()
+        server.request_stop()
+        serving.join(timeout=5.0)
+        assert not serving.is_alive()
+        assert time.monotonic() - t0 < 0.2  # the next re-send was 0.4 s away
 
 
 def test_a_lockstep_vehicle_stops_spinning_for_a_while_after_a_wait_outlasts_its_spin():
