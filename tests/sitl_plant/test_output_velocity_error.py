@@ -140,7 +140,11 @@ def hover() -> HoverSignature:
     return hover_signature(seed=0)
 
 
-@pytest.mark.skipif(not CAPTURE_TLOG.exists(), reason="the PX4 SIH capture is not here")
+@pytest.mark.skipif(
+    not CAPTURE_TLOG.exists(),
+    reason="the PX4 SIH capture lives in the reference data beside the checkout, not in it "
+    "(a clone elsewhere); the figures taken from it (CAPTURE) are still checked below",
+)
 def test_that_the_capture_figures_are_the_tlog_s():
     measured = capture_signature(CAPTURE_TLOG)
     for name in ("hold_m", "mismatch_m_s", "fast_mismatch_m_s"):
