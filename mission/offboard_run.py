@@ -57,6 +57,7 @@ from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.setpoints import lead_time_s
 from offboard.state import VehicleState
 from offboard.telemetry import StateEstimator
+from sitl_plant.lockstep import MAX_LOCKSTEP_SPIN_S
 
 TLOG_FILE = "mavlink.tlog"
 OSQP_NO_TIME_LIMIT_S = 1e10  # OSQP's own "no limit" (it refuses 0)
@@ -64,7 +65,6 @@ RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an ans
 # `flmpc run` owns both ends of its lockstep link: each side looks for the other's answer
 # without sleeping this long before it sleeps (`--lockstep-spin`; docs/lockstep.md)
 RUN_LOCKSTEP_SPIN_S = 0.001
-MAX_LOCKSTEP_SPIN_S = 0.01
 TRUTH_FILE = "truth.csv"
 FLMPC = "flmpc"
 BASELINE = "px4-position"
@@ -72,7 +72,7 @@ BASELINE = "px4-position"
 
 def _offboard_config(
     mission: Mission, mode: str, lockstep: bool, duration_s: float, quiet_streams: bool,
-    set_thrust_option: bool = False,
+    set_thrust_option: bool = False, lockstep_spin_s: float = 0.0,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
@@ -88,6 +88,7 @@ def _offboard_config(
         resume_on_link=mission.link.resume_on_link,
         quiet_unused_streams=quiet_streams,
         set_thrust_option=set_thrust_option,
+        lockstep_spin_s=lockstep_spin_s,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
     )
@@ -141,9 +142,7 @@ def run_offboard(
     inner = build_trajectory(mission.trajectory, duration)
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
     profile = profile_named(autopilot)  # ValueError before anything opens
-    cfg = _offboard_config(mission, mode, lockstep, duration, quiet, set_guid_options)
-    if lockstep_spin_s:
-        cfg = replace(cfg, lockstep_spin_s=lockstep_spin_s)
+    cfg = _offboard_config(mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s)
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)

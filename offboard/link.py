@@ -373,8 +373,9 @@ class MavLink:
         self._settle_received()
         self.heartbeat_if_due()
         events: list[Event] = []
-        deadline = self.clock() + timeout_s
-        spin_until = self.clock() + min(spin_s, timeout_s)
+        start = self.clock()
+        deadline = start + timeout_s
+        spin_until = start + min(spin_s, timeout_s)
         self.spin_missed = False
         while True:
             if self._udp_server:

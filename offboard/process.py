@@ -421,16 +421,16 @@ class OffboardProcess:
         the vehicle is in ``custom_mode`` within the wait."""
         self.statustexts.clear()
         result = self._set_mode(custom_mode)
-        rejected = lambda: any(a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0 for a in self.acks)  # noqa: E731
+        refusals = lambda: [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]  # noqa: E731
         in_mode = lambda: self._custom_mode() == custom_mode  # noqa: E731
         if result == MAV_RESULT_ACCEPTED:
             # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
             # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
-            self._wait(lambda: rejected() or in_mode(), 6.0, 3.5)
-        if result != MAV_RESULT_ACCEPTED or rejected() or not in_mode():
+            self._wait(lambda: bool(refusals()) or in_mode(), 6.0, 3.5)
+        refused = refusals()
+        if result != MAV_RESULT_ACCEPTED or refused or not in_mode():
             # PX4 answers ACCEPTED, then the verdict: report the refusing one
-            refusals = [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]
-            result = refusals[-1] if refusals else result
+            result = refused[-1] if refused else result
             raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
                                f"{name} rejected ({result_name(result)}): "
                                f"{self._last_text('vehicle did not switch')}")  # fmt: skip
@@ -697,15 +697,19 @@ class OffboardProcess:
             assert self.offboard_t0_s is not None
             if self.state is not None and self.state.t_s - self.offboard_t0_s >= end:
                 return
-            if self._custom_mode() not in (self.profile.fly_mode, None):
-                raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                                   f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
+            self._require_fly_mode()
             # Lockstep: the vehicle waits for us, so only a dead link (or a starved
             # machine) leaves us without telemetry; allow for the latter.
             if self.clock() - self.state_wall_s > max(5.0, self.cfg.telemetry_loss_s):
                 self._link_lost()
             if self.clock() - self.wall_start > self.cfg.wall_limit_s:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")
+
+    def _require_fly_mode(self) -> None:
+        """In flight: the vehicle still in the mode the law flies it in (unknown: fine)."""
+        if self._custom_mode() not in (self.profile.fly_mode, None):
+            raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                               f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
 
     def _fly_realtime(self) -> None:
         period = 1.0 / self.cfg.rate_hz
@@ -731,9 +735,7 @@ class OffboardProcess:
             assert self.offboard_t0_s is not None
             if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
                 return
-            if self._custom_mode() not in (self.profile.fly_mode, None):
-                raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                                   f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
+            self._require_fly_mode()
             k += 1
             if k % int(self.cfg.rate_hz) == 0:
                 self.link.send_timesync()  # keeps the latency estimate current

@@ -16,6 +16,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
+# the bounded busy wait for the peer's answer (``SitlWireConfig.lockstep_spin_s``; the
+# offboard side's alike): its upper bound, and how many waits sleep at once after one
+# that outlasted the spin
+MAX_LOCKSTEP_SPIN_S = 0.01
+SPIN_BACKOFF_WAITS = 50
+
 
 class GateEvent(StrEnum):
     """What ``LockstepGate.answer`` made of a peer's time stamp."""

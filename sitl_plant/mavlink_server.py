@@ -49,7 +49,7 @@ from pymavlink.dialects.v20 import common as ml
 from pymavlink.dialects.v20.common import MAVLink_message as Message
 
 from sitl_plant.commander import CommandOutcome, MavResult, px4_set_mode_acks
-from sitl_plant.lockstep import GateEvent, LockstepGate
+from sitl_plant.lockstep import MAX_LOCKSTEP_SPIN_S, SPIN_BACKOFF_WAITS, GateEvent, LockstepGate
 from sitl_plant.params import ParamEntry, ParamType
 
 if TYPE_CHECKING:
@@ -214,8 +214,10 @@ class SitlWireConfig:
             )
         if not self.lockstep_timeout_s > 0 or not self.lockstep_resend_s > 0:
             raise ValueError("lockstep_timeout_s and lockstep_resend_s must be > 0")
-        if not 0.0 <= self.lockstep_spin_s <= 0.01:
-            raise ValueError(f"lockstep_spin_s must be 0 to 0.01 s, got {self.lockstep_spin_s!r}")
+        if not 0.0 <= self.lockstep_spin_s <= MAX_LOCKSTEP_SPIN_S:
+            raise ValueError(
+                f"lockstep_spin_s must be 0 to {MAX_LOCKSTEP_SPIN_S:g} s, got {self.lockstep_spin_s!r}"
+            )
         if not self.speed_factor > 0:
             raise ValueError(f"speed_factor must be > 0, got {self.speed_factor!r}")
         if not 1e-4 <= self.realtime_step_s <= 0.1:
@@ -250,7 +252,6 @@ class SitlWireConfig:
 # reference capture measured (idle_stream.*.messages_per_s, rounded to PX4's configured
 # rate; e.g. ATTITUDE measured 94.9 on 14540 for 100 configured). GLOBAL_POSITION_INT
 # measured 42 (PX4's global position topic updates slower); ours is always fresh: 50.
-SPIN_BACKOFF_WAITS = 50  # lockstep: waits without spinning after one the spin missed
 API_RATES_HZ: dict[int, float] = {
     ml.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     ml.MAVLINK_MSG_ID_ATTITUDE: 100.0,
