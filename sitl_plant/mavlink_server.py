@@ -1322,7 +1322,9 @@ class SitlServer:
 
     def _on_timesync(self, link: _Link, msg: Any) -> None:
         if msg.tc1 == 0:  # a request: answer with our (simulated) time in ns
-            self._send(link, link.mav.timesync_encode(self.t_us * 1000, msg.ts1))
+            # never 0, even at boot: a tc1 of 0 is what makes a TIMESYNC a request, and the
+            # peer would take our answer for one
+            self._send(link, link.mav.timesync_encode(max(self.t_us * 1000, 1), msg.ts1))
 
     def _on_ping(self, link: _Link, msg: Any) -> None:
         if msg.target_system == 0 and msg.target_component == 0:
