@@ -128,6 +128,20 @@ class LinkSpec:
 
 
 @dataclass(frozen=True)
+class SafetySpec:
+    """In flight, a distance from the reference beyond the first step's plus
+    ``max_tracking_error_m`` ends offboard: the vehicle's own hold mode takes over, then it
+    lands, and the process exits 6. (A waypoint step starts far from its reference; that
+    start distance is allowed, growth beyond it is not.)"""
+
+    max_tracking_error_m: float = 5.0
+
+    def _validate(self) -> None:
+        limit = self.max_tracking_error_m
+        require(0 < limit <= 1000, "max_tracking_error_m", limit, "0 < error <= 1000 m")
+
+
+@dataclass(frozen=True)
 class Mission:
     name: str
     trajectory: TrajectorySpec
@@ -144,6 +158,7 @@ class Mission:
     physics_rate_hz: float = 1000.0
     connect: str = "udpin://0.0.0.0:14540"
     link: LinkSpec = field(default_factory=LinkSpec)
+    safety: SafetySpec = field(default_factory=SafetySpec)
 
     def _validate(self) -> None:
         require(bool(self.name.strip()), "name", self.name, "a non-empty name")

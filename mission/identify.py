@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 
 from mission.airframes import controller_model, load_airframe
-from mission.config import InnerLoopSpec, Mission, StartSpec
+from mission.config import InnerLoopSpec, Mission, SafetySpec, StartSpec
 from mission.offboard_run import run_offboard
 from mission.schema import ConfigError
 from mission.trajectories import Waypoint
@@ -23,6 +23,10 @@ from offboard.identification import StepPlan, StepTestPilot, fit_plan
 from offboard.process import ExitCode
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.state import VehicleState
+
+# The steps are flown open loop and the vehicle drifts by design (5 m by t = 11 s on the
+# SITL's sih-quadx): the tracking guard there only catches a vehicle flying off.
+STEP_TEST_DRIFT_LIMIT_M = 50.0
 
 
 def identify(
@@ -35,6 +39,7 @@ def identify(
     mission = Mission(
         name="identify", trajectory=_hold_spec(), airframe=airframe_name, duration_s=plan.duration_s,
         start=StartSpec(takeoff_altitude_m=takeoff_altitude_m), setpoint_mode="attitude",
+        safety=SafetySpec(max_tracking_error_m=STEP_TEST_DRIFT_LIMIT_M),
     )  # fmt: skip
 
     def make_pilot(start: VehicleState) -> StepTestPilot:

@@ -86,6 +86,7 @@ def _offboard_config(
         lockstep=lockstep,
         telemetry_loss_s=mission.link.stale_telemetry_s,
         resume_on_link=mission.link.resume_on_link,
+        max_tracking_error_m=mission.safety.max_tracking_error_m,
         quiet_unused_streams=quiet_streams,
         set_thrust_option=set_thrust_option,
         lockstep_spin_s=lockstep_spin_s,

@@ -108,6 +108,9 @@ class OffboardConfig:
     land_timeout_s: float = 60.0  # vehicle time until disarm
     telemetry_loss_s: float = 0.5  # wall time without a valid state in flight: stop commanding
     resume_on_link: bool = False  # after a link loss, fly on when telemetry returns
+    # Distance from the reference beyond the first step's plus this: end offboard (the
+    # vehicle's hold mode, then land, exit FLIGHT_FAILED), a law gone wrong is not flown on.
+    max_tracking_error_m: float = 5.0
     wall_limit_s: float = 600.0  # whole mission, wall
     land_on_stop: bool = True
     # Turn off the vehicle's streams nothing here reads (only on a link of our own).
@@ -273,6 +276,7 @@ class OffboardProcess:
         self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
         self.pilot: Pilot | None = None
         self.offboard_t0_s: float | None = None  # vehicle time at offboard start
+        self.start_error_m: float | None = None  # distance from the reference at the first step
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
         self.stop_requested = False
@@ -671,10 +675,17 @@ class OffboardProcess:
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
         self.log.add(local, step.output, step.ref_pos_m, latency)
+        error = float(np.linalg.norm(local.pos_m - step.ref_pos_m))
         if self.progress is not None:
-            error = float(np.linalg.norm(local.pos_m - step.ref_pos_m))
             mode = None if self.heartbeat is None else self.heartbeat.custom_mode
             self.progress(Progress(local.t_s, error, mode, self.log.steps))
+        if self.start_error_m is None:
+            self.start_error_m = error
+        elif not error <= self.start_error_m + self.cfg.max_tracking_error_m:  # NaN too
+            raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                               f"tracking error {error:.2f} m at t = {local.t_s:.2f} s exceeds the start's "
+                               f"{self.start_error_m:.2f} m by more than safety.max_tracking_error_m "
+                               f"({self.cfg.max_tracking_error_m:g} m): offboard ended, the vehicle holds and lands")  # fmt: skip
 
     def _fly_lockstep(self) -> None:
         end = self.cfg.duration_s
