@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mission.schema import build, bundled_names, read_yaml, require, resolve_bundled
+from offboard.controller import ControllerParams
 from offboard.model import VehicleModel
 from sitl_plant.airframe import Airframe, Rotor
 from sitl_plant.px4_control import ControlAllocator
@@ -44,6 +46,9 @@ class AirframeSpec:
     rotational_damping_n_m_s_rad: float
     rotors: tuple[RotorSpec, ...]
     autopilot_params: dict[str, float] = field(default_factory=dict)
+    # The controller settings missions on this airframe start from (their own
+    # `controller:` keys override these one by one): tuning belongs to the airframe.
+    controller: ControllerParams = field(default_factory=ControllerParams)
 
     def _validate(self) -> None:
         require(bool(self.name.strip()), "name", self.name, "a non-empty name")
@@ -122,6 +127,16 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
     data = read_yaml(path)
     spec = build(AirframeSpec, data, source=str(path))
     return spec.to_airframe()
+
+
+def airframe_controller_section(name_or_path: str | Path) -> dict[str, Any]:
+    """The airframe file's ``controller:`` mapping as written (validated: the whole file
+    is), for a mission to lay its own ``controller:`` keys over."""
+    path = airframe_path(name_or_path)
+    data = read_yaml(path)
+    build(AirframeSpec, data, source=str(path))
+    section = data.get("controller")
+    return dict(section) if section else {}
 
 
 def controller_model(airframe: Airframe) -> VehicleModel:

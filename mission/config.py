@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -183,12 +183,29 @@ def mission_path(name_or_path: str | Path) -> Path:
     return resolve_bundled(name_or_path, MISSIONS_DIR, "mission")
 
 
+def overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``top``'s keys laid over it, mapping into mapping (``top`` wins)."""
+    out = dict(base)
+    for key, value in top.items():
+        below = out.get(key)
+        out[key] = overlay(below, value) if isinstance(below, dict) and isinstance(value, dict) else value
+    return out
+
+
 def load_mission(name_or_path: str | Path) -> Mission:
     """Load and validate a mission, including its airframe (which must load too)."""
-    from mission.airframes import load_airframe
+    from mission.airframes import airframe_controller_section, load_airframe
 
     path = mission_path(name_or_path)
-    mission = build(Mission, read_yaml(path), source=str(path))
+    document = read_yaml(path)
+    airframe = document.get("airframe", Mission.airframe)
+    try:
+        defaults = airframe_controller_section(airframe) if isinstance(airframe, str) else {}
+    except ConfigError:
+        defaults = {}  # the airframe's own error is reported below, once the mission is valid
+    if defaults:
+        document = {**document, "controller": overlay(defaults, document.get("controller") or {})}
+    mission = build(Mission, document, source=str(path))
     if mission.inner_loop_file is not None:
         lag_path = path.parent / mission.inner_loop_file
         document = read_yaml(lag_path)

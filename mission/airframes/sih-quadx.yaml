@@ -26,3 +26,13 @@ rotors:
 # PX4 SIH's sensor noise and an EKF2-like estimator for the loops and the telemetry (off
 # by default, docs/sitl-vehicle.md): uncomment, or `flmpc sitl --sensor-noise`.
 # autopilot_params: {SIM_SENS_NOISE: 1}
+# The controller's starting point on this airframe (a mission's own `controller:` keys
+# override these one by one). Its torque authority (50 rad/s^2 of roll acceleration at
+# hover, against 2.8 on the paper airframe) lets the plan use acceleration, jerk and snap
+# far more freely than the defaults, which are set for the paper airframe's No.1 and No.2
+# steps. Measured with `flmpc run MISSION --json` (whole-run 3D RMSE, attitude mode;
+# defaults -> these): figure-eight 0.0109 -> 0.0025 m, step 0.0116 -> 0.0044 m, helix-sih
+# 0.0016 -> 0.0006 m; with --sensor-noise 0.309 -> 0.224, 0.248 -> 0.190, 0.290 -> 0.215 m;
+# torque and rates modes alike (docs/controller-parameters.md).
+controller:
+  mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5}

@@ -194,3 +194,48 @@ def test_that_an_unknown_airframe_name_lists_the_bundled_ones() -> None:
 def test_that_a_missing_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError):
         load_airframe(tmp_path / "absent.yaml")
+
+
+def test_that_a_bad_controller_section_is_named_in_the_airframe_file(tmp_path: Path) -> None:
+    data = paper_data()
+    data["controller"] = {"mpc": {"weight_snap": -1.0}}
+    err = load_error(tmp_path, data)
+    assert (err.key, err.value) == ("controller.mpc.weight_snap", -1.0)
+
+
+# -- the airframe's controller section under a mission -------------------------------------
+
+
+def mission_on(tmp_path: Path, airframe: Path, controller: dict[str, Any] | None) -> Path:
+    doc: dict[str, Any] = {"name": "m", "airframe": str(airframe), "trajectory": {"kind": "helix"}}
+    if controller is not None:
+        doc["controller"] = controller
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return path
+
+
+def test_that_missions_start_from_their_airframes_controller_section(tmp_path: Path) -> None:
+    from mission.config import load_mission
+
+    data = paper_data()
+    data["controller"] = {"rate_hz": 50.0, "mpc": {"weight_snap": 2e-5, "weight_jerk": 3e-3}}
+    airframe = write(tmp_path, data)
+    plain = load_mission(mission_on(tmp_path, airframe, None)).controller
+    assert (plain.rate_hz, plain.mpc.weight_snap, plain.mpc.weight_jerk) == (50.0, 2e-5, 3e-3)
+    # the mission's keys win one by one; the rest stay the airframe's
+    own = {"mpc": {"weight_snap": 4e-5}, "observer": {"bandwidth_rad_s": 1.0}}
+    mixed = load_mission(mission_on(tmp_path, airframe, own)).controller
+    assert (mixed.rate_hz, mixed.mpc.weight_snap, mixed.mpc.weight_jerk) == (50.0, 4e-5, 3e-3)
+    assert mixed.observer.bandwidth_rad_s == 1.0
+    assert mixed.mpc.weight_position == plain.mpc.weight_position  # untouched: the default
+
+
+def test_that_the_bundled_sih_missions_fly_the_sih_airframes_tuning() -> None:
+    from mission.config import load_mission
+    from offboard.controller import MpcParams
+
+    for name in ("figure-eight", "step", "helix-sih"):
+        mpc = load_mission(name).controller.mpc
+        assert (mpc.weight_acceleration, mpc.weight_jerk, mpc.weight_snap) == (0.05, 1e-3, 1e-5)
+    assert load_mission("no4").controller.mpc == MpcParams()  # the paper airframe: defaults
