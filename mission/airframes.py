@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from mission.config import InnerLoopSpec
 from mission.schema import build, bundled_names, read_yaml, require, resolve_bundled
 from offboard.controller import ControllerParams
 from offboard.model import VehicleModel
@@ -46,9 +47,11 @@ class AirframeSpec:
     rotational_damping_n_m_s_rad: float
     rotors: tuple[RotorSpec, ...]
     autopilot_params: dict[str, float] = field(default_factory=dict)
-    # The controller settings missions on this airframe start from (their own
-    # `controller:` keys override these one by one): tuning belongs to the airframe.
+    # What missions on this airframe start from (their own keys override these one by
+    # one): the controller's tuning, and the lag of the bundled SITL's inner loop with the
+    # autopilot_params above, belong to the airframe.
     controller: ControllerParams = field(default_factory=ControllerParams)
+    inner_loop: InnerLoopSpec = field(default_factory=InnerLoopSpec)
 
     def _validate(self) -> None:
         require(bool(self.name.strip()), "name", self.name, "a non-empty name")
@@ -129,14 +132,16 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
     return spec.to_airframe()
 
 
-def airframe_controller_section(name_or_path: str | Path) -> dict[str, Any]:
-    """The airframe file's ``controller:`` mapping as written (validated: the whole file
-    is), for a mission to lay its own ``controller:`` keys over."""
+MISSION_SECTIONS = ("controller", "inner_loop")
+
+
+def airframe_mission_sections(name_or_path: str | Path) -> dict[str, dict[str, Any]]:
+    """The airframe file's ``controller:`` and ``inner_loop:`` mappings as written
+    (validated: the whole file is), for a mission to lay its own keys over."""
     path = airframe_path(name_or_path)
     data = read_yaml(path)
     build(AirframeSpec, data, source=str(path))
-    section = data.get("controller")
-    return dict(section) if section else {}
+    return {key: dict(data[key]) for key in MISSION_SECTIONS if data.get(key)}
 
 
 def controller_model(airframe: Airframe) -> VehicleModel:

@@ -194,17 +194,19 @@ def overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
 
 def load_mission(name_or_path: str | Path) -> Mission:
     """Load and validate a mission, including its airframe (which must load too)."""
-    from mission.airframes import airframe_controller_section, load_airframe
+    from mission.airframes import airframe_mission_sections, load_airframe
 
     path = mission_path(name_or_path)
     document = read_yaml(path)
     airframe = document.get("airframe", Mission.airframe)
     try:
-        defaults = airframe_controller_section(airframe) if isinstance(airframe, str) else {}
+        sections = airframe_mission_sections(airframe) if isinstance(airframe, str) else {}
     except ConfigError:
-        defaults = {}  # the airframe's own error is reported below, once the mission is valid
-    if defaults:
-        document = {**document, "controller": overlay(defaults, document.get("controller") or {})}
+        sections = {}  # the airframe's own error is reported below, once the mission is valid
+    for key, base in sections.items():
+        own = document.get(key)
+        if own is None or isinstance(own, dict):  # anything else is the mission's error
+            document = {**document, key: overlay(base, own or {})}
     mission = build(Mission, document, source=str(path))
     if mission.inner_loop_file is not None:
         lag_path = path.parent / mission.inner_loop_file

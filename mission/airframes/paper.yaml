@@ -38,3 +38,11 @@ autopilot_params:
   MC_PITCHRATE_D: 0.03
   MC_YAWRATE_P: 2.0
   MC_YAWRATE_I: 1.0
+# The lag of the SITL's inner loop with the gains above, fitted by `flmpc identify
+# --airframe paper` on `flmpc sitl --airframe paper --lockstep` (10 deg attitude steps:
+# tau 0.18 s + 0.13 s delay; 60 deg/s rate steps: 0.25 s + 0.02 s). The mission default
+# (PX4 SIH's 0.19 / 0.06 s) is wrong here: rates setpoints diverge with it (the tracking
+# guard ends the helix at 1.0 m RMSE); with these the helix tracks to 0.025 m in attitude
+# and rates modes alike (0.028 m in attitude with the default). Missions override them
+# with their own inner_loop: keys or inner_loop_file.
+inner_loop: {attitude_time_constant_s: 0.311, rate_time_constant_s: 0.271}

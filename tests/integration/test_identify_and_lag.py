@@ -11,6 +11,7 @@ import yaml
 from mission.config import load_mission
 from mission.identify import identify, inner_loop_document
 from mission.offboard_run import run_with_sitl
+from offboard.process import ExitCode
 
 pytestmark = pytest.mark.integration
 
@@ -53,3 +54,27 @@ def test_that_modelling_the_inner_loop_lag_is_what_makes_attitude_setpoints_trac
     print(f"3D RMSE with the lag model {with_lag['rmse_m']['3d']:.4f} m, without {without['rmse_m']['3d']:.4f} m")
     assert with_lag["rmse_m"]["3d"] <= 0.1
     assert without["rmse_m"]["3d"] >= 5.0 * with_lag["rmse_m"]["3d"]
+
+
+def _paper_helix(tmp_path: Path, inner_loop: str) -> Path:
+    path = tmp_path / f"paper-helix-{len(inner_loop)}.yaml"
+    path.write_text(
+        "name: paper-helix\nairframe: paper\nduration_s: 20.0\nstart: {airborne: true}\n"
+        f"trajectory: {{kind: helix}}\nsetpoint_mode: rates\n{inner_loop}"
+    )
+    return path
+
+
+def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(tmp_path: Path) -> None:
+    """paper.yaml carries the lag `flmpc identify` fits on the SITL's loop for it (rate
+    0.271 s); with PX4 SIH's 0.06 s the same helix in rates mode runs away until the
+    tracking guard ends it."""
+    code, own = run_with_sitl(str(_paper_helix(tmp_path, "")), tmp_path / "own")
+    sih_lag = "inner_loop: {attitude_time_constant_s: 0.19, rate_time_constant_s: 0.06}\n"
+    code_sih, wrong = run_with_sitl(str(_paper_helix(tmp_path, sih_lag)), tmp_path / "sih")
+    print(f"rates mode, 3D RMSE with the airframe's lag {own['rmse_m']['3d']:.4f} m, with SIH's "
+          f"{wrong['rmse_m']['3d']:.4f} m (exit {int(code_sih)})")  # fmt: skip
+    assert code == ExitCode.OK
+    assert own["rmse_m"]["3d"] <= 0.08  # 0.056 m over these 20 s (0.025 m over 100 s)
+    assert code_sih == ExitCode.FLIGHT_FAILED  # the guard: 5 m beyond the start's error
+    assert wrong["rmse_m"]["3d"] >= 10.0 * own["rmse_m"]["3d"]

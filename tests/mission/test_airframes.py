@@ -239,3 +239,43 @@ def test_that_the_bundled_sih_missions_fly_the_sih_airframes_tuning() -> None:
         mpc = load_mission(name).controller.mpc
         assert (mpc.weight_acceleration, mpc.weight_jerk, mpc.weight_snap) == (0.05, 1e-3, 1e-5)
     assert load_mission("no4").controller.mpc == MpcParams()  # the paper airframe: defaults
+
+
+def test_that_missions_start_from_their_airframes_inner_loop(tmp_path: Path) -> None:
+    from mission.config import load_mission
+
+    data = paper_data()
+    data["inner_loop"] = {"attitude_time_constant_s": 0.3, "rate_time_constant_s": 0.2}
+    airframe = write(tmp_path, data)
+    plain = load_mission(mission_on(tmp_path, airframe, None)).inner_loop
+    assert (plain.attitude_time_constant_s, plain.rate_time_constant_s) == (0.3, 0.2)
+    path = mission_on(tmp_path, airframe, None)
+    doc = yaml.safe_load(path.read_text())
+    doc["inner_loop"] = {"rate_time_constant_s": 0.1}
+    path.write_text(yaml.safe_dump(doc))
+    own = load_mission(path).inner_loop
+    assert (own.attitude_time_constant_s, own.rate_time_constant_s) == (0.3, 0.1)
+    # an inner_loop_file (flmpc identify's) replaces both
+    (tmp_path / "lag.yaml").write_text("inner_loop: {attitude_time_constant_s: 0.5}\n")
+    doc["inner_loop_file"] = "lag.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    fitted = load_mission(path).inner_loop
+    assert (fitted.attitude_time_constant_s, fitted.rate_time_constant_s) == (0.5, 0.06)
+
+
+def test_that_a_mission_section_that_is_no_mapping_is_the_missions_error(tmp_path: Path) -> None:
+    from mission.config import load_mission
+
+    path = tmp_path / "mission.yaml"
+    path.write_text("name: m\nairframe: paper\ntrajectory: {kind: helix}\ninner_loop: 5\n")
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    assert (info.value.key, info.value.value) == ("inner_loop", 5)
+    assert str(path) in str(info.value)
+
+
+def test_that_a_bad_inner_loop_section_is_named_in_the_airframe_file(tmp_path: Path) -> None:
+    data = paper_data()
+    data["inner_loop"] = {"rate_time_constant_s": 3.0}
+    err = load_error(tmp_path, data)
+    assert (err.key, err.value) == ("inner_loop.rate_time_constant_s", 3.0)
