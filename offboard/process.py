@@ -276,7 +276,7 @@ class OffboardProcess:
         self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
         self.pilot: Pilot | None = None
         self.offboard_t0_s: float | None = None  # vehicle time at offboard start
-        self.start_error_m: float | None = None  # distance from the reference at the first step
+        self.start_error_m: float | None = None  # distance from the reference when commanding (re)started
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
         self.stop_requested = False
@@ -784,6 +784,8 @@ class OffboardProcess:
         """Stream setpoints again and ask for OFFBOARD (``resume_on_link``)."""
         self.say("telemetry back: resuming the trajectory (resume_on_link)")
         self.phase = Phase.OFFBOARD
+        # the failsafe held while the reference went on: the guard counts from here
+        self.start_error_m = None
         assert self.state is not None and self.pilot is not None and self.offboard_t0_s is not None
         for _ in range(20):  # 0.2 s of the law's setpoints, as PX4 wants a stream first
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)

@@ -144,3 +144,56 @@ def test_that_the_helix_flies_in_real_time_and_a_lossy_delayed_link_at_most_doub
         and lossy["relay"]["downlink"]["dropped_loss"] > 100
     )
     assert lossy["rmse_m"]["3d"] <= 2.0 * clean["rmse_m"]["3d"]
+
+
+def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl, tmp_path: Path) -> None:
+    """A 3 s outage mid-flight: the vehicle's failsafe holds; when telemetry returns the
+    process streams setpoints, asks for OFFBOARD again and flies the mission to its end
+    (exit 0). The reference went on meanwhile: the tracking guard counts from the
+    resumption, so the distance the hold built up is not a failure."""
+    from dataclasses import replace
+
+    relay_port, offboard_port = free_udp_ports(2)
+    truth = tmp_path / "truth.csv"
+    relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=2)
+    with relay:
+        sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
+        cut: list[float] = []
+
+        def cut_when_flying() -> None:
+            import time
+
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                if truth.exists() and truth.stat().st_size > 0:
+                    data = read_truth_log(truth)
+                    offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
+                    if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > 12.0:
+                        cut.append(float(data["t_s"][-1]))
+                        relay.outage(3.0)
+                        return
+                time.sleep(0.1)
+
+        cutter = threading.Thread(target=cut_when_flying, daemon=True)
+        cutter.start()
+        mission = load_mission("helix-sih")
+        # a tight guard: the hold alone takes the vehicle further than this from the reference
+        mission = replace(mission, link=replace(mission.link, resume_on_link=True),
+                          safety=replace(mission.safety, max_tracking_error_m=1.0))  # fmt: skip
+        code, summary, process = run_offboard(
+            mission, f"udpin://127.0.0.1:{offboard_port}", tmp_path / "run", lockstep=False, duration_s=25.0
+        )
+        cutter.join(timeout=5)
+    sitl.stop()
+    assert cut, "the outage never started"
+    assert code == 0, f"exit code {code}: {summary}"
+    assert summary["timing"]["link_losses"] == 1
+    # the distance when commanding resumed, well beyond the guard's 1 m from the start's
+    assert process.start_error_m is not None and process.start_error_m > 1.0
+    data = read_truth_log(truth)
+    after = data["t_s"] >= cut[0]
+    modes = data["custom_main"][after]
+    held = np.flatnonzero(modes != PX4_OFFBOARD)
+    assert held.size, "the failsafe never took over"
+    assert np.any(modes[held[0] :] == PX4_OFFBOARD), "OFFBOARD never resumed"
+    assert data["armed"][-1] == 0
