@@ -193,6 +193,16 @@ def overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _has_key(document: dict[str, Any], dotted: str) -> bool:
+    """Whether ``document`` itself holds the ``a.b.c`` key of an error."""
+    node: Any = document
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part.split("[")[0] not in node:
+            return False
+        node = node[part.split("[")[0]]
+    return True
+
+
 def load_mission(name_or_path: str | Path) -> Mission:
     """Load and validate a mission, including its airframe (which must load too)."""
     from mission.airframes import airframe_mission_sections, load_airframe
@@ -204,11 +214,19 @@ def load_mission(name_or_path: str | Path) -> Mission:
         sections = airframe_mission_sections(airframe) if isinstance(airframe, str) else {}
     except ConfigError:
         sections = {}  # the airframe's own error is reported below, once the mission is valid
+    own_document = document
     for key, base in sections.items():
-        own = document.get(key)
-        if own is None or isinstance(own, dict):  # anything else is the mission's error
-            document = {**document, key: overlay(base, own or {})}
-    mission = build(Mission, document, source=str(path))
+        own = document.get(key, {})
+        if isinstance(own, dict):  # anything else (null too) is the mission's error
+            document = {**document, key: overlay(base, own)}
+    try:
+        mission = build(Mission, document, source=str(path))
+    except ConfigError as exc:
+        if sections and not _has_key(own_document, exc.key):
+            # a value the mission took from its airframe's sections: say where it is
+            raise ConfigError(exc.key, exc.value, f"{exc.expected} (the value is airframe {airframe}'s)",
+                              str(path)) from None  # fmt: skip
+        raise
     if mission.inner_loop_file is not None:
         lag_path = path.parent / mission.inner_loop_file
         document = read_yaml(lag_path)

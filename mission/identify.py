@@ -1,6 +1,6 @@
 """``flmpc identify --connect URL``: fly small attitude and body-rate steps on a vehicle in
 OFFBOARD, fit the autopilot's inner-loop time constants, and write them as the
-``inner_loop`` section a mission can use (``inner_loop: path/to/file.yaml``)."""
+``inner_loop`` section a mission can use (``inner_loop_file: path/to/file.yaml``)."""
 
 from __future__ import annotations
 

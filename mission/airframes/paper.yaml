@@ -44,5 +44,7 @@ autopilot_params:
 # (PX4 SIH's 0.19 / 0.06 s) is wrong here: rates setpoints diverge with it (the tracking
 # guard ends the helix at 1.0 m RMSE); with these the helix tracks to 0.025 m in attitude
 # and rates modes alike (0.028 m in attitude with the default). Missions override them
-# with their own inner_loop: keys or inner_loop_file.
+# with their own inner_loop: keys or inner_loop_file. These describe the bundled SITL's
+# loop: `flmpc offboard` on another vehicle with this airframe inherits them too, so
+# identify that vehicle (`flmpc identify`) and pass its file.
 inner_loop: {attitude_time_constant_s: 0.311, rate_time_constant_s: 0.271}

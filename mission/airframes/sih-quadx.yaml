@@ -33,6 +33,7 @@ rotors:
 # steps. Measured with `flmpc run MISSION --json` (whole-run 3D RMSE, attitude mode;
 # defaults -> these): figure-eight 0.0109 -> 0.0025 m, step 0.0116 -> 0.0044 m, helix-sih
 # 0.0016 -> 0.0006 m; with --sensor-noise 0.309 -> 0.224, 0.248 -> 0.190, 0.290 -> 0.215 m;
-# torque and rates modes alike (docs/controller-parameters.md).
+# torque and rates modes alike (docs/controller-parameters.md). Measured on the bundled
+# SITL, not on PX4's own SIH: `flmpc offboard` there inherits them too.
 controller:
   mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5}

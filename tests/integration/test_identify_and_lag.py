@@ -59,13 +59,13 @@ def test_that_modelling_the_inner_loop_lag_is_what_makes_attitude_setpoints_trac
 def _paper_helix(tmp_path: Path, inner_loop: str) -> Path:
     path = tmp_path / f"paper-helix-{len(inner_loop)}.yaml"
     path.write_text(
-        "name: paper-helix\nairframe: paper\nduration_s: 20.0\nstart: {airborne: true}\n"
+        "name: paper-helix\nairframe: paper\nduration_s: 20.0\n"
         f"trajectory: {{kind: helix}}\nsetpoint_mode: rates\n{inner_loop}"
     )
     return path
 
 
-def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(tmp_path: Path) -> None:
+def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(tmp_path: Path, capsys) -> None:
     """paper.yaml carries the lag `flmpc identify` fits on the SITL's loop for it (rate
     0.271 s); with PX4 SIH's 0.06 s the same helix in rates mode runs away until the
     tracking guard ends it."""
@@ -76,5 +76,6 @@ def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(tmp_p
           f"{wrong['rmse_m']['3d']:.4f} m (exit {int(code_sih)})")  # fmt: skip
     assert code == ExitCode.OK
     assert own["rmse_m"]["3d"] <= 0.08  # 0.056 m over these 20 s (0.025 m over 100 s)
-    assert code_sih == ExitCode.FLIGHT_FAILED  # the guard: 5 m beyond the start's error
+    assert code_sih == ExitCode.FLIGHT_FAILED
+    assert "safety.max_tracking_error_m" in capsys.readouterr().err  # the guard ended it
     assert wrong["rmse_m"]["3d"] >= 10.0 * own["rmse_m"]["3d"]

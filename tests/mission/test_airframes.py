@@ -217,6 +217,7 @@ def mission_on(tmp_path: Path, airframe: Path, controller: dict[str, Any] | None
 
 def test_that_missions_start_from_their_airframes_controller_section(tmp_path: Path) -> None:
     from mission.config import load_mission
+    from offboard.controller import MpcParams
 
     data = paper_data()
     data["controller"] = {"rate_hz": 50.0, "mpc": {"weight_snap": 2e-5, "weight_jerk": 3e-3}}
@@ -228,7 +229,7 @@ def test_that_missions_start_from_their_airframes_controller_section(tmp_path: P
     mixed = load_mission(mission_on(tmp_path, airframe, own)).controller
     assert (mixed.rate_hz, mixed.mpc.weight_snap, mixed.mpc.weight_jerk) == (50.0, 4e-5, 3e-3)
     assert mixed.observer.bandwidth_rad_s == 1.0
-    assert mixed.mpc.weight_position == plain.mpc.weight_position  # untouched: the default
+    assert mixed.mpc.weight_position == MpcParams().weight_position  # in neither: the default
 
 
 def test_that_the_bundled_sih_missions_fly_the_sih_airframes_tuning() -> None:
@@ -279,3 +280,28 @@ def test_that_a_bad_inner_loop_section_is_named_in_the_airframe_file(tmp_path: P
     data["inner_loop"] = {"rate_time_constant_s": 3.0}
     err = load_error(tmp_path, data)
     assert (err.key, err.value) == ("inner_loop.rate_time_constant_s", 3.0)
+
+
+def test_that_an_airframe_value_the_mission_rejects_names_the_airframe(tmp_path: Path) -> None:
+    from mission.config import load_mission
+
+    data = paper_data()
+    data["controller"] = {"rate_hz": 500.0}
+    airframe = write(tmp_path, data)
+    path = mission_on(tmp_path, airframe, None)
+    path.write_text(path.read_text() + "physics_rate_hz: 200\n")
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    assert (info.value.key, info.value.value) == ("controller.rate_hz", 500.0)
+    assert f"airframe {airframe}'s" in info.value.expected
+
+
+def test_that_a_null_section_is_the_missions_error_on_any_airframe(tmp_path: Path) -> None:
+    from mission.config import load_mission
+
+    for airframe in ("paper", "sih-quadx"):
+        path = tmp_path / f"{airframe}.yaml"
+        path.write_text(f"name: m\nairframe: {airframe}\ncontroller: null\ntrajectory: {{kind: helix}}\n")
+        with pytest.raises(ConfigError) as info:
+            load_mission(path)
+        assert info.value.key == "controller"
