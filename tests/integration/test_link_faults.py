@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,30 @@ PX4_OFFBOARD = 6
 LOITER, LAND = 3, 6
 
 
+def _outage_once_offboard(
+    truth: Path, relay: Relay, offboard_s: float, outage_s: float
+) -> tuple[threading.Thread, list[float]]:
+    """A thread that waits until the truth log shows ``offboard_s`` of OFFBOARD flight, then
+    cuts the relay both ways for ``outage_s``; the list gets the vehicle time of the cut."""
+    started: list[float] = []
+
+    def cut_when_flying() -> None:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            if truth.exists() and truth.stat().st_size > 0:
+                data = read_truth_log(truth)
+                offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
+                if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > offboard_s:
+                    started.append(float(data["t_s"][-1]))
+                    relay.outage(outage_s)
+                    return
+            time.sleep(0.1)
+
+    cutter = threading.Thread(target=cut_when_flying, daemon=True)
+    cutter.start()
+    return cutter, started
+
+
 def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     start_sitl, tmp_path: Path
 ) -> None:
@@ -42,25 +67,7 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     )
     with relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        outage_started: list[float] = []
-
-        def cut_when_flying() -> None:
-            # Wait until the offboard flight has run a few seconds, then cut both ways.
-            import time
-
-            deadline = time.monotonic() + 60.0
-            while time.monotonic() < deadline:
-                if truth.exists() and truth.stat().st_size > 0:
-                    data = read_truth_log(truth)
-                    offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
-                    if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > 3.0:
-                        outage_started.append(float(data["t_s"][-1]))
-                        relay.outage(2.0)
-                        return
-                time.sleep(0.1)
-
-        cutter = threading.Thread(target=cut_when_flying, daemon=True)
-        cutter.start()
+        cutter, outage_started = _outage_once_offboard(truth, relay, offboard_s=3.0, outage_s=2.0)
         mission = load_mission("helix-sih")
         code, summary, _ = run_offboard(
             mission,
@@ -158,24 +165,7 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
     relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=2)
     with relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        cut: list[float] = []
-
-        def cut_when_flying() -> None:
-            import time
-
-            deadline = time.monotonic() + 60.0
-            while time.monotonic() < deadline:
-                if truth.exists() and truth.stat().st_size > 0:
-                    data = read_truth_log(truth)
-                    offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
-                    if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > 12.0:
-                        cut.append(float(data["t_s"][-1]))
-                        relay.outage(3.0)
-                        return
-                time.sleep(0.1)
-
-        cutter = threading.Thread(target=cut_when_flying, daemon=True)
-        cutter.start()
+        cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0, outage_s=3.0)
         mission = load_mission("helix-sih")
         # a tight guard: the hold alone takes the vehicle further than this from the reference
         mission = replace(mission, link=replace(mission.link, resume_on_link=True),
