@@ -197,23 +197,27 @@ def _has_key(document: dict[str, Any], dotted: str) -> bool:
     """Whether ``document`` itself holds the ``a.b.c`` key of an error."""
     node: Any = document
     for part in dotted.split("."):
-        if not isinstance(node, dict) or part.split("[")[0] not in node:
+        name = part.split("[")[0]  # "rotors[2]" -> "rotors"
+        if not isinstance(node, dict) or name not in node:
             return False
-        node = node[part.split("[")[0]]
+        node = node[name]
     return True
 
 
 def load_mission(name_or_path: str | Path) -> Mission:
     """Load and validate a mission, including its airframe (which must load too)."""
-    from mission.airframes import airframe_mission_sections, load_airframe
+    from mission.airframes import airframe_mission_sections
 
     path = mission_path(name_or_path)
     document = read_yaml(path)
     airframe = document.get("airframe", Mission.airframe)
-    try:
-        sections = airframe_mission_sections(airframe) if isinstance(airframe, str) else {}
-    except ConfigError:
-        sections = {}  # the airframe's own error is reported below, once the mission is valid
+    sections: dict[str, dict[str, Any]] = {}
+    airframe_error: ConfigError | None = None
+    if isinstance(airframe, str):  # anything else is the mission's error, raised by build
+        try:
+            sections = airframe_mission_sections(airframe)  # validates the whole airframe file
+        except ConfigError as exc:
+            airframe_error = exc  # reported once the mission itself is valid
     own_document = document
     for key, base in sections.items():
         own = document.get(key, {})
@@ -232,11 +236,10 @@ def load_mission(name_or_path: str | Path) -> Mission:
         document = read_yaml(lag_path)
         spec = build(InnerLoopSpec, document.get("inner_loop"), key="inner_loop", source=str(lag_path))
         mission = replace(mission, inner_loop=spec)
-    try:
-        load_airframe(mission.airframe)
-    except ConfigError as exc:
+    if airframe_error is not None:
+        err = airframe_error
         raise ConfigError(
-            f"airframe ({exc.key})" if exc.key else "airframe", exc.value, exc.expected, str(path)
+            f"airframe ({err.key})" if err.key else "airframe", err.value, err.expected, str(path)
         ) from None
     return mission
 
