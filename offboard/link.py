@@ -392,11 +392,16 @@ class MavLink:
                     msg = None
             if msg is None:
                 now = self.clock()
-                if events or now >= deadline:
+                if events:
+                    return events
+                if now >= spin_until:
+                    # the wait outlasted the spin, whether it sleeps now or has timed out
+                    # (on a loaded machine the spin itself can run past the deadline)
+                    self.spin_missed = spin_until > start  # a spin was granted
+                if now >= deadline:
                     return events
                 if now < spin_until:
                     continue
-                self.spin_missed = spin_s > 0.0  # the wait outlasted the spin
                 self._wait_readable(min(0.01, max(0.0, deadline - now)))
                 continue
             if not self._from_vehicle_address():
