@@ -61,6 +61,16 @@ def _socket() -> socket.socket:
     return sock
 
 
+def _recv_first(sock: socket.socket, size: int) -> bytes:
+    """The first datagram through a relay that has just started: its thread or process
+    may wait far longer than the sockets' 50 ms for a core on a loaded 2-core machine."""
+    sock.settimeout(5.0)
+    try:
+        return sock.recv(size)
+    finally:
+        sock.settimeout(0.05)
+
+
 @dataclass
 class Ends:
     """The two endpoints around a relay: ``client`` (offboard side) and ``vehicle``."""
@@ -536,7 +546,7 @@ def test_that_an_outage_window_drops_everything_inside_it_and_nothing_outside():
     def run() -> tuple[dict, dict]:
         with relay_between(uplink=Impairment(outages=((0.3, 0.3),))) as ends:
             ends.send_uplink(b"hello")  # so that the downlink has a peer from the start
-            assert ends.vehicle.recv(100) == b"hello"
+            assert _recv_first(ends.vehicle, 100) == b"hello"
             result = _stream_both_ways(ends, 0.9, 0.005)
             stats = ends.relay.stats()
         assert stats["uplink"]["dropped_outage"] == len(result[Direction.UPLINK][1])
@@ -567,7 +577,7 @@ def test_that_outage_cuts_both_directions_from_now():
 
         with relay_between() as ends:
             ends.send_uplink(b"hello")
-            assert ends.vehicle.recv(100) == b"hello"
+            assert _recv_first(ends.vehicle, 100) == b"hello"
             result = _stream_both_ways(ends, 0.6, 0.005, during=cut)
         return result, window[0]
 
@@ -763,7 +773,7 @@ def test_that_a_signal_stops_the_command_and_prints_the_stats(signum):
         listen_port = int(banner.split()[1].rsplit(":", 1)[1])
         client = _socket()
         client.sendto(b"x", (LOOPBACK, listen_port))
-        assert target.recv(10) == b"x"
+        assert _recv_first(target, 10) == b"x"
         client.close()
         process.send_signal(signum)
         out, _ = process.communicate(timeout=5)
