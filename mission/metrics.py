@@ -67,15 +67,15 @@ def tracking_summary(
 def format_table(summary: dict[str, Any], title: str = "") -> str:
     """RMSE table like the paper's Table 2, over the whole run and after 10 s."""
     lines = [title] if title else []
-    lines.append(f"{'RMSE (m)':<22}{'X':>9}{'Y':>9}{'Z':>9}{'3D':>9}")
+    lines.append(f"{'RMSE (m)':<28}{'X':>9}{'Y':>9}{'Z':>9}{'3D':>9}")
     for label, key in (("whole run", "rmse_m"), ("after 10 s", "rmse_after_10s_m")):
         row = summary[key]
         lines.append(
-            f"{label:<22}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
+            f"{label:<28}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
         )
     for label, row in PAPER_TABLE2.items():
         lines.append(
-            f"{'paper, ' + label:<22}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
+            f"{'paper, ' + label:<28}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
         )
     lines.append(
         f"final error {summary['final_error_m']:.4f} m, max after 10 s {summary['max_error_after_10s_m']:.4f} m"
