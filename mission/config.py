@@ -71,11 +71,11 @@ class WindSpec:
 
 @dataclass(frozen=True)
 class StartSpec:
-    """Where the run starts. ``airborne: true`` is the paper's start: hovering at rest at
-    the origin (in-process simulation only). Otherwise the vehicle starts on the ground and
-    climbs to ``takeoff_altitude_m`` before the trajectory begins, relative to that pose."""
+    """Where the trajectory starts. In process (``flmpc sim``) it is the paper's start:
+    hovering at rest at the origin. Over MAVLink (``flmpc run``, ``flmpc offboard``) the
+    vehicle takes off to ``takeoff_altitude_m`` above home and the trajectory is flown
+    relative to the pose it hovers at."""
 
-    airborne: bool = False
     takeoff_altitude_m: float = 5.0
 
     def _validate(self) -> None:

@@ -11,5 +11,5 @@ name: helix-sih
 description: "paper helix from a hover (10 s ramp), on sih-quadx"
 airframe: sih-quadx
 duration_s: 100.0
-start: {airborne: false, takeoff_altitude_m: 5.0}
+start: {takeoff_altitude_m: 5.0}
 trajectory: {kind: helix, ramp_s: 10.0}

@@ -3,5 +3,4 @@ name: no3
 description: "paper No.3: helix x = sin(pi t/10), y = -1 + cos(pi t/10), z = t + sin(pi t/10), no wind"
 airframe: paper
 duration_s: 100.0
-start: {airborne: true}
 trajectory: {kind: helix}

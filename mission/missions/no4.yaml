@@ -3,7 +3,6 @@ name: no4
 description: "paper No.4: helix, dx = 0.03 sin(pi t/100) + 0.025 sin(0.2 t) + 0.01 sin(t), dy = -0.08"
 airframe: paper
 duration_s: 100.0
-start: {airborne: true}
 trajectory: {kind: helix}
 wind:
   constant_m_s2: [0.0, -0.08, 0.0]

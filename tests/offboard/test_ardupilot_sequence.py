@@ -38,7 +38,7 @@ ARM, TAKEOFF, SET_MODE = 400, 22, 176  # MAV_CMD
 MISSION = f"""name: ardupilot-hover
 airframe: sih-quadx
 duration_s: {FLY_S}
-start: {{airborne: false, takeoff_altitude_m: {TAKEOFF_M}}}
+start: {{takeoff_altitude_m: {TAKEOFF_M}}}
 trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
 """
 
