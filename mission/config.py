@@ -15,7 +15,7 @@ from typing import Any, Literal
 import numpy as np
 
 from mission.schema import ConfigError, build, bundled_names, read_yaml, require, resolve_bundled
-from mission.trajectories import TrajectorySpec
+from mission.trajectories import Trajectory, TrajectorySpec, build_trajectory
 from offboard import frames
 from offboard.controller import ControllerParams
 from sitl_plant.wind import ConstantWind, GustWind, NoWind, SumOfSinesWind, SumWind, WindModel
@@ -42,10 +42,17 @@ class WindSpec:
     def _validate(self) -> None:
         limit = 2.0 * 9.81  # more than 2 g of wind is a typo
         for i, value in enumerate(self.constant_m_s2):
-            require(abs(value) <= limit, f"constant_m_s2[{i}]", value, f"|value| <= {limit:g} m/s^2")
+            require(
+                abs(value) <= limit, f"constant_m_s2[{i}]", value, f"|value| <= {limit:g} m/s^2"
+            )
         for axis in ("sines_x", "sines_y", "sines_z"):
             for i, (amplitude, omega, _) in enumerate(getattr(self, axis)):
-                require(abs(amplitude) <= limit, f"{axis}[{i}][0]", amplitude, f"|amplitude| <= {limit:g} m/s^2")
+                require(
+                    abs(amplitude) <= limit,
+                    f"{axis}[{i}][0]",
+                    amplitude,
+                    f"|amplitude| <= {limit:g} m/s^2",
+                )
                 require(0 <= omega <= 100, f"{axis}[{i}][1]", omega, "0 to 100 rad/s")
         require(
             all(0 <= s <= limit for s in self.gust_sigma_m_s2),
@@ -124,7 +131,12 @@ class LinkSpec:
     quiet_unused_streams: bool = False
 
     def _validate(self) -> None:
-        require(0.05 <= self.stale_telemetry_s <= 10, "stale_telemetry_s", self.stale_telemetry_s, "0.05 to 10 s")
+        require(
+            0.05 <= self.stale_telemetry_s <= 10,
+            "stale_telemetry_s",
+            self.stale_telemetry_s,
+            "0.05 to 10 s",
+        )
 
 
 @dataclass(frozen=True)
@@ -175,6 +187,13 @@ class Mission:
         rate = self.controller.rate_hz
         require(rate <= self.physics_rate_hz, "controller.rate_hz", rate, "at most physics_rate_hz")
 
+    def trajectory_for(self, flight_s: float | None = None) -> Trajectory:
+        """The trajectory, from the origin, that a flight of ``flight_s`` (default
+        ``duration_s``) follows: a shorter flight flies the mission's beginning (a ramped
+        entry as the file has it), a longer one the trajectory continued."""
+        flight = self.duration_s if flight_s is None else flight_s
+        return build_trajectory(self.trajectory, max(self.duration_s, flight))
+
 
 def bundled_missions() -> list[str]:
     return bundled_names(MISSIONS_DIR)
@@ -189,7 +208,9 @@ def overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in top.items():
         below = out.get(key)
-        out[key] = overlay(below, value) if isinstance(below, dict) and isinstance(value, dict) else value
+        out[key] = (
+            overlay(below, value) if isinstance(below, dict) and isinstance(value, dict) else value
+        )
     return out
 
 
@@ -234,7 +255,9 @@ def load_mission(name_or_path: str | Path) -> Mission:
     if mission.inner_loop_file is not None:
         lag_path = path.parent / mission.inner_loop_file
         document = read_yaml(lag_path)
-        spec = build(InnerLoopSpec, document.get("inner_loop"), key="inner_loop", source=str(lag_path))
+        spec = build(
+            InnerLoopSpec, document.get("inner_loop"), key="inner_loop", source=str(lag_path)
+        )
         mission = replace(mission, inner_loop=spec)
     if airframe_error is not None:
         err = airframe_error

@@ -47,7 +47,7 @@ from mission.signing import (
     write_timestamp_file,
 )
 from mission.status_line import StatusLine
-from mission.trajectories import Relative, build_trajectory
+from mission.trajectories import Relative
 from offboard import frames
 from offboard.autopilot import AUTOPILOT_CHOICES, profile_named
 from offboard.controller import FLMPCController
@@ -140,7 +140,7 @@ def run_offboard(
     duration = mission.duration_s if duration_s is None else duration_s
     airframe = load_airframe(mission.airframe)
     model = controller_model(airframe)
-    inner = build_trajectory(mission.trajectory, duration)
+    inner = mission.trajectory_for(duration)
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
     profile = profile_named(autopilot)  # ValueError before anything opens
     cfg = _offboard_config(mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s)

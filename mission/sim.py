@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
 from mission.metrics import tracking_summary
-from mission.trajectories import build_trajectory
 from offboard import frames
 from offboard.controller import FLMPCController
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
@@ -62,7 +61,7 @@ def run_sim(
         params = replace(params, rate_hz=rate_hz)
     duration = mission.duration_s if duration_s is None else duration_s
     airframe = load_airframe(mission.airframe)
-    trajectory = build_trajectory(mission.trajectory, duration)
+    trajectory = mission.trajectory_for(duration)
     controller = FLMPCController(controller_model(airframe), params, trajectory)
     wind = wind_model_ned(mission.wind)
     # The paper's start: hovering at rest at the origin, heading along world x (east).

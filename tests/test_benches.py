@@ -15,6 +15,8 @@ pytestmark = pytest.mark.integration
 
 BENCHES = [
     (["bench_controller.py", "--repeats", "1"], ["median", "ratio", "real-time factor"]),
+    (["compare_baseline.py", "--missions", "no4-hover", "--modes", "torque", "--duration", "2"],
+     ["| FL-MPC, torque |", "| baseline (px4-position) |"]),
     (["bench_latency.py", "--duration", "2", "--repeats", "1", "--modes", "torque"], ["telemetry->setpoint median"]),
     (["bench_realtime.py", "--duration", "3", "--runs", "1"], ["deadline"]),
     (["bench_run.py", "--mission", "step", "--runs", "1"], ["flmpc run step, median of 1", "ratio to real time"]),

@@ -24,7 +24,9 @@ def test_that_the_helix_is_tracked_thirty_times_better_than_the_paper(
     assert summary["rmse_m"]["3d"] <= 0.05
     assert summary["rmse_after_10s_m"]["3d"] <= 0.005
     # The solver's wall-clock budget can run out on a loaded machine; nothing else may fail.
-    assert all(count == 0 for fault, count in summary["faults"].items() if fault != "qp_time_budget")
+    assert all(
+        count == 0 for fault, count in summary["faults"].items() if fault != "qp_time_budget"
+    )
 
 
 def test_that_the_waypoint_is_reached_and_the_wind_estimated_by_ten_seconds() -> None:
@@ -47,3 +49,13 @@ def test_that_the_observer_cuts_the_varying_wind_error_at_least_threefold() -> N
 def test_that_the_realistic_airframe_flies_the_figure_eight() -> None:
     summary = run_sim(load_mission("figure-eight")).summary
     assert summary["rmse_m"]["3d"] <= 0.10
+
+
+def test_that_a_shorter_flight_flies_the_beginning_of_the_mission() -> None:
+    # no4-hover's 10 s entry does not fit in 2 s: the flight is the mission's first 2 s,
+    # not a refusal and not a helix re-timed to end at 2 s.
+    mission = load_mission("no4-hover")
+    short = run_sim(mission, duration_s=2.0).series
+    assert short["t_s"][-1] == pytest.approx(2.0)
+    reference = mission.trajectory_for().evaluate(short["t_s"]).pos_derivs_m[:, 0, :]
+    np.testing.assert_allclose(short["ref_pos_m"], reference, rtol=0, atol=1e-12)
