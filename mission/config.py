@@ -18,6 +18,7 @@ from mission.schema import ConfigError, build, bundled_names, read_yaml, require
 from mission.trajectories import Trajectory, TrajectorySpec, build_trajectory
 from offboard import frames
 from offboard.controller import ControllerParams
+from offboard.link import mavutil_address
 from sitl_plant.wind import ConstantWind, GustWind, NoWind, SumOfSinesWind, SumWind, WindModel
 
 MISSIONS_DIR = Path(__file__).parent / "missions"
@@ -25,6 +26,7 @@ MISSIONS_DIR = Path(__file__).parent / "missions"
 Vec3 = tuple[float, float, float]
 SineTerm = tuple[float, float, float]  # (amplitude m/s^2, angular frequency rad/s, phase rad)
 SetpointMode = Literal["attitude", "rates", "torque"]
+LINK_URL_FORMS = "udpin://, udpout://, tcp://host:port or serial:///dev/ttyX:baud"
 
 
 @dataclass(frozen=True)
@@ -169,6 +171,7 @@ class Mission:
     inner_loop_file: str | None = None
     start: StartSpec = field(default_factory=StartSpec)
     physics_rate_hz: float = 1000.0
+    # `flmpc offboard` without --connect flies on this link
     connect: str = "udpin://0.0.0.0:14540"
     link: LinkSpec = field(default_factory=LinkSpec)
     safety: SafetySpec = field(default_factory=SafetySpec)
@@ -186,6 +189,10 @@ class Mission:
         )
         rate = self.controller.rate_hz
         require(rate <= self.physics_rate_hz, "controller.rate_hz", rate, "at most physics_rate_hz")
+        try:
+            mavutil_address(self.connect)
+        except ValueError:
+            require(False, "connect", self.connect, LINK_URL_FORMS)
 
     def trajectory_for(self, flight_s: float | None = None) -> Trajectory:
         """The trajectory, from the origin, that a flight of ``flight_s`` (default

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from mission.airframes import controller_model, load_airframe
-from mission.config import Mission, load_mission, mission_path
+from mission.config import LINK_URL_FORMS, Mission, load_mission, mission_path
 from mission.metrics import format_table, tracking_summary
 from mission.runs import SeriesWriter, write_run, write_summary
 from mission.schema import ConfigError
@@ -51,7 +51,7 @@ from mission.trajectories import Relative
 from offboard import frames
 from offboard.autopilot import AUTOPILOT_CHOICES, profile_named
 from offboard.controller import FLMPCController
-from offboard.link import LinkEvent, LinkSigning, MavLink
+from offboard.link import LinkEvent, LinkSigning, MavLink, mavutil_address
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.setpoints import lead_time_s
@@ -481,8 +481,9 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         "5 OFFBOARD/GUIDED rejected, 6 flight failed, 7 link lost, 8 vehicle parameter to set "
         "(ArduPilot's GUID_OPTIONS), 130 interrupted.",
     )  # fmt: skip
-    off.add_argument("--connect", required=True, metavar="URL",
-                     help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud")
+    off.add_argument("--connect", metavar="URL",
+                     help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud "
+                     "(default: the mission's connect:, udpin://0.0.0.0:14540 unless the file says)")
     off.add_argument("--autopilot", choices=AUTOPILOT_CHOICES, default="auto",
                      help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
                      "else PX4), px4 or ardupilot (docs/ardupilot.md)")
@@ -576,15 +577,20 @@ def run_offboard_command(args: argparse.Namespace) -> int:
     if key is not None:
         initial = start_timestamp(timestamp_file)
         signing = LinkSigning(key.secret, require, initial_timestamp=initial)
+    url = mission.connect if args.connect is None else args.connect
+    try:
+        mavutil_address(url)
+    except ValueError as exc:
+        raise ConfigError("--connect", url, LINK_URL_FORMS) from exc
     out = args.out or _default_out(mission.name)
     code, summary, _ = run_offboard(
-        mission, args.connect, out, setpoint_mode=args.setpoint_mode,
+        mission, url, out, setpoint_mode=args.setpoint_mode,
         lockstep=False if args.lockstep is False else bool(args.lockstep),
         duration_s=args.duration, controller=args.controller, signing=signing,
         signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
         autopilot=args.autopilot, set_guid_options=args.set_guid_options,
     )  # fmt: skip
-    _print(summary, args.json, f"{mission.name} on {args.connect} (estimated state)")
+    _print(summary, args.json, f"{mission.name} on {url} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)
     return int(code)
 

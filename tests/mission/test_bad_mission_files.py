@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 import mission.sim
 from mission.cli import main
-from mission.config import Mission, WindSpec
+from mission.config import LINK_URL_FORMS, Mission, WindSpec
 from mission.trajectories import FigureEightSpec
 from offboard.controller import ControllerParams
 
@@ -29,12 +29,13 @@ VALID: dict[str, Any] = {
     "controller": {"rate_hz": 100.0, "mpc": {"horizon_steps": 20}, "observer": {"bandwidth_rad_s": 2.0}},
     "setpoint_mode": "attitude",
     "start": {"takeoff_altitude_m": 5.0},
+    "connect": "udpin://0.0.0.0:14540",
 }
 PATHS = [
     ("name",), ("airframe",), ("duration_s",), ("trajectory",), ("trajectory", "kind"),
     ("trajectory", "amplitude_m"), ("trajectory", "peak_speed_m_s"), ("wind",), ("wind", "constant_m_s2"),
     ("controller", "rate_hz"), ("controller", "mpc", "horizon_steps"), ("controller", "observer", "bandwidth_rad_s"),
-    ("setpoint_mode",), ("start", "takeoff_altitude_m"),
+    ("setpoint_mode",), ("start", "takeoff_altitude_m"), ("connect",),
 ]  # fmt: skip
 BAD_VALUES = st.one_of(
     st.sampled_from([-1.0, 0.0, -1e9, 1e12, float("nan"), float("inf"), "text", True, None, [], {}, [1, 2]]),
@@ -129,3 +130,15 @@ def test_that_non_yaml_or_non_mapping_text_is_one_line_and_exit_2(tmp_path, caps
     if isinstance(parsed, dict) and parsed.get("trajectory") is not None:
         return  # astronomically unlikely to be a valid mission; skip rather than guess
     _check(tmp_path, text, capsys, "sim")
+
+
+@pytest.mark.parametrize("url", ["udp:14540", "udpin://0.0.0.0", "serial:///dev/ttyAMA0", "tcp://host:99999", "ftp://x:1"])
+def test_that_a_bad_link_url_names_connect(tmp_path, capsys, url) -> None:
+    doc = copy.deepcopy(VALID)
+    doc["connect"] = url
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    assert main(["offboard", str(path)]) == 2
+    assert capsys.readouterr().err == f"flmpc: {path}: connect: got {url!r}, expected {LINK_URL_FORMS}\n"
+    assert main(["offboard", "helix", "--connect", url]) == 2  # the flag: the same check
+    assert f"flmpc: --connect: got {url!r}" in capsys.readouterr().err

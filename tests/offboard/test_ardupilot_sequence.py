@@ -61,17 +61,17 @@ class Flight:
 
 
 def _fly(tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehicle_options) -> Flight:
-    """``flmpc offboard --connect udpin://... MISSION`` (a subprocess, as a user runs it)
-    against the scripted vehicle; returns when the process has exited."""
-    mission = tmp / "mission.yaml"
-    mission.write_text(MISSION)
+    """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
+    ``connect:`` names the link) against the scripted vehicle; returns when the process
+    has exited."""
     port = _free_port()
+    mission = tmp / "mission.yaml"
+    mission.write_text(MISSION + f"connect: udpin://127.0.0.1:{port}\n")  # the link without --connect
     vehicle = ArduCopterLike(port, hover_thrust=HOVER, heartbeat_s=0.25, **vehicle_options).start()
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("FLMPC_DEBUG", None)
     run_dir = tmp / "run"
-    cmd = [sys.executable, "-m", "mission.cli", "offboard", "--connect", f"udpin://127.0.0.1:{port}",
-           str(mission), "--out", str(run_dir), *extra]  # fmt: skip
+    cmd = [sys.executable, "-m", "mission.cli", "offboard", str(mission), "--out", str(run_dir), *extra]
     t0 = time.monotonic()
     try:
         child = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
