@@ -174,6 +174,14 @@ class FLMPCController:
             model.gravity_m_s2,
             mp.thrust_min_hover_fraction,
         )
+        self.bounds = MpcBounds(
+            snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
+            snap_vertical_max_m_s4=mp.snap_vertical_max_m_s4,
+            yaw_acceleration_max_rad_s2=mp.yaw_acceleration_max_rad_s2,
+            horizontal_acceleration_max_m_s2=h,
+            vertical_acceleration_min_m_s2=lo,
+            vertical_acceleration_max_m_s2=hi,
+        )
         self.mpc = CondensedMpc(
             mp.sample_time_s,
             mp.horizon_steps,
@@ -187,14 +195,7 @@ class FLMPCController:
                 mp.weight_snap,
                 mp.weight_yaw_acceleration,
             ),
-            MpcBounds(
-                snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
-                snap_vertical_max_m_s4=mp.snap_vertical_max_m_s4,
-                yaw_acceleration_max_rad_s2=mp.yaw_acceleration_max_rad_s2,
-                horizontal_acceleration_max_m_s2=h,
-                vertical_acceleration_min_m_s2=lo,
-                vertical_acceleration_max_m_s2=hi,
-            ),
+            self.bounds,
             solver_time_limit_s=mp.solver_time_limit_s,
             fast_path=mp.fast_path,
             velocity_damping_1_s=model.drag_per_mass_1_s,

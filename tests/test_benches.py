@@ -15,6 +15,7 @@ pytestmark = pytest.mark.integration
 
 BENCHES = [
     (["bench_controller.py", "--repeats", "1"], ["median", "ratio", "real-time factor"]),
+    (["start_transient_floor.py", "--no-baseline", "--catch-up", "4"], ["whole-run 3D RMSE floor"]),
     (["compare_baseline.py", "--missions", "no4-hover", "--modes", "torque", "--duration", "2"],
      ["| FL-MPC, torque |", "| baseline (px4-position) |"]),
     (["bench_latency.py", "--duration", "2", "--repeats", "1", "--modes", "torque"], ["telemetry->setpoint median"]),
