@@ -8,7 +8,7 @@ Positions and wind are in the z-up world frame (the paper's).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -193,6 +193,10 @@ class Mission:
             mavutil_address(self.connect)
         except ValueError:
             require(False, "connect", self.connect, LINK_URL_FORMS)
+
+    def summary_keys(self) -> dict[str, Any]:
+        """What every run's summary says of its mission (``flmpc sim``, ``run``, ``offboard``)."""
+        return {"mission": self.name, "airframe": self.airframe, "trajectory": asdict(self.trajectory)}
 
     def trajectory_for(self, flight_s: float | None = None) -> Trajectory:
         """The trajectory, from the origin, that a flight of ``flight_s`` (default

@@ -73,7 +73,9 @@ def format_table(summary: dict[str, Any], title: str = "") -> str:
         lines.append(
             f"{label:<28}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
         )
-    for label, row in PAPER_TABLE2.items():
+    # the paper's Table 2 is the helix's: beside another trajectory it would mislead
+    paper_rows = PAPER_TABLE2.items() if summary.get("trajectory", {}).get("kind") == "helix" else ()
+    for label, row in paper_rows:
         lines.append(
             f"{'paper, ' + label:<28}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
         )

@@ -270,8 +270,7 @@ def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: Ex
     sim_s = float(t[-1]) if t.size else 0.0
     summary.update(
         {
-            "mission": mission.name,
-            "airframe": mission.airframe,
+            **mission.summary_keys(),
             "control_rate_hz": mission.controller.rate_hz,
             "sim_s": sim_s,
             "wall_s": wall_s,

@@ -115,8 +115,7 @@ def run_sim(
     solve = series["solve_time_s"]
     summary.update(
         {
-            "mission": mission.name,
-            "airframe": mission.airframe,
+            **mission.summary_keys(),
             "observer": observing,
             "control_rate_hz": params.rate_hz,
             "sim_s": float(series["t_s"][-1]),

@@ -33,7 +33,8 @@ def _column_ends(line: str) -> list[int]:
 def test_that_every_row_of_the_table_lines_up_under_its_header():
     t = np.arange(0.0, 20.0, 0.01)
     error = np.full((t.size, 3), 0.01)
-    lines = format_table(tracking_summary(t, error, np.zeros_like(error))).splitlines()
+    summary = {**tracking_summary(t, error, np.zeros_like(error)), "trajectory": {"kind": "helix"}}
+    lines = format_table(summary).splitlines()
     header, rows = lines[0], lines[1:5]  # whole run, after 10 s, the paper's two rows
     assert [row[:28].strip() for row in rows] == [
         "whole run", "after 10 s", "paper, without disturbance", "paper, with disturbance"
@@ -41,3 +42,12 @@ def test_that_every_row_of_the_table_lines_up_under_its_header():
     for row in rows:  # the four figures end where their column names end
         assert _column_ends(row)[-4:] == _column_ends(header)[-4:], row
     assert rows[0].split()[-1] == f"{np.sqrt(3e-4):.4f}"
+
+
+def test_that_the_papers_helix_rows_are_shown_only_beside_a_helix():
+    t = np.arange(0.0, 20.0, 0.01)
+    summary = tracking_summary(t, np.zeros((t.size, 3)), np.zeros((t.size, 3)))
+    for kind, shown in (("helix", True), ("waypoint", False), ("figure-eight", False)):
+        table = format_table({**summary, "trajectory": {"kind": kind}})
+        assert ("paper, with disturbance" in table) is shown, kind
+    assert "paper" not in format_table(summary)  # a run directory written before the key
