@@ -1,36 +1,64 @@
 """The helix (No.3) at 1x wall clock in attitude mode on the bundled SITL: tracking on the
 truth log and the real-time loop's deadline misses. Takes ~2.5 minutes per run.
 
-    python bench/bench_realtime.py [--duration 100] [--runs 1]
+    python bench/bench_realtime.py [--duration 100] [--runs 1] [--load N] [--realtime-priority P]
 
 Targets (issue: offboard process): 3D RMSE <= 0.25 m, deadline misses < 0.1 %.
+``--load N`` keeps N CPU-bound processes running during the flights (a busy companion
+computer); ``--realtime-priority P`` flies under SCHED_FIFO at P, as ``flmpc run
+--realtime-priority`` does (root or CAP_SYS_NICE). Compare the two on the same load:
+
+    python bench/bench_realtime.py --duration 20 --load 3
+    python bench/bench_realtime.py --duration 20 --load 3 --realtime-priority 10
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import tempfile
 from pathlib import Path
 
 from mission.offboard_run import run_with_sitl
+from mission.scheduling import use_realtime_priority
+
+
+def _burn() -> None:
+    while True:
+        pass
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=100.0)
     parser.add_argument("--runs", type=int, default=1)
+    parser.add_argument("--load", type=int, default=0, metavar="N", help="CPU-bound processes during the flights")
+    parser.add_argument("--realtime-priority", type=int, metavar="P", help="SCHED_FIFO priority of the flights")
     args = parser.parse_args()
-    for run in range(args.runs):
-        with tempfile.TemporaryDirectory() as tmp:
-            code, summary = run_with_sitl("helix", Path(tmp), setpoint_mode="attitude", duration_s=args.duration, lockstep=False)
-        timing = summary["timing"]
-        lat = timing["telemetry_to_setpoint_ms"]
-        print(
-            f"run {run + 1}: exit {int(code)}, 3D RMSE {summary['rmse_m']['3d']:.4f} m (target <= 0.25), "
-            f"after 10 s {summary['rmse_after_10s_m']['3d']:.4f} m; deadline misses {timing['deadline_misses']} "
-            f"of {timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %); "
-            f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
-        )
+    # the load starts first, at normal priority: it must not inherit the flights' policy
+    load = [multiprocessing.Process(target=_burn, daemon=True) for _ in range(args.load)]
+    for process in load:
+        process.start()
+    if args.realtime_priority is not None:
+        use_realtime_priority(args.realtime_priority)
+    policy = "normal priority" if args.realtime_priority is None else f"SCHED_FIFO {args.realtime_priority}"
+    try:
+        for run in range(args.runs):
+            with tempfile.TemporaryDirectory() as tmp:
+                code, summary = run_with_sitl("helix", Path(tmp), setpoint_mode="attitude", duration_s=args.duration,
+                                              lockstep=False)  # fmt: skip
+            timing = summary["timing"]
+            lat = timing["telemetry_to_setpoint_ms"]
+            print(
+                f"run {run + 1} ({policy}, {args.load} CPU-bound processes): exit {int(code)}, 3D RMSE "
+                f"{summary['rmse_m']['3d']:.4f} m (target <= 0.25), after 10 s "
+                f"{summary['rmse_after_10s_m']['3d']:.4f} m; deadline misses {timing['deadline_misses']} of "
+                f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %); "
+                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
+            )
+    finally:
+        for process in load:
+            process.terminate()
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import LINK_URL_FORMS, Mission, load_mission, mission_path
 from mission.metrics import format_table, tracking_summary
 from mission.runs import SeriesWriter, write_run, write_summary
+from mission.scheduling import OPTION, scheduling_figures, use_realtime_priority
 from mission.schema import ConfigError
 from mission.signing import (
     CHILD_KEY_ENV,
@@ -277,7 +278,7 @@ def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: Ex
             "real_time_factor": sim_s / wall_s if wall_s > 0 else float("inf"),
             **extra,
             "exit_code": int(code),
-            "timing": process.timing_figures(),
+            "timing": {**process.timing_figures(), "scheduling": scheduling_figures()},
             "telemetry_source": "estimate",
             "autopilot": process.profile.name,
             "telemetry_streams": process.telemetry,
@@ -468,6 +469,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                         help="answer every ODOMETRY with one setpoint (vehicle waits)")
     timing.add_argument("--realtime", dest="lockstep", action="store_false",
                         help="fixed-rate loop on the wall clock")
+    p.add_argument(OPTION, type=int, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a busy "
+                   "companion computer does not delay the control loop; children (run's SITL) inherit it")
     add_signing_arguments(p, telemetry=True)
 
 
@@ -542,6 +546,12 @@ def _signing_from_args(args: argparse.Namespace) -> tuple[SigningKey | None, boo
     return key, require, timestamp_file
 
 
+def _apply_priority(args: argparse.Namespace) -> None:
+    """After the mission and the options are known good, before anything starts."""
+    if args.realtime_priority is not None:
+        use_realtime_priority(args.realtime_priority)
+
+
 def _default_out(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -572,6 +582,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
     _check_args(args)
     mission = load_mission(args.mission)
     key, require, timestamp_file = _signing_from_args(args)
+    _apply_priority(args)
     signing = None
     if key is not None:
         initial = start_timestamp(timestamp_file)
@@ -598,6 +609,7 @@ def run_run_command(args: argparse.Namespace) -> int:
     _check_args(args)
     mission = load_mission(args.mission)
     key, require, timestamp_file = _signing_from_args(args)
+    _apply_priority(args)
     out = args.out or _default_out(mission.name)
     code, summary = run_with_sitl(
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,

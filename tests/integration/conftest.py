@@ -24,6 +24,9 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its dialect
 
 from pymavlink import mavutil
 
+from mission.scheduling import use_realtime_priority
+from mission.schema import ConfigError
+
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids
 
@@ -102,6 +105,31 @@ def launch_sitl(
             return sitl
         time.sleep(0.02)
     raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
+
+
+REALTIME_TEST_PRIORITY = 10
+
+
+@pytest.fixture
+def realtime_priority() -> Iterator[bool]:
+    """The test's real-time flights under SCHED_FIFO, as ``--realtime-priority`` runs
+    them, where the system allows it (root here and in CI): the suite's other workers then
+    cannot starve the loop, which on a loaded 2-core machine gave 70-120 ms gaps between
+    steps and a diverged helix at normal priority. Children started in the test (the SITL,
+    the relay) inherit it. Yields whether it was granted."""
+    if not hasattr(os, "sched_getscheduler"):
+        yield False
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        use_realtime_priority(REALTIME_TEST_PRIORITY)
+        granted = True
+    except ConfigError:
+        granted = False
+    try:
+        yield granted
+    finally:
+        os.sched_setscheduler(0, policy, param)
 
 
 @pytest.fixture

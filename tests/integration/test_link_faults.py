@@ -22,7 +22,8 @@ from sitl_plant.truth_log import read_truth_log
 
 from .conftest import free_udp_ports
 
-pytestmark = pytest.mark.integration
+# real time: at a real-time priority where granted (conftest.realtime_priority)
+pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("realtime_priority")]
 
 PX4_AUTO = 4
 PX4_OFFBOARD = 6

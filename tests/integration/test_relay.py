@@ -19,7 +19,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import pytest
@@ -61,14 +61,16 @@ def _socket() -> socket.socket:
     return sock
 
 
-def _recv_first(sock: socket.socket, size: int) -> bytes:
-    """The first datagram through a relay that has just started: its thread or process
-    may wait far longer than the sockets' 50 ms for a core on a loaded 2-core machine."""
+def _expect(sock: socket.socket, size: int) -> tuple[bytes, Any]:
+    """``recvfrom`` for a datagram that must come through (the first through a relay just
+    started, the first from a new client): the relay's thread or process may wait far
+    longer than the sockets' 50 ms for a core on a loaded 2-core machine."""
+    before = sock.gettimeout()
     sock.settimeout(5.0)
     try:
-        return sock.recv(size)
+        return sock.recvfrom(size)
     finally:
-        sock.settimeout(0.05)
+        sock.settimeout(before)
 
 
 @dataclass
@@ -251,14 +253,14 @@ def test_that_an_unimpaired_relay_is_transparent_both_ways(mode):
 def test_that_replies_go_to_the_last_client_address_seen():
     with relay_between() as ends:
         ends.client.sendto(b"ping", ends.relay.listen_address)
-        data, relay_side = ends.vehicle.recvfrom(100)
+        data, relay_side = _expect(ends.vehicle, 100)
         assert (data, relay_side) == (b"ping", ends.relay.upstream_address)
         other = _socket()  # a client restarting on a new port
         try:
             other.sendto(b"ping2", ends.relay.listen_address)
-            assert ends.vehicle.recvfrom(100)[0] == b"ping2"
+            assert _expect(ends.vehicle, 100)[0] == b"ping2"
             ends.vehicle.sendto(b"pong", relay_side)
-            data, source = other.recvfrom(100)
+            data, source = _expect(other, 100)
             assert (data, source) == (b"pong", ends.relay.listen_address)
             assert drain(ends.client) == []
         finally:
@@ -546,7 +548,7 @@ def test_that_an_outage_window_drops_everything_inside_it_and_nothing_outside():
     def run() -> tuple[dict, dict]:
         with relay_between(uplink=Impairment(outages=((0.3, 0.3),))) as ends:
             ends.send_uplink(b"hello")  # so that the downlink has a peer from the start
-            assert _recv_first(ends.vehicle, 100) == b"hello"
+            assert _expect(ends.vehicle, 100)[0] == b"hello"
             result = _stream_both_ways(ends, 0.9, 0.005)
             stats = ends.relay.stats()
         assert stats["uplink"]["dropped_outage"] == len(result[Direction.UPLINK][1])
@@ -577,7 +579,7 @@ def test_that_outage_cuts_both_directions_from_now():
 
         with relay_between() as ends:
             ends.send_uplink(b"hello")
-            assert _recv_first(ends.vehicle, 100) == b"hello"
+            assert _expect(ends.vehicle, 100)[0] == b"hello"
             result = _stream_both_ways(ends, 0.6, 0.005, during=cut)
         return result, window[0]
 
@@ -773,7 +775,7 @@ def test_that_a_signal_stops_the_command_and_prints_the_stats(signum):
         listen_port = int(banner.split()[1].rsplit(":", 1)[1])
         client = _socket()
         client.sendto(b"x", (LOOPBACK, listen_port))
-        assert _recv_first(target, 10) == b"x"
+        assert _expect(target, 10)[0] == b"x"
         client.close()
         process.send_signal(signum)
         out, _ = process.communicate(timeout=5)
