@@ -468,7 +468,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
                         help="answer every ODOMETRY with one setpoint (vehicle waits)")
     timing.add_argument("--realtime", dest="lockstep", action="store_false",
-                        help="fixed-rate loop on the wall clock")
+                        help="real-time loop on the wall clock, a step on each fresh state sample (asked for at the "
+                        "control rate)")
     p.add_argument(OPTION, type=int, metavar="N",
                    help="run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a busy "
                    "companion computer does not delay the control loop; children (run's SITL) inherit it")

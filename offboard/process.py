@@ -12,9 +12,10 @@ control step. Two timings:
 
 - lockstep: every ODOMETRY is answered by exactly one setpoint stamped with its
   ``time_boot_ms`` (the vehicle waits for it, ``docs/lockstep.md``);
-- real time: a fixed-rate loop on the wall clock uses the newest state; waiting happens
-  only between steps, and a step that starts more than one period late is a deadline
-  miss (counted).
+- real time: a loop on the wall clock locked to the state stream (asked for at the
+  control rate): a step follows each fresh sample at once, or the newest one 1.25
+  periods after the last step when none came; waiting happens only between steps, and
+  each whole period a step starts later than that is a deadline miss (counted).
 
 Interrupts (SIGINT/SIGTERM, via :meth:`OffboardProcess.request_stop`) end the flight
 phase at once: HOLD if airborne, then LAND (unless ``land_on_stop`` is off); setpoints
@@ -87,6 +88,12 @@ class Phase(enum.Enum):
     HOLD = "hold"
     LAND = "land"
     DONE = "done"
+
+
+# The real-time loop (_fly_realtime), in control periods: the least spacing of two steps,
+# and how long after a step one follows without a fresh sample.
+REALTIME_MIN_GAP = 0.75
+REALTIME_FALLBACK = 1.25
 
 
 @dataclass(frozen=True)
@@ -723,36 +730,47 @@ class OffboardProcess:
                                f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
 
     def _fly_realtime(self) -> None:
+        """The real-time loop, locked to the state stream (asked for at the control rate):
+        a step follows each fresh sample at once, so a sample waits only for the step's own
+        work, not for a free-running clock's next tick (up to a whole period). Never two
+        steps closer than ``REALTIME_MIN_GAP`` periods (a burst of samples after a stall
+        is one step); with no fresh sample ``REALTIME_FALLBACK`` periods after the last
+        step, a step on the latest one (counted in ``steps_without_new_telemetry``). A step
+        more than a whole period later than that counts its missed periods as deadline
+        misses. Never sleeps inside a step: only between them."""
         period = 1.0 / self.cfg.rate_hz
-        wall0 = self.clock()
-        k = 0
+        last_step = self.clock() - REALTIME_FALLBACK * period  # the first step at once
         last_stamp = -1
+        steps = 0
         while not self.stop_requested:
-            deadline = wall0 + k * period
             now = self.clock()
-            if now - deadline > period:
-                missed = int((now - deadline) / period)
-                self.log.deadline_misses += missed
-                k += missed
+            late = now - last_step - REALTIME_FALLBACK * period
+            if late > period:
+                self.log.deadline_misses += int(late / period)
             assert self.state is not None
             if self.state_stamp_ms == last_stamp:
                 self.log.setpoint_gaps += 1  # no new sample since the last step
             last_stamp = self.state_stamp_ms
-            if self.clock() - self.state_wall_s > self.cfg.telemetry_loss_s:
+            if now - self.state_wall_s > self.cfg.telemetry_loss_s:
                 self._link_lost()
-                wall0, k = self.clock(), 0
+                last_step, last_stamp = self.clock() - REALTIME_FALLBACK * period, -1
                 continue
+            last_step = now
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)
             assert self.offboard_t0_s is not None
             if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
                 return
             self._require_fly_mode()
-            k += 1
-            if k % int(self.cfg.rate_hz) == 0:
+            steps += 1
+            if steps % int(self.cfg.rate_hz) == 0:
                 self.link.send_timesync()  # keeps the latency estimate current
-            # Between steps only: take in telemetry until the next deadline.
-            while (remaining := wall0 + k * period - self.clock()) > 0:
-                for event in self.link.poll(remaining):
+            # Between steps only: take in telemetry until a fresh sample may be stepped on.
+            earliest, fallback = last_step + REALTIME_MIN_GAP * period, last_step + REALTIME_FALLBACK * period
+            while (now := self.clock()) < fallback:
+                fresh = self.state_stamp_ms != last_stamp
+                if fresh and now >= earliest:
+                    break
+                for event in self.link.poll((earliest if fresh else fallback) - now):
                     self._on_event(event)
 
     def _link_lost(self) -> None:
