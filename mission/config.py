@@ -26,7 +26,18 @@ MISSIONS_DIR = Path(__file__).parent / "missions"
 Vec3 = tuple[float, float, float]
 SineTerm = tuple[float, float, float]  # (amplitude m/s^2, angular frequency rad/s, phase rad)
 SetpointMode = Literal["attitude", "rates", "torque"]
-LINK_URL_FORMS = "udpin://, udpout://, tcp://host:port or serial:///dev/ttyX:baud"
+LINK_URL_FORMS = "udpin://, udp://, udpout://, tcp://host:port or serial:///dev/ttyX:baud"
+
+
+def check_link_url(key: str, url: str) -> None:
+    """InvalidValue naming ``key`` (``connect``, ``--connect``) unless ``url`` is one of
+    the link's URL forms; what was wrong with it is part of the expectation."""
+    try:
+        mavutil_address(url)
+    except ValueError as exc:
+        reason = str(exc).split(": ", 1)[-1]  # after "link URL '...': "
+        wanted = reason.removeprefix("expected ")
+        require(False, key, url, wanted if wanted != reason else f"{LINK_URL_FORMS} ({reason})")
 
 
 @dataclass(frozen=True)
@@ -189,10 +200,11 @@ class Mission:
         )
         rate = self.controller.rate_hz
         require(rate <= self.physics_rate_hz, "controller.rate_hz", rate, "at most physics_rate_hz")
-        try:
-            mavutil_address(self.connect)
-        except ValueError:
-            require(False, "connect", self.connect, LINK_URL_FORMS)
+        check_link_url("connect", self.connect)
+        try:  # the trajectory must fit in the mission as written (a --duration flies a part of it)
+            build_trajectory(self.trajectory, self.duration_s)
+        except ConfigError as exc:  # keyed relative to the trajectory spec
+            require(False, exc.key if exc.key == "duration_s" else f"trajectory.{exc.key}", exc.value, exc.expected)
 
     def summary_keys(self) -> dict[str, Any]:
         """What every run's summary says of its mission (``flmpc sim``, ``run``, ``offboard``)."""

@@ -9,6 +9,8 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
+LABEL_WIDTH = 28  # the row labels' column: "paper, without disturbance" and a space
+
 # The paper's Table 2 (helix, RMSE in m), for comparison in printed tables.
 PAPER_TABLE2 = {
     "without disturbance": {"x": 0.028, "y": 0.016, "z": 1.453, "3d": 1.551},
@@ -67,17 +69,17 @@ def tracking_summary(
 def format_table(summary: dict[str, Any], title: str = "") -> str:
     """RMSE table like the paper's Table 2, over the whole run and after 10 s."""
     lines = [title] if title else []
-    lines.append(f"{'RMSE (m)':<28}{'X':>9}{'Y':>9}{'Z':>9}{'3D':>9}")
+    lines.append(f"{'RMSE (m)':<{LABEL_WIDTH}}{'X':>9}{'Y':>9}{'Z':>9}{'3D':>9}")
     for label, key in (("whole run", "rmse_m"), ("after 10 s", "rmse_after_10s_m")):
         row = summary[key]
         lines.append(
-            f"{label:<28}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
+            f"{label:<{LABEL_WIDTH}}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
         )
     # the paper's Table 2 is the helix's: beside another trajectory it would mislead
     paper_rows = PAPER_TABLE2.items() if summary.get("trajectory", {}).get("kind") == "helix" else ()
     for label, row in paper_rows:
         lines.append(
-            f"{'paper, ' + label:<28}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
+            f"{'paper, ' + label:<{LABEL_WIDTH}}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
         )
     lines.append(
         f"final error {summary['final_error_m']:.4f} m, max after 10 s {summary['max_error_after_10s_m']:.4f} m"

@@ -32,11 +32,11 @@ from typing import Any
 import numpy as np
 
 from mission.airframes import controller_model, load_airframe
-from mission.config import LINK_URL_FORMS, Mission, load_mission, mission_path
+from mission.config import Mission, check_link_url, load_mission, mission_path
 from mission.metrics import format_table, tracking_summary
 from mission.runs import SeriesWriter, write_run, write_summary
 from mission.scheduling import OPTION, scheduling_figures, use_realtime_priority
-from mission.schema import ConfigError
+from mission.schema import ConfigError, InvalidValue
 from mission.signing import (
     CHILD_KEY_ENV,
     DEFAULT_KEY_ENV,
@@ -47,12 +47,13 @@ from mission.signing import (
     start_timestamp,
     write_timestamp_file,
 )
+from mission.sitl_launch import DEFAULT_LOCKSTEP_PERIOD_S, REALTIME_STEP_S, choose_control_rate
 from mission.status_line import StatusLine
 from mission.trajectories import Relative
 from offboard import frames
 from offboard.autopilot import AUTOPILOT_CHOICES, profile_named
 from offboard.controller import FLMPCController
-from offboard.link import LinkEvent, LinkSigning, MavLink, mavutil_address
+from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.setpoints import lead_time_s
@@ -369,6 +370,19 @@ def _free_udp_port() -> int:
         return int(sock.getsockname()[1])
 
 
+def _check_sitl_physics_rate(mission: Mission, path: Path, lockstep: bool) -> None:
+    """The bundled SITL's own limits on ``physics_rate_hz`` (its inner loops at 250 Hz or
+    more, a whole number of physics steps per tick), as the mission's error before the
+    child starts: otherwise the child refuses and the run ends in 'no vehicle'."""
+    tick_s = DEFAULT_LOCKSTEP_PERIOD_S if lockstep else REALTIME_STEP_S
+    try:
+        choose_control_rate(mission.physics_rate_hz, tick_s)
+    except ConfigError as exc:
+        expected = exc.expected if exc.key == "--physics-rate" else f"a whole number of steps per {tick_s:g} s tick"
+        raise ConfigError("physics_rate_hz", mission.physics_rate_hz,
+                          f"{expected} on the bundled SITL vehicle (flmpc run)", str(path)) from None  # fmt: skip
+
+
 def run_with_sitl(
     mission_ref: str,
     out_dir: Path,
@@ -393,6 +407,7 @@ def run_with_sitl(
     once, as the test suite, would only take CPU from each other)."""
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
+    _check_sitl_physics_rate(mission, path, lockstep)
     out_dir.mkdir(parents=True, exist_ok=True)
     port = _free_udp_port()
     truth_path = out_dir / TRUTH_FILE
@@ -526,6 +541,11 @@ def _lockstep_spin(requested: float | None) -> float:
 
 
 def _check_args(args: argparse.Namespace) -> None:
+    if getattr(args, "connect", None) is not None:
+        try:
+            check_link_url("--connect", args.connect)
+        except InvalidValue as exc:
+            raise ConfigError(exc.key, exc.value, exc.expected) from None
     if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 7200):
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
     spin = getattr(args, "lockstep_spin", None)
@@ -589,10 +609,6 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         initial = start_timestamp(timestamp_file)
         signing = LinkSigning(key.secret, require, initial_timestamp=initial)
     url = mission.connect if args.connect is None else args.connect
-    try:
-        mavutil_address(url)
-    except ValueError as exc:
-        raise ConfigError("--connect", url, LINK_URL_FORMS) from exc
     out = args.out or _default_out(mission.name)
     code, summary, _ = run_offboard(
         mission, url, out, setpoint_mode=args.setpoint_mode,

@@ -45,6 +45,7 @@ DEFAULT_AIRFRAME = "sih-quadx"
 DEFAULT_HOME = (47.397743, 8.545594, 489.4)  # PX4 SIH's default location
 MIN_CONTROL_RATE_HZ = 250.0  # the vehicle's lower bound
 REALTIME_STEP_S = 0.004  # vehicle advance per real-time step (a multiple of the tick)
+DEFAULT_LOCKSTEP_PERIOD_S = 0.01  # vehicle advance per lockstep tick
 # Without --sensor-noise / --no-sensor-noise, "1" turns sensor noise on and "0" off (unset:
 # the airframe's SIM_SENS_NOISE): how a caller that starts the SITL as a child process
 # (``flmpc run``) can choose it without a command-line option of its own.
@@ -111,7 +112,7 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--lockstep-period",
         type=float,
-        default=0.01,
+        default=DEFAULT_LOCKSTEP_PERIOD_S,
         metavar="S",
         help="simulated time per lockstep tick (default 0.01)",
     )

@@ -2,7 +2,7 @@
 px4-position``): the paper's helix in No.4's wind, entered from a hover (``no4-hover``),
 both flown over loopback UDP in lockstep on the bundled SITL with the mission's defaults
 (attitude setpoints for the FL-MPC) and judged on the vehicle's truth log. The issue asks
-for at least 3x in whole-run 3D RMSE (measured 4.6x; 11x after the first 10 s, where the
+for at least 3x in whole-run 3D RMSE (measured 4.55x; 11x after the first 10 s, where the
 observer's wind estimate has converged and the baseline's integrator still lags)."""
 
 from __future__ import annotations
@@ -47,5 +47,6 @@ def test_that_the_fl_mpc_beats_the_baseline_3x_over_the_whole_run(flights):
 def test_that_the_wind_is_what_separates_them_after_the_entry(flights):
     flmpc, baseline = (flights[c]["rmse_after_10s_m"] for c in ("flmpc", "px4-position"))
     assert baseline["3d"] >= 5.0 * flmpc["3d"]
-    # the baseline's error is horizontal, where the wind blows (dx and dy)
+    # the baseline's error is horizontal, where the wind blows (dx and dy); not in z
     assert max(baseline["x"], baseline["y"]) >= 5.0 * max(flmpc["x"], flmpc["y"])
+    assert baseline["z"] < 0.1 * max(baseline["x"], baseline["y"])

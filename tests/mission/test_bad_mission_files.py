@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 import mission.sim
 from mission.cli import main
-from mission.config import LINK_URL_FORMS, Mission, WindSpec
+from mission.config import Mission, WindSpec
 from mission.trajectories import FigureEightSpec
 from offboard.controller import ControllerParams
 
@@ -139,6 +139,28 @@ def test_that_a_bad_link_url_names_connect(tmp_path, capsys, url) -> None:
     path = tmp_path / "mission.yaml"
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")
     assert main(["offboard", str(path)]) == 2
-    assert capsys.readouterr().err == f"flmpc: {path}: connect: got {url!r}, expected {LINK_URL_FORMS}\n"
+    err = capsys.readouterr().err
+    assert err.startswith(f"flmpc: {path}: connect: got {url!r}, expected ") and err.count("\n") == 1
     assert main(["offboard", "helix", "--connect", url]) == 2  # the flag: the same check
     assert f"flmpc: --connect: got {url!r}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("change", "command", "named"),
+    [
+        ({"duration_s": 4.0, "trajectory": {"kind": "helix", "ramp_s": 10.0}}, "sim", "trajectory.ramp_s"),
+        ({"duration_s": 3.0, "trajectory": {"kind": "waypoint", "target_m": [1, 1, 1], "smooth": True,
+                                            "transfer_s": 5.0}}, "sim", "trajectory.transfer_s"),
+        ({"physics_rate_hz": 200.0}, "run", "physics_rate_hz"),  # flmpc sim flies it
+        ({"physics_rate_hz": 333.0}, "run", "physics_rate_hz"),
+    ],
+)  # fmt: skip
+def test_that_what_does_not_fit_is_named_before_anything_starts(tmp_path, capsys, change, command, named) -> None:
+    doc = {**copy.deepcopy(VALID), **change}
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    assert main([command, str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"flmpc: {path}: {named}: got ") and err.count("\n") == 1, err
+    if command == "sim":  # also with a longer flight: the mission as written must fit
+        assert main([command, str(path), "--duration", "30"]) == 2

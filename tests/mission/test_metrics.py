@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 
-from mission.metrics import format_table, rmse_by_axis, tracking_summary
+from mission.metrics import LABEL_WIDTH, format_table, rmse_by_axis, tracking_summary
 
 
 def test_that_3d_rmse_is_the_root_of_the_summed_axis_mean_squares():
@@ -36,7 +36,7 @@ def test_that_every_row_of_the_table_lines_up_under_its_header():
     summary = {**tracking_summary(t, error, np.zeros_like(error)), "trajectory": {"kind": "helix"}}
     lines = format_table(summary).splitlines()
     header, rows = lines[0], lines[1:5]  # whole run, after 10 s, the paper's two rows
-    assert [row[:28].strip() for row in rows] == [
+    assert [row[:LABEL_WIDTH].strip() for row in rows] == [
         "whole run", "after 10 s", "paper, without disturbance", "paper, with disturbance"
     ]  # fmt: skip
     for row in rows:  # the four figures end where their column names end
