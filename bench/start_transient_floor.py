@@ -1,23 +1,26 @@
 """How small the whole-run RMSE of a mission that starts with a moving reference (the
-paper's No.3/No.4: the helix at 1.31 m/s, the vehicle hovering at rest) can be, for any
-controller that stays inside the FL-MPC's own bounds: the floor that the catch-up alone
-puts under the figure, against the PX4-style baseline flown on the same mission.
+paper's No.3/No.4: the helix at 1.35 m/s, the vehicle hovering at rest) can be: the floor
+that the catch-up alone puts under the figure, against the PX4-style baseline flown on
+the same mission.
 
     python bench/start_transient_floor.py [--mission no4] [--catch-up S] [--no-baseline]
 
-(about 5 s, plus 10 s for the baseline's flight)
+(about 15 s, plus 10 s for the baseline's flight)
 
 Per axis, the flat output is a chain of four integrators driven by snap (the feedback
-linearization's V), starting at rest. One QP per axis (OSQP) finds the snap sequence that
-minimises the integral of the squared position error while it keeps inside the box
-bounds that the FL-MPC plans with: acceleration (tilt and thrust) and snap (a share of
-the roll/pitch torque). It must meet the reference's state within ``--catch-up`` s,
-after which the error is taken as zero. With perfect following and no wind, that is
-optimistic, so the result is a floor. It is printed at the FL-MPC's bounds and at the
-rotors' whole range (all the roll/pitch torque for horizontal snap, thrust from the
-rotors' minimum to their maximum: nothing left for attitude control), each with the
-baseline's RMSE over the floor, the largest ratio that a controller within those bounds
-could reach.
+linearization's V), starting at rest. One QP per axis (OSQP, accepted only when solved)
+finds the snap sequence that minimises the integral of the squared position error over
+the first ``--catch-up`` s, within box bounds on acceleration and snap; the end is free
+and the error after the window is not counted. Perfect following, still air, no drag:
+every simplification lowers the figure.
+
+- At the FL-MPC's own bounds (tilt and thrust range, a quarter of the roll/pitch torque
+  at hover for snap: its plan model) this is a floor for any flight whose plan stays in
+  them, so the baseline's RMSE over it is the largest ratio the FL-MPC could reach.
+- With the rotors' whole range (all the roll/pitch torque at full thrust, the whole
+  thrust range), and again with thrust free to jump (the paper airframe has no motor
+  lag): estimates, not bounds, because thrust and tilt share the rotors and the axes are
+  planned as if they did not.
 """
 
 from __future__ import annotations
@@ -44,55 +47,65 @@ from offboard.controller import FLMPCController  # noqa: E402
 from offboard.mpc import MpcBounds, discretize, integrator_chain  # noqa: E402
 
 STEP_S = 0.02  # the plan's grid (the FL-MPC predicts on 0.05 s)
+TOLERANCE = 1e-7  # OSQP's, on the objective scaled by 1e4
 
 
-def axis_floor(ref: np.ndarray, accel_box: tuple[float, float], snap_max: float) -> float:
-    """Least integral of e^2 (m^2 s) for one axis: ``ref`` (n + 1, 4) is the reference's
-    position, velocity, acceleration and jerk on the grid; the chain starts at rest and
-    ends on the reference's state. Sparse form (states and inputs are both variables,
-    the dynamics are equalities): well conditioned, unlike the condensed one."""
-    n = ref.shape[0] - 1
-    A, B, _ = discretize(*integrator_chain(4), STEP_S)
-    # variables: x_0 .. x_n (4 each), then u_0 .. u_{n-1}
-    nx, nu = 4 * (n + 1), n
+def axis_floor(ref_pos: np.ndarray, order: int, state_box: tuple[float, float] | None,
+               input_max: tuple[float, float]) -> float:  # fmt: skip
+    """Least integral of e^2 (m^2 s) over the grid for one axis: a chain of ``order``
+    integrators from rest, its input within ``input_max`` and (order 4) its acceleration
+    state within ``state_box``, the position ``ref_pos`` (n + 1,) to follow. The end is
+    free: the error after the window is not counted, so this is a lower bound on any
+    flight's. Sparse form (states and inputs are variables, the dynamics equalities):
+    well conditioned, unlike the condensed one."""
+    n = ref_pos.shape[0] - 1
+    A, B, _ = discretize(*integrator_chain(order), STEP_S)
+    nx, nu = order * (n + 1), n  # x_0 .. x_n, then u_0 .. u_{n-1}
     weight = np.zeros(nx + nu)
-    weight[4:nx:4] = 2.0 * STEP_S  # position of x_1 .. x_n
+    weight[order:nx:order] = 2.0 * STEP_S  # the positions of x_1 .. x_n
     target = np.zeros(nx + nu)
-    target[4:nx:4] = ref[1:, 0]
-    # x 1e4: the same minimiser, but the objective's scale then suits OSQP's stopping test
-    hessian = sp.diags(1e4 * (weight + 1e-12), format="csc")  # the ridge keeps the KKT regular
-    gradient = -1e4 * weight * target
+    target[order:nx:order] = ref_pos[1:]
+    # x 1e4: the same minimiser, but a scale that suits OSQP's stopping test; the ridge
+    # keeps the KKT system regular
+    hessian = sp.diags(1e4 * (weight + 1e-12), format="csc")
     dynamics = sp.hstack([
-        sp.kron(sp.eye(n + 1), -sp.eye(4)) + sp.kron(sp.eye(n + 1, k=-1), A),
-        sp.vstack([sp.csc_matrix((4, n)), sp.kron(sp.eye(n), B)]),
+        sp.kron(sp.eye(n + 1), -sp.eye(order)) + sp.kron(sp.eye(n + 1, k=-1), A),
+        sp.vstack([sp.csc_matrix((order, n)), sp.kron(sp.eye(n), B)]),
     ])  # fmt: skip
-    start = np.zeros(nx)  # x_0 = 0 (rest), x_{k+1} = A x_k + B u_k
-    pick_acceleration = sp.hstack([sp.kron(sp.eye(n + 1), np.array([[0.0, 0.0, 1.0, 0.0]])), sp.csc_matrix((n + 1, nu))])
-    pick_input = sp.hstack([sp.csc_matrix((nu, nx)), sp.eye(nu)])
-    pick_end = sp.hstack([sp.csc_matrix((4, 4 * n)), sp.eye(4), sp.csc_matrix((4, nu))])
-    constraints = sp.vstack([dynamics, pick_acceleration, pick_input, pick_end]).tocsc()
-    lower = np.concatenate([-start, np.full(n + 1, accel_box[0]), np.full(nu, -snap_max), ref[-1]])
-    upper = np.concatenate([-start, np.full(n + 1, accel_box[1]), np.full(nu, snap_max), ref[-1]])
+    rows = [dynamics, sp.hstack([sp.csc_matrix((nu, nx)), sp.eye(nu)])]
+    lower = [np.zeros(nx), np.full(nu, input_max[0])]  # x_0 = 0 (rest), x_{k+1} = A x_k + B u_k
+    upper = [np.zeros(nx), np.full(nu, input_max[1])]
+    if state_box is not None:
+        pick = np.zeros((1, order))
+        pick[0, 2] = 1.0  # the acceleration state
+        rows.append(sp.hstack([sp.kron(sp.eye(n + 1), pick), sp.csc_matrix((n + 1, nu))]))
+        lower.append(np.full(n + 1, state_box[0]))
+        upper.append(np.full(n + 1, state_box[1]))
     solver = osqp.OSQP()
-    solver.setup(hessian, gradient, constraints, lower, upper, verbose=False,
-                 eps_abs=1e-6, eps_rel=1e-6, max_iter=400_000, polish=True)  # fmt: skip
+    solver.setup(hessian, -1e4 * weight * target, sp.vstack(rows).tocsc(), np.concatenate(lower),
+                 np.concatenate(upper), verbose=False, eps_abs=TOLERANCE, eps_rel=TOLERANCE,
+                 max_iter=1_000_000, polish=True)  # fmt: skip
     result = solver.solve()
-    if result.info.status_val not in (1, 2):  # solved, solved inaccurate
+    if result.info.status_val != 1:  # only "solved": an inaccurate answer is no bound
         raise RuntimeError(f"QP not solved: {result.info.status}")
-    error = result.x[4:nx:4] - ref[1:, 0]
+    error = result.x[order:nx:order] - ref_pos[1:]
     return float(STEP_S * error @ error)
 
 
-def floor_rmse(mission: Mission, bounds: MpcBounds, catch_up_s: float) -> tuple[float, list[float]]:
-    """Whole-run 3D RMSE floor over the mission's duration, and the per-axis RMSEs."""
+def floor_rmse(mission: Mission, bounds: MpcBounds, catch_up_s: float, thrust_jumps: bool) -> tuple[float, list[float]]:
+    """Whole-run 3D RMSE floor over the mission's duration, and the per-axis RMSEs.
+    ``thrust_jumps``: the vertical axis takes its acceleration directly (a double
+    integrator within the acceleration box), as a vehicle without motor lag could."""
     t = np.arange(0.0, catch_up_s + STEP_S / 2, STEP_S)
-    ref = mission.trajectory_for().evaluate(t).pos_derivs_m  # (n, 5, 3): p, v, a, j, s
-    h = bounds.horizontal_acceleration_max_m_s2
-    boxes = [((-h, h), bounds.snap_horizontal_max_m_s4)] * 2 + [
-        ((bounds.vertical_acceleration_min_m_s2, bounds.vertical_acceleration_max_m_s2),
-         bounds.snap_vertical_max_m_s4)
-    ]  # fmt: skip
-    squared = [axis_floor(ref[:, :4, axis], *boxes[axis]) for axis in range(3)]
+    pos = mission.trajectory_for().evaluate(t).pos_derivs_m[:, 0, :]
+    h, snap_h = bounds.horizontal_acceleration_max_m_s2, bounds.snap_horizontal_max_m_s4
+    vertical = (bounds.vertical_acceleration_min_m_s2, bounds.vertical_acceleration_max_m_s2)
+    squared = [axis_floor(pos[:, axis], 4, (-h, h), (-snap_h, snap_h)) for axis in (0, 1)]
+    if thrust_jumps:
+        squared.append(axis_floor(pos[:, 2], 2, None, vertical))
+    else:
+        snap_v = bounds.snap_vertical_max_m_s4
+        squared.append(axis_floor(pos[:, 2], 4, vertical, (-snap_v, snap_v)))
     duration = mission.duration_s
     return float(np.sqrt(sum(squared) / duration)), [float(np.sqrt(e / duration)) for e in squared]
 
@@ -117,29 +130,27 @@ def main() -> int:
     model = controller_model(load_airframe(mission.airframe))
     baseline = None if args.no_baseline else baseline_rmse(args.mission)
     planned = FLMPCController(model, mission.controller, mission.trajectory_for()).bounds
-    mpc = mission.controller.mpc
-    whole_torque = replace(mission.controller, mpc=replace(mpc, torque_fraction_for_snap=1.0))
+    # Estimates, not bounds: all the roll/pitch torque at full thrust for horizontal snap and
+    # the whole thrust range vertically, as if neither took from the other (they do).
+    angular = min(t / i for t, i in zip(model.torque_max_n_m[:2], model.inertia_kg_m2[:2], strict=True))
     rotors = replace(
-        planned,  # the tilt box stays (the helix needs far less); thrust and torque: all of it
-        snap_horizontal_max_m_s4=FLMPCController(model, whole_torque, mission.trajectory_for()).bounds.snap_horizontal_max_m_s4,
+        planned,  # the tilt box stays (the helix needs far less)
+        snap_horizontal_max_m_s4=angular * model.thrust_max_n / model.mass_kg,
         vertical_acceleration_min_m_s2=model.thrust_min_n / model.mass_kg - model.gravity_m_s2,
         vertical_acceleration_max_m_s2=model.thrust_max_n / model.mass_kg - model.gravity_m_s2,
     )
-    variants = {
-        "the FL-MPC's bounds": planned,
-        "the rotors' whole range": rotors,
-        # the paper airframe has no motor lag: thrust may jump, only the plan smooths it
-        "the rotors' whole range, vertical snap x100": replace(
-            rotors, snap_vertical_max_m_s4=100.0 * rotors.snap_vertical_max_m_s4
-        ),
-    }
-    for label, bounds in variants.items():
-        total, axes = floor_rmse(mission, bounds, args.catch_up)
-        line = (f"{args.mission}, {label} (horizontal snap <= {bounds.snap_horizontal_max_m_s4:.1f} m/s^4, "
-                f"vertical <= {bounds.snap_vertical_max_m_s4:g}, |a_xy| <= {bounds.horizontal_acceleration_max_m_s2:.2f}, a_z in "
-                f"[{bounds.vertical_acceleration_min_m_s2:.2f}, {bounds.vertical_acceleration_max_m_s2:.2f}] "
-                f"m/s^2): whole-run 3D RMSE floor {total:.4f} m (x {axes[0]:.4f}, y {axes[1]:.4f}, "
-                f"z {axes[2]:.4f})")  # fmt: skip
+    variants = [
+        ("the FL-MPC's bounds (a floor for its plans)", planned, False),
+        ("estimate, the rotors' whole range", rotors, False),
+        ("estimate, the rotors' whole range, thrust free to jump (no motor lag)", rotors, True),
+    ]
+    for label, bounds, jumps in variants:
+        total, axes = floor_rmse(mission, bounds, args.catch_up, jumps)
+        vertical = "free" if jumps else f"<= {bounds.snap_vertical_max_m_s4:g}"
+        line = (f"{args.mission}, {label}: horizontal snap <= {bounds.snap_horizontal_max_m_s4:.1f} m/s^4, "
+                f"vertical snap {vertical}, a_z in [{bounds.vertical_acceleration_min_m_s2:.2f}, "
+                f"{bounds.vertical_acceleration_max_m_s2:.2f}] m/s^2: whole-run 3D RMSE floor {total:.4f} m "
+                f"(x {axes[0]:.4f}, y {axes[1]:.4f}, z {axes[2]:.4f})")  # fmt: skip
         if baseline is not None:
             line += f"; baseline {baseline:.4f} m, at most {baseline / total:.2f}x"
         print(line)
