@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 BASELINE = "px4-position"
+REPO = Path(__file__).resolve().parents[1]
 
 
 def fly(mission: str, mode: str | None, duration_s: float | None) -> dict[str, Any]:
@@ -40,7 +41,7 @@ def fly(mission: str, mode: str | None, duration_s: float | None) -> dict[str, A
         cmd += ["--controller", BASELINE] if mode is None else ["--setpoint-mode", mode]
         if duration_s is not None:
             cmd += ["--duration", f"{duration_s:g}"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=REPO)
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd[2:])}: exit {proc.returncode}\n{proc.stderr}")
     return json.loads(proc.stdout)

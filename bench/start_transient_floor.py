@@ -26,10 +26,7 @@ every simplification lowers the figure.
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
-import tempfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -40,6 +37,8 @@ import scipy.sparse as sp
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+
+from compare_baseline import fly  # noqa: E402  (this directory: the baseline's flight)
 
 from mission.airframes import controller_model, load_airframe  # noqa: E402
 from mission.config import Mission, load_mission  # noqa: E402
@@ -110,16 +109,6 @@ def floor_rmse(mission: Mission, bounds: MpcBounds, catch_up_s: float, thrust_ju
     return float(np.sqrt(sum(squared) / duration)), [float(np.sqrt(e / duration)) for e in squared]
 
 
-def baseline_rmse(mission_name: str) -> float:
-    with tempfile.TemporaryDirectory() as tmp:
-        proc = subprocess.run(
-            [sys.executable, "-m", "mission.cli", "run", mission_name, "--controller", "px4-position",
-             "--json", "--out", str(Path(tmp) / "run")],
-            capture_output=True, text=True, check=True, cwd=REPO,
-        )  # fmt: skip
-    return float(json.loads(proc.stdout)["rmse_m"]["3d"])
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--mission", default="no4")
@@ -128,7 +117,7 @@ def main() -> int:
     args = parser.parse_args()
     mission = load_mission(args.mission)
     model = controller_model(load_airframe(mission.airframe))
-    baseline = None if args.no_baseline else baseline_rmse(args.mission)
+    baseline = None if args.no_baseline else float(fly(args.mission, None, None)["rmse_m"]["3d"])
     planned = FLMPCController(model, mission.controller, mission.trajectory_for()).bounds
     # Estimates, not bounds: all the roll/pitch torque at full thrust for horizontal snap and
     # the whole thrust range vertically, as if neither took from the other (they do).
