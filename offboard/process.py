@@ -733,9 +733,10 @@ class OffboardProcess:
         """The real-time loop, locked to the state stream (asked for at the control rate):
         a step follows each fresh sample at once, so a sample waits only for the step's own
         work, not for a free-running clock's next tick (up to a whole period). Never two
-        steps closer than ``REALTIME_MIN_GAP`` periods (a burst of samples after a stall
-        is one step); with no fresh sample ``REALTIME_FALLBACK`` periods after the last
-        step, a step on the latest one (counted in ``steps_without_new_telemetry``). A step
+        steps on fresh samples closer than ``REALTIME_MIN_GAP`` periods (a burst of
+        samples after a stall is one step); with no fresh sample ``REALTIME_FALLBACK``
+        periods after the last step, a step on the latest one (counted in
+        ``steps_without_new_telemetry``), and the next fresh one is stepped on at once. A step
         more than a whole period later than that counts its missed periods as deadline
         misses. Never sleeps inside a step: only between them."""
         period = 1.0 / self.cfg.rate_hz
@@ -748,7 +749,8 @@ class OffboardProcess:
             if late > period:
                 self.log.deadline_misses += int(late / period)
             assert self.state is not None
-            if self.state_stamp_ms == last_stamp:
+            stale = self.state_stamp_ms == last_stamp
+            if stale:
                 self.log.setpoint_gaps += 1  # no new sample since the last step
             last_stamp = self.state_stamp_ms
             if now - self.state_wall_s > self.cfg.telemetry_loss_s:
@@ -764,8 +766,10 @@ class OffboardProcess:
             steps += 1
             if steps % int(self.cfg.rate_hz) == 0:
                 self.link.send_timesync()  # keeps the latency estimate current
-            # Between steps only: take in telemetry until a fresh sample may be stepped on.
-            earliest, fallback = last_step + REALTIME_MIN_GAP * period, last_step + REALTIME_FALLBACK * period
+            # Between steps only: take in telemetry until a fresh sample may be stepped on
+            # (after a step on a stale one, at once: the stream is back, lock onto it).
+            earliest = last_step + (0.0 if stale else REALTIME_MIN_GAP * period)
+            fallback = last_step + REALTIME_FALLBACK * period
             while (now := self.clock()) < fallback:
                 fresh = self.state_stamp_ms != last_stamp
                 if fresh and now >= earliest:

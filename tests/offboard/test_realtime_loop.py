@@ -1,0 +1,136 @@
+"""The real-time loop (``OffboardProcess._fly_realtime``) on a scripted clock and link:
+when it steps relative to the samples' arrivals, what it counts as a step without new
+telemetry and as a deadline miss."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from mission.airframes import controller_model, load_airframe
+from offboard.link import StateUpdate
+from offboard.process import REALTIME_FALLBACK, REALTIME_MIN_GAP, OffboardConfig, OffboardProcess
+from offboard.state import VehicleState
+
+PERIOD_S = 0.01  # 100 Hz
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class ScriptedLink:
+    """``poll(timeout)`` lets the clock run to the next sample's arrival (returning every
+    sample due by then, as one burst) or to the end of the timeout."""
+
+    def __init__(self, clock: Clock, arrivals_s: list[float]) -> None:
+        self.clock = clock
+        self.arrivals = deque(sorted(arrivals_s))
+
+    def poll(self, timeout_s: float = 0.0, spin_s: float = 0.0) -> list[StateUpdate]:
+        until = self.clock.t + max(timeout_s, 0.0)
+        if not self.arrivals or self.arrivals[0] > until:
+            self.clock.t = until
+            return []
+        self.clock.t = max(self.clock.t, self.arrivals[0])
+        burst = []
+        while self.arrivals and self.arrivals[0] <= self.clock.t:
+            t = self.arrivals.popleft()
+            burst.append(StateUpdate(_state(t), round(t * 1000)))
+        return burst
+
+    def send_timesync(self) -> None:
+        pass
+
+
+def _state(t_s: float) -> VehicleState:
+    return VehicleState(t_s, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+
+
+def fly(arrivals_s: list[float], steps: int, step_cost_s: dict[int, float] | None = None) -> tuple[OffboardProcess, list[tuple[float, int]]]:  # fmt: skip
+    """Run the loop for ``steps`` steps; each step takes ``step_cost_s[k]`` (default 0.3 ms)
+    of the clock. Returns the process and (clock, sample stamp) of every step."""
+    clock = Clock()
+    link = ScriptedLink(clock, arrivals_s)
+    config = OffboardConfig(setpoint_mode="attitude", rate_hz=1.0 / PERIOD_S, duration_s=1e6,
+                            takeoff_altitude_m=5.0, lead_s=0.0, lockstep=False)  # fmt: skip
+    model = controller_model(load_airframe("paper"))
+    process = OffboardProcess(link, model, config, make_pilot=lambda _: None, clock=clock)  # type: ignore[arg-type]
+    process.state, process.state_stamp_ms, process.state_wall_s = _state(0.0), 0, 0.0
+    process.offboard_t0_s = 0.0
+    taken: list[tuple[float, int]] = []
+    costs = step_cost_s or {}
+
+    def step(state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
+        taken.append((clock.t, stamp_ms))
+        clock.t += costs.get(len(taken) - 1, 3e-4)
+        if len(taken) >= steps:
+            process.request_stop()
+
+    process._step = step  # type: ignore[method-assign]
+    process._fly_realtime()
+    return process, taken
+
+
+def test_that_each_fresh_sample_is_stepped_on_as_it_arrives():
+    arrivals = [0.0037 + PERIOD_S * k for k in range(1, 60)]
+    process, taken = fly(arrivals, steps=50)
+    # the first step is on the initial state at once, the second on the fallback just
+    # before the first sample; from the first sample on, a step as each arrives
+    assert taken[1][0] == pytest.approx(REALTIME_FALLBACK * PERIOD_S)
+    on_samples = taken[2:]
+    assert [t for t, _ in on_samples] == pytest.approx(arrivals[: len(on_samples)])
+    assert [stamp for _, stamp in on_samples] == [round(t * 1000) for t in arrivals[: len(on_samples)]]
+    assert process.log.setpoint_gaps == 1  # the fallback's
+    assert process.log.deadline_misses == 0
+
+
+def test_that_after_a_gap_the_next_sample_is_stepped_on_at_once():
+    # 30 ms without samples: fallback steps; the first sample after them is not held back
+    arrivals = [PERIOD_S * k for k in range(1, 6)] + [0.0853 + PERIOD_S * k for k in range(10)]
+    _, taken = fly(arrivals, steps=20)
+    times = [t for t, _ in taken]
+    assert any(np.isclose(times, 0.0853))
+    after = [t for t in times if 0.0853 - 1e-9 <= t <= arrivals[-1] + 1e-9]
+    assert after == pytest.approx(arrivals[5 : 5 + len(after)])
+
+
+def test_that_a_stream_on_a_4_ms_grid_is_followed_sample_by_sample():
+    # a 100 Hz stream from an autopilot ticking at 250 Hz: 8 and 12 ms apart
+    arrivals = list(np.cumsum([0.008, 0.012] * 30))
+    process, taken = fly(arrivals, steps=40)
+    assert [stamp for _, stamp in taken[1:]] == [round(t * 1000) for t in arrivals[:39]]
+    assert process.log.deadline_misses == 0
+
+
+def test_that_a_faster_stream_is_stepped_on_at_most_once_per_min_gap():
+    arrivals = [0.0025 * k for k in range(1, 400)]  # 400 Hz
+    _, taken = fly(arrivals, steps=60)
+    gaps = np.diff([t for t, _ in taken])
+    assert gaps.min() >= REALTIME_MIN_GAP * PERIOD_S - 1e-12
+    assert np.median(gaps) == pytest.approx(PERIOD_S, abs=0.0025)  # the control rate
+
+
+def test_that_without_samples_it_steps_on_the_newest_at_the_fallback_and_a_burst_is_one_step():
+    # 10 samples, then nothing for 100 ms, then the 10 ms that were held back, at once
+    arrivals = [PERIOD_S * k for k in range(1, 11)] + [0.2] * 10 + [0.2 + PERIOD_S * k for k in range(1, 10)]
+    process, taken = fly(arrivals, steps=30)
+    times = np.array([t for t, _ in taken])
+    quiet = times[(times > 0.1 + 1e-9) & (times < 0.2 - 1e-9)]
+    assert np.diff(quiet) == pytest.approx(REALTIME_FALLBACK * PERIOD_S)
+    assert process.log.setpoint_gaps >= len(quiet)
+    assert np.count_nonzero(np.isclose(times, 0.2)) == 1  # the burst: one step
+    assert process.log.deadline_misses == 0  # the loop itself was never late
+
+
+def test_that_a_step_that_overruns_counts_the_periods_it_missed():
+    arrivals = [PERIOD_S * k for k in range(1, 30)]
+    # step 5 takes 50 ms: the next one starts 50 ms after it began, 37.5 ms past the fallback
+    process, _ = fly(arrivals, steps=12, step_cost_s={5: 0.050})
+    assert process.log.deadline_misses == int((0.050 - REALTIME_FALLBACK * PERIOD_S) / PERIOD_S)
