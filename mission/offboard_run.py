@@ -486,8 +486,8 @@ def _common(p: argparse.ArgumentParser) -> None:
                         help="real-time loop on the wall clock, a step on each fresh state sample (asked for at the "
                         "control rate)")
     p.add_argument(OPTION, type=int, metavar="N",
-                   help="run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a busy "
-                   "companion computer does not delay the control loop; children (run's SITL) inherit it")
+                   help="real time only: run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a "
+                   "busy companion computer does not delay the control loop; children (run's SITL) inherit it")
     add_signing_arguments(p, telemetry=True)
 
 
@@ -567,10 +567,15 @@ def _signing_from_args(args: argparse.Namespace) -> tuple[SigningKey | None, boo
     return key, require, timestamp_file
 
 
-def _apply_priority(args: argparse.Namespace) -> None:
-    """After the mission and the options are known good, before anything starts."""
-    if args.realtime_priority is not None:
-        use_realtime_priority(args.realtime_priority)
+def _apply_priority(args: argparse.Namespace, lockstep: bool) -> None:
+    """After the mission and the options are known good, before anything starts. Real-time
+    flights only: in lockstep both processes work (and spin) without pause, which at a
+    real-time priority would take the machine's CPUs from everything else."""
+    if args.realtime_priority is None:
+        return
+    if lockstep:
+        raise ConfigError(OPTION, args.realtime_priority, "a real-time flight (--realtime), not lockstep")
+    use_realtime_priority(args.realtime_priority)
 
 
 def _default_out(name: str) -> Path:
@@ -603,7 +608,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
     _check_args(args)
     mission = load_mission(args.mission)
     key, require, timestamp_file = _signing_from_args(args)
-    _apply_priority(args)
+    _apply_priority(args, lockstep=args.lockstep is True)
     signing = None
     if key is not None:
         initial = start_timestamp(timestamp_file)
@@ -626,7 +631,7 @@ def run_run_command(args: argparse.Namespace) -> int:
     _check_args(args)
     mission = load_mission(args.mission)
     key, require, timestamp_file = _signing_from_args(args)
-    _apply_priority(args)
+    _apply_priority(args, lockstep=args.lockstep is not False)
     out = args.out or _default_out(mission.name)
     code, summary = run_with_sitl(
         args.mission, out, setpoint_mode=args.setpoint_mode, duration_s=args.duration,

@@ -14,8 +14,9 @@ control step. Two timings:
   ``time_boot_ms`` (the vehicle waits for it, ``docs/lockstep.md``);
 - real time: a loop on the wall clock locked to the state stream (asked for at the
   control rate): a step follows each fresh sample at once, or the newest one 1.25
-  periods after the last step when none came; waiting happens only between steps, and
-  each whole period a step starts later than that is a deadline miss (counted).
+  periods after the last step when none came, never faster than the control rate (a
+  step credit); waiting happens only between steps, and each whole period a step starts
+  later than that is a deadline miss (counted).
 
 Interrupts (SIGINT/SIGTERM, via :meth:`OffboardProcess.request_stop`) end the flight
 phase at once: HOLD if airborne, then LAND (unless ``land_on_stop`` is off); setpoints
@@ -94,6 +95,10 @@ class Phase(enum.Enum):
 # and how long after a step one follows without a fresh sample.
 REALTIME_MIN_GAP = 0.75
 REALTIME_FALLBACK = 1.25
+# Its step credit: at most this many steps in advance, earned this much faster than one
+# per period (a loop held back by the credit then re-locks to the stream within ~20 steps).
+REALTIME_CREDIT_MAX = 1.5
+REALTIME_CREDIT_GAIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -733,31 +738,55 @@ class OffboardProcess:
         """The real-time loop, locked to the state stream (asked for at the control rate):
         a step follows each fresh sample at once, so a sample waits only for the step's own
         work, not for a free-running clock's next tick (up to a whole period). Never two
-        steps on fresh samples closer than ``REALTIME_MIN_GAP`` periods (a burst of
-        samples after a stall is one step); with no fresh sample ``REALTIME_FALLBACK``
-        periods after the last step, a step on the latest one (counted in
-        ``steps_without_new_telemetry``), and the next fresh one is stepped on at once. A step
-        more than a whole period later than that counts its missed periods as deadline
-        misses. Never sleeps inside a step: only between them."""
+        steps on fresh samples closer than ``REALTIME_MIN_GAP`` periods; with no fresh
+        sample ``REALTIME_FALLBACK`` periods after the last step, a step on the latest one
+        (counted in ``steps_without_new_telemetry``), and the next fresh one is stepped on
+        at once. A step credit (one per period, a little more so that the loop re-locks to
+        the stream after a delay, at most ``REALTIME_CREDIT_MAX``) bounds the rate, so a
+        stream faster than the control rate or jittery samples never make the loop step
+        faster than ``rate_hz`` (the controller integrates one period per step). Telemetry
+        that came in during a step is taken in before the next. A step more than a whole
+        period later than the fallback counts its missed periods as deadline misses.
+        Never sleeps inside a step: only between them."""
         period = 1.0 / self.cfg.rate_hz
         last_step = self.clock() - REALTIME_FALLBACK * period  # the first step at once
+        credit, credited_at = REALTIME_CREDIT_MAX, last_step
         last_stamp = -1
+        stale = False
         steps = 0
         while not self.stop_requested:
+            for event in self.link.poll(0.0):  # what came in during the step; never blocks
+                self._on_event(event)
             now = self.clock()
             late = now - last_step - REALTIME_FALLBACK * period
             if late > period:
                 self.log.deadline_misses += int(late / period)
+            credit = min(REALTIME_CREDIT_MAX, credit + (1.0 + REALTIME_CREDIT_GAIN) * (now - credited_at) / period)
+            credited_at = now
+            fresh = self.state_stamp_ms != last_stamp
+            earliest = last_step + (0.0 if stale else REALTIME_MIN_GAP * period)
+            if fresh and now >= earliest and credit >= 1.0:
+                stale = False
+            elif now >= last_step + REALTIME_FALLBACK * period and credit >= 1.0:
+                stale = not fresh
+            else:  # wait for what holds the step back (a sample, the gap, the credit, the fallback)
+                credit_at = now + (1.0 - credit) * period / (1.0 + REALTIME_CREDIT_GAIN)
+                fallback = last_step + REALTIME_FALLBACK * period
+                wake = min(t for t in (fallback, credit_at, earliest if fresh else fallback) if t > now)
+                for event in self.link.poll(wake - now):
+                    self._on_event(event)
+                continue
             assert self.state is not None
-            stale = self.state_stamp_ms == last_stamp
+            if now - self.state_wall_s > self.cfg.telemetry_loss_s:
+                self._link_lost()
+                last_step, last_stamp, stale = self.clock() - REALTIME_FALLBACK * period, -1, False
+                credit, credited_at = REALTIME_CREDIT_MAX, self.clock()
+                continue
             if stale:
                 self.log.setpoint_gaps += 1  # no new sample since the last step
             last_stamp = self.state_stamp_ms
-            if now - self.state_wall_s > self.cfg.telemetry_loss_s:
-                self._link_lost()
-                last_step, last_stamp = self.clock() - REALTIME_FALLBACK * period, -1
-                continue
             last_step = now
+            credit -= 1.0
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)
             assert self.offboard_t0_s is not None
             if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
@@ -766,16 +795,6 @@ class OffboardProcess:
             steps += 1
             if steps % int(self.cfg.rate_hz) == 0:
                 self.link.send_timesync()  # keeps the latency estimate current
-            # Between steps only: take in telemetry until a fresh sample may be stepped on
-            # (after a step on a stale one, at once: the stream is back, lock onto it).
-            earliest = last_step + (0.0 if stale else REALTIME_MIN_GAP * period)
-            fallback = last_step + REALTIME_FALLBACK * period
-            while (now := self.clock()) < fallback:
-                fresh = self.state_stamp_ms != last_stamp
-                if fresh and now >= earliest:
-                    break
-                for event in self.link.poll((earliest if fresh else fallback) - now):
-                    self._on_event(event)
 
     def _link_lost(self) -> None:
         """Telemetry went stale in flight: stop commanding at once (the vehicle's

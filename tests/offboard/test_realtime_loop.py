@@ -11,7 +11,14 @@ import pytest
 
 from mission.airframes import controller_model, load_airframe
 from offboard.link import StateUpdate
-from offboard.process import REALTIME_FALLBACK, REALTIME_MIN_GAP, OffboardConfig, OffboardProcess
+from offboard.process import (
+    REALTIME_CREDIT_GAIN,
+    REALTIME_CREDIT_MAX,
+    REALTIME_FALLBACK,
+    REALTIME_MIN_GAP,
+    OffboardConfig,
+    OffboardProcess,
+)
 from offboard.state import VehicleState
 
 PERIOD_S = 0.01  # 100 Hz
@@ -82,11 +89,14 @@ def test_that_each_fresh_sample_is_stepped_on_as_it_arrives():
     arrivals = [0.0037 + PERIOD_S * k for k in range(1, 60)]
     process, taken = fly(arrivals, steps=50)
     # the first step is on the initial state at once, the second on the fallback just
-    # before the first sample; from the first sample on, a step as each arrives
+    # before the first sample; then a step on every sample, within a period of its
+    # arrival while the credit re-locks the loop, and as it arrives from then on
     assert taken[1][0] == pytest.approx(REALTIME_FALLBACK * PERIOD_S)
     on_samples = taken[2:]
-    assert [t for t, _ in on_samples] == pytest.approx(arrivals[: len(on_samples)])
     assert [stamp for _, stamp in on_samples] == [round(t * 1000) for t in arrivals[: len(on_samples)]]
+    waits = np.array([t for t, _ in on_samples]) - arrivals[: len(on_samples)]
+    assert waits.min() >= 0.0 and waits.max() < PERIOD_S
+    assert waits[20:] == pytest.approx(0.0, abs=1e-9)
     assert process.log.setpoint_gaps == 1  # the fallback's
     assert process.log.deadline_misses == 0
 
@@ -114,7 +124,27 @@ def test_that_a_faster_stream_is_stepped_on_at_most_once_per_min_gap():
     _, taken = fly(arrivals, steps=60)
     gaps = np.diff([t for t, _ in taken])
     assert gaps.min() >= REALTIME_MIN_GAP * PERIOD_S - 1e-12
-    assert np.median(gaps) == pytest.approx(PERIOD_S, abs=0.0025)  # the control rate
+    assert np.median(gaps) == pytest.approx(PERIOD_S, rel=0.05)  # the control rate, not 133 Hz
+    assert len(taken) - 1 <= (1 + REALTIME_CREDIT_GAIN) * taken[-1][0] / PERIOD_S + REALTIME_CREDIT_MAX
+
+
+def test_that_jittery_samples_never_make_it_step_faster_than_the_rate():
+    rng = np.random.default_rng(3)
+    arrivals = sorted(PERIOD_S * k + rng.uniform(-0.003, 0.003) for k in range(1, 300))
+    _, taken = fly(arrivals, steps=250)
+    times = np.array([t for t, _ in taken])
+    assert len(times) - 1 <= (1 + REALTIME_CREDIT_GAIN) * times[-1] / PERIOD_S + REALTIME_CREDIT_MAX
+    assert np.count_nonzero(np.diff(times) < 0.25 * PERIOD_S) <= 2  # no back-to-back pairs
+
+
+def test_that_slow_steps_still_take_in_telemetry_and_fly_on_the_newest_sample():
+    # every step takes 13 ms: the loop runs at 77 Hz, but on fresh samples and never
+    # mistakes the queued stream for a lost link
+    arrivals = [PERIOD_S * k for k in range(1, 200)]
+    process, taken = fly(arrivals, steps=100, step_cost_s={k: 0.013 for k in range(100)})
+    assert process.link_losses == 0
+    ages = [t - stamp / 1000 for t, stamp in taken[1:]]
+    assert max(ages) < PERIOD_S + 1e-9
 
 
 def test_that_without_samples_it_steps_on_the_newest_at_the_fallback_and_a_burst_is_one_step():
