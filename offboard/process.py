@@ -758,20 +758,19 @@ class OffboardProcess:
             for event in self.link.poll(0.0):  # what came in during the step; never blocks
                 self._on_event(event)
             now = self.clock()
-            late = now - last_step - REALTIME_FALLBACK * period
-            if late > period:
-                self.log.deadline_misses += int(late / period)
+            fallback = last_step + REALTIME_FALLBACK * period
+            if now - fallback > period:
+                self.log.deadline_misses += int((now - fallback) / period)
             credit = min(REALTIME_CREDIT_MAX, credit + (1.0 + REALTIME_CREDIT_GAIN) * (now - credited_at) / period)
             credited_at = now
             fresh = self.state_stamp_ms != last_stamp
             earliest = last_step + (0.0 if stale else REALTIME_MIN_GAP * period)
             if fresh and now >= earliest and credit >= 1.0:
                 stale = False
-            elif now >= last_step + REALTIME_FALLBACK * period and credit >= 1.0:
+            elif now >= fallback and credit >= 1.0:
                 stale = not fresh
             else:  # wait for what holds the step back (a sample, the gap, the credit, the fallback)
                 credit_at = now + (1.0 - credit) * period / (1.0 + REALTIME_CREDIT_GAIN)
-                fallback = last_step + REALTIME_FALLBACK * period
                 wake = min(t for t in (fallback, credit_at, earliest if fresh else fallback) if t > now)
                 for event in self.link.poll(wake - now):
                     self._on_event(event)
