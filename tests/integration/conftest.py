@@ -206,6 +206,23 @@ class Peer:
             command, 0, *p,
         )  # fmt: skip
 
+    def command_until_acked(
+        self, command: int, *params: float, attempts: int = 8, timeout_s: float = 1.0
+    ) -> Any:
+        """The COMMAND_ACK for ``command``, resending it (``confirmation`` counting up, as
+        the MAVLink command protocol has clients do) when no ACK comes within ``timeout_s``:
+        on a lossy link a single ACK may be the packet that is dropped."""
+        p = list(params) + [0.0] * (7 - len(params))
+        for confirmation in range(attempts):
+            self.mav.command_long_send(
+                self.target_system, self.target_component, command, confirmation, *p
+            )
+            try:
+                return self.wait("COMMAND_ACK", timeout_s, lambda m: m.command == command)
+            except AssertionError:
+                continue
+        raise AssertionError(f"no COMMAND_ACK for {command} after {attempts} attempts")
+
     def acks(self, command: int, count: int, timeout_s: float = 3.0) -> list[int]:
         """Results of the next ``count`` COMMAND_ACKs for ``command``."""
         return [

@@ -628,9 +628,9 @@ def test_that_the_sitl_vehicle_and_an_offboard_peer_talk_through_a_target_first_
         sitl = start_sitl("--no-gcs", "--api-port", str(relay.listen_address[1]))
         offboard = peers(offboard_port)  # has heard a HEARTBEAT through the relay
         sent_s = time.monotonic()
-        offboard.command_long(ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-        ack = offboard.wait(
-            "COMMAND_ACK", condition=lambda m: m.command == ml.MAV_CMD_REQUEST_MESSAGE
+        # 20 % downlink loss drops the ACK one time in five: resent as a client would
+        ack = offboard.command_until_acked(
+            ml.MAV_CMD_REQUEST_MESSAGE, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION
         )
         round_trip_s = time.monotonic() - sent_s
         stats = relay.stats()
