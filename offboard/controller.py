@@ -227,12 +227,29 @@ class FLMPCController:
         if self.observer is not None:
             self.observer.reset()
 
+    def resume(self, state: VehicleState) -> None:
+        """Take over again after something else flew the vehicle (the failsafe, during a
+        link loss). The thrust integrators and the planned jerk refer to this law's last
+        commands: restart them from the thrust that holds the vehicle against the estimated
+        disturbance. The estimate stays (the wind did not change with the link); only the
+        observer's last sample goes, which the gap would difference against."""
+        d_hat = self.d_hat
+        vel = state.vel_m_s if np.isfinite(state.vel_m_s).all() else np.zeros(3)
+        holding = np.array([0.0, 0.0, self.model.gravity_m_s2]) - d_hat + self.model.drag_per_mass_1_s * vel
+        thrust = self.model.mass_kg * float(np.linalg.norm(holding))
+        self.reset(xi1_n=min(max(thrust, self._xi_min), self.model.thrust_max_n))
+        if self.observer is not None:
+            self.observer.reset(d_hat)
+
     @property
     def d_hat(self) -> Vec:
         return self.observer.d_hat.copy() if self.observer is not None else np.zeros(3)
 
-    def update(self, state: VehicleState) -> ControlOutput:
-        """One control step at ``state.t_s`` (s since the trajectory's start)."""
+    def update(self, state: VehicleState, measured: VehicleState | None = None) -> ControlOutput:
+        """One control step at ``state.t_s`` (s since the trajectory's start). ``measured``:
+        the sample ``state`` was predicted from (over the link's latency), which is what
+        the observer takes in: differencing its own predictions would read the law's
+        acceleration back as disturbance, and a sample stepped on twice adds nothing."""
         t = state.t_s
         if not state.is_finite():
             return self._hover_hold(t, None, Fault.NONFINITE_STATE)
@@ -255,8 +272,9 @@ class FLMPCController:
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
         if self.observer is not None:
-            drag = self.model.drag_per_mass_1_s * state.vel_m_s
-            d_hat = self.observer.update(t, state.vel_m_s, W[[2, 6, 10]] - drag)
+            sample = state if measured is None or not measured.is_finite() else measured
+            drag = self.model.drag_per_mass_1_s * sample.vel_m_s
+            d_hat = self.observer.update(sample.t_s, sample.vel_m_s, W[[2, 6, 10]] - drag)
             if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
                 self.observer.reset()
                 d_hat = self.observer.d_hat

@@ -97,6 +97,9 @@ class StepTestPilot:
         q = rotmat_to_quat(rotmat_from_euler_zyx(angles[0], angles[1], self.yaw_ned))
         return PilotStep(AttitudeSetpoint(q, np.zeros(3), self.thrust), None, self._ref(t))
 
+    def resume(self, state: VehicleState) -> None:
+        pass  # open loop on the plan's clock: nothing refers to the last setpoints
+
     def _ref(self, t: float) -> Array:
         return self.trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
 

@@ -43,6 +43,10 @@ class Pilot(Protocol):
         """The setpoint for a state measured ``age_s`` ago (link latency and waiting)."""
         ...
 
+    def resume(self, state: VehicleState) -> None:
+        """Commanding again after a stretch in which the vehicle flew without us."""
+        ...
+
 
 def predict_state(state: VehicleState, age_s: float, acc_m_s2: Array) -> VehicleState:
     """The state ``age_s`` later with constant acceleration (world) and body rates: what
@@ -78,13 +82,18 @@ class FlmpcPilot:
         self._last_acc: Array | None = None
 
     def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        measured = state
         if age_s > 0.0 and self._last_acc is not None:
             state = predict_state(state, min(age_s, MAX_PREDICTION_S), self._last_acc)
-        out = self.controller.update(state)
+        out = self.controller.update(state, measured)
         if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
         return PilotStep(setpoint, out, out.ref_pos_m)
+
+    def resume(self, state: VehicleState) -> None:
+        self.controller.resume(state)
+        self._last_acc = None  # the law's last acceleration was not what the vehicle did
 
 
 class PositionTargetPilot:
@@ -107,3 +116,6 @@ class PositionTargetPilot:
             yaw_rate_ned_rad_s=-yaw_rate,  # ENU yaw turns counter-clockwise, NED clockwise
         )
         return PilotStep(setpoint, None, pos)
+
+    def resume(self, state: VehicleState) -> None:
+        pass  # the autopilot's own controller holds all the state
