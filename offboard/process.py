@@ -86,6 +86,7 @@ class Phase(enum.Enum):
     PRE_OFFBOARD = "pre_offboard"
     OFFBOARD = "offboard"
     LINK_LOST = "link_lost"  # not commanding: the vehicle's offboard-loss failsafe flies it
+    RESUME = "resume"  # the link is back: hold setpoints stream while OFFBOARD is asked for again
     HOLD = "hold"
     LAND = "land"
     DONE = "done"
@@ -420,7 +421,7 @@ class OffboardProcess:
         return float(self.state.pos_m[2] - self.ground_z_m)
 
     def _state_rate_hz(self) -> float:
-        flying = self.phase in (Phase.PRE_OFFBOARD, Phase.OFFBOARD)
+        flying = self.phase in (Phase.PRE_OFFBOARD, Phase.OFFBOARD, Phase.RESUME)
         return self.cfg.rate_hz if flying or not self.cfg.lockstep else min(self.cfg.idle_rate_hz, self.cfg.rate_hz)
 
     def _apply_state_rate(self) -> None:
@@ -701,10 +702,7 @@ class OffboardProcess:
 
     def _fly_lockstep(self) -> None:
         end = self.cfg.duration_s
-        if self._unanswered_ms is not None and self.state is not None:
-            # the tick the sequence switched on: the law's first step answers it
-            stamp, self._unanswered_ms = self._unanswered_ms, None
-            self._step(self.state, stamp, self.state_wall_s)
+        self._answer_switch_tick()
         spin_skip = 0  # polls left without spinning: a wait that outlasted the spin (a
         # loaded machine) turns it off for a while, it would only take CPU from the vehicle
         while not self.stop_requested:
@@ -728,6 +726,12 @@ class OffboardProcess:
             if self.clock() - self.wall_start > self.cfg.wall_limit_s:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")
 
+    def _answer_switch_tick(self) -> None:
+        """Lockstep: the tick the sequence switched on waits for an answer, the law's first step."""
+        if self._unanswered_ms is not None and self.state is not None:
+            stamp, self._unanswered_ms = self._unanswered_ms, None
+            self._step(self.state, stamp, self.state_wall_s)
+
     def _require_fly_mode(self) -> None:
         """In flight: the vehicle still in the mode the law flies it in (unknown: fine)."""
         if self._custom_mode() not in (self.profile.fly_mode, None):
@@ -745,22 +749,24 @@ class OffboardProcess:
         the stream after a delay, at most ``REALTIME_CREDIT_MAX``) bounds the rate, so a
         stream faster than the control rate or jittery samples never make the loop step
         faster than ``rate_hz`` (the controller integrates one period per step). Telemetry
-        that came in during a step is taken in before the next. A step more than a whole
-        period later than the fallback counts its missed periods as deadline misses.
-        Never sleeps inside a step: only between them."""
+        that came in during a step is taken in before the next. Deadline misses are the
+        control periods that pass without a step while the loop is never idle (busy in
+        steps, or woken late from a wait): steps of 1.5 periods miss one period in three,
+        a 50 ms stall at 100 Hz four; a slow or silent stream, which the loop waits for,
+        misses none (that is ``steps_without_new_telemetry``). Never sleeps inside a
+        step: only between them."""
         period = 1.0 / self.cfg.rate_hz
         last_step = self.clock() - REALTIME_FALLBACK * period  # the first step at once
         credit, credited_at = REALTIME_CREDIT_MAX, last_step
         last_stamp = -1
         stale = False
         steps = 0
+        busy_since, busy_steps = self.clock(), 0  # the stretch since the loop last waited
         while not self.stop_requested:
             for event in self.link.poll(0.0):  # what came in during the step; never blocks
                 self._on_event(event)
             now = self.clock()
             fallback = last_step + REALTIME_FALLBACK * period
-            if now - fallback > period:
-                self.log.deadline_misses += int((now - fallback) / period)
             credit = min(REALTIME_CREDIT_MAX, credit + (1.0 + REALTIME_CREDIT_GAIN) * (now - credited_at) / period)
             credited_at = now
             fresh = self.state_stamp_ms != last_stamp
@@ -774,13 +780,21 @@ class OffboardProcess:
                 wake = min(t for t in (fallback, credit_at, earliest if fresh else fallback) if t > now)
                 for event in self.link.poll(wake - now):
                     self._on_event(event)
+                busy_since, busy_steps = min(self.clock(), wake), 0  # ready at the wake at latest
                 continue
             assert self.state is not None
             if now - self.state_wall_s > self.cfg.telemetry_loss_s:
                 self._link_lost()
                 last_step, last_stamp, stale = self.clock() - REALTIME_FALLBACK * period, -1, False
                 credit, credited_at = REALTIME_CREDIT_MAX, self.clock()
+                busy_since, busy_steps = self.clock(), 0
                 continue
+            # this step is due at the start of the stretch's period number busy_steps
+            missed = int((now - busy_since) / period + 1e-6) - busy_steps
+            if missed > 0:
+                self.log.deadline_misses += missed
+                busy_steps += missed
+            busy_steps += 1
             if stale:
                 self.log.setpoint_gaps += 1  # no new sample since the last step
             last_stamp = self.state_stamp_ms
@@ -821,20 +835,24 @@ class OffboardProcess:
         raise MissionAbort(ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over")
 
     def _resume(self) -> None:
-        """Stream setpoints again and ask for OFFBOARD (``resume_on_link``)."""
+        """``resume_on_link``, as at the first switch: the hold setpoint streams for
+        ``pre_offboard_stream_s``, the fly mode is asked for and its verdict watched; then
+        the law takes over from the state the failsafe left (``Pilot.resume``: it was not
+        flying meanwhile, so nothing it knew of its own commands holds)."""
         self.say("telemetry back: resuming the trajectory (resume_on_link)")
-        self.phase = Phase.OFFBOARD
+        assert self.state is not None and self.pilot is not None
+        self.phase = Phase.RESUME
+        self.hold_setpoint = self._level_hover()
+        t0 = self.state.t_s
+        self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
+        if self.stop_requested:
+            return
+        self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
+        self.pilot.resume(self.state)
         # the failsafe held while the reference went on: the guard counts from here
         self.start_error_m = None
-        assert self.state is not None and self.pilot is not None and self.offboard_t0_s is not None
-        for _ in range(20):  # 0.2 s of the law's setpoints, as PX4 wants a stream first
-            self._step(self.state, self.state_stamp_ms, self.state_wall_s)
-            for event in self.link.poll(0.01):
-                self._on_event(event)
-        result = self._set_mode(self.profile.fly_mode)
-        if result != MAV_RESULT_ACCEPTED:
-            raise MissionAbort(ExitCode.LINK_LOST,
-                               f"{self.profile.fly_mode_name} refused after the link returned ({result_name(result)})")
+        self.phase = Phase.OFFBOARD
+        self._answer_switch_tick()
 
     def _finish(self) -> None:
         """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a

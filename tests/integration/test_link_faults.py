@@ -190,4 +190,14 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
     held = np.flatnonzero(modes != PX4_OFFBOARD)
     assert held.size, "the failsafe never took over"
     assert np.any(modes[held[0] :] == PX4_OFFBOARD), "OFFBOARD never resumed"
+    # the law took over where it left off: its wind estimate as before the outage (not
+    # what the failsafe's flying, or the stale samples before the loss was declared,
+    # would make of it), and back on the reference within a few seconds
+    series = process.log.series()
+    t, d_hat = series["t_s"], series["d_hat_m_s2"]
+    resumed = int(np.argmax(np.diff(t))) + 1
+    assert t[resumed] - t[resumed - 1] > 2.0
+    assert np.linalg.norm(d_hat[resumed] - d_hat[resumed - 1]) < 0.02
+    error = np.linalg.norm(series["pos_m"] - series["ref_pos_m"], axis=1)
+    assert error[t > t[-1] - 5.0].mean() < 0.02
     assert data["armed"][-1] == 0

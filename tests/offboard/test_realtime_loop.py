@@ -36,9 +36,10 @@ class ScriptedLink:
     """``poll(timeout)`` lets the clock run to the next sample's arrival (returning every
     sample due by then, as one burst) or to the end of the timeout."""
 
-    def __init__(self, clock: Clock, arrivals_s: list[float]) -> None:
+    def __init__(self, clock: Clock, arrivals_s: list[float], freeze: tuple[float, float] | None = None) -> None:
         self.clock = clock
         self.arrivals = deque(sorted(arrivals_s))
+        self.freeze = freeze  # (from, for): the first wait from then on returns that much late
 
     def poll(self, timeout_s: float = 0.0, spin_s: float = 0.0) -> list[StateUpdate]:
         until = self.clock.t + max(timeout_s, 0.0)
@@ -46,6 +47,9 @@ class ScriptedLink:
             self.clock.t = until
             return []
         self.clock.t = max(self.clock.t, self.arrivals[0])
+        if self.freeze is not None and timeout_s > 0.0 and self.clock.t >= self.freeze[0]:
+            self.clock.t += self.freeze[1]
+            self.freeze = None
         burst = []
         while self.arrivals and self.arrivals[0] <= self.clock.t:
             t = self.arrivals.popleft()
@@ -60,11 +64,13 @@ def _state(t_s: float) -> VehicleState:
     return VehicleState(t_s, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
 
 
-def fly(arrivals_s: list[float], steps: int, step_cost_s: dict[int, float] | None = None) -> tuple[OffboardProcess, list[tuple[float, int]]]:  # fmt: skip
+def fly(arrivals_s: list[float], steps: int, step_cost_s: dict[int, float] | None = None,
+        freeze: tuple[float, float] | None = None) -> tuple[OffboardProcess, list[tuple[float, int]]]:  # fmt: skip
     """Run the loop for ``steps`` steps; each step takes ``step_cost_s[k]`` (default 0.3 ms)
-    of the clock. Returns the process and (clock, sample stamp) of every step."""
+    of the clock; ``freeze`` (from, for) makes a wait return late. Returns the process and
+    (clock, sample stamp) of every step."""
     clock = Clock()
-    link = ScriptedLink(clock, arrivals_s)
+    link = ScriptedLink(clock, arrivals_s, freeze)
     config = OffboardConfig(setpoint_mode="attitude", rate_hz=1.0 / PERIOD_S, duration_s=1e6,
                             takeoff_altitude_m=5.0, lead_s=0.0, lockstep=False)  # fmt: skip
     model = controller_model(load_airframe("paper"))
@@ -161,6 +167,32 @@ def test_that_without_samples_it_steps_on_the_newest_at_the_fallback_and_a_burst
 
 def test_that_a_step_that_overruns_counts_the_periods_it_missed():
     arrivals = [PERIOD_S * k for k in range(1, 30)]
-    # step 5 takes 50 ms: the next one starts 50 ms after it began, 37.5 ms past the fallback
-    process, _ = fly(arrivals, steps=12, step_cost_s={5: 0.050})
-    assert process.log.deadline_misses == int((0.050 - REALTIME_FALLBACK * PERIOD_S) / PERIOD_S)
+    # step 5 takes 50 ms: the next one starts at once, 5 periods after it began
+    process, taken = fly(arrivals, steps=12, step_cost_s={5: 0.050})
+    assert taken[6][0] - taken[5][0] == pytest.approx(0.050)
+    assert process.log.deadline_misses == 4
+
+
+@pytest.mark.parametrize("cost_periods, expected_share", [(1.5, 1 / 3), (1.3, 0.3 / 1.3), (2.2, 1.2 / 2.2)])
+def test_that_sustained_slow_steps_count_the_periods_without_a_step(cost_periods, expected_share):
+    # every step takes longer than a period: the loop is never idle, and the share of
+    # periods it missed is 1 - 1/cost
+    arrivals = [PERIOD_S * k for k in range(1, 1000)]
+    steps = 300
+    process, taken = fly(arrivals, steps=steps, step_cost_s={k: cost_periods * PERIOD_S for k in range(steps)})
+    periods = (taken[-1][0] - taken[0][0]) / PERIOD_S + 1
+    assert process.log.deadline_misses / periods == pytest.approx(expected_share, abs=0.01)
+    assert process.log.deadline_misses + steps == pytest.approx(periods, abs=1.0)
+
+
+def test_that_waking_late_from_a_wait_counts_the_periods_overslept():
+    # the machine froze 80 ms during a wait for the next sample (a loaded VM): the loop
+    # was ready at the sample's arrival, not when it woke
+    # was ready by its wake (the fallback) at the latest: the misses are counted from
+    # there, a lower bound, since when the sample came in during the freeze is unknown
+    arrivals = [PERIOD_S * k for k in range(1, 40)]
+    process, taken = fly(arrivals, steps=30, freeze=(0.1005, 0.080))
+    late = next(k for k in range(1, len(taken)) if taken[k][0] - taken[k - 1][0] > 0.05)
+    overslept = taken[late][0] - (taken[late - 1][0] + REALTIME_FALLBACK * PERIOD_S)
+    assert overslept == pytest.approx(0.080 - (REALTIME_FALLBACK - 1) * PERIOD_S, abs=1e-3)
+    assert process.log.deadline_misses == int(overslept / PERIOD_S)
