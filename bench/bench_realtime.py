@@ -49,11 +49,13 @@ def main() -> None:
                                               lockstep=False)  # fmt: skip
             timing = summary["timing"]
             lat = timing["telemetry_to_setpoint_ms"]
+            stretches = [periods for _, periods in timing["deadline_miss_events"]]
             print(
                 f"run {run + 1} ({policy}, {args.load} CPU-bound processes): exit {int(code)}, 3D RMSE "
                 f"{summary['rmse_m']['3d']:.4f} m (target <= 0.25), after 10 s "
                 f"{summary['rmse_after_10s_m']['3d']:.4f} m; deadline misses {timing['deadline_misses']} of "
-                f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %); "
+                f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %) in "
+                f"{len(stretches)} stretches (longest {max(stretches, default=0)} periods); "
                 f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
             )
     finally:

@@ -175,6 +175,9 @@ class LatencyHistogram:
         return self.max_s
 
 
+MAX_MISS_EVENTS = 100  # deadline-miss stretches kept for the summary (all are counted)
+
+
 class FlightLog:
     """Per-step series of the offboard phase (z-up world) and timing figures.
 
@@ -195,7 +198,14 @@ class FlightLog:
         self.last_t_s: float | None = None
         self.latency = LatencyHistogram()
         self.deadline_misses = 0
+        # (vehicle time, periods) of each stretch of misses, the first MAX_MISS_EVENTS
+        self.deadline_miss_events: list[tuple[float, int]] = []
         self.setpoint_gaps = 0
+
+    def add_deadline_miss(self, t_s: float, periods: int) -> None:
+        self.deadline_misses += periods
+        if len(self.deadline_miss_events) < MAX_MISS_EVENTS:
+            self.deadline_miss_events.append((t_s, periods))
 
     def add(self, state: VehicleState, out: ControlOutput | None, ref: Array, latency_s: float) -> None:
         """One step; ``out`` is None for a pilot without the FL-MPC law (NaN columns)."""
@@ -762,6 +772,8 @@ class OffboardProcess:
         stale = False
         steps = 0
         busy_since, busy_steps = self.clock(), 0  # the stretch since the loop last waited
+        assert self.offboard_t0_s is not None
+        t0 = self.offboard_t0_s
         while not self.stop_requested:
             for event in self.link.poll(0.0):  # what came in during the step; never blocks
                 self._on_event(event)
@@ -792,7 +804,7 @@ class OffboardProcess:
             # this step is due at the start of the stretch's period number busy_steps
             missed = int((now - busy_since) / period + 1e-6) - busy_steps
             if missed > 0:
-                self.log.deadline_misses += missed
+                self.log.add_deadline_miss(self.state.t_s - t0, missed)
                 busy_steps += missed
             busy_steps += 1
             if stale:
@@ -801,8 +813,7 @@ class OffboardProcess:
             last_step = now
             credit -= 1.0
             self._step(self.state, self.state_stamp_ms, self.state_wall_s)
-            assert self.offboard_t0_s is not None
-            if self.state.t_s - self.offboard_t0_s >= self.cfg.duration_s:
+            if self.state.t_s - t0 >= self.cfg.duration_s:
                 return
             self._require_fly_mode()
             steps += 1
@@ -914,6 +925,9 @@ class OffboardProcess:
             },
             "deadline_misses": self.log.deadline_misses,
             "deadline_miss_share": self.log.deadline_misses / max(1, self.log.steps + self.log.deadline_misses),
+            # [flight time s, periods missed] of each stretch (the first MAX_MISS_EVENTS):
+            # one long stretch is a stalled machine, many short ones a loop too slow
+            "deadline_miss_events": [[round(t, 3), n] for t, n in self.log.deadline_miss_events],
             "steps_without_new_telemetry": self.log.setpoint_gaps,
             "link_losses": self.link_losses,
             "offboard_wall_s": self.offboard_wall_s,

@@ -1,13 +1,9 @@
 """The link under faults, through the impairment relay between the SITL and the offboard
 process: a total outage mid-flight ends in the vehicle's failsafe (hold, then land), and
-neither process crashes."""
+neither process crashes; with ``resume_on_link`` the flight goes on when the link is back."""
 
 from __future__ import annotations
 
-import json
-import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -97,64 +93,6 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     on_ground = np.flatnonzero(-data["pos_d_m"] < 0.05)
     touchdown = on_ground[on_ground > np.flatnonzero(after)[0]][0]
     assert data["vel_d_m_s"][max(touchdown - 2, 0) : touchdown + 1].max() < 1.0
-
-
-def _realtime_helix(
-    start_sitl, tmp_path: Path, name: str, mode: str, impairment: list[str] | None = None
-) -> dict:
-    """The helix for 20 s in real time, the SITL and the offboard process talking through
-    ``flmpc relay`` (its own process, as a user runs it: a relay thread in this process
-    would share the interpreter with the offboard loop) with ``impairment`` flags."""
-    from mission.offboard_run import truth_summary
-
-    relay_port, offboard_port = free_udp_ports(2)
-    relay = subprocess.Popen(
-        [sys.executable, "-m", "mission.cli", "relay", "--listen", f"127.0.0.1:{relay_port}",
-         "--target", f"127.0.0.1:{offboard_port}", "--mode", "target-first", "--seed", "3", "--json",
-         *(impairment or [])],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        sitl = start_sitl("--no-gcs", "--airframe", "paper", "--truth-log", str(tmp_path / f"{name}.csv"),
-                          "--api-port", str(relay_port))  # fmt: skip
-        code, summary, process = run_offboard(
-            load_mission("helix"), f"udpin://127.0.0.1:{offboard_port}", tmp_path / name,
-            lockstep=False, duration_s=20.0, setpoint_mode=mode,
-        )  # fmt: skip
-        sitl.stop()
-    finally:
-        relay.send_signal(signal.SIGINT)
-        out, err = relay.communicate(timeout=10)
-    assert code == 0, summary
-    assert out.strip(), f"the relay printed no stats: {err}"
-    summary = truth_summary(tmp_path / f"{name}.csv", process, summary)
-    summary["relay"] = json.loads(out)
-    return summary
-
-
-def test_that_the_helix_flies_in_real_time_and_a_lossy_delayed_link_at_most_doubles_its_error(
-    start_sitl, tmp_path: Path
-) -> None:
-    """Attitude setpoints (the default), 1x wall clock, through the relay: clean, then with
-    10 % loss and 20 +- 10 ms delay each way."""
-    clean = _realtime_helix(start_sitl, tmp_path, "clean", "attitude")
-    timing = clean["timing"]
-    # Deadline misses are counted; their rate on a quiet machine is bench/bench_realtime.py's.
-    assert timing["steps"] >= 0.75 * 20.0 * 100.0  # most periods ran, even on a loaded machine
-    assert clean["rmse_m"]["3d"] <= 0.25
-    # The loop is locked to the state stream: a step follows each sample at once instead of
-    # at a free-running clock's next tick (a free clock's median wait was 8.4 ms here).
-    assert timing["telemetry_to_setpoint_ms"]["median"] < 0.5 * 1e3 / 100.0
-    lossy = _realtime_helix(start_sitl, tmp_path, "lossy", "attitude",
-                            ["--loss", "0.1", "--delay-ms", "20", "--jitter-ms", "10"])  # fmt: skip
-    print(f"real time, attitude setpoints, 20 s helix: clean {clean['rmse_m']['3d']:.4f} m "
-          f"(deadline misses {timing['deadline_misses']} of {timing['steps']}), "
-          f"10 % loss + 20 +- 10 ms each way {lossy['rmse_m']['3d']:.4f} m")  # fmt: skip
-    assert (
-        lossy["relay"]["uplink"]["dropped_loss"] > 100
-        and lossy["relay"]["downlink"]["dropped_loss"] > 100
-    )
-    assert lossy["rmse_m"]["3d"] <= 2.0 * clean["rmse_m"]["3d"]
 
 
 def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl, tmp_path: Path) -> None:

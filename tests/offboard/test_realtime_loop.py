@@ -171,6 +171,8 @@ def test_that_a_step_that_overruns_counts_the_periods_it_missed():
     process, taken = fly(arrivals, steps=12, step_cost_s={5: 0.050})
     assert taken[6][0] - taken[5][0] == pytest.approx(0.050)
     assert process.log.deadline_misses == 4
+    # logged as one stretch, at the flight time of the step that came late
+    assert process.log.deadline_miss_events == [(pytest.approx(taken[6][1] / 1000), 4)]
 
 
 @pytest.mark.parametrize("cost_periods, expected_share", [(1.5, 1 / 3), (1.3, 0.3 / 1.3), (2.2, 1.2 / 2.2)])
