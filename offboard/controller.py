@@ -209,6 +209,7 @@ class FLMPCController:
         self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
         self._xi_min = 0.05 * model.hover_thrust_n
         self.faults = FaultCounter()
+        self.observing = True  # whether the observer takes in the samples (set_observing)
         self.reset()
 
     def _horizontal_snap_bound(self) -> float:
@@ -241,6 +242,14 @@ class FLMPCController:
         if self.observer is not None:
             self.observer.reset(d_hat)
 
+    def set_observing(self, on: bool) -> None:
+        """Off: steps keep the disturbance estimate as it is (the vehicle may be flying
+        something else than this law). Back on, the observer starts from the next sample:
+        it would difference across the pause."""
+        if on and not self.observing and self.observer is not None:
+            self.observer.reset(self.observer.d_hat)
+        self.observing = on
+
     @property
     def d_hat(self) -> Vec:
         return self.observer.d_hat.copy() if self.observer is not None else np.zeros(3)
@@ -271,7 +280,7 @@ class FLMPCController:
         if self.planned_jerk and self._next_jerk is not None:
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
-        if self.observer is not None:
+        if self.observer is not None and self.observing:
             sample = state if measured is None or not measured.is_finite() else measured
             drag = self.model.drag_per_mass_1_s * sample.vel_m_s
             d_hat = self.observer.update(sample.t_s, sample.vel_m_s, W[[2, 6, 10]] - drag)
@@ -279,7 +288,7 @@ class FLMPCController:
                 self.observer.reset()
                 d_hat = self.observer.d_hat
         else:
-            d_hat = np.zeros(3)
+            d_hat = self.d_hat
         W_ref = np.concatenate([pd[:, 0:4, 0], pd[:, 0:4, 1], pd[:, 0:4, 2], yd[:, 0:2]], axis=1)
         # Offset-free: the nominal acceleration must make up for the disturbance.
         W_ref[:, [2, 6, 10]] -= d_hat

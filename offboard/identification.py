@@ -100,6 +100,9 @@ class StepTestPilot:
     def resume(self, state: VehicleState) -> None:
         pass  # open loop on the plan's clock: nothing refers to the last setpoints
 
+    def set_observing(self, on: bool) -> None:
+        pass
+
     def _ref(self, t: float) -> Array:
         return self.trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
 

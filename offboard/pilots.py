@@ -47,6 +47,11 @@ class Pilot(Protocol):
         """Commanding again after a stretch in which the vehicle flew without us."""
         ...
 
+    def set_observing(self, on: bool) -> None:
+        """Off: learn nothing from what the vehicle does (it may not be flying our
+        setpoints); on by default."""
+        ...
+
 
 def predict_state(state: VehicleState, age_s: float, acc_m_s2: Array) -> VehicleState:
     """The state ``age_s`` later with constant acceleration (world) and body rates: what
@@ -95,6 +100,9 @@ class FlmpcPilot:
         self.controller.resume(state)
         self._last_acc = None  # the law's last acceleration was not what the vehicle did
 
+    def set_observing(self, on: bool) -> None:
+        self.controller.set_observing(on)
+
 
 class PositionTargetPilot:
     """The reference as SET_POSITION_TARGET_LOCAL_NED with position, velocity,
@@ -119,3 +127,6 @@ class PositionTargetPilot:
 
     def resume(self, state: VehicleState) -> None:
         pass  # the autopilot's own controller holds all the state
+
+    def set_observing(self, on: bool) -> None:
+        pass

@@ -15,8 +15,8 @@ control step. Two timings:
 - real time: a loop on the wall clock locked to the state stream (asked for at the
   control rate): a step follows each fresh sample at once, or the newest one 1.25
   periods after the last step when none came, never faster than the control rate (a
-  step credit); waiting happens only between steps, and each whole period a step starts
-  later than that is a deadline miss (counted).
+  step credit); waiting happens only between steps, and a control period that passes
+  without a step while the loop is never idle is a deadline miss (counted, logged).
 
 Interrupts (SIGINT/SIGTERM, via :meth:`OffboardProcess.request_stop`) end the flight
 phase at once: HOLD if airborne, then LAND (unless ``land_on_stop`` is off); setpoints
@@ -33,7 +33,7 @@ import time
 from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
@@ -86,7 +86,7 @@ class Phase(enum.Enum):
     PRE_OFFBOARD = "pre_offboard"
     OFFBOARD = "offboard"
     LINK_LOST = "link_lost"  # not commanding: the vehicle's offboard-loss failsafe flies it
-    RESUME = "resume"  # the link is back: hold setpoints stream while OFFBOARD is asked for again
+    RESUME = "resume"  # the link is back: the law streams (not learning) until it flies the vehicle again
     HOLD = "hold"
     LAND = "land"
     DONE = "done"
@@ -100,6 +100,9 @@ REALTIME_FALLBACK = 1.25
 # per period (a loop held back by the credit then re-locks to the stream within ~20 steps).
 REALTIME_CREDIT_MAX = 1.5
 REALTIME_CREDIT_GAIN = 0.05
+# After a link loss, how long to wait for a heartbeat that shows the vehicle's mode (1 Hz:
+# two may be lost) before asking for the fly mode anyway
+RESUME_HEARTBEAT_WAIT_S = 2.5
 
 
 @dataclass(frozen=True)
@@ -293,6 +296,7 @@ class OffboardProcess:
         self.state_stamp_ms = -1
         self.state_wall_s = -math.inf
         self.heartbeat: Heartbeat | None = None
+        self.heartbeat_wall_s = -math.inf  # when it came in
         self.landed_state: int | None = None
         self.global_position: GlobalPosition | None = None
         self.acks: list[CommandAck] = []
@@ -330,6 +334,7 @@ class OffboardProcess:
                 self._note_tick(event)
         elif isinstance(event, Heartbeat):
             self.heartbeat = event
+            self.heartbeat_wall_s = self.clock()
         elif isinstance(event, StatusText):
             self.statustexts.append(event.text)
         elif isinstance(event, CommandAck):
@@ -353,8 +358,15 @@ class OffboardProcess:
 
     def _answer_tick(self) -> None:
         if self._unanswered_ms is not None:
-            self._send_hold(self._unanswered_ms)
-            self._unanswered_ms = None
+            stamp, self._unanswered_ms = self._unanswered_ms, None
+            if self.phase is Phase.RESUME:
+                self._step_on_latest(stamp)
+            else:
+                self._send_hold(stamp)
+
+    def _step_on_latest(self, stamp_ms: int) -> None:
+        assert self.state is not None
+        self._step(self.state, stamp_ms, self.state_wall_s)
 
     def _send_hold(self, stamp_ms: int) -> None:
         if self.hold_setpoint is None and self.state is not None:
@@ -381,6 +393,10 @@ class OffboardProcess:
         (PX4 wants >= 2 Hz), also while a command waits for its ACK: a lost ACK must not
         starve the stream that OFFBOARD needs."""
         if self.cfg.lockstep or self.state is None or self.phase in (Phase.OFFBOARD, Phase.LINK_LOST):
+            return
+        if self.phase is Phase.RESUME:  # the law's setpoints, one for each new sample
+            if self.state_stamp_ms > self.answered_ms:
+                self._step_on_latest(self.state_stamp_ms)
             return
         if not self.profile.setpoints_before_switch:
             return  # ArduPilot GUIDED would fly the hold setpoint instead of its takeoff
@@ -447,9 +463,12 @@ class OffboardProcess:
         """DO_SET_MODE and watch the verdict and the heartbeat; OFFBOARD_REJECTED unless
         the vehicle is in ``custom_mode`` within the wait."""
         self.statustexts.clear()
+        asked_wall_s = self.clock()
         result = self._set_mode(custom_mode)
         refusals = lambda: [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]  # noqa: E731
-        in_mode = lambda: self._custom_mode() == custom_mode  # noqa: E731
+        # a heartbeat from before the request is no verdict (after a link loss the last
+        # one may still show the mode the vehicle left)
+        in_mode = lambda: self._custom_mode() == custom_mode and self.heartbeat_wall_s >= asked_wall_s  # noqa: E731
         if result == MAV_RESULT_ACCEPTED:
             # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
             # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
@@ -702,8 +721,8 @@ class OffboardProcess:
         if self.progress is not None:
             mode = None if self.heartbeat is None else self.heartbeat.custom_mode
             self.progress(Progress(local.t_s, error, mode, self.log.steps))
-        if self.start_error_m is None:
-            self.start_error_m = error
+        if self.start_error_m is None or self.phase is Phase.RESUME:
+            self.start_error_m = error  # the guard counts from when the law flies the vehicle
         elif not error <= self.start_error_m + self.cfg.max_tracking_error_m:  # NaN too
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                f"tracking error {error:.2f} m at t = {local.t_s:.2f} s exceeds the start's "
@@ -825,6 +844,22 @@ class OffboardProcess:
         offboard-loss failsafe holds, then lands). Returns when the flight resumes
         (``resume_on_link`` and the link came back with the vehicle airborne); otherwise
         raises LINK_LOST once the vehicle has disarmed or the wait ends."""
+        self._declare_link_loss()
+        wall_end = self.clock() + max(120.0, self.cfg.land_timeout_s)
+        while not self.stop_requested and self.clock() < wall_end:
+            for event in self.link.poll(0.05):
+                self._on_event(event)
+            if not self._telemetry_fresh():
+                continue
+            if not self._armed():
+                break  # the failsafe landed and disarmed the vehicle
+            if self.cfg.resume_on_link and self._height_m() > 1.0:
+                if self._resume():
+                    return
+                self._declare_link_loss()  # stale again while resuming
+        raise MissionAbort(ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over")
+
+    def _declare_link_loss(self) -> None:
         stale = self.clock() - self.state_wall_s
         self.link_losses += 1
         self.phase = Phase.LINK_LOST
@@ -833,37 +868,52 @@ class OffboardProcess:
         if self.profile.link_loss_mode is not None:
             # its setpoint timeout only levels the vehicle: ask once, unanswered, for a mode that lands
             self.link.send_command_long(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(self.profile.link_loss_mode))
-        wall_end = self.clock() + max(120.0, self.cfg.land_timeout_s)
-        while not self.stop_requested and self.clock() < wall_end:
-            for event in self.link.poll(0.05):
-                self._on_event(event)
-            fresh = self.clock() - self.state_wall_s < self.cfg.telemetry_loss_s
-            if fresh and not self._armed():
-                break  # the failsafe landed and disarmed the vehicle
-            if fresh and self.cfg.resume_on_link and self._height_m() > 1.0:
-                self._resume()
-                return
-        raise MissionAbort(ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over")
 
-    def _resume(self) -> None:
-        """``resume_on_link``, as at the first switch: the hold setpoint streams for
-        ``pre_offboard_stream_s``, the fly mode is asked for and its verdict watched; then
-        the law takes over from the state the failsafe left (``Pilot.resume``: it was not
-        flying meanwhile, so nothing it knew of its own commands holds)."""
-        self.say("telemetry back: resuming the trajectory (resume_on_link)")
+    def _telemetry_fresh(self) -> bool:
+        return self.clock() - self.state_wall_s < self.cfg.telemetry_loss_s
+
+    def _resume(self) -> bool:
+        """``resume_on_link``: True once the law flies the vehicle again, False when
+        telemetry goes stale again meanwhile. The law streams its setpoints from the start
+        (after a short outage the vehicle may still be in the fly mode, flying the last
+        one), but learns nothing from what the vehicle does until it is known to fly them.
+        A heartbeat sent since the link came back tells: in the fly mode, the law just goes
+        on; otherwise, as at the first switch, the stream runs ``pre_offboard_stream_s``
+        (PX4), the mode is asked for, its verdict watched, and the law restarts from the
+        state the failsafe left (``Pilot.resume``). A refusal or a stop meanwhile ends
+        the flight as a link loss: the failsafe flies the vehicle, the process watches."""
         assert self.state is not None and self.pilot is not None
+        self.say("telemetry back: resuming the trajectory (resume_on_link)")
+        back_wall_s, back_t_s = self.clock(), self.state.t_s
+        self.pilot.resume(self.state)  # its own commands stopped with the link
+        self.pilot.set_observing(False)
         self.phase = Phase.RESUME
-        self.hold_setpoint = self._level_hover()
-        t0 = self.state.t_s
-        self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
+        heard = lambda: self.heartbeat_wall_s >= back_wall_s  # noqa: E731
+        self._wait(lambda: heard() or not self._telemetry_fresh(), RESUME_HEARTBEAT_WAIT_S)
         if self.stop_requested:
-            return
-        self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
-        self.pilot.resume(self.state)
-        # the failsafe held while the reference went on: the guard counts from here
-        self.start_error_m = None
+            self._end_resumption("interrupted while resuming after a link loss")
+        if not self._telemetry_fresh():
+            return False
+        if not (heard() and self._custom_mode() == self.profile.fly_mode):
+            if self.profile.setpoints_before_switch:
+                streamed = lambda: self.state is not None and self.state.t_s >= back_t_s + self.cfg.pre_offboard_stream_s  # noqa: E731
+                self._wait(lambda: streamed() or not self._telemetry_fresh(), 10.0)
+            if not self._telemetry_fresh():
+                return False
+            try:
+                self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
+            except MissionAbort as refusal:
+                self._end_resumption(f"{'interrupted' if self.stop_requested else refusal} after a link loss")
+            self.pilot.resume(self.state)  # what it streamed meanwhile was not flown
+        self.pilot.set_observing(True)
         self.phase = Phase.OFFBOARD
         self._answer_switch_tick()
+        return True
+
+    def _end_resumption(self, why: str) -> NoReturn:
+        self.phase = Phase.LINK_LOST  # not commanding: _finish watches the failsafe land
+        self._unanswered_ms = None
+        raise MissionAbort(ExitCode.LINK_LOST, f"{why}; the vehicle's failsafe flies it")
 
     def _finish(self) -> None:
         """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a

@@ -97,7 +97,8 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
 
 def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl, tmp_path: Path) -> None:
     """A 3 s outage mid-flight: the vehicle's failsafe holds; when telemetry returns the
-    process streams setpoints, asks for OFFBOARD again and flies the mission to its end
+    law streams its setpoints at once, PX4's failsafe clears and the vehicle is back in
+    OFFBOARD (the process would ask for it otherwise), and the mission flies to its end
     (exit 0). The reference went on meanwhile: the tracking guard counts from the
     resumption, so the distance the hold built up is not a failure."""
     from dataclasses import replace
@@ -120,22 +121,27 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
     assert cut, "the outage never started"
     assert code == 0, f"exit code {code}: {summary}"
     assert summary["timing"]["link_losses"] == 1
+    series = process.log.series()
+    t, d_hat = series["t_s"], series["d_hat_m_s2"]
+    error = np.linalg.norm(series["pos_m"] - series["ref_pos_m"], axis=1)
+    resumed = int(np.argmax(np.diff(t))) + 1  # the first step after the outage
+    assert t[resumed] - t[resumed - 1] > 2.0
     # the distance when commanding resumed, well beyond the guard's 1 m from the start's
-    assert process.start_error_m is not None and process.start_error_m > 1.0
+    assert error[resumed] > 1.0
     data = read_truth_log(truth)
     after = data["t_s"] >= cut[0]
-    modes = data["custom_main"][after]
+    modes, vehicle_t = data["custom_main"][after], data["t_s"][after]
     held = np.flatnonzero(modes != PX4_OFFBOARD)
     assert held.size, "the failsafe never took over"
-    assert np.any(modes[held[0] :] == PX4_OFFBOARD), "OFFBOARD never resumed"
+    back = held[0] + np.flatnonzero(modes[held[0] :] == PX4_OFFBOARD)
+    assert back.size, "OFFBOARD never resumed"
+    # PX4's failsafe clears when setpoints stream again: the law's, from the first sample
+    # after the outage (a hold setpoint would have been flown open loop meanwhile)
+    assert process.offboard_t0_s is not None
+    assert vehicle_t[back[0]] - (process.offboard_t0_s + t[resumed]) < 0.3
     # the law took over where it left off: its wind estimate as before the outage (not
     # what the failsafe's flying, or the stale samples before the loss was declared,
     # would make of it), and back on the reference within a few seconds
-    series = process.log.series()
-    t, d_hat = series["t_s"], series["d_hat_m_s2"]
-    resumed = int(np.argmax(np.diff(t))) + 1
-    assert t[resumed] - t[resumed - 1] > 2.0
     assert np.linalg.norm(d_hat[resumed] - d_hat[resumed - 1]) < 0.02
-    error = np.linalg.norm(series["pos_m"] - series["ref_pos_m"], axis=1)
     assert error[t > t[-1] - 5.0].mean() < 0.02
     assert data["armed"][-1] == 0

@@ -64,7 +64,7 @@ def test_that_the_helix_flies_in_real_time_and_a_lossy_delayed_link_at_most_doub
     # Deadline misses are counted; their rate on a quiet machine is bench/bench_realtime.py's.
     # Each stretch of them is logged (flight time, periods), all of them when under 100.
     stretches = timing["deadline_miss_events"]
-    assert all(0.0 <= t <= 20.0 and periods >= 1 for t, periods in stretches)
+    assert all(0.0 <= t <= 20.0 + 0.02 and periods >= 1 for t, periods in stretches)  # 20 s flown
     if len(stretches) < 100:
         assert sum(periods for _, periods in stretches) == timing["deadline_misses"]
     assert timing["steps"] >= 0.75 * 20.0 * 100.0  # most periods ran, even on a loaded machine

@@ -189,9 +189,8 @@ def test_that_sustained_slow_steps_count_the_periods_without_a_step(cost_periods
 
 def test_that_waking_late_from_a_wait_counts_the_periods_overslept():
     # the machine froze 80 ms during a wait for the next sample (a loaded VM): the loop
-    # was ready at the sample's arrival, not when it woke
-    # was ready by its wake (the fallback) at the latest: the misses are counted from
-    # there, a lower bound, since when the sample came in during the freeze is unknown
+    # was ready by its wake (the fallback) at the latest, and the misses are counted from
+    # there (a lower bound: when the sample came in during the freeze is unknown)
     arrivals = [PERIOD_S * k for k in range(1, 40)]
     process, taken = fly(arrivals, steps=30, freeze=(0.1005, 0.080))
     late = next(k for k in range(1, len(taken)) if taken[k][0] - taken[k - 1][0] > 0.05)
