@@ -4,6 +4,9 @@ truth log and the real-time loop's deadline misses. Takes ~2.5 minutes per run.
     python bench/bench_realtime.py [--duration 100] [--runs 1] [--load N] [--realtime-priority P]
 
 Targets (issue: offboard process): 3D RMSE <= 0.25 m, deadline misses < 0.1 %.
+Beside each flight an idle probe process sleeps 1 ms at a time and reports when it woke
+more than 20 ms late: stalls of the machine itself (a shared VM's), which no process on
+it escapes; the misses are printed beside them.
 ``--load N`` keeps N CPU-bound processes running during the flights (a busy companion
 computer); ``--realtime-priority P`` flies under SCHED_FIFO at P, as ``flmpc run
 --realtime-priority`` does (root or CAP_SYS_NICE). Compare the two on the same load:
@@ -15,9 +18,14 @@ computer); ``--realtime-priority P`` flies under SCHED_FIFO at P, as ``flmpc run
 from __future__ import annotations
 
 import argparse
+import functools
 import multiprocessing
+import multiprocessing.connection
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from mission.offboard_run import run_with_sitl
 from mission.scheduling import use_realtime_priority
@@ -26,6 +34,36 @@ from mission.scheduling import use_realtime_priority
 def _burn() -> None:
     while True:
         pass
+
+
+STALL_S = 0.020
+_T = TypeVar("_T")
+
+
+def _probe(stalls: multiprocessing.connection.Connection) -> None:
+    """Sleep 1 ms at a time; send how late each wake-up beyond STALL_S was."""
+    last = time.monotonic()
+    while True:
+        time.sleep(0.001)
+        now = time.monotonic()
+        if now - last > STALL_S:
+            stalls.send(now - last)
+        last = now
+
+
+def _stalls_during(flight: Callable[[], _T]) -> tuple[_T, list[float]]:
+    """Run ``flight()`` beside the probe; its result and the machine's stalls (s)."""
+    receive, send = multiprocessing.Pipe(duplex=False)
+    probe = multiprocessing.Process(target=_probe, args=(send,), daemon=True)
+    probe.start()
+    try:
+        result = flight()
+    finally:
+        probe.terminate()
+    stalls: list[float] = []
+    while receive.poll():
+        stalls.append(receive.recv())
+    return result, stalls
 
 
 def main() -> None:
@@ -45,8 +83,9 @@ def main() -> None:
     try:
         for run in range(args.runs):
             with tempfile.TemporaryDirectory() as tmp:
-                code, summary = run_with_sitl("helix", Path(tmp), setpoint_mode="attitude", duration_s=args.duration,
-                                              lockstep=False)  # fmt: skip
+                flight = functools.partial(run_with_sitl, "helix", Path(tmp), setpoint_mode="attitude",
+                                           duration_s=args.duration, lockstep=False)  # fmt: skip
+                (code, summary), stalls = _stalls_during(flight)
             timing = summary["timing"]
             lat = timing["telemetry_to_setpoint_ms"]
             stretches = [periods for _, periods in timing["deadline_miss_events"]]
@@ -56,7 +95,9 @@ def main() -> None:
                 f"{summary['rmse_after_10s_m']['3d']:.4f} m; deadline misses {timing['deadline_misses']} of "
                 f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %) in "
                 f"{len(stretches)} stretches (longest {max(stretches, default=0)} periods); "
-                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
+                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms; "
+                f"machine stalls seen by the idle probe (whole run, take-off and landing too): {len(stalls)}, "
+                f"{1e3 * sum(stalls):.0f} ms in all, longest {1e3 * max(stalls, default=0.0):.0f} ms"
             )
     finally:
         for process in load:
