@@ -4,8 +4,8 @@ truth log and the real-time loop's deadline misses. Takes ~2.5 minutes per run.
     python bench/bench_realtime.py [--duration 100] [--runs 1] [--load N] [--realtime-priority P]
 
 Targets (issue: offboard process): 3D RMSE <= 0.25 m, deadline misses < 0.1 %.
-Beside each flight an idle probe process sleeps 1 ms at a time and reports when it woke
-more than 20 ms late: stalls of the machine itself (a shared VM's), which no process on
+Beside each flight an idle probe process sleeps 5 ms at a time (few wake-ups to take from
+the flight) and reports when it woke more than 20 ms late: stalls of the machine itself (a shared VM's), which no process on
 it escapes; the misses are printed beside them.
 ``--load N`` keeps N CPU-bound processes running during the flights (a busy companion
 computer); ``--realtime-priority P`` flies under SCHED_FIFO at P, as ``flmpc run
@@ -41,10 +41,10 @@ _T = TypeVar("_T")
 
 
 def _probe(stalls: multiprocessing.connection.Connection) -> None:
-    """Sleep 1 ms at a time; send how late each wake-up beyond STALL_S was."""
+    """Sleep 5 ms at a time; send each wake-up more than STALL_S after the last."""
     last = time.monotonic()
     while True:
-        time.sleep(0.001)
+        time.sleep(0.005)
         now = time.monotonic()
         if now - last > STALL_S:
             stalls.send(now - last)
