@@ -158,7 +158,8 @@ class SafetySpec:
     ``max_tracking_error_m`` ends offboard: the vehicle's own hold mode takes over, then it
     lands, and the process exits 6. (A waypoint step starts far from its reference; that
     start distance is allowed, growth beyond it is not. After a link loss with
-    ``link.resume_on_link`` the distance at the resumption counts as the start.)"""
+    ``link.resume_on_link`` the farthest distance before the vehicle is known to fly the
+    law again counts as the start.)"""
 
     max_tracking_error_m: float = 5.0
 

@@ -721,8 +721,12 @@ class OffboardProcess:
         if self.progress is not None:
             mode = None if self.heartbeat is None else self.heartbeat.custom_mode
             self.progress(Progress(local.t_s, error, mode, self.log.steps))
-        if self.start_error_m is None or self.phase is Phase.RESUME:
-            self.start_error_m = error  # the guard counts from when the law flies the vehicle
+        if self.start_error_m is None:
+            self.start_error_m = error
+        elif self.phase is Phase.RESUME:
+            # until the law is known to fly the vehicle, no guard: it counts from the
+            # farthest the vehicle got meanwhile (the reference went on without it)
+            self.start_error_m = max(self.start_error_m, error)
         elif not error <= self.start_error_m + self.cfg.max_tracking_error_m:  # NaN too
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                f"tracking error {error:.2f} m at t = {local.t_s:.2f} s exceeds the start's "
@@ -887,6 +891,7 @@ class OffboardProcess:
         back_wall_s, back_t_s = self.clock(), self.state.t_s
         self.pilot.resume(self.state)  # its own commands stopped with the link
         self.pilot.set_observing(False)
+        self.start_error_m = None
         self.phase = Phase.RESUME
         heard = lambda: self.heartbeat_wall_s >= back_wall_s  # noqa: E731
         self._wait(lambda: heard() or not self._telemetry_fresh(), RESUME_HEARTBEAT_WAIT_S)
@@ -894,7 +899,16 @@ class OffboardProcess:
             self._end_resumption("interrupted while resuming after a link loss")
         if not self._telemetry_fresh():
             return False
-        if not (heard() and self._custom_mode() == self.profile.fly_mode):
+        name = self.profile.fly_mode_name
+        if heard() and self._custom_mode() == self.profile.fly_mode:
+            self.say(f"vehicle back in {name} (heartbeat): the law flies on")
+        else:
+            # Known to be elsewhere: what the law streamed meanwhile was not flown, so it
+            # restarts once switched. Not heard: PX4 most likely went back by itself when
+            # the stream resumed, and a restart would cut the thrust it is flying.
+            elsewhere = heard()
+            self.say(f"vehicle in custom mode {self._custom_mode()}: asking for {name} again" if elsewhere
+                     else f"no heartbeat since the link returned: asking for {name} again")  # fmt: skip
             if self.profile.setpoints_before_switch:
                 streamed = lambda: self.state is not None and self.state.t_s >= back_t_s + self.cfg.pre_offboard_stream_s  # noqa: E731
                 self._wait(lambda: streamed() or not self._telemetry_fresh(), 10.0)
@@ -904,7 +918,8 @@ class OffboardProcess:
                 self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
             except MissionAbort as refusal:
                 self._end_resumption(f"{'interrupted' if self.stop_requested else refusal} after a link loss")
-            self.pilot.resume(self.state)  # what it streamed meanwhile was not flown
+            if elsewhere:
+                self.pilot.resume(self.state)
         self.pilot.set_observing(True)
         self.phase = Phase.OFFBOARD
         self._answer_switch_tick()

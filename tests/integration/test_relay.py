@@ -785,3 +785,42 @@ def test_that_a_signal_stops_the_command_and_prints_the_stats(signum):
     assert "seed 5" in out
     forwarded = next(line for line in out.splitlines() if line.startswith("forwarded"))
     assert forwarded.split()[1:] == ["1", "0"]
+
+
+def test_that_sigusr1_cuts_the_link_for_the_outage_on_signal_duration():
+    target = _socket()
+    try:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "mission.relay", "--listen", "127.0.0.1:0",
+             "--target", "{}:{}".format(*target.getsockname()), "--outage-on-signal", "0.5", "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+        assert process.stderr is not None
+        listen_port = int(process.stderr.readline().split()[1].rsplit(":", 1)[1])
+        client = _socket()
+        client.sendto(b"before", (LOOPBACK, listen_port))
+        assert _expect(target, 10)[0] == b"before"
+        process.send_signal(signal.SIGUSR1)
+        line = "banner"
+        while line and not line.startswith("relay: outage for 0.5 s"):  # once the outage holds
+            line = process.stderr.readline()
+        assert line, "the relay ended"
+        client.sendto(b"during", (LOOPBACK, listen_port))  # inside the 0.5 s outage: dropped
+        time.sleep(0.6)
+        client.sendto(b"after", (LOOPBACK, listen_port))
+        assert _expect(target, 10)[0] == b"after"
+        client.close()
+        process.send_signal(signal.SIGINT)
+        out, _ = process.communicate(timeout=5)
+    finally:
+        target.close()
+    assert process.returncode == 0
+    uplink = json.loads(out)["uplink"]
+    assert uplink["forwarded"] == 2 and uplink["dropped_outage"] == 1
+
+
+def test_that_a_bad_outage_on_signal_names_the_flag():
+    args = _parse(["--listen", "127.0.0.1:0", "--target", "127.0.0.1:9", "--outage-on-signal", "0"])
+    with pytest.raises(ConfigError, match="--outage-on-signal"):
+        run_relay_command(args)
