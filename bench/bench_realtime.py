@@ -1,12 +1,14 @@
 """The helix (No.3) at 1x wall clock in attitude mode on the bundled SITL: tracking on the
 truth log and the real-time loop's deadline misses. Takes ~2.5 minutes per run.
 
-    python bench/bench_realtime.py [--duration 100] [--runs 1] [--load N] [--realtime-priority P]
+    python bench/bench_realtime.py [--duration 100] [--runs 1] [--load N] [--realtime-priority P] [--stall-probe]
 
 Targets (issue: offboard process): 3D RMSE <= 0.25 m, deadline misses < 0.1 %.
-Beside each flight an idle probe process sleeps 5 ms at a time (few wake-ups to take from
-the flight) and reports when it woke more than 20 ms late: stalls of the machine itself (a shared VM's), which no process on
-it escapes; the misses are printed beside them.
+With ``--stall-probe`` an idle process beside each flight sleeps 5 ms at a time and
+reports when it woke more than 20 ms late: stalls of the machine itself (a shared VM's),
+which no process on it escapes, printed beside the misses. It is off by default because
+it perturbs what it watches: the start transient it adds to (paired 20 s runs, median
+of 3: 0.0609 m with it, 0.0560 m without).
 ``--load N`` keeps N CPU-bound processes running during the flights (a busy companion
 computer); ``--realtime-priority P`` flies under SCHED_FIFO at P, as ``flmpc run
 --realtime-priority`` does (root or CAP_SYS_NICE). Compare the two on the same load:
@@ -72,6 +74,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=1)
     parser.add_argument("--load", type=int, default=0, metavar="N", help="CPU-bound processes during the flights")
     parser.add_argument("--realtime-priority", type=int, metavar="P", help="SCHED_FIFO priority of the flights")
+    parser.add_argument("--stall-probe", action="store_true", help="an idle process beside reports machine stalls")
     args = parser.parse_args()
     # the load starts first, at normal priority: it must not inherit the flights' policy
     load = [multiprocessing.Process(target=_burn, daemon=True) for _ in range(args.load)]
@@ -85,7 +88,7 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 flight = functools.partial(run_with_sitl, "helix", Path(tmp), setpoint_mode="attitude",
                                            duration_s=args.duration, lockstep=False)  # fmt: skip
-                (code, summary), stalls = _stalls_during(flight)
+                (code, summary), stalls = _stalls_during(flight) if args.stall_probe else (flight(), [])
             timing = summary["timing"]
             lat = timing["telemetry_to_setpoint_ms"]
             stretches = [periods for _, periods in timing["deadline_miss_events"]]
@@ -95,9 +98,10 @@ def main() -> None:
                 f"{summary['rmse_after_10s_m']['3d']:.4f} m; deadline misses {timing['deadline_misses']} of "
                 f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %) in "
                 f"{len(stretches)} stretches (longest {max(stretches, default=0)} periods); "
-                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms; "
-                f"machine stalls seen by the idle probe (whole run, take-off and landing too): {len(stalls)}, "
-                f"{1e3 * sum(stalls):.0f} ms in all, longest {1e3 * max(stalls, default=0.0):.0f} ms"
+                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
+                + ("" if not args.stall_probe else
+                   f"; machine stalls seen by the idle probe (whole run, take-off and landing too): {len(stalls)}, "
+                   f"{1e3 * sum(stalls):.0f} ms in all, longest {1e3 * max(stalls, default=0.0):.0f} ms")
             )
     finally:
         for process in load:
