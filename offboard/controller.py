@@ -281,7 +281,7 @@ class FLMPCController:
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
         if self.observer is not None and self.observing:
-            sample = state if measured is None or not measured.is_finite() else measured
+            sample = state if measured is None or measured is state or not measured.is_finite() else measured
             drag = self.model.drag_per_mass_1_s * sample.vel_m_s
             d_hat = self.observer.update(sample.t_s, sample.vel_m_s, W[[2, 6, 10]] - drag)
             if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
