@@ -743,6 +743,9 @@ def _drain(sock: socket.socket) -> None:
 # ---------------------------------------------------------------------------------------
 
 
+SIGNAL_CHECK_S = 0.1
+
+
 def run_relay(
     relay: Relay,
     duration_s: float | None = None,
@@ -752,10 +755,16 @@ def run_relay(
     """Start ``relay``, run it until ``duration_s`` has passed or ``stop`` is set, stop it
     and return its final stats. ``on_started(relay)`` is called once it is bound."""
     stop = stop if stop is not None else threading.Event()
+    end = math.inf if duration_s is None else time.monotonic() + duration_s
     with relay:
         if on_started is not None:
             on_started(relay)
-        stop.wait(duration_s)
+        # Wake now and then: a signal the kernel hands to the relay's thread runs its
+        # Python handler only once this (main) thread runs again, and a wait without a
+        # timeout would never return for it.
+        while not stop.wait(min(SIGNAL_CHECK_S, max(0.0, end - time.monotonic()))):
+            if time.monotonic() >= end:
+                break
     return relay.stats()
 
 

@@ -802,10 +802,13 @@ def test_that_sigusr1_cuts_the_link_for_the_outage_on_signal_duration():
         client.sendto(b"before", (LOOPBACK, listen_port))
         assert _expect(target, 10)[0] == b"before"
         process.send_signal(signal.SIGUSR1)
+        watchdog = threading.Timer(10.0, process.kill)  # a relay that never answers fails, not hangs
+        watchdog.start()
         line = "banner"
         while line and not line.startswith("relay: outage for 0.5 s"):  # once the outage holds
             line = process.stderr.readline()
-        assert line, "the relay ended"
+        watchdog.cancel()
+        assert line, "the relay ended without taking the signal"
         client.sendto(b"during", (LOOPBACK, listen_port))  # inside the 0.5 s outage: dropped
         time.sleep(0.6)
         client.sendto(b"after", (LOOPBACK, listen_port))
