@@ -743,9 +743,6 @@ def _drain(sock: socket.socket) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-SIGNAL_CHECK_S = 0.1
-
-
 def run_relay(
     relay: Relay,
     duration_s: float | None = None,
@@ -755,16 +752,10 @@ def run_relay(
     """Start ``relay``, run it until ``duration_s`` has passed or ``stop`` is set, stop it
     and return its final stats. ``on_started(relay)`` is called once it is bound."""
     stop = stop if stop is not None else threading.Event()
-    end = math.inf if duration_s is None else time.monotonic() + duration_s
     with relay:
         if on_started is not None:
             on_started(relay)
-        # Wake now and then: a signal the kernel hands to the relay's thread runs its
-        # Python handler only once this (main) thread runs again, and a wait without a
-        # timeout would never return for it.
-        while not stop.wait(min(SIGNAL_CHECK_S, max(0.0, end - time.monotonic()))):
-            if time.monotonic() >= end:
-                break
+        stop.wait(duration_s)
     return relay.stats()
 
 
@@ -889,12 +880,6 @@ def configure_relay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="seed (default: random, printed)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--json", action="store_true", help="print the stats as JSON")
-    parser.add_argument(
-        "--outage-on-signal",
-        type=float,
-        metavar="S",
-        help="SIGUSR1 cuts the link both ways for S seconds (a link loss on demand)",
-    )
     for prefix, title in (
         ("", "impairments (both directions)"),
         ("uplink-", "uplink only (client -> vehicle), overriding the above"),
@@ -952,25 +937,16 @@ def run_relay_command(args: argparse.Namespace) -> int:
     """``flmpc relay``: run until --duration, SIGINT or SIGTERM; print the stats."""
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError("--duration", args.duration, "a duration > 0 s")
-    outage_s = args.outage_on_signal
-    if outage_s is not None and not (math.isfinite(outage_s) and outage_s > 0):
-        raise ConfigError("--outage-on-signal", outage_s, "a duration > 0 s")
     relay = relay_from_args(args)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    def on_outage_signal(signum: int, frame: FrameType | None) -> None:
-        relay.outage(outage_s)
-        print(f"relay: outage for {outage_s:g} s (SIGUSR1)", file=sys.stderr, flush=True)
-
     previous: dict[signal.Signals, Any] = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-        if outage_s is not None:
-            previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, on_outage_signal)
     try:
         stats = run_relay(relay, args.duration, stop, on_started=_announce)
     finally:

@@ -4,12 +4,8 @@ neither process crashes; with ``resume_on_link`` the flight goes on when the lin
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +27,10 @@ LOITER, LAND = 3, 6
 
 
 def _outage_once_offboard(
-    truth: Path, cut: Callable[[], None], offboard_s: float
+    truth: Path, relay: Relay, offboard_s: float, outage_s: float
 ) -> tuple[threading.Thread, list[float]]:
     """A thread that waits until the truth log shows ``offboard_s`` of OFFBOARD flight, then
-    calls ``cut()``; the list gets the vehicle time of the cut."""
+    cuts the relay both ways for ``outage_s``; the list gets the vehicle time of the cut."""
     started: list[float] = []
 
     def cut_when_flying() -> None:
@@ -45,7 +41,7 @@ def _outage_once_offboard(
                 offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
                 if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > offboard_s:
                     started.append(float(data["t_s"][-1]))
-                    cut()
+                    relay.outage(outage_s)
                     return
             time.sleep(0.1)
 
@@ -68,7 +64,7 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     )
     with relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        cutter, outage_started = _outage_once_offboard(truth, lambda: relay.outage(2.0), offboard_s=3.0)
+        cutter, outage_started = _outage_once_offboard(truth, relay, offboard_s=3.0, outage_s=2.0)
         mission = load_mission("helix-sih")
         code, summary, _ = run_offboard(
             mission,
@@ -109,18 +105,10 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
 
     relay_port, offboard_port = free_udp_ports(2)
     truth = tmp_path / "truth.csv"
-    # the relay in a process of its own, as a user runs it: a relay thread here would share
-    # the interpreter with the real-time loop
-    relay = subprocess.Popen(
-        [sys.executable, "-m", "mission.relay", "--listen", f"127.0.0.1:{relay_port}",
-         "--target", f"127.0.0.1:{offboard_port}", "--mode", "target-first", "--seed", "2",
-         "--outage-on-signal", "3"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        assert relay.stderr is not None and relay.stderr.readline().startswith("relay: ")  # bound
+    relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=2)
+    with relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        cutter, cut = _outage_once_offboard(truth, lambda: relay.send_signal(signal.SIGUSR1), offboard_s=12.0)
+        cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0, outage_s=3.0)
         mission = load_mission("helix-sih")
         # a tight guard: the hold alone takes the vehicle further than this from the reference
         mission = replace(mission, link=replace(mission.link, resume_on_link=True),
@@ -129,10 +117,7 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
             mission, f"udpin://127.0.0.1:{offboard_port}", tmp_path / "run", lockstep=False, duration_s=25.0
         )
         cutter.join(timeout=5)
-        sitl.stop()
-    finally:
-        relay.send_signal(signal.SIGINT)
-        relay.communicate(timeout=10)
+    sitl.stop()
     assert cut, "the outage never started"
     assert code == 0, f"exit code {code}: {summary}"
     assert summary["timing"]["link_losses"] == 1
