@@ -763,7 +763,7 @@ class OffboardProcess:
         """Lockstep: the tick the sequence switched on waits for an answer, the law's first step."""
         if self._unanswered_ms is not None and self.state is not None:
             stamp, self._unanswered_ms = self._unanswered_ms, None
-            self._step(self.state, stamp, self.state_wall_s)
+            self._step_on_latest(stamp)
 
     def _require_fly_mode(self) -> None:
         """In flight: the vehicle still in the mode the law flies it in (unknown: fine)."""

@@ -20,16 +20,9 @@ from offboard.process import (
     OffboardProcess,
 )
 from offboard.state import VehicleState
+from tests.helpers.scripted_clock import Clock
 
 PERIOD_S = 0.01  # 100 Hz
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 class ScriptedLink:

@@ -17,17 +17,10 @@ from offboard.pilots import PilotStep
 from offboard.process import ExitCode, MissionAbort, OffboardConfig, OffboardProcess, Phase
 from offboard.setpoints import AttitudeSetpoint
 from offboard.state import VehicleState
+from tests.helpers.scripted_clock import Clock
 
 ARMED = ml.MAV_MODE_FLAG_SAFETY_ARMED | ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 ACCEPTED, TEMPORARILY_REJECTED = ml.MAV_RESULT_ACCEPTED, ml.MAV_RESULT_TEMPORARILY_REJECTED
-
-
-class Clock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 class Estimator:
