@@ -19,7 +19,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -111,7 +110,7 @@ def run_offboard(
     signing: LinkSigning | None = None,
     signing_timestamp_file: Path | None = None,
     quiet_streams: bool | None = None,
-    on_link_open: Callable[[], None] | None = None,
+    on_link_open: Callable[[MavLink], None] | None = None,
     on_flown: Callable[[], None] | None = None,
     amend_summary: Callable[[dict[str, Any], OffboardProcess], dict[str, Any]] | None = None,
     autopilot: str = "auto",
@@ -166,7 +165,7 @@ def run_offboard(
                    signing=signing)  # fmt: skip
     if on_link_open is not None:
         try:
-            on_link_open()
+            on_link_open(link)
         except BaseException:
             link.close()
             raise
@@ -364,12 +363,6 @@ def sitl_counters(log_text: str) -> dict[str, int] | None:
     return None
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _check_sitl_physics_rate(mission: Mission, path: Path, lockstep: bool) -> None:
     """The bundled SITL's own limits on ``physics_rate_hz`` (its inner loops at 250 Hz or
     more, a whole number of physics steps per tick), as the mission's error before the
@@ -409,12 +402,7 @@ def run_with_sitl(
     path = mission_path(mission_ref)
     _check_sitl_physics_rate(mission, path, lockstep)
     out_dir.mkdir(parents=True, exist_ok=True)
-    port = _free_udp_port()
     truth_path = out_dir / TRUTH_FILE
-    cmd, env = sitl_child(
-        mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key,
-        sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
-    )  # fmt: skip
     signing = None
     if signing_key is not None:
         signing = LinkSigning(
@@ -425,11 +413,17 @@ def run_with_sitl(
     log = log_path.open("w")
     children: list[subprocess.Popen[bytes]] = []
 
-    def start_sitl() -> None:
-        # Once our socket is bound: the vehicle's first heartbeat then finds it (a lockstep
-        # vehicle re-sends it only every 0.5 s). Its own session: a terminal's Ctrl-C
-        # reaches this process only, which then lands the vehicle and stops the SITL
-        # itself, instead of the vehicle vanishing mid-flight.
+    def start_sitl(link: MavLink) -> None:
+        # Once our socket is bound, on the port the kernel picked (a port found free and
+        # given up could be another program's by then): the vehicle's first heartbeat then
+        # finds it (a lockstep vehicle re-sends it only every 0.5 s). Its own session: a
+        # terminal's Ctrl-C reaches this process only, which then lands the vehicle and
+        # stops the SITL itself, instead of the vehicle vanishing mid-flight.
+        assert link.local_port is not None  # a udpin link
+        cmd, env = sitl_child(
+            mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
+            sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
+        )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True))  # fmt: skip
 
@@ -451,7 +445,7 @@ def run_with_sitl(
 
     try:
         code, summary, _ = run_offboard(
-            mission, f"udpin://127.0.0.1:{port}", out_dir, setpoint_mode=setpoint_mode,
+            mission, "udpin://127.0.0.1:0", out_dir, setpoint_mode=setpoint_mode,
             lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
             quiet_streams=True,  # the SITL's api link is ours alone

@@ -223,22 +223,25 @@ Event = Heartbeat | StateUpdate | StatusText | CommandAck | LandedState | Global
 
 def mavutil_address(url: str) -> tuple[str, int | None]:
     """``(device, baud)`` for mavutil from one of our URL forms; ValueError otherwise."""
+    forms = "udpin://, udpout://, udp://, tcp:// or serial://"
     scheme, sep, rest = url.partition("://")
     if not sep:
-        raise ValueError(f"link URL {url!r}: expected udpin://, udpout://, udp://, tcp:// or serial://")
+        raise ValueError(f"link URL {url!r}: expected {forms}")
     if scheme == "serial":
         device, _, baud = rest.rpartition(":")
         if not device or not baud.isdigit():
             raise ValueError(f"link URL {url!r}: expected serial:///dev/ttyX:baud")
         return device, int(baud)
     host, _, port = rest.rpartition(":")
-    if not port.isdigit() or not 0 < int(port) < 65536:
+    # a listening end may take port 0: the kernel picks a free one (MavLink.local_port)
+    lowest = 0 if scheme in ("udpin", "udp") else 1
+    if not port.isdigit() or not lowest <= int(port) < 65536:
         raise ValueError(f"link URL {url!r}: expected {scheme}://host:port")
     if scheme in ("udpin", "udp"):
         return f"udpin:{host or '0.0.0.0'}:{port}", None
     if scheme in ("udpout", "tcp"):
         return f"{scheme}:{host or '127.0.0.1'}:{port}", None
-    raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}")
+    raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}, expected {forms}")
 
 
 STATUSTEXT_CHUNK = 50  # characters of text per STATUSTEXT
@@ -349,6 +352,11 @@ class MavLink:
         self._timesync_pending: dict[int, float] = {}
 
     # -- lifecycle ------------------------------------------------------------------------
+
+    @property
+    def local_port(self) -> int | None:
+        """The UDP port a listening link (udpin) is bound to; None on other links."""
+        return int(self.conn.port.getsockname()[1]) if self._udp_server else None
 
     def close(self) -> None:
         self._settle_received()

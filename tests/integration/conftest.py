@@ -9,7 +9,6 @@ from __future__ import annotations
 import ast
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -26,31 +25,10 @@ from pymavlink import mavutil
 
 from mission.scheduling import use_realtime_priority
 from mission.schema import ConfigError
+from tests.helpers.ports import free_udp_ports
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids
-
-
-# Ports handed out by free_udp_ports: below the kernel's ephemeral range (which it gives to
-# every bind to port 0, so a port picked there, closed and used later can be taken by
-# another test's socket meanwhile), one block per xdist worker, counting up.
-_PORT_BLOCK = 1500
-_next_port = 20000 + _PORT_BLOCK * int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
-
-
-def free_udp_ports(count: int) -> list[int]:
-    """``count`` distinct UDP ports on 127.0.0.1, free now and not the kernel's to hand out."""
-    global _next_port
-    ports: list[int] = []
-    while len(ports) < count:
-        port, _next_port = _next_port, _next_port + 1
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        ports.append(port)
-    return ports
 
 
 @dataclass

@@ -36,6 +36,7 @@ from mission.relay import (
     run_relay_command,
 )
 from mission.schema import ConfigError
+from tests.helpers.ports import free_udp_ports
 
 pytestmark = pytest.mark.integration
 
@@ -45,12 +46,6 @@ CHUNK = 50  # datagrams sent before waiting for the relay: no burst overflows a 
 WAIT_S = 3.0
 ATTEMPTS = 6  # for the timing bounds only (best_of): the suite runs 4 workers on 2 cores
 T = TypeVar("T")
-
-
-def _socket_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind((LOOPBACK, 0))
-        return sock.getsockname()[1]
 
 
 def _socket() -> socket.socket:
@@ -616,7 +611,7 @@ def test_that_the_sitl_vehicle_and_an_offboard_peer_talk_through_a_target_first_
 ):
     """As with PX4 SITL: the vehicle sends first, to the relay; the offboard side listens
     (udpin) on the relay's target port and answers the relay, which answers the vehicle."""
-    offboard_port = _socket_port()
+    (offboard_port,) = free_udp_ports(1)
     relay = Relay(
         target=(LOOPBACK, offboard_port),
         mode=Mode.TARGET_FIRST,

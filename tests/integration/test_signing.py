@@ -44,6 +44,7 @@ from sitl_plant.mavlink_server import (
 )
 from sitl_plant.truth_log import read_truth_log
 from sitl_plant.vehicle import Vehicle
+from tests.helpers.ports import free_udp_ports
 
 pytestmark = pytest.mark.integration
 
@@ -384,10 +385,8 @@ def test_that_the_wire_config_and_the_link_config_never_show_the_key():
 def test_that_the_offboard_link_signs_and_drops_unsigned_or_forged_telemetry():
     """A fake vehicle on loopback: what the link sends is signed; what it receives is
     used only when signed with the key (``require_signed``), counted by reason."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind((LOOPBACK, 0))
-        port = probe.getsockname()[1]
-    link = MavLink(f"udpin://{LOOPBACK}:{port}", StateEstimator(), signing=LinkSigning(KEY.secret))
+    link = MavLink(f"udpin://{LOOPBACK}:0", StateEstimator(), signing=LinkSigning(KEY.secret))
+    port = link.local_port
     vehicle = _socket()
     try:
         vehicle_mav, stranger, wrong = (
@@ -687,7 +686,7 @@ def test_that_a_stranger_changes_nothing_in_a_signed_flight_and_is_counted(
     clean, _ = signed_flight
     mission = load_mission("helix")
     assert mission.wind.is_calm
-    offboard_port = _free_port()
+    (offboard_port,) = free_udp_ports(1)
     truth = tmp_path / "truth.csv"
     monkeypatch.setenv("FLMPC_SIGNING_KEY", PASSPHRASE)  # the SITL child's key (conftest env)
     attack = Attack()
@@ -741,12 +740,6 @@ def test_that_a_stranger_changes_nothing_in_a_signed_flight_and_is_counted(
     assert link["unsigned"] == attack.telemetry_unsigned == 6
     assert link["bad_signature"] == attack.telemetry_bad_signature == 1
     _no_key_material(tmp_path)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind((LOOPBACK, 0))
-        return int(sock.getsockname()[1])
 
 
 def test_that_a_bad_key_file_exits_2_naming_the_option(tmp_path, capsys):

@@ -12,7 +12,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ from offboard.link import MavLink
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.telemetry import StateEstimator
 from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
+from tests.helpers.ports import free_udp_ports
 
 REPO = Path(__file__).resolve().parents[2]
 HOVER = controller_model(load_airframe("sih-quadx")).hover_thrust_normalized
@@ -41,12 +41,6 @@ duration_s: {FLY_S}
 start: {{takeoff_altitude_m: {TAKEOFF_M}}}
 trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
 """
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 @dataclass
@@ -64,7 +58,7 @@ def _fly(tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehic
     """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
     ``connect:`` names the link) against the scripted vehicle; returns when the process
     has exited."""
-    port = _free_port()
+    (port,) = free_udp_ports(1)
     mission = tmp / "mission.yaml"
     mission.write_text(MISSION + f"connect: udpin://127.0.0.1:{port}\n")  # the link without --connect
     vehicle = ArduCopterLike(port, hover_thrust=HOVER, heartbeat_s=0.25, **vehicle_options).start()
@@ -176,8 +170,8 @@ def test_that_ctrl_c_during_takeoff_brakes_lands_and_disarms(tmp_path):
 
 
 def test_that_arming_refused_throughout_gives_the_vehicles_reason_and_the_window():
-    port = _free_port()
-    link = MavLink(f"udpin://127.0.0.1:{port}", StateEstimator())
+    link = MavLink("udpin://127.0.0.1:0", StateEstimator())
+    port = link.local_port
     vehicle = ArduCopterLike(port, guid_options=8, arm_refused_s=1e9, heartbeat_s=0.1).start()
     said: list[str] = []
     cfg = OffboardConfig(setpoint_mode="attitude", rate_hz=50.0, duration_s=1.0, takeoff_altitude_m=1.5,

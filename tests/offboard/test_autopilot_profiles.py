@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import socket
 import time
 from collections.abc import Iterator
 
@@ -120,10 +119,8 @@ def test_that_lockstep_becomes_real_time_on_ardupilot_and_stays_on_px4():
 @pytest.fixture
 def linked(request) -> Iterator[tuple[MavLink, ArduCopterLike]]:
     options = getattr(request, "param", {})
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    link = MavLink(f"udpin://127.0.0.1:{port}", StateEstimator())
+    link = MavLink("udpin://127.0.0.1:0", StateEstimator())
+    port = link.local_port
     vehicle = ArduCopterLike(port, heartbeat_s=0.1, **options).start()
     deadline = time.monotonic() + 5.0
     while not link.target_system and time.monotonic() < deadline:

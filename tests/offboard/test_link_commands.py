@@ -16,7 +16,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as ml
 
-from offboard.link import STATE_PAIR_STREAMS, UNUSED_STREAMS, Event, MavLink, StateUpdate
+from offboard.link import STATE_PAIR_STREAMS, UNUSED_STREAMS, Event, MavLink, StateUpdate, mavutil_address
 from offboard.telemetry import StateEstimator
 
 
@@ -59,10 +59,8 @@ class ScriptedVehicle:
 
 @pytest.fixture
 def pair() -> Iterator[tuple[MavLink, ScriptedVehicle]]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    link = MavLink(f"udpin://127.0.0.1:{port}", StateEstimator())
+    link = MavLink("udpin://127.0.0.1:0", StateEstimator())
+    port = link.local_port
     vehicle = ScriptedVehicle()
     vehicle.sock.sendto(vehicle.heartbeat(), ("127.0.0.1", port))
     for _ in range(20):
@@ -143,7 +141,7 @@ def test_that_a_chunked_statustext_is_put_back_together(pair) -> None:
     link, vehicle = pair
     chunks = [REASON[i : i + 50] for i in range(0, len(REASON), 50)]
     assert len(chunks) == 2
-    addr = ("127.0.0.1", link.conn.port.getsockname()[1])
+    addr = ("127.0.0.1", link.local_port)
     vehicle.sock.sendto(_statustext(vehicle, b"Takeoff detected", 0, 0), addr)
     for seq, chunk in enumerate(chunks):
         vehicle.sock.sendto(_statustext(vehicle, chunk, 7, seq), addr)
@@ -153,7 +151,7 @@ def test_that_a_chunked_statustext_is_put_back_together(pair) -> None:
 def test_that_a_lost_chunk_leaves_a_marked_gap(pair) -> None:
     link, vehicle = pair
     text = b"x" * 50 + b"y" * 50 + b"end"
-    addr = ("127.0.0.1", link.conn.port.getsockname()[1])
+    addr = ("127.0.0.1", link.local_port)
     vehicle.sock.sendto(_statustext(vehicle, text[:50], 3, 0), addr)
     vehicle.sock.sendto(_statustext(vehicle, text[100:], 3, 2), addr)  # chunk 1 lost
     assert _texts(link) == ["x" * 50 + "[...]" + "end"]
@@ -161,7 +159,7 @@ def test_that_a_lost_chunk_leaves_a_marked_gap(pair) -> None:
 
 def test_that_texts_never_finished_do_not_pile_up(pair) -> None:
     link, vehicle = pair
-    addr = ("127.0.0.1", link.conn.port.getsockname()[1])
+    addr = ("127.0.0.1", link.local_port)
     for text_id in range(1, 40):
         vehicle.sock.sendto(_statustext(vehicle, b"z" * 50, text_id, 0), addr)
     assert _texts(link) == []
@@ -183,7 +181,7 @@ def test_that_waiting_for_a_lost_ack_keeps_calling_while_waiting(pair) -> None:
 
 def test_that_a_spinning_poll_takes_a_sample_that_comes_within_the_spin_and_says_when_it_slept(pair) -> None:
     link, vehicle = pair
-    address = ("127.0.0.1", link.conn.port.getsockname()[1])
+    address = ("127.0.0.1", link.local_port)
     # the sample is sent while the poll spins: taken without sleeping, nothing missed
     timer = threading.Timer(0.01, lambda: vehicle.sock.sendto(vehicle.odometry(5_000_000), address))
     timer.start()
@@ -196,3 +194,40 @@ def test_that_a_spinning_poll_takes_a_sample_that_comes_within_the_spin_and_says
     assert link.spin_missed
     link.poll(0.01)  # no spin asked for: nothing to miss
     assert not link.spin_missed
+
+
+@pytest.mark.parametrize(
+    ("url", "address"),
+    [
+        ("udpin://0.0.0.0:14540", ("udpin:0.0.0.0:14540", None)),
+        ("udpin://127.0.0.1:0", ("udpin:127.0.0.1:0", None)),  # listen on a port the kernel picks
+        ("udpout://192.168.1.2:14550", ("udpout:192.168.1.2:14550", None)),
+        ("tcp://:5760", ("tcp:127.0.0.1:5760", None)),
+        ("serial:///dev/ttyAMA0:921600", ("/dev/ttyAMA0", 921600)),
+    ],
+)
+def test_that_link_urls_map_to_mavutil_devices(url: str, address: tuple[str, int | None]) -> None:
+    assert mavutil_address(url) == address
+
+
+@pytest.mark.parametrize("url", ["udpout://127.0.0.1:0", "tcp://127.0.0.1:0", "udpin://127.0.0.1:65536",
+                                 "udpin://127.0.0.1:x", "serial:///dev/ttyS0", "ws://host:1", "127.0.0.1:14540"])  # fmt: skip
+def test_that_a_bad_link_url_is_refused_with_the_forms_expected(url: str) -> None:
+    with pytest.raises(ValueError, match="expected"):
+        mavutil_address(url)
+
+
+def test_that_a_link_listening_on_port_0_reports_the_port_it_got() -> None:
+    link = MavLink("udpin://127.0.0.1:0", StateEstimator())
+    try:
+        port = link.local_port
+        assert port is not None and port > 0
+        vehicle = ScriptedVehicle()
+        vehicle.sock.sendto(vehicle.heartbeat(), ("127.0.0.1", port))
+        for _ in range(20):
+            if link.target_system:
+                break
+            link.poll(0.05)
+        assert link.target_system == 1
+    finally:
+        link.close()

@@ -206,19 +206,13 @@ def test_that_the_estimator_never_yields_an_implausible_state_and_accounts_for_e
 # ---------------------------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Wire:
     """A ``MavLink`` listening on loopback (``udpin``), a socket playing the vehicle and
     one playing a stranger. ``pin()`` sends the vehicle's first heartbeat."""
 
     def __init__(self) -> None:
-        self.port = _free_port()
-        self.link = MavLink(f"udpin://127.0.0.1:{self.port}", StateEstimator())
+        self.link = MavLink("udpin://127.0.0.1:0", StateEstimator())
+        self.port = self.link.local_port
         self.vehicle = self._socket()
         self.stranger = self._socket()
 

@@ -144,7 +144,6 @@ def _lockstep_run(tmp_path, name: str, seed: int) -> bytes:
     answered at once with a position setpoint stamped with its time; arm at 2.2 s,
     OFFBOARD at 2.4 s, take off for 1 m up; the SITL stops itself at 5.5 s."""
     import os
-    import socket
     import subprocess
     import sys
 
@@ -152,13 +151,11 @@ def _lockstep_run(tmp_path, name: str, seed: int) -> bytes:
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import common as ml
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
     log = tmp_path / name
     repo = Path(__file__).resolve().parents[2]
     env = dict(os.environ, PYTHONPATH=str(repo))
-    peer = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    peer = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
+    port = peer.port.getsockname()[1]
     proc = subprocess.Popen(
         [sys.executable, "-m", "mission.sitl_launch", "--lockstep", "--sensor-noise",
          "--seed", str(seed), "--duration", "5.5", "--truth-log", str(log), "--no-gcs",
