@@ -16,7 +16,14 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as ml
 
-from offboard.link import STATE_PAIR_STREAMS, UNUSED_STREAMS, Event, MavLink, StateUpdate, mavutil_address
+from offboard.link import (
+    STATE_PAIR_STREAMS,
+    UNUSED_STREAMS,
+    Event,
+    MavLink,
+    StateUpdate,
+    mavutil_address,
+)
 from offboard.telemetry import StateEstimator
 
 
