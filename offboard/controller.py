@@ -8,13 +8,14 @@ fallback), and holds the dynamic-extension states ``xi1 = U1``, ``xi2 = dU1/dt``
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.faults import Fault, FaultCounter
-from offboard.linearization import SingularLinearization, inverse, linearize
+from offboard.linearization import SingularLinearization, inverse, linearize, thrust_acceleration
 from offboard.model import VehicleModel
 from offboard.mpc import CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
 from offboard.observer import DisturbanceObserver
@@ -27,6 +28,10 @@ Vec = NDArray[np.float64]
 
 
 JERK_FEEDBACK = ("auto", "measured", "planned")
+# Steps further apart than this (a stall, lost telemetry) do not take the integrators on
+# along the last step's ramp: the vehicle holds the last setpoint meanwhile.
+MAX_CATCH_UP_PERIODS = 3.0
+THRUST_HISTORY_S = 0.5  # the oldest sample stepped on: older telemetry counts as a lost link (0.5 s)
 JERK = [3, 7, 11]  # jerk entries of W
 # Tilt makes the horizontal jerk, and the autopilot turns the vehicle: those are the
 # planned ones. Vertical jerk is the law's own thrust rate (xi2): measured is exact.
@@ -206,6 +211,8 @@ class FLMPCController:
             if params.observer.enabled
             else None
         )
+        # (step time, thrust sent): what the vehicle flew when a (delayed) sample was measured
+        self._thrust_history: deque[tuple[float, float]] = deque(maxlen=round(THRUST_HISTORY_S * params.rate_hz) + 2)
         self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
         self._xi_min = 0.05 * model.hover_thrust_n
         self.faults = FaultCounter()
@@ -225,6 +232,8 @@ class FLMPCController:
         self.xi1 = self.model.hover_thrust_n if xi1_n is None else xi1_n
         self.xi2 = xi2_n_s
         self._next_jerk: Vec | None = None  # the plan's x, y jerk at the next step (planned_jerk)
+        self._last_inputs: tuple[float, float, Vec] | None = None  # (t, u1, x-y snap) of the last step
+        self._thrust_history.clear()
         if self.observer is not None:
             self.observer.reset()
 
@@ -259,9 +268,23 @@ class FLMPCController:
         the sample ``state`` was predicted from (over the link's latency), which is what
         the observer takes in: differencing its own predictions would read the law's
         acceleration back as disturbance, and a sample stepped on twice adds nothing."""
+        out = self._control(state, measured)
+        if math.isfinite(out.t_s) and math.isfinite(out.thrust_n):
+            self._thrust_history.append((out.t_s, out.thrust_n))
+        return out
+
+    def set_sent_thrust(self, thrust_n: float) -> None:
+        """The thrust the last step's setpoint carried, where it is not the step's
+        ``thrust_n`` (attitude and rate setpoints take it ahead, with the inner loop's
+        lead): what the vehicle flew, which the observer's model of later samples needs."""
+        if self._thrust_history and math.isfinite(thrust_n):
+            self._thrust_history[-1] = (self._thrust_history[-1][0], thrust_n)
+
+    def _control(self, state: VehicleState, measured: VehicleState | None) -> ControlOutput:
         t = state.t_s
         if not state.is_finite():
             return self._hover_hold(t, None, Fault.NONFINITE_STATE)
+        self._catch_up(t)
         rot = quat_to_rotmat(state.q_wxyz)
         ref = self.trajectory.evaluate(np.float64(t) + self._horizon_offsets)
         pd, yd = ref.pos_derivs_m, ref.yaw_derivs
@@ -281,9 +304,18 @@ class FLMPCController:
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
         if self.observer is not None and self.observing:
-            sample = state if measured is None or measured is state or not measured.is_finite() else measured
+            # The acceleration the vehicle had when the sample was measured: its attitude
+            # then, and the thrust sent to it before then. The law's own thrust state, or
+            # the state predicted over the sample's age, lead the measured velocity; the
+            # observer would read that lead as disturbance, in a loop that 40 ms of
+            # delay each way made unstable (docs/controller-parameters.md).
+            if measured is None or measured is state or not measured.is_finite():
+                sample, sample_rot = state, rot
+            else:
+                sample, sample_rot = measured, quat_to_rotmat(measured.q_wxyz)
+            acc = thrust_acceleration(sample_rot, self._thrust_before(sample.t_s), self.model)
             drag = self.model.drag_per_mass_1_s * sample.vel_m_s
-            d_hat = self.observer.update(sample.t_s, sample.vel_m_s, W[[2, 6, 10]] - drag)
+            d_hat = self.observer.update(sample.t_s, sample.vel_m_s, acc - drag)
             if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
                 self.observer.reset()
                 d_hat = self.observer.d_hat
@@ -314,12 +346,46 @@ class FLMPCController:
         thrust = self._advance_thrust(u1)
         # constant snap over the period: exact
         self._next_jerk = W[PLANNED_JERK] + solution.V[:2] * self.period_s
+        self._last_inputs = (t, u1, solution.V[:2])
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=W_ref[0],
             ref_pos_m=pd[0, 0].copy(),
             d_hat=d_hat.copy(), xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status=solution.status,
             used_solver=solution.used_solver, solve_time_s=solution.solve_time_s, fault=fault,
         )  # fmt: skip
+
+    def _thrust_before(self, t_s: float) -> float:
+        """The thrust sent by the last step before ``t_s`` (the oldest kept if none; the
+        law's own before its first step)."""
+        for step_t, thrust in reversed(self._thrust_history):
+            if step_t < t_s:
+                return thrust
+        return self._thrust_history[0][1] if self._thrust_history else self.xi1
+
+    def _catch_up(self, t_s: float) -> None:
+        """Steps follow the samples, not a fixed clock (a 100 Hz stream from a 250 Hz
+        autopilot tick comes 8 and 12 ms apart), and the last step took the integrators
+        and the planned jerk one period on: take them on, or back, to ``t_s`` along that
+        step's inputs instead. A fixed period per step left them a few ms off at every
+        step, which halved the delay the loop stands (docs/controller-parameters.md)."""
+        if self._last_inputs is None:
+            return
+        t_last, u1, snap = self._last_inputs
+        extra = min(max(t_s - t_last, 0.0), MAX_CATCH_UP_PERIODS * self.period_s) - self.period_s
+        if abs(extra) < 1e-9:  # lockstep: the step a period on, as planned
+            return
+        self.xi1 += self.xi2 * extra + 0.5 * u1 * extra * extra
+        self.xi2 += u1 * extra
+        self._clamp_thrust()
+        if self._next_jerk is not None:
+            self._next_jerk = self._next_jerk + snap * extra
+
+    def _clamp_thrust(self) -> None:
+        low, high = self._xi_min, self.model.thrust_max_n
+        if not low <= self.xi1 <= high:
+            # Saturated: stop the thrust ramp so it does not wind up beyond the range.
+            self.xi1 = min(max(self.xi1, low), high)
+            self.xi2 = 0.0
 
     def _advance_thrust(self, u1: float) -> float:
         """Integrate the two thrust integrators exactly over one period; returns the mean
@@ -328,12 +394,8 @@ class FLMPCController:
         mean = self.xi1 + self.xi2 * T / 2.0 + u1 * T * T / 6.0
         self.xi1 += self.xi2 * T + u1 * T * T / 2.0
         self.xi2 += u1 * T
-        low, high = self._xi_min, self.model.thrust_max_n
-        if not low <= self.xi1 <= high:
-            # Saturated: stop the thrust ramp so it does not wind up beyond the range.
-            self.xi1 = min(max(self.xi1, low), high)
-            self.xi2 = 0.0
-        return min(max(mean, 0.0), high)
+        self._clamp_thrust()
+        return min(max(mean, 0.0), self.model.thrust_max_n)
 
     def _hover_hold(self, t: float, state: VehicleState | None, fault: Fault) -> ControlOutput:
         """Fallback law: level the vehicle and hold hover thrust; stop the thrust ramp."""
@@ -354,6 +416,7 @@ class FLMPCController:
         self.xi1 = thrust
         self.xi2 = 0.0
         self._next_jerk = None  # the next plan starts from the measured jerk
+        self._last_inputs = None
         nan_w = np.full(14, np.nan)
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=np.zeros(4), W=nan_w, reference_W=nan_w,

@@ -53,6 +53,14 @@ def wrap_angle(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def thrust_acceleration(rot: Vec, thrust_n: float, model: VehicleModel) -> Vec:
+    """Nominal acceleration (world, z up) of thrust ``thrust_n`` along the body z axis of
+    ``rot``, with gravity: the acceleration entries of ``W``."""
+    acc = (thrust_n / model.mass_kg) * rot[:, 2]
+    acc[2] -= model.gravity_m_s2
+    return acc
+
+
 def linearize(
     pos_m: Vec,
     vel_m_s: Vec,
@@ -110,8 +118,7 @@ def linearize(
     )
     world = rot @ body
     thrust_dir = world[:, 0]
-    acc = a_body * thrust_dir
-    acc[2] -= model.gravity_m_s2
+    acc = thrust_acceleration(rot, xi1_n, model)
     jerk = da_body * thrust_dir + a_body * world[:, 1]
     alpha_p = world[:, 2]
 

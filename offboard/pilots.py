@@ -22,7 +22,13 @@ from offboard.controller import ControlOutput, FLMPCController
 from offboard.model import VehicleModel
 from offboard.reference import Trajectory
 from offboard.rotations import quat_multiply
-from offboard.setpoints import PositionSetpoint, Setpoint, SetpointMode, make_setpoint
+from offboard.setpoints import (
+    PositionSetpoint,
+    Setpoint,
+    SetpointMode,
+    make_setpoint,
+    thrust_ahead_n,
+)
 from offboard.state import VehicleState
 
 Array = NDArray[np.float64]
@@ -94,6 +100,7 @@ class FlmpcPilot:
         if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
+        self.controller.set_sent_thrust(thrust_ahead_n(out, self.controller.period_s, self.lead_s))
         return PilotStep(setpoint, out, out.ref_pos_m)
 
     def resume(self, state: VehicleState) -> None:

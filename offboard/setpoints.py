@@ -145,7 +145,8 @@ def lead_time_s(
     return period_s + (lag if model_lag else 0.0)
 
 
-def _thrust_ahead(output: ControlOutput, period_s: float, lead_s: float) -> float:
+def thrust_ahead_n(output: ControlOutput, period_s: float, lead_s: float) -> float:
+    """The thrust (N) a setpoint taken ``lead_s`` ahead carries."""
     # ``thrust_n`` is the mean over the coming period; beyond it, follow the thrust ramp
     # (``xi1`` is already the value at the end of the period, ``xi2`` its slope).
     if lead_s <= period_s:
@@ -174,7 +175,7 @@ def make_setpoint(
         q, w = propagate_attitude(state.q_wxyz, state.rates_rad_s, output.torque_n_m, model, lead_s)
     else:
         q, w = flat
-    thrust = normalize_thrust(_thrust_ahead(output, period_s, lead_s), model)
+    thrust = normalize_thrust(thrust_ahead_n(output, period_s, lead_s), model)
     rates_frd = frames.flu_to_frd(w)
     if mode == "rates":
         return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)

@@ -118,6 +118,15 @@ def test_that_attitude_setpoints_through_a_lossy_delayed_link_at_most_double_the
     assert lossy <= 2.0 * clean_rmse_m
 
 
+def test_that_twice_that_delay_each_way_still_flies_the_helix(clean_rmse_m: float) -> None:
+    """40 +- 10 ms each way (a loaded companion computer's telemetry path): the observer
+    models each sample with the thrust sent before it was measured. With the law's own
+    thrust and the predicted attitude instead, this flight diverged (48.9 m RMSE)."""
+    slow = fly("auto", delay_ms=40.0, jitter_ms=10.0, loss=0.1)
+    print(f"attitude mode, helix {DURATION_S:g} s: 40 +- 10 ms and 10 % loss each way {slow:.4f} m")
+    assert slow <= 1.5 * clean_rmse_m
+
+
 def test_that_the_measured_jerk_through_the_same_link_is_what_failed(clean_rmse_m: float) -> None:
     """Why ``auto`` takes the plan's jerk with an inner loop: the measured one, through
     the same link, multiplies the error (1.1 m in the investigation, 25x)."""

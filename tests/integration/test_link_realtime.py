@@ -14,8 +14,7 @@ import pytest
 
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
-
-from .conftest import free_udp_ports
+from tests.helpers.ports import free_udp_ports
 
 # real time: at a real-time priority where granted (conftest.realtime_priority)
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("realtime_priority")]

@@ -1,0 +1,75 @@
+"""The law's own states between steps that do not come a period apart (a real-time loop
+locked to a 100 Hz stream from a 250 Hz autopilot tick steps 8 and 12 ms apart), and
+what the observer takes the vehicle to have flown when a sample is older than the step."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mission.trajectories import Helix
+from offboard.controller import MAX_CATCH_UP_PERIODS, ControllerParams, FLMPCController
+from offboard.model import VehicleModel
+from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
+from offboard.state import VehicleState
+
+MODEL = VehicleModel(2.0, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39), drag_per_mass_1_s=0.1)
+LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+PERIOD = 0.01
+
+
+def _state(t_s: float, z_m: float = 0.0, q=LEVEL) -> VehicleState:
+    return VehicleState(t_s, np.array([0.0, 0.0, z_m]), np.zeros(3), np.asarray(q, float), np.zeros(3))
+
+
+def _thrust_at_step_start(out) -> float:
+    """``xi1`` the step linearised at: level, ``W``'s vertical acceleration is xi1/m - g."""
+    return (out.W[10] + MODEL.gravity_m_s2) * MODEL.mass_kg
+
+
+@pytest.mark.parametrize("gap_s", [0.008, 0.010, 0.012, 0.0, 0.5])
+def test_that_a_step_takes_the_thrust_integrators_to_its_own_time(gap_s: float) -> None:
+    """The first step ramps the thrust (the vehicle is 1 m below the reference); the next
+    step starts from the thrust polynomial evaluated ``gap_s`` after it, capped at
+    MAX_CATCH_UP_PERIODS (beyond, the vehicle holds the last setpoint, not the ramp)."""
+    law = FLMPCController(MODEL, ControllerParams(), Helix())
+    first = law.update(_state(0.0, z_m=-1.0))
+    u1 = first.xi2_n_s / PERIOD  # from xi2 = 0: the step's thrust acceleration
+    assert abs(u1) > 1.0  # a ramp worth checking
+    xi1_0 = first.xi1_n - 0.5 * u1 * PERIOD * PERIOD  # back to the step's start (xi2 was 0)
+    second = law.update(_state(gap_s, z_m=-1.0))
+    s = min(gap_s, MAX_CATCH_UP_PERIODS * PERIOD)
+    assert _thrust_at_step_start(second) == pytest.approx(xi1_0 + 0.5 * u1 * s * s, abs=1e-9)
+
+
+def test_that_steps_a_period_apart_start_where_the_last_one_left_the_thrust() -> None:
+    law = FLMPCController(MODEL, ControllerParams(), Helix())
+    out = law.update(_state(0.13, z_m=-1.0))
+    # 0.14 - 0.13 is not 0.01 in floating point: lockstep stays exactly on the plan
+    assert _thrust_at_step_start(law.update(_state(0.14, z_m=-1.0))) == pytest.approx(out.xi1_n, abs=1e-12)
+
+
+def test_that_a_delayed_sample_is_modelled_with_the_thrust_sent_before_it_and_its_own_attitude() -> None:
+    """A vehicle hanging still at a 0.3 rad roll, seen 30 ms late: the observer's model
+    acceleration is the thrust the pilot sent before the sample along the *sample's* tilt
+    (the predicted state's is level, and the law's thrust state another), so the estimate
+    explains the stillness: d_hat = -(T_sent R e3 / m - g e3)."""
+    law = FLMPCController(MODEL, ControllerParams(), Helix())
+    assert law.observer is not None
+    sent = [18.0, 19.0, 20.0, 21.0]
+    tilted = rotmat_to_quat(rotmat_from_euler_zyx(0.3, 0.0, 0.0))
+    for k, thrust in enumerate(sent):
+        t = k * PERIOD
+        measured = _state(t - 0.03, q=tilted)
+        law.update(_state(t), measured)  # predicted: level
+        law.set_sent_thrust(thrust)
+    law.observer.reset()
+    law.update(_state(0.04), _state(0.005, q=tilted))
+    d_hat = law.update(_state(0.05), _state(0.015, q=tilted)).d_hat
+    # samples at 5 and 15 ms: the thrusts sent at 0 and 10 ms (18 and 19 N), averaged
+    roll = 0.3
+    expected_thrust = 0.5 * (18.0 + 19.0)
+    expected = -np.array([0.0, -math.sin(roll), math.cos(roll)]) * expected_thrust / MODEL.mass_kg
+    expected[2] += MODEL.gravity_m_s2
+    blend = 1.0 - math.exp(-ControllerParams().observer.bandwidth_rad_s * 0.01)
+    np.testing.assert_allclose(d_hat, blend * expected, atol=1e-9)
