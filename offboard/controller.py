@@ -273,13 +273,6 @@ class FLMPCController:
             self._thrust_history.append((out.t_s, out.thrust_n))
         return out
 
-    def set_sent_thrust(self, thrust_n: float) -> None:
-        """The thrust the last step's setpoint carried, where it is not the step's
-        ``thrust_n`` (attitude and rate setpoints take it ahead, with the inner loop's
-        lead): what the vehicle flew, which the observer's model of later samples needs."""
-        if self._thrust_history and math.isfinite(thrust_n):
-            self._thrust_history[-1] = (self._thrust_history[-1][0], thrust_n)
-
     def _control(self, state: VehicleState, measured: VehicleState | None) -> ControlOutput:
         t = state.t_s
         if not state.is_finite():

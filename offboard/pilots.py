@@ -27,7 +27,6 @@ from offboard.setpoints import (
     Setpoint,
     SetpointMode,
     make_setpoint,
-    thrust_ahead_n,
 )
 from offboard.state import VehicleState
 
@@ -99,8 +98,7 @@ class FlmpcPilot:
         out = self.controller.update(state, measured)
         if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
-        setpoint = make_setpoint(self.mode, out, state, self.model, self.controller.period_s, self.lead_s)
-        self.controller.set_sent_thrust(thrust_ahead_n(out, self.controller.period_s, self.lead_s))
+        setpoint = make_setpoint(self.mode, out, state, self.model, self.lead_s)
         return PilotStep(setpoint, out, out.ref_pos_m)
 
     def resume(self, state: VehicleState) -> None:

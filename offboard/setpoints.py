@@ -145,21 +145,11 @@ def lead_time_s(
     return period_s + (lag if model_lag else 0.0)
 
 
-def thrust_ahead_n(output: ControlOutput, period_s: float, lead_s: float) -> float:
-    """The thrust (N) a setpoint taken ``lead_s`` ahead carries."""
-    # ``thrust_n`` is the mean over the coming period; beyond it, follow the thrust ramp
-    # (``xi1`` is already the value at the end of the period, ``xi2`` its slope).
-    if lead_s <= period_s:
-        return output.thrust_n
-    return output.xi1_n + output.xi2_n_s * (lead_s - period_s)
-
-
 def make_setpoint(
     mode: SetpointMode,
     output: ControlOutput,
     state: VehicleState,
     model: VehicleModel,
-    period_s: float,
     lead_s: float,
 ) -> Setpoint:
     """The setpoint (NED/FRD) for one control step: ``output`` computed from ``state``
@@ -175,7 +165,11 @@ def make_setpoint(
         q, w = propagate_attitude(state.q_wxyz, state.rates_rad_s, output.torque_n_m, model, lead_s)
     else:
         q, w = flat
-    thrust = normalize_thrust(thrust_ahead_n(output, period_s, lead_s), model)
+    # Only the attitude lags: the autopilot applies thrust at once, so it is the law's for
+    # the coming period. Taken ahead with the attitude, it led the vehicle's thrust by the
+    # inner loop's lag, which a link delay of 20 ms each way made unstable from a hover
+    # (docs/controller-parameters.md).
+    thrust = normalize_thrust(output.thrust_n, model)
     rates_frd = frames.flu_to_frd(w)
     if mode == "rates":
         return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -57,7 +58,7 @@ def test_that_the_controller_at_hover_asks_for_the_level_attitude_with_ned_yaw(y
         Waypoint(target_m=(0.0, 0.0, 0.0), yaw_rad=yaw_enu, duration_s=10.0),
     )
     output = controller.update(_hover_state(yaw_enu))
-    sp = make_setpoint("attitude", output, _hover_state(yaw_enu), MODEL, PERIOD, 0.2)
+    sp = make_setpoint("attitude", output, _hover_state(yaw_enu), MODEL, 0.2)
     assert isinstance(sp, AttitudeSetpoint)
     yaw_ned = frames.yaw_enu_to_ned(yaw_enu)
     level_ned = np.array([math.cos(yaw_ned / 2), 0.0, 0.0, math.sin(yaw_ned / 2)])
@@ -69,7 +70,7 @@ def test_that_the_controller_at_hover_asks_for_the_level_attitude_with_ned_yaw(y
 def test_that_hover_thrust_normalises_to_the_models_hover_fraction():
     out = _output(MODEL.hover_thrust_n, np.zeros(3))
     for mode in ("attitude", "rates", "torque"):
-        sp = make_setpoint(mode, out, _hover_state(), MODEL, PERIOD, PERIOD)
+        sp = make_setpoint(mode, out, _hover_state(), MODEL, PERIOD)
         assert sp.thrust_norm == pytest.approx(MODEL.hover_thrust_normalized, abs=1e-12)
 
 
@@ -78,12 +79,12 @@ def test_that_a_known_torque_gives_the_expected_propagated_rate():
     torque_flu = np.array([0.5, 0.0, 0.0])
     out = _output(MODEL.hover_thrust_n, torque_flu)
     lead = 0.2
-    sp = make_setpoint("rates", out, _hover_state(), MODEL, PERIOD, lead)
+    sp = make_setpoint("rates", out, _hover_state(), MODEL, lead)
     assert isinstance(sp, RatesSetpoint)
     assert_allclose(sp.body_rates_frd, [0.5 * lead / 1.25, 0.0, 0.0], atol=1e-12)
     # Pitch in FLU (+y, nose down) is pitch in FRD with the sign flipped (nose up +y).
     out = _output(MODEL.hover_thrust_n, np.array([0.0, 0.25, 0.0]))
-    sp = make_setpoint("rates", out, _hover_state(), MODEL, PERIOD, lead)
+    sp = make_setpoint("rates", out, _hover_state(), MODEL, lead)
     assert_allclose(sp.body_rates_frd, [0.0, -0.25 * lead / 1.25, 0.0], atol=1e-12)
 
 
@@ -109,11 +110,20 @@ def test_that_a_spinning_free_body_conserves_its_angular_momentum():
 
 def test_that_torque_is_normalised_per_axis_in_frd_and_clipped():
     sp = make_setpoint(
-        "torque", _output(20.0, np.array([1.0, 1.0, 1.0])), _hover_state(), MODEL, PERIOD, 0.0
+        "torque", _output(20.0, np.array([1.0, 1.0, 1.0])), _hover_state(), MODEL, 0.0
     )
     assert isinstance(sp, TorqueSetpoint)
     assert_allclose(sp.torque_norm_frd, [0.5, -0.5, -1.0])
     assert_allclose(normalize_torque(np.array([-0.25, 0.0, 0.1]), MODEL), [-0.125, 0.0, -0.2])
+
+
+@pytest.mark.parametrize("mode", ["attitude", "rates"])
+def test_that_the_thrust_sent_is_the_laws_for_the_coming_period_not_taken_ahead(mode):
+    """The attitude is taken a lag ahead; the thrust, which the autopilot applies at once,
+    is the step's mean over the period even while the thrust ramps."""
+    ramping = dataclasses.replace(_output(20.0, np.zeros(3)), xi1_n=21.0, xi2_n_s=50.0)
+    sp = make_setpoint(mode, ramping, _hover_state(), MODEL, 0.3)
+    assert sp.thrust_norm == pytest.approx(20.0 / MODEL.thrust_max_n)
 
 
 def test_that_lead_time_adds_the_inner_loop_lag_only_when_modelled():

@@ -51,25 +51,20 @@ def test_that_steps_a_period_apart_start_where_the_last_one_left_the_thrust() ->
 
 def test_that_a_delayed_sample_is_modelled_with_the_thrust_sent_before_it_and_its_own_attitude() -> None:
     """A vehicle hanging still at a 0.3 rad roll, seen 30 ms late: the observer's model
-    acceleration is the thrust the pilot sent before the sample along the *sample's* tilt
-    (the predicted state's is level, and the law's thrust state another), so the estimate
-    explains the stillness: d_hat = -(T_sent R e3 / m - g e3)."""
+    acceleration is the thrust of the last step before each sample along the *sample's*
+    tilt (the predicted state is level, and the law's thrust state has moved on), so the
+    estimate explains the stillness: d_hat = -(T R e3 / m - g e3)."""
     law = FLMPCController(MODEL, ControllerParams(), Helix())
     assert law.observer is not None
-    sent = [18.0, 19.0, 20.0, 21.0]
     tilted = rotmat_to_quat(rotmat_from_euler_zyx(0.3, 0.0, 0.0))
-    for k, thrust in enumerate(sent):
-        t = k * PERIOD
-        measured = _state(t - 0.03, q=tilted)
-        law.update(_state(t), measured)  # predicted: level
-        law.set_sent_thrust(thrust)
+    sent = [law.update(_state(k * PERIOD, z_m=-1.0), _state(k * PERIOD - 0.03, q=tilted)).thrust_n for k in range(4)]
+    assert sent[1] != sent[0]  # a ramp: which step's thrust is taken matters
     law.observer.reset()
     law.update(_state(0.04), _state(0.005, q=tilted))
     d_hat = law.update(_state(0.05), _state(0.015, q=tilted)).d_hat
-    # samples at 5 and 15 ms: the thrusts sent at 0 and 10 ms (18 and 19 N), averaged
-    roll = 0.3
-    expected_thrust = 0.5 * (18.0 + 19.0)
-    expected = -np.array([0.0, -math.sin(roll), math.cos(roll)]) * expected_thrust / MODEL.mass_kg
+    # the samples at 5 and 15 ms: the thrusts of the steps at 0 and 10 ms, averaged
+    mean_thrust = 0.5 * (sent[0] + sent[1])
+    expected = -np.array([0.0, -math.sin(0.3), math.cos(0.3)]) * mean_thrust / MODEL.mass_kg
     expected[2] += MODEL.gravity_m_s2
-    blend = 1.0 - math.exp(-ControllerParams().observer.bandwidth_rad_s * 0.01)
+    blend = 1.0 - math.exp(-ControllerParams().observer.bandwidth_rad_s * PERIOD)
     np.testing.assert_allclose(d_hat, blend * expected, atol=1e-9)
