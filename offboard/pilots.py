@@ -38,7 +38,8 @@ MAX_PREDICTION_S = 0.2  # older telemetry is not extrapolated further (stale-lin
 class PilotStep:
     setpoint: Setpoint
     output: ControlOutput | None  # the FL-MPC's step; None for the baseline
-    ref_pos_m: Array  # reference position now (z-up world)
+    # the reference where the sample is: at its own time, not the step's (z-up world)
+    ref_pos_m: Array
 
 
 class Pilot(Protocol):
@@ -99,7 +100,7 @@ class FlmpcPilot:
         if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.lead_s)
-        return PilotStep(setpoint, out, out.ref_pos_m)
+        return PilotStep(setpoint, out, out.ref_pos_m if state is measured else _reference_at(self.trajectory, measured))
 
     def resume(self, state: VehicleState) -> None:
         self.controller.resume(state)
@@ -107,6 +108,12 @@ class FlmpcPilot:
 
     def set_observing(self, on: bool) -> None:
         self.controller.set_observing(on)
+
+
+def _reference_at(trajectory: Trajectory, sample: VehicleState) -> Array:
+    """The reference position at the sample's time: a sample ``age`` old compared with the
+    reference now would count the reference's motion meanwhile as error."""
+    return trajectory.evaluate(np.array([sample.t_s])).pos_derivs_m[0, 0]
 
 
 class PositionTargetPilot:
@@ -128,7 +135,7 @@ class PositionTargetPilot:
             yaw_ned_rad=frames.yaw_enu_to_ned(yaw),
             yaw_rate_ned_rad_s=-yaw_rate,  # ENU yaw turns counter-clockwise, NED clockwise
         )
-        return PilotStep(setpoint, None, pos)
+        return PilotStep(setpoint, None, pos if age_s <= 0.0 else _reference_at(self.trajectory, state))
 
     def resume(self, state: VehicleState) -> None:
         pass  # the autopilot's own controller holds all the state
