@@ -42,10 +42,21 @@ def _hovering_in_offboard(airframe_name: str) -> Vehicle:
     assert vehicle.command_set_mode(
         int(ModeFlag.CUSTOM_MODE_ENABLED), MainMode.OFFBOARD, 0
     ).accepted
-    while vehicle.t_s < 8.0:  # climb to ~4 m, then settle in a hover
+    while vehicle.t_s < 8.0:  # climb to ~4 m, then hover thrust: still climbing at ~2 m/s
         vehicle.set_attitude_target(
             level, free, 1.05 * hover if vehicle.height_above_ground_m < 4.0 else hover
         )
+        vehicle.step(0.01)
+    return vehicle
+
+
+def _hovering_still(airframe_name: str) -> Vehicle:
+    """As above, then the climb taken out: a hover at rest, as after PX4's takeoff."""
+    vehicle = _hovering_in_offboard(airframe_name)
+    hover = vehicle.airframe.hover_thrust_normalized
+    while vehicle.t_s < 14.0:
+        climb = vehicle_state_from_truth(0.0, vehicle.plant_state).vel_m_s[2]
+        vehicle.set_attitude_target((1.0, 0.0, 0.0, 0.0), (math.nan,) * 3, hover * (1.0 - 0.3 * climb))
         vehicle.step(0.01)
     return vehicle
 
@@ -132,3 +143,53 @@ def test_that_the_measured_jerk_through_the_same_link_is_what_failed(clean_rmse_
     the same link, multiplies the error (1.1 m in the investigation, 25x)."""
     measured = fly("measured", delay_ms=20.0, jitter_ms=10.0, loss=0.1)
     assert measured >= 5.0 * clean_rmse_m
+
+
+def fly_stream_locked(delay_ms: float, duration_s: float = 10.0) -> float:
+    """The helix from a hover at rest, timed as the real-time loop and the SITL time it:
+    the vehicle streams its state at 100 Hz on its 4 ms tick (8 and 12 ms apart), the law
+    steps on each sample as it arrives (or 15 ms after the last step without one), and
+    each way takes ``delay_ms``. Returns the largest error (m) over the last third."""
+    mission = load_mission("helix")
+    model = controller_model(load_airframe(mission.airframe))
+    vehicle = _hovering_still(mission.airframe)
+    period = 1.0 / mission.controller.rate_hz
+    il = mission.inner_loop
+    lead = lead_time_s("attitude", period, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag)
+    start = vehicle_state_from_truth(0.0, vehicle.plant_state)
+    yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
+    trajectory = Relative(build_trajectory(mission.trajectory, duration_s), tuple(start.pos_m), yaw)
+    law = FLMPCController(model, mission.controller, trajectory, inner_loop=True)
+    pilot = FlmpcPilot(law, model, "attitude", lead)
+    downlink: deque = deque()
+    uplink: deque = deque()
+    latest, last_sent, last_step, errors = None, -1.0, -1.0, []
+    for k in range(round(duration_s / TICK_S)):
+        t = k * TICK_S
+        if k % 4 == 0 and t - last_sent >= period - 1e-9:
+            last_sent = t
+            sample = vehicle_state_from_truth(t, vehicle.plant_state)
+            downlink.append((t + delay_ms * 1e-3, sample))
+            errors.append(float(np.linalg.norm(sample.pos_m - trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0])))
+        fresh = False
+        while downlink and downlink[0][0] <= t + 1e-9:
+            latest, fresh = downlink.popleft()[1], True
+        due = (fresh and t - last_step >= 0.5 * period - 1e-9) or t - last_step >= 1.5 * period - 1e-9
+        if latest is not None and due:
+            last_step = t
+            uplink.append((t + delay_ms * 1e-3, pilot.step(latest, t - latest.t_s).setpoint))
+        while uplink and uplink[0][0] <= t + 1e-9:
+            sp = uplink.popleft()[1]
+            assert isinstance(sp, AttitudeSetpoint)
+            vehicle.set_attitude_target(sp.q_ned_frd, sp.body_rates_frd, sp.thrust_norm)
+        vehicle.step(TICK_S)
+    return max(errors[len(errors) * 2 // 3 :])
+
+
+def test_that_from_a_hover_the_stream_locked_loop_stands_20_ms_each_way() -> None:
+    """The real-time loop's own timing from a hover at rest: with the thrust taken a lag
+    ahead with the attitude (as before) the vertical loop kept oscillating here (0.10 m), and at 30 ms it diverged; with steps a fixed
+    period apart in the law's integrators it stood 25 ms each way."""
+    tail = fly_stream_locked(20.0)
+    print(f"attitude mode, helix from a hover, stream-locked steps, 20 ms each way: largest error over the last third {tail:.4f} m")
+    assert tail < 0.02
