@@ -22,12 +22,7 @@ from offboard.controller import ControlOutput, FLMPCController
 from offboard.model import VehicleModel
 from offboard.reference import Trajectory
 from offboard.rotations import quat_multiply
-from offboard.setpoints import (
-    PositionSetpoint,
-    Setpoint,
-    SetpointMode,
-    make_setpoint,
-)
+from offboard.setpoints import PositionSetpoint, Setpoint, SetpointMode, make_setpoint
 from offboard.state import VehicleState
 
 Array = NDArray[np.float64]

@@ -19,7 +19,7 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.sim import vehicle_state_from_truth
 from mission.trajectories import Relative, build_trajectory
-from offboard.controller import FLMPCController
+from offboard.controller import ControllerParams, FLMPCController
 from offboard.pilots import FlmpcPilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import AttitudeSetpoint, lead_time_s
@@ -61,25 +61,33 @@ def _hovering_still(airframe_name: str) -> Vehicle:
     return vehicle
 
 
+def _helix_from_here(
+    vehicle: Vehicle, params: ControllerParams, duration_s: float
+) -> tuple[Relative, FlmpcPilot]:
+    """The helix mission's reference from the vehicle's pose, and the FL-MPC flying it in
+    attitude mode with the mission's inner-loop lead."""
+    mission = load_mission("helix")
+    model = controller_model(load_airframe(mission.airframe))
+    il = mission.inner_loop
+    lead = lead_time_s(
+        "attitude", 1.0 / params.rate_hz, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag
+    )
+    start = vehicle_state_from_truth(0.0, vehicle.plant_state)
+    yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
+    trajectory = Relative(build_trajectory(mission.trajectory, duration_s), tuple(start.pos_m), yaw)
+    law = FLMPCController(model, params, trajectory, inner_loop=True)
+    return trajectory, FlmpcPilot(law, model, "attitude", lead)
+
+
 def fly(
     jerk_feedback: str, delay_ms: float = 0.0, jitter_ms: float = 0.0, loss: float = 0.0
 ) -> float:
     """Whole-run 3D RMSE (m, true state) of the helix in attitude mode."""
     mission = load_mission("helix")
     params = dataclasses.replace(mission.controller, jerk_feedback=jerk_feedback)
-    model = controller_model(load_airframe(mission.airframe))
     vehicle = _hovering_in_offboard(mission.airframe)
     period = 1.0 / params.rate_hz
-    il = mission.inner_loop
-    lead = lead_time_s(
-        "attitude", period, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag
-    )
-    start = vehicle_state_from_truth(0.0, vehicle.plant_state)
-    yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
-    trajectory = Relative(build_trajectory(mission.trajectory, DURATION_S), tuple(start.pos_m), yaw)
-    pilot = FlmpcPilot(
-        FLMPCController(model, params, trajectory, inner_loop=True), model, "attitude", lead
-    )
+    trajectory, pilot = _helix_from_here(vehicle, params, DURATION_S)
     rng = np.random.default_rng(7)
     downlink: deque = deque()
     uplink: deque = deque()
@@ -151,16 +159,9 @@ def fly_stream_locked(delay_ms: float, duration_s: float = 10.0) -> float:
     steps on each sample as it arrives (or 15 ms after the last step without one), and
     each way takes ``delay_ms``. Returns the largest error (m) over the last third."""
     mission = load_mission("helix")
-    model = controller_model(load_airframe(mission.airframe))
     vehicle = _hovering_still(mission.airframe)
     period = 1.0 / mission.controller.rate_hz
-    il = mission.inner_loop
-    lead = lead_time_s("attitude", period, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag)
-    start = vehicle_state_from_truth(0.0, vehicle.plant_state)
-    yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
-    trajectory = Relative(build_trajectory(mission.trajectory, duration_s), tuple(start.pos_m), yaw)
-    law = FLMPCController(model, mission.controller, trajectory, inner_loop=True)
-    pilot = FlmpcPilot(law, model, "attitude", lead)
+    trajectory, pilot = _helix_from_here(vehicle, mission.controller, duration_s)
     downlink: deque = deque()
     uplink: deque = deque()
     latest, last_sent, last_step, errors = None, -1.0, -1.0, []

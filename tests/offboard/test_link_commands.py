@@ -224,17 +224,8 @@ def test_that_a_bad_link_url_is_refused_with_the_forms_expected(url: str) -> Non
         mavutil_address(url)
 
 
-def test_that_a_link_listening_on_port_0_reports_the_port_it_got() -> None:
-    link = MavLink("udpin://127.0.0.1:0", StateEstimator())
-    try:
-        port = link.local_port
-        assert port is not None and port > 0
-        vehicle = ScriptedVehicle()
-        vehicle.sock.sendto(vehicle.heartbeat(), ("127.0.0.1", port))
-        for _ in range(20):
-            if link.target_system:
-                break
-            link.poll(0.05)
-        assert link.target_system == 1
-    finally:
-        link.close()
+def test_that_a_link_listening_on_port_0_reports_the_port_it_got(pair) -> None:
+    """``pair`` listens on udpin://127.0.0.1:0; its vehicle reached it at ``local_port``."""
+    link, _ = pair
+    assert link.local_port is not None and link.local_port > 0
+    assert link.target_system == 1
