@@ -12,8 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
-from mission.config import InnerLoopSpec
+from mission.config import InnerLoopSpec, Mission
 from mission.schema import build, bundled_names, read_yaml, require, resolve_bundled
 from offboard.controller import ControllerParams
 from offboard.model import VehicleModel
@@ -130,6 +131,26 @@ def load_airframe(name_or_path: str | Path) -> Airframe:
     data = read_yaml(path)
     spec = build(AirframeSpec, data, source=str(path))
     return spec.to_airframe()
+
+
+def write_vehicle_airframe(mission: Mission, out_dir: Path) -> Path:
+    """The airframe file the bundled SITL flies for ``mission``: ``vehicle_airframe`` (or
+    the mission's airframe) with ``vehicle_mismatch``'s factors applied, written to
+    ``out_dir`` when they change anything. The controller keeps the mission's airframe."""
+    path = airframe_path(mission.vehicle_airframe or mission.airframe)
+    mismatch = mission.vehicle_mismatch
+    if mismatch.is_exact:
+        return path
+    data = read_yaml(path)
+    data["name"] = f"{data['name']}-mismatch"
+    data["mass_kg"] = float(data["mass_kg"]) * mismatch.mass_scale
+    data["inertia_kg_m2"] = [float(i) * mismatch.inertia_scale for i in data["inertia_kg_m2"]]
+    data["motor_time_constant_s"] = float(data["motor_time_constant_s"]) * mismatch.motor_time_constant_scale
+    out_dir.mkdir(parents=True, exist_ok=True)
+    vehicle = out_dir / "vehicle-airframe.yaml"
+    vehicle.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_airframe(vehicle)  # a factor that makes a bad airframe fails here, named
+    return vehicle
 
 
 MISSION_SECTIONS = ("controller", "inner_loop")

@@ -4,7 +4,6 @@ call directly; a bad mission or airframe file is one line on stderr and exit cod
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -13,6 +12,7 @@ from pathlib import Path
 from mission.identify import add_identify_parser
 from mission.offboard_run import add_offboard_parsers
 from mission.relay import add_relay_parser
+from mission.runs import summary_json
 from mission.schema import ConfigError
 from mission.sitl_launch import add_sitl_parser
 
@@ -63,7 +63,7 @@ def run_sim_command(args: argparse.Namespace) -> int:
     if args.out is not None:
         write_run(args.out, result.series, result.summary)
     if args.json:
-        print(json.dumps(result.summary, indent=2))
+        print(summary_json(result.summary))
     else:
         title = f"{mission.name}: {mission.description}" + (
             " (no observer)" if args.no_observer else ""
@@ -91,7 +91,7 @@ def run_report_command(args: argparse.Namespace) -> int:
 
     series, summary = read_run(args.run_dir)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(summary_json(summary))
     else:
         print(format_table(summary, str(summary.get("mission", args.run_dir))))
     drawn = draw_figures(args.run_dir, series)

@@ -169,6 +169,27 @@ class SafetySpec:
 
 
 @dataclass(frozen=True)
+class VehicleMismatchSpec:
+    """How the vehicle that ``flmpc run`` flies differs from the airframe it is built from
+    (``vehicle_airframe``, default the mission's): factors on its mass, inertia and motor
+    time constant. The controller keeps the mission's airframe: this is model mismatch
+    (docs/missions.md, "Model mismatch")."""
+
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+    motor_time_constant_scale: float = 1.0
+
+    def _validate(self) -> None:
+        for key in ("mass_scale", "inertia_scale", "motor_time_constant_scale"):
+            value = getattr(self, key)
+            require(0.1 <= value <= 10.0, key, value, "a factor from 0.1 to 10")
+
+    @property
+    def is_exact(self) -> bool:
+        return self.mass_scale == self.inertia_scale == self.motor_time_constant_scale == 1.0
+
+
+@dataclass(frozen=True)
 class Mission:
     name: str
     trajectory: TrajectorySpec
@@ -187,6 +208,9 @@ class Mission:
     connect: str = "udpin://0.0.0.0:14540"
     link: LinkSpec = field(default_factory=LinkSpec)
     safety: SafetySpec = field(default_factory=SafetySpec)
+    # What the bundled SITL flies (`flmpc run`), when it is not the controller's airframe
+    vehicle_airframe: str | None = None
+    vehicle_mismatch: VehicleMismatchSpec = field(default_factory=VehicleMismatchSpec)
 
     def _validate(self) -> None:
         require(bool(self.name.strip()), "name", self.name, "a non-empty name")
@@ -209,7 +233,13 @@ class Mission:
 
     def summary_keys(self) -> dict[str, Any]:
         """What every run's summary says of its mission (``flmpc sim``, ``run``, ``offboard``)."""
-        return {"mission": self.name, "airframe": self.airframe, "trajectory": asdict(self.trajectory)}
+        return {
+            "mission": self.name,
+            "airframe": self.airframe,
+            "vehicle_airframe": self.vehicle_airframe or self.airframe,
+            "vehicle_mismatch": asdict(self.vehicle_mismatch),
+            "trajectory": asdict(self.trajectory),
+        }
 
     def trajectory_for(self, flight_s: float | None = None) -> Trajectory:
         """The trajectory, from the origin, that a flight of ``flight_s`` (default
@@ -284,11 +314,20 @@ def load_mission(name_or_path: str | Path) -> Mission:
         )
         mission = replace(mission, inner_loop=spec)
     if airframe_error is not None:
-        err = airframe_error
-        raise ConfigError(
-            f"airframe ({err.key})" if err.key else "airframe", err.value, err.expected, str(path)
-        ) from None
+        _raise_in("airframe", airframe_error, path)
+    if mission.vehicle_airframe is not None:
+        from mission.airframes import load_airframe
+
+        try:
+            load_airframe(mission.vehicle_airframe)
+        except ConfigError as exc:
+            _raise_in("vehicle_airframe", exc, path)
     return mission
+
+
+def _raise_in(key: str, err: ConfigError, path: Path) -> None:
+    """An airframe file's error, as the mission's key that names the file."""
+    raise ConfigError(f"{key} ({err.key})" if err.key else key, err.value, err.expected, str(path)) from None
 
 
 def wind_model_ned(spec: WindSpec) -> WindModel:

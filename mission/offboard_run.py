@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import ast
 import contextlib
-import json
 import math
 import os
 import signal
@@ -30,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from mission.airframes import controller_model, load_airframe
+from mission.airframes import controller_model, load_airframe, write_vehicle_airframe
 from mission.config import Mission, check_link_url, load_mission, mission_path
 from mission.metrics import format_table, tracking_summary
-from mission.runs import SeriesWriter, write_run, write_summary
+from mission.runs import SeriesWriter, summary_json, write_run, write_summary
 from mission.scheduling import OPTION, scheduling_figures, use_realtime_priority
 from mission.schema import ConfigError, InvalidValue
 from mission.signing import (
@@ -52,6 +51,7 @@ from mission.trajectories import Relative
 from offboard import frames
 from offboard.autopilot import AUTOPILOT_CHOICES, profile_named
 from offboard.controller import FLMPCController
+from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
@@ -91,6 +91,7 @@ def _offboard_config(
         quiet_unused_streams=quiet_streams,
         set_thrust_option=set_thrust_option,
         lockstep_spin_s=lockstep_spin_s,
+        hover_thrust=mission.controller.hover_thrust,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
     )
@@ -157,7 +158,9 @@ def run_offboard(
             # the run depend on the machine's load (OSQP's iteration limit still bounds it).
             params = replace(params, mpc=replace(params.mpc, solver_time_limit_s=OSQP_NO_TIME_LIMIT_S))
         law = FLMPCController(model, params, trajectory, inner_loop=cfg.setpoint_mode != "torque")
-        return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s)
+        hover = HoverThrustEstimator(process.hover_thrust_start, params.hover_thrust,
+                                     model.gravity_m_s2, model.drag_per_mass_1_s)  # fmt: skip
+        return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)
 
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -199,12 +202,7 @@ def run_offboard(
     summary = _summary(mission, process, wall, code)
     summary["controller"] = controller
     summary["link"] = link.link_figures()
-    if process.profile.hover_thrust_param is not None:
-        summary["hover_thrust"] = {
-            "param": process.profile.hover_thrust_param,
-            "vehicle": process.hover_thrust_param_value,  # None: not read (or not airborne)
-            "model": model.hover_thrust_normalized,
-        }
+    summary["hover_thrust"] = _hover_summary(process, model.hover_thrust_normalized, mission)
     if amend_summary is not None:
         summary = amend_summary(summary, process)
     if out_dir is not None and writers:
@@ -213,8 +211,29 @@ def run_offboard(
     elif out_dir is not None and process.log.steps:
         write_run(out_dir, process.log.series(), summary)
     elif out_dir is not None:
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        write_summary(out_dir, summary)
     return code, summary, process
+
+
+def _hover_summary(process: OffboardProcess, file_hover: float, mission: Mission) -> dict[str, Any]:
+    """The file's, the vehicle's and the estimated hover thrust (normalised), and how the
+    estimate stood 10 s into offboard (docs/controller-parameters.md, "Hover thrust")."""
+    pilot = process.pilot
+    estimator = pilot.hover if isinstance(pilot, FlmpcPilot) else None
+    series = process.log.series()
+    hover_series = series["hover_thrust"]
+    at_10s = hover_series[series["t_s"] >= 10.0]
+    return {
+        "source": mission.controller.hover_thrust.source,
+        "param": process.profile.hover_thrust_param,
+        "file": file_hover,
+        "vehicle": process.hover_thrust_param_value,  # None: not read (or not airborne)
+        "start": process.hover_thrust_start,
+        "estimated": None if estimator is None else estimator.hover,
+        "estimated_at_10s": float(at_10s[0]) if at_10s.size else None,
+        "relative_std": None if estimator is None else estimator.relative_std,
+        "rejected_samples": None if estimator is None else estimator.rejected,
+    }
 
 
 def _explain_signing_drops(link: MavLink, say: Any) -> None:
@@ -321,13 +340,14 @@ def sitl_child(
     environ: dict[str, str] | None = None,
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
+    vehicle_airframe: Path | None = None,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
     the variable: ``ps`` shows command lines to every user. Without a key the child gets
     none either (``$FLMPC_SIGNING_KEY`` is removed from its environment)."""
     cmd = [
-        sys.executable, "-m", "mission.sitl_launch", "--airframe", mission.airframe,
+        sys.executable, "-m", "mission.sitl_launch", "--airframe", str(vehicle_airframe or mission.airframe),
         "--api-port", str(api_port), "--api-local-port", "0", "--no-gcs",
         "--truth-log", str(truth_path), "--physics-rate", f"{mission.physics_rate_hz:g}",
     ]  # fmt: skip
@@ -389,19 +409,26 @@ def run_with_sitl(
     signing_timestamp_file: Path | None = None,
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
+    vehicle_airframe: str | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
     side drops unsigned telemetry unless ``require_signed`` is False, and starts its
     timestamps past the one stored in ``signing_timestamp_file`` (updated at the end).
     The summary's ``sitl_counters`` are the SITL's wire counters (signing drops among
-    them). ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
+    them). ``vehicle_airframe`` (``--vehicle-airframe``) is what the SITL flies instead of
+    the mission's own ``vehicle_airframe`` (default its airframe): the controller keeps the
+    mission's airframe. ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
     (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
     once, as the test suite, would only take CPU from each other)."""
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
+    if vehicle_airframe is not None:
+        load_airframe(vehicle_airframe)  # its own error, before anything starts
+        mission = replace(mission, vehicle_airframe=vehicle_airframe)
     _check_sitl_physics_rate(mission, path, lockstep)
     out_dir.mkdir(parents=True, exist_ok=True)
+    vehicle = write_vehicle_airframe(mission, out_dir)
     truth_path = out_dir / TRUTH_FILE
     signing = None
     if signing_key is not None:
@@ -422,7 +449,7 @@ def run_with_sitl(
         assert link.local_port is not None  # a udpin link
         cmd, env = sitl_child(
             mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
-            sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
+            sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s, vehicle_airframe=vehicle,
         )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True))  # fmt: skip
@@ -516,6 +543,9 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     run.add_argument("--sensor-noise", action="store_true",
                      help="the SITL flies on an EKF2-like estimate from PX4 SIH's noisy sensors "
                      "(docs/sitl-vehicle.md); the table stays on the true state")
+    run.add_argument("--vehicle-airframe", metavar="NAME_OR_FILE",
+                     help="the airframe the SITL flies (default: the mission's vehicle_airframe, else its "
+                     "airframe); the controller keeps the mission's: a vehicle unlike its airframe file")
     run.add_argument("--lockstep-spin", type=float, default=None, metavar="S",
                      help=f"lockstep: each process looks for the other's answer without sleeping "
                      f"this long first (default {RUN_LOCKSTEP_SPIN_S:g} with two CPUs or more, else 0; "
@@ -578,7 +608,7 @@ def _default_out(name: str) -> Path:
 
 def _print(summary: dict[str, Any], as_json: bool, title: str) -> None:
     if as_json:
-        print(json.dumps(summary, indent=2, default=str))
+        print(summary_json(summary))
     elif "rmse_m" in summary:
         print(format_table(summary, title))
         timing = summary["timing"]
@@ -632,6 +662,7 @@ def run_run_command(args: argparse.Namespace) -> int:
         lockstep=args.lockstep is not False, controller=args.controller,
         signing_key=key, require_signed=require, signing_timestamp_file=timestamp_file,
         sensor_noise=args.sensor_noise, lockstep_spin_s=_lockstep_spin(args.lockstep_spin),
+        vehicle_airframe=args.vehicle_airframe,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

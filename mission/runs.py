@@ -51,12 +51,30 @@ def write_series(run_dir: Path, series: dict[str, Array]) -> list[Path]:
     return [series_path, *draw_figures(run_dir, series)]
 
 
+def summary_json(summary: dict[str, Any]) -> str:
+    """A summary as strict JSON: a figure that does not exist (NaN: a flight that ended
+    before 10 s has no after-10-s error) is ``null``, never the ``NaN`` JSON has no word for."""
+    return json.dumps(_finite_or_null(summary), indent=2, default=_json_default, allow_nan=False)
+
+
+def _finite_or_null(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {key: _finite_or_null(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_null(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _finite_or_null(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def write_summary(run_dir: Path, summary: dict[str, Any]) -> Path:
     run_dir.mkdir(parents=True, exist_ok=True)
     summary_path = run_dir / SUMMARY_FILE
-    summary_path.write_text(
-        json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8"
-    )
+    summary_path.write_text(summary_json(summary) + "\n", encoding="utf-8")
     return summary_path
 
 
@@ -113,8 +131,8 @@ def _write_handed_over(run_dir: Path) -> int:
 
 
 def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
+    if isinstance(value, Path):
+        return str(value)
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 

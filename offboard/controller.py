@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard.faults import Fault, FaultCounter
+from offboard.hover_thrust import HoverThrustParams
 from offboard.linearization import SingularLinearization, inverse, linearize, thrust_acceleration
 from offboard.model import VehicleModel
 from offboard.mpc import CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
@@ -111,6 +112,8 @@ class ControllerParams:
     rate_hz: float = 100.0
     mpc: MpcParams = field(default_factory=MpcParams)
     observer: ObserverParams = field(default_factory=ObserverParams)
+    # the vehicle's hover thrust, which normalises thrust setpoints (offboard.hover_thrust)
+    hover_thrust: HoverThrustParams = field(default_factory=HoverThrustParams)
     tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)
     # Where the x and y chains' jerk comes from: "measured" (the body rates), "planned"
     # (the controller's own plan, propagated), or "auto": planned when an autopilot's
@@ -172,13 +175,10 @@ class FLMPCController:
         self.trajectory = trajectory
         self.period_s = 1.0 / params.rate_hz
         mp = params.mpc
-        h, lo, hi = acceleration_bounds(
-            math.radians(mp.tilt_max_deg),
-            model.thrust_min_n / model.mass_kg,
-            mp.thrust_headroom * model.thrust_max_n / model.mass_kg,
-            model.gravity_m_s2,
-            mp.thrust_min_hover_fraction,
-        )
+        # The collective thrust the rotors can give: the file's, until the vehicle's hover
+        # thrust says otherwise (set_hover_thrust)
+        self.thrust_max_n = model.thrust_max_n
+        h, lo, hi = self._acceleration_bounds(self.thrust_max_n)
         self.bounds = MpcBounds(
             snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
             snap_vertical_max_m_s4=mp.snap_vertical_max_m_s4,
@@ -219,6 +219,31 @@ class FLMPCController:
         self.observing = True  # whether the observer takes in the samples (set_observing)
         self.reset()
 
+    def _acceleration_bounds(self, thrust_max_n: float) -> tuple[float, float, float]:
+        mp, model = self.params.mpc, self.model
+        return acceleration_bounds(
+            math.radians(mp.tilt_max_deg),
+            model.thrust_min_n / model.mass_kg,
+            mp.thrust_headroom * thrust_max_n / model.mass_kg,
+            model.gravity_m_s2,
+            mp.thrust_min_hover_fraction,
+        )
+
+    def set_hover_thrust(self, hover_norm: float) -> None:
+        """The vehicle's normalised hover thrust (``offboard.hover_thrust``): the law keeps
+        the file's units (hover is ``m g``), and its thrust range becomes the vehicle's,
+        ``m g / hover``, with the plan's upper acceleration bound. Bounds stated against
+        hover (``thrust_min_hover_fraction``) are the same in these units."""
+        thrust_max = self.model.hover_thrust_n / hover_norm
+        if thrust_max == self.thrust_max_n:
+            return
+        try:
+            h, _, hi = self._acceleration_bounds(thrust_max)
+        except ValueError:  # beyond the headroom: the vehicle cannot hover, keep the last range
+            return
+        self.thrust_max_n = thrust_max
+        self.mpc.set_acceleration_bounds(h, hi)
+
     def _horizontal_snap_bound(self) -> float:
         """Horizontal snap is thrust-per-mass times angular acceleration: bound it by the
         share of roll/pitch torque the plan may use, at hover thrust."""
@@ -247,7 +272,7 @@ class FLMPCController:
         vel = state.vel_m_s if np.isfinite(state.vel_m_s).all() else np.zeros(3)
         holding = np.array([0.0, 0.0, self.model.gravity_m_s2]) - d_hat + self.model.drag_per_mass_1_s * vel
         thrust = self.model.mass_kg * float(np.linalg.norm(holding))
-        self.reset(xi1_n=min(max(thrust, self._xi_min), self.model.thrust_max_n))
+        self.reset(xi1_n=min(max(thrust, self._xi_min), self.thrust_max_n))
         if self.observer is not None:
             self.observer.reset(d_hat)
 
@@ -374,7 +399,7 @@ class FLMPCController:
             self._next_jerk = self._next_jerk + snap * extra
 
     def _clamp_thrust(self) -> None:
-        low, high = self._xi_min, self.model.thrust_max_n
+        low, high = self._xi_min, self.thrust_max_n
         if not low <= self.xi1 <= high:
             # Saturated: stop the thrust ramp so it does not wind up beyond the range.
             self.xi1 = min(max(self.xi1, low), high)
@@ -388,7 +413,7 @@ class FLMPCController:
         self.xi1 += self.xi2 * T + u1 * T * T / 2.0
         self.xi2 += u1 * T
         self._clamp_thrust()
-        return min(max(mean, 0.0), self.model.thrust_max_n)
+        return min(max(mean, 0.0), self.thrust_max_n)
 
     def _hover_hold(self, t: float, state: VehicleState | None, fault: Fault) -> ControlOutput:
         """Fallback law: level the vehicle and hold hover thrust; stop the thrust ramp."""
@@ -404,7 +429,7 @@ class FLMPCController:
             torque = inertia * (16.0 * error_body - 8.0 * np.asarray(state.rates_rad_s))
             torque[2] = -inertia[2] * 8.0 * float(state.rates_rad_s[2])
             thrust = min(
-                self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.model.thrust_max_n
+                self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.thrust_max_n
             )
         self.xi1 = thrust
         self.xi2 = 0.0

@@ -76,11 +76,14 @@ def acceleration_bounds(
     # Thrust is kept above a share of hover: below it the rotors have little torque left
     # and every unit of horizontal snap costs more torque (tau ~ snap / thrust).
     lo = max(thrust_min_per_mass, hover_fraction_min * gravity) - gravity
+    if thrust_max_per_mass <= gravity:
+        raise ValueError("thrust range too small: cannot hover")
     h = math.tan(tilt_max_rad) * (gravity + lo) / math.sqrt(2.0)
-    top = math.sqrt(max(thrust_max_per_mass**2 - 2.0 * h * h, 0.0))
-    hi = top - gravity
-    if hi <= 0.0:
-        raise ValueError("thrust range too small for the tilt bound: cannot hover")
+    # A heavy vehicle (hover near its top thrust) cannot have the whole tilt box and climb:
+    # the box gives way so that three quarters of the margin above hover stay for climbing.
+    climb_min = 0.75 * (thrust_max_per_mass - gravity)
+    h = min(h, math.sqrt(0.5 * (thrust_max_per_mass**2 - (gravity + climb_min) ** 2)))
+    hi = math.sqrt(thrust_max_per_mass**2 - 2.0 * h * h) - gravity
     return h, lo, hi
 
 
@@ -364,6 +367,16 @@ class CondensedMpc:
         self._gain, self._box_gain, self._box_plan = gain, box_gain, box_plan
         self._box_lo, self._box_hi, self._input_max = box_lo, box_hi, input_max
 
+    def set_acceleration_bounds(self, horizontal_max_m_s2: float, vertical_max_m_s2: float) -> None:
+        """Move the x and y chains' acceleration bound and the z chain's upper one: the
+        vehicle's thrust range, as its hover thrust estimate tells it, follows the estimate."""
+        rows = 3 * np.arange(self.p)
+        for c, (lo, hi) in enumerate(((-horizontal_max_m_s2, horizontal_max_m_s2),
+                                      (-horizontal_max_m_s2, horizontal_max_m_s2),
+                                      (self.chains[2].box_lo, vertical_max_m_s2))):  # fmt: skip
+            self.chains[c].box_lo, self.chains[c].box_hi = lo, hi
+            self._box_lo[rows + c], self._box_hi[rows + c] = lo, hi
+
     def solve(
         self, W0: Vec, d_hat: Vec, W_ref: Vec, V_ref: Vec, force_solver: bool = False
     ) -> MpcSolution:
@@ -375,10 +388,10 @@ class CondensedMpc:
         box = self._box_gain @ data + self._box_plan @ z
         plan = z.reshape(p, 4)
         if self.fast_path and not force_solver:
-            input_ok = (np.abs(z) <= self._input_max).reshape(p, 4).all(axis=0)
-            box_ok = ((box >= self._box_lo) & (box <= self._box_hi)).reshape(p, 3).all(axis=0)
-            chain_ok = [bool(input_ok[0] and box_ok[0]), bool(input_ok[1] and box_ok[1]),
-                        bool(input_ok[2] and box_ok[2]), bool(input_ok[3])]  # fmt: skip
+            input_ok = np.asarray((np.abs(z) <= self._input_max).reshape(p, 4).all(axis=0)).tolist()
+            box_ok = np.asarray(((box >= self._box_lo) & (box <= self._box_hi)).reshape(p, 3).all(axis=0)).tolist()
+            chain_ok = [input_ok[0] and box_ok[0], input_ok[1] and box_ok[1],
+                        input_ok[2] and box_ok[2], input_ok[3]]  # fmt: skip
         else:
             chain_ok = [False] * 4
         worst = "fast_path"

@@ -11,6 +11,7 @@ setpoint to send.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -18,11 +19,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
-from offboard.controller import ControlOutput, FLMPCController
+from offboard.controller import THRUST_HISTORY_S, ControlOutput, FLMPCController
+from offboard.hover_thrust import HoverThrustEstimator
 from offboard.model import VehicleModel
 from offboard.reference import Trajectory
 from offboard.rotations import quat_multiply
-from offboard.setpoints import PositionSetpoint, Setpoint, SetpointMode, make_setpoint
+from offboard.setpoints import (
+    AttitudeSetpoint,
+    PositionSetpoint,
+    RatesSetpoint,
+    Setpoint,
+    SetpointMode,
+    TorqueSetpoint,
+    make_setpoint,
+)
 from offboard.state import VehicleState
 
 Array = NDArray[np.float64]
@@ -35,6 +45,7 @@ class PilotStep:
     output: ControlOutput | None  # the FL-MPC's step; None for the baseline
     # the reference where the sample is: at its own time, not the step's (z-up world)
     ref_pos_m: Array
+    hover_thrust: float = math.nan  # the vehicle's, normalised, that the setpoint assumed
 
 
 class Pilot(Protocol):
@@ -77,32 +88,77 @@ def predict_state(state: VehicleState, age_s: float, acc_m_s2: Array) -> Vehicle
 
 
 class FlmpcPilot:
+    """The FL-MPC over MAVLink: the vehicle's hover thrust (estimated from each sample, or
+    held: ``hover``) sets the law's thrust range and normalises its thrust setpoints."""
+
     def __init__(
-        self, controller: FLMPCController, model: VehicleModel, mode: SetpointMode, lead_s: float
+        self,
+        controller: FLMPCController,
+        model: VehicleModel,
+        mode: SetpointMode,
+        lead_s: float,
+        hover: HoverThrustEstimator | None = None,
     ) -> None:
         self.controller = controller
         self.trajectory = controller.trajectory
         self.model = model
         self.mode = mode
         self.lead_s = lead_s
+        self.hover = hover
         self._last_acc: Array | None = None
+        # (step time, normalised thrust sent): what the vehicle flew when a sample was measured
+        self._sent: deque[tuple[float, float]] = deque(maxlen=round(THRUST_HISTORY_S * controller.params.rate_hz) + 2)
+        if hover is not None:
+            controller.set_hover_thrust(hover.hover)
+
+    @property
+    def hover_thrust(self) -> float:
+        return self.model.hover_thrust_normalized if self.hover is None else self.hover.hover
 
     def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
         measured = state
+        if self.hover is not None and self.controller.observing and self._sent:
+            self.hover.update(measured.t_s, float(measured.vel_m_s[2]),
+                              self._sent_before(measured.t_s) * _up_component(measured.q_wxyz))  # fmt: skip
+            self.controller.set_hover_thrust(self.hover.hover)
         if age_s > 0.0 and self._last_acc is not None:
             state = predict_state(state, min(age_s, MAX_PREDICTION_S), self._last_acc)
         out = self.controller.update(state, measured)
         if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
-        setpoint = make_setpoint(self.mode, out, state, self.model, self.lead_s)
-        return PilotStep(setpoint, out, out.ref_pos_m if state is measured else _reference_at(self.trajectory, measured))
+        setpoint = make_setpoint(self.mode, out, state, self.model, self.lead_s, self.hover_thrust)
+        if isinstance(setpoint, AttitudeSetpoint | RatesSetpoint | TorqueSetpoint) and math.isfinite(out.t_s):
+            self._sent.append((out.t_s, setpoint.thrust_norm))
+        ref = out.ref_pos_m if state is measured else _reference_at(self.trajectory, measured)
+        return PilotStep(setpoint, out, ref, self.hover_thrust)
+
+    def _sent_before(self, t_s: float) -> float:
+        """The normalised thrust sent by the last step before ``t_s`` (the oldest kept if none)."""
+        for step_t, thrust in reversed(self._sent):
+            if step_t < t_s:
+                return thrust
+        return self._sent[0][1]
 
     def resume(self, state: VehicleState) -> None:
         self.controller.resume(state)
         self._last_acc = None  # the law's last acceleration was not what the vehicle did
+        self._forget_thrust()
 
     def set_observing(self, on: bool) -> None:
+        if on != self.controller.observing:
+            self._forget_thrust()  # what was sent meanwhile was not what the vehicle flew
         self.controller.set_observing(on)
+
+    def _forget_thrust(self) -> None:
+        self._sent.clear()
+        if self.hover is not None:
+            self.hover.restart()
+
+
+def _up_component(q_wxyz: Array) -> float:
+    """World-up component of the body z axis of ``q_wxyz`` (FLU -> ENU): cos of the tilt."""
+    _, x, y, _ = (float(c) for c in q_wxyz)
+    return 1.0 - 2.0 * (x * x + y * y)
 
 
 def _reference_at(trajectory: Trajectory, sample: VehicleState) -> Array:

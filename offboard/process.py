@@ -32,7 +32,7 @@ import tempfile
 import time
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 import numpy as np
@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from offboard import frames
 from offboard.autopilot import PX4, AutopilotProfile, profile_for
-from offboard.controller import ControlOutput
+from offboard.hover_thrust import HoverThrustParams, plausible_hover, starting_hover
 from offboard.link import (
     MAV_RESULT_ACCEPTED,
     CommandAck,
@@ -54,7 +54,7 @@ from offboard.link import (
     ml,
 )
 from offboard.model import VehicleModel
-from offboard.pilots import Pilot
+from offboard.pilots import Pilot, PilotStep
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint
 from offboard.state import VehicleState
@@ -134,6 +134,8 @@ class OffboardConfig:
     # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every
     # sample is a round trip the vehicle waits for; these phases need no 100 Hz.
     idle_rate_hz: float = 2.0
+    # where the hover thrust of the hold setpoints and of the law's start comes from
+    hover_thrust: HoverThrustParams = field(default_factory=HoverThrustParams)
     # Lockstep flight: wait for the next tick without sleeping this long (s) first; the
     # vehicle's answer comes within it, and a process that is awake costs the sender no
     # wake-up (on a VM ~60 us a datagram). 0: sleep at once (a shared, loaded machine).
@@ -192,7 +194,8 @@ class FlightLog:
 
     COLUMNS = (("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
                ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1), ("used_solver", 1),
-               ("euler_rad", 3), ("rates_rad_s", 3), ("latency_s", 1))  # fmt: skip
+               ("euler_rad", 3), ("rates_rad_s", 3), ("latency_s", 1), ("thrust_norm", 1),
+               ("hover_thrust", 1))  # fmt: skip
 
     def __init__(self) -> None:
         # Lives as long as the log; the OS removes it when it is closed or collected.
@@ -210,8 +213,10 @@ class FlightLog:
         if len(self.deadline_miss_events) < MAX_MISS_EVENTS:
             self.deadline_miss_events.append((t_s, periods))
 
-    def add(self, state: VehicleState, out: ControlOutput | None, ref: Array, latency_s: float) -> None:
-        """One step; ``out`` is None for a pilot without the FL-MPC law (NaN columns)."""
+    def add(self, state: VehicleState, step: PilotStep, latency_s: float) -> None:
+        """One step; its ``output`` is None for a pilot without the FL-MPC law (NaN columns)."""
+        out, ref = step.output, step.ref_pos_m
+        thrust_norm = getattr(step.setpoint, "thrust_norm", math.nan)
         nan3, nan4 = (math.nan,) * 3, (math.nan,) * 4
         values = [
             state.t_s, *state.pos_m.tolist(), *state.vel_m_s.tolist(), *ref.tolist(),
@@ -219,6 +224,7 @@ class FlightLog:
             *(nan3 if out is None else out.torque_n_m.tolist()), *(nan4 if out is None else out.V.tolist()),
             0.0 if out is None else out.solve_time_s, 0.0 if out is None else float(out.used_solver),
             *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s.tolist(), latency_s,
+            thrust_norm, step.hover_thrust,
         ]  # fmt: skip
         array("d", values).tofile(self._file)  # binary: formatting text cost more than the step
         self.steps += 1
@@ -319,6 +325,9 @@ class OffboardProcess:
         self._profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
         self.hover_thrust_param_value: float | None = None
+        # what the flight starts from (offboard.hover_thrust.starting_hover): the file's
+        # until the vehicle's parameter is read
+        self.hover_thrust_start = model.hover_thrust_normalized
 
     # -- events -----------------------------------------------------------------------------
 
@@ -377,8 +386,8 @@ class OffboardProcess:
 
     def _level_hover(self) -> Setpoint:
         assert self.state is not None
-        return hover_setpoint(self.cfg.setpoint_mode,
-                              frames.quat_enu_flu_to_ned_frd(self.state.q_wxyz), self.model)  # fmt: skip
+        return hover_setpoint(self.cfg.setpoint_mode, frames.quat_enu_flu_to_ned_frd(self.state.q_wxyz),
+                              self.model, self.hover_thrust_start)  # fmt: skip
 
     def _pump(self, timeout_s: float) -> None:
         self._answer_tick()
@@ -591,25 +600,30 @@ class OffboardProcess:
 
     def _check_hover_thrust(self) -> None:
         """Once airborne (ArduPilot learns MOT_THST_HOVER in flight, slowly): the
-        vehicle's hover thrust parameter against the airframe model's; a warning beyond
-        10 %, not a refusal (the disturbance observer takes a constant difference up)."""
+        vehicle's hover thrust parameter against the airframe file's, and the one the
+        flight starts from (``cfg.hover_thrust``; estimated in flight by default)."""
         name = self.profile.hover_thrust_param
         if name is None:
             return
         value = self._read_param(name)
         self.hover_thrust_param_value = value
         model = self.model.hover_thrust_normalized
+        hover = self.cfg.hover_thrust
+        self.hover_thrust_start = starting_hover(hover, model, value)
+        flown = {"estimate": f"estimated in flight from {self.hover_thrust_start:.3f}",
+                 "vehicle": f"held at {self.hover_thrust_start:.3f}",
+                 "file": "held at the file's"}[hover.source]  # fmt: skip
         if value is None:
-            self.say(f"warning: could not read {name}; flying on the airframe model's hover thrust {model:.3f}")
+            self.say(f"warning: could not read {name}; hover thrust {flown}")
             return
-        if value <= 0.0 or abs(value - model) > HOVER_THRUST_TOLERANCE * model:
-            self.say(f"warning: {name} {value:.3f}, the airframe model's hover thrust {model:.3f} "
-                     f"({100.0 * (value - model) / model:+.0f} %): the thrust setpoints follow the model; the "
-                     f"observer takes a constant difference up as a vertical disturbance. "
-                     f"{self.profile.hover_thrust_note}; if the difference is real, fix the airframe file "
-                     f"(mass, thrust_max)")  # fmt: skip
+        if not plausible_hover(value) or abs(value - model) > HOVER_THRUST_TOLERANCE * model:
+            self.say(f"warning: {name} {value:.3f}, the airframe file's hover thrust {model:.3f} "
+                     f"({100.0 * (value - model) / model:+.0f} %); hover thrust {flown} "
+                     f"(controller.hover_thrust.source: {hover.source}). {self.profile.hover_thrust_note}; "
+                     f"a vehicle that is not the file's (payload, battery) flies, but the file's mass_kg "
+                     f"and thrust_coeff_n_s2 are what the law's model is made of")  # fmt: skip
         else:
-            self.say(f"{name} {value:.3f}, the airframe model's hover thrust {model:.3f}")
+            self.say(f"{name} {value:.3f}, the airframe file's hover thrust {model:.3f}; hover thrust {flown}")
 
     def _arm(self) -> None:
         self.phase = Phase.ARM
@@ -675,6 +689,7 @@ class OffboardProcess:
         if self.stop_requested:
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
         self._check_hover_thrust()
+        self.hold_setpoint = self._level_hover()  # with the hover thrust just read
         if self.profile.takeoff == "guided":
             # in the fly mode since before arming; the first setpoint takes over from its hold
             if self._custom_mode() != self.profile.fly_mode:
@@ -716,7 +731,7 @@ class OffboardProcess:
         self.link.send_setpoint(stamp_ms, step.setpoint)
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
-        self.log.add(local, step.output, step.ref_pos_m, latency)
+        self.log.add(local, step, latency)
         error = float(np.linalg.norm(local.pos_m - step.ref_pos_m))
         if self.progress is not None:
             mode = None if self.heartbeat is None else self.heartbeat.custom_mode

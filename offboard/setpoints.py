@@ -9,7 +9,10 @@ MAVLink setpoints" and "Through an autopilot's inner loop").
 
 Normalisation (one place, :func:`normalize_thrust` and :func:`normalize_torque`):
 
-- thrust: ``U1 / model.thrust_max_n``, clipped to 0..1 (linear rotor model,
+- thrust: ``U1 / (m g) * hover``, clipped to 0..1, with ``hover`` the vehicle's
+  normalised hover thrust (:mod:`offboard.hover_thrust`; the airframe file's,
+  ``m g / thrust_max_n``, unless told otherwise): the law's thrust is in the file's units,
+  and the vehicle's rotors are what a unit of normalised thrust means (linear rotor model,
   PX4 ``THR_MDL_FAC = 0``);
 - torque: ``tau_i / model.torque_per_unit_n_m[i]`` per FRD axis, clipped to -1..1: the
   torque the autopilot's mixer makes of a normalised 1 (PX4's control allocation
@@ -81,11 +84,13 @@ class PositionSetpoint:
 Setpoint = AttitudeSetpoint | RatesSetpoint | TorqueSetpoint | PositionSetpoint
 
 
-def normalize_thrust(thrust_n: float, model: VehicleModel) -> float:
-    """Collective thrust (N) -> 0..1 of the airframe's maximum thrust."""
+def normalize_thrust(thrust_n: float, model: VehicleModel, hover_norm: float | None = None) -> float:
+    """Collective thrust (N, the file's units) -> 0..1, for a vehicle whose normalised hover
+    thrust is ``hover_norm`` (default: the airframe file's)."""
+    hover = model.hover_thrust_normalized if hover_norm is None else hover_norm
     if not math.isfinite(thrust_n):
-        return model.hover_thrust_normalized
-    return min(max(thrust_n / model.thrust_max_n, 0.0), 1.0)
+        return hover
+    return min(max(thrust_n / model.hover_thrust_n * hover, 0.0), 1.0)
 
 
 def normalize_torque(torque_flu_n_m: Vec, model: VehicleModel) -> Vec:
@@ -151,14 +156,14 @@ def make_setpoint(
     state: VehicleState,
     model: VehicleModel,
     lead_s: float,
+    hover_norm: float | None = None,
 ) -> Setpoint:
     """The setpoint (NED/FRD) for one control step: ``output`` computed from ``state``
-    (ENU/FLU), the model propagated ``lead_s`` ahead (see :func:`lead_time_s`)."""
+    (ENU/FLU), the model propagated ``lead_s`` ahead (see :func:`lead_time_s`), thrust
+    normalised for a vehicle that hovers at ``hover_norm`` (default: the file's)."""
+    thrust = normalize_thrust(output.thrust_n, model, hover_norm)
     if mode == "torque":
-        return TorqueSetpoint(
-            torque_norm_frd=normalize_torque(output.torque_n_m, model),
-            thrust_norm=normalize_thrust(output.thrust_n, model),
-        )
+        return TorqueSetpoint(torque_norm_frd=normalize_torque(output.torque_n_m, model), thrust_norm=thrust)
     flat = flat_attitude_ahead(output, model, lead_s)
     if flat is None:
         # A fallback step has no linear state: propagate the rigid body instead.
@@ -169,7 +174,6 @@ def make_setpoint(
     # the coming period. Taken ahead with the attitude, it led the vehicle's thrust by the
     # inner loop's lag, which a link delay of 20 ms each way made unstable from a hover
     # (docs/controller-parameters.md).
-    thrust = normalize_thrust(output.thrust_n, model)
     rates_frd = frames.flu_to_frd(w)
     if mode == "rates":
         return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)
@@ -241,14 +245,14 @@ def _unit(a: Float3) -> Float3:
     return (a[0] / n, a[1] / n, a[2] / n)
 
 
-def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel) -> Setpoint:
-    """A level hover at heading of ``q_ned_frd`` (FRD -> NED) with hover thrust: what is
-    streamed before OFFBOARD is requested."""
+def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel, hover_norm: float | None = None) -> Setpoint:
+    """A level hover at heading of ``q_ned_frd`` (FRD -> NED) with hover thrust
+    (``hover_norm``, default the file's): what is streamed before OFFBOARD is requested."""
     q = np.asarray(q_ned_frd, dtype=float)
     # Yaw of the FRD -> NED attitude, the level attitude with that heading.
     yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
     level = np.array([math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)])
-    thrust = model.hover_thrust_normalized
+    thrust = model.hover_thrust_normalized if hover_norm is None else hover_norm
     if mode == "torque":
         return TorqueSetpoint(torque_norm_frd=np.zeros(3), thrust_norm=thrust)
     if mode == "rates":

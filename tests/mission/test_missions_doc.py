@@ -17,6 +17,7 @@ from mission.config import (
     Mission,
     SafetySpec,
     StartSpec,
+    VehicleMismatchSpec,
     WindSpec,
     bundled_missions,
 )
@@ -27,6 +28,7 @@ DOC = (Path(__file__).resolve().parents[2] / "docs" / "missions.md").read_text(e
 SECTIONS = {
     "## Top level": Mission, "## `wind`": WindSpec, "## `start`": StartSpec,
     "## `inner_loop`": InnerLoopSpec, "## `link`": LinkSpec, "## `safety`": SafetySpec,
+    "## `vehicle_mismatch`": VehicleMismatchSpec,
     "**`waypoint`**": WaypointSpec, "**`helix`**": HelixSpec, "**`figure-eight`**": FigureEightSpec,
 }  # fmt: skip
 

@@ -6,7 +6,9 @@ import math
 import numpy as np
 import pytest
 
+from offboard.pilots import PilotStep
 from offboard.process import FlightLog, LatencyHistogram
+from offboard.setpoints import PositionSetpoint
 from offboard.state import VehicleState
 
 BIN_WIDTH = 10 ** (1 / LatencyHistogram.PER_DECADE) - 1.0  # relative width of a bin
@@ -39,12 +41,14 @@ def test_that_rows_read_back_as_written_and_only_counts_stay_in_memory() -> None
     log = FlightLog()
     for k in range(250):
         state = VehicleState(0.01 * k, np.full(3, k), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
-        log.add(state, None, np.arange(3.0), latency_s=1e-4 * (k + 1))
+        step = PilotStep(PositionSetpoint(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.0), None, np.arange(3.0))
+        log.add(state, step, latency_s=1e-4 * (k + 1))
     series = log.series()
     assert log.steps == 250 and log.last_t_s == pytest.approx(2.49)
     np.testing.assert_allclose(series["t_s"], 0.01 * np.arange(250))
     np.testing.assert_allclose(series["pos_m"][:, 1], np.arange(250))
     np.testing.assert_allclose(series["latency_s"], 1e-4 * np.arange(1, 251))
     assert np.isnan(series["thrust_n"]).all()  # no law output
+    assert np.isnan(series["thrust_norm"]).all() and np.isnan(series["hover_thrust"]).all()
     median = log.latency.quantile(0.5)
     assert median is not None and abs(median / 0.01255 - 1.0) <= 1.5 * BIN_WIDTH
