@@ -48,6 +48,7 @@ def tracking_summary(
         "rmse_m": rmse_by_axis(error),
         "rmse_after_10s_m": rmse_by_axis(error[after_10]),
         "final_error_m": float(norm[-1]) if norm.size else float("nan"),
+        "max_error_m": float(norm.max()) if norm.size else float("nan"),
         "max_error_after_10s_m": float(norm[after_10].max()) if after_10.any() else float("nan"),
         "max_error_after_20s_m": float(norm[after_20].max()) if after_20.any() else float("nan"),
     }

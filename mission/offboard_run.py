@@ -55,6 +55,7 @@ from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
+from offboard.reference import HeldStart
 from offboard.setpoints import lead_time_s
 from offboard.state import VehicleState
 from offboard.telemetry import StateEstimator
@@ -157,9 +158,10 @@ def run_offboard(
             # The vehicle waits for us: a wall-clock budget on the solver would only make
             # the run depend on the machine's load (OSQP's iteration limit still bounds it).
             params = replace(params, mpc=replace(params.mpc, solver_time_limit_s=OSQP_NO_TIME_LIMIT_S))
-        law = FLMPCController(model, params, trajectory, inner_loop=cfg.setpoint_mode != "torque")
-        hover = HoverThrustEstimator(process.hover_thrust_start, params.hover_thrust,
-                                     model.gravity_m_s2, model.drag_per_mass_1_s)  # fmt: skip
+        # held at its start until the hover thrust is known well enough (FlmpcPilot)
+        law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque")
+        hover = HoverThrustEstimator(process.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
+                                     model.drag_per_mass_1_s, process.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)
 
     if out_dir is not None:
@@ -231,6 +233,10 @@ def _hover_summary(process: OffboardProcess, file_hover: float, mission: Mission
         "start": process.hover_thrust_start,
         "estimated": None if estimator is None else estimator.hover,
         "estimated_at_10s": float(at_10s[0]) if at_10s.size else None,
+        "start_std": process.hover_thrust_start_std,
+        "held_start_s": pilot.trajectory.hold_s
+        if isinstance(pilot, FlmpcPilot) and isinstance(pilot.trajectory, HeldStart)
+        else 0.0,
         "relative_std": None if estimator is None else estimator.relative_std,
         "rejected_samples": None if estimator is None else estimator.rejected,
     }

@@ -23,6 +23,7 @@ from offboard.observer import DisturbanceObserver
 from offboard.reference import Trajectory
 from offboard.rotations import quat_to_rotmat
 from offboard.state import VehicleState
+from offboard.state_filter import StateFilterParams
 from offboard.validation import require
 
 Vec = NDArray[np.float64]
@@ -114,6 +115,8 @@ class ControllerParams:
     observer: ObserverParams = field(default_factory=ObserverParams)
     # the vehicle's hover thrust, which normalises thrust setpoints (offboard.hover_thrust)
     hover_thrust: HoverThrustParams = field(default_factory=HoverThrustParams)
+    # what the law trusts of an estimated state's velocity (offboard.state_filter)
+    state_filter: StateFilterParams = field(default_factory=StateFilterParams)
     tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)
     # Where the x and y chains' jerk comes from: "measured" (the body rates), "planned"
     # (the controller's own plan, propagated), or "auto": planned when an autopilot's

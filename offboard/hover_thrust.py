@@ -51,7 +51,10 @@ class HoverThrustParams:
 
     source: str = "estimate"
     estimate_from: str = "vehicle"
-    initial_std: float = 0.15  # relative uncertainty of the starting value
+    # relative uncertainty of the starting value: the file's, and the vehicle's parameter
+    # (the autopilot's own figure for this vehicle, as PX4's estimator starts from it)
+    initial_std: float = 0.15
+    vehicle_std: float = 0.05
     drift_per_sqrt_s: float = 0.002  # relative random walk of the true hover thrust
     acceleration_noise_m_s2: float = 0.5  # vertical acceleration the model leaves out
     velocity_noise_m_s: float = 0.05  # of the velocity estimate
@@ -59,7 +62,10 @@ class HoverThrustParams:
     drag_std_fraction: float = 0.5
     drag_std_1_s: float = 0.1
     gate_sigmas: float = 5.0  # innovations beyond this are outliers (a jolt, a stale sample)
-    settled_std: float = 0.02  # relative standard deviation of a settled estimate
+    # relative standard deviation of a settled estimate: until then the pilot holds the
+    # trajectory's start (a plan that climbs or turns needs the thrust scale), at most
+    settled_std: float = 0.05
+    max_settle_s: float = 5.0
 
     def _validate(self) -> None:
         require(self.source in HOVER_SOURCES, "source", self.source, " or ".join(HOVER_SOURCES))
@@ -69,9 +75,10 @@ class HoverThrustParams:
             self.estimate_from,
             " or ".join(ESTIMATE_STARTS),
         )
-        require(
-            0 < self.initial_std <= 1, "initial_std", self.initial_std, "0 < std <= 1 (relative)"
-        )
+        for key in ("initial_std", "vehicle_std"):
+            value = getattr(self, key)
+            require(0 < value <= 1, key, value, "0 < std <= 1 (relative)")
+        require(0 <= self.max_settle_s <= 60, "max_settle_s", self.max_settle_s, "0 to 60 s")
         require(
             self.drag_std_fraction >= 0, "drag_std_fraction", self.drag_std_fraction, "a value >= 0"
         )
@@ -94,14 +101,15 @@ def plausible_hover(value: float | None) -> bool:
 
 def starting_hover(
     params: HoverThrustParams, file_hover: float, vehicle_hover: float | None
-) -> float:
-    """The hover thrust the flight starts from (and keeps, unless ``source`` is estimate)."""
+) -> tuple[float, float]:
+    """The hover thrust the flight starts from (and keeps, unless ``source`` is estimate),
+    and its relative uncertainty."""
     wants_vehicle = params.source == "vehicle" or (
         params.source == "estimate" and params.estimate_from == "vehicle"
     )
     if wants_vehicle and vehicle_hover is not None and plausible_hover(vehicle_hover):
-        return float(vehicle_hover)
-    return file_hover
+        return float(vehicle_hover), params.vehicle_std
+    return file_hover, params.initial_std
 
 
 class HoverThrustEstimator:
@@ -109,14 +117,21 @@ class HoverThrustEstimator:
     (held at its start unless ``params.source`` is "estimate")."""
 
     def __init__(
-        self, hover: float, params: HoverThrustParams, gravity_m_s2: float, drag_per_mass_1_s: float
+        self,
+        hover: float,
+        params: HoverThrustParams,
+        gravity_m_s2: float,
+        drag_per_mass_1_s: float,
+        relative_std: float | None = None,
     ) -> None:
+        """``relative_std``: of ``hover`` (default ``params.initial_std``, the file's)."""
         self.params = params
         self.gravity = gravity_m_s2
         k = gravity_m_s2 / hover
         self.x = np.array([math.nan, k, drag_per_mass_1_s])
         drag_std = params.drag_std_fraction * drag_per_mass_1_s + params.drag_std_1_s
-        self.P = np.diag([params.velocity_noise_m_s**2, (params.initial_std * k) ** 2, drag_std**2])
+        start_std = params.initial_std if relative_std is None else relative_std
+        self.P = np.diag([params.velocity_noise_m_s**2, (start_std * k) ** 2, drag_std**2])
         self._t_s: float | None = None
         self.rejected = 0  # innovations beyond the gate
 

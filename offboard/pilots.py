@@ -22,7 +22,7 @@ from offboard import frames
 from offboard.controller import THRUST_HISTORY_S, ControlOutput, FLMPCController
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.model import VehicleModel
-from offboard.reference import Trajectory
+from offboard.reference import HeldStart, Trajectory
 from offboard.rotations import quat_multiply
 from offboard.setpoints import (
     AttitudeSetpoint,
@@ -34,6 +34,7 @@ from offboard.setpoints import (
     make_setpoint,
 )
 from offboard.state import VehicleState
+from offboard.state_filter import VelocityFromPosition
 
 Array = NDArray[np.float64]
 MAX_PREDICTION_S = 0.2  # older telemetry is not extrapolated further (stale-link logic acts)
@@ -105,6 +106,8 @@ class FlmpcPilot:
         self.mode = mode
         self.lead_s = lead_s
         self.hover = hover
+        self._released = False  # the trajectory runs (its start no longer held)
+        self._velocity = VelocityFromPosition(controller.params.state_filter.velocity_bandwidth_rad_s)
         self._last_acc: Array | None = None
         # (step time, normalised thrust sent): what the vehicle flew when a sample was measured
         self._sent: deque[tuple[float, float]] = deque(maxlen=round(THRUST_HISTORY_S * controller.params.rate_hz) + 2)
@@ -116,11 +119,13 @@ class FlmpcPilot:
         return self.model.hover_thrust_normalized if self.hover is None else self.hover.hover
 
     def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        state = self._velocity.filter(state)
         measured = state
         if self.hover is not None and self.controller.observing and self._sent:
             self.hover.update(measured.t_s, float(measured.vel_m_s[2]),
                               self._sent_before(measured.t_s) * _up_component(measured.q_wxyz))  # fmt: skip
             self.controller.set_hover_thrust(self.hover.hover)
+        self._hold_start_until_settled(state.t_s + age_s)
         if age_s > 0.0 and self._last_acc is not None:
             state = predict_state(state, min(age_s, MAX_PREDICTION_S), self._last_acc)
         out = self.controller.update(state, measured)
@@ -131,6 +136,19 @@ class FlmpcPilot:
             self._sent.append((out.t_s, setpoint.thrust_norm))
         ref = out.ref_pos_m if state is measured else _reference_at(self.trajectory, measured)
         return PilotStep(setpoint, out, ref, self.hover_thrust)
+
+    def _hold_start_until_settled(self, t_s: float) -> None:
+        """A plan that climbs or turns on a thrust scale 15 % off flies it 15 % off: the
+        trajectory (a ``HeldStart``) waits at its start until the hover thrust estimate has
+        settled, or for ``max_settle_s`` at most; then it runs, from where it was."""
+        trajectory = self.trajectory
+        if self._released or self.hover is None or not isinstance(trajectory, HeldStart):
+            return
+        params = self.hover.params
+        if self.hover.settled or params.source != "estimate" or t_s >= params.max_settle_s:
+            self._released = True
+            return
+        trajectory.hold_s = max(trajectory.hold_s, t_s)
 
     def _sent_before(self, t_s: float) -> float:
         """The normalised thrust sent by the last step before ``t_s`` (the oldest kept if none)."""

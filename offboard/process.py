@@ -328,6 +328,7 @@ class OffboardProcess:
         # what the flight starts from (offboard.hover_thrust.starting_hover): the file's
         # until the vehicle's parameter is read
         self.hover_thrust_start = model.hover_thrust_normalized
+        self.hover_thrust_start_std = HoverThrustParams().initial_std
 
     # -- events -----------------------------------------------------------------------------
 
@@ -609,7 +610,7 @@ class OffboardProcess:
         self.hover_thrust_param_value = value
         model = self.model.hover_thrust_normalized
         hover = self.cfg.hover_thrust
-        self.hover_thrust_start = starting_hover(hover, model, value)
+        self.hover_thrust_start, self.hover_thrust_start_std = starting_hover(hover, model, value)
         flown = {"estimate": f"estimated in flight from {self.hover_thrust_start:.3f}",
                  "vehicle": f"held at {self.hover_thrust_start:.3f}",
                  "file": "held at the file's"}[hover.source]  # fmt: skip

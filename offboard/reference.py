@@ -42,3 +42,31 @@ class Trajectory(Protocol):
     def evaluate(self, t_s: NDArray[np.float64]) -> FlatReference:
         """Reference at the given times (s from the trajectory's start)."""
         ...
+
+
+class HeldStart:
+    """``inner`` begun ``hold_s`` late: until then its start position at rest (its
+    derivatives zero). A pilot holds the start while something the plan needs is not
+    known yet (the vehicle's hover thrust, ``offboard.pilots.FlmpcPilot``); ``hold_s`` is
+    frozen from then on, so the reference is one function of time over the whole flight."""
+
+    def __init__(self, inner: Trajectory) -> None:
+        self.inner = inner
+        self.hold_s = 0.0
+
+    @property
+    def duration_s(self) -> float:
+        return self.inner.duration_s
+
+    def evaluate(self, t_s: NDArray[np.float64]) -> FlatReference:
+        if self.hold_s <= 0.0:
+            return self.inner.evaluate(t_s)
+        shifted = np.asarray(t_s, dtype=np.float64) - self.hold_s
+        ref = self.inner.evaluate(np.maximum(shifted, 0.0))
+        held = shifted < 0.0
+        pos, yaw = ref.pos_derivs_m, ref.yaw_derivs
+        if held.any():
+            pos, yaw = pos.copy(), yaw.copy()
+            pos[held, 1:] = 0.0
+            yaw[held, 1:] = 0.0
+        return FlatReference(t_s=np.asarray(t_s, dtype=np.float64), pos_derivs_m=pos, yaw_derivs=yaw)
