@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -67,15 +68,23 @@ def tracking_summary(
     return summary
 
 
+def _figure(value: float | None) -> str:
+    """A figure of the table; one the flight does not have (null: shorter than 10 s) is '-'."""
+    return "-" if value is None or not math.isfinite(value) else f"{value:.4f}"
+
+
+def _metres(value: float | None) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.4f} m"
+
+
 def format_table(summary: dict[str, Any], title: str = "") -> str:
     """RMSE table like the paper's Table 2, over the whole run and after 10 s."""
     lines = [title] if title else []
     lines.append(f"{'RMSE (m)':<{LABEL_WIDTH}}{'X':>9}{'Y':>9}{'Z':>9}{'3D':>9}")
     for label, key in (("whole run", "rmse_m"), ("after 10 s", "rmse_after_10s_m")):
         row = summary[key]
-        lines.append(
-            f"{label:<{LABEL_WIDTH}}{row['x']:>9.4f}{row['y']:>9.4f}{row['z']:>9.4f}{row['3d']:>9.4f}"
-        )
+        cells = "".join(f"{_figure(row[axis]):>9}" for axis in ("x", "y", "z", "3d"))
+        lines.append(f"{label:<{LABEL_WIDTH}}{cells}")
     # the paper's Table 2 is the helix's: beside another trajectory it would mislead
     paper_rows = PAPER_TABLE2.items() if summary.get("trajectory", {}).get("kind") == "helix" else ()
     for label, row in paper_rows:
@@ -83,7 +92,8 @@ def format_table(summary: dict[str, Any], title: str = "") -> str:
             f"{'paper, ' + label:<{LABEL_WIDTH}}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"
         )
     lines.append(
-        f"final error {summary['final_error_m']:.4f} m, max after 10 s {summary['max_error_after_10s_m']:.4f} m"
+        f"final error {_metres(summary['final_error_m'])}, max {_metres(summary.get('max_error_m'))}, "
+        f"max after 10 s {_metres(summary['max_error_after_10s_m'])}"
     )
     if "disturbance_estimate_error" in summary:
         dist = summary["disturbance_estimate_error"]

@@ -62,7 +62,6 @@ from offboard.telemetry import StateEstimator
 from sitl_plant.lockstep import MAX_LOCKSTEP_SPIN_S
 
 TLOG_FILE = "mavlink.tlog"
-OSQP_NO_TIME_LIMIT_S = 1e10  # OSQP's own "no limit" (it refuses 0)
 RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an answer
 # `flmpc run` owns both ends of its lockstep link: each side looks for the other's answer
 # without sleeping this long before it sleeps (`--lockstep-spin`; docs/lockstep.md)
@@ -154,12 +153,11 @@ def run_offboard(
         if controller == BASELINE:
             return PositionTargetPilot(trajectory)
         params = mission.controller
-        if process.cfg.lockstep:  # not with an autopilot that cannot (process._choose_profile)
-            # The vehicle waits for us: a wall-clock budget on the solver would only make
-            # the run depend on the machine's load (OSQP's iteration limit still bounds it).
-            params = replace(params, mpc=replace(params.mpc, solver_time_limit_s=OSQP_NO_TIME_LIMIT_S))
-        # held at its start until the hover thrust is known well enough (FlmpcPilot)
-        law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque")
+        # held at its start until the hover thrust is known well enough (FlmpcPilot); the
+        # solver on a wall-clock budget only when the vehicle does not wait for us
+        # (process.cfg: lockstep is off with an autopilot that cannot, process._choose_profile)
+        law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
+                              wall_clock=not process.cfg.lockstep)  # fmt: skip
         hover = HoverThrustEstimator(process.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
                                      model.drag_per_mass_1_s, process.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)

@@ -18,7 +18,7 @@ from offboard.faults import Fault, FaultCounter
 from offboard.hover_thrust import HoverThrustParams
 from offboard.linearization import SingularLinearization, inverse, linearize, thrust_acceleration
 from offboard.model import VehicleModel
-from offboard.mpc import CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
+from offboard.mpc import NO_TIME_LIMIT_S, CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
 from offboard.observer import DisturbanceObserver
 from offboard.reference import Trajectory
 from offboard.rotations import quat_to_rotmat
@@ -63,7 +63,7 @@ class MpcParams:
     # The reference position is pulled to within this distance of the vehicle, per axis, so
     # a far waypoint asks for a feasible approach instead of a plan the bounds would chop.
     max_position_error_m: float = 1.0
-    solver_time_limit_s: float = 2e-3
+    solver_time_limit_s: float = 2e-3  # per chain, in a real-time flight only (wall_clock)
     fast_path: bool = True
 
     def _validate(self) -> None:
@@ -170,7 +170,12 @@ class FLMPCController:
         trajectory: Trajectory,
         *,
         inner_loop: bool = False,
+        wall_clock: bool = False,
     ) -> None:
+        """``wall_clock``: the step runs against real time (a real-time flight), and the
+        solver stops at ``mpc.solver_time_limit_s``; otherwise (in process, lockstep) only
+        OSQP's iteration limit bounds it, so that a result is a function of its inputs and
+        never of the machine's load."""
         self.model = model
         feedback = params.jerk_feedback
         self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
@@ -204,7 +209,7 @@ class FLMPCController:
                 mp.weight_yaw_acceleration,
             ),
             self.bounds,
-            solver_time_limit_s=mp.solver_time_limit_s,
+            solver_time_limit_s=mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S,
             fast_path=mp.fast_path,
             velocity_damping_1_s=model.drag_per_mass_1_s,
         )

@@ -38,6 +38,7 @@ Vec = NDArray[np.float64]
 HOVER_SOURCES = ("estimate", "vehicle", "file")
 ESTIMATE_STARTS = ("vehicle", "file")
 HOVER_RANGE = (0.05, 0.95)  # normalised hover thrust a vehicle can fly with
+AGREEMENT = 0.1  # the vehicle's and the file's hover thrust within this share agree
 
 
 @dataclass(frozen=True)
@@ -108,7 +109,10 @@ def starting_hover(
         params.source == "estimate" and params.estimate_from == "vehicle"
     )
     if wants_vehicle and vehicle_hover is not None and plausible_hover(vehicle_hover):
-        return float(vehicle_hover), params.vehicle_std
+        # Where the vehicle and the file disagree, either may be stale (an MPC_THR_HOVER
+        # never updated for a payload): the vehicle's is the better start, not a sure one.
+        agree = abs(vehicle_hover - file_hover) <= AGREEMENT * file_hover
+        return float(vehicle_hover), params.vehicle_std if agree else params.initial_std
     return file_hover, params.initial_std
 
 

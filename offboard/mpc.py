@@ -296,6 +296,7 @@ class MpcSolution:
     solve_time_s: float
 
 
+NO_TIME_LIMIT_S = 1e10  # OSQP's own "no limit" (it refuses 0)
 _STATUS_RANK = {"fast_path": 0, "solved": 1, "relaxed": 2, "time_budget": 3, "failed": 4}
 CHAIN_SLICES = (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 14))
 

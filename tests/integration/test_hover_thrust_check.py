@@ -44,4 +44,4 @@ def test_that_a_hover_thrust_parameter_off_the_model_is_warned_about(tmp_path: P
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["hover_thrust"]["param"] == "MPC_THR_HOVER"
     assert summary["hover_thrust"]["vehicle"] == pytest.approx(VEHICLE_HOVER, abs=1e-6)
-    assert summary["hover_thrust"]["model"] == pytest.approx(model)
+    assert summary["hover_thrust"]["file"] == pytest.approx(model)

@@ -37,7 +37,7 @@ def test_that_a_short_helix_on_the_sitl_tracks_within_decimetres(helix_run):
     # the SITL's MPC_THR_HOVER is its airframe's: read, and it agrees with the model
     hover = summary["hover_thrust"]
     assert hover["param"] == "MPC_THR_HOVER"
-    assert hover["vehicle"] == pytest.approx(hover["model"], rel=1e-6)
+    assert hover["vehicle"] == pytest.approx(hover["file"], rel=1e-6)
 
 
 def test_that_flmpc_report_reads_the_finished_run(helix_run, capsys):

@@ -23,10 +23,8 @@ def test_that_the_helix_is_tracked_thirty_times_better_than_the_paper(
     assert summary["sim_s"] == pytest.approx(100.0)
     assert summary["rmse_m"]["3d"] <= 0.05
     assert summary["rmse_after_10s_m"]["3d"] <= 0.005
-    # The solver's wall-clock budget can run out on a loaded machine; nothing else may fail.
-    assert all(
-        count == 0 for fault, count in summary["faults"].items() if fault != "qp_time_budget"
-    )
+    # In process the solver has no wall-clock budget (a loaded machine changes nothing)
+    assert all(count == 0 for count in summary["faults"].values()), summary["faults"]
 
 
 def test_that_the_waypoint_is_reached_and_the_wind_estimated_by_ten_seconds() -> None:

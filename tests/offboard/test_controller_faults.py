@@ -8,6 +8,7 @@ from mission.trajectories import Helix
 from offboard.controller import ControllerParams, FLMPCController
 from offboard.faults import Fault
 from offboard.model import VehicleModel
+from offboard.mpc import NO_TIME_LIMIT_S
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
 from offboard.state import VehicleState
 
@@ -26,7 +27,7 @@ def test_that_a_nan_state_gives_hover_thrust_and_is_counted() -> None:
     np.testing.assert_array_equal(out.torque_n_m, 0.0)
     assert controller.faults.count(Fault.NONFINITE_STATE) == 1
     # The loop goes on (the solver's wall-clock budget may run out on a loaded machine).
-    assert controller.update(state()).fault in (None, Fault.QP_TIME_BUDGET)
+    assert controller.update(state()).fault is None
 
 
 def test_that_an_extreme_tilt_levels_the_vehicle() -> None:
@@ -57,8 +58,15 @@ def test_that_a_failed_qp_uses_the_shifted_plan_and_is_counted() -> None:
     assert math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_n_m))
 
 
+def test_that_the_solver_has_a_wall_clock_budget_only_in_a_real_time_flight() -> None:
+    budget = ControllerParams().mpc.solver_time_limit_s
+    for wall_clock, limit in ((False, NO_TIME_LIMIT_S), (True, budget)):
+        controller = FLMPCController(MODEL, ControllerParams(), Helix(), wall_clock=wall_clock)
+        assert {chain._solver.settings.time_limit for chain in controller.mpc.chains} == {limit}
+
+
 def test_that_a_qp_over_its_time_budget_uses_the_shifted_plan_and_is_counted() -> None:
-    controller = FLMPCController(MODEL, ControllerParams(), Helix())
+    controller = FLMPCController(MODEL, ControllerParams(), Helix(), wall_clock=True)
     controller.update(state(pos=(0.0, 0.0, -3.0), t=0.0))
     before = controller.faults.count(Fault.QP_TIME_BUDGET)  # a loaded machine may already hit it
     for chain in controller.mpc.chains:
@@ -76,4 +84,4 @@ def test_that_a_non_finite_law_output_falls_back_to_hover_hold() -> None:
     out = controller.update(state())
     assert out.fault in (Fault.NONFINITE_OUTPUT, Fault.NONFINITE_STATE)
     assert math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_n_m))
-    assert controller.update(state(t=1.01)).fault in (None, Fault.QP_TIME_BUDGET)  # the loop goes on
+    assert controller.update(state(t=1.01)).fault is None  # the loop goes on

@@ -73,6 +73,7 @@ def test_that_a_jolt_is_rejected_as_an_outlier() -> None:
     ("params", "vehicle", "expected"),
     [
         (HoverThrustParams(), 0.365, 0.365),
+        (HoverThrustParams(), 0.46, 0.46),  # within 10 % of the file's: trusted
         (HoverThrustParams(), None, 0.49),  # not read
         (HoverThrustParams(), 0.0, 0.49),  # not a hover thrust a vehicle flies with
         (HoverThrustParams(estimate_from="file"), 0.365, 0.49),
@@ -83,7 +84,12 @@ def test_that_a_jolt_is_rejected_as_an_outlier() -> None:
 def test_where_the_flight_starts_from(
     params: HoverThrustParams, vehicle: float | None, expected: float
 ) -> None:
-    assert starting_hover(params, 0.49, vehicle) == expected
+    hover, std = starting_hover(params, 0.49, vehicle)
+    assert hover == expected
+    # the vehicle's own figure is trusted more than the file's (no hold at the start) where
+    # the two agree; where they do not, either may be stale
+    agree = vehicle is not None and abs(vehicle - 0.49) <= 0.049
+    assert std == (params.vehicle_std if expected == vehicle and agree else params.initial_std)
 
 
 def test_that_setpoints_normalise_by_the_vehicles_hover_thrust() -> None:

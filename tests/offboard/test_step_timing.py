@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Helix
-from offboard.controller import MAX_CATCH_UP_PERIODS, ControllerParams, FLMPCController, MpcParams
+from offboard.controller import MAX_CATCH_UP_PERIODS, ControllerParams, FLMPCController
 from offboard.model import VehicleModel
 from offboard.pilots import FlmpcPilot, PositionTargetPilot
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
@@ -18,7 +18,7 @@ MODEL = VehicleModel(2.0, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39), drag_p
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 PERIOD = 0.01
 # no wall-clock budget on the solver: a loaded machine must not change a step's plan
-PARAMS = ControllerParams(mpc=MpcParams(solver_time_limit_s=1e10))
+PARAMS = ControllerParams()
 
 
 def _state(t_s: float, z_m: float = 0.0, q=LEVEL) -> VehicleState:
