@@ -53,6 +53,10 @@ class MpcParams:
     weight_yaw: float = 100.0
     weight_yaw_rate: float = 10.0
     weight_snap: float = 1e-3
+    # with an autopilot's inner loop between the law and the rotors (attitude and rates
+    # setpoints): its lag is known only roughly, and a plan that leans on snap asks it for
+    # what it cannot do (None: weight_snap; docs/controller-parameters.md, "Per airframe")
+    weight_snap_inner_loop: float | None = None
     weight_yaw_acceleration: float = 1e-2
     snap_vertical_max_m_s4: float = 1000.0
     torque_fraction_for_snap: float = 0.25  # share of the roll/pitch torque the plan may use
@@ -94,6 +98,8 @@ class MpcParams:
         ):
             value = getattr(self, name)
             require(value > 0, name, value, "a positive number")
+        inner = self.weight_snap_inner_loop
+        require(inner is None or inner > 0, "weight_snap_inner_loop", inner, "a positive number or null")
 
 
 @dataclass(frozen=True)
@@ -205,7 +211,7 @@ class FLMPCController:
                 mp.weight_jerk,
                 mp.weight_yaw,
                 mp.weight_yaw_rate,
-                mp.weight_snap,
+                mp.weight_snap if mp.weight_snap_inner_loop is None or not inner_loop else mp.weight_snap_inner_loop,
                 mp.weight_yaw_acceleration,
             ),
             self.bounds,

@@ -36,4 +36,4 @@ rotors:
 # torque and rates modes alike (docs/controller-parameters.md). Measured on the bundled
 # SITL, not on PX4's own SIH: `flmpc offboard` there inherits them too.
 controller:
-  mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 3.0e-4}
+  mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5, weight_snap_inner_loop: 3.0e-4}

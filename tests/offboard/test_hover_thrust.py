@@ -151,3 +151,15 @@ def test_that_the_pilot_learns_from_the_thrust_it_sent() -> None:
             z += 0.001 * v
     assert pilot.hover_thrust == pytest.approx(hover, rel=0.03)
     assert abs(z) < 0.3  # and the law held its height meanwhile
+
+
+def test_that_the_snap_weight_through_an_inner_loop_is_its_own() -> None:
+    mission = load_mission("helix-sih")  # sih-quadx: 1e-5, through an inner loop 3e-4
+    model = controller_model(load_airframe("sih-quadx"))
+    mp = mission.controller.mpc
+    assert (mp.weight_snap, mp.weight_snap_inner_loop) == (1e-5, 3e-4)
+    for inner_loop, weight in ((False, 1e-5), (True, 3e-4)):
+        law = FLMPCController(
+            model, mission.controller, mission.trajectory_for(), inner_loop=inner_loop
+        )
+        assert {float(chain.Fbar[0, 0]) for chain in law.mpc.chains[:3]} == {weight}
