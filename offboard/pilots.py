@@ -119,12 +119,13 @@ class FlmpcPilot:
         return self.model.hover_thrust_normalized if self.hover is None else self.hover.hover
 
     def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        if self.hover is not None and self.controller.observing and self._sent:
+            # the vertical velocity as measured: the filter's own lag would read as thrust lag
+            self.hover.update(state.t_s, float(state.vel_m_s[2]),
+                              self._sent_before(state.t_s) * _up_component(state.q_wxyz))  # fmt: skip
+            self.controller.set_hover_thrust(self.hover.hover)
         state = self._velocity.filter(state)
         measured = state
-        if self.hover is not None and self.controller.observing and self._sent:
-            self.hover.update(measured.t_s, float(measured.vel_m_s[2]),
-                              self._sent_before(measured.t_s) * _up_component(measured.q_wxyz))  # fmt: skip
-            self.controller.set_hover_thrust(self.hover.hover)
         self._hold_start_until_settled(state.t_s + age_s)
         if age_s > 0.0 and self._last_acc is not None:
             state = predict_state(state, min(age_s, MAX_PREDICTION_S), self._last_acc)
