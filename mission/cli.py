@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from mission.campaign_run import add_campaign_parser
 from mission.identify import add_identify_parser
 from mission.offboard_run import add_offboard_parsers
 from mission.relay import add_relay_parser
@@ -113,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_identify_parser,
         add_relay_parser,
         _report_parser,
+        add_campaign_parser,
     ]
     for register in registrars:
         register(subparsers)

@@ -87,6 +87,8 @@ def build(cls: type[T], data: Any, key: str = "", source: str = "") -> T:
 
 
 def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
+    if tp is Any:  # a value checked by its user (a campaign's dimension values)
+        return data
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         return _convert_dataclass(tp, data, key, source)

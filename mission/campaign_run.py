@@ -1,0 +1,606 @@
+"""Running a campaign: every case flown once, on a local process pool or as Ray tasks,
+one result row per case appended as it finishes (``results.jsonl``), the table written
+as CSV (and Parquet with pyarrow) from those rows, sorted by case.
+
+The two engines run the same function, :func:`run_case`, in a worker process: it writes
+the case's mission file into its run directory, flies it (``flmpc sim`` in process, or
+``flmpc run`` in lockstep with its own SITL on the ports the kernel gives), and returns
+the row. A case that raises is ``failed``, one past its timeout ``timeout``, one whose
+worker died ``crashed``: the campaign goes on. An interrupted campaign (Ctrl-C, a lost
+Ray node) resumes: cases whose hash is in ``results.jsonl`` are not flown again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import multiprocessing
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+from mission.campaign import Campaign, Case, write_mission
+from mission.schema import ConfigError
+
+RESULTS_FILE = "results.jsonl"  # the rows as they come, the resumable record
+CSV_FILE = "results.csv"
+PARQUET_FILE = "parquet"  # suffix, see table_paths
+RUNS_DIR = "runs"
+CAMPAIGN_COPY = "campaign.yaml"
+STATUSES = ("ok", "failed", "timeout", "crashed")
+INTERRUPTED = "interrupted"  # a flight stopped by Ctrl-C: never recorded, flown on resume
+EXIT_INTERRUPTED = 130
+HEAD = ("case", "hash", "status", "exit_code", "error", "run_dir", "case_wall_s")
+# Columns that measure the machine, not the flight: they differ between runs of the same
+# case. Everything else in a row is the same on every run, pool or Ray (docs/campaigns.md).
+VOLATILE_PREFIXES = (
+    "case_wall_s", "wall_s", "real_time_factor", "mpc_solve_ms.", "timing.telemetry_to_setpoint_ms.",
+    "timing.offboard_wall_s", "timing.offboard_t0_s", "timing.scheduling.", "timing.deadline_miss",
+    "link.timesync_",
+)  # fmt: skip
+RAY_INSTALL = "pip install -e '.[ray]'"
+
+
+@dataclass(frozen=True)
+class CaseTask:
+    """What a worker needs to fly one case (plain data: pickled to a process or to Ray)."""
+
+    index: int
+    hash: str
+    params: dict[str, Any]
+    campaign_path: str
+    runs_dir: str
+    timeout_s: float
+    keep_run: bool
+
+
+class CaseTimeout(BaseException):
+    """Raised in the worker when a case outlives its timeout. A BaseException: the flight's
+    own ``except Exception`` handlers must not swallow it."""
+
+
+def is_volatile(column: str) -> bool:
+    return column.startswith(VOLATILE_PREFIXES)
+
+
+# -- in the worker -----------------------------------------------------------------------
+
+
+def run_case(task: CaseTask) -> dict[str, Any]:
+    """Fly one case and return its row. Runs in a worker process (pool or Ray)."""
+    run_dir = Path(task.runs_dir) / f"{task.index:05d}-{task.hash}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "case.json").write_text(json.dumps(task.params, indent=2) + "\n", encoding="utf-8")
+    wall0 = time.perf_counter()
+    summary: dict[str, Any] = {}
+    code: int | None = None
+    error = ""
+    try:
+        with (
+            (run_dir / "case.log").open("w", encoding="utf-8") as log,
+            contextlib.redirect_stderr(log),
+            contextlib.redirect_stdout(log),
+            _deadline(task.timeout_s),
+        ):
+            code, summary = _fly(task, run_dir)
+        status = _status(code, summary)
+        if status == "failed":
+            error = _flight_error(code, summary)
+    except CaseTimeout:
+        status, error = "timeout", f"no result within {task.timeout_s:g} s"
+    except Exception as exc:  # any failure of one case is its row, never the campaign's end
+        status, error = "failed", f"{exc.__class__.__name__}: {exc}"
+        (run_dir / "error.txt").write_text(traceback.format_exc(), encoding="utf-8")
+    row = case_row(task, status, code, error, summary)
+    row["case_wall_s"] = time.perf_counter() - wall0
+    if status == "ok" and not task.keep_run:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    elif status != INTERRUPTED:
+        row["run_dir"] = str(Path(RUNS_DIR) / run_dir.name)
+    return row
+
+
+def _fly(task: CaseTask, run_dir: Path) -> tuple[int, dict[str, Any]]:
+    from mission.config import load_mission
+
+    case = Case(index=task.index, params=task.params, sources={})
+    mission_file = write_mission(case, Path(task.campaign_path), run_dir)
+    if task.params["flight"] == "sim":
+        from mission.runs import write_summary
+        from mission.sim import run_sim
+
+        result = run_sim(load_mission(mission_file))
+        write_summary(run_dir, result.summary)
+        return 0, result.summary
+    from mission.offboard_run import run_with_sitl
+
+    code, summary = run_with_sitl(
+        str(mission_file), run_dir, controller=task.params["controller"], lockstep=True,
+        sensor_noise=bool(task.params["sensor_noise"]), lockstep_spin_s=0.0,
+    )  # fmt: skip
+    return int(code), summary
+
+
+def _status(code: int | None, summary: dict[str, Any]) -> str:
+    if code == EXIT_INTERRUPTED:
+        return INTERRUPTED
+    rmse = summary.get("rmse_m", {}).get("3d") if isinstance(summary.get("rmse_m"), dict) else None
+    if code != 0 or not isinstance(rmse, float) or not math.isfinite(rmse):
+        return "failed"
+    return "ok"
+
+
+def _flight_error(code: int | None, summary: dict[str, Any]) -> str:
+    if code != 0:
+        return f"exit code {code}"
+    return "no finite tracking error (no flight, or it diverged)"
+
+
+@contextlib.contextmanager
+def _deadline(timeout_s: float) -> Iterator[None]:
+    """CaseTimeout in this thread after ``timeout_s`` wall seconds (a SIGALRM timer: a
+    worker's tasks run in its main thread; elsewhere no timer is set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum: int, frame: FrameType | None) -> None:
+        raise CaseTimeout
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def case_row(
+    task: CaseTask, status: str, code: int | None, error: str, summary: dict[str, Any]
+) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "case": task.index, "hash": task.hash, "status": status, "exit_code": code, "error": error,
+        "run_dir": "", "case_wall_s": None,
+    }  # fmt: skip
+    for name, value in task.params.items():
+        row[f"param.{name}"] = value if _scalar(value) else json.dumps(value, separators=(",", ":"))
+    row.update(flatten(summary))
+    return row
+
+
+def flatten(summary: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Every scalar of a summary (nested mappings joined with dots; lists left out)."""
+    out: dict[str, Any] = {}
+    for key, value in summary.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{name}."))
+        elif _scalar(value):
+            out[name] = value
+    return out
+
+
+def _scalar(value: Any) -> bool:
+    return value is None or isinstance(value, bool | int | float | str)
+
+
+def _worker_init() -> None:
+    # Ctrl-C at a terminal reaches the whole process group: the driver decides (it lets
+    # the flights in progress finish and records them); a lockstep flight's own handler
+    # still lands its vehicle, and such an interrupted flight is not recorded.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def crashed_row(task: CaseTask, why: str) -> dict[str, Any]:
+    row = case_row(task, "crashed", None, why, {})
+    row["run_dir"] = str(Path(RUNS_DIR) / f"{task.index:05d}-{task.hash}")
+    return row
+
+
+# -- engines -----------------------------------------------------------------------------
+
+Handle = Callable[[dict[str, Any]], None]
+
+
+def run_on_pool(tasks: list[CaseTask], workers: int, handle: Handle) -> None:
+    """Each task on a ``concurrent.futures`` process pool of ``workers`` processes, as
+    many in flight as workers. A worker that dies breaks the pool: the cases then in
+    flight are flown again, each alone on a fresh one-process pool, and the one that
+    kills it again is recorded as crashed."""
+    context = multiprocessing.get_context()
+    pending = deque(tasks)
+    suspects: deque[CaseTask] = deque()
+    while pending or suspects:
+        while suspects:
+            task = suspects.popleft()
+            with ProcessPoolExecutor(1, mp_context=context, initializer=_worker_init) as alone:
+                try:
+                    handle(alone.submit(run_case, task).result())
+                except BrokenProcessPool:
+                    handle(crashed_row(task, "the worker process died (crash or kill)"))
+        if not pending:
+            break
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init) as pool:
+            inflight: dict[Future[dict[str, Any]], CaseTask] = {}
+            try:
+                while pending or inflight:
+                    while pending and len(inflight) < workers:
+                        task = pending.popleft()
+                        inflight[pool.submit(run_case, task)] = task
+                    done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                    broken = False
+                    for future in done:
+                        task = inflight.pop(future)
+                        try:
+                            handle(future.result())
+                        except BrokenProcessPool:
+                            suspects.append(task)
+                            broken = True
+                    if broken:
+                        suspects.extend(inflight.values())
+                        break
+            except KeyboardInterrupt:
+                _finish_inflight(inflight, handle)
+                raise
+
+
+def _finish_inflight(inflight: dict[Future[dict[str, Any]], CaseTask], handle: Handle) -> None:
+    """After Ctrl-C: the flights in progress end (a lockstep one lands at once); those
+    that finished whole are recorded, the interrupted ones are flown on resume."""
+    print(
+        f"flmpc: campaign interrupted: finishing {len(inflight)} flights in progress",
+        file=sys.stderr,
+    )
+    for future in list(inflight):
+        with contextlib.suppress(BrokenProcessPool):
+            handle(future.result())
+
+
+def ray_module() -> Any:
+    """Ray, or ConfigError naming the install command (before anything starts)."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--ray", "ray", f"Ray installed ({RAY_INSTALL})") from None
+    return ray
+
+
+def run_on_ray(tasks: list[CaseTask], address: str, workers: int, handle: Handle) -> None:
+    """Each task as a Ray task (one CPU each) on the cluster at ``address``, or on a local
+    Ray of ``workers`` CPUs (``local``). A worker or node lost is retried by Ray (twice);
+    a case that still does not come back is recorded as crashed."""
+    ray = ray_module()
+    local = address == "local"
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = {"num_cpus": workers} if local else {"address": address}
+        ray.init(include_dashboard=False, logging_level="ERROR", log_to_driver=False, **kwargs)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=2)(run_case)
+        slots = max(1, int(ray.cluster_resources().get("CPU", workers)))
+        pending = deque(tasks)
+        inflight: dict[Any, CaseTask] = {}
+        while pending or inflight:
+            while pending and len(inflight) < slots:
+                task = pending.popleft()
+                inflight[remote.remote(task)] = task
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            for ref in ready:
+                task = inflight.pop(ref)
+                try:
+                    handle(ray.get(ref))
+                except ray.exceptions.RayError as exc:
+                    handle(
+                        crashed_row(task, f"{exc.__class__.__name__}: {str(exc).splitlines()[0]}")
+                    )
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# -- the driver --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CampaignOutcome:
+    total: int  # cases in the campaign
+    skipped: int  # already in the table (resumed)
+    flown: int  # recorded in this run
+    counts: dict[str, int]  # by status, over the whole table
+    tables: tuple[Path, ...]
+
+
+def default_workers() -> int:
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
+def run_campaign(
+    campaign: Campaign,
+    out_dir: Path,
+    *,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    keep_runs: bool = False,
+    timeout_s: float | None = None,
+    progress_stream: TextIO | None = None,
+    on_row: Handle | None = None,
+) -> CampaignOutcome:
+    """Fly the campaign's cases not yet in ``out_dir``'s table and write the table.
+    ``on_row`` sees each row recorded (tests interrupt there)."""
+    workers = default_workers() if workers is None else workers
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(campaign.path, out_dir / CAMPAIGN_COPY)
+    results = out_dir / RESULTS_FILE
+    done = {row["hash"] for row in read_rows(results)}
+    runs_dir = (out_dir / RUNS_DIR).resolve()
+    todo = [case for case in campaign.cases if case.hash not in done]
+    tasks = [
+        CaseTask(index=c.index, hash=c.hash, params=c.params, campaign_path=str(campaign.path),
+                 runs_dir=str(runs_dir), timeout_s=timeout_s or campaign.spec.timeout_s, keep_run=keep_runs)
+        for c in todo
+    ]  # fmt: skip
+    progress = Progress(campaign.spec.name, len(campaign.cases), len(campaign.cases) - len(todo),
+                        progress_stream if progress_stream is not None else sys.stderr)  # fmt: skip
+    flown = 0
+
+    def record(row: dict[str, Any]) -> None:
+        nonlocal flown
+        if row["status"] == INTERRUPTED:
+            return
+        with results.open("a", encoding="utf-8") as handle:
+            handle.write(json.dumps(row) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        flown += 1
+        progress.update(row["status"])
+        if on_row is not None:
+            on_row(row)
+
+    try:
+        if ray_address is not None:
+            run_on_ray(tasks, ray_address, workers, record)
+        else:
+            run_on_pool(tasks, workers, record)
+    finally:
+        progress.close()
+        tables = write_tables(out_dir, campaign)
+    counts = {s: 0 for s in STATUSES}
+    for row in table_rows(out_dir, campaign):
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
+    return CampaignOutcome(
+        len(campaign.cases), len(campaign.cases) - len(todo), flown, counts, tables
+    )
+
+
+def read_rows(results: Path) -> list[dict[str, Any]]:
+    """The rows of ``results.jsonl``; a line cut short by a kill is left out."""
+    if not results.exists():
+        return []
+    rows = []
+    for line in results.read_text(encoding="utf-8").splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            row = json.loads(line)
+            if isinstance(row, dict) and "hash" in row:
+                rows.append(row)
+    return rows
+
+
+def table_rows(out_dir: Path, campaign: Campaign) -> list[dict[str, Any]]:
+    """One row per case of ``campaign`` that has one (the first recorded), by case."""
+    index = {case.hash: case.index for case in campaign.cases}
+    rows: dict[str, dict[str, Any]] = {}
+    for row in read_rows(out_dir / RESULTS_FILE):
+        if row["hash"] in index and row["hash"] not in rows:
+            rows[row["hash"]] = {**row, "case": index[row["hash"]]}
+    return sorted(rows.values(), key=lambda r: int(r["case"]))
+
+
+def columns_of(rows: list[dict[str, Any]]) -> list[str]:
+    """The table's columns: the head, the parameters (first seen order), the figures sorted."""
+    params: list[str] = []
+    figures: set[str] = set()
+    for row in rows:
+        for name in row:
+            if name.startswith("param."):
+                if name not in params:
+                    params.append(name)
+            elif name not in HEAD:
+                figures.add(name)
+    return [*HEAD, *params, *sorted(figures)]
+
+
+def write_tables(out_dir: Path, campaign: Campaign) -> tuple[Path, ...]:
+    """``results.csv`` always, ``results.parquet`` when pyarrow is installed."""
+    rows = table_rows(out_dir, campaign)
+    columns = columns_of(rows)
+    csv_path = out_dir / CSV_FILE
+    with csv_path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    written = [csv_path]
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return tuple(written)
+    data = {name: [row.get(name) for row in rows] for name in columns}
+    arrays = {}
+    for name, values in data.items():
+        try:
+            arrays[name] = pa.array(values)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):  # mixed kinds: kept as text
+            arrays[name] = pa.array([None if v is None else str(v) for v in values])
+    parquet_path = out_dir / f"results.{PARQUET_FILE}"
+    pq.write_table(pa.table(arrays), parquet_path)
+    written.append(parquet_path)
+    return tuple(written)
+
+
+class Progress:
+    """``campaign NAME: 12/40 done (8 before), 1 failed, 4.2 cases/min, 7 min left`` on
+    stderr: rewritten in place on a terminal, else a line at most ``interval_s`` apart."""
+
+    def __init__(self, name: str, total: int, skipped: int, stream: TextIO, interval_s: float = 10.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+        self.name, self.total, self.skipped, self.stream = name, total, skipped, stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.interval_s, self.clock = interval_s, clock
+        self.start = clock()
+        self.flown = 0
+        self.failed = 0
+        self._last_line = -math.inf
+        self.show(force=True)
+
+    def update(self, status: str) -> None:
+        self.flown += 1
+        self.failed += status != "ok"
+        self.show()
+
+    def line(self) -> str:
+        elapsed = self.clock() - self.start
+        done = self.skipped + self.flown
+        rate = 60.0 * self.flown / elapsed if self.flown and elapsed > 0 else 0.0
+        left = self.total - done
+        eta = f"{_duration(60.0 * left / rate)} left" if rate > 0 and left else "-"
+        before = f" ({self.skipped} before)" if self.skipped else ""
+        return (f"campaign {self.name}: {done}/{self.total} done{before}, {self.failed} failed, "
+                f"{rate:.1f} cases/min, {eta}")  # fmt: skip
+
+    def show(self, force: bool = False) -> None:
+        now = self.clock()
+        if self.tty:
+            self.stream.write("\r\x1b[K" + self.line())
+        elif (
+            force
+            or now - self._last_line >= self.interval_s
+            or self.skipped + self.flown == self.total
+        ):
+            self.stream.write(self.line() + "\n")
+            self._last_line = now
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+# -- CLI ---------------------------------------------------------------------------------
+
+
+def add_campaign_parser(subparsers: Any) -> None:
+    """``flmpc campaign FILE`` and ``flmpc campaign report DIR``."""
+    p = subparsers.add_parser(
+        "campaign", help="fly a campaign of seeded cases (process pool or Ray); 'campaign report DIR'",
+        description="Fly every case of a campaign (a bundled name or a YAML file, docs/campaigns.md): "
+        "one row per case in DIR/results.csv (and .parquet with pyarrow), resumable. "
+        "'flmpc campaign report DIR' prints per-group percentiles and failure counts.",
+    )  # fmt: skip
+    p.add_argument("target", metavar="NAME_OR_FILE", help="a campaign, or 'report' followed by DIR")
+    p.add_argument(
+        "report_dir",
+        metavar="DIR",
+        nargs="?",
+        type=Path,
+        help="with 'report': the campaign's directory",
+    )
+    p.add_argument(
+        "--out", type=Path, metavar="DIR", help="campaign directory (default campaigns/NAME)"
+    )
+    p.add_argument("--workers", type=int, metavar="N", help="worker processes (default: all cores)")
+    p.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help=f"run the cases as Ray tasks on the cluster at ADDRESS, or 'local' ({RAY_INSTALL})",
+    )
+    p.add_argument(
+        "--timeout", type=float, metavar="S", help="per case (default: the campaign's timeout_s)"
+    )
+    p.add_argument(
+        "--keep-runs",
+        action="store_true",
+        help="keep every case's run directory (failed ones always)",
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="check the campaign and list its cases; fly nothing"
+    )
+    p.add_argument(
+        "--by", metavar="DIM", action="append", help="report: group by these dimensions only"
+    )
+    p.set_defaults(handler=run_campaign_command)
+
+
+def run_campaign_command(args: Any) -> int:
+    if args.target == "report":
+        from mission.campaign_report import run_report
+
+        if args.report_dir is None:
+            raise ConfigError("report", None, "a campaign directory: flmpc campaign report DIR")
+        return run_report(args.report_dir, by=args.by)
+    from mission.campaign import load_campaign
+
+    if args.report_dir is not None:
+        raise ConfigError(
+            "DIR", str(args.report_dir), "no second argument (only 'campaign report DIR' takes one)"
+        )
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise ConfigError("--workers", args.workers, "1 to 1024 processes")
+    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise ConfigError("--timeout", args.timeout, "a positive number of seconds")
+    if args.ray is not None:
+        ray_module()  # missing: one line naming the install command, nothing started
+    campaign = load_campaign(args.target)
+    if args.dry_run:
+        print(f"campaign {campaign.spec.name}: {len(campaign.cases)} cases over "
+              f"{', '.join(campaign.dimensions) or 'no dimensions'}")  # fmt: skip
+        for case in campaign.cases:
+            print(f"{case.index:5d} {case.hash} {json.dumps(case.params)}")
+        return 0
+    out = args.out or Path("campaigns") / campaign.spec.name
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        outcome = run_campaign(campaign, out, workers=args.workers, ray_address=args.ray,
+                               keep_runs=args.keep_runs, timeout_s=args.timeout)  # fmt: skip
+    except KeyboardInterrupt:
+        print(
+            f"flmpc: campaign interrupted; run the same command again to resume ({out})",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    counts = ", ".join(f"{n} {s}" for s, n in outcome.counts.items() if n)
+    print(f"campaign {campaign.spec.name}: {outcome.total} cases ({outcome.skipped} from before, "
+          f"{outcome.flown} flown now): {counts}")  # fmt: skip
+    print("table: " + ", ".join(str(p) for p in outcome.tables))
+    return 0
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
