@@ -47,6 +47,9 @@ RUN_OPTIONS: dict[str, Any] = {
     "flight": "sim",
     "controller": "flmpc",
     "sensor_noise": False,
+    # The seed of the case's gusts (wind.gust_seed) and, in lockstep, of the SITL vehicle
+    # (its sensor noise): None leaves both to the mission (the vehicle's is 0).
+    "seed": None,
 }
 # In process the solver's wall-clock budget would make a flight depend on the machine's
 # load: campaign flights run it on OSQP's iteration limit alone (as lockstep does).
@@ -114,8 +117,10 @@ Draw = UniformDraw | NormalDraw | IntegersDraw | ChoiceDraw
 
 @dataclass(frozen=True)
 class MonteCarloSpec:
-    draws: int
-    seed: int
+    """``draws`` draws of ``dimensions`` (none: no draws, one case per grid point)."""
+
+    draws: int = 1
+    seed: int = 0
     dimensions: dict[str, Draw] = field(default_factory=dict)
 
     def _validate(self) -> None:
@@ -133,7 +138,7 @@ class CampaignSpec:
     fixed: dict[str, Any] = field(default_factory=dict)
     grid: dict[str, tuple[Any, ...]] = field(default_factory=dict)
     sweeps: tuple[dict[str, tuple[Any, ...]], ...] = ()
-    monte_carlo: MonteCarloSpec | None = None
+    monte_carlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     timeout_s: float = 600.0  # wall seconds a case may take before it is stopped
 
     def _validate(self) -> None:
@@ -154,9 +159,11 @@ class CampaignSpec:
                 len(sweep) > 0, f"sweeps[{i}]", sweep, "a mapping of dimensions to lists of values"
             )
         seen: dict[str, str] = {}
-        sections: list[tuple[str, dict[str, Any]]] = [("fixed", self.fixed), ("grid", self.grid)]
-        if self.monte_carlo is not None:
-            sections.append(("monte_carlo.dimensions", self.monte_carlo.dimensions))
+        sections: list[tuple[str, dict[str, Any]]] = [
+            ("fixed", self.fixed),
+            ("grid", self.grid),
+            ("monte_carlo.dimensions", self.monte_carlo.dimensions),
+        ]
         for where, names in sections:
             for name in names:
                 require(
@@ -224,8 +231,7 @@ class Campaign:
         names: list[str] = list(self.spec.grid)
         for sweep in self.spec.sweeps:
             names += [n for n in sweep if n not in names]
-        if self.spec.monte_carlo is not None:
-            names += list(self.spec.monte_carlo.dimensions)
+        names += list(self.spec.monte_carlo.dimensions)
         return names
 
 
@@ -256,7 +262,7 @@ def expand(spec: CampaignSpec, source: str = "") -> tuple[Case, ...]:
         sweep_points = [p for i, s in enumerate(spec.sweeps) for p in _product(s, f"sweeps[{i}]")]
         grid_points = [(g[0] | s[0], g[1] | s[1]) for g in grid_points for s in sweep_points]
     draws: list[tuple[dict[str, Any], dict[str, str]]] = [({}, {})]
-    if spec.monte_carlo is not None:
+    if spec.monte_carlo.dimensions:
         draws = _draws(spec.monte_carlo)
     count = len(grid_points) * len(draws)
     if count > MAX_CASES:
@@ -334,6 +340,8 @@ def mission_document(case: Case, campaign_path: Path) -> dict[str, Any]:
         document = _set_dotted(document, dotted, value)
     if isinstance(document.get("inner_loop_file"), str):
         document["inner_loop_file"] = str((base.parent / document["inner_loop_file"]).resolve())
+    if case.params.get("seed") is not None:
+        document = _set_dotted(document, "wind.gust_seed", case.params["seed"])
     if case.params["flight"] == "sim" and SOLVER_TIME_LIMIT_KEY not in case.params:
         document = _set_dotted(document, SOLVER_TIME_LIMIT_KEY, NO_SOLVER_TIME_LIMIT_S)
     return document
@@ -398,6 +406,11 @@ def _check_run_options(case: Case, source: Path) -> None:
         fail("controller", "one of " + ", ".join(repr(c) for c in CONTROLLERS))
     if not isinstance(p["sensor_noise"], bool):
         fail("sensor_noise", "true or false")
+    seed = p["seed"]
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        fail("seed", "an integer >= 0 (or null: the mission's)")
+    if seed is not None and "wind.gust_seed" in p:
+        fail("seed", "seed or wind.gust_seed, not both (seed sets the gusts' seed too)")
     if not isinstance(p["mission"], str):
         fail("mission", "a bundled mission or a path to a mission file")
     try:

@@ -130,7 +130,7 @@ def _fly(task: CaseTask, run_dir: Path) -> tuple[int, dict[str, Any]]:
 
     code, summary = run_with_sitl(
         str(mission_file), run_dir, controller=task.params["controller"], lockstep=True,
-        sensor_noise=bool(task.params["sensor_noise"]), lockstep_spin_s=0.0,
+        sensor_noise=bool(task.params["sensor_noise"]), lockstep_spin_s=0.0, seed=task.params.get("seed"),
     )  # fmt: skip
     return int(code), summary
 

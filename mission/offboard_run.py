@@ -321,6 +321,7 @@ def sitl_child(
     environ: dict[str, str] | None = None,
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
+    seed: int | None = None,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
@@ -339,6 +340,8 @@ def sitl_child(
                 "--lockstep-spin", f"{lockstep_spin_s:g}"]  # fmt: skip
     if sensor_noise:
         cmd.append("--sensor-noise")
+    if seed is not None:  # the vehicle's sensor noise and its gusts (campaign draws)
+        cmd += ["--seed", str(seed)]
     if not mission.wind.is_calm:
         cmd += ["--wind", str(mission_file)]
     env = dict(os.environ if environ is None else environ)
@@ -389,6 +392,7 @@ def run_with_sitl(
     signing_timestamp_file: Path | None = None,
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
+    seed: int | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
@@ -397,7 +401,8 @@ def run_with_sitl(
     The summary's ``sitl_counters`` are the SITL's wire counters (signing drops among
     them). ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
     (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
-    once, as the test suite, would only take CPU from each other)."""
+    once, as the test suite, would only take CPU from each other). ``seed``: the SITL's
+    ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's)."""
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
     _check_sitl_physics_rate(mission, path, lockstep)
@@ -422,7 +427,7 @@ def run_with_sitl(
         assert link.local_port is not None  # a udpin link
         cmd, env = sitl_child(
             mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
-            sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
+            sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s, seed=seed,
         )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True))  # fmt: skip

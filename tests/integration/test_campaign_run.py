@@ -1,0 +1,209 @@
+"""Campaigns flown: one row per case on the process pool and on Ray, the same table row
+for row (timing columns aside), a case that hangs or crashes recorded as such while the
+campaign goes on, and an interrupted campaign resumed to the same table."""
+
+from __future__ import annotations
+
+import csv
+import math
+import multiprocessing
+import os
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+import mission.campaign_run as campaign_run
+from mission.campaign import load_campaign
+from mission.campaign_run import is_volatile, run_campaign, table_rows
+
+pytestmark = pytest.mark.integration
+
+SHORT = {
+    "name": "short",
+    "mission": "helix",
+    "fixed": {"duration_s": 1.5},
+    "grid": {"wind.constant_m_s2[0]": [0.0, 0.3]},
+    "monte_carlo": {"draws": 2, "seed": 11, "dimensions": {
+        "controller.mpc.weight_jerk": {"kind": "uniform", "low": 0.5, "high": 2.0}}},
+}  # fmt: skip
+
+
+def _campaign_file(folder: Path, doc: dict[str, Any]) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{doc['name']}.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return path
+
+
+def _csv(out: Path) -> list[dict[str, str]]:
+    with (out / "results.csv").open(newline="", encoding="utf-8") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _steady(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    """The rows without the columns that measure the machine (docs/campaigns.md)."""
+    return [{k: v for k, v in row.items() if not is_volatile(k)} for row in rows]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The short campaign flown once on a pool of two workers: (campaign file, out dir)."""
+    root = tmp_path_factory.mktemp("campaign")
+    path = _campaign_file(root, SHORT)
+    out = root / "pool2"
+    outcome = run_campaign(load_campaign(path), out, workers=2)
+    assert outcome.counts["ok"] == 4 and outcome.flown == 4
+    return path, out
+
+
+def test_that_every_case_is_one_row_with_its_parameters_and_figures(
+    reference: tuple[Path, Path],
+) -> None:
+    path, out = reference
+    rows = _csv(out)
+    campaign = load_campaign(path)
+    assert [int(r["case"]) for r in rows] == [0, 1, 2, 3]
+    assert [r["hash"] for r in rows] == [c.hash for c in campaign.cases]
+    for row, case in zip(rows, campaign.cases, strict=True):
+        assert row["status"] == "ok" and row["exit_code"] == "0" and row["error"] == ""
+        assert float(row["param.wind.constant_m_s2[0]"]) == case.params["wind.constant_m_s2[0]"]
+        assert (
+            float(row["param.controller.mpc.weight_jerk"])
+            == case.params["controller.mpc.weight_jerk"]
+        )
+        assert row["param.flight"] == "sim"
+        assert 0.0 < float(row["rmse_m.3d"]) < 0.5  # 1.5 s from the paper's start: the catch-up
+        assert float(row["sim_s"]) == pytest.approx(1.5)
+        assert row["faults.qp_time_budget"] == "0"  # no wall-clock budget in process
+        assert row["run_dir"] == ""
+    # wind along x moves the flight: the table holds what each case flew
+    assert rows[0]["rmse_m.x"] != rows[2]["rmse_m.x"]
+    assert not any((out / "runs").iterdir())  # the run directories of ok cases are gone
+
+
+def test_that_the_parquet_table_holds_the_csv_rows(reference: tuple[Path, Path]) -> None:
+    pq = pytest.importorskip(
+        "pyarrow.parquet", reason="pyarrow (the parquet extra) is not installed"
+    )
+    _, out = reference
+    table = pq.read_table(out / "results.parquet").to_pylist()
+    rows = _csv(out)
+    assert [r["hash"] for r in table] == [r["hash"] for r in rows]
+    assert [r["rmse_m.3d"] for r in table] == [float(r["rmse_m.3d"]) for r in rows]
+
+
+def test_that_one_worker_gives_the_table_of_two(
+    reference: tuple[Path, Path], tmp_path: Path
+) -> None:
+    path, out = reference
+    run_campaign(load_campaign(path), tmp_path / "pool1", workers=1)
+    assert _steady(_csv(tmp_path / "pool1")) == _steady(_csv(out))
+
+
+def test_that_an_interrupted_campaign_resumes_to_the_same_table(
+    reference: tuple[Path, Path], tmp_path: Path
+) -> None:
+    path, out = reference
+    campaign = load_campaign(path)
+    seen: list[str] = []
+
+    def interrupt_once(row: dict[str, Any]) -> None:
+        seen.append(row["hash"])
+        if len(seen) == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(campaign, tmp_path / "resumed", workers=1, on_row=interrupt_once)
+    before = len(table_rows(tmp_path / "resumed", campaign))
+    assert 1 <= before < 4  # the flight in progress may have finished and been recorded
+    again = run_campaign(campaign, tmp_path / "resumed", workers=2)
+    assert again.skipped == before and again.flown == 4 - before
+    assert _steady(_csv(tmp_path / "resumed")) == _steady(_csv(out))
+    lines = (tmp_path / "resumed" / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 4  # no case flown twice
+
+
+def test_that_a_case_past_its_timeout_is_recorded_and_the_campaign_goes_on(tmp_path: Path) -> None:
+    # 3000 s of simulated flight take minutes of CPU, 0.5 s a fraction of a second
+    doc = {
+        "name": "hang",
+        "mission": "helix",
+        "timeout_s": 5.0,
+        "grid": {"duration_s": [3000.0, 0.5]},
+    }
+    outcome = run_campaign(
+        load_campaign(_campaign_file(tmp_path, doc)), tmp_path / "out", workers=2
+    )
+    rows = _csv(tmp_path / "out")
+    assert [r["status"] for r in rows] == ["timeout", "ok"]
+    assert rows[0]["error"] == "no result within 5 s" and rows[0]["exit_code"] == ""
+    assert (tmp_path / "out" / rows[0]["run_dir"] / "mission.yaml").is_file()  # kept
+    assert outcome.counts == {"ok": 1, "failed": 0, "timeout": 1, "crashed": 0}
+
+
+@pytest.mark.skipif(
+    multiprocessing.get_start_method() != "fork", reason="the crash is patched into forked workers"
+)
+def test_that_a_crashing_case_is_recorded_and_the_others_fly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fly = campaign_run._fly
+
+    def crash_on_the_second(
+        task: campaign_run.CaseTask, run_dir: Path
+    ) -> tuple[int, dict[str, Any]]:
+        if task.params["duration_s"] == 0.7:
+            os._exit(3)  # as a segfault would: no exception, no result
+        return fly(task, run_dir)
+
+    monkeypatch.setattr(campaign_run, "_fly", crash_on_the_second)
+    doc = {"name": "crash", "mission": "helix", "grid": {"duration_s": [0.5, 0.7, 0.9, 1.1]}}
+    outcome = run_campaign(
+        load_campaign(_campaign_file(tmp_path, doc)), tmp_path / "out", workers=2
+    )
+    rows = _csv(tmp_path / "out")
+    assert [r["status"] for r in rows] == ["ok", "crashed", "ok", "ok"]
+    assert "worker process died" in rows[1]["error"]
+    assert outcome.flown == 4
+
+
+def test_that_lockstep_cases_fly_over_mavlink_with_their_own_sitl(tmp_path: Path) -> None:
+    doc = {
+        "name": "lockstep", "mission": "helix-sih",
+        "fixed": {"flight": "lockstep", "duration_s": 2.0, "trajectory.ramp_s": 0.5},
+        "grid": {"controller": ["flmpc", "px4-position"]},
+    }  # fmt: skip
+    run_campaign(
+        load_campaign(_campaign_file(tmp_path, doc)), tmp_path / "out", workers=2, keep_runs=True
+    )
+    rows = _csv(tmp_path / "out")
+    print("lockstep 2 s, whole-run RMSE:", [(r["controller"], r["rmse_m.3d"]) for r in rows])
+    assert [(r["status"], r["exit_code"], r["controller"]) for r in rows] == [
+        ("ok", "0", "flmpc"), ("ok", "0", "px4-position"),
+    ]  # fmt: skip
+    for row in rows:
+        assert row["telemetry_source"] == "truth"  # judged on the SITL's truth log
+        assert 0.0 < float(row["rmse_m.3d"]) < 0.3  # a 2 s helix entered over 0.5 s from a hover
+        assert float(row["timing.steps"]) > 150
+        assert (tmp_path / "out" / row["run_dir"] / "truth.csv").is_file()
+
+
+def test_that_ray_tasks_give_the_pool_table_row_for_row(
+    reference: tuple[Path, Path], tmp_path: Path
+) -> None:
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
+    path, out = reference
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    try:
+        outcome = run_campaign(load_campaign(path), tmp_path / "ray", ray_address="local")
+    finally:
+        ray.shutdown()
+    assert outcome.counts["ok"] == 4
+    ray_rows, pool_rows = _csv(tmp_path / "ray"), _csv(out)
+    assert list(ray_rows[0]) == list(pool_rows[0])
+    assert _steady(ray_rows) == _steady(pool_rows)
+    timing = [k for k in pool_rows[0] if is_volatile(k)]
+    assert "wall_s" in timing and "case_wall_s" in timing
+    assert all(math.isfinite(float(r["case_wall_s"])) for r in ray_rows)
