@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import re
 import tempfile
 from dataclasses import dataclass, field, fields, is_dataclass
@@ -268,6 +269,11 @@ def expand(spec: CampaignSpec, source: str = "") -> tuple[Case, ...]:
     if count > MAX_CASES:
         raise ConfigError("<document>", count, f"at most {MAX_CASES} cases", source)
     fixed_sources = {name: f"fixed.{name}" for name in spec.fixed}
+    for name, value in spec.fixed.items():
+        _check_finite(fixed_sources[name], value, source)
+    for point, where in grid_points:
+        for name, value in point.items():
+            _check_finite(where[name], value, source)
     cases: list[Case] = []
     seen: set[str] = set()
     for (point, point_src), (draw, draw_src) in itertools.product(grid_points, draws):
@@ -285,6 +291,18 @@ def expand(spec: CampaignSpec, source: str = "") -> tuple[Case, ...]:
             Case(index=len(cases), params=params, sources=fixed_sources | point_src | draw_src)
         )
     return tuple(cases)
+
+
+def _check_finite(key: str, value: Any, source: str) -> None:
+    """NaN and infinity are no parameter (and have no canonical JSON for the hash)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(key, value, "a finite number", source)
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_finite(f"{key}[{i}]", item, source)
+    if isinstance(value, dict):
+        for name, item in value.items():
+            _check_finite(f"{key}.{name}", item, source)
 
 
 def _product(
