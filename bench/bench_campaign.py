@@ -57,7 +57,9 @@ def fly(path: Path, out: Path, **kwargs: Any) -> tuple[float, int]:
 
 def steady_rows(out: Path) -> list[dict[str, str]]:
     with (out / "results.csv").open(newline="", encoding="utf-8") as handle:
-        return [{k: v for k, v in row.items() if not is_volatile(k)} for row in csv.DictReader(handle)]
+        return [
+            {k: v for k, v in row.items() if not is_volatile(k)} for row in csv.DictReader(handle)
+        ]
 
 
 def per_minute(cases: int, wall_s: float) -> float:
@@ -65,15 +67,21 @@ def per_minute(cases: int, wall_s: float) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--duration", type=float, default=100.0, help="simulated seconds per case")
     parser.add_argument("--cases", type=int, default=8, help="cases per in-process measurement")
-    parser.add_argument("--lockstep-cases", type=int, default=4, help="cases per lockstep measurement (0: none)")
+    parser.add_argument(
+        "--lockstep-cases", type=int, default=4, help="cases per lockstep measurement (0: none)"
+    )
     parser.add_argument("--no-ray", action="store_true", help="leave Ray out")
     parser.add_argument("--memory-cases", type=int, nargs=2, default=None, metavar=("N1", "N2"),
                         help="also measure the driver's memory over campaigns of N1 and N2 0.1 s cases")  # fmt: skip
     args = parser.parse_args()
-    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}, cores: {os.cpu_count()}")
+    print(
+        f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}, cores: {os.cpu_count()}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         sim = campaign_file(root, "sim", args.duration, args.cases, "sim")
@@ -83,7 +91,9 @@ def main() -> int:
               f"({per_minute(args.cases, w1):.1f} cases/min), --workers 2 {w2:.1f} s "
               f"({per_minute(args.cases, w2):.1f} cases/min); ok {ok1}, {ok2}")  # fmt: skip
         print(f"workers 2 / workers 1 throughput ratio: {w1 / w2:.2f}x")
-        print(f"1000 in-process cases at --workers 2, estimated: {1000 / per_minute(args.cases, w2):.1f} min")
+        print(
+            f"1000 in-process cases at --workers 2, estimated: {1000 / per_minute(args.cases, w2):.1f} min"
+        )
         if args.lockstep_cases:
             lock = campaign_file(root, "lock", args.duration, args.lockstep_cases, "lockstep")
             l1, _ = fly(lock, root / "l1", workers=1)
@@ -98,17 +108,19 @@ def main() -> int:
                 print("ray: not installed (pip install -e '.[ray]'), left out")
             else:
                 t0 = time.perf_counter()
-                ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+                ray.init(
+                    num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False
+                )
                 init = time.perf_counter() - t0
                 try:
-                    wr, okr = fly(sim, root / "ray", ray_address="local")
+                    wr, ok_ray = fly(sim, root / "ray", ray_address="local")
                 finally:
                     ray.shutdown()
                 same = steady_rows(root / "ray") == steady_rows(root / "w2")
                 print(f"ray local (2 CPUs), {args.cases} cases: {wr:.1f} s ({per_minute(args.cases, wr):.1f} "
                       f"cases/min), ray.init {init:.1f} s; overhead per case against the pool "
                       f"{(wr - w2) / args.cases * 2:+.2f} s of a worker; table equals the pool's "
-                      f"(timing columns aside): {same}")  # fmt: skip
+                      f"(timing columns aside): {same}; ok {ok_ray}")  # fmt: skip
         if args.memory_cases:
             for n in args.memory_cases:
                 tiny = campaign_file(root, f"mem{n}", 0.1, n, "sim")

@@ -85,7 +85,9 @@ def _nothing_may_fly(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(campaign_run, "run_on_ray", refuse)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(bad=SETTABLE)
 def test_that_a_wrong_value_anywhere_is_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], bad: tuple[tuple[Any, ...], Any]
@@ -98,7 +100,9 @@ def test_that_a_wrong_value_anywhere_is_one_line_and_exit_2(
     assert top in line or "mission" in line or "<document>" in line, line
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(section=st.sampled_from([(), ("fixed",), ("grid",), ("monte_carlo",)]), name=NAMES)
 def test_that_an_unknown_key_is_one_line_and_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], section: tuple[str, ...], name: str
