@@ -21,6 +21,7 @@ import argparse
 import csv
 import io
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -46,11 +47,19 @@ def campaign_file(folder: Path, name: str, duration_s: float, cases: int, flight
     return path
 
 
+# out dir name -> CPU seconds per case (the pool's workers and their children, reaped)
+CPU: dict[str, float] = {}
+
+
 def fly(path: Path, out: Path, **kwargs: Any) -> tuple[float, int]:
     campaign = load_campaign(path)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     outcome = run_campaign(campaign, out, progress_stream=io.StringIO(), **kwargs)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    CPU[out.name] = cpu / len(campaign.cases)
     assert outcome.flown == len(campaign.cases), outcome
     return wall, outcome.counts["ok"]
 
@@ -91,6 +100,8 @@ def main() -> int:
               f"({per_minute(args.cases, w1):.1f} cases/min), --workers 2 {w2:.1f} s "
               f"({per_minute(args.cases, w2):.1f} cases/min); ok {ok1}, {ok2}")  # fmt: skip
         print(f"workers 2 / workers 1 throughput ratio: {w1 / w2:.2f}x")
+        print(f"CPU per case (workers and their children): --workers 1 {CPU['w1']:.2f} s, "
+              f"--workers 2 {CPU['w2']:.2f} s")  # fmt: skip
         print(
             f"1000 in-process cases at --workers 2, estimated: {1000 / per_minute(args.cases, w2):.1f} min"
         )
@@ -100,7 +111,8 @@ def main() -> int:
             l2, ok = fly(lock, root / "l2", workers=2)
             print(f"lockstep, {args.duration:g} s helix, {args.lockstep_cases} cases: --workers 1 {l1:.1f} s "
                   f"({per_minute(args.lockstep_cases, l1):.1f} cases/min), --workers 2 {l2:.1f} s "
-                  f"({per_minute(args.lockstep_cases, l2):.1f} cases/min, ratio {l1 / l2:.2f}x); ok {ok}")  # fmt: skip
+                  f"({per_minute(args.lockstep_cases, l2):.1f} cases/min, ratio {l1 / l2:.2f}x); ok {ok}; "
+                  f"CPU per case {CPU['l1']:.2f} s, {CPU['l2']:.2f} s")  # fmt: skip
         if not args.no_ray:
             try:
                 import ray

@@ -8,6 +8,10 @@ import csv
 import math
 import multiprocessing
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -198,8 +202,12 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
     ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
     try:
         outcome = run_campaign(load_campaign(path), tmp_path / "ray", ray_address="local")
+        hang = {"name": "hang", "mission": "helix", "timeout_s": 5.0, "grid": {"duration_s": [3000.0, 0.5]}}
+        run_campaign(load_campaign(_campaign_file(tmp_path, hang)), tmp_path / "ray-hang", ray_address="local")
     finally:
         ray.shutdown()
+    # the timer works in Ray's workers too
+    assert [r["status"] for r in _csv(tmp_path / "ray-hang")] == ["timeout", "ok"]
     assert outcome.counts["ok"] == 4
     ray_rows, pool_rows = _csv(tmp_path / "ray"), _csv(out)
     assert list(ray_rows[0]) == list(pool_rows[0])
@@ -207,3 +215,25 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
     timing = [k for k in pool_rows[0] if is_volatile(k)]
     assert "wall_s" in timing and "case_wall_s" in timing
     assert all(math.isfinite(float(r["case_wall_s"])) for r in ray_rows)
+
+
+def test_that_ctrl_c_on_the_command_stops_it_with_130_and_the_same_command_resumes(tmp_path: Path) -> None:
+    doc = {"name": "sigint", "mission": "helix", "grid": {"duration_s": [4.0, 4.1, 4.2, 4.3]}}
+    path = _campaign_file(tmp_path, doc)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mission.cli", "campaign", str(path), "--out", str(out), "--workers", "1"]
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / "results.jsonl"
+    while proc.poll() is None and not (results.exists() and results.read_text().strip()):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    flown = len(results.read_text().splitlines())
+    if flown < 4:  # the interrupt came before the end (it may not, on a fast machine)
+        assert proc.returncode == 130, err
+        assert "run the same command again to resume" in err
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert f"({flown} from before, {4 - flown} flown now): 4 ok" in again.stdout
+    assert [r["status"] for r in _csv(out)] == ["ok"] * 4
