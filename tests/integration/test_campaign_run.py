@@ -202,8 +202,17 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
     ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
     try:
         outcome = run_campaign(load_campaign(path), tmp_path / "ray", ray_address="local")
-        hang = {"name": "hang", "mission": "helix", "timeout_s": 5.0, "grid": {"duration_s": [3000.0, 0.5]}}
-        run_campaign(load_campaign(_campaign_file(tmp_path, hang)), tmp_path / "ray-hang", ray_address="local")
+        hang = {
+            "name": "hang",
+            "mission": "helix",
+            "timeout_s": 5.0,
+            "grid": {"duration_s": [3000.0, 0.5]},
+        }
+        run_campaign(
+            load_campaign(_campaign_file(tmp_path, hang)),
+            tmp_path / "ray-hang",
+            ray_address="local",
+        )
     finally:
         ray.shutdown()
     # the timer works in Ray's workers too
@@ -217,11 +226,23 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
     assert all(math.isfinite(float(r["case_wall_s"])) for r in ray_rows)
 
 
-def test_that_ctrl_c_on_the_command_stops_it_with_130_and_the_same_command_resumes(tmp_path: Path) -> None:
-    doc = {"name": "sigint", "mission": "helix", "grid": {"duration_s": [4.0, 4.1, 4.2, 4.3]}}
+def test_that_ctrl_c_on_the_command_stops_it_with_130_and_the_same_command_resumes(
+    tmp_path: Path,
+) -> None:
+    doc = {"name": "sigint", "mission": "helix", "grid": {"duration_s": [2.0, 2.1, 2.2, 2.3]}}
     path = _campaign_file(tmp_path, doc)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "mission.cli", "campaign", str(path), "--out", str(out), "--workers", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mission.cli",
+        "campaign",
+        str(path),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+    ]
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
