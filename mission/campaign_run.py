@@ -348,7 +348,7 @@ def run_campaign(
     out_dir.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(campaign.path, out_dir / CAMPAIGN_COPY)
     results = out_dir / RESULTS_FILE
-    done = {row["hash"] for row in read_rows(results)}
+    done = {row["hash"] for _, row in iter_rows(results)}
     runs_dir = (out_dir / RUNS_DIR).resolve()
     todo = [case for case in campaign.cases if case.hash not in done]
     tasks = [
@@ -380,78 +380,102 @@ def run_campaign(
             run_on_pool(tasks, workers, record)
     finally:
         progress.close()
-        tables = write_tables(out_dir, campaign)
-    counts = {s: 0 for s in STATUSES}
-    for row in table_rows(out_dir, campaign):
-        counts[row["status"]] = counts.get(row["status"], 0) + 1
+        tables, counts = write_tables(out_dir, campaign)
     return CampaignOutcome(
         len(campaign.cases), len(campaign.cases) - len(todo), flown, counts, tables
     )
 
 
-def read_rows(results: Path) -> list[dict[str, Any]]:
-    """The rows of ``results.jsonl``; a line cut short by a kill is left out."""
+def iter_rows(results: Path) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(byte offset, row)`` of each row of ``results.jsonl``, read a line at a time; a
+    line cut short by a kill is left out."""
     if not results.exists():
-        return []
-    rows = []
-    for line in results.read_text(encoding="utf-8").splitlines():
-        with contextlib.suppress(json.JSONDecodeError):
-            row = json.loads(line)
-            if isinstance(row, dict) and "hash" in row:
-                rows.append(row)
-    return rows
+        return
+    with results.open("rb") as handle:
+        offset = 0
+        for line in handle:
+            with contextlib.suppress(json.JSONDecodeError, UnicodeDecodeError):
+                row = json.loads(line)
+                if isinstance(row, dict) and "hash" in row:
+                    yield offset, row
+            offset += len(line)
+
+
+def read_rows(results: Path) -> list[dict[str, Any]]:
+    """Every row of ``results.jsonl`` (the report's input)."""
+    return [row for _, row in iter_rows(results)]
 
 
 def table_rows(out_dir: Path, campaign: Campaign) -> list[dict[str, Any]]:
     """One row per case of ``campaign`` that has one (the first recorded), by case."""
+    if not (out_dir / RESULTS_FILE).exists():
+        return []
+    with (out_dir / RESULTS_FILE).open("rb") as handle:
+        return [
+            _row_at(handle, offset, case) for case, offset in _table_index(out_dir, campaign)[0]
+        ]
+
+
+def _row_at(handle: Any, offset: int, case: int) -> dict[str, Any]:
+    handle.seek(offset)
+    row: dict[str, Any] = json.loads(handle.readline())
+    row["case"] = case  # the index in the campaign as it is now
+    return row
+
+
+def _table_index(
+    out_dir: Path, campaign: Campaign
+) -> tuple[list[tuple[int, int]], list[str], dict[str, int]]:
+    """In one pass over ``results.jsonl``, without holding its rows: the ``(case, byte
+    offset)`` of each case's first row, sorted by case; the table's columns (the head, the
+    parameters in first-seen order, the figures sorted); the count of each status."""
     index = {case.hash: case.index for case in campaign.cases}
-    rows: dict[str, dict[str, Any]] = {}
-    for row in read_rows(out_dir / RESULTS_FILE):
-        if row["hash"] in index and row["hash"] not in rows:
-            rows[row["hash"]] = {**row, "case": index[row["hash"]]}
-    return sorted(rows.values(), key=lambda r: int(r["case"]))
-
-
-def columns_of(rows: list[dict[str, Any]]) -> list[str]:
-    """The table's columns: the head, the parameters (first seen order), the figures sorted."""
-    params: list[str] = []
+    first: dict[str, tuple[int, int]] = {}
+    params: dict[str, None] = {}
     figures: set[str] = set()
-    for row in rows:
+    counts = {s: 0 for s in STATUSES}
+    for offset, row in iter_rows(out_dir / RESULTS_FILE):
+        digest = row["hash"]
+        if digest not in index or digest in first:
+            continue
+        first[digest] = (index[digest], offset)
+        counts[row["status"]] = counts.get(row["status"], 0) + 1
         for name in row:
             if name.startswith("param."):
-                if name not in params:
-                    params.append(name)
+                params.setdefault(name)
             elif name not in HEAD:
                 figures.add(name)
-    return [*HEAD, *params, *sorted(figures)]
+    return sorted(first.values()), [*HEAD, *params, *sorted(figures)], counts
 
 
-def write_tables(out_dir: Path, campaign: Campaign) -> tuple[Path, ...]:
-    """``results.csv`` always, ``results.parquet`` when pyarrow is installed."""
-    rows = table_rows(out_dir, campaign)
-    columns = columns_of(rows)
+def write_tables(out_dir: Path, campaign: Campaign) -> tuple[tuple[Path, ...], dict[str, int]]:
+    """``results.csv`` always (written a row at a time), ``results.parquet`` when pyarrow
+    is installed (read from the CSV: columns, not Python rows, in memory). Returns the
+    files and the count of each status."""
+    order, columns, counts = _table_index(out_dir, campaign)
     csv_path = out_dir / CSV_FILE
+    results = out_dir / RESULTS_FILE
     with csv_path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, restval="")
         writer.writeheader()
-        writer.writerows(rows)
+        if order:
+            with results.open("rb") as source:
+                for case, offset in order:
+                    writer.writerow(_row_at(source, offset, case))
     written = [csv_path]
     try:
         import pyarrow as pa
+        import pyarrow.csv as pa_csv
         import pyarrow.parquet as pq
     except ImportError:
-        return tuple(written)
-    data = {name: [row.get(name) for row in rows] for name in columns}
-    arrays = {}
-    for name, values in data.items():
-        try:
-            arrays[name] = pa.array(values)
-        except (pa.ArrowInvalid, pa.ArrowTypeError):  # mixed kinds: kept as text
-            arrays[name] = pa.array([None if v is None else str(v) for v in values])
+        return tuple(written), counts
+    text_columns = {name: pa.string() for name in ("hash", "status", "error", "run_dir")}
+    table = pa_csv.read_csv(csv_path, convert_options=pa_csv.ConvertOptions(column_types=text_columns,
+                                                                           strings_can_be_null=True))  # fmt: skip
     parquet_path = out_dir / f"results.{PARQUET_FILE}"
-    pq.write_table(pa.table(arrays), parquet_path)
+    pq.write_table(table, parquet_path)
     written.append(parquet_path)
-    return tuple(written)
+    return tuple(written), counts
 
 
 class Progress:
