@@ -3,13 +3,14 @@ against ``--workers 1``, Ray's overhead per case, and the driver's memory agains
 number of cases.
 
     python bench/bench_campaign.py [--duration 100] [--cases 8] [--lockstep-cases 4] [--no-ray]
-                                   [--memory-cases 40 400]
+                                   [--overhead-cases 40] [--memory-cases 40 400]
 
 Each measurement flies a fresh campaign of distinct cases (the helix, No.3, with gusts
 of a different seed per case) in a temporary directory through ``run_campaign``, as
 ``flmpc campaign`` does. Wall time is the whole campaign (pool start included). Ray runs
 the in-process campaign on a local Ray of as many CPUs as workers (``ray.init`` timed
-apart) and its table is compared with the pool's, timing columns aside. The memory
+apart) and its table is compared with the pool's, timing columns aside; flights of 0.1 s
+on both engines give each engine's own cost per case. The memory
 figure is the driver's peak of traced Python allocations (tracemalloc) over a campaign of
 0.1 s flights, for two campaign sizes. On a shared machine the figures move with the
 other load: the load average is printed with them.
@@ -85,6 +86,8 @@ def main() -> int:
         "--lockstep-cases", type=int, default=4, help="cases per lockstep measurement (0: none)"
     )
     parser.add_argument("--no-ray", action="store_true", help="leave Ray out")
+    parser.add_argument("--overhead-cases", type=int, default=40,
+                        help="cases of 0.1 s flown on the pool and on Ray (0: none)")  # fmt: skip
     parser.add_argument("--memory-cases", type=int, nargs=2, default=None, metavar=("N1", "N2"),
                         help="also measure the driver's memory over campaigns of N1 and N2 0.1 s cases")  # fmt: skip
     args = parser.parse_args()
@@ -126,8 +129,17 @@ def main() -> int:
                 init = time.perf_counter() - t0
                 try:
                     wr, ok_ray = fly(sim, root / "ray", ray_address="local")
+                    if args.overhead_cases:  # flights of 0.1 s: the engines' own cost per case
+                        tiny = campaign_file(root, "tiny", 0.1, args.overhead_cases, "sim")
+                        tr, _ = fly(tiny, root / "tiny-ray", ray_address="local")
                 finally:
                     ray.shutdown()
+                if args.overhead_cases:
+                    tp, _ = fly(tiny, root / "tiny-pool", workers=2)
+                    n = args.overhead_cases
+                    print(f"{n} cases of 0.1 s, 2 workers: pool {1e3 * tp / n:.0f} ms per case, Ray "
+                          f"{1e3 * tr / n:.0f} ms per case (Ray - pool: {1e3 * (tr - tp) / n:+.0f} ms per "
+                          f"case of wall time)")  # fmt: skip
                 same = steady_rows(root / "ray") == steady_rows(root / "w2")
                 print(f"ray local (2 CPUs), {args.cases} cases: {wr:.1f} s ({per_minute(args.cases, wr):.1f} "
                       f"cases/min), ray.init {init:.1f} s; overhead per case against the pool "
