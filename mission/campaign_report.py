@@ -109,7 +109,7 @@ def report_lines(rows: list[dict[str, Any]], by: list[str] | None = None) -> lis
     lines = [f"{len(rows)} cases: " + ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))]
     dims = [f"param.{d}" for d in by] if by else varying(rows)
     controllers = _ordered(_key(r.get(CONTROLLER)) for r in rows)
-    head = "".join(f"{label + ' p50/p90/max':>30}" for _, label in FIGURES)
+    head = "".join(f"  {label + ' p50/p90/max':>28}" for _, label in FIGURES)
     groups: list[tuple[str, str, list[dict[str, Any]]]] = [("all", "", rows)]
     for dim in dims:
         labels, order = levels(rows, dim)
@@ -126,9 +126,9 @@ def report_lines(rows: list[dict[str, Any]], by: list[str] | None = None) -> lis
                 continue
             stats = group_stats(chosen)
             cells = "".join(
-                f"{'-':>30}"
+                f"  {'-':>28}"
                 if stats[c] is None
-                else f"{' / '.join(f'{v:.4g}' for v in stats[c]):>30}"
+                else f"  {' / '.join(f'{v:.3g}' for v in stats[c]):>28}"
                 for c, _ in FIGURES
             )
             lines.append(
