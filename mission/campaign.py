@@ -57,6 +57,7 @@ RUN_OPTIONS: dict[str, Any] = {
 SOLVER_TIME_LIMIT_KEY = "controller.mpc.solver_time_limit_s"
 NO_SOLVER_TIME_LIMIT_S = 1e10
 MAX_CASES = 1_000_000
+LOCKSTEP_ONLY_KEYS = ("vehicle_airframe", "vehicle_mismatch")  # mission keys of the SITL's vehicle
 _PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*$")
 
 
@@ -444,6 +445,15 @@ def _check_run_options(case: Case, source: Path) -> None:
             "controller",
             "flmpc with flight: sim (the baseline flies its vehicle's own loops: lockstep)",
         )
+    if p["flight"] == "sim":
+        # flmpc run's SITL flies the mismatched vehicle; in process the plant is the
+        # mission's airframe, and a mismatch there would be a silent no-op
+        for name in p:
+            if name.split(".")[0] in LOCKSTEP_ONLY_KEYS:
+                fail(
+                    name,
+                    f"flight: lockstep for {name} (in process the plant is the mission's airframe)",
+                )
     if p["flight"] == "sim" and p["sensor_noise"]:
         fail(
             "sensor_noise", "false with flight: sim (sensor noise is the SITL vehicle's: lockstep)"

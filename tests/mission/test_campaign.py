@@ -117,12 +117,12 @@ def test_that_repeated_cases_are_flown_once(tmp_path: Path) -> None:
 def test_that_dotted_keys_lay_over_the_mission_document(tmp_path: Path) -> None:
     case = Case(0, {"mission": "no4", "flight": "sim", "controller": "flmpc", "sensor_noise": False,
                     "wind.constant_m_s2[0]": 0.2, "controller.mpc.weight_jerk": 3.0,
-                    "vehicle.mass_scale": 1.2}, {})  # fmt: skip
+                    "vehicle_mismatch.mass_scale": 1.2}, {})  # fmt: skip
     document = mission_document(case, tmp_path / "c.yaml")
     assert document["wind"]["constant_m_s2"] == [0.2, -0.08, 0.0]  # no4's y kept
     assert document["wind"]["sines_x"][0][0] == 0.03
     assert document["controller"]["mpc"]["weight_jerk"] == 3.0
-    assert document["vehicle"] == {"mass_scale": 1.2}  # passed through, not interpreted
+    assert document["vehicle_mismatch"] == {"mass_scale": 1.2}  # laid over as any key
     # in process the solver gets no wall-clock budget (a flight must not depend on load)
     assert document["controller"]["mpc"]["solver_time_limit_s"] == 1e10
     lockstep = Case(0, {**case.params, "flight": "lockstep"}, {})
@@ -153,6 +153,10 @@ def test_that_an_index_into_a_list_the_mission_lacks_takes_the_default(tmp_path:
          "grid.controller[0]: got 'px4-position', expected flmpc with flight: sim"),
         ({"fixed": {"flight": "air"}}, "fixed.flight: got 'air', expected one of 'sim', 'lockstep'"),
         ({"fixed": {"sensor_noise": True}}, "fixed.sensor_noise: got True, expected false with flight: sim"),
+        ({"grid": {"vehicle_mismatch.mass_scale": [1.5]}},
+         "grid.vehicle_mismatch.mass_scale[0]: got 1.5, expected flight: lockstep for vehicle_mismatch.mass_scale"),
+        ({"fixed": {"flight": "lockstep"}, "grid": {"vehicle_mismatch.mass_scale": [20.0]}},
+         "grid.vehicle_mismatch.mass_scale[0]: got 20.0, expected a factor from 0.1 to 10 (mission key vehicle_mismatch.mass_scale)"),
         ({"mission": "no-such-mission"}, "mission: got 'no-such-mission', expected a bundled mission"),
         ({"grid": {"wind.gust_seed": []}}, "grid.wind.gust_seed: got [], expected a non-empty list of values"),
         ({"grid": {"a..b": [1]}}, "grid.a..b: got 'a..b', expected a run option"),
@@ -184,7 +188,7 @@ def test_that_the_bundled_campaigns_expand() -> None:
     paper = load_campaign("paper")
     assert len(paper.cases) == 4 * 20
     assert {c.params["mission"] for c in paper.cases} == {"no1", "no2", "no3", "no4"}
-    # robustness sets the vehicle's mismatch keys, which missions validate once they exist
-    robustness = load_campaign("robustness", check_missions=False)
+    # robustness sets the SITL vehicle's mismatch against the controller's airframe
+    robustness = load_campaign("robustness")
     assert {c.params["controller"] for c in robustness.cases} == {"flmpc", "px4-position"}
-    assert any("vehicle.mass_scale" in c.params for c in robustness.cases)
+    assert any("vehicle_mismatch.mass_scale" in c.params for c in robustness.cases)

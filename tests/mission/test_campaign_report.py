@@ -16,7 +16,7 @@ def _row(
     case: int, controller: str, mass: float | None, rmse: float, status: str = "ok"
 ) -> dict[str, Any]:
     row: dict[str, Any] = {"case": case, "hash": f"h{case}", "status": status, "param.controller": controller,
-                           "param.vehicle.mass_scale": mass, "rmse_m.3d": rmse, "max_error_after_10s_m": 2 * rmse}  # fmt: skip
+                           "param.vehicle_mismatch.mass_scale": mass, "rmse_m.3d": rmse, "max_error_after_10s_m": 2 * rmse}  # fmt: skip
     return row
 
 
@@ -39,8 +39,14 @@ def test_that_the_report_has_a_line_per_value_and_controller() -> None:
     lines = report_lines(ROWS)
     assert lines[0] == "6 cases: 1 failed, 5 ok"
     table = {tuple(line.split()[:5]) for line in lines[2:]}
-    assert ("vehicle.mass_scale", "=", "0.5", "flmpc", "2") in table
-    assert ("vehicle.mass_scale", "=", "(base)", "flmpc", "1") in table  # a sweep's other cases
+    assert ("vehicle_mismatch.mass_scale", "=", "0.5", "flmpc", "2") in table
+    assert (
+        "vehicle_mismatch.mass_scale",
+        "=",
+        "(base)",
+        "flmpc",
+        "1",
+    ) in table  # a sweep's other cases
     failed = [line for line in lines if "= 1.5" in line and "px4-position" in line]
     assert failed[0].split()[4:6] == ["1", "1"]  # n, failed
 
@@ -58,7 +64,7 @@ def test_that_the_report_command_reads_a_campaign_directory(
     (tmp_path / "results.jsonl").write_text(
         "".join(json.dumps(r) + "\n" for r in ROWS) + '{"cut sho'
     )
-    assert main(["campaign", "report", str(tmp_path), "--by", "vehicle.mass_scale"]) == 0
+    assert main(["campaign", "report", str(tmp_path), "--by", "vehicle_mismatch.mass_scale"]) == 0
     out = capsys.readouterr().out
     assert "6 cases: 1 failed, 5 ok" in out
     assert main(["campaign", "report", str(tmp_path / "nothing")]) == 2
