@@ -403,14 +403,19 @@ def _campaign_error(case: Case, exc: ConfigError, campaign_path: Path) -> Config
 def check_cases(campaign: Campaign) -> None:
     """Every case's run options and mission, before anything starts."""
     with tempfile.TemporaryDirectory(prefix="flmpc-campaign-") as scratch:
-        checked: set[str] = set()
+        checked: set[str] = set()  # cases that differ in run options only fly one mission
         for case in campaign.cases:
             _check_run_options(case, campaign.path)
-            document = json.dumps(case.params, sort_keys=True)
-            if document in checked:
-                continue
-            checked.add(document)
-            case_mission(case, campaign.path, Path(scratch))
+            mission = [
+                case.params["mission"],
+                case.params["flight"],
+                case.params.get("seed"),
+                case.mission_overrides,
+            ]
+            digest = case_hash({"mission": mission})
+            if digest not in checked:
+                checked.add(digest)
+                case_mission(case, campaign.path, Path(scratch))
 
 
 def _check_run_options(case: Case, source: Path) -> None:
