@@ -10,7 +10,8 @@ of a different seed per case) in a temporary directory through ``run_campaign``,
 ``flmpc campaign`` does. Wall time is the whole campaign (pool start included). Ray runs
 the in-process campaign on a local Ray of as many CPUs as workers (``ray.init`` timed
 apart) and its table is compared with the pool's, timing columns aside; flights of 0.1 s
-on both engines give each engine's own cost per case. The memory
+on both engines give each engine's cost per case (a case's worker time, workers x wall /
+cases, less its own ``case_wall_s``). The memory
 figure is the driver's peak of traced Python allocations (tracemalloc) over a campaign of
 0.1 s flights, for two campaign sizes. On a shared machine the figures move with the
 other load: the load average is printed with them.
@@ -70,6 +71,14 @@ def steady_rows(out: Path) -> list[dict[str, str]]:
         return [
             {k: v for k, v in row.items() if not is_volatile(k)} for row in csv.DictReader(handle)
         ]
+
+
+def dispatch_s(out: Path, wall_s: float, workers: int) -> float:
+    """What an engine adds to each case: the worker time a case holds (``workers x wall /
+    cases``) less the time the case itself took in its worker (``case_wall_s``)."""
+    with (out / "results.csv").open(newline="", encoding="utf-8") as handle:
+        inside = [float(row["case_wall_s"]) for row in csv.DictReader(handle)]
+    return workers * wall_s / len(inside) - sum(inside) / len(inside)
 
 
 def per_minute(cases: int, wall_s: float) -> float:
@@ -137,13 +146,15 @@ def main() -> int:
                 if args.overhead_cases:
                     tp, _ = fly(tiny, root / "tiny-pool", workers=2)
                     n = args.overhead_cases
-                    print(f"{n} cases of 0.1 s, 2 workers: pool {1e3 * tp / n:.0f} ms per case, Ray "
-                          f"{1e3 * tr / n:.0f} ms per case (Ray - pool: {1e3 * (tr - tp) / n:+.0f} ms per "
-                          f"case of wall time)")  # fmt: skip
+                    print(f"{n} cases of 0.1 s (the controller's set-up is most of a case), 2 workers: "
+                          f"pool {1e3 * tp / n:.0f} ms per case, Ray {1e3 * tr / n:.0f} ms per case; added "
+                          f"by the engine per case: pool {1e3 * dispatch_s(root / 'tiny-pool', tp, 2):.0f} ms, "
+                          f"Ray {1e3 * dispatch_s(root / 'tiny-ray', tr, 2):.0f} ms")  # fmt: skip
                 same = steady_rows(root / "ray") == steady_rows(root / "w2")
                 print(f"ray local (2 CPUs), {args.cases} cases: {wr:.1f} s ({per_minute(args.cases, wr):.1f} "
-                      f"cases/min), ray.init {init:.1f} s; overhead per case against the pool "
-                      f"{(wr - w2) / args.cases * 2:+.2f} s of a worker; table equals the pool's "
+                      f"cases/min), ray.init {init:.1f} s; added by the engine per case: Ray "
+                      f"{dispatch_s(root / 'ray', wr, 2):.2f} s, pool {dispatch_s(root / 'w2', w2, 2):.2f} s "
+                      f"(worker time less the case's own); table equals the pool's "
                       f"(timing columns aside): {same}; ok {ok_ray}")  # fmt: skip
         if args.memory_cases:
             for n in args.memory_cases:
