@@ -176,7 +176,8 @@ def test_that_a_crashing_case_is_recorded_and_the_others_fly(
 def test_that_lockstep_cases_fly_over_mavlink_with_their_own_sitl(tmp_path: Path) -> None:
     doc = {
         "name": "lockstep", "mission": "helix-sih",
-        "fixed": {"flight": "lockstep", "duration_s": 2.0, "trajectory.ramp_s": 0.5},
+        "fixed": {"flight": "lockstep", "duration_s": 2.0, "trajectory.ramp_s": 0.5,
+                  "vehicle_mismatch.mass_scale": 1.25},  # the vehicle 25 % heavier than its file
         "grid": {"controller": ["flmpc", "px4-position"]},
     }  # fmt: skip
     run_campaign(
@@ -191,6 +192,10 @@ def test_that_lockstep_cases_fly_over_mavlink_with_their_own_sitl(tmp_path: Path
         assert row["telemetry_source"] == "truth"  # judged on the SITL's truth log
         assert 0.0 < float(row["rmse_m.3d"]) < 0.3  # a 2 s helix entered over 0.5 s from a hover
         assert float(row["timing.steps"]) > 150
+        # the case's mission key reached the SITL: the vehicle hovers at 1.25 x the file's thrust
+        assert float(row["hover_thrust.vehicle"]) == pytest.approx(
+            1.25 * float(row["hover_thrust.file"]), rel=1e-6
+        )
         assert (tmp_path / "out" / row["run_dir"] / "truth.csv").is_file()
 
 
