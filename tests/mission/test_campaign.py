@@ -192,3 +192,4 @@ def test_that_the_bundled_campaigns_expand() -> None:
     robustness = load_campaign("robustness")
     assert {c.params["controller"] for c in robustness.cases} == {"flmpc", "px4-position"}
     assert any("vehicle_mismatch.mass_scale" in c.params for c in robustness.cases)
+    assert len(load_campaign("wind-sweep").cases) == 18

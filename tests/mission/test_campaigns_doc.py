@@ -40,7 +40,7 @@ def test_that_every_bundled_campaign_is_listed_with_its_cases() -> None:
             rows[match.group(1)] = (int(match.group(2)), match.group(3))
     assert sorted(rows) == bundled_campaigns()
     for name, (cases, flight) in rows.items():
-        campaign = load_campaign(name)
+        campaign = load_campaign(name, check_missions=False)  # checked in test_campaign.py
         assert len(campaign.cases) == cases, name
         assert {c.params["flight"] for c in campaign.cases} == {
             "lockstep" if flight == "lockstep" else "sim"
