@@ -272,12 +272,12 @@ def _finish_inflight(inflight: dict[Future[dict[str, Any]], CaseTask], handle: H
             handle(future.result())
 
 
-def ray_module() -> Any:
+def ray_module(address: str = "local") -> Any:
     """Ray, or ConfigError naming the install command (before anything starts)."""
     try:
         import ray
     except ImportError:
-        raise ConfigError("--ray", "ray", f"Ray installed ({RAY_INSTALL})") from None
+        raise ConfigError("--ray", address, f"Ray installed ({RAY_INSTALL})") from None
     return ray
 
 
@@ -285,7 +285,7 @@ def run_on_ray(tasks: list[CaseTask], address: str, workers: int, handle: Handle
     """Each task as a Ray task (one CPU each) on the cluster at ``address``, or on a local
     Ray of ``workers`` CPUs (``local``). A worker or node lost is retried by Ray (twice);
     a case that still does not come back is recorded as crashed."""
-    ray = ray_module()
+    ray = ray_module(address)
     local = address == "local"
     started = not ray.is_initialized()
     if started:
@@ -598,7 +598,7 @@ def run_campaign_command(args: Any) -> int:
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", args.timeout, "a positive number of seconds")
     if args.ray is not None:
-        ray_module()  # missing: one line naming the install command, nothing started
+        ray_module(args.ray)  # missing: one line naming the install command, nothing started
     campaign = load_campaign(args.target)
     if args.dry_run:
         print(f"campaign {campaign.spec.name}: {len(campaign.cases)} cases over "

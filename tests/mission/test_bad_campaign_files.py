@@ -4,6 +4,7 @@ and what is wrong, exit code 2, and nothing started (no pool, no Ray, no directo
 from __future__ import annotations
 
 import copy
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -123,3 +124,15 @@ def test_that_the_valid_file_is_valid(tmp_path: Path, capsys: pytest.CaptureFixt
     listed = capsys.readouterr().out.splitlines()
     assert listed[0].startswith("campaign generated: 12 cases over ")  # 2 x 1 x 2 x 3
     assert len(listed) == 1 + 12
+
+
+def test_that_ray_missing_is_one_line_naming_the_install_command(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    path = tmp_path / "good.yaml"
+    path.write_text(yaml.safe_dump(VALID), encoding="utf-8")
+    assert main(["campaign", str(path), "--ray", "local", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["flmpc: --ray: got 'local', expected Ray installed (pip install -e '.[ray]')"]
+    assert not (tmp_path / "out").exists()
