@@ -345,6 +345,7 @@ def sitl_child(
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
     vehicle_airframe: Path | None = None,
+    seed: int | None = None,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
@@ -363,6 +364,8 @@ def sitl_child(
                 "--lockstep-spin", f"{lockstep_spin_s:g}"]  # fmt: skip
     if sensor_noise:
         cmd.append("--sensor-noise")
+    if seed is not None:  # the vehicle's sensor noise and its gusts (campaign draws)
+        cmd += ["--seed", str(seed)]
     if not mission.wind.is_calm:
         cmd += ["--wind", str(mission_file)]
     env = dict(os.environ if environ is None else environ)
@@ -414,6 +417,7 @@ def run_with_sitl(
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
     vehicle_airframe: str | None = None,
+    seed: int | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
@@ -424,7 +428,8 @@ def run_with_sitl(
     the mission's own ``vehicle_airframe`` (default its airframe): the controller keeps the
     mission's airframe. ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
     (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
-    once, as the test suite, would only take CPU from each other)."""
+    once, as the test suite, would only take CPU from each other). ``seed``: the SITL's
+    ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's)."""
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
     if vehicle_airframe is not None:
@@ -454,6 +459,7 @@ def run_with_sitl(
         cmd, env = sitl_child(
             mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
             sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s, vehicle_airframe=vehicle,
+            seed=seed,
         )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True))  # fmt: skip
