@@ -327,7 +327,8 @@ def load_mission(name_or_path: str | Path) -> Mission:
 
 def _raise_in(key: str, err: ConfigError, path: Path) -> None:
     """An airframe file's error, as the mission's key that names the file."""
-    raise ConfigError(f"{key} ({err.key})" if err.key else key, err.value, err.expected, str(path)) from None
+    inner = err.key not in ("", "airframe")  # a key inside the airframe file, not its name
+    raise ConfigError(f"{key} ({err.key})" if inner else key, err.value, err.expected, str(path)) from None
 
 
 def wind_model_ned(spec: WindSpec) -> WindModel:

@@ -433,7 +433,11 @@ def run_with_sitl(
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
     if vehicle_airframe is not None:
-        load_airframe(vehicle_airframe)  # its own error, before anything starts
+        try:  # its own error, before anything starts
+            load_airframe(vehicle_airframe)
+        except ConfigError as exc:
+            key = "--vehicle-airframe" if exc.key == "airframe" else f"--vehicle-airframe ({exc.key})"
+            raise ConfigError(key, exc.value, exc.expected, exc.source) from None
         mission = replace(mission, vehicle_airframe=vehicle_airframe)
     _check_sitl_physics_rate(mission, path, lockstep)
     out_dir.mkdir(parents=True, exist_ok=True)

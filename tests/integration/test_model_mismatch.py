@@ -64,3 +64,28 @@ def test_that_a_heavier_vehicle_keeps_room_to_climb(tmp_path: Path) -> None:
     assert (tmp_path / "run" / "vehicle-airframe.yaml").exists()
     written = json.loads((tmp_path / "run" / "summary.json").read_text())  # strict JSON
     assert written["hover_thrust"]["estimated"] == pytest.approx(0.7358, rel=0.03)
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["helix-sih", "--vehicle-airframe", "nope"], "--vehicle-airframe: got 'nope'"),
+        (["MISSION"], "vehicle_mismatch.mass_scale: got 0.0, expected a factor from 0.1 to 10"),
+    ],
+)
+def test_that_a_bad_vehicle_is_one_line_and_nothing_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], named: str
+) -> None:
+    from mission.cli import main
+
+    mission = _mission(tmp_path, vehicle_mismatch={"mass_scale": 0.0})
+    argv = [
+        "run",
+        *[mission if a == "MISSION" else a for a in args],
+        "--out",
+        str(tmp_path / "run"),
+    ]
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and named in lines[0], lines
+    assert not (tmp_path / "run").exists()
