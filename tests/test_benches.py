@@ -18,6 +18,8 @@ BENCHES = [
     (["start_transient_floor.py", "--no-baseline", "--catch-up", "4"], ["whole-run 3D RMSE floor"]),
     (["compare_baseline.py", "--missions", "no4-hover", "--modes", "torque", "--duration", "2"],
      ["| FL-MPC, torque |", "| baseline (px4-position) |"]),
+    (["compare_truth_logs.py", "--baseline", "HEAD", "--duration", "2", "--flights", "helix-torque"],
+     ["identical  helix-torque"]),
     (["bench_latency.py", "--duration", "2", "--repeats", "1", "--modes", "torque"], ["telemetry->setpoint median"]),
     (["bench_realtime.py", "--duration", "3", "--runs", "1"], ["deadline"]),
     (["bench_run.py", "--mission", "step", "--runs", "1"], ["flmpc run step, median of 1", "ratio to real time"]),
