@@ -18,7 +18,7 @@ from mission.schema import build, bundled_names, read_yaml, require, resolve_bun
 from offboard.controller import ControllerParams
 from offboard.model import VehicleModel
 from sitl_plant.airframe import Airframe, Rotor
-from sitl_plant.px4_control import ControlAllocator
+from sitl_plant.px4.allocation import ControlAllocator
 
 AIRFRAME_DIR = Path(__file__).resolve().parent / "airframes"
 

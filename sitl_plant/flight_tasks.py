@@ -1,4 +1,4 @@
-"""PX4 flight tasks as setpoint generators for ``px4_control.PositionController``.
+"""PX4 flight tasks as setpoint generators for ``px4.position.PositionController``.
 
 Each task turns the vehicle state into a ``TrajectorySetpoint`` (PX4's
 ``trajectory_setpoint``: position, velocity, acceleration, yaw, yaw rate; NaN = not
@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.params import ParamTable
-from sitl_plant.px4_control import G_M_S2
+from sitl_plant.px4.position import G_M_S2
 
 Vec = NDArray[np.float64]
 NAN3 = (math.nan, math.nan, math.nan)

@@ -27,7 +27,7 @@ from enum import IntEnum
 from typing import Any, cast
 
 from sitl_plant.airframe import Airframe
-from sitl_plant.px4_control import Px4Params
+from sitl_plant.px4.control_params import Px4Params
 
 ParamValue = int | float
 
@@ -339,7 +339,7 @@ _VEHICLE_SPECS: tuple[ParamSpec, ...] = (
     ),
 )
 
-# The control cascade's parameters: PX4 names are px4_control.Px4Params's fields in
+# The control cascade's parameters: PX4 names are ``Px4Params``'s fields in
 # upper case. Ranges are PX4's where it has them, generous otherwise.
 _CASCADE_RANGES: dict[str, tuple[float, float, str]] = {
     "MC_ROLL_P": (0.0, 12.0, "1/s"),
@@ -380,7 +380,7 @@ def _cascade_specs(hover_thrust: float) -> list[ParamSpec]:
         if name == "MPC_THR_HOVER":
             value = hover_thrust
         ptype = INT if isinstance(value, int) and not isinstance(value, bool) else R
-        specs.append(ParamSpec(name, ptype, value, lo, hi, unit, "Control cascade (px4_control)"))
+        specs.append(ParamSpec(name, ptype, value, lo, hi, unit, "Control cascade (px4)"))
     return specs
 
 

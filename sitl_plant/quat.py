@@ -1,13 +1,16 @@
-"""The vehicle's own quaternion helpers (Hamilton, ``q = [w, x, y, z]``, body -> world).
+"""The vehicle's quaternion maths (Hamilton, ``q = [w, x, y, z]``, body -> world), the
+one module in ``sitl_plant`` that rotates vectors by quaternions.
 
 In ``sitl_plant`` the body is FRD and the world NED. Kept separate from
 ``offboard.rotations`` on purpose: the SITL shares no code with the controller, so a
 convention bug cannot hide on both sides of the MAVLink wire.
 
 The ``quat_*`` functions take and return numpy arrays. The ``q*`` functions below them
-(``qmul``, ``qconj``, ``qnormalize``) do the same on plain float tuples: the vehicle's
-control loop calls them a thousand times a second, where numpy's per-call overhead on
-4-element arrays would dominate.
+do the same on plain float tuples: the vehicle's control loop, physics, estimator and
+telemetry call them thousands of times a second, where numpy's per-call overhead on
+4-element arrays would dominate. The last of them are the constructions PX4's matrix
+library has (``qcanonical``, ``qbetween``, ``qfrom_dcm``), as the control cascade uses
+them.
 """
 
 from __future__ import annotations
@@ -15,10 +18,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-Vec = NDArray[np.float64]
-Quat = tuple[float, float, float, float]
+from sitl_plant.floats import FLT_EPSILON, V3, Quat, Vec, cross, div, dot3, norm3
 
 
 def _floats4(q_wxyz: ArrayLike) -> Quat:
@@ -61,11 +63,6 @@ def quat_to_rotation_matrix(q_wxyz: ArrayLike) -> Vec:
 def quat_rotate(q_wxyz: ArrayLike, v_body: ArrayLike) -> Vec:
     """Rotate a body vector (3,) into the world frame."""
     return quat_to_rotation_matrix(q_wxyz) @ np.asarray(v_body, dtype=float)
-
-
-def quat_rotate_inverse(q_wxyz: ArrayLike, v_world: ArrayLike) -> Vec:
-    """Rotate a world vector (3,) into the body frame."""
-    return quat_to_rotation_matrix(q_wxyz).T @ np.asarray(v_world, dtype=float)
 
 
 def quat_from_axis_angle(axis: ArrayLike, angle_rad: float) -> Vec:
@@ -135,3 +132,84 @@ def qnormalize(q: Quat) -> Quat:
     if not norm > 0.0:
         raise ValueError(f"cannot normalise quaternion {q!r}")
     return w / norm, x / norm, y / norm, z / norm
+
+
+def qrotate(q: Quat, v: V3) -> V3:
+    """Body vector -> world for the unit quaternion ``q`` (``R(q) v``; as ``quat_rotate``)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    return (
+        (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+        2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+        2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
+    )
+
+
+def qrotate_inverse(q: Quat, v: V3) -> V3:
+    """World vector -> body for the unit quaternion ``q`` (``R(q)^T v``)."""
+    w, x, y, z = q
+    return qrotate((w, -x, -y, -z), v)
+
+
+def qcanonical(q: Quat) -> Quat:
+    """PX4 ``Quaternion::canonical``: sign such that the first non-zero component is > 0."""
+    for c in q:
+        if abs(c) > FLT_EPSILON:
+            return q if c > 0.0 else (-q[0], -q[1], -q[2], -q[3])
+    return q
+
+
+def qbody_z(q: Quat) -> V3:
+    """Third column of R(q): body z axis in world coordinates."""
+    w, x, y, z = q
+    return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+
+
+def qbetween(src: V3, dst: V3) -> Quat:
+    """Shortest rotation taking ``src`` to ``dst`` (PX4 ``Quaternion(src, dst)``)."""
+    cr = cross(src, dst)
+    dt = dot3(src, dst)
+    if norm3(cr) < 1e-5 and dt < 0.0:
+        # antiparallel: rotate by pi about an axis perpendicular to src
+        s0, s1, s2 = src
+        a0, a1, a2 = abs(s0), abs(s1), abs(s2)
+        if a0 < a1:
+            axis = (0.0, s2, -s1) if a0 < a2 else (s1, -s0, 0.0)
+        elif a1 < a2:
+            axis = (-s2, 0.0, s0)
+        else:
+            axis = (s1, -s0, 0.0)
+        n = norm3(axis)
+        q = (0.0, div(axis[0], n), div(axis[1], n), div(axis[2], n))
+    else:
+        q = (dt + math.sqrt(dot3(src, src) * dot3(dst, dst)), *cr)
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return div(w, n), div(x, n), div(y, n), div(z, n)
+
+
+def qfrom_dcm(r: tuple[V3, V3, V3]) -> Quat:
+    """Unit quaternion (w >= 0 branch choice as PX4 ``Quaternion(Dcm)``) of rotation ``r``
+    (rows)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+    tr = r00 + r11 + r22
+    q: Quat
+    if tr > 0.0:
+        t = math.sqrt(1.0 + tr)
+        s = 0.5 / t
+        q = (0.5 * t, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s)
+    elif r00 > r11 and r00 > r22:
+        t = math.sqrt(1.0 + r00 - r11 - r22)
+        s = 0.5 / t
+        q = ((r21 - r12) * s, 0.5 * t, (r10 + r01) * s, (r02 + r20) * s)
+    elif r11 > r22:
+        t = math.sqrt(1.0 - r00 + r11 - r22)
+        s = 0.5 / t
+        q = ((r02 - r20) * s, (r10 + r01) * s, 0.5 * t, (r21 + r12) * s)
+    else:
+        t = math.sqrt(1.0 - r00 - r11 + r22)
+        s = 0.5 / t
+        q = ((r10 - r01) * s, (r02 + r20) * s, (r21 + r12) * s, 0.5 * t)
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return div(w, n), div(x, n), div(y, n), div(z, n)

@@ -2,7 +2,7 @@
 
 ``Vehicle`` is what ``sitl_plant.mavlink_server`` drives over MAVLink and what tests
 drive directly. It owns the ``Plant`` (NED/FRD physics), the PX4 control cascade
-(``px4_control``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
+(``sitl_plant.px4``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
 detector), a battery, the parameter table and the truth log. Nothing here reads a clock
 or sleeps: ``step(duration_s)`` advances the simulation deterministically.
 
@@ -66,7 +66,8 @@ from sitl_plant.params import (
     vehicle_params,
 )
 from sitl_plant.physics import Plant, PlantState
-from sitl_plant.px4_control import InnerLoop, PositionController
+from sitl_plant.px4.inner_loop import InnerLoop
+from sitl_plant.px4.position import PositionController
 from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
 from sitl_plant.sensors import Sensors, SensorSpec
 from sitl_plant.truth_log import TruthLogWriter

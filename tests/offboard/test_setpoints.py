@@ -169,7 +169,7 @@ def test_that_a_normalised_torque_comes_back_as_the_same_torque_through_the_sitl
     matrix: the body torque the rotors then give is the law's (a unit mismatch here had
     torque mode fly 2.3x the planned roll torque on the paper airframe)."""
     from mission.airframes import controller_model, load_airframe
-    from sitl_plant.px4_control import ControlAllocator
+    from sitl_plant.px4.allocation import ControlAllocator
 
     airframe = load_airframe(airframe_name)
     model = controller_model(airframe)

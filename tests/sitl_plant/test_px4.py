@@ -1,4 +1,4 @@
-"""Tests of the PX4 control cascade port (sitl_plant.px4_control).
+"""Tests of the PX4 control cascade port (sitl_plant.px4).
 
 Unit tests of the pure parts, then closed-loop tests on the real Plant with the
 sih-quadx airframe, compared with step responses measured on PX4 SITL (SIH, v1.18
@@ -29,18 +29,16 @@ from numpy.testing import assert_allclose
 from mission.airframes import load_airframe
 from sitl_plant.airframe import Airframe
 from sitl_plant.physics import Plant
-from sitl_plant.px4_control import (
-    G_M_S2,
-    AttitudeController,
+from sitl_plant.px4.allocation import (
     ControlAllocator,
-    InnerLoop,
-    PositionController,
-    Px4Params,
-    RateController,
     rotor_effectiveness,
     rotor_speeds_from_commands,
-    thrust_to_attitude,
 )
+from sitl_plant.px4.attitude import AttitudeController
+from sitl_plant.px4.control_params import Px4Params
+from sitl_plant.px4.inner_loop import InnerLoop
+from sitl_plant.px4.position import G_M_S2, PositionController, thrust_to_attitude
+from sitl_plant.px4.rate import RateController
 from sitl_plant.quat import (
     quat_angle_between,
     quat_from_axis_angle,
