@@ -105,7 +105,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_plant.quat import Quat, qmul, qnormalize
+from sitl_plant.quat import Quat, qmul, qnormalize, qrotate, qrotate_inverse, qyaw
 from sitl_plant.sensors import BaroSample, GpsSample, ImuSample, MagSample, NoiseStream
 
 V3 = tuple[float, float, float]
@@ -189,28 +189,6 @@ def _qexp(rx: float, ry: float, rz: float) -> Quat:
     return math.cos(0.5 * angle), rx * s, ry * s, rz * s
 
 
-def _rotate(q: Quat, v: V3) -> V3:
-    """Body -> world."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    return (
-        (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-        2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-        2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
-    )
-
-
-def _rotate_inverse(q: Quat, v: V3) -> V3:
-    """World -> body."""
-    w, x, y, z = q
-    return _rotate((w, -x, -y, -z), v)
-
-
-def _yaw(q: Quat) -> float:
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -229,10 +207,10 @@ def _heading_from_mag(q: Quat, mag_frd: V3, declination_rad: float) -> float:
     """Heading (rad) from a magnetometer sample, levelled with the roll and pitch of
     ``q``: the yaw at which the earth field (of declination ``declination_rad``) would
     read ``mag_frd``."""
-    yaw = _yaw(q)
+    yaw = qyaw(q)
     # remove the yaw of q: q_tilt = yaw^-1 * q (body -> level frame)
     q_tilt = qmul((math.cos(0.5 * yaw), 0.0, 0.0, -math.sin(0.5 * yaw)), q)
-    lx, ly, _ = _rotate(q_tilt, mag_frd)
+    lx, ly, _ = qrotate(q_tilt, mag_frd)
     return _wrap_pi(math.atan2(-ly, lx) + declination_rad)
 
 
@@ -591,7 +569,7 @@ class Estimator:
         if self._latest_baro is not None:
             self._baro_offset = self._latest_baro.altitude_m - (self.home_alt_m - pos[2])
         self._qc = self._qo = q
-        self._earth_body = _rotate_inverse(q, self._earth_rate)
+        self._earth_body = qrotate_inverse(q, self._earth_rate)
         self._vc = self._vo = (0.0, 0.0, 0.0)
         self._pc = self._po = pos
         self._core_t = self._imu[-1].t_s
@@ -688,7 +666,7 @@ class Estimator:
         dt = self._acc_dt
         rx, ry, rz = self._acc_dang
         # velocity change in the start frame, to NED, plus gravity
-        an, ae, ad = _rotate(self._qc, self._acc_dvel)
+        an, ae, ad = qrotate(self._qc, self._acc_dvel)
         ad += self._g * dt
         vn, ve, vd = self._vc
         nn, ne, nd = vn + an, ve + ae, vd + ad
@@ -767,7 +745,7 @@ class Estimator:
         kf = self._kf_yaw
         kf.predict_to(self._core_tick)
         measured = _heading_from_mag(self._qc, mag.field_frd_gauss, self._declination)
-        innovation = _wrap_pi(measured - _yaw(self._qc))
+        innovation = _wrap_pi(measured - qyaw(self._qc))
         dx = kf.update_state(0, innovation, self._heading_var, self.spec.mag_gate)
         self._count("mag", dx)
         if dx is not None:
@@ -812,12 +790,12 @@ class Estimator:
     def _add_gyro_bias_world(self, bn: float, be: float, bd: float) -> None:
         # the error model's bias error is world-frame with d(tilt)/dt = -bias error, so a
         # correction dx of the bias adds R^T dx to the body-frame bias
-        x, y, z = _rotate_inverse(self._qc, (bn, be, bd))
+        x, y, z = qrotate_inverse(self._qc, (bn, be, bd))
         b = self._bg
         self._bg = (b[0] + x, b[1] + y, b[2] + z)
 
     def _add_accel_bias_world(self, bn: float, be: float, bd: float) -> None:
-        x, y, z = _rotate_inverse(self._qc, (bn, be, bd))
+        x, y, z = qrotate_inverse(self._qc, (bn, be, bd))
         b = self._ba
         self._ba = (b[0] + x, b[1] + y, b[2] + z)
 
@@ -826,7 +804,7 @@ class Estimator:
     def _correct_output(self) -> None:
         """EKF2's ``correctOutputStates``: pull the output towards the core, measured at
         the delayed horizon (the oldest output-history entry)."""
-        self._earth_body = _rotate_inverse(self._qc, self._earth_rate)
+        self._earth_body = qrotate_inverse(self._qc, self._earth_rate)
         if not self._output_history:
             return
         q_old, v_raw, p_raw = self._output_history[0]

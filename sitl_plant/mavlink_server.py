@@ -51,6 +51,7 @@ from pymavlink.dialects.v20.common import MAVLink_message as Message
 from sitl_plant.commander import CommandOutcome, MavResult, px4_set_mode_acks
 from sitl_plant.lockstep import MAX_LOCKSTEP_SPIN_S, SPIN_BACKOFF_WAITS, GateEvent, LockstepGate
 from sitl_plant.params import ParamEntry, ParamType
+from sitl_plant.quat import qeuler_zyx, qrotate, qrotate_inverse, qyaw
 
 if TYPE_CHECKING:
     from sitl_plant.vehicle import Vehicle
@@ -1215,12 +1216,12 @@ class SitlServer:
         qw, qx, qy, qz = self.vehicle.navigation_state.q_wxyz  # PX4: its estimate
         out_vel = nan3
         if not mask & (POS_IGNORE_VXYZ[0] | POS_IGNORE_VXYZ[1] | POS_IGNORE_VXYZ[2]):
-            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            yaw = qyaw((qw, qx, qy, qz))
             c, s = math.cos(yaw), math.sin(yaw)
             out_vel = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2])
         out_acc = nan3
         if not mask & (POS_IGNORE_AXYZ[0] | POS_IGNORE_AXYZ[1] | POS_IGNORE_AXYZ[2]):
-            out_acc = _rotate(qw, qx, qy, qz, acc)
+            out_acc = qrotate((qw, qx, qy, qz), acc)
         return out_vel, out_acc
 
     def _on_set_actuator_control_target(self, link: _Link, msg: Any) -> None:
@@ -1474,11 +1475,7 @@ class SitlServer:
         self._q = list(st.q_wxyz)
         self._rates = list(st.rates_frd_rad_s)
         qw, qx, qy, qz = self._q
-        self._euler = (
-            math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy)),
-            math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx)))),
-            math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz)),
-        )
+        self._euler = qeuler_zyx((qw, qx, qy, qz))
         self._global: tuple[float, float, float] | None = None
         self._status_now: Any = None
         self._snap_valid = True
@@ -1604,13 +1601,13 @@ class SitlServer:
                 mx, my, mz = mag.field_frd_gauss
             else:
                 qw, qx, qy, qz = self._q
-                mx, my, mz = _rotate_inverse(qw, qx, qy, qz, MAG_NED_GAUSS)
+                mx, my, mz = qrotate_inverse((qw, qx, qy, qz), MAG_NED_GAUSS)
             pressure_hpa, alt = self._baro()
         else:
             ax, ay, az = (float(a) for a in self.vehicle.specific_force_frd())
             wx, wy, wz = self._rates
             qw, qx, qy, qz = self._q
-            mx, my, mz = _rotate_inverse(qw, qx, qy, qz, MAG_NED_GAUSS)
+            mx, my, mz = qrotate_inverse((qw, qx, qy, qz), MAG_NED_GAUSS)
             alt = self._lat_lon_alt()[2]
             pressure_hpa = _pressure_hpa(alt)
         return ml.MAVLink_highres_imu_message(
@@ -1778,28 +1775,3 @@ def _clip16(value: float) -> int:
 def _pressure_hpa(alt_amsl_m: float) -> float:
     """ISA static pressure (hPa) at ``alt_amsl_m`` (troposphere)."""
     return 1013.25 * (1.0 - 2.25577e-5 * alt_amsl_m) ** 5.25588
-
-
-def _rotate(
-    qw: float, qx: float, qy: float, qz: float, v: Iterable[float]
-) -> tuple[float, float, float]:
-    """Body vector -> world for the unit quaternion (w, x, y, z)."""
-    x, y, z = v
-    return (
-        (1 - 2 * (qy * qy + qz * qz)) * x
-        + 2 * (qx * qy - qw * qz) * y
-        + 2 * (qx * qz + qw * qy) * z,
-        2 * (qx * qy + qw * qz) * x
-        + (1 - 2 * (qx * qx + qz * qz)) * y
-        + 2 * (qy * qz - qw * qx) * z,
-        2 * (qx * qz - qw * qy) * x
-        + 2 * (qy * qz + qw * qx) * y
-        + (1 - 2 * (qx * qx + qy * qy)) * z,
-    )
-
-
-def _rotate_inverse(
-    qw: float, qx: float, qy: float, qz: float, v: Iterable[float]
-) -> tuple[float, float, float]:
-    """World vector -> body for the unit quaternion (w, x, y, z)."""
-    return _rotate(qw, -qx, -qy, -qz, v)

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.airframe import G_M_S2, Airframe
+from sitl_plant.quat import qbody_z, qrotate_inverse
 from sitl_plant.wind import ConstantWind, NoWind, WindModel
 
 Vec = NDArray[np.float64]
@@ -334,21 +335,21 @@ class Plant:
     def specific_force_frd_floats(self) -> tuple[float, float, float]:
         """``specific_force_frd`` as a float tuple."""
         y = self._y
-        qw, qx, qy, qz = y[6:10]
+        q = (y[6], y[7], y[8], y[9])
         if self._resting:
             ned = (0.0, 0.0, -G_M_S2)  # the ground holds the weight
         else:
             thrust = self._wrench_now()[0]
             ax, ay, az = self._wind_at(self.t_s)
             kdm = self.airframe.drag_n_s_m / self.airframe.mass_kg
-            r13, r23, r33 = _third_column(qw, qx, qy, qz)
+            r13, r23, r33 = qbody_z(q)
             a_t = -thrust / self.airframe.mass_kg
             ned = (
                 a_t * r13 - kdm * y[3] + ax,
                 a_t * r23 - kdm * y[4] + ay,
                 a_t * r33 - kdm * y[5] + az,
             )
-        return _rotate_to_body(qw, qx, qy, qz, ned)
+        return qrotate_inverse(q, ned)
 
     # -- helpers -----------------------------------------------------------------------
 
@@ -362,7 +363,7 @@ class Plant:
 
     def _lifts(self, y: list[float], wr: tuple[float, ...], wd: tuple[float, float, float]) -> bool:
         # net downward force at rest on the ground (drag is zero at rest)
-        _, _, r33 = _third_column(y[6], y[7], y[8], y[9])
+        _, _, r33 = qbody_z((y[6], y[7], y[8], y[9]))
         m = self.airframe.mass_kg
         return -wr[0] * r33 + m * (G_M_S2 + wd[2]) < 0.0
 
@@ -386,30 +387,6 @@ def _float_list(values: ArrayLike) -> list[float]:
         except TypeError:
             pass  # nested: numpy flattens it
     return np.asarray(values, dtype=float).reshape(-1).tolist()
-
-
-def _third_column(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """R e3 for a unit quaternion: the body z axis in the world."""
-    return (
-        2.0 * (qx * qz + qw * qy),
-        2.0 * (qy * qz - qw * qx),
-        1.0 - 2.0 * (qx * qx + qy * qy),
-    )
-
-
-def _rotate_to_body(
-    qw: float, qx: float, qy: float, qz: float, v: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """``R(q)^T v`` for a unit quaternion: a world vector in the body frame."""
-    vx, vy, vz = v
-    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)
-    r10, r11, r12 = 2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)
-    r20, r21, r22 = 2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
-    return (
-        r00 * vx + r10 * vy + r20 * vz,
-        r01 * vx + r11 * vy + r21 * vz,
-        r02 * vx + r12 * vy + r22 * vz,
-    )
 
 
 def _make_rk4(airframe: Airframe, h: float):

@@ -90,11 +90,7 @@ def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Ve
 
 def quat_to_euler_zyx(q_wxyz: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in rad of an FRD -> NED quaternion; pitch clamped to +-pi/2."""
-    w, x, y, z = qnormalize(_floats4(q_wxyz))
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    return qeuler_zyx(qnormalize(_floats4(q_wxyz)))
 
 
 def quat_angle_between(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> float:
@@ -149,6 +145,20 @@ def qrotate_inverse(q: Quat, v: V3) -> V3:
     """World vector -> body for the unit quaternion ``q`` (``R(q)^T v``)."""
     w, x, y, z = q
     return qrotate((w, -x, -y, -z), v)
+
+
+def qeuler_zyx(q: Quat) -> V3:
+    """(roll, pitch, yaw) in rad of a unit FRD -> NED quaternion (as ``quat_to_euler_zyx``)."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    return roll, pitch, qyaw(q)
+
+
+def qyaw(q: Quat) -> float:
+    """Heading (rad) of a unit FRD -> NED quaternion: the yaw of its ZYX Euler angles."""
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def qcanonical(q: Quat) -> Quat:

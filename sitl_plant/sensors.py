@@ -37,7 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sitl_plant.quat import Quat
+from sitl_plant.quat import Quat, qrotate_inverse
 
 V3 = tuple[float, float, float]
 
@@ -172,18 +172,6 @@ def altitude_from_pressure_pa(pressure_pa: float) -> float:
     return (288.0 - 288.0 / (101325.0 / pressure_pa) ** (1.0 / 5.256)) / 0.0065
 
 
-def _rotate_inverse(q: Quat, v: V3) -> V3:
-    """World vector -> body for the unit quaternion ``q`` (body -> world)."""
-    w, x, y, z = q
-    x, y, z = -x, -y, -z
-    vx, vy, vz = v
-    return (
-        (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-        2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-        2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
-    )
-
-
 class Sensors:
     """The vehicle's sensors (``SensorSpec``), sampled on the control tick.
 
@@ -264,7 +252,7 @@ class Sensors:
             self._earth_countdown -= 1
             if self._earth_countdown <= 0:
                 self._earth_countdown = _EARTH_RATE_REFRESH
-                self._earth_body = _rotate_inverse(q_wxyz, self._earth_rate_ned)
+                self._earth_body = qrotate_inverse(q_wxyz, self._earth_rate_ned)
             ex, ey, ez = self._earth_body
             wx, wy, wz = wx + ex, wy + ey, wz + ez
         sample = ImuSample(t_s, (fx + nx, fy + ny, fz + nz), (wx + gx, wy + gy, wz + gz))
@@ -302,7 +290,7 @@ class Sensors:
         if t_s + eps >= self._next_mag_s:
             while t_s + eps >= self._next_mag_s:
                 self._next_mag_s += self._mag_period
-            mx, my, mz = _rotate_inverse(q_wxyz, spec.mag_field_ned_gauss)
+            mx, my, mz = qrotate_inverse(q_wxyz, spec.mag_field_ned_gauss)
             nx, ny, nz = self._mag_noise.normal3(*spec.mag_noise_gauss)
             s = self._mag_sum
             s[0] += mx + nx
