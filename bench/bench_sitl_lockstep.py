@@ -33,7 +33,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as ml
 
-from sitl_plant.mavlink_server import API_RATES_HZ
+from sitl_plant.mavlink.config import API_RATES_HZ
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))

@@ -1,7 +1,7 @@
 """``flmpc sitl``: run the bundled SITL vehicle as a PX4 SITL stand-in on UDP.
 
 The vehicle (``sitl_plant.vehicle.Vehicle``) flies the chosen airframe in the chosen
-wind; ``sitl_plant.mavlink_server.SitlServer`` puts it on MAVLink like PX4 SITL
+wind; ``sitl_plant.mavlink.server.SitlServer`` puts it on MAVLink like PX4 SITL
 (api link to 14540 + N, ground station link to 14550). MAVSDK, QGroundControl, MAVProxy
 and the flmpc offboard process connect to it as they would to PX4.
 
@@ -301,7 +301,8 @@ def choose_control_rate(
 def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
     """The ``(vehicle, server)`` pair ``args`` describes (sockets bound, not yet serving)."""
     from mission.airframes import load_airframe
-    from sitl_plant.mavlink_server import SitlServer, SitlWireConfig
+    from sitl_plant.mavlink.config import SitlWireConfig
+    from sitl_plant.mavlink.server import SitlServer
     from sitl_plant.vehicle import Vehicle
 
     if not 0 <= args.instance <= 249:

@@ -3,7 +3,7 @@
 Pure state machines: every method takes the simulated time (or a snapshot carrying it);
 nothing here reads a clock, a socket or a file. ``sitl_plant.vehicle.Vehicle`` feeds a
 ``CommanderInput`` snapshot every outer-loop tick and forwards commands; the MAVLink
-server (``sitl_plant.mavlink_server``) only ever talks to the vehicle.
+server (``sitl_plant.mavlink``) only ever talks to the vehicle.
 
 What it mirrors (PX4 v1.18, checked against the SIH capture in
 ``shared/reference/px4-sih/px4-reference.json``):

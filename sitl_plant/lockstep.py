@@ -5,7 +5,7 @@ lockstep peer, it does not advance again until the peer has answered that tick w
 setpoint whose ``time_boot_ms`` is at least the tick's (the peer echoes
 ``ODOMETRY.time_usec // 1000``), or until a wall-clock timeout. The protocol is written
 up in ``docs/lockstep.md``; the sockets and the clock live in
-``sitl_plant.mavlink_server``, which drives this class.
+``sitl_plant.mavlink.server``, which drives this class.
 
 No clocks, no I/O: every time is passed in (``now_s``, wall seconds from any monotonic
 origin), so the state machine is tested without sockets.

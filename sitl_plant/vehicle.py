@@ -1,6 +1,6 @@
 """The SITL vehicle: physics + a PX4-like autopilot, advanced in simulated time.
 
-``Vehicle`` is what ``sitl_plant.mavlink_server`` drives over MAVLink and what tests
+``Vehicle`` is what ``sitl_plant.mavlink`` drives over MAVLink and what tests
 drive directly. It owns the ``Plant`` (NED/FRD physics), the PX4 control cascade
 (``sitl_plant.px4``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
 detector), a battery, the parameter table and the truth log. Nothing here reads a clock

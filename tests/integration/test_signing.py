@@ -35,13 +35,10 @@ from mission.offboard_run import run_offboard, run_with_sitl, truth_summary
 from mission.signing import SigningKey, key_from_text
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.telemetry import StateEstimator
-from sitl_plant.mavlink_server import (
-    SignatureCheck,
-    SitlServer,
-    SitlWireConfig,
-    WireEvent,
-    signing_timestamp_now,
-)
+from sitl_plant.mavlink.config import SitlWireConfig
+from sitl_plant.mavlink.protocol import WireEvent
+from sitl_plant.mavlink.server import SitlServer
+from sitl_plant.mavlink.signing import SignatureCheck, signing_timestamp_now
 from sitl_plant.truth_log import read_truth_log
 from sitl_plant.vehicle import Vehicle
 from tests.helpers.ports import free_udp_ports

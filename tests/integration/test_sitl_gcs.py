@@ -18,7 +18,8 @@ from pymavlink.dialects.v20 import common as ml
 
 from mission.airframes import load_airframe
 from sitl_plant.lockstep import SPIN_BACKOFF_WAITS, GateEvent, LockstepGate
-from sitl_plant.mavlink_server import SitlServer, SitlWireConfig
+from sitl_plant.mavlink.config import SitlWireConfig
+from sitl_plant.mavlink.server import SitlServer
 from sitl_plant.truth_log import read_truth_log
 from sitl_plant.vehicle import Vehicle
 

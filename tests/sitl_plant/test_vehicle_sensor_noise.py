@@ -13,7 +13,8 @@ import pytest
 
 from mission.airframes import load_airframe
 from sitl_plant.commander import MainMode, ModeFlag, NavState
-from sitl_plant.mavlink_server import SitlServer, SitlWireConfig
+from sitl_plant.mavlink.config import SitlWireConfig
+from sitl_plant.mavlink.server import SitlServer
 from sitl_plant.truth_log import ESTIMATE_COLUMNS, read_truth_log
 from sitl_plant.vehicle import Vehicle
 
@@ -85,27 +86,27 @@ def test_that_the_telemetry_sends_the_estimate_and_the_sensors(hovering):
     config = SitlWireConfig(api_local_port=0, api_port=9, gcs_enabled=False, lockstep=True)
     server = SitlServer(vehicle, config)
     try:
-        server._snap_valid = False
-        odometry = server._msg_odometry()
+        server.telemetry.invalidate()
+        odometry = server.telemetry.msg_odometry()
         nav = vehicle.navigation_state
         assert (odometry.x, odometry.y, odometry.z) == pytest.approx(nav.pos_ned_m, abs=1e-5)
         assert (odometry.vx, odometry.vy, odometry.vz) == pytest.approx(nav.vel_ned_m_s, abs=1e-5)
         assert list(odometry.q) == pytest.approx(list(nav.q_wxyz), abs=1e-6)
-        local = server._msg_local_position_ned()
+        local = server.telemetry.msg_local_position_ned()
         assert local.x == pytest.approx(nav.pos_ned_m[0], abs=1e-5)
-        position = server._msg_global_position_int()
+        position = server.telemetry.msg_global_position_int()
         lat, lon, _ = vehicle.lat_lon_alt(nav.pos_ned_m)
         assert position.lat == round(lat * 1e7) and position.lon == round(lon * 1e7)
         # GPS_RAW_INT is the receiver's fix, HIGHRES_IMU the raw IMU, SCALED_PRESSURE the baro
         fix = vehicle.sensors.latest_gps
-        gps = server._msg_gps_raw_int()
+        gps = server.telemetry.msg_gps_raw_int()
         assert (gps.lat, gps.lon) == (round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7))
-        imu = server._msg_highres_imu()
+        imu = server.telemetry.msg_highres_imu()
         sample = vehicle.sensors.latest_imu
         assert (imu.xacc, imu.xgyro) == pytest.approx(
             (sample.accel_frd_m_s2[0], sample.gyro_frd_rad_s[0])
         )
-        pressure = server._msg_scaled_pressure()
+        pressure = server.telemetry.msg_scaled_pressure()
         assert pressure.press_abs == pytest.approx(vehicle.sensors.latest_baro.pressure_pa / 100.0)
     finally:
         server.close()

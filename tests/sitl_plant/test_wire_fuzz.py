@@ -1,5 +1,5 @@
 """Fuzzing the SITL's MAVLink receive path: mutated valid frames, absurd field values and
-raw junk fed to ``SitlServer._on_datagram`` (what ``poll()`` calls once per received
+raw junk fed to ``Wire.on_datagram`` (what ``poll()`` calls once per received
 datagram). The server's sockets are bound (port 0) but never read; what it sends goes to
 the discard port.
 
@@ -38,7 +38,9 @@ from pymavlink.dialects.v20 import common as ml
 
 from mission.airframes import load_airframe
 from sitl_plant.commander import MainMode, ModeFlag, NavState
-from sitl_plant.mavlink_server import SitlServer, SitlWireConfig, WireEvent
+from sitl_plant.mavlink.config import SitlWireConfig
+from sitl_plant.mavlink.protocol import WireEvent
+from sitl_plant.mavlink.server import SitlServer
 from sitl_plant.vehicle import Vehicle
 from tests.helpers import mavlink_frames
 
@@ -252,7 +254,7 @@ CONFIG = SitlWireConfig(api_local_port=0, api_port=9, gcs_enabled=False, lockste
 
 class _Served:
     """A fresh copy of the flying vehicle behind a fresh server (sockets bound to port 0,
-    never read: datagrams go straight to ``_on_datagram``)."""
+    never read: datagrams go straight to ``Wire.on_datagram``)."""
 
     def __init__(self) -> None:
         self.vehicle = copy.deepcopy(_template())
@@ -261,7 +263,7 @@ class _Served:
     def feed(self, datagram: bytes, addr: tuple[str, int] = PEER) -> Counter[str]:
         """Hand one datagram to the server; returns the counters it added."""
         before = Counter(self.server.counters)
-        self.server._on_datagram(self.server.api, datagram, addr)
+        self.server.wire.on_datagram(self.server.api, datagram, addr)
         return Counter(self.server.counters) - before
 
     def close(self) -> None:
