@@ -11,7 +11,6 @@ import ``mission``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -106,8 +105,3 @@ class Airframe:
                 f"{self.max_thrust_n:.3f} N"
             )
         return self.allocate(weight, (0.0, 0.0, 0.0))
-
-    @property
-    def hover_rotor_speed_rad_s(self) -> float:
-        """Speed (rad/s) of equal rotors at hover, ``sqrt(m g / (n b))``."""
-        return math.sqrt(self.mass_kg * G_M_S2 / (len(self.rotors) * self.thrust_coeff_n_s2))

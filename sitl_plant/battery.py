@@ -67,10 +67,6 @@ class BatteryState:
     charge_state: ChargeState
 
     @property
-    def cell_voltage_v(self) -> float:
-        return self.voltage_v / self.cell_count
-
-    @property
     def remaining_pct(self) -> int:
         """Remaining charge in whole percent (SYS_STATUS.battery_remaining)."""
         return math.floor(100.0 * self.remaining + 0.5)

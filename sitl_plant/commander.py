@@ -49,11 +49,9 @@ Vec = NDArray[np.float64]
 
 BOOT_UNINIT_S = 1.0  # system_status is UNINIT before this (s after boot)
 PREARM_READY_S = 2.0  # home / position valid, arming possible (PX4 measured 2.04 s)
-FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4)
 ARM_TILT_MAX_DEG = 30.0  # arming refused above this tilt
 ARM_HEIGHT_MAX_M = 0.3  # arming refused this far above the ground ...
 ARM_SPEED_MAX_M_S = 0.5  # ... or moving faster than this
-LAND_DESCENT_VZ_MIN_M_S = 0.1  # a vertical velocity setpoint above this is "descending"
 CLOSE_TO_GROUND_M = 1.0  # land detector: distance sensor threshold (PX4 1 m)
 
 
@@ -527,7 +525,6 @@ class Commander:
         self.home = HomePosition(False, (0.0, 0.0, 0.0), math.nan, math.nan, math.nan)
         self.failsafe: _Failsafe | None = None
         self.last_input: CommanderInput | None = None
-        self.armed_t_s: float | None = None
         self.have_taken_off_since_arming = False
         self._offboard_last_t_s: float | None = None
         self._auto_disarm = Hysteresis(False)
@@ -804,7 +801,6 @@ class Commander:
                 return CommandOutcome(MavResult.TEMPORARILY_REJECTED, denial.value)
         self.armed = True
         self.terminated = False
-        self.armed_t_s = inp.t_s
         self.have_taken_off_since_arming = False
         self.failsafe = None
         self._geofence_breached = False
@@ -829,7 +825,6 @@ class Commander:
     def _disarm(self, reason: str) -> None:
         self.armed = False
         self.terminated = False
-        self.armed_t_s = None
         self.failsafe = None  # every failsafe clears on disarm
         self.announce(Severity.INFO, f"Disarmed by {reason}")
         self._resolve_nav_state(force_new_task=True)
@@ -889,10 +884,6 @@ class Commander:
     def land(self, inp: CommanderInput) -> CommandOutcome:
         """MAV_CMD_NAV_LAND at the current position."""
         return self._request_mode(NavState.AUTO_LAND, inp)
-
-    def hold(self, inp: CommanderInput) -> CommandOutcome:
-        """Switch to AUTO.LOITER (Hold)."""
-        return self._request_mode(NavState.AUTO_LOITER, inp)
 
     def return_to_launch(self, inp: CommanderInput) -> CommandOutcome:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""

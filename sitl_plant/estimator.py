@@ -417,7 +417,6 @@ class Estimator:
         )
         self._h_baro = np.array([1.0, 0.0, 0.0, -1.0])
 
-        self._ticks = 0
         self._imu: deque[ImuSample] = deque()
         self._pending_gps: list[GpsSample] = []
         self._pending_baro: list[BaroSample] = []
@@ -501,7 +500,6 @@ class Estimator:
         if mag:
             self._pending_mag.extend(mag)
             self._latest_mag = mag[-1]
-        self._ticks += 1
         self._imu.append(imu)
         if not self.aligned:
             ax, ay, az = imu.accel_frd_m_s2

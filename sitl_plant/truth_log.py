@@ -110,7 +110,6 @@ class TruthLogWriter:
         self._file: TextIO | None = self.path.open("w", encoding="ascii", newline="\n")
         self._rows: list[str] = [",".join(self.columns)]
         self._last_flush_t_s = -math.inf
-        self.rows_written = 0
 
     def write(
         self,
@@ -165,7 +164,6 @@ class TruthLogWriter:
                 est.extend(values)
             fields.extend(map(_fmt, est))
         self._rows.append(",".join(fields))
-        self.rows_written += 1
         if t_s - self._last_flush_t_s >= self.flush_period_s:
             self.flush()
             self._last_flush_t_s = t_s

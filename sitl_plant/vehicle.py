@@ -444,10 +444,6 @@ class Vehicle:
         """MAV_CMD_NAV_LAND at the current position."""
         return self.commander.land(self._commander_input())
 
-    def command_hold(self) -> CommandOutcome:
-        """Hold (AUTO.LOITER) at the current position."""
-        return self.commander.hold(self._commander_input())
-
     def command_return_to_launch(self) -> CommandOutcome:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self.commander.return_to_launch(self._commander_input())
@@ -535,13 +531,6 @@ class Vehicle:
         return True
 
     # -- lifecycle --------------------------------------------------------------------
-
-    def flush_truth_log(self) -> None:
-        """Write the buffered truth-log rows now. The vehicle flushes every simulated
-        second by itself; a driver that may stall in wall-clock time (lockstep waits)
-        can call this on its own wall-clock cadence."""
-        if self._log is not None:
-            self._log.flush()
 
     def close(self) -> None:
         """Flush and close the truth log."""

@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike
 
 from sitl_plant.airframe import Airframe
 from sitl_plant.floats import V3, Vec, clamp, quat4, vec3
-from sitl_plant.px4.allocation import Allocation, AllocatorSaturation, ControlAllocator
+from sitl_plant.px4.allocation import Allocation, ControlAllocator
 from sitl_plant.px4.attitude import AttitudeController
 from sitl_plant.px4.control_params import Px4Params
 from sitl_plant.px4.filters import LowPass2p
@@ -80,40 +80,17 @@ class InnerLoop:
         self.allocator = ControlAllocator(airframe, airmode=self.params.mc_airmode)
         self._gyro = _GyroFilter(self.params)
         self._last_rates_sp: V3 = (0.0, 0.0, 0.0)
-        self._last_torque: V3 = (0.0, 0.0, 0.0)
         self._last_allocation: Allocation | None = None
-
-    @property
-    def last_rates_sp_frd_rad_s(self) -> Vec:
-        """Rate setpoint (3,) of the last tick (rad/s, FRD; as given to ``step_rates``)."""
-        return np.array(self._last_rates_sp)
 
     @property
     def last_rates_sp_floats(self) -> V3:
         return self._last_rates_sp
 
     @property
-    def last_torque_norm(self) -> Vec:
-        """Normalised torque (3,) of the last tick."""
-        return np.array(self._last_torque)
-
-    @property
-    def last_motor_commands(self) -> Vec:
-        """Motor commands (n,) of the last tick, 0..1."""
-        return np.array(self.last_motor_commands_floats)
-
-    @property
     def last_motor_commands_floats(self) -> tuple[float, ...]:
         if self._last_allocation is None:
             return (0.0,) * self.allocator.effectiveness.shape[1]
         return self._last_allocation.motor_commands
-
-    @property
-    def last_saturation(self) -> AllocatorSaturation | None:
-        """The allocator's saturation report of the last tick (None before the first)."""
-        if self._last_allocation is None:
-            return None
-        return self._last_allocation.saturation()
 
     def reset(self) -> None:
         """Back to the initial state (PX4 on disarm)."""
@@ -201,6 +178,5 @@ class InnerLoop:
     def _allocate(self, torque: V3, thrust_norm: float) -> list[float]:
         result = self.allocator.allocate_floats(torque, (0.0, 0.0, -float(thrust_norm)))
         self.rate.set_saturation_flags(result.positive, result.negative)
-        self._last_torque = torque
         self._last_allocation = result
         return self.allocator.rotor_speeds_floats(result.motor_commands)

@@ -321,7 +321,7 @@ def test_that_offboard_is_accepted_within_com_of_loss_t_of_a_setpoint(params):
     c.setpoint_received(3.0)
     assert c.set_mode(hovering(3.9), CUSTOM, MainMode.OFFBOARD, 0).accepted
     assert c.nav_state is NavState.OFFBOARD and c.base_mode == 145
-    c.hold(hovering(3.95))
+    c.set_mode(hovering(3.95), CUSTOM, MainMode.AUTO, AutoSubMode.LOITER)
     assert c.set_mode(hovering(4.1), CUSTOM, MainMode.OFFBOARD, 0).result is (
         MavResult.TEMPORARILY_REJECTED
     )
