@@ -45,7 +45,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from mission.airframes import load_airframe  # noqa: E402
-from sitl_plant.commander import MainMode, ModeFlag, NavState  # noqa: E402
+from sitl_plant.modes import MainMode, ModeFlag, NavState  # noqa: E402
 from sitl_plant.quat import quat_from_euler_zyx  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
 

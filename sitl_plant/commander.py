@@ -30,6 +30,9 @@ What it mirrors (PX4 v1.18, checked against the SIH capture in
   after arming without taking off ("Disarmed by auto preflight disarming");
 - geofence: ``GF_MAX_HOR_DIST`` / ``GF_MAX_VER_DIST`` from home, ``GF_ACTION``.
 
+The modes and the enums shared with the wire are ``sitl_plant.modes``; the land
+detector is ``sitl_plant.land_detector``.
+
 Statustexts end in a tab, as PX4's event-backed messages do on the wire (the reference
 capture has "Failsafe activated\\t"); ``CommandOutcome.text`` has no tab.
 """
@@ -38,143 +41,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum, IntEnum, IntFlag
+from enum import Enum, IntEnum
 
-import numpy as np
-from numpy.typing import NDArray
-
+from sitl_plant.land_detector import Hysteresis, LandDetector, LandDetectorInput
+from sitl_plant.modes import (
+    NAV_MODES,
+    NEEDS_PILOT,
+    CommandOutcome,
+    LandedState,
+    MainMode,
+    MavResult,
+    MavState,
+    NavState,
+    Severity,
+    desired_nav_state,
+    mode_name,
+    nav_base_mode,
+    nav_custom_mode,
+)
 from sitl_plant.params import ParamTable
-
-Vec = NDArray[np.float64]
 
 BOOT_UNINIT_S = 1.0  # system_status is UNINIT before this (s after boot)
 PREARM_READY_S = 2.0  # home / position valid, arming possible (PX4 measured 2.04 s)
 ARM_TILT_MAX_DEG = 30.0  # arming refused above this tilt
 ARM_HEIGHT_MAX_M = 0.3  # arming refused this far above the ground ...
 ARM_SPEED_MAX_M_S = 0.5  # ... or moving faster than this
-CLOSE_TO_GROUND_M = 1.0  # land detector: distance sensor threshold (PX4 1 m)
-
-
-# ---------------------------------------------------------------------------------------
-# MAVLink / PX4 enums
-# ---------------------------------------------------------------------------------------
-
-
-class MavResult(IntEnum):
-    """MAV_RESULT."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-
-
-@dataclass(frozen=True)
-class CommandOutcome:
-    """What a command did: the COMMAND_ACK result and, when refused, the reason (the
-    statustext that was also queued, without PX4's trailing tab)."""
-
-    result: MavResult
-    text: str | None = None
-
-    @property
-    def accepted(self) -> bool:
-        return self.result is MavResult.ACCEPTED
-
-
-class Severity(IntEnum):
-    """MAV_SEVERITY."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
-
-
-class MainMode(IntEnum):
-    """PX4_CUSTOM_MAIN_MODE."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class AutoSubMode(IntEnum):
-    """PX4_CUSTOM_SUB_MODE_AUTO."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3  # "Hold"
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-    FOLLOW_TARGET = 8
-    PRECLAND = 9
-
-
-class NavState(IntEnum):
-    """PX4 vehicle_status NAVIGATION_STATE_* (what the vehicle is doing)."""
-
-    MANUAL = 0
-    ALTCTL = 1
-    POSCTL = 2
-    AUTO_MISSION = 3
-    AUTO_LOITER = 4
-    AUTO_RTL = 5
-    ACRO = 10
-    TERMINATION = 13
-    OFFBOARD = 14
-    STAB = 15
-    AUTO_TAKEOFF = 17
-    AUTO_LAND = 18
-
-
-class MavState(IntEnum):
-    """MAV_STATE (HEARTBEAT.system_status)."""
-
-    UNINIT = 0
-    BOOT = 1
-    CALIBRATING = 2
-    STANDBY = 3
-    ACTIVE = 4
-    CRITICAL = 5
-    EMERGENCY = 6
-    POWEROFF = 7
-    FLIGHT_TERMINATION = 8
-
-
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class ModeFlag(IntFlag):
-    """MAV_MODE_FLAG (HEARTBEAT.base_mode)."""
-
-    CUSTOM_MODE_ENABLED = 1
-    TEST_ENABLED = 2
-    AUTO_ENABLED = 4
-    GUIDED_ENABLED = 8
-    STABILIZE_ENABLED = 16
-    HIL_ENABLED = 32
-    MANUAL_INPUT_ENABLED = 64
-    SAFETY_ARMED = 128
 
 
 class ArmDenial(Enum):
@@ -202,248 +93,6 @@ class FailsafeAction(IntEnum):
     LAND = 8
     DISARM = 9
     TERMINATE = 10
-
-
-_AUTO = ModeFlag.AUTO_ENABLED | ModeFlag.GUIDED_ENABLED | ModeFlag.STABILIZE_ENABLED
-_MAN = ModeFlag.MANUAL_INPUT_ENABLED
-
-# nav state -> (main, sub, base_mode flags besides CUSTOM/ARMED, PX4 display name)
-NAV_MODES: dict[NavState, tuple[MainMode, int, ModeFlag, str]] = {
-    NavState.MANUAL: (MainMode.MANUAL, 0, _MAN | ModeFlag.STABILIZE_ENABLED, "Manual"),
-    NavState.ALTCTL: (MainMode.ALTCTL, 0, _MAN | ModeFlag.STABILIZE_ENABLED, "Altitude"),
-    NavState.POSCTL: (
-        MainMode.POSCTL,
-        0,
-        _MAN | ModeFlag.STABILIZE_ENABLED | ModeFlag.GUIDED_ENABLED,
-        "Position",
-    ),
-    NavState.AUTO_MISSION: (MainMode.AUTO, AutoSubMode.MISSION, _AUTO, "Mission"),
-    NavState.AUTO_LOITER: (MainMode.AUTO, AutoSubMode.LOITER, _AUTO, "Hold"),
-    NavState.AUTO_RTL: (MainMode.AUTO, AutoSubMode.RTL, _AUTO, "Return"),
-    NavState.AUTO_TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF, _AUTO, "Takeoff"),
-    NavState.AUTO_LAND: (MainMode.AUTO, AutoSubMode.LAND, _AUTO, "Land"),
-    NavState.ACRO: (MainMode.ACRO, 0, _MAN, "Acro"),
-    NavState.STAB: (MainMode.STABILIZED, 0, _MAN | ModeFlag.STABILIZE_ENABLED, "Stabilized"),
-    # measured on PX4 v1.18 SIH: OFFBOARD heartbeats carry base_mode 145 armed / 17 disarmed
-    NavState.OFFBOARD: (MainMode.OFFBOARD, 0, ModeFlag.STABILIZE_ENABLED, "Offboard"),
-    NavState.TERMINATION: (MainMode.MANUAL, 0, _MAN, "Termination"),
-}
-
-# Modes this SITL refuses: they need a pilot (RC / joystick), and there is none.
-_NEEDS_PILOT = {NavState.MANUAL, NavState.STAB, NavState.ACRO}
-
-
-def custom_mode(main: int, sub: int = 0) -> int:
-    """PX4 HEARTBEAT.custom_mode of a main / sub mode."""
-    return (int(main) << 16) | (int(sub) << 24)
-
-
-def split_custom_mode(custom: int) -> tuple[int, int]:
-    """(main, sub) of a PX4 custom_mode."""
-    return (custom >> 16) & 0xFF, (custom >> 24) & 0xFF
-
-
-def nav_custom_mode(nav: NavState) -> int:
-    main, sub, _, _ = NAV_MODES[nav]
-    return custom_mode(main, sub)
-
-
-def nav_base_mode(nav: NavState, armed: bool) -> int:
-    """HEARTBEAT.base_mode PX4 sends in ``nav`` (CUSTOM_MODE_ENABLED always)."""
-    flags = ModeFlag.CUSTOM_MODE_ENABLED | NAV_MODES[nav][2]
-    if armed:
-        flags |= ModeFlag.SAFETY_ARMED
-    return int(flags)
-
-
-def mode_name(nav: NavState) -> str:
-    """PX4's display name ("Hold", "Offboard", ...)."""
-    return NAV_MODES[nav][3]
-
-
-def px4_mode_string(nav: NavState) -> str:
-    """Name in the "AUTO.LOITER" style, as MAVSDK and the reference capture print it."""
-    main, sub, _, _ = NAV_MODES[nav]
-    if main is MainMode.AUTO:
-        return f"AUTO.{AutoSubMode(sub).name}"
-    return main.name
-
-
-def desired_nav_state(base_mode: int, main: int, sub: int) -> NavState | None:
-    """The nav state a MAV_CMD_DO_SET_MODE asks for (PX4's decoding), None if the
-    request names no supported mode. With CUSTOM_MODE_ENABLED the custom main/sub
-    modes decide (AUTO with sub 0 means MISSION); otherwise the base_mode flags."""
-    base = int(base_mode)
-    if base & ModeFlag.CUSTOM_MODE_ENABLED:
-        by_main = {
-            MainMode.MANUAL: NavState.MANUAL,
-            MainMode.ALTCTL: NavState.ALTCTL,
-            MainMode.POSCTL: NavState.POSCTL,
-            MainMode.ACRO: NavState.ACRO,
-            MainMode.OFFBOARD: NavState.OFFBOARD,
-            MainMode.STABILIZED: NavState.STAB,
-        }
-        if main == MainMode.AUTO:
-            by_sub = {
-                0: NavState.AUTO_MISSION,
-                AutoSubMode.TAKEOFF: NavState.AUTO_TAKEOFF,
-                AutoSubMode.LOITER: NavState.AUTO_LOITER,
-                AutoSubMode.MISSION: NavState.AUTO_MISSION,
-                AutoSubMode.RTL: NavState.AUTO_RTL,
-                AutoSubMode.LAND: NavState.AUTO_LAND,
-            }
-            return by_sub.get(int(sub))
-        return by_main.get(int(main))  # type: ignore[call-overload]
-    if base & ModeFlag.AUTO_ENABLED:
-        return NavState.AUTO_MISSION
-    if base & ModeFlag.MANUAL_INPUT_ENABLED:
-        if base & ModeFlag.GUIDED_ENABLED:
-            return NavState.POSCTL
-        if base & ModeFlag.STABILIZE_ENABLED:
-            return NavState.STAB
-        return NavState.MANUAL
-    return None
-
-
-def px4_set_mode_acks(outcome: CommandOutcome) -> tuple[MavResult, ...]:
-    """COMMAND_ACKs PX4 v1.18 sends for one MAV_CMD_DO_SET_MODE: ACCEPTED at once, then
-    the final result (measured: ACCEPTED + TEMPORARILY_REJECTED without an offboard
-    stream, ACCEPTED + ACCEPTED with one). Other commands get one ACK."""
-    return (MavResult.ACCEPTED, outcome.result)
-
-
-# ---------------------------------------------------------------------------------------
-# Land detector (PX4 land_detector, multicopter)
-# ---------------------------------------------------------------------------------------
-
-
-class Hysteresis:
-    """PX4 ``systemlib::Hysteresis``: the state follows the request once it has been
-    requested continuously for the delay of that direction."""
-
-    def __init__(self, initial: bool, delay_to_true_s: float = 0.0, delay_to_false_s: float = 0.0):
-        self.state = initial
-        self.delay_to_true_s = delay_to_true_s
-        self.delay_to_false_s = delay_to_false_s
-        self._since: float | None = None
-
-    def update(self, requested: bool, t_s: float) -> bool:
-        if requested == self.state:
-            self._since = None
-            return self.state
-        if self._since is None:
-            self._since = t_s
-        delay = self.delay_to_true_s if requested else self.delay_to_false_s
-        if t_s - self._since >= delay - 1e-9:
-            self.state = requested
-            self._since = None
-        return self.state
-
-
-@dataclass(frozen=True)
-class LandDetectorInput:
-    armed: bool
-    vz_m_s: float  # NED, + down
-    vxy_m_s: float  # horizontal speed
-    thrust_norm: float  # collective thrust commanded, 0..1
-    rates_xy_rad_s: float  # norm of the roll / pitch rate
-    specific_force_m_s2: float  # |accelerometer|
-    height_above_ground_m: float  # distance sensor
-    climb_rate_controlled: bool  # position / velocity controlled modes
-    in_descend: bool  # vertical velocity setpoint downwards
-
-
-@dataclass(frozen=True)
-class LandDetection:
-    landed: bool
-    maybe_landed: bool
-    ground_contact: bool
-    freefall: bool
-
-
-class LandDetector:
-    """PX4's multicopter land detector: ground contact (low thrust, no vertical or
-    horizontal motion, commanded descent, close to the ground) -> maybe landed (minimal
-    thrust, no rotation) -> landed, each stage held ``LNDMC_TRIG_TIME / 3``. Leaving a
-    stage is immediate (that is the takeoff detection). Disarmed counts as landed.
-
-    The low-thrust threshold is 60 % of the way from ``MPC_THR_MIN`` to
-    ``MPC_THR_HOVER``, PX4's value with a valid hover-thrust estimate (the vehicle knows
-    its hover thrust exactly).
-    """
-
-    def __init__(self, params: ParamTable) -> None:
-        self._params = params
-        self.ground_contact = Hysteresis(True)
-        self.maybe_landed = Hysteresis(True)
-        self.landed = Hysteresis(True)
-        self.freefall = Hysteresis(False)
-        self._apply_params()
-
-    def _apply_params(self) -> None:
-        stage = self._params.get_float("LNDMC_TRIG_TIME") / 3.0
-        self.ground_contact.delay_to_true_s = stage
-        self.maybe_landed.delay_to_true_s = stage
-        self.landed.delay_to_true_s = stage
-        self.freefall.delay_to_true_s = self._params.get_float("LNDMC_FFALL_TTRI")
-
-    @property
-    def state(self) -> LandDetection:
-        return LandDetection(
-            self.landed.state,
-            self.maybe_landed.state,
-            self.ground_contact.state,
-            self.freefall.state,
-        )
-
-    def update(self, t_s: float, inp: LandDetectorInput) -> LandDetection:
-        p = self._params
-        self._apply_params()
-        thr_min = p.get_float("MPC_THR_MIN")
-        hover = p.get_float("MPC_THR_HOVER")
-        self.freefall.update(inp.specific_force_m_s2 < p.get_float("LNDMC_FFALL_THR"), t_s)
-        self.ground_contact.update(self._ground_contact(inp, thr_min, hover), t_s)
-        self.maybe_landed.update(self._maybe_landed(inp, thr_min, hover), t_s)
-        self.landed.update(self.maybe_landed.state if inp.armed else True, t_s)
-        return self.state
-
-    def _ground_contact(self, inp: LandDetectorInput, thr_min: float, hover: float) -> bool:
-        if not inp.armed:
-            return True
-        p = self._params
-        vz_max = p.get_float("LNDMC_Z_VEL_MAX")
-        if self.maybe_landed.state:
-            vz_max *= 2.5  # wider once maybe landed, as PX4
-        vertical = abs(inp.vz_m_s) > vz_max
-        horizontal = inp.vxy_m_s > p.get_float("LNDMC_XY_VEL_MAX")
-        low_thrust = inp.thrust_norm <= thr_min + (hover - thr_min) * 0.6
-        contact = low_thrust
-        if inp.climb_rate_controlled and not (self.maybe_landed.state or self.landed.state):
-            contact = contact and inp.in_descend  # must be commanded down to touch down
-        close = inp.height_above_ground_m < CLOSE_TO_GROUND_M
-        return close and contact and not horizontal and not vertical
-
-    def _maybe_landed(self, inp: LandDetectorInput, thr_min: float, hover: float) -> bool:
-        if not inp.armed:
-            return True
-        p = self._params
-        if inp.climb_rate_controlled:
-            minimal = thr_min + (hover - thr_min) * 0.1
-        else:
-            minimal = p.get_float("MPC_MANTHR_MIN") + 0.01
-        if inp.thrust_norm > minimal or self.freefall.state:
-            return False
-        rot_max = math.radians(p.get_float("LNDMC_ROT_MAX"))
-        if self.maybe_landed.state:
-            rot_max *= 2.5
-        if inp.rates_xy_rad_s > rot_max:
-            return False
-        return self.ground_contact.state
-
-
-# ---------------------------------------------------------------------------------------
-# Commander
-# ---------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -841,7 +490,7 @@ class Commander:
         return self._request_mode(nav, inp)
 
     def _mode_available(self, nav: NavState, inp: CommanderInput) -> bool:
-        if nav in _NEEDS_PILOT or nav is NavState.AUTO_MISSION:
+        if nav in NEEDS_PILOT or nav is NavState.AUTO_MISSION:
             return False  # no pilot, no mission
         if nav is NavState.OFFBOARD:
             return self.offboard_signal_ok(inp.t_s)

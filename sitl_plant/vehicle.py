@@ -33,17 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.airframe import Airframe
 from sitl_plant.battery import Battery, BatterySpec, BatteryState
-from sitl_plant.commander import (
-    Commander,
-    CommanderInput,
-    CommandOutcome,
-    HomePosition,
-    LandedState,
-    MavResult,
-    MavState,
-    NavState,
-    px4_mode_string,
-)
+from sitl_plant.commander import Commander, CommanderInput, HomePosition
 from sitl_plant.estimator import EstimatedState, Estimator, EstimatorSpec
 from sitl_plant.flight_tasks import (
     AltitudeHoldTask,
@@ -58,6 +48,14 @@ from sitl_plant.flight_tasks import (
     TrajectorySetpoint,
     limit_climb,
     wants_takeoff,
+)
+from sitl_plant.modes import (
+    CommandOutcome,
+    LandedState,
+    MavResult,
+    MavState,
+    NavState,
+    px4_mode_string,
 )
 from sitl_plant.params import (
     ParamValue,

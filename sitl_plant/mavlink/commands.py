@@ -10,10 +10,10 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as ml
 
-from sitl_plant.commander import CommandOutcome, MavResult, px4_set_mode_acks
 from sitl_plant.mavlink.protocol import COMPONENT_ID, ProtocolVersion, WireEvent, finite_int
 from sitl_plant.mavlink.telemetry import Telemetry
 from sitl_plant.mavlink.wire import Link, Wire
+from sitl_plant.modes import CommandOutcome, MavResult, px4_set_mode_acks
 
 if TYPE_CHECKING:
     from sitl_plant.vehicle import Vehicle

@@ -23,7 +23,7 @@ from offboard.controller import ControllerParams, FLMPCController
 from offboard.pilots import FlmpcPilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import AttitudeSetpoint, lead_time_s
-from sitl_plant.commander import MainMode, ModeFlag
+from sitl_plant.modes import MainMode, ModeFlag
 from sitl_plant.vehicle import Vehicle
 
 DURATION_S = 15.0

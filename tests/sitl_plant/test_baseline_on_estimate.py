@@ -34,7 +34,7 @@ from mission.airframes import load_airframe  # noqa: E402
 from mission.config import load_mission  # noqa: E402
 from mission.trajectories import Relative, build_trajectory  # noqa: E402
 from offboard import frames  # noqa: E402
-from sitl_plant.commander import MainMode, ModeFlag, NavState  # noqa: E402
+from sitl_plant.modes import MainMode, ModeFlag, NavState  # noqa: E402
 from sitl_plant.quat import quat_to_euler_zyx  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
 

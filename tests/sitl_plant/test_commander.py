@@ -17,16 +17,11 @@ from numpy.testing import assert_allclose
 
 from mission.airframes import load_airframe
 from sitl_plant.battery import Battery, BatterySpec, ChargeState
-from sitl_plant.commander import (
-    PREARM_READY_S,
-    ArmDenial,
+from sitl_plant.commander import PREARM_READY_S, ArmDenial, Commander, CommanderInput
+from sitl_plant.land_detector import Hysteresis, LandDetector, LandDetectorInput
+from sitl_plant.modes import (
     AutoSubMode,
-    Commander,
-    CommanderInput,
     CommandOutcome,
-    Hysteresis,
-    LandDetector,
-    LandDetectorInput,
     LandedState,
     MainMode,
     MavResult,

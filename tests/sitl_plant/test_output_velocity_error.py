@@ -28,8 +28,8 @@ if str(REPO) not in sys.path:  # run as a script
     sys.path.insert(0, str(REPO))
 
 from mission.airframes import load_airframe  # noqa: E402
-from sitl_plant.commander import NavState  # noqa: E402
 from sitl_plant.estimator import Estimator, EstimatorSpec, OutputVelocityError  # noqa: E402
+from sitl_plant.modes import NavState  # noqa: E402
 from sitl_plant.sensors import Sensors, SensorSpec  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
 

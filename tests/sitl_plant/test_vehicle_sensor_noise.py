@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from mission.airframes import load_airframe
-from sitl_plant.commander import MainMode, ModeFlag, NavState
 from sitl_plant.mavlink.config import SitlWireConfig
 from sitl_plant.mavlink.server import SitlServer
+from sitl_plant.modes import MainMode, ModeFlag, NavState
 from sitl_plant.truth_log import ESTIMATE_COLUMNS, read_truth_log
 from sitl_plant.vehicle import Vehicle
 

@@ -37,10 +37,10 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as ml
 
 from mission.airframes import load_airframe
-from sitl_plant.commander import MainMode, ModeFlag, NavState
 from sitl_plant.mavlink.config import SitlWireConfig
 from sitl_plant.mavlink.protocol import WireEvent
 from sitl_plant.mavlink.server import SitlServer
+from sitl_plant.modes import MainMode, ModeFlag, NavState
 from sitl_plant.vehicle import Vehicle
 from tests.helpers import mavlink_frames
 
