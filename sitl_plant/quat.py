@@ -130,6 +130,16 @@ def qnormalize(q: Quat) -> Quat:
     return w / norm, x / norm, y / norm, z / norm
 
 
+def qexp(rx: float, ry: float, rz: float) -> Quat:
+    """Quaternion of the rotation vector (rx, ry, rz) (rad)."""
+    angle2 = rx * rx + ry * ry + rz * rz
+    if angle2 < 1e-12:
+        return 1.0 - angle2 / 8.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    angle = math.sqrt(angle2)
+    s = math.sin(0.5 * angle) / angle
+    return math.cos(0.5 * angle), rx * s, ry * s, rz * s
+
+
 def qrotate(q: Quat, v: V3) -> V3:
     """Body vector -> world for the unit quaternion ``q`` (``R(q) v``; as ``quat_rotate``)."""
     w, x, y, z = q

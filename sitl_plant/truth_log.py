@@ -17,7 +17,7 @@ Columns: ``t_s``; position NED (m); velocity NED (m/s); attitude quaternion FRD 
 body rates FRD (rad/s); wind acceleration NED (m/s^2); rotor speeds (rad/s); ``armed``
 (0/1); ``nav_state`` (PX4 NAVIGATION_STATE_*), ``custom_main`` / ``custom_sub`` (PX4
 custom mode); ``landed_state`` (MAV_LANDED_STATE). A vehicle with sensor noise adds its
-estimate (what its loops and telemetry used, ``sitl_plant.estimator``) at the end:
+estimate (what its loops and telemetry used, ``sitl_plant.ekf2``) at the end:
 ``est_pos_*_m``, ``est_vel_*_m_s`` (NED), ``est_q_w..est_q_z``.
 """
 

@@ -34,7 +34,8 @@ from numpy.typing import ArrayLike, NDArray
 from sitl_plant.airframe import Airframe
 from sitl_plant.battery import Battery, BatterySpec, BatteryState
 from sitl_plant.commander import Commander, CommanderInput, HomePosition
-from sitl_plant.estimator import EstimatedState, Estimator, EstimatorSpec
+from sitl_plant.ekf2.estimator import Estimator
+from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
 from sitl_plant.flight_tasks import (
     AltitudeHoldTask,
     FlightTask,
@@ -158,7 +159,7 @@ _ZERO3: V3 = (0.0, 0.0, 0.0)
 
 
 # The rigid-body state as the autopilot knows it, float tuples (NED / FRD): the true
-# state, or with sensor noise the estimate (``sitl_plant.estimator``) that the loops and
+# state, or with sensor noise the estimate (``sitl_plant.ekf2``) that the loops and
 # the telemetry use, as PX4 uses EKF2's. One type for both: the loops take either.
 NavigationState = EstimatedState
 _Kinematics = NavigationState  # the control tick's state (true or estimated)
@@ -187,7 +188,7 @@ class Vehicle:
     state every ``truth_log_period_s`` (s, simulated); ``seed``: the sensor noise's and
     the estimator's output velocity error's (wind models carry their own seed);
     ``sensor_noise``: PX4 SIH's sensors and an EKF2-like estimator (``sitl_plant.sensors``,
-    ``sitl_plant.estimator``) instead of the true state for the loops and the telemetry;
+    ``sitl_plant.ekf2``) instead of the true state for the loops and the telemetry;
     None takes the parameter ``SIM_SENS_NOISE`` (the airframe's ``autopilot_params`` or
     ``params`` may set it). The vehicle starts at the origin, on the ground, disarmed, in
     AUTO.LOITER.

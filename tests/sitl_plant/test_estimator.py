@@ -1,4 +1,4 @@
-"""The EKF2-like estimator (sitl_plant.estimator) on PX4 SIH's simulated sensors.
+"""The EKF2-like estimator (sitl_plant.ekf2) on PX4 SIH's simulated sensors.
 
 The sensors are fed a kinematically exact flight (attitude from the thrust direction, the
 gyro the rotation between samples, the accelerometer the specific force), so every error
@@ -12,7 +12,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from sitl_plant.estimator import EstimatedState, Estimator, EstimatorSpec
+from sitl_plant.ekf2.estimator import Estimator
+from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
 from sitl_plant.quat import quat_to_euler_zyx
 from sitl_plant.sensors import GpsSample, Sensors, SensorSpec
 

@@ -1,4 +1,4 @@
-"""The estimator's output velocity error (``sitl_plant.estimator``, "The output velocity
+"""The estimator's output velocity error (``sitl_plant.ekf2``, "The output velocity
 error"): the hover signature of PX4 SIH's EKF2 in the reference capture, reproduced.
 
 In the capture's AUTO.LOITER hover (10.5-22.5 s after the first LOCAL_POSITION_NED, a
@@ -28,7 +28,9 @@ if str(REPO) not in sys.path:  # run as a script
     sys.path.insert(0, str(REPO))
 
 from mission.airframes import load_airframe  # noqa: E402
-from sitl_plant.estimator import Estimator, EstimatorSpec, OutputVelocityError  # noqa: E402
+from sitl_plant.ekf2.estimator import Estimator  # noqa: E402
+from sitl_plant.ekf2.output_error import OutputVelocityError  # noqa: E402
+from sitl_plant.ekf2.spec import EstimatorSpec  # noqa: E402
 from sitl_plant.modes import NavState  # noqa: E402
 from sitl_plant.sensors import Sensors, SensorSpec  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
