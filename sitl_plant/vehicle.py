@@ -23,9 +23,8 @@ the vehicle time on arrival (``last_setpoint_t_s``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -53,10 +52,19 @@ from sitl_plant.flight_tasks import (
 from sitl_plant.modes import (
     CommandOutcome,
     LandedState,
-    MavResult,
     MavState,
     NavState,
     px4_mode_string,
+)
+from sitl_plant.offboard_setpoints import (
+    OFF,
+    Floats,
+    InnerCommand,
+    OffboardSetpoint,
+    SetpointKind,
+    actuator_setpoint,
+    attitude_setpoint,
+    position_setpoint,
 )
 from sitl_plant.params import (
     ParamValue,
@@ -74,38 +82,9 @@ from sitl_plant.wind import WindModel
 
 Vec = NDArray[np.float64]
 V3 = tuple[float, float, float]
-Floats = Sequence[float] | Vec  # a decoded message's fields, or an array
-
-__all__ = [
-    "AttitudeTarget",
-    "CommandOutcome",
-    "MavResult",
-    "NavigationState",
-    "SetpointKind",
-    "Vehicle",
-    "VehicleStatus",
-]
 
 EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
 OUTER_RATE_HZ = 50.0  # commander, flight tasks and position controller
-
-
-class SetpointKind(Enum):
-    """Which offboard setpoint drives the vehicle in OFFBOARD (the latest received)."""
-
-    POSITION = "position"  # SET_POSITION_TARGET_LOCAL_NED -> position controller
-    ATTITUDE = "attitude"  # SET_ATTITUDE_TARGET with attitude -> attitude controller
-    RATES = "rates"  # SET_ATTITUDE_TARGET with body rates only -> rate controller
-    ACTUATOR = "actuator"  # SET_ACTUATOR_CONTROL_TARGET -> allocator
-
-
-@dataclass(frozen=True)
-class _Offboard:
-    kind: SetpointKind
-    t_s: float
-    trajectory: TrajectorySetpoint | None = None  # POSITION
-    command: _Command | None = None  # ATTITUDE, RATES, ACTUATOR: what the inner loop runs
-    thrust_norm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -142,19 +121,6 @@ class VehicleStatus:
     battery: BatteryState
 
 
-@dataclass(frozen=True)
-class _Command:
-    """What the inner loop does each tick until the next outer update (float tuples)."""
-
-    kind: str  # "off", "offboard", "attitude", "rates", "torque"
-    q_wxyz: Quat | None = None
-    rates_frd_rad_s: V3 | None = None
-    torque_norm: V3 | None = None
-    thrust_norm: float = 0.0
-    yaw_rate_ff_rad_s: float = 0.0
-
-
-_OFF = _Command("off")
 _ZERO3: V3 = (0.0, 0.0, 0.0)
 
 
@@ -173,10 +139,6 @@ def _as_quat(q: Vec) -> Quat:
 def _as_v3(v: Vec) -> V3:
     x, y, z = v.tolist()
     return x, y, z
-
-
-def _finite_pair(v: Vec) -> bool:
-    return bool(np.isfinite(v[0]) == np.isfinite(v[1]))
 
 
 class Vehicle:
@@ -250,8 +212,8 @@ class Vehicle:
         self._rotor: list[float] = []
         self._task: FlightTask | None = None
         self._task_epoch = -1
-        self._offboard: _Offboard | None = None
-        self._command = _OFF
+        self._offboard: OffboardSetpoint | None = None
+        self._command = OFF
         self._thrust_norm = 0.0
         self._climb_rate_controlled = True
         self._in_descend = False
@@ -432,7 +394,7 @@ class Vehicle:
 
     def command_set_mode(self, base_mode: int, custom_main: int, custom_sub: int) -> CommandOutcome:
         """MAV_CMD_DO_SET_MODE params 1-3. PX4 ACKs ACCEPTED first, then this result
-        (``commander.px4_set_mode_acks``)."""
+        (``modes.px4_set_mode_acks``)."""
         return self.commander.set_mode(self._commander_input(), base_mode, custom_main, custom_sub)
 
     def command_takeoff(self, altitude_amsl_m: float = math.nan) -> CommandOutcome:
@@ -449,10 +411,13 @@ class Vehicle:
 
     # -- offboard setpoints -----------------------------------------------------------
 
-    def _accept_setpoint(self, sp: _Offboard) -> None:
+    def _accept_setpoint(self, sp: OffboardSetpoint | None) -> bool:
+        if sp is None:
+            return False  # ignored: not an offboard signal either
         self._offboard = sp
         self.last_setpoint_t_s = sp.t_s
         self.commander.setpoint_received(sp.t_s)
+        return True
 
     def set_position_target_local_ned(
         self,
@@ -468,15 +433,11 @@ class Vehicle:
         pairs (PX4's rule); otherwise the setpoint is ignored (returns False, not
         counted as an offboard signal). Yaw NaN holds the heading; a yaw rate is fed
         forward."""
-        pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
-        vel = np.asarray(vel_ned_m_s, dtype=float).reshape(3)
-        acc = np.asarray(acc_ned_m_s2, dtype=float).reshape(3)
-        finite = np.isfinite(pos) | np.isfinite(vel) | np.isfinite(acc)
-        if not finite.all() or not (_finite_pair(pos) and _finite_pair(vel) and _finite_pair(acc)):
-            return False
-        sp = TrajectorySetpoint(pos, vel, acc, float(yaw_rad), float(yaw_rate_rad_s))
-        self._accept_setpoint(_Offboard(SetpointKind.POSITION, self.t_s, trajectory=sp))
-        return True
+        return self._accept_setpoint(
+            position_setpoint(
+                self.t_s, pos_ned_m, vel_ned_m_s, acc_ned_m_s2, yaw_rad, yaw_rate_rad_s
+            )
+        )
 
     def set_attitude_target(
         self,
@@ -490,44 +451,15 @@ class Vehicle:
         With an attitude it drives the attitude controller (a body yaw rate, if given,
         is fed forward); without, the rate controller (ignored axes hold their current
         rate). A non-finite thrust or a zero quaternion is ignored (returns False)."""
-        # plain floats: a setpoint arrives every lockstep tick, numpy's call overhead on
-        # three or four numbers is most of the handling
-        roll_rate, pitch_rate, yaw_rate = (float(r) for r in body_rates_frd_rad_s)
-        if not math.isfinite(thrust_norm):
-            return False
-        thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        if q_wxyz is not None:
-            w, x, y, z = (float(c) for c in q_wxyz)
-            norm = math.sqrt(w * w + x * x + y * y + z * z)
-            if not (math.isfinite(norm) and norm > 1e-6):
-                return False
-            command = _Command(
-                "attitude", q_wxyz=(w / norm, x / norm, y / norm, z / norm), thrust_norm=thrust,
-                yaw_rate_ff_rad_s=yaw_rate if math.isfinite(yaw_rate) else 0.0,  # fed forward
-            )  # fmt: skip
-            sp = _Offboard(SetpointKind.ATTITUDE, self.t_s, command=command, thrust_norm=thrust)
-        elif any(math.isfinite(r) for r in (roll_rate, pitch_rate, yaw_rate)):
-            command = _Command("rates", rates_frd_rad_s=(roll_rate, pitch_rate, yaw_rate),
-                               thrust_norm=thrust)  # fmt: skip
-            sp = _Offboard(SetpointKind.RATES, self.t_s, command=command, thrust_norm=thrust)
-        else:
-            return False
-        self._accept_setpoint(sp)
-        return True
+        return self._accept_setpoint(
+            attitude_setpoint(self.t_s, q_wxyz, body_rates_frd_rad_s, thrust_norm)
+        )
 
     def set_actuator_control_target(self, torque_norm: Floats, thrust_norm: float) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET: normalised torque (3,) FRD in [-1, 1] and
         collective thrust 0..1, straight to the allocator. PX4 removed this message in
         v1.14; the SITL keeps it for direct torque control and older autopilots."""
-        torque = [float(c) for c in torque_norm]
-        if len(torque) != 3 or not all(math.isfinite(c) for c in (*torque, thrust_norm)):
-            return False
-        thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        roll, pitch, yaw = (min(max(c, -1.0), 1.0) for c in torque)
-        command = _Command("torque", torque_norm=(roll, pitch, yaw), thrust_norm=thrust)
-        sp = _Offboard(SetpointKind.ACTUATOR, self.t_s, command=command, thrust_norm=thrust)
-        self._accept_setpoint(sp)
-        return True
+        return self._accept_setpoint(actuator_setpoint(self.t_s, torque_norm, thrust_norm))
 
     # -- lifecycle --------------------------------------------------------------------
 
@@ -714,13 +646,13 @@ class Vehicle:
 
         if not motors:
             self._set_idle(state, position_controlled=True)
-            self._command = _OFF
+            self._command = OFF
             self._trajectory = trajectory
         elif c.nav_state is NavState.OFFBOARD and trajectory is None:
             self._trajectory = None
             self._climb_rate_controlled = False
             self._in_descend = False
-            self._command = _Command("offboard")  # resolved every tick in _inner_update
+            self._command = InnerCommand("offboard")  # resolved every tick in _inner_update
         elif trajectory is None:
             self._set_idle(state, position_controlled=True)
         else:
@@ -732,7 +664,9 @@ class Vehicle:
         """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
         _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
         self.position_controller.reset()
-        self._command = _Command("attitude", q_wxyz=_as_quat(quat_from_euler_zyx(0.0, 0.0, yaw)))
+        self._command = InnerCommand(
+            "attitude", q_wxyz=_as_quat(quat_from_euler_zyx(0.0, 0.0, yaw))
+        )
         self._thrust_norm = 0.0
         self._climb_rate_controlled = position_controlled
         self._in_descend = False
@@ -768,7 +702,7 @@ class Vehicle:
             self._set_idle(state, position_controlled=True)  # invalid setpoint: PX4 idles too
             return
         yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
-        self._command = _Command(
+        self._command = InnerCommand(
             "attitude", q_wxyz=q_sp, thrust_norm=thrust, yaw_rate_ff_rad_s=yaw_rate
         )
         self._thrust_norm = thrust
@@ -808,15 +742,15 @@ class Vehicle:
         self._motor_outputs = inner.last_motor_commands_floats
         return rotor
 
-    def _offboard_command(self, state: _Kinematics) -> _Command:
+    def _offboard_command(self, state: _Kinematics) -> InnerCommand:
         sp = self._offboard
         if sp is None:
-            return _Command("attitude", q_wxyz=state.q_wxyz)
+            return InnerCommand("attitude", q_wxyz=state.q_wxyz)
         self._thrust_norm = sp.thrust_norm
         if sp.command is not None:
             return sp.command
         # a position setpoint arrived since the last outer update: hold attitude meanwhile
-        return _Command("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
+        return InnerCommand("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
 
     def _advance_physics(self, rotor: list[float], steps: int) -> None:
         remaining = steps

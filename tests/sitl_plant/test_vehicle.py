@@ -22,9 +22,10 @@ from numpy.testing import assert_allclose
 from mission.airframes import load_airframe
 from sitl_plant.flight_tasks import TakeoffState
 from sitl_plant.modes import LandedState, MainMode, MavResult, MavState, ModeFlag, NavState
+from sitl_plant.offboard_setpoints import SetpointKind
 from sitl_plant.quat import quat_angle_between, quat_from_euler_zyx
 from sitl_plant.truth_log import read_truth_log
-from sitl_plant.vehicle import SetpointKind, Vehicle
+from sitl_plant.vehicle import Vehicle
 from sitl_plant.wind import GustWind
 
 CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
