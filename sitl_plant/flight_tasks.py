@@ -35,6 +35,7 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sitl_plant.modes import NavState
 from sitl_plant.params import ParamTable
 from sitl_plant.px4.position import G_M_S2
 
@@ -333,6 +334,35 @@ class ReturnTask(FlightTask):
 # ---------------------------------------------------------------------------------------
 # Takeoff handling (mc_pos_control TakeoffHandling)
 # ---------------------------------------------------------------------------------------
+
+
+def task_for_nav_state(
+    nav: NavState,
+    ts: TaskState,
+    params: ParamTable,
+    previous: FlightTask | None,
+    takeoff_target_ned_z_m: float | None,
+    home_ned_m: tuple[float, float, float],
+) -> FlightTask | None:
+    """The flight task a new mode starts (PX4's FlightModeManager), from the state ``ts``;
+    None in OFFBOARD and TERMINATION. After a finished takeoff, Hold keeps the takeoff
+    waypoint; a takeoff without a commanded target climbs MIS_TAKEOFF_ALT above home."""
+    if nav is NavState.AUTO_LOITER or nav is NavState.POSCTL:
+        if isinstance(previous, TakeoffTask) and previous.done and nav is NavState.AUTO_LOITER:
+            return HoldTask(ts, params, target_ned_m=previous.target_ned_m)
+        return HoldTask(ts, params)
+    if nav is NavState.ALTCTL:
+        return AltitudeHoldTask(ts, params)
+    if nav is NavState.AUTO_TAKEOFF:
+        target = takeoff_target_ned_z_m
+        if target is None:
+            target = home_ned_m[2] - params.get_float("MIS_TAKEOFF_ALT")
+        return TakeoffTask(ts, params, target)
+    if nav is NavState.AUTO_LAND:
+        return LandTask(ts, params)
+    if nav is NavState.AUTO_RTL:
+        return ReturnTask(ts, params, home_ned_m)
+    return None
 
 
 class TakeoffState(IntEnum):

@@ -36,17 +36,14 @@ from sitl_plant.commander import Commander, CommanderInput, HomePosition
 from sitl_plant.ekf2.estimator import Estimator
 from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
 from sitl_plant.flight_tasks import (
-    AltitudeHoldTask,
     FlightTask,
-    HoldTask,
-    LandTask,
-    ReturnTask,
     TakeoffHandling,
     TakeoffState,
     TakeoffTask,
     TaskState,
     TrajectorySetpoint,
     limit_climb,
+    task_for_nav_state,
     wants_takeoff,
 )
 from sitl_plant.modes import (
@@ -231,17 +228,7 @@ class Vehicle:
         self.estimator: Estimator | None = None
         self._nav: NavigationState | None = None  # the estimate of the last control tick
         if self.sensor_noise:
-            self.sensors = Sensors(
-                SensorSpec(), self.seed, home_lat_deg=self.home_lat_deg,
-                home_lon_deg=self.home_lon_deg, home_alt_m=self.home_alt_m,
-                earth_radius_m=EARTH_RADIUS_M,
-            )  # fmt: skip
-            self.estimator = Estimator(
-                EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
-                mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
-                earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s, seed=self.seed,
-            )  # fmt: skip
-            self._nav = self.estimator.state
+            self._start_sensing()
 
         self._log: TruthLogWriter | None = None
         self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
@@ -251,6 +238,20 @@ class Vehicle:
                 truth_log_path, len(airframe.rotors), estimate=self.sensor_noise
             )
             self._write_log_row()
+
+    def _start_sensing(self) -> None:
+        """PX4 SIH's sensors and the estimator the loops then fly on (``SIM_SENS_NOISE``)."""
+        self.sensors = Sensors(
+            SensorSpec(), self.seed, home_lat_deg=self.home_lat_deg,
+            home_lon_deg=self.home_lon_deg, home_alt_m=self.home_alt_m,
+            earth_radius_m=EARTH_RADIUS_M,
+        )  # fmt: skip
+        self.estimator = Estimator(
+            EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
+            mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
+            earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s, seed=self.seed,
+        )  # fmt: skip
+        self._nav = self.estimator.state
 
     # -- time -------------------------------------------------------------------------
 
@@ -581,28 +582,9 @@ class Vehicle:
 
     def _start_task(self, ts: TaskState) -> None:
         c = self.commander
-        nav = c.nav_state
-        previous = self._task
-        task: FlightTask | None
-        if nav is NavState.AUTO_LOITER or nav is NavState.POSCTL:
-            if isinstance(previous, TakeoffTask) and previous.done and nav is NavState.AUTO_LOITER:
-                task = HoldTask(ts, self.params, target_ned_m=previous.target_ned_m)
-            else:
-                task = HoldTask(ts, self.params)
-        elif nav is NavState.ALTCTL:
-            task = AltitudeHoldTask(ts, self.params)
-        elif nav is NavState.AUTO_TAKEOFF:
-            target = c.takeoff_target_ned_z_m
-            if target is None:
-                target = c.home.pos_ned_m[2] - self.params.get_float("MIS_TAKEOFF_ALT")
-            task = TakeoffTask(ts, self.params, target)
-        elif nav is NavState.AUTO_LAND:
-            task = LandTask(ts, self.params)
-        elif nav is NavState.AUTO_RTL:
-            task = ReturnTask(ts, self.params, c.home.pos_ned_m)
-        else:
-            task = None  # OFFBOARD, TERMINATION
-        self._task = task
+        self._task = task_for_nav_state(
+            c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m, c.home.pos_ned_m
+        )
         self._task_epoch = c.mode_epoch
 
     def _control_update(self) -> list[float]:
