@@ -1,8 +1,8 @@
 """The SITL vehicle: physics + a PX4-like autopilot, advanced in simulated time.
 
-``Vehicle`` is what ``sitl_plant.mavlink_server`` drives over MAVLink and what tests
+``Vehicle`` is what ``sitl_plant.mavlink`` drives over MAVLink and what tests
 drive directly. It owns the ``Plant`` (NED/FRD physics), the PX4 control cascade
-(``px4_control``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
+(``sitl_plant.px4``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
 detector), a battery, the parameter table and the truth log. Nothing here reads a clock
 or sleeps: ``step(duration_s)`` advances the simulation deterministically.
 
@@ -23,9 +23,8 @@ the vehicle time on arrival (``last_setpoint_t_s``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -33,31 +32,36 @@ from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.airframe import Airframe
 from sitl_plant.battery import Battery, BatterySpec, BatteryState
-from sitl_plant.commander import (
-    Commander,
-    CommanderInput,
-    CommandOutcome,
-    HomePosition,
-    LandedState,
-    MavResult,
-    MavState,
-    NavState,
-    px4_mode_string,
-)
-from sitl_plant.estimator import EstimatedState, Estimator, EstimatorSpec
+from sitl_plant.commander import Commander, CommanderInput, HomePosition
+from sitl_plant.ekf2.estimator import Estimator
+from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
 from sitl_plant.flight_tasks import (
-    AltitudeHoldTask,
     FlightTask,
-    HoldTask,
-    LandTask,
-    ReturnTask,
     TakeoffHandling,
     TakeoffState,
     TakeoffTask,
     TaskState,
     TrajectorySetpoint,
     limit_climb,
+    task_for_nav_state,
     wants_takeoff,
+)
+from sitl_plant.modes import (
+    CommandOutcome,
+    LandedState,
+    MavState,
+    NavState,
+    px4_mode_string,
+)
+from sitl_plant.offboard_setpoints import (
+    OFF,
+    Floats,
+    InnerCommand,
+    OffboardSetpoint,
+    SetpointKind,
+    actuator_setpoint,
+    attitude_setpoint,
+    position_setpoint,
 )
 from sitl_plant.params import (
     ParamValue,
@@ -66,7 +70,8 @@ from sitl_plant.params import (
     vehicle_params,
 )
 from sitl_plant.physics import Plant, PlantState
-from sitl_plant.px4_control import InnerLoop, PositionController
+from sitl_plant.px4.inner_loop import InnerLoop
+from sitl_plant.px4.position import PositionController
 from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
 from sitl_plant.sensors import Sensors, SensorSpec
 from sitl_plant.truth_log import TruthLogWriter
@@ -74,38 +79,9 @@ from sitl_plant.wind import WindModel
 
 Vec = NDArray[np.float64]
 V3 = tuple[float, float, float]
-Floats = Sequence[float] | Vec  # a decoded message's fields, or an array
-
-__all__ = [
-    "AttitudeTarget",
-    "CommandOutcome",
-    "MavResult",
-    "NavigationState",
-    "SetpointKind",
-    "Vehicle",
-    "VehicleStatus",
-]
 
 EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
 OUTER_RATE_HZ = 50.0  # commander, flight tasks and position controller
-
-
-class SetpointKind(Enum):
-    """Which offboard setpoint drives the vehicle in OFFBOARD (the latest received)."""
-
-    POSITION = "position"  # SET_POSITION_TARGET_LOCAL_NED -> position controller
-    ATTITUDE = "attitude"  # SET_ATTITUDE_TARGET with attitude -> attitude controller
-    RATES = "rates"  # SET_ATTITUDE_TARGET with body rates only -> rate controller
-    ACTUATOR = "actuator"  # SET_ACTUATOR_CONTROL_TARGET -> allocator
-
-
-@dataclass(frozen=True)
-class _Offboard:
-    kind: SetpointKind
-    t_s: float
-    trajectory: TrajectorySetpoint | None = None  # POSITION
-    command: _Command | None = None  # ATTITUDE, RATES, ACTUATOR: what the inner loop runs
-    thrust_norm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -142,24 +118,11 @@ class VehicleStatus:
     battery: BatteryState
 
 
-@dataclass(frozen=True)
-class _Command:
-    """What the inner loop does each tick until the next outer update (float tuples)."""
-
-    kind: str  # "off", "offboard", "attitude", "rates", "torque"
-    q_wxyz: Quat | None = None
-    rates_frd_rad_s: V3 | None = None
-    torque_norm: V3 | None = None
-    thrust_norm: float = 0.0
-    yaw_rate_ff_rad_s: float = 0.0
-
-
-_OFF = _Command("off")
 _ZERO3: V3 = (0.0, 0.0, 0.0)
 
 
 # The rigid-body state as the autopilot knows it, float tuples (NED / FRD): the true
-# state, or with sensor noise the estimate (``sitl_plant.estimator``) that the loops and
+# state, or with sensor noise the estimate (``sitl_plant.ekf2``) that the loops and
 # the telemetry use, as PX4 uses EKF2's. One type for both: the loops take either.
 NavigationState = EstimatedState
 _Kinematics = NavigationState  # the control tick's state (true or estimated)
@@ -175,10 +138,6 @@ def _as_v3(v: Vec) -> V3:
     return x, y, z
 
 
-def _finite_pair(v: Vec) -> bool:
-    return bool(np.isfinite(v[0]) == np.isfinite(v[1]))
-
-
 class Vehicle:
     """A PX4-like quadcopter in simulated time (see the module docstring).
 
@@ -188,7 +147,7 @@ class Vehicle:
     state every ``truth_log_period_s`` (s, simulated); ``seed``: the sensor noise's and
     the estimator's output velocity error's (wind models carry their own seed);
     ``sensor_noise``: PX4 SIH's sensors and an EKF2-like estimator (``sitl_plant.sensors``,
-    ``sitl_plant.estimator``) instead of the true state for the loops and the telemetry;
+    ``sitl_plant.ekf2``) instead of the true state for the loops and the telemetry;
     None takes the parameter ``SIM_SENS_NOISE`` (the airframe's ``autopilot_params`` or
     ``params`` may set it). The vehicle starts at the origin, on the ground, disarmed, in
     AUTO.LOITER.
@@ -250,8 +209,8 @@ class Vehicle:
         self._rotor: list[float] = []
         self._task: FlightTask | None = None
         self._task_epoch = -1
-        self._offboard: _Offboard | None = None
-        self._command = _OFF
+        self._offboard: OffboardSetpoint | None = None
+        self._command = OFF
         self._thrust_norm = 0.0
         self._climb_rate_controlled = True
         self._in_descend = False
@@ -269,17 +228,7 @@ class Vehicle:
         self.estimator: Estimator | None = None
         self._nav: NavigationState | None = None  # the estimate of the last control tick
         if self.sensor_noise:
-            self.sensors = Sensors(
-                SensorSpec(), self.seed, home_lat_deg=self.home_lat_deg,
-                home_lon_deg=self.home_lon_deg, home_alt_m=self.home_alt_m,
-                earth_radius_m=EARTH_RADIUS_M,
-            )  # fmt: skip
-            self.estimator = Estimator(
-                EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
-                mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
-                earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s, seed=self.seed,
-            )  # fmt: skip
-            self._nav = self.estimator.state
+            self._start_sensing()
 
         self._log: TruthLogWriter | None = None
         self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
@@ -289,6 +238,20 @@ class Vehicle:
                 truth_log_path, len(airframe.rotors), estimate=self.sensor_noise
             )
             self._write_log_row()
+
+    def _start_sensing(self) -> None:
+        """PX4 SIH's sensors and the estimator the loops then fly on (``SIM_SENS_NOISE``)."""
+        self.sensors = Sensors(
+            SensorSpec(), self.seed, home_lat_deg=self.home_lat_deg,
+            home_lon_deg=self.home_lon_deg, home_alt_m=self.home_alt_m,
+            earth_radius_m=EARTH_RADIUS_M,
+        )  # fmt: skip
+        self.estimator = Estimator(
+            EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
+            mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
+            earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s, seed=self.seed,
+        )  # fmt: skip
+        self._nav = self.estimator.state
 
     # -- time -------------------------------------------------------------------------
 
@@ -432,7 +395,7 @@ class Vehicle:
 
     def command_set_mode(self, base_mode: int, custom_main: int, custom_sub: int) -> CommandOutcome:
         """MAV_CMD_DO_SET_MODE params 1-3. PX4 ACKs ACCEPTED first, then this result
-        (``commander.px4_set_mode_acks``)."""
+        (``modes.px4_set_mode_acks``)."""
         return self.commander.set_mode(self._commander_input(), base_mode, custom_main, custom_sub)
 
     def command_takeoff(self, altitude_amsl_m: float = math.nan) -> CommandOutcome:
@@ -443,20 +406,19 @@ class Vehicle:
         """MAV_CMD_NAV_LAND at the current position."""
         return self.commander.land(self._commander_input())
 
-    def command_hold(self) -> CommandOutcome:
-        """Hold (AUTO.LOITER) at the current position."""
-        return self.commander.hold(self._commander_input())
-
     def command_return_to_launch(self) -> CommandOutcome:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self.commander.return_to_launch(self._commander_input())
 
     # -- offboard setpoints -----------------------------------------------------------
 
-    def _accept_setpoint(self, sp: _Offboard) -> None:
+    def _accept_setpoint(self, sp: OffboardSetpoint | None) -> bool:
+        if sp is None:
+            return False  # ignored: not an offboard signal either
         self._offboard = sp
         self.last_setpoint_t_s = sp.t_s
         self.commander.setpoint_received(sp.t_s)
+        return True
 
     def set_position_target_local_ned(
         self,
@@ -472,15 +434,11 @@ class Vehicle:
         pairs (PX4's rule); otherwise the setpoint is ignored (returns False, not
         counted as an offboard signal). Yaw NaN holds the heading; a yaw rate is fed
         forward."""
-        pos = np.asarray(pos_ned_m, dtype=float).reshape(3)
-        vel = np.asarray(vel_ned_m_s, dtype=float).reshape(3)
-        acc = np.asarray(acc_ned_m_s2, dtype=float).reshape(3)
-        finite = np.isfinite(pos) | np.isfinite(vel) | np.isfinite(acc)
-        if not finite.all() or not (_finite_pair(pos) and _finite_pair(vel) and _finite_pair(acc)):
-            return False
-        sp = TrajectorySetpoint(pos, vel, acc, float(yaw_rad), float(yaw_rate_rad_s))
-        self._accept_setpoint(_Offboard(SetpointKind.POSITION, self.t_s, trajectory=sp))
-        return True
+        return self._accept_setpoint(
+            position_setpoint(
+                self.t_s, pos_ned_m, vel_ned_m_s, acc_ned_m_s2, yaw_rad, yaw_rate_rad_s
+            )
+        )
 
     def set_attitude_target(
         self,
@@ -494,53 +452,17 @@ class Vehicle:
         With an attitude it drives the attitude controller (a body yaw rate, if given,
         is fed forward); without, the rate controller (ignored axes hold their current
         rate). A non-finite thrust or a zero quaternion is ignored (returns False)."""
-        # plain floats: a setpoint arrives every lockstep tick, numpy's call overhead on
-        # three or four numbers is most of the handling
-        roll_rate, pitch_rate, yaw_rate = (float(r) for r in body_rates_frd_rad_s)
-        if not math.isfinite(thrust_norm):
-            return False
-        thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        if q_wxyz is not None:
-            w, x, y, z = (float(c) for c in q_wxyz)
-            norm = math.sqrt(w * w + x * x + y * y + z * z)
-            if not (math.isfinite(norm) and norm > 1e-6):
-                return False
-            command = _Command(
-                "attitude", q_wxyz=(w / norm, x / norm, y / norm, z / norm), thrust_norm=thrust,
-                yaw_rate_ff_rad_s=yaw_rate if math.isfinite(yaw_rate) else 0.0,  # fed forward
-            )  # fmt: skip
-            sp = _Offboard(SetpointKind.ATTITUDE, self.t_s, command=command, thrust_norm=thrust)
-        elif any(math.isfinite(r) for r in (roll_rate, pitch_rate, yaw_rate)):
-            command = _Command("rates", rates_frd_rad_s=(roll_rate, pitch_rate, yaw_rate),
-                               thrust_norm=thrust)  # fmt: skip
-            sp = _Offboard(SetpointKind.RATES, self.t_s, command=command, thrust_norm=thrust)
-        else:
-            return False
-        self._accept_setpoint(sp)
-        return True
+        return self._accept_setpoint(
+            attitude_setpoint(self.t_s, q_wxyz, body_rates_frd_rad_s, thrust_norm)
+        )
 
     def set_actuator_control_target(self, torque_norm: Floats, thrust_norm: float) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET: normalised torque (3,) FRD in [-1, 1] and
         collective thrust 0..1, straight to the allocator. PX4 removed this message in
         v1.14; the SITL keeps it for direct torque control and older autopilots."""
-        torque = [float(c) for c in torque_norm]
-        if len(torque) != 3 or not all(math.isfinite(c) for c in (*torque, thrust_norm)):
-            return False
-        thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        roll, pitch, yaw = (min(max(c, -1.0), 1.0) for c in torque)
-        command = _Command("torque", torque_norm=(roll, pitch, yaw), thrust_norm=thrust)
-        sp = _Offboard(SetpointKind.ACTUATOR, self.t_s, command=command, thrust_norm=thrust)
-        self._accept_setpoint(sp)
-        return True
+        return self._accept_setpoint(actuator_setpoint(self.t_s, torque_norm, thrust_norm))
 
     # -- lifecycle --------------------------------------------------------------------
-
-    def flush_truth_log(self) -> None:
-        """Write the buffered truth-log rows now. The vehicle flushes every simulated
-        second by itself; a driver that may stall in wall-clock time (lockstep waits)
-        can call this on its own wall-clock cadence."""
-        if self._log is not None:
-            self._log.flush()
 
     def close(self) -> None:
         """Flush and close the truth log."""
@@ -660,28 +582,9 @@ class Vehicle:
 
     def _start_task(self, ts: TaskState) -> None:
         c = self.commander
-        nav = c.nav_state
-        previous = self._task
-        task: FlightTask | None
-        if nav is NavState.AUTO_LOITER or nav is NavState.POSCTL:
-            if isinstance(previous, TakeoffTask) and previous.done and nav is NavState.AUTO_LOITER:
-                task = HoldTask(ts, self.params, target_ned_m=previous.target_ned_m)
-            else:
-                task = HoldTask(ts, self.params)
-        elif nav is NavState.ALTCTL:
-            task = AltitudeHoldTask(ts, self.params)
-        elif nav is NavState.AUTO_TAKEOFF:
-            target = c.takeoff_target_ned_z_m
-            if target is None:
-                target = c.home.pos_ned_m[2] - self.params.get_float("MIS_TAKEOFF_ALT")
-            task = TakeoffTask(ts, self.params, target)
-        elif nav is NavState.AUTO_LAND:
-            task = LandTask(ts, self.params)
-        elif nav is NavState.AUTO_RTL:
-            task = ReturnTask(ts, self.params, c.home.pos_ned_m)
-        else:
-            task = None  # OFFBOARD, TERMINATION
-        self._task = task
+        self._task = task_for_nav_state(
+            c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m, c.home.pos_ned_m
+        )
         self._task_epoch = c.mode_epoch
 
     def _control_update(self) -> list[float]:
@@ -725,13 +628,13 @@ class Vehicle:
 
         if not motors:
             self._set_idle(state, position_controlled=True)
-            self._command = _OFF
+            self._command = OFF
             self._trajectory = trajectory
         elif c.nav_state is NavState.OFFBOARD and trajectory is None:
             self._trajectory = None
             self._climb_rate_controlled = False
             self._in_descend = False
-            self._command = _Command("offboard")  # resolved every tick in _inner_update
+            self._command = InnerCommand("offboard")  # resolved every tick in _inner_update
         elif trajectory is None:
             self._set_idle(state, position_controlled=True)
         else:
@@ -743,7 +646,9 @@ class Vehicle:
         """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
         _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
         self.position_controller.reset()
-        self._command = _Command("attitude", q_wxyz=_as_quat(quat_from_euler_zyx(0.0, 0.0, yaw)))
+        self._command = InnerCommand(
+            "attitude", q_wxyz=_as_quat(quat_from_euler_zyx(0.0, 0.0, yaw))
+        )
         self._thrust_norm = 0.0
         self._climb_rate_controlled = position_controlled
         self._in_descend = False
@@ -779,7 +684,7 @@ class Vehicle:
             self._set_idle(state, position_controlled=True)  # invalid setpoint: PX4 idles too
             return
         yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
-        self._command = _Command(
+        self._command = InnerCommand(
             "attitude", q_wxyz=q_sp, thrust_norm=thrust, yaw_rate_ff_rad_s=yaw_rate
         )
         self._thrust_norm = thrust
@@ -819,15 +724,15 @@ class Vehicle:
         self._motor_outputs = inner.last_motor_commands_floats
         return rotor
 
-    def _offboard_command(self, state: _Kinematics) -> _Command:
+    def _offboard_command(self, state: _Kinematics) -> InnerCommand:
         sp = self._offboard
         if sp is None:
-            return _Command("attitude", q_wxyz=state.q_wxyz)
+            return InnerCommand("attitude", q_wxyz=state.q_wxyz)
         self._thrust_norm = sp.thrust_norm
         if sp.command is not None:
             return sp.command
         # a position setpoint arrived since the last outer update: hold attitude meanwhile
-        return _Command("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
+        return InnerCommand("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
 
     def _advance_physics(self, rotor: list[float], steps: int) -> None:
         remaining = steps
