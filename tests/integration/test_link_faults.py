@@ -26,10 +26,12 @@ LOITER, LAND = 3, 6
 
 
 def _outage_once_offboard(
-    truth: Path, relay: Relay, offboard_s: float, outage_s: float
+    truth: Path, relay: Relay, offboard_s: float, outage_s: float, look_every_s: float = 0.1
 ) -> tuple[threading.Thread, list[float]]:
     """A thread that waits until the truth log shows ``offboard_s`` of OFFBOARD flight, then
-    cuts the relay both ways for ``outage_s``; the list gets the vehicle time of the cut."""
+    cuts the relay both ways for ``outage_s``; the list gets the vehicle time of the cut.
+    Each look parses the whole growing truth log in this interpreter, which the relay and
+    the real-time flight share (16 us a row): a late cut looks less often."""
     started: list[float] = []
 
     def cut_when_flying() -> None:
@@ -42,7 +44,7 @@ def _outage_once_offboard(
                     started.append(float(data["t_s"][-1]))
                     relay.outage(outage_s)
                     return
-            time.sleep(0.1)
+            time.sleep(look_every_s)
 
     cutter = threading.Thread(target=cut_when_flying, daemon=True)
     cutter.start()
@@ -107,7 +109,9 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
     relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=2)
     with relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0, outage_s=3.0)
+        # 12 s in, the log has 2,300 rows: parsed every 0.1 s it took a third of the GIL, and a
+        # starved relay delivered a 1.8 s old state at the switch to OFFBOARD (CI, exit 6)
+        cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0, outage_s=3.0, look_every_s=0.5)
         mission = load_mission("helix-sih")
         # a tight guard: the hold alone takes the vehicle further than this from the reference
         mission = replace(mission, link=replace(mission.link, resume_on_link=True),
