@@ -96,6 +96,7 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     assert data["vel_d_m_s"][max(touchdown - 2, 0) : touchdown + 1].max() < 1.0
 
 
+@pytest.mark.alone  # beside other workers its relay thread starved (2 of 3 full-suite runs)
 def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl, tmp_path: Path) -> None:
     """A 3 s outage mid-flight: the vehicle's failsafe holds; when telemetry returns the
     law streams its setpoints at once, PX4's failsafe clears and the vehicle is back in
