@@ -40,6 +40,16 @@ JERK = [3, 7, 11]  # jerk entries of W
 PLANNED_JERK = [3, 7]
 
 
+def sent_before(history: deque[tuple[float, float]], t_s: float, default: float) -> float:
+    """Of ``(step time, value sent)`` in time order, the value of the last step before
+    ``t_s``: what the vehicle flew when a sample at ``t_s`` was measured (the oldest kept if
+    none is before it; ``default`` if the history is empty)."""
+    for step_t, value in reversed(history):
+        if step_t < t_s:
+            return value
+    return history[0][1] if history else default
+
+
 @dataclass(frozen=True)
 class MpcParams:
     """MPC settings; see docs/controller-parameters.md for why each value."""
@@ -387,12 +397,8 @@ class FLMPCController:
         )  # fmt: skip
 
     def _thrust_before(self, t_s: float) -> float:
-        """The thrust sent by the last step before ``t_s`` (the oldest kept if none; the
-        law's own before its first step)."""
-        for step_t, thrust in reversed(self._thrust_history):
-            if step_t < t_s:
-                return thrust
-        return self._thrust_history[0][1] if self._thrust_history else self.xi1
+        """The thrust sent by the last step before ``t_s`` (the law's own before its first step)."""
+        return sent_before(self._thrust_history, t_s, self.xi1)
 
     def _catch_up(self, t_s: float) -> None:
         """Steps follow the samples, not a fixed clock (a 100 Hz stream from a 250 Hz

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
-from offboard.controller import THRUST_HISTORY_S, ControlOutput, FLMPCController
+from offboard.controller import THRUST_HISTORY_S, ControlOutput, FLMPCController, sent_before
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.model import VehicleModel
 from offboard.reference import HeldStart, Trajectory
@@ -122,7 +122,7 @@ class FlmpcPilot:
         if self.hover is not None and self.controller.observing and self._sent:
             # the vertical velocity as measured: the filter's own lag would read as thrust lag
             self.hover.update(state.t_s, float(state.vel_m_s[2]),
-                              self._sent_before(state.t_s) * _up_component(state.q_wxyz))  # fmt: skip
+                              sent_before(self._sent, state.t_s, self.hover_thrust) * _up_component(state.q_wxyz))  # fmt: skip
             self.controller.set_hover_thrust(self.hover.hover)
         state = self._velocity.filter(state)
         measured = state
@@ -150,13 +150,6 @@ class FlmpcPilot:
             self._released = True
             return
         trajectory.hold_s = max(trajectory.hold_s, t_s)
-
-    def _sent_before(self, t_s: float) -> float:
-        """The normalised thrust sent by the last step before ``t_s`` (the oldest kept if none)."""
-        for step_t, thrust in reversed(self._sent):
-            if step_t < t_s:
-                return thrust
-        return self._sent[0][1]
 
     def resume(self, state: VehicleState) -> None:
         self.controller.resume(state)
