@@ -880,6 +880,13 @@ def configure_relay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="seed (default: random, printed)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--json", action="store_true", help="print the stats as JSON")
+    parser.add_argument(
+        "--outage-on-signal",
+        type=float,
+        metavar="S",
+        help="on SIGUSR1, cut the link both ways for S seconds from then (kill -USR1 PID): "
+        "an outage at a moment of the flight chosen from outside",
+    )
     for prefix, title in (
         ("", "impairments (both directions)"),
         ("uplink-", "uplink only (client -> vehicle), overriding the above"),
@@ -935,18 +942,35 @@ def relay_from_args(args: argparse.Namespace) -> Relay:
 
 def run_relay_command(args: argparse.Namespace) -> int:
     """``flmpc relay``: run until --duration, SIGINT or SIGTERM; print the stats."""
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise ConfigError("--duration", args.duration, "a duration > 0 s")
+    for flag, value in (
+        ("--duration", args.duration),
+        ("--outage-on-signal", args.outage_on_signal),
+    ):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ConfigError(flag, value, "a duration > 0 s")
     relay = relay_from_args(args)
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
+    def on_outage_signal(signum: int, frame: FrameType | None) -> None:
+        if relay.started_at is None:
+            return  # not bound yet: nothing to cut
+        relay.outage(args.outage_on_signal)
+        print(f"relay: SIGUSR1 at {relay.uptime_s:.3f} s, link cut both ways for "
+              f"{args.outage_on_signal:g} s", file=sys.stderr, flush=True)  # fmt: skip
+
+    handlers: dict[signal.Signals, Callable[[int, FrameType | None], None]] = {
+        signal.SIGINT: on_signal,
+        signal.SIGTERM: on_signal,
+    }
+    if args.outage_on_signal is not None:
+        handlers[signal.SIGUSR1] = on_outage_signal
     previous: dict[signal.Signals, Any] = {}
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, on_signal)
+        for sig, handler in handlers.items():
+            previous[sig] = signal.signal(sig, handler)
     try:
         stats = run_relay(relay, args.duration, stop, on_started=_announce)
     finally:

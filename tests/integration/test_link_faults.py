@@ -13,9 +13,9 @@ import pytest
 
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
-from mission.relay import Mode, Relay
 from sitl_plant.truth_log import read_truth_log
 from tests.helpers.ports import free_udp_ports
+from tests.helpers.relay_process import RelayProcess
 
 # real time: at a real-time priority where granted (conftest.realtime_priority)
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("realtime_priority")]
@@ -25,26 +25,59 @@ PX4_OFFBOARD = 6
 LOITER, LAND = 3, 6
 
 
+class _TruthTail:
+    """The vehicle time and PX4 main mode of the truth log's rows, read as they are
+    appended (each look parses only the new rows: the whole log, parsed each look in the
+    interpreter the real-time flight runs in, took a third of its GIL 12 s in)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._offset = 0
+        self._columns: tuple[int, int] | None = None
+        self.first_offboard_s: float | None = None
+        self.last_s: float | None = None
+
+    def update(self) -> None:
+        if not self.path.exists():
+            return
+        with self.path.open("rb") as log:
+            log.seek(self._offset)
+            chunk = log.read()
+        complete = chunk[: chunk.rfind(b"\n") + 1]  # a row being written waits for the next look
+        self._offset += len(complete)
+        for line in complete.decode().splitlines():
+            cells = line.split(",")
+            if self._columns is None:
+                self._columns = (cells.index("t_s"), cells.index("custom_main"))
+                continue
+            t_s, main = float(cells[self._columns[0]]), int(float(cells[self._columns[1]]))
+            self.last_s = t_s
+            if main == PX4_OFFBOARD and self.first_offboard_s is None:
+                self.first_offboard_s = t_s
+
+
 def _outage_once_offboard(
-    truth: Path, relay: Relay, offboard_s: float, outage_s: float, look_every_s: float = 0.1
+    truth: Path, relay: RelayProcess, offboard_s: float
 ) -> tuple[threading.Thread, list[float]]:
     """A thread that waits until the truth log shows ``offboard_s`` of OFFBOARD flight, then
-    cuts the relay both ways for ``outage_s``; the list gets the vehicle time of the cut.
-    Each look parses the whole growing truth log in this interpreter, which the relay and
-    the real-time flight share (16 us a row): a late cut looks less often."""
+    has the relay process cut the link both ways (for its ``--outage-on-signal``); the list
+    gets the vehicle time of the cut."""
     started: list[float] = []
+    tail = _TruthTail(truth)
 
     def cut_when_flying() -> None:
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:
-            if truth.exists() and truth.stat().st_size > 0:
-                data = read_truth_log(truth)
-                offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
-                if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > offboard_s:
-                    started.append(float(data["t_s"][-1]))
-                    relay.outage(outage_s)
-                    return
-            time.sleep(look_every_s)
+            tail.update()
+            if (
+                tail.first_offboard_s is not None
+                and tail.last_s is not None
+                and tail.last_s - tail.first_offboard_s > offboard_s
+            ):
+                started.append(tail.last_s)
+                relay.outage()
+                return
+            time.sleep(0.05)
 
     cutter = threading.Thread(target=cut_when_flying, daemon=True)
     cutter.start()
@@ -57,15 +90,9 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     relay_port, offboard_port = free_udp_ports(2)
     truth = tmp_path / "truth.csv"
     sitl = None
-    relay = Relay(
-        ("127.0.0.1", offboard_port),
-        listen=("127.0.0.1", relay_port),
-        mode=Mode.TARGET_FIRST,
-        seed=1,
-    )
-    with relay:
+    with RelayProcess(relay_port, offboard_port, seed=1, outage_s=2.0) as relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        cutter, outage_started = _outage_once_offboard(truth, relay, offboard_s=3.0, outage_s=2.0)
+        cutter, outage_started = _outage_once_offboard(truth, relay, offboard_s=3.0)
         mission = load_mission("helix-sih")
         code, summary, _ = run_offboard(
             mission,
@@ -96,8 +123,9 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     assert data["vel_d_m_s"][max(touchdown - 2, 0) : touchdown + 1].max() < 1.0
 
 
-@pytest.mark.alone  # beside other workers its relay thread starved (2 of 3 full-suite runs)
-def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl, tmp_path: Path) -> None:
+def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(
+    start_sitl, tmp_path: Path
+) -> None:
     """A 3 s outage mid-flight: the vehicle's failsafe holds; when telemetry returns the
     law streams its setpoints at once, PX4's failsafe clears and the vehicle is back in
     OFFBOARD (the process would ask for it otherwise), and the mission flies to its end
@@ -107,18 +135,19 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(start_sitl,
 
     relay_port, offboard_port = free_udp_ports(2)
     truth = tmp_path / "truth.csv"
-    relay = Relay(("127.0.0.1", offboard_port), listen=("127.0.0.1", relay_port), mode=Mode.TARGET_FIRST, seed=2)
-    with relay:
+    with RelayProcess(relay_port, offboard_port, seed=2, outage_s=3.0) as relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
-        # 12 s in, the log has 2,300 rows: parsed every 0.1 s it took a third of the GIL, and a
-        # starved relay delivered a 1.8 s old state at the switch to OFFBOARD (CI, exit 6)
-        cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0, outage_s=3.0, look_every_s=0.5)
+        cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0)
         mission = load_mission("helix-sih")
         # a tight guard: the hold alone takes the vehicle further than this from the reference
         mission = replace(mission, link=replace(mission.link, resume_on_link=True),
                           safety=replace(mission.safety, max_tracking_error_m=1.0))  # fmt: skip
         code, summary, process = run_offboard(
-            mission, f"udpin://127.0.0.1:{offboard_port}", tmp_path / "run", lockstep=False, duration_s=25.0
+            mission,
+            f"udpin://127.0.0.1:{offboard_port}",
+            tmp_path / "run",
+            lockstep=False,
+            duration_s=25.0,
         )
         cutter.join(timeout=5)
     sitl.stop()

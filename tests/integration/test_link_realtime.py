@@ -4,10 +4,6 @@ clock, run beside the other link-fault flights, not after them)."""
 
 from __future__ import annotations
 
-import json
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,6 +11,7 @@ import pytest
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
 from tests.helpers.ports import free_udp_ports
+from tests.helpers.relay_process import RelayProcess
 
 # real time: at a real-time priority where granted (conftest.realtime_priority)
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("realtime_priority")]
@@ -29,13 +26,7 @@ def _realtime_helix(
     from mission.offboard_run import truth_summary
 
     relay_port, offboard_port = free_udp_ports(2)
-    relay = subprocess.Popen(
-        [sys.executable, "-m", "mission.cli", "relay", "--listen", f"127.0.0.1:{relay_port}",
-         "--target", f"127.0.0.1:{offboard_port}", "--mode", "target-first", "--seed", "3", "--json",
-         *(impairment or [])],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
+    with RelayProcess(relay_port, offboard_port, seed=3, flags=tuple(impairment or ())) as relay:
         sitl = start_sitl("--no-gcs", "--airframe", "paper", "--truth-log", str(tmp_path / f"{name}.csv"),
                           "--api-port", str(relay_port))  # fmt: skip
         code, summary, process = run_offboard(
@@ -43,13 +34,10 @@ def _realtime_helix(
             lockstep=False, duration_s=20.0, setpoint_mode=mode,
         )  # fmt: skip
         sitl.stop()
-    finally:
-        relay.send_signal(signal.SIGINT)
-        out, err = relay.communicate(timeout=10)
     assert code == 0, summary
-    assert out.strip(), f"the relay printed no stats: {err}"
+    assert relay.stats, f"the relay printed no stats: {relay.stderr}"
     summary = truth_summary(tmp_path / f"{name}.csv", process, summary)
-    summary["relay"] = json.loads(out)
+    summary["relay"] = relay.stats
     return summary
 
 

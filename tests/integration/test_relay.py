@@ -780,3 +780,40 @@ def test_that_a_signal_stops_the_command_and_prints_the_stats(signum):
     assert "seed 5" in out
     forwarded = next(line for line in out.splitlines() if line.startswith("forwarded"))
     assert forwarded.split()[1:] == ["1", "0"]
+
+
+def test_that_sigusr1_cuts_the_link_for_the_outage_on_signal_duration():
+    """``--outage-on-signal S``: SIGUSR1 cuts both ways from then; what arrives meanwhile
+    is dropped and counted (the outage is 60 s so that no machine's load outlasts it)."""
+    (target_port,) = free_udp_ports(1)
+    target = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target.bind((LOOPBACK, target_port))
+    (listen_port,) = free_udp_ports(1)
+    from tests.helpers.relay_process import RelayProcess
+
+    client = _socket()
+    try:
+        with RelayProcess(listen_port, target_port, mode="client-first", outage_s=60.0) as relay:
+            client.sendto(b"before", (LOOPBACK, listen_port))
+            assert _expect(target, 10)[0] == b"before"
+            relay.outage()
+            assert relay.process.stderr is not None
+            while "SIGUSR1 at" not in (line := relay.process.stderr.readline()):
+                assert line, "the relay never reported the outage"
+            for _ in range(3):
+                client.sendto(b"during", (LOOPBACK, listen_port))
+            time.sleep(2.0)  # for the relay's thread to read them before SIGINT stops it
+        stats = relay.stats
+    finally:
+        client.close()
+        target.close()
+    assert relay.process.returncode == 0
+    assert stats is not None
+    assert stats["uplink"]["forwarded"] == 1
+    assert stats["uplink"]["dropped_outage"] == 3
+
+
+def test_that_a_non_positive_outage_on_signal_is_refused():
+    args = _parse(["--listen", "127.0.0.1:0", "--target", "127.0.0.1:9", "--outage-on-signal", "0"])
+    with pytest.raises(ConfigError, match="--outage-on-signal"):
+        run_relay_command(args)
