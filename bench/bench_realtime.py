@@ -72,9 +72,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=100.0)
     parser.add_argument("--runs", type=int, default=1)
-    parser.add_argument("--load", type=int, default=0, metavar="N", help="CPU-bound processes during the flights")
-    parser.add_argument("--realtime-priority", type=int, metavar="P", help="SCHED_FIFO priority of the flights")
-    parser.add_argument("--stall-probe", action="store_true", help="an idle process beside reports machine stalls")
+    parser.add_argument(
+        "--load", type=int, default=0, metavar="N", help="CPU-bound processes during the flights"
+    )
+    parser.add_argument(
+        "--realtime-priority", type=int, metavar="P", help="SCHED_FIFO priority of the flights"
+    )
+    parser.add_argument(
+        "--stall-probe", action="store_true", help="an idle process beside reports machine stalls"
+    )
     args = parser.parse_args()
     # the load starts first, at normal priority: it must not inherit the flights' policy
     load = [multiprocessing.Process(target=_burn, daemon=True) for _ in range(args.load)]
@@ -82,13 +88,19 @@ def main() -> None:
         process.start()
     if args.realtime_priority is not None:
         use_realtime_priority(args.realtime_priority)
-    policy = "normal priority" if args.realtime_priority is None else f"SCHED_FIFO {args.realtime_priority}"
+    policy = (
+        "normal priority"
+        if args.realtime_priority is None
+        else f"SCHED_FIFO {args.realtime_priority}"
+    )
     try:
         for run in range(args.runs):
             with tempfile.TemporaryDirectory() as tmp:
                 flight = functools.partial(run_with_sitl, "helix", Path(tmp), setpoint_mode="attitude",
                                            duration_s=args.duration, lockstep=False)  # fmt: skip
-                (code, summary), stalls = _stalls_during(flight) if args.stall_probe else (flight(), [])
+                (code, summary), stalls = (
+                    _stalls_during(flight) if args.stall_probe else (flight(), [])
+                )
             timing = summary["timing"]
             lat = timing["telemetry_to_setpoint_ms"]
             stretches = [periods for _, periods in timing["deadline_miss_events"]]
@@ -99,9 +111,12 @@ def main() -> None:
                 f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %) in "
                 f"{len(stretches)} stretches (longest {max(stretches, default=0)} periods); "
                 f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
-                + ("" if not args.stall_probe else
-                   f"; machine stalls seen by the idle probe (whole run, take-off and landing too): {len(stalls)}, "
-                   f"{1e3 * sum(stalls):.0f} ms in all, longest {1e3 * max(stalls, default=0.0):.0f} ms")
+                + (
+                    ""
+                    if not args.stall_probe
+                    else f"; machine stalls seen by the idle probe (whole run, take-off and landing too): {len(stalls)}, "
+                    f"{1e3 * sum(stalls):.0f} ms in all, longest {1e3 * max(stalls, default=0.0):.0f} ms"
+                )
             )
     finally:
         for process in load:

@@ -25,7 +25,9 @@ import time
 from pathlib import Path
 
 
-def one_run(mission: str, setpoint_mode: str | None, extra: tuple[str, ...] = ()) -> dict[str, float]:
+def one_run(
+    mission: str, setpoint_mode: str | None, extra: tuple[str, ...] = ()
+) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "mission.cli", "run", mission, "--out", str(Path(tmp) / "run"), "--json",
                *extra]  # fmt: skip
@@ -61,7 +63,9 @@ def main() -> int:
     parser.add_argument("--mission", default="helix")
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--setpoint-mode", choices=("attitude", "rates", "torque"))
-    parser.add_argument("--compare-spin", action="store_true", help="also run with --lockstep-spin 0")
+    parser.add_argument(
+        "--compare-spin", action="store_true", help="also run with --lockstep-spin 0"
+    )
     args = parser.parse_args()
     runs = []
     sleeping = []
@@ -77,7 +81,9 @@ def main() -> int:
           f"(min {min(r['total'] for r in runs):.2f}, max {max(r['total'] for r in runs):.2f}); "
           f"start-up {med['startup']:.2f} s, flight {med['flight']:.2f} s (RTF {med['flight_rtf']:.1f}), "
           f"hold/land/write {med['rest']:.2f} s")  # fmt: skip
-    print(f"ratio to real time ({med['sim_s']:g} s mission at 1x): {med['sim_s'] / med['total']:.1f}x faster")
+    print(
+        f"ratio to real time ({med['sim_s']:g} s mission at 1x): {med['sim_s'] / med['total']:.1f}x faster"
+    )
     if sleeping:
         base = {key: statistics.median(r[key] for r in sleeping) for key in ("total", "flight")}
         print(f"--lockstep-spin 0 (baseline), median of {len(sleeping)}: total {base['total']:.2f} s, flight "

@@ -110,7 +110,9 @@ def run_once(args: argparse.Namespace, quiet: bool) -> tuple[float, int, str]:
                 if not silenced:
                     for msg_id in API_RATES_HZ:
                         if msg_id not in (ODOMETRY, ml.MAVLINK_MSG_ID_HEARTBEAT):
-                            cmd_off = mav.command_long_encode(1, 1, 511, 0, msg_id, -1, 0, 0, 0, 0, 0)
+                            cmd_off = mav.command_long_encode(
+                                1, 1, 511, 0, msg_id, -1, 0, 0, 0, 0, 0
+                            )
                             sock.sendto(cmd_off.pack(mav), addr)
                     silenced = True
                 if not armed and t_ms >= ARM_AT_S * 1000:
@@ -196,9 +198,14 @@ def main() -> int:
     p.add_argument("--airframe", default="sih-quadx")
     p.add_argument("--vehicle-only", action="store_true", help="time Vehicle.step alone too")
     p.add_argument("--streams", choices=("default", "quiet", "both"), default="both")
-    p.add_argument("--spin", type=float, default=0.0, metavar="S",
-                   help="both sides look for the answer without sleeping this long first "
-                   "(the SITL's --lockstep-spin; default 0: both sleep at once)")
+    p.add_argument(
+        "--spin",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="both sides look for the answer without sleeping this long first "
+        "(the SITL's --lockstep-spin; default 0: both sleep at once)",
+    )
     args = p.parse_args()
 
     medians = {}
@@ -208,7 +215,9 @@ def main() -> int:
         for i in range(args.runs):
             rtf, ticks, last = run_once(args, quiet)
             rtfs.append(rtf)
-            print(f"{label} run {i + 1}: RTF {rtf:6.2f}  ({ticks} ticks answered)  {last}", flush=True)
+            print(
+                f"{label} run {i + 1}: RTF {rtf:6.2f}  ({ticks} ticks answered)  {last}", flush=True
+            )
         rtfs.sort()
         p10 = rtfs[max(0, math.ceil(0.1 * len(rtfs)) - 1)]
         medians[label] = statistics.median(rtfs)

@@ -70,7 +70,9 @@ def main() -> int:
             whole, after = s["rmse_m"]["3d"], s["rmse_after_10s_m"]["3d"]
             base_after = base["rmse_after_10s_m"]["3d"]
             # a flight shorter than 10 s has no after-10-s figure (null in summary.json)
-            after_cells = ("-", "-") if after is None else (f"{after:.5f}", f"{base_after / after:.2f}x")
+            after_cells = (
+                ("-", "-") if after is None else (f"{after:.5f}", f"{base_after / after:.2f}x")
+            )
             print(f"| {name} | {whole:.4f} | {after_cells[0]} | {base['rmse_m']['3d'] / whole:.2f}x | "
                   f"{after_cells[1]} |")  # fmt: skip
     return 0

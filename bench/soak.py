@@ -49,7 +49,9 @@ def sitl_pid() -> int | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hours", type=float, default=1.0)
-    parser.add_argument("--out", type=Path, help="keep the run directory here (default: a temporary one)")
+    parser.add_argument(
+        "--out", type=Path, help="keep the run directory here (default: a temporary one)"
+    )
     args = parser.parse_args()
     duration = 3600.0 * args.hours
     samples: dict[str, list[tuple[float, float]]] = {"offboard": [], "sitl": []}
@@ -88,7 +90,9 @@ def main() -> None:
             "name": "soak", "airframe": "sih-quadx", "duration_s": duration,
             "trajectory": {"kind": "figure-eight", "amplitude_m": 3.0, "peak_speed_m_s": 2.0, "ramp_s": 5.0},
         }))  # fmt: skip
-        watcher = threading.Thread(target=watch, args=(Path(tmp) / "run" / "truth.csv",), daemon=True)
+        watcher = threading.Thread(
+            target=watch, args=(Path(tmp) / "run" / "truth.csv",), daemon=True
+        )
         watcher.start()
         wall = time.perf_counter()
         code, summary = run_with_sitl(str(mission), Path(tmp) / "run")
@@ -110,7 +114,9 @@ def main() -> None:
     first = float(np.sqrt(np.mean(np.sum(error[first_window] ** 2, axis=1))))
     last = float(np.sqrt(np.mean(np.sum(error[last_window] ** 2, axis=1))))
     if first > 0:
-        print(f"  tracking: first minute {first:.4f} m, last minute {last:.4f} m, ratio {last / first:.2f} (target <= 1.2)")
+        print(
+            f"  tracking: first minute {first:.4f} m, last minute {last:.4f} m, ratio {last / first:.2f} (target <= 1.2)"
+        )
     print(f"  truth log rows: {truth['t_s'].size}")
 
 

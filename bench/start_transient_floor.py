@@ -91,7 +91,9 @@ def axis_floor(ref_pos: np.ndarray, order: int, state_box: tuple[float, float] |
     return float(STEP_S * error @ error)
 
 
-def floor_rmse(mission: Mission, bounds: MpcBounds, catch_up_s: float, thrust_jumps: bool) -> tuple[float, list[float]]:
+def floor_rmse(
+    mission: Mission, bounds: MpcBounds, catch_up_s: float, thrust_jumps: bool
+) -> tuple[float, list[float]]:
     """Whole-run 3D RMSE floor over the mission's duration, and the per-axis RMSEs.
     ``thrust_jumps``: the vertical axis takes its acceleration directly (a double
     integrator within the acceleration box), as a vehicle without motor lag could."""
@@ -121,7 +123,9 @@ def main() -> int:
     planned = FLMPCController(model, mission.controller, mission.trajectory_for()).bounds
     # Estimates, not bounds: all the roll/pitch torque at full thrust for horizontal snap and
     # the whole thrust range vertically, as if neither took from the other (they do).
-    angular = min(t / i for t, i in zip(model.torque_max_n_m[:2], model.inertia_kg_m2[:2], strict=True))
+    angular = min(
+        t / i for t, i in zip(model.torque_max_n_m[:2], model.inertia_kg_m2[:2], strict=True)
+    )
     rotors = replace(
         planned,  # the tilt box stays (the helix needs far less)
         snap_horizontal_max_m_s4=angular * model.thrust_max_n / model.mass_kg,

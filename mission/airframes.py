@@ -145,7 +145,9 @@ def write_vehicle_airframe(mission: Mission, out_dir: Path) -> Path:
     data["name"] = f"{data['name']}-mismatch"
     data["mass_kg"] = float(data["mass_kg"]) * mismatch.mass_scale
     data["inertia_kg_m2"] = [float(i) * mismatch.inertia_scale for i in data["inertia_kg_m2"]]
-    data["motor_time_constant_s"] = float(data["motor_time_constant_s"]) * mismatch.motor_time_constant_scale
+    data["motor_time_constant_s"] = (
+        float(data["motor_time_constant_s"]) * mismatch.motor_time_constant_scale
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     vehicle = out_dir / "vehicle-airframe.yaml"
     vehicle.write_text(yaml.safe_dump(data, sort_keys=False))

@@ -138,7 +138,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug: one line for the user, the traceback on request
         if os.environ.get("FLMPC_DEBUG"):
             raise
-        print(f"flmpc: internal error: {exc.__class__.__name__}: {exc} (FLMPC_DEBUG=1 shows the traceback)", file=sys.stderr)
+        print(
+            f"flmpc: internal error: {exc.__class__.__name__}: {exc} (FLMPC_DEBUG=1 shows the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -229,7 +229,12 @@ class Mission:
         try:  # the trajectory must fit in the mission as written (a --duration flies a part of it)
             build_trajectory(self.trajectory, self.duration_s)
         except ConfigError as exc:  # keyed relative to the trajectory spec
-            require(False, exc.key if exc.key == "duration_s" else f"trajectory.{exc.key}", exc.value, exc.expected)
+            require(
+                False,
+                exc.key if exc.key == "duration_s" else f"trajectory.{exc.key}",
+                exc.value,
+                exc.expected,
+            )
 
     def summary_keys(self) -> dict[str, Any]:
         """What every run's summary says of its mission (``flmpc sim``, ``run``, ``offboard``)."""
@@ -328,7 +333,9 @@ def load_mission(name_or_path: str | Path) -> Mission:
 def _raise_in(key: str, err: ConfigError, path: Path) -> None:
     """An airframe file's error, as the mission's key that names the file."""
     inner = err.key not in ("", "airframe")  # a key inside the airframe file, not its name
-    raise ConfigError(f"{key} ({err.key})" if inner else key, err.value, err.expected, str(path)) from None
+    raise ConfigError(
+        f"{key} ({err.key})" if inner else key, err.value, err.expected, str(path)
+    ) from None
 
 
 def wind_model_ned(spec: WindSpec) -> WindModel:

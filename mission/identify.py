@@ -30,7 +30,11 @@ STEP_TEST_DRIFT_LIMIT_M = 50.0
 
 
 def identify(
-    url: str, airframe_name: str, takeoff_altitude_m: float, out_dir: Path | None, plan: StepPlan | None = None
+    url: str,
+    airframe_name: str,
+    takeoff_altitude_m: float,
+    out_dir: Path | None,
+    plan: StepPlan | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Fly the step plan on the vehicle at ``url`` and fit; returns the exit code and the
     fitted figures (empty when the flight failed)."""
@@ -44,7 +48,8 @@ def identify(
 
     def make_pilot(start: VehicleState) -> StepTestPilot:
         _, _, yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))
-        hold = Waypoint(target_m=tuple(float(x) for x in start.pos_m), yaw_rad=yaw, duration_s=plan.duration_s)  # type: ignore[arg-type]
+        x, y, z = (float(v) for v in start.pos_m)
+        hold = Waypoint(target_m=(x, y, z), yaw_rad=yaw, duration_s=plan.duration_s)
         return StepTestPilot(plan, model, yaw, hold)
 
     code, _, process = run_offboard(mission, url, out_dir, pilot_factory=make_pilot)
@@ -81,7 +86,12 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
         "and write the fitted first-order time constants as a YAML 'inner_loop' section.",
     )  # fmt: skip
     p.add_argument("--connect", required=True, metavar="URL")
-    p.add_argument("--airframe", default="sih-quadx", metavar="NAME_OR_FILE", help="for hover thrust (default sih-quadx)")
+    p.add_argument(
+        "--airframe",
+        default="sih-quadx",
+        metavar="NAME_OR_FILE",
+        help="for hover thrust (default sih-quadx)",
+    )
     p.add_argument("--takeoff-altitude", type=float, default=5.0, metavar="M")
     p.add_argument("--output", type=Path, default=Path("inner-loop.yaml"), metavar="FILE")
     p.add_argument("--out", type=Path, metavar="DIR", help="also keep the flight's run directory")
@@ -97,7 +107,10 @@ def run_identify_command(args: argparse.Namespace) -> int:
     if code != ExitCode.OK:
         return int(code)
     document = inner_loop_document(fit, args.connect)
-    args.output.write_text("# written by flmpc identify\n" + yaml.safe_dump(document, sort_keys=False), encoding="utf-8")
+    args.output.write_text(
+        "# written by flmpc identify\n" + yaml.safe_dump(document, sort_keys=False),
+        encoding="utf-8",
+    )
     if args.json:
         print(json.dumps(document, indent=2))
     else:

@@ -86,7 +86,9 @@ def format_table(summary: dict[str, Any], title: str = "") -> str:
         cells = "".join(f"{_figure(row[axis]):>9}" for axis in ("x", "y", "z", "3d"))
         lines.append(f"{label:<{LABEL_WIDTH}}{cells}")
     # the paper's Table 2 is the helix's: beside another trajectory it would mislead
-    paper_rows = PAPER_TABLE2.items() if summary.get("trajectory", {}).get("kind") == "helix" else ()
+    paper_rows = (
+        PAPER_TABLE2.items() if summary.get("trajectory", {}).get("kind") == "helix" else ()
+    )
     for label, row in paper_rows:
         lines.append(
             f"{'paper, ' + label:<{LABEL_WIDTH}}{row['x']:>9.3f}{row['y']:>9.3f}{row['z']:>9.3f}{row['3d']:>9.3f}"

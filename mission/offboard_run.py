@@ -72,12 +72,23 @@ BASELINE = "px4-position"
 
 
 def _offboard_config(
-    mission: Mission, mode: str, lockstep: bool, duration_s: float, quiet_streams: bool,
-    set_thrust_option: bool = False, lockstep_spin_s: float = 0.0,
+    mission: Mission,
+    mode: str,
+    lockstep: bool,
+    duration_s: float,
+    quiet_streams: bool,
+    set_thrust_option: bool = False,
+    lockstep_spin_s: float = 0.0,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
-    lead = lead_time_s(mode, 1.0 / rate, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag)  # type: ignore[arg-type]
+    lead = lead_time_s(
+        mode,  # type: ignore[arg-type]
+        1.0 / rate,
+        il.attitude_time_constant_s,
+        il.rate_time_constant_s,
+        il.model_lag,
+    )
     return OffboardConfig(
         setpoint_mode=mode,  # type: ignore[arg-type]
         rate_hz=rate,
@@ -145,7 +156,9 @@ def run_offboard(
     inner = mission.trajectory_for(duration)
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
     profile = profile_named(autopilot)  # ValueError before anything opens
-    cfg = _offboard_config(mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s)
+    cfg = _offboard_config(
+        mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s
+    )
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
@@ -272,7 +285,9 @@ def _install_signal_handlers(process: OffboardProcess) -> dict[int, Any]:
     return previous
 
 
-def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: ExitCode) -> dict[str, Any]:
+def _summary(
+    mission: Mission, process: OffboardProcess, wall_s: float, code: ExitCode
+) -> dict[str, Any]:
     series = process.log.series()
     t = series["t_s"]
     if t.size:
@@ -310,7 +325,9 @@ def _summary(mission: Mission, process: OffboardProcess, wall_s: float, code: Ex
     return summary
 
 
-def truth_summary(truth_path: Path, process: OffboardProcess, summary: dict[str, Any]) -> dict[str, Any]:
+def truth_summary(
+    truth_path: Path, process: OffboardProcess, summary: dict[str, Any]
+) -> dict[str, Any]:
     """The tracking figures recomputed against the vehicle's TRUE state (truth log) over
     the offboard flight; the reference is the controller's (relative) trajectory."""
     from sitl_plant.truth_log import read_truth_log
@@ -398,7 +415,11 @@ def _check_sitl_physics_rate(mission: Mission, path: Path, lockstep: bool) -> No
     try:
         choose_control_rate(mission.physics_rate_hz, tick_s)
     except ConfigError as exc:
-        expected = exc.expected if exc.key == "--physics-rate" else f"a whole number of steps per {tick_s:g} s tick"
+        expected = (
+            exc.expected
+            if exc.key == "--physics-rate"
+            else f"a whole number of steps per {tick_s:g} s tick"
+        )
         raise ConfigError("physics_rate_hz", mission.physics_rate_hz,
                           f"{expected} on the bundled SITL vehicle (flmpc run)", str(path)) from None  # fmt: skip
 
@@ -436,7 +457,9 @@ def run_with_sitl(
         try:  # its own error, before anything starts
             load_airframe(vehicle_airframe)
         except ConfigError as exc:
-            key = "--vehicle-airframe" if exc.key == "airframe" else f"--vehicle-airframe ({exc.key})"
+            key = (
+                "--vehicle-airframe" if exc.key == "airframe" else f"--vehicle-airframe ({exc.key})"
+            )
             raise ConfigError(key, exc.value, exc.expected, exc.source) from None
         mission = replace(mission, vehicle_airframe=vehicle_airframe)
     _check_sitl_physics_rate(mission, path, lockstep)
@@ -508,21 +531,43 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("mission", metavar="NAME_OR_FILE")
     p.add_argument("--out", type=Path, metavar="DIR", help="run directory (default runs/NAME-TIME)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--setpoint-mode", choices=("attitude", "rates", "torque"),
-                   help="what to send (default: the mission's)")
-    p.add_argument("--duration", type=float, metavar="S", help="offboard flight time (default: the mission's)")
-    p.add_argument("--controller", choices=(FLMPC, BASELINE), default=FLMPC,
-                   help="flmpc (default), or px4-position: the same reference as position, velocity and "
-                   "acceleration targets to the autopilot's own position controller (the baseline)")
+    p.add_argument(
+        "--setpoint-mode",
+        choices=("attitude", "rates", "torque"),
+        help="what to send (default: the mission's)",
+    )
+    p.add_argument(
+        "--duration", type=float, metavar="S", help="offboard flight time (default: the mission's)"
+    )
+    p.add_argument(
+        "--controller",
+        choices=(FLMPC, BASELINE),
+        default=FLMPC,
+        help="flmpc (default), or px4-position: the same reference as position, velocity and "
+        "acceleration targets to the autopilot's own position controller (the baseline)",
+    )
     timing = p.add_mutually_exclusive_group()
-    timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=None,
-                        help="answer every ODOMETRY with one setpoint (vehicle waits)")
-    timing.add_argument("--realtime", dest="lockstep", action="store_false",
-                        help="real-time loop on the wall clock, a step on each fresh state sample (asked for at the "
-                        "control rate)")
-    p.add_argument(OPTION, type=int, metavar="N",
-                   help="real time only: run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a "
-                   "busy companion computer does not delay the control loop; children (run's SITL) inherit it")
+    timing.add_argument(
+        "--lockstep",
+        dest="lockstep",
+        action="store_true",
+        default=None,
+        help="answer every ODOMETRY with one setpoint (vehicle waits)",
+    )
+    timing.add_argument(
+        "--realtime",
+        dest="lockstep",
+        action="store_false",
+        help="real-time loop on the wall clock, a step on each fresh state sample (asked for at the "
+        "control rate)",
+    )
+    p.add_argument(
+        OPTION,
+        type=int,
+        metavar="N",
+        help="real time only: run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a "
+        "busy companion computer does not delay the control loop; children (run's SITL) inherit it",
+    )
     add_signing_arguments(p, telemetry=True)
 
 
@@ -535,18 +580,32 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         "5 OFFBOARD/GUIDED rejected, 6 flight failed, 7 link lost, 8 vehicle parameter to set "
         "(ArduPilot's GUID_OPTIONS), 130 interrupted.",
     )  # fmt: skip
-    off.add_argument("--connect", metavar="URL",
-                     help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud "
-                     "(default: the mission's connect:, udpin://0.0.0.0:14540 unless the file says)")
-    off.add_argument("--autopilot", choices=AUTOPILOT_CHOICES, default="auto",
-                     help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
-                     "else PX4), px4 or ardupilot (docs/ardupilot.md)")
-    off.add_argument("--set-guid-options", action="store_true",
-                     help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
-                     "vehicle and read it back, instead of refusing to fly without it")
-    off.add_argument("--quiet-streams", action="store_true", default=None,
-                     help="turn off the vehicle's streams on this link that flmpc does not read "
-                     "(default: the mission's link.quiet_unused_streams); not on a shared link")
+    off.add_argument(
+        "--connect",
+        metavar="URL",
+        help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud "
+        "(default: the mission's connect:, udpin://0.0.0.0:14540 unless the file says)",
+    )
+    off.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_CHOICES,
+        default="auto",
+        help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
+        "else PX4), px4 or ardupilot (docs/ardupilot.md)",
+    )
+    off.add_argument(
+        "--set-guid-options",
+        action="store_true",
+        help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
+        "vehicle and read it back, instead of refusing to fly without it",
+    )
+    off.add_argument(
+        "--quiet-streams",
+        action="store_true",
+        default=None,
+        help="turn off the vehicle's streams on this link that flmpc does not read "
+        "(default: the mission's link.quiet_unused_streams); not on a shared link",
+    )
     _common(off)
     off.set_defaults(handler=run_offboard_command)
     run = subparsers.add_parser(
@@ -554,16 +613,27 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         description="Start the bundled SITL in lockstep on free ports, fly the mission over "
         "MAVLink, stop the SITL and print the table computed against its truth log.",
     )  # fmt: skip
-    run.add_argument("--sensor-noise", action="store_true",
-                     help="the SITL flies on an EKF2-like estimate from PX4 SIH's noisy sensors "
-                     "(docs/sitl-vehicle.md); the table stays on the true state")
-    run.add_argument("--vehicle-airframe", metavar="NAME_OR_FILE",
-                     help="the airframe the SITL flies (default: the mission's vehicle_airframe, else its "
-                     "airframe); the controller keeps the mission's: a vehicle unlike its airframe file")
-    run.add_argument("--lockstep-spin", type=float, default=None, metavar="S",
-                     help=f"lockstep: each process looks for the other's answer without sleeping "
-                     f"this long first (default {RUN_LOCKSTEP_SPIN_S:g} with two CPUs or more, else 0; "
-                     f"0 on a loaded, shared machine)")
+    run.add_argument(
+        "--sensor-noise",
+        action="store_true",
+        help="the SITL flies on an EKF2-like estimate from PX4 SIH's noisy sensors "
+        "(docs/sitl-vehicle.md); the table stays on the true state",
+    )
+    run.add_argument(
+        "--vehicle-airframe",
+        metavar="NAME_OR_FILE",
+        help="the airframe the SITL flies (default: the mission's vehicle_airframe, else its "
+        "airframe); the controller keeps the mission's: a vehicle unlike its airframe file",
+    )
+    run.add_argument(
+        "--lockstep-spin",
+        type=float,
+        default=None,
+        metavar="S",
+        help=f"lockstep: each process looks for the other's answer without sleeping "
+        f"this long first (default {RUN_LOCKSTEP_SPIN_S:g} with two CPUs or more, else 0; "
+        f"0 on a loaded, shared machine)",
+    )
     _common(run)
     run.set_defaults(handler=run_run_command)
 
@@ -584,7 +654,9 @@ def _check_args(args: argparse.Namespace) -> None:
             check_link_url("--connect", args.connect)
         except InvalidValue as exc:
             raise ConfigError(exc.key, exc.value, exc.expected) from None
-    if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 7200):
+    if args.duration is not None and not (
+        math.isfinite(args.duration) and 0 < args.duration <= 7200
+    ):
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
     spin = getattr(args, "lockstep_spin", None)
     if spin is not None and not (math.isfinite(spin) and 0.0 <= spin <= MAX_LOCKSTEP_SPIN_S):
@@ -612,7 +684,9 @@ def _apply_priority(args: argparse.Namespace, lockstep: bool) -> None:
     if args.realtime_priority is None:
         return
     if lockstep:
-        raise ConfigError(OPTION, args.realtime_priority, "a real-time flight (--realtime), not lockstep")
+        raise ConfigError(
+            OPTION, args.realtime_priority, "a real-time flight (--realtime), not lockstep"
+        )
     use_realtime_priority(args.realtime_priority)
 
 

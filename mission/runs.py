@@ -112,7 +112,10 @@ class SeriesWriter:
                 _, err = child.communicate(timeout=WRITER_TIMEOUT_S)
                 ok = child.returncode == 0
                 if not ok and err:
-                    print(f"flmpc: series writer: {err.decode(errors='replace').strip()}", file=sys.stderr)
+                    print(
+                        f"flmpc: series writer: {err.decode(errors='replace').strip()}",
+                        file=sys.stderr,
+                    )
             except subprocess.TimeoutExpired:
                 child.kill()
                 child.wait()

@@ -33,7 +33,9 @@ def use_realtime_priority(priority: int) -> None:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError as exc:
-        raise ConfigError(OPTION, priority, "permission to use SCHED_FIFO (root or CAP_SYS_NICE)") from exc
+        raise ConfigError(
+            OPTION, priority, "permission to use SCHED_FIFO (root or CAP_SYS_NICE)"
+        ) from exc
 
 
 def scheduling_figures() -> dict[str, Any]:

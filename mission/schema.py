@@ -137,7 +137,9 @@ def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
         if not isinstance(data, dict):
             raise ConfigError(key, data, "a mapping", source)
         return {
-            _convert(key_type, name, key, source): _convert(value_type, value, _join(key, str(name)), source)
+            _convert(key_type, name, key, source): _convert(
+                value_type, value, _join(key, str(name)), source
+            )
             for name, value in data.items()
         }
     if tp is float:

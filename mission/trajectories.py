@@ -498,7 +498,12 @@ class WaypointSpec:
 
     def _validate(self) -> None:
         for i, value in enumerate(self.target_m):
-            require(abs(value) <= MAX_EXTENT_M, f"target_m[{i}]", value, f"|value| <= {MAX_EXTENT_M:g} m")
+            require(
+                abs(value) <= MAX_EXTENT_M,
+                f"target_m[{i}]",
+                value,
+                f"|value| <= {MAX_EXTENT_M:g} m",
+            )
         for name in ("transfer_s", "peak_speed_m_s"):
             value = getattr(self, name)
             if value is not None:
@@ -523,8 +528,18 @@ class HelixSpec:
     ramp_s: float = 0.0
 
     def _validate(self) -> None:
-        require(0.0 < self.radius_m <= MAX_EXTENT_M, "radius_m", self.radius_m, f"0 < radius <= {MAX_EXTENT_M:g} m")
-        require(abs(self.climb_rate_m_s) <= MAX_SPEED_M_S, "climb_rate_m_s", self.climb_rate_m_s, f"|climb rate| <= {MAX_SPEED_M_S:g} m/s")
+        require(
+            0.0 < self.radius_m <= MAX_EXTENT_M,
+            "radius_m",
+            self.radius_m,
+            f"0 < radius <= {MAX_EXTENT_M:g} m",
+        )
+        require(
+            abs(self.climb_rate_m_s) <= MAX_SPEED_M_S,
+            "climb_rate_m_s",
+            self.climb_rate_m_s,
+            f"|climb rate| <= {MAX_SPEED_M_S:g} m/s",
+        )
         rate = self.angular_rate_rad_s
         require(rate > 0.0, "angular_rate_rad_s", rate, "a positive number")
         require(self.z_amplitude_m >= 0.0, "z_amplitude_m", self.z_amplitude_m, "a number >= 0")
@@ -543,10 +558,25 @@ class FigureEightSpec:
     ramp_s: float = 5.0
 
     def _validate(self) -> None:
-        require(0.0 < self.amplitude_m <= MAX_EXTENT_M, "amplitude_m", self.amplitude_m, f"0 < amplitude <= {MAX_EXTENT_M:g} m")
+        require(
+            0.0 < self.amplitude_m <= MAX_EXTENT_M,
+            "amplitude_m",
+            self.amplitude_m,
+            f"0 < amplitude <= {MAX_EXTENT_M:g} m",
+        )
         speed = self.peak_speed_m_s
-        require(0.0 < speed <= MAX_SPEED_M_S, "peak_speed_m_s", speed, f"0 < speed <= {MAX_SPEED_M_S:g} m/s")
-        require(abs(self.altitude_m) <= MAX_EXTENT_M, "altitude_m", self.altitude_m, f"|altitude| <= {MAX_EXTENT_M:g} m")
+        require(
+            0.0 < speed <= MAX_SPEED_M_S,
+            "peak_speed_m_s",
+            speed,
+            f"0 < speed <= {MAX_SPEED_M_S:g} m/s",
+        )
+        require(
+            abs(self.altitude_m) <= MAX_EXTENT_M,
+            "altitude_m",
+            self.altitude_m,
+            f"|altitude| <= {MAX_EXTENT_M:g} m",
+        )
         require(self.ramp_s >= 0.0, "ramp_s", self.ramp_s, "a number >= 0")
 
 

@@ -63,7 +63,11 @@ class AutopilotProfile:
     def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE params 1-3 for ``custom_mode``."""
         if self.mode_encoding == "px4_main_sub":
-            return (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+            return (
+                MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                (custom_mode >> 16) & 0xFF,
+                (custom_mode >> 24) & 0xFF,
+            )
         return (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0)
 
     @property

@@ -33,7 +33,9 @@ JERK_FEEDBACK = ("auto", "measured", "planned")
 # Steps further apart than this (a stall, lost telemetry) do not take the integrators on
 # along the last step's ramp: the vehicle holds the last setpoint meanwhile.
 MAX_CATCH_UP_PERIODS = 3.0
-THRUST_HISTORY_S = 0.5  # the oldest sample stepped on: older telemetry counts as a lost link (0.5 s)
+THRUST_HISTORY_S = (
+    0.5  # the oldest sample stepped on: older telemetry counts as a lost link (0.5 s)
+)
 JERK = [3, 7, 11]  # jerk entries of W
 # Tilt makes the horizontal jerk, and the autopilot turns the vehicle: those are the
 # planned ones. Vertical jerk is the law's own thrust rate (xi2): measured is exact.
@@ -109,7 +111,9 @@ class MpcParams:
             value = getattr(self, name)
             require(value > 0, name, value, "a positive number")
         inner = self.weight_snap_inner_loop
-        require(inner is None or inner > 0, "weight_snap_inner_loop", inner, "a positive number or null")
+        require(
+            inner is None or inner > 0, "weight_snap_inner_loop", inner, "a positive number or null"
+        )
 
 
 @dataclass(frozen=True)
@@ -120,7 +124,10 @@ class ObserverParams:
     def _validate(self) -> None:
         # above ~100 rad/s the estimate follows sensor noise, not the wind
         require(
-            0 < self.bandwidth_rad_s <= 100, "bandwidth_rad_s", self.bandwidth_rad_s, "0 < bandwidth <= 100 rad/s"
+            0 < self.bandwidth_rad_s <= 100,
+            "bandwidth_rad_s",
+            self.bandwidth_rad_s,
+            "0 < bandwidth <= 100 rad/s",
         )
 
 
@@ -141,7 +148,12 @@ class ControllerParams:
 
     def _validate(self) -> None:
         require(1 <= self.rate_hz <= 1000, "rate_hz", self.rate_hz, "1 to 1000 Hz")
-        require(self.jerk_feedback in JERK_FEEDBACK, "jerk_feedback", self.jerk_feedback, " or ".join(JERK_FEEDBACK))
+        require(
+            self.jerk_feedback in JERK_FEEDBACK,
+            "jerk_feedback",
+            self.jerk_feedback,
+            " or ".join(JERK_FEEDBACK),
+        )
         require(
             0 < self.tilt_guard_deg < 89, "tilt_guard_deg", self.tilt_guard_deg, "0 < guard < 89"
         )
@@ -221,7 +233,9 @@ class FLMPCController:
                 mp.weight_jerk,
                 mp.weight_yaw,
                 mp.weight_yaw_rate,
-                mp.weight_snap if mp.weight_snap_inner_loop is None or not inner_loop else mp.weight_snap_inner_loop,
+                mp.weight_snap
+                if mp.weight_snap_inner_loop is None or not inner_loop
+                else mp.weight_snap_inner_loop,
                 mp.weight_yaw_acceleration,
             ),
             self.bounds,
@@ -236,7 +250,9 @@ class FLMPCController:
             else None
         )
         # (step time, thrust sent): what the vehicle flew when a (delayed) sample was measured
-        self._thrust_history: deque[tuple[float, float]] = deque(maxlen=round(THRUST_HISTORY_S * params.rate_hz) + 2)
+        self._thrust_history: deque[tuple[float, float]] = deque(
+            maxlen=round(THRUST_HISTORY_S * params.rate_hz) + 2
+        )
         self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
         self._xi_min = 0.05 * model.hover_thrust_n
         self.faults = FaultCounter()
@@ -281,7 +297,9 @@ class FLMPCController:
         self.xi1 = self.model.hover_thrust_n if xi1_n is None else xi1_n
         self.xi2 = xi2_n_s
         self._next_jerk: Vec | None = None  # the plan's x, y jerk at the next step (planned_jerk)
-        self._last_inputs: tuple[float, float, Vec] | None = None  # (t, u1, x-y snap) of the last step
+        self._last_inputs: tuple[float, float, Vec] | None = (
+            None  # (t, u1, x-y snap) of the last step
+        )
         self._thrust_history.clear()
         if self.observer is not None:
             self.observer.reset()
@@ -294,7 +312,11 @@ class FLMPCController:
         observer's last sample goes, which the gap would difference against."""
         d_hat = self.d_hat
         vel = state.vel_m_s if np.isfinite(state.vel_m_s).all() else np.zeros(3)
-        holding = np.array([0.0, 0.0, self.model.gravity_m_s2]) - d_hat + self.model.drag_per_mass_1_s * vel
+        holding = (
+            np.array([0.0, 0.0, self.model.gravity_m_s2])
+            - d_hat
+            + self.model.drag_per_mass_1_s * vel
+        )
         thrust = self.model.mass_kg * float(np.linalg.norm(holding))
         self.reset(xi1_n=min(max(thrust, self._xi_min), self.thrust_max_n))
         if self.observer is not None:
@@ -448,9 +470,7 @@ class FLMPCController:
             inertia = np.asarray(self.model.inertia_kg_m2)
             torque = inertia * (16.0 * error_body - 8.0 * np.asarray(state.rates_rad_s))
             torque[2] = -inertia[2] * 8.0 * float(state.rates_rad_s[2])
-            thrust = min(
-                self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.thrust_max_n
-            )
+            thrust = min(self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.thrust_max_n)
         self.xi1 = thrust
         self.xi2 = 0.0
         self._next_jerk = None  # the next plan starts from the measured jerk

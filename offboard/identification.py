@@ -77,7 +77,9 @@ class StepTestPilot:
     """Level hover at the start heading with hover thrust, and the plan's steps; angles
     and rates in the body FRD frame of MAVLink (roll right, pitch nose up positive)."""
 
-    def __init__(self, plan: StepPlan, model: VehicleModel, start_yaw_enu_rad: float, trajectory: Trajectory) -> None:
+    def __init__(
+        self, plan: StepPlan, model: VehicleModel, start_yaw_enu_rad: float, trajectory: Trajectory
+    ) -> None:
         self.plan = plan
         self.trajectory = trajectory  # holds the start position: what the log compares with
         self.thrust = model.hover_thrust_normalized
@@ -107,7 +109,9 @@ class StepTestPilot:
         return self.trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
 
 
-def fit_plan(plan: StepPlan, t_s: Array, euler_frd_rad: Array, rates_frd_rad_s: Array) -> dict[str, float]:
+def fit_plan(
+    plan: StepPlan, t_s: Array, euler_frd_rad: Array, rates_frd_rad_s: Array
+) -> dict[str, float]:
     """Time constants and delays from a flown plan: the mean over roll and pitch."""
     attitude, rate = [], []
     t90: dict[str, float] = {}
@@ -121,7 +125,9 @@ def fit_plan(plan: StepPlan, t_s: Array, euler_frd_rad: Array, rates_frd_rad_s: 
             response = rates_frd_rad_s[window, axis] / plan.rate_rad_s
             rate.append(fit_first_order(t, response))
         reached = np.flatnonzero(response >= 0.9)
-        t90[f"{kind}_{'roll' if axis == 0 else 'pitch'}_t90_s"] = float(t[reached[0]]) if reached.size else math.nan
+        t90[f"{kind}_{'roll' if axis == 0 else 'pitch'}_t90_s"] = (
+            float(t[reached[0]]) if reached.size else math.nan
+        )
     return {
         **t90,
         "attitude_time_constant_s": float(np.mean([f.tau_s + f.delay_s for f in attitude])),

@@ -218,7 +218,9 @@ class ParamValue:
     param_type: int
 
 
-Event = Heartbeat | StateUpdate | StatusText | CommandAck | LandedState | GlobalPosition | ParamValue
+Event = (
+    Heartbeat | StateUpdate | StatusText | CommandAck | LandedState | GlobalPosition | ParamValue
+)
 
 
 def mavutil_address(url: str) -> tuple[str, int | None]:
@@ -539,7 +541,10 @@ class MavLink:
 
     def _decode_known(self, kind: str, msg: Any) -> Event | None:
         if kind == "HEARTBEAT":
-            if msg.type in (MAV_TYPE_ONBOARD_CONTROLLER, 6) or msg.autopilot == MAV_AUTOPILOT_INVALID:
+            if (
+                msg.type in (MAV_TYPE_ONBOARD_CONTROLLER, 6)
+                or msg.autopilot == MAV_AUTOPILOT_INVALID
+            ):
                 return None  # a GCS or companion, not a vehicle
             hb = Heartbeat(msg.get_srcSystem(), msg.get_srcComponent(), msg.type, msg.autopilot,
                            msg.base_mode, msg.custom_mode, msg.system_status)  # fmt: skip
@@ -581,13 +586,19 @@ class MavLink:
         if kind == "GLOBAL_POSITION_INT":
             return GlobalPosition(msg.alt * 1e-3, msg.relative_alt * 1e-3)
         if kind == "PARAM_VALUE":
-            name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+            name = (
+                msg.param_id.decode("ascii", "replace")
+                if isinstance(msg.param_id, bytes)
+                else str(msg.param_id)
+            )
             return ParamValue(name.rstrip("\x00"), float(msg.param_value), int(msg.param_type))
         if kind == "TIMESYNC":
             self._on_timesync(msg.tc1, msg.ts1)
         return None
 
-    def _on_statustext(self, severity: int, text: str, text_id: int, chunk_seq: int) -> StatusText | None:
+    def _on_statustext(
+        self, severity: int, text: str, text_id: int, chunk_seq: int
+    ) -> StatusText | None:
         """A text over 50 characters arrives as chunks of one ``id`` (``chunk_seq`` 0, 1,
         ...), the last one shorter than 50; ``id`` 0 is a text of one chunk. A chunk lost
         on the way leaves a gap, marked, rather than a text cut to its tail."""
@@ -597,7 +608,9 @@ class MavLink:
             if len(text) == STATUSTEXT_CHUNK and len(parts) < STATUSTEXT_MAX_CHUNKS:
                 self._text_chunks[text_id] = parts
                 while len(self._text_chunks) > STATUSTEXT_PENDING:
-                    del self._text_chunks[next(iter(self._text_chunks))]  # the oldest, never finished
+                    del self._text_chunks[
+                        next(iter(self._text_chunks))
+                    ]  # the oldest, never finished
                 return None
             text = "".join(parts.get(seq, "[...]") for seq in range(max(parts) + 1))
         status = StatusText(severity, text.rstrip("\t\x00 "))
@@ -625,10 +638,13 @@ class MavLink:
         now = self.clock()
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + 1.0
-            self._send(self.mav.heartbeat_send, MAV_TYPE_ONBOARD_CONTROLLER,
-                       MAV_AUTOPILOT_INVALID, 0, 0, 4)  # fmt: skip  (MAV_STATE_ACTIVE)
+            self._send(
+                self.mav.heartbeat_send, MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, 4
+            )  # fmt: skip  (MAV_STATE_ACTIVE)
 
-    def send_command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> bool:
+    def send_command_long(
+        self, command: int, params: tuple[float, ...], confirmation: int = 0
+    ) -> bool:
         p = tuple(params) + (0.0,) * (7 - len(params))
         return self._send(self.mav.command_long_send, self.target_system,
                           self.target_component, command, confirmation, *p)  # fmt: skip
@@ -648,6 +664,7 @@ class MavLink:
         unanswered tries. Other events go to ``on_event`` while waiting (keep a lockstep
         peer answered through it); ``while_waiting`` runs every 20 ms or sooner (keep a
         setpoint stream going)."""
+
         def send(attempt: int) -> None:
             self.send_command_long(command, params, confirmation=attempt)
 
@@ -711,10 +728,13 @@ class MavLink:
                 return True, event.value
             return False, None
 
-        return self._request(lambda attempt: send(), answer, timeout_s, retries, on_event, while_waiting)
+        return self._request(
+            lambda attempt: send(), answer, timeout_s, retries, on_event, while_waiting
+        )
 
     def read_param(self, name: str, **kwargs: Any) -> float | None:
         """PARAM_REQUEST_READ of ``name`` (at most 16 characters); its value, or None."""
+
         def send() -> bool:
             return self._send(self.mav.param_request_read_send, self.target_system,
                               self.target_component, name.encode("ascii"), -1)  # fmt: skip
@@ -723,6 +743,7 @@ class MavLink:
 
     def set_param(self, name: str, value: float, param_type: int, **kwargs: Any) -> float | None:
         """PARAM_SET; the value the vehicle answers with (what it now holds), or None."""
+
         def send() -> bool:
             return self._send(self.mav.param_set_send, self.target_system, self.target_component,
                               name.encode("ascii"), float(value), param_type)  # fmt: skip
@@ -756,9 +777,13 @@ class MavLink:
         """ODOMETRY at ``rate_hz`` (unless ``odometry`` is off), else LOCAL_POSITION_NED
         with ATTITUDE_QUATERNION, or ATTITUDE if that is refused; returns which (a key of
         ``TELEMETRY_STREAMS``, or "none")."""
-        if odometry and self.request_message_interval(ml.MAVLINK_MSG_ID_ODOMETRY, rate_hz, **kwargs):
+        if odometry and self.request_message_interval(
+            ml.MAVLINK_MSG_ID_ODOMETRY, rate_hz, **kwargs
+        ):
             return "odometry"
-        ok_pos = self.request_message_interval(ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, **kwargs)
+        ok_pos = self.request_message_interval(
+            ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, **kwargs
+        )
         for telemetry in ("local_position+attitude_quaternion", "local_position+attitude"):
             if self.request_message_interval(TELEMETRY_STREAMS[telemetry][0], rate_hz, **kwargs):
                 return telemetry if ok_pos else "none"
@@ -862,5 +887,7 @@ class MavLink:
             "setpoints_sent": self.sent_setpoints,
             "timesync_rtt_ms_median": 1e3 * rtt[len(rtt) // 2] if rtt else None,
             "timesync_samples": len(rtt),
-            "timesync_offset_s": None if self.timesync_offset_ns is None else self.timesync_offset_ns * 1e-9,
+            "timesync_offset_s": None
+            if self.timesync_offset_ns is None
+            else self.timesync_offset_ns * 1e-9,
         }

@@ -390,7 +390,9 @@ class CondensedMpc:
         plan = z.reshape(p, 4)
         if self.fast_path and not force_solver:
             input_ok = np.asarray((np.abs(z) <= self._input_max).reshape(p, 4).all(axis=0)).tolist()
-            box_ok = np.asarray(((box >= self._box_lo) & (box <= self._box_hi)).reshape(p, 3).all(axis=0)).tolist()
+            box_ok = np.asarray(
+                ((box >= self._box_lo) & (box <= self._box_hi)).reshape(p, 3).all(axis=0)
+            ).tolist()
             chain_ok = [input_ok[0] and box_ok[0], input_ok[1] and box_ok[1],
                         input_ok[2] and box_ok[2], input_ok[3]]  # fmt: skip
         else:

@@ -107,10 +107,14 @@ class FlmpcPilot:
         self.lead_s = lead_s
         self.hover = hover
         self._released = False  # the trajectory runs (its start no longer held)
-        self._velocity = VelocityFromPosition(controller.params.state_filter.velocity_bandwidth_rad_s)
+        self._velocity = VelocityFromPosition(
+            controller.params.state_filter.velocity_bandwidth_rad_s
+        )
         self._last_acc: Array | None = None
         # (step time, normalised thrust sent): what the vehicle flew when a sample was measured
-        self._sent: deque[tuple[float, float]] = deque(maxlen=round(THRUST_HISTORY_S * controller.params.rate_hz) + 2)
+        self._sent: deque[tuple[float, float]] = deque(
+            maxlen=round(THRUST_HISTORY_S * controller.params.rate_hz) + 2
+        )
         if hover is not None:
             controller.set_hover_thrust(hover.hover)
 
@@ -133,7 +137,9 @@ class FlmpcPilot:
         if np.isfinite(out.W).all():
             self._last_acc = out.W[[2, 6, 10]] + out.d_hat
         setpoint = make_setpoint(self.mode, out, state, self.model, self.lead_s, self.hover_thrust)
-        if isinstance(setpoint, AttitudeSetpoint | RatesSetpoint | TorqueSetpoint) and math.isfinite(out.t_s):
+        if isinstance(
+            setpoint, AttitudeSetpoint | RatesSetpoint | TorqueSetpoint
+        ) and math.isfinite(out.t_s):
             self._sent.append((out.t_s, setpoint.thrust_norm))
         ref = out.ref_pos_m if state is measured else _reference_at(self.trajectory, measured)
         return PilotStep(setpoint, out, ref, self.hover_thrust)
@@ -198,7 +204,9 @@ class PositionTargetPilot:
             yaw_ned_rad=frames.yaw_enu_to_ned(yaw),
             yaw_rate_ned_rad_s=-yaw_rate,  # ENU yaw turns counter-clockwise, NED clockwise
         )
-        return PilotStep(setpoint, None, pos if age_s <= 0.0 else _reference_at(self.trajectory, state))
+        return PilotStep(
+            setpoint, None, pos if age_s <= 0.0 else _reference_at(self.trajectory, state)
+        )
 
     def resume(self, state: VehicleState) -> None:
         pass  # the autopilot's own controller holds all the state

@@ -162,7 +162,9 @@ class LatencyHistogram:
         if not seconds > 0.0:  # also NaN: the smallest bin
             index = 0
         else:
-            index = min(self.BINS - 1, max(0, int(math.log10(seconds / self.LOW_S) * self.PER_DECADE)))
+            index = min(
+                self.BINS - 1, max(0, int(math.log10(seconds / self.LOW_S) * self.PER_DECADE))
+            )
         self.counts[index] += 1
         self.count += 1
         self.max_s = max(self.max_s, seconds)
@@ -309,7 +311,9 @@ class OffboardProcess:
         self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
         self.pilot: Pilot | None = None
         self.offboard_t0_s: float | None = None  # vehicle time at offboard start
-        self.start_error_m: float | None = None  # distance from the reference when commanding (re)started
+        self.start_error_m: float | None = (
+            None  # distance from the reference when commanding (re)started
+        )
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
         self.stop_requested = False
@@ -396,13 +400,19 @@ class OffboardProcess:
             self._on_event(event)
         self._stream_hold()
         if self.clock() - self.wall_start > self.cfg.wall_limit_s:
-            raise MissionAbort(ExitCode.FLIGHT_FAILED, f"wall-clock limit {self.cfg.wall_limit_s:g} s")
+            raise MissionAbort(
+                ExitCode.FLIGHT_FAILED, f"wall-clock limit {self.cfg.wall_limit_s:g} s"
+            )
 
     def _stream_hold(self) -> None:
         """Real time, outside the flight loop: keep the hold setpoint streaming at 20 Hz
         (PX4 wants >= 2 Hz), also while a command waits for its ACK: a lost ACK must not
         starve the stream that OFFBOARD needs."""
-        if self.cfg.lockstep or self.state is None or self.phase in (Phase.OFFBOARD, Phase.LINK_LOST):
+        if (
+            self.cfg.lockstep
+            or self.state is None
+            or self.phase in (Phase.OFFBOARD, Phase.LINK_LOST)
+        ):
             return
         if self.phase is Phase.RESUME:  # the law's setpoints, one for each new sample
             if self.state_stamp_ms > self.answered_ms:
@@ -416,7 +426,9 @@ class OffboardProcess:
                 self.hold_setpoint = self._level_hover()
             self.link.send_setpoint(int(self.state.t_s * 1000), self.hold_setpoint)
 
-    def _wait(self, done: Callable[[], bool], wall_timeout_s: float, vehicle_timeout_s: float = math.inf) -> bool:
+    def _wait(
+        self, done: Callable[[], bool], wall_timeout_s: float, vehicle_timeout_s: float = math.inf
+    ) -> bool:
         wall_end = self.clock() + wall_timeout_s
         t_start = self.state.t_s if self.state is not None else None
         while True:
@@ -428,14 +440,20 @@ class OffboardProcess:
                 return False
             if self.clock() > wall_end:
                 return False
-            if t_start is not None and self.state is not None and self.state.t_s - t_start > vehicle_timeout_s:
+            if (
+                t_start is not None
+                and self.state is not None
+                and self.state.t_s - t_start > vehicle_timeout_s
+            ):
                 return False
             if t_start is None and self.state is not None:
                 t_start = self.state.t_s
             self._pump(0.02)
         return True
 
-    def _command(self, command: int, params: tuple[float, ...], retries: int | None = None) -> int | None:
+    def _command(
+        self, command: int, params: tuple[float, ...], retries: int | None = None
+    ) -> int | None:
         self.acks.clear()
         return self.link.command_long(
             command, params, timeout_s=self.cfg.command_timeout_s,
@@ -447,7 +465,11 @@ class OffboardProcess:
         return self.state.t_s if self.state is not None else -math.inf
 
     def _custom_mode(self) -> int | None:
-        return None if self.heartbeat is None else self.heartbeat.custom_mode & self.profile.custom_mode_mask
+        return (
+            None
+            if self.heartbeat is None
+            else self.heartbeat.custom_mode & self.profile.custom_mode_mask
+        )
 
     def _armed(self) -> bool:
         return self.heartbeat is not None and self.heartbeat.armed
@@ -458,7 +480,11 @@ class OffboardProcess:
 
     def _state_rate_hz(self) -> float:
         flying = self.phase in (Phase.PRE_OFFBOARD, Phase.OFFBOARD, Phase.RESUME)
-        return self.cfg.rate_hz if flying or not self.cfg.lockstep else min(self.cfg.idle_rate_hz, self.cfg.rate_hz)
+        return (
+            self.cfg.rate_hz
+            if flying or not self.cfg.lockstep
+            else min(self.cfg.idle_rate_hz, self.cfg.rate_hz)
+        )
 
     def _apply_state_rate(self) -> None:
         """The state stream at the phase's rate (a no-op in real time: always the loop's)."""
@@ -475,10 +501,17 @@ class OffboardProcess:
         self.statustexts.clear()
         asked_wall_s = self.clock()
         result = self._set_mode(custom_mode)
-        refusals = lambda: [a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0]  # noqa: E731
+
+        def refusals() -> list[int]:
+            return [
+                a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0
+            ]
+
         # a heartbeat from before the request is no verdict (after a link loss the last
         # one may still show the mode the vehicle left)
-        in_mode = lambda: self._custom_mode() == custom_mode and self.heartbeat_wall_s >= asked_wall_s  # noqa: E731
+        def in_mode() -> bool:
+            return self._custom_mode() == custom_mode and self.heartbeat_wall_s >= asked_wall_s
+
         if result == MAV_RESULT_ACCEPTED:
             # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
             # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
@@ -538,7 +571,10 @@ class OffboardProcess:
         if self.cfg.quiet_unused_streams:
             # one try each: a stream the autopilot does not have may go unanswered
             self.link.silence_unused_streams(
-                self.telemetry, timeout_s=self.cfg.command_timeout_s, retries=1, on_event=self._on_event
+                self.telemetry,
+                timeout_s=self.cfg.command_timeout_s,
+                retries=1,
+                on_event=self._on_event,
             )
         if not self._wait(lambda: self.state is not None, self.cfg.position_timeout_s):
             raise MissionAbort(ExitCode.NO_VEHICLE,
@@ -553,13 +589,17 @@ class OffboardProcess:
         if not self._profile_given:
             self.profile = profile_for(heartbeat_autopilot)
         p = self.profile
-        self.say(f"autopilot profile: {p.name} (fly in {p.fly_mode_name}, hold in {p.hold_mode_name})")
+        self.say(
+            f"autopilot profile: {p.name} (fly in {p.fly_mode_name}, hold in {p.hold_mode_name})"
+        )
         if self.cfg.lockstep and not p.lockstep:
             # lockstep answers every state sample, also outside the flight: GUIDED would
             # fly those answers instead of its takeoff. Nothing has been sent yet.
             self.cfg = dataclasses.replace(self.cfg, lockstep=False)
             self._unanswered_ms = None  # a sample that came with the heartbeat: no answer
-            self.say(f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time")
+            self.say(
+                f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
+            )
         if self.cfg.setpoint_mode not in p.setpoint_modes:
             raise MissionAbort(ExitCode.BAD_INPUT,
                                f"{p.name} {p.fly_mode_name} takes no {self.cfg.setpoint_mode} setpoints: "
@@ -578,10 +618,14 @@ class OffboardProcess:
         name, bit = self.profile.thrust_option
         value = self._read_param(name)
         if value is None:
-            raise MissionAbort(ExitCode.VEHICLE_SETUP, f"could not read {name} from the vehicle (no PARAM_VALUE)")
+            raise MissionAbort(
+                ExitCode.VEHICLE_SETUP, f"could not read {name} from the vehicle (no PARAM_VALUE)"
+            )
         current = int(value)
         if current & bit:
-            self.say(f"{name} = {current}: bit {bit.bit_length() - 1} ({bit}) set, thrust is normalised thrust")
+            self.say(
+                f"{name} = {current}: bit {bit.bit_length() - 1} ({bit}) set, thrust is normalised thrust"
+            )
             return
         wanted = current | bit
         if not self.cfg.set_thrust_option:
@@ -624,7 +668,9 @@ class OffboardProcess:
                      f"a vehicle that is not the file's (payload, battery) flies, but the file's mass_kg "
                      f"and thrust_coeff_n_s2 are what the law's model is made of")  # fmt: skip
         else:
-            self.say(f"{name} {value:.3f}, the airframe file's hover thrust {model:.3f}; hover thrust {flown}")
+            self.say(
+                f"{name} {value:.3f}, the airframe file's hover thrust {model:.3f}; hover thrust {flown}"
+            )
 
     def _arm(self) -> None:
         self.phase = Phase.ARM
@@ -652,7 +698,9 @@ class OffboardProcess:
                 break
         message = f"arming denied ({result_name(result)}): {self._last_text('no reason given')}"
         if self.profile.arm_window_s > 0:
-            message += f" ({attempt} tries over {tried_s:.0f} s of vehicle time; {self.profile.arm_hint})"
+            message += (
+                f" ({attempt} tries over {tried_s:.0f} s of vehicle time; {self.profile.arm_hint})"
+            )
         raise MissionAbort(ExitCode.ARM_DENIED, message)
 
     def _takeoff(self) -> None:
@@ -665,7 +713,9 @@ class OffboardProcess:
             if self.global_position is not None:
                 gp = self.global_position
                 target = gp.alt_amsl_m - gp.relative_alt_m + alt
-        result = self._command(ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target))
+        result = self._command(
+            ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target)
+        )
         if result != MAV_RESULT_ACCEPTED:
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                f"takeoff refused ({result_name(result)}): {self._last_text('')}")  # fmt: skip
@@ -686,7 +736,12 @@ class OffboardProcess:
         self.hold_setpoint = self._level_hover()
         if self.profile.setpoints_before_switch:
             t0 = self.state.t_s
-            self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s, 10.0)
+            self._wait(
+                lambda: (
+                    self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s
+                ),
+                10.0,
+            )
         if self.stop_requested:
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
         self._check_hover_thrust()
@@ -708,7 +763,9 @@ class OffboardProcess:
         self.start_pose = (start.pos_m.copy(), yaw)
         self.offboard_t0_s = start.t_s
         self.pilot = self.make_pilot(start)
-        self.say(f"offboard at t = {start.t_s:.2f} s, start ENU {np.round(start.pos_m, 2)}, yaw {yaw:.3f} rad")
+        self.say(
+            f"offboard at t = {start.t_s:.2f} s, start ENU {np.round(start.pos_m, 2)}, yaw {yaw:.3f} rad"
+        )
         wall0 = self.clock()
         try:
             if self.cfg.lockstep:
@@ -727,7 +784,11 @@ class OffboardProcess:
         local = VehicleState(state.t_s - self.offboard_t0_s, state.pos_m, state.vel_m_s,
                              state.q_wxyz, state.rates_rad_s)  # fmt: skip
         # Real time: the sample is older than its arrival (link) plus the wait for the tick.
-        age = 0.0 if self.cfg.lockstep else self.clock() - received_wall_s + self.link.one_way_latency_s()
+        age = (
+            0.0
+            if self.cfg.lockstep
+            else self.clock() - received_wall_s + self.link.one_way_latency_s()
+        )
         step = self.pilot.step(local, age)
         self.link.send_setpoint(stamp_ms, step.setpoint)
         latency = self.clock() - received_wall_s
@@ -818,7 +879,10 @@ class OffboardProcess:
                 self._on_event(event)
             now = self.clock()
             fallback = last_step + REALTIME_FALLBACK * period
-            credit = min(REALTIME_CREDIT_MAX, credit + (1.0 + REALTIME_CREDIT_GAIN) * (now - credited_at) / period)
+            credit = min(
+                REALTIME_CREDIT_MAX,
+                credit + (1.0 + REALTIME_CREDIT_GAIN) * (now - credited_at) / period,
+            )
             credited_at = now
             fresh = self.state_stamp_ms != last_stamp
             earliest = last_step + (0.0 if stale else REALTIME_MIN_GAP * period)
@@ -828,7 +892,9 @@ class OffboardProcess:
                 stale = not fresh
             else:  # wait for what holds the step back (a sample, the gap, the credit, the fallback)
                 credit_at = now + (1.0 - credit) * period / (1.0 + REALTIME_CREDIT_GAIN)
-                wake = min(t for t in (fallback, credit_at, earliest if fresh else fallback) if t > now)
+                wake = min(
+                    t for t in (fallback, credit_at, earliest if fresh else fallback) if t > now
+                )
                 for event in self.link.poll(wake - now):
                     self._on_event(event)
                 busy_since, busy_steps = min(self.clock(), wake), 0  # ready at the wake at latest
@@ -877,17 +943,23 @@ class OffboardProcess:
                 if self._resume():
                     return
                 self._declare_link_loss()  # stale again while resuming
-        raise MissionAbort(ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over")
+        raise MissionAbort(
+            ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over"
+        )
 
     def _declare_link_loss(self) -> None:
         stale = self.clock() - self.state_wall_s
         self.link_losses += 1
         self.phase = Phase.LINK_LOST
         self._unanswered_ms = None  # not commanding
-        self.say(f"telemetry stale for {stale:.2f} s: stopped commanding, the vehicle's failsafe takes over")
+        self.say(
+            f"telemetry stale for {stale:.2f} s: stopped commanding, the vehicle's failsafe takes over"
+        )
         if self.profile.link_loss_mode is not None:
             # its setpoint timeout only levels the vehicle: ask once, unanswered, for a mode that lands
-            self.link.send_command_long(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(self.profile.link_loss_mode))
+            self.link.send_command_long(
+                ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(self.profile.link_loss_mode)
+            )
 
     def _telemetry_fresh(self) -> bool:
         return self.clock() - self.state_wall_s < self.cfg.telemetry_loss_s
@@ -926,14 +998,22 @@ class OffboardProcess:
             self.say(f"vehicle in custom mode {self._custom_mode()}: asking for {name} again" if elsewhere
                      else f"no heartbeat since the link returned: asking for {name} again")  # fmt: skip
             if self.profile.setpoints_before_switch:
-                streamed = lambda: self.state is not None and self.state.t_s >= back_t_s + self.cfg.pre_offboard_stream_s  # noqa: E731
+
+                def streamed() -> bool:
+                    return (
+                        self.state is not None
+                        and self.state.t_s >= back_t_s + self.cfg.pre_offboard_stream_s
+                    )
+
                 self._wait(lambda: streamed() or not self._telemetry_fresh(), 10.0)
             if not self._telemetry_fresh():
                 return False
             try:
                 self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
             except MissionAbort as refusal:
-                self._end_resumption(f"{'interrupted' if self.stop_requested else refusal} after a link loss")
+                self._end_resumption(
+                    f"{'interrupted' if self.stop_requested else refusal} after a link loss"
+                )
             if elsewhere:
                 self.pilot.resume(self.state)
         self.pilot.set_observing(True)
@@ -953,7 +1033,11 @@ class OffboardProcess:
             self.phase = Phase.DONE
             return
         if self.phase is Phase.LINK_LOST:
-            self._wait(lambda: not self._armed(), max(120.0, self.cfg.land_timeout_s), self.cfg.land_timeout_s)
+            self._wait(
+                lambda: not self._armed(),
+                max(120.0, self.cfg.land_timeout_s),
+                self.cfg.land_timeout_s,
+            )
             self.phase = Phase.DONE
             return
         airborne = self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
@@ -971,7 +1055,9 @@ class OffboardProcess:
             self._set_mode(self.profile.hold_mode)
             if not self.stop_requested:
                 t0 = self.state.t_s if self.state else 0.0
-                self._wait(lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.hold_s, 30.0)
+                self._wait(
+                    lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.hold_s, 30.0
+                )
             if self.stop_requested and not self.cfg.land_on_stop:
                 return
         self.phase = Phase.LAND
@@ -1005,7 +1091,8 @@ class OffboardProcess:
                 "max": 1e3 * lat.max_s if lat.count else None,
             },
             "deadline_misses": self.log.deadline_misses,
-            "deadline_miss_share": self.log.deadline_misses / max(1, self.log.steps + self.log.deadline_misses),
+            "deadline_miss_share": self.log.deadline_misses
+            / max(1, self.log.steps + self.log.deadline_misses),
             # [flight time s, periods missed] of each stretch (the first MAX_MISS_EVENTS):
             # one long stretch is a stalled machine, many short ones a loop too slow
             "deadline_miss_events": [[round(t, 3), n] for t, n in self.log.deadline_miss_events],

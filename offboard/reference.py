@@ -69,4 +69,6 @@ class HeldStart:
             pos, yaw = pos.copy(), yaw.copy()
             pos[held, 1:] = 0.0
             yaw[held, 1:] = 0.0
-        return FlatReference(t_s=np.asarray(t_s, dtype=np.float64), pos_derivs_m=pos, yaw_derivs=yaw)
+        return FlatReference(
+            t_s=np.asarray(t_s, dtype=np.float64), pos_derivs_m=pos, yaw_derivs=yaw
+        )

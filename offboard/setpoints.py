@@ -84,7 +84,9 @@ class PositionSetpoint:
 Setpoint = AttitudeSetpoint | RatesSetpoint | TorqueSetpoint | PositionSetpoint
 
 
-def normalize_thrust(thrust_n: float, model: VehicleModel, hover_norm: float | None = None) -> float:
+def normalize_thrust(
+    thrust_n: float, model: VehicleModel, hover_norm: float | None = None
+) -> float:
     """Collective thrust (N, the file's units) -> 0..1, for a vehicle whose normalised hover
     thrust is ``hover_norm`` (default: the airframe file's)."""
     hover = model.hover_thrust_normalized if hover_norm is None else hover_norm
@@ -163,7 +165,9 @@ def make_setpoint(
     normalised for a vehicle that hovers at ``hover_norm`` (default: the file's)."""
     thrust = normalize_thrust(output.thrust_n, model, hover_norm)
     if mode == "torque":
-        return TorqueSetpoint(torque_norm_frd=normalize_torque(output.torque_n_m, model), thrust_norm=thrust)
+        return TorqueSetpoint(
+            torque_norm_frd=normalize_torque(output.torque_n_m, model), thrust_norm=thrust
+        )
     flat = flat_attitude_ahead(output, model, lead_s)
     if flat is None:
         # A fallback step has no linear state: propagate the rigid body instead.
@@ -245,7 +249,9 @@ def _unit(a: Float3) -> Float3:
     return (a[0] / n, a[1] / n, a[2] / n)
 
 
-def hover_setpoint(mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel, hover_norm: float | None = None) -> Setpoint:
+def hover_setpoint(
+    mode: SetpointMode, q_ned_frd: Vec, model: VehicleModel, hover_norm: float | None = None
+) -> Setpoint:
     """A level hover at heading of ``q_ned_frd`` (FRD -> NED) with hover thrust
     (``hover_norm``, default the file's): what is streamed before OFFBOARD is requested."""
     q = np.asarray(q_ned_frd, dtype=float)

@@ -34,7 +34,15 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as ml
 
 GUIDED, LOITER, LAND, BRAKE, STABILIZE = 4, 5, 9, 17, 0
-KNOWN_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE"}
+KNOWN_MODES = {
+    0: "STABILIZE",
+    2: "ALT_HOLD",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    9: "LAND",
+    17: "BRAKE",
+}
 ARMABLE = {0, 2, 4, 5}
 G = 9.80665
 GUID_OPTIONS_THRUST = 8
@@ -143,7 +151,9 @@ class ArduCopterLike:
             self._streams(t)
 
     def _heartbeat(self) -> None:
-        base = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ml.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        base = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            ml.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        )
         status = ml.MAV_STATE_ACTIVE if self.armed else ml.MAV_STATE_STANDBY
         self._send(ml.MAVLink_heartbeat_message(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                 base, self.mode, status, 3))  # fmt: skip
@@ -159,7 +169,9 @@ class ArduCopterLike:
                 self._send(ml.MAVLink_attitude_message(boot_ms, roll, pitch, yaw, *self.rates))
             elif msg_id == ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
                 q = _quat_from_euler(roll, pitch, yaw)
-                self._send(ml.MAVLink_attitude_quaternion_message(boot_ms, *q, *self.rates, [0.0] * 4))
+                self._send(
+                    ml.MAVLink_attitude_quaternion_message(boot_ms, *q, *self.rates, [0.0] * 4)
+                )
             elif msg_id == ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 self._send(ml.MAVLink_local_position_ned_message(boot_ms, *self.pos, *self.vel))
 
@@ -176,7 +188,11 @@ class ArduCopterLike:
                     self._handle(msg)
 
     def _ack(self, command: int, result: int, msg: Any) -> None:
-        self._send(ml.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self._send(
+            ml.MAVLink_command_ack_message(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
 
     def _text(self, text: str, severity: int = ml.MAV_SEVERITY_CRITICAL) -> None:
         self._send(ml.MAVLink_statustext_message(severity, text.encode(), 0, 0))
@@ -184,13 +200,23 @@ class ArduCopterLike:
     def _param_value(self, name: str) -> None:
         value, kind = self.params[name]
         index = sorted(self.params).index(name)
-        self._send(ml.MAVLink_param_value_message(name.encode(), value, kind, len(self.params), index))
+        self._send(
+            ml.MAVLink_param_value_message(name.encode(), value, kind, len(self.params), index)
+        )
 
     def _handle(self, msg: Any) -> None:
         kind = msg.get_type()
         t = self.now()
         if kind == "COMMAND_LONG":
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            params = (
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                msg.param5,
+                msg.param6,
+                msg.param7,
+            )
             self.commands.append((msg.command, params))
             self._ack(msg.command, self._command(msg.command, params, t), msg)
         elif kind == "PARAM_REQUEST_READ":
@@ -202,7 +228,10 @@ class ArduCopterLike:
             if name in self.params:
                 value = float(msg.param_value)
                 kind_ = self.params[name][1]
-                self.params[name] = (float(int(value)) if kind_ == ml.MAV_PARAM_TYPE_INT32 else value, kind_)
+                self.params[name] = (
+                    float(int(value)) if kind_ == ml.MAV_PARAM_TYPE_INT32 else value,
+                    kind_,
+                )
                 self.param_sets.append((name, value))
                 self._param_value(name)
         elif kind == "SET_ATTITUDE_TARGET":
@@ -296,7 +325,9 @@ class ArduCopterLike:
                 if int(self.params["GUID_OPTIONS"][0]) & GUID_OPTIONS_THRUST:
                     acc = self._thrust_acc(G * max(0.0, sp.thrust) / self.hover_thrust)
                 else:  # ArduCopter: thrust 0.5 is hold, 1 climbs at WPNAV_SPEED_UP
-                    self._climb_rate((min(max(sp.thrust, 0.0), 1.0) - 0.5) * 2.0 * self.climb_m_s, dt)
+                    self._climb_rate(
+                        (min(max(sp.thrust, 0.0), 1.0) - 0.5) * 2.0 * self.climb_m_s, dt
+                    )
         elif self.mode == GUIDED and self.sub == "takeoff":
             self._follow(level, dt)
             self._brake_xy(dt)
@@ -318,7 +349,9 @@ class ArduCopterLike:
         if self.pos[2] >= 0.0:  # the ground
             self.pos[2] = 0.0
             self.vel = [0.0, 0.0, min(0.0, self.vel[2])]
-            if self.mode == LAND or (self.sub == "angle" and self.target is not None and self.target.thrust < 0.1):
+            if self.mode == LAND or (
+                self.sub == "angle" and self.target is not None and self.target.thrust < 0.1
+            ):
                 self.landed_since = t if self.landed_since is None else self.landed_since
                 if t - self.landed_since > 0.5:
                     self._disarm(t)
@@ -331,7 +364,9 @@ class ArduCopterLike:
         for a, b in zip(self.euler, target, strict=True):
             diff = math.remainder(b - a, 2.0 * math.pi)
             new.append(a + k * diff)
-        self.rates = [(n - a) / dt for n, a in zip(new, self.euler, strict=True)]  # Euler rates, small angles
+        self.rates = [
+            (n - a) / dt for n, a in zip(new, self.euler, strict=True)
+        ]  # Euler rates, small angles
         self.euler = new
 
     def _brake_xy(self, dt: float) -> None:
@@ -346,7 +381,14 @@ class ArduCopterLike:
     def _thrust_acc(self, accel_m_s2: float) -> list[float]:
         """NED acceleration of a specific thrust ``accel_m_s2`` along body -z, and gravity."""
         roll, pitch, yaw = self.euler
-        cr, sr, cp, sp, cy, sy = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+        cr, sr, cp, sp, cy, sy = (
+            math.cos(roll),
+            math.sin(roll),
+            math.cos(pitch),
+            math.sin(pitch),
+            math.cos(yaw),
+            math.sin(yaw),
+        )
         # third column of R (FRD -> NED, ZYX), times -accel
         zx = cy * sp * cr + sy * sr
         zy = sy * sp * cr - cy * sr
@@ -355,7 +397,11 @@ class ArduCopterLike:
 
 
 def _text_of(field_value: Any) -> str:
-    text = field_value.decode("ascii", "replace") if isinstance(field_value, bytes) else str(field_value)
+    text = (
+        field_value.decode("ascii", "replace")
+        if isinstance(field_value, bytes)
+        else str(field_value)
+    )
     return text.rstrip("\x00")
 
 

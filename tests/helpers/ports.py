@@ -12,7 +12,9 @@ import os
 import socket
 
 _PORT_BLOCK = 1500
-_FIRST_PORT = 20000 + _PORT_BLOCK * int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_FIRST_PORT = 20000 + _PORT_BLOCK * int(
+    os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0
+)
 _next_port = _FIRST_PORT
 
 

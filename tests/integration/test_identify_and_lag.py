@@ -16,7 +16,9 @@ from offboard.process import ExitCode
 pytestmark = pytest.mark.integration
 
 
-def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(start_sitl, tmp_path: Path) -> None:
+def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
+    start_sitl, tmp_path: Path
+) -> None:
     sitl = start_sitl("--lockstep", "--no-gcs")
     code, fit = identify(f"udpin://127.0.0.1:{sitl.api_port}", "sih-quadx", 5.0, None)
     assert code == 0
@@ -35,7 +37,9 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(start_si
         "name: m\nairframe: sih-quadx\ntrajectory: {kind: helix}\ninner_loop_file: inner-loop.yaml\n"
     )
     mission = load_mission(mission_file)
-    assert mission.inner_loop.attitude_time_constant_s == pytest.approx(fit["attitude_time_constant_s"], abs=1e-3)
+    assert mission.inner_loop.attitude_time_constant_s == pytest.approx(
+        fit["attitude_time_constant_s"], abs=1e-3
+    )
 
 
 def _helix_from_hover(tmp_path: Path, model_lag: bool) -> Path:
@@ -48,10 +52,14 @@ def _helix_from_hover(tmp_path: Path, model_lag: bool) -> Path:
     return path
 
 
-def test_that_modelling_the_inner_loop_lag_is_what_makes_attitude_setpoints_track(tmp_path: Path) -> None:
+def test_that_modelling_the_inner_loop_lag_is_what_makes_attitude_setpoints_track(
+    tmp_path: Path,
+) -> None:
     with_lag = run_with_sitl(str(_helix_from_hover(tmp_path, True)), tmp_path / "lag")[1]
     without = run_with_sitl(str(_helix_from_hover(tmp_path, False)), tmp_path / "nolag")[1]
-    print(f"3D RMSE with the lag model {with_lag['rmse_m']['3d']:.4f} m, without {without['rmse_m']['3d']:.4f} m")
+    print(
+        f"3D RMSE with the lag model {with_lag['rmse_m']['3d']:.4f} m, without {without['rmse_m']['3d']:.4f} m"
+    )
     assert with_lag["rmse_m"]["3d"] <= 0.1
     assert without["rmse_m"]["3d"] >= 5.0 * with_lag["rmse_m"]["3d"]
 
@@ -65,7 +73,9 @@ def _paper_helix(tmp_path: Path, inner_loop: str) -> Path:
     return path
 
 
-def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(tmp_path: Path, capsys) -> None:
+def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(
+    tmp_path: Path, capsys
+) -> None:
     """paper.yaml carries the lag `flmpc identify` fits on the SITL's loop for it (rate
     0.271 s); with PX4 SIH's 0.06 s the same helix in rates mode runs away until the
     tracking guard ends it."""

@@ -56,7 +56,9 @@ def _hovering_still(airframe_name: str) -> Vehicle:
     hover = vehicle.airframe.hover_thrust_normalized
     while vehicle.t_s < 14.0:
         climb = vehicle_state_from_truth(0.0, vehicle.plant_state).vel_m_s[2]
-        vehicle.set_attitude_target((1.0, 0.0, 0.0, 0.0), (math.nan,) * 3, hover * (1.0 - 0.3 * climb))
+        vehicle.set_attitude_target(
+            (1.0, 0.0, 0.0, 0.0), (math.nan,) * 3, hover * (1.0 - 0.3 * climb)
+        )
         vehicle.step(0.01)
     return vehicle
 
@@ -70,7 +72,11 @@ def _helix_from_here(
     model = controller_model(load_airframe(mission.airframe))
     il = mission.inner_loop
     lead = lead_time_s(
-        "attitude", 1.0 / params.rate_hz, il.attitude_time_constant_s, il.rate_time_constant_s, il.model_lag
+        "attitude",
+        1.0 / params.rate_hz,
+        il.attitude_time_constant_s,
+        il.rate_time_constant_s,
+        il.model_lag,
     )
     start = vehicle_state_from_truth(0.0, vehicle.plant_state)
     yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
@@ -171,11 +177,19 @@ def fly_stream_locked(delay_ms: float, duration_s: float = 10.0) -> float:
             last_sent = t
             sample = vehicle_state_from_truth(t, vehicle.plant_state)
             downlink.append((t + delay_ms * 1e-3, sample))
-            errors.append(float(np.linalg.norm(sample.pos_m - trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0])))
+            errors.append(
+                float(
+                    np.linalg.norm(
+                        sample.pos_m - trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
+                    )
+                )
+            )
         fresh = False
         while downlink and downlink[0][0] <= t + 1e-9:
             latest, fresh = downlink.popleft()[1], True
-        due = (fresh and t - last_step >= 0.5 * period - 1e-9) or t - last_step >= 1.5 * period - 1e-9
+        due = (
+            fresh and t - last_step >= 0.5 * period - 1e-9
+        ) or t - last_step >= 1.5 * period - 1e-9
         if latest is not None and due:
             last_step = t
             uplink.append((t + delay_ms * 1e-3, pilot.step(latest, t - latest.t_s).setpoint))
@@ -192,5 +206,7 @@ def test_that_from_a_hover_the_stream_locked_loop_stands_20_ms_each_way() -> Non
     ahead with the attitude (as before) the vertical loop kept oscillating here (0.10 m), and at 30 ms it diverged; with steps a fixed
     period apart in the law's integrators it stood 25 ms each way."""
     tail = fly_stream_locked(20.0)
-    print(f"attitude mode, helix from a hover, stream-locked steps, 20 ms each way: largest error over the last third {tail:.4f} m")
+    print(
+        f"attitude mode, helix from a hover, stream-locked steps, 20 ms each way: largest error over the last third {tail:.4f} m"
+    )
     assert tail < 0.02

@@ -18,12 +18,16 @@ pytestmark = pytest.mark.integration
 def test_that_two_runs_of_a_mission_write_identical_truth_logs(tmp_path: Path) -> None:
     logs, counters = [], []
     for name, spin in (("sleeping", 0.0), ("spinning", RUN_LOCKSTEP_SPIN_S)):
-        code, summary = run_with_sitl("helix", tmp_path / name, duration_s=4.0, lockstep_spin_s=spin)
+        code, summary = run_with_sitl(
+            "helix", tmp_path / name, duration_s=4.0, lockstep_spin_s=spin
+        )
         assert code == 0, summary
         logs.append((tmp_path / name / "truth.csv").read_bytes().splitlines())
         counters.append((summary["sitl_counters"], summary["link"]["counters"]))
     assert len(logs[0]) > 1000  # arming, takeoff, 4 s of helix, landing: 100 rows a second
-    first_difference = next((k for k, (a, b) in enumerate(zip(*logs, strict=False)) if a != b), None)
+    first_difference = next(
+        (k for k, (a, b) in enumerate(zip(*logs, strict=False)) if a != b), None
+    )
     assert first_difference is None and len(logs[0]) == len(logs[1]), (
         f"rows {len(logs[0])} and {len(logs[1])}, first different row {first_difference}: "
         f"{logs[0][first_difference or 0]!r} / {logs[1][first_difference or 0]!r}; counters {counters}"

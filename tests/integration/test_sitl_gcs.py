@@ -259,10 +259,15 @@ def test_a_timesync_answer_at_boot_is_not_taken_for_a_request():
     # at t = 0 our simulated time is 0 ns; a tc1 of 0 would make the answer a request
     vehicle = Vehicle(load_airframe("sih-quadx"))
     config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9)
-    with SitlServer(vehicle, config) as server, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+    with (
+        SitlServer(vehicle, config) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw,
+    ):
         raw.settimeout(2.0)
         mav = ml.MAVLink(None, 245, 190)
-        raw.sendto(mav.timesync_encode(0, 123_456_789).pack(mav), ("127.0.0.1", server.local_ports["api"]))
+        raw.sendto(
+            mav.timesync_encode(0, 123_456_789).pack(mav), ("127.0.0.1", server.local_ports["api"])
+        )
         server.poll(1.0)
         assert server.t_us == 0
         parser = ml.MAVLink(None)

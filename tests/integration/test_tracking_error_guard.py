@@ -20,14 +20,18 @@ pytestmark = pytest.mark.integration
 LIMIT_M = 0.05
 
 
-def test_that_a_tracking_error_beyond_the_bound_ends_offboard_and_lands(tmp_path: Path, capsys) -> None:
+def test_that_a_tracking_error_beyond_the_bound_ends_offboard_and_lands(
+    tmp_path: Path, capsys
+) -> None:
     document = yaml.safe_load(mission_path("helix").read_text())
     document["safety"] = {"max_tracking_error_m": LIMIT_M}
     path = tmp_path / "tight.yaml"
     path.write_text(yaml.safe_dump(document))
     assert load_mission(path).safety.max_tracking_error_m == LIMIT_M
 
-    code, summary = run_with_sitl(str(path), tmp_path / "run", setpoint_mode="torque", duration_s=20.0)
+    code, summary = run_with_sitl(
+        str(path), tmp_path / "run", setpoint_mode="torque", duration_s=20.0
+    )
 
     assert code == ExitCode.FLIGHT_FAILED
     err = capsys.readouterr().err

@@ -301,7 +301,9 @@ def test_that_a_null_section_is_the_missions_error_on_any_airframe(tmp_path: Pat
 
     for airframe in ("paper", "sih-quadx"):
         path = tmp_path / f"{airframe}.yaml"
-        path.write_text(f"name: m\nairframe: {airframe}\ncontroller: null\ntrajectory: {{kind: helix}}\n")
+        path.write_text(
+            f"name: m\nairframe: {airframe}\ncontroller: null\ntrajectory: {{kind: helix}}\n"
+        )
         with pytest.raises(ConfigError) as info:
             load_mission(path)
         assert info.value.key == "controller"

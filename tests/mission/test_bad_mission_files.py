@@ -26,7 +26,11 @@ VALID: dict[str, Any] = {
     "duration_s": 20.0,
     "trajectory": {"kind": "figure-eight", "amplitude_m": 2.0, "peak_speed_m_s": 1.0},
     "wind": {"constant_m_s2": [0.1, 0.0, 0.0]},
-    "controller": {"rate_hz": 100.0, "mpc": {"horizon_steps": 20}, "observer": {"bandwidth_rad_s": 2.0}},
+    "controller": {
+        "rate_hz": 100.0,
+        "mpc": {"horizon_steps": 20},
+        "observer": {"bandwidth_rad_s": 2.0},
+    },
     "setpoint_mode": "attitude",
     "start": {"takeoff_altitude_m": 5.0},
     "connect": "udpin://0.0.0.0:14540",
@@ -38,7 +42,9 @@ PATHS = [
     ("setpoint_mode",), ("start", "takeoff_altitude_m"), ("connect",),
 ]  # fmt: skip
 BAD_VALUES = st.one_of(
-    st.sampled_from([-1.0, 0.0, -1e9, 1e12, float("nan"), float("inf"), "text", True, None, [], {}, [1, 2]]),
+    st.sampled_from(
+        [-1.0, 0.0, -1e9, 1e12, float("nan"), float("inf"), "text", True, None, [], {}, [1, 2]]
+    ),
     st.text(max_size=8),
     st.integers(min_value=-(10**6), max_value=0),
 )
@@ -83,7 +89,9 @@ def _check(tmp_path: Path, text: str, capsys: pytest.CaptureFixture[str], comman
     assert err.startswith("flmpc: ") and "Traceback" not in err
 
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 
 
 @SETTINGS
@@ -102,7 +110,11 @@ def test_that_a_wrong_value_is_one_line_and_exit_2(tmp_path, capsys, path, value
 
 
 @SETTINGS
-@given(path=st.sampled_from([("name",), ("trajectory",), ("trajectory", "kind"), ("trajectory", "amplitude_m")]))
+@given(
+    path=st.sampled_from(
+        [("name",), ("trajectory",), ("trajectory", "kind"), ("trajectory", "amplitude_m")]
+    )
+)
 def test_that_a_missing_key_is_one_line_and_exit_2(tmp_path, capsys, path) -> None:
     doc = copy.deepcopy(VALID)
     _delete(doc, path)
@@ -110,7 +122,10 @@ def test_that_a_missing_key_is_one_line_and_exit_2(tmp_path, capsys, path) -> No
 
 
 @SETTINGS
-@given(key=st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12), where=st.sampled_from(["", "controller", "trajectory", "wind"]))
+@given(
+    key=st.text(alphabet="abcdefghijklmnopqrstuvwxyz_", min_size=1, max_size=12),
+    where=st.sampled_from(["", "controller", "trajectory", "wind"]),
+)
 def test_that_an_unknown_key_is_one_line_and_exit_2(tmp_path, capsys, key, where) -> None:
     doc = copy.deepcopy(VALID)
     node = doc if not where else doc[where]
@@ -121,7 +136,11 @@ def test_that_an_unknown_key_is_one_line_and_exit_2(tmp_path, capsys, key, where
 
 
 @SETTINGS
-@given(text=st.one_of(st.text(max_size=200), st.binary(max_size=200).map(lambda b: b.decode("latin-1"))))
+@given(
+    text=st.one_of(
+        st.text(max_size=200), st.binary(max_size=200).map(lambda b: b.decode("latin-1"))
+    )
+)
 def test_that_non_yaml_or_non_mapping_text_is_one_line_and_exit_2(tmp_path, capsys, text) -> None:
     try:
         parsed = yaml.safe_load(text)
@@ -132,7 +151,10 @@ def test_that_non_yaml_or_non_mapping_text_is_one_line_and_exit_2(tmp_path, caps
     _check(tmp_path, text, capsys, "sim")
 
 
-@pytest.mark.parametrize("url", ["udp:14540", "udpin://0.0.0.0", "serial:///dev/ttyAMA0", "tcp://host:99999", "ftp://x:1"])
+@pytest.mark.parametrize(
+    "url",
+    ["udp:14540", "udpin://0.0.0.0", "serial:///dev/ttyAMA0", "tcp://host:99999", "ftp://x:1"],
+)
 def test_that_a_bad_link_url_names_connect(tmp_path, capsys, url) -> None:
     doc = copy.deepcopy(VALID)
     doc["connect"] = url
@@ -140,7 +162,9 @@ def test_that_a_bad_link_url_names_connect(tmp_path, capsys, url) -> None:
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")
     assert main(["offboard", str(path)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"flmpc: {path}: connect: got {url!r}, expected ") and err.count("\n") == 1
+    assert (
+        err.startswith(f"flmpc: {path}: connect: got {url!r}, expected ") and err.count("\n") == 1
+    )
     assert main(["offboard", "helix", "--connect", url]) == 2  # the flag: the same check
     assert f"flmpc: --connect: got {url!r}" in capsys.readouterr().err
 
@@ -155,7 +179,9 @@ def test_that_a_bad_link_url_names_connect(tmp_path, capsys, url) -> None:
         ({"physics_rate_hz": 333.0}, "run", "physics_rate_hz"),
     ],
 )  # fmt: skip
-def test_that_what_does_not_fit_is_named_before_anything_starts(tmp_path, capsys, change, command, named) -> None:
+def test_that_what_does_not_fit_is_named_before_anything_starts(
+    tmp_path, capsys, change, command, named
+) -> None:
     doc = {**copy.deepcopy(VALID), **change}
     path = tmp_path / "mission.yaml"
     path.write_text(yaml.safe_dump(doc), encoding="utf-8")

@@ -52,7 +52,9 @@ def test_that_a_failed_child_leaves_a_complete_run_anyway(
     assert not (tmp_path / runs.HANDOVER_FILE).exists()
 
 
-def test_that_flmpc_run_spins_in_lockstep_only_with_a_cpu_for_each_process(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_that_flmpc_run_spins_in_lockstep_only_with_a_cpu_for_each_process(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     from mission import offboard_run
 
     monkeypatch.setattr(offboard_run.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)

@@ -17,7 +17,11 @@ linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SCHED_F
 
 @pytest.fixture
 def restore_policy():
-    policy, param, set_policy = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_setscheduler
+    policy, param, set_policy = (
+        os.sched_getscheduler(0),
+        os.sched_getparam(0),
+        os.sched_setscheduler,
+    )
     yield
     set_policy(0, policy, param)  # the real one: a test may have patched it
 
@@ -39,16 +43,28 @@ def test_that_a_refused_policy_names_the_option_and_what_it_needs(monkeypatch, r
 
 
 @linux
-def test_that_the_command_stops_with_exit_2_before_anything_starts(monkeypatch, capsys, restore_policy):
-    monkeypatch.setattr(os, "sched_setscheduler", lambda *_: (_ for _ in ()).throw(PermissionError()))
-    monkeypatch.setattr("mission.offboard_run.run_with_sitl", lambda *a, **k: pytest.fail("started"))
+def test_that_the_command_stops_with_exit_2_before_anything_starts(
+    monkeypatch, capsys, restore_policy
+):
+    monkeypatch.setattr(
+        os, "sched_setscheduler", lambda *_: (_ for _ in ()).throw(PermissionError())
+    )
+    monkeypatch.setattr(
+        "mission.offboard_run.run_with_sitl", lambda *a, **k: pytest.fail("started")
+    )
     assert main(["run", "helix", "--realtime", "--realtime-priority", "10"]) == 2
-    assert capsys.readouterr().err.startswith("flmpc: --realtime-priority: got 10, expected permission")
+    assert capsys.readouterr().err.startswith(
+        "flmpc: --realtime-priority: got 10, expected permission"
+    )
 
 
 def test_that_lockstep_refuses_a_realtime_priority(monkeypatch, capsys):
-    monkeypatch.setattr("mission.offboard_run.run_with_sitl", lambda *a, **k: pytest.fail("started"))
-    monkeypatch.setattr("mission.offboard_run.use_realtime_priority", lambda *_: pytest.fail("applied"))
+    monkeypatch.setattr(
+        "mission.offboard_run.run_with_sitl", lambda *a, **k: pytest.fail("started")
+    )
+    monkeypatch.setattr(
+        "mission.offboard_run.use_realtime_priority", lambda *_: pytest.fail("applied")
+    )
     assert main(["run", "helix", "--realtime-priority", "10"]) == 2  # run: lockstep by default
     assert "expected a real-time flight (--realtime), not lockstep" in capsys.readouterr().err
 

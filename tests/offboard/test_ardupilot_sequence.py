@@ -54,23 +54,42 @@ class Flight:
         return [line for line in self.proc.stderr.splitlines() if needle in line]
 
 
-def _fly(tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehicle_options) -> Flight:
+def _fly(
+    tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehicle_options
+) -> Flight:
     """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
     ``connect:`` names the link) against the scripted vehicle; returns when the process
     has exited."""
     (port,) = free_udp_ports(1)
     mission = tmp / "mission.yaml"
-    mission.write_text(MISSION + f"connect: udpin://127.0.0.1:{port}\n")  # the link without --connect
+    mission.write_text(
+        MISSION + f"connect: udpin://127.0.0.1:{port}\n"
+    )  # the link without --connect
     vehicle = ArduCopterLike(port, hover_thrust=HOVER, heartbeat_s=0.25, **vehicle_options).start()
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("FLMPC_DEBUG", None)
     run_dir = tmp / "run"
-    cmd = [sys.executable, "-m", "mission.cli", "offboard", str(mission), "--out", str(run_dir), *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mission.cli",
+        "offboard",
+        str(mission),
+        "--out",
+        str(run_dir),
+        *extra,
+    ]
     t0 = time.monotonic()
     try:
-        child = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        child = subprocess.Popen(
+            cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         if interrupt_after_s is not None:
-            while vehicle.height_m() < interrupt_after_s and child.poll() is None and time.monotonic() - t0 < 20:
+            while (
+                vehicle.height_m() < interrupt_after_s
+                and child.poll() is None
+                and time.monotonic() - t0 < 20
+            ):
                 time.sleep(0.02)
             child.send_signal(signal.SIGINT)
         out, err = child.communicate(timeout=40)
@@ -83,7 +102,9 @@ def _fly(tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehic
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     # GUID_OPTIONS 0 on the vehicle: --set-guid-options sets bit 3 and reads it back
-    yield _fly(tmp_path_factory.mktemp("ardupilot"), "--set-guid-options", guid_options=0, arm_refusals=1)
+    yield _fly(
+        tmp_path_factory.mktemp("ardupilot"), "--set-guid-options", guid_options=0, arm_refusals=1
+    )
 
 
 def test_that_the_flight_ends_with_exit_0_and_the_ardupilot_profile_from_the_heartbeat(flight):
@@ -91,7 +112,9 @@ def test_that_the_flight_ends_with_exit_0_and_the_ardupilot_profile_from_the_hea
     assert flight.lines_with("autopilot profile: ardupilot (fly in GUIDED, hold in BRAKE)")
     summary = json.loads((flight.run_dir / "summary.json").read_text())
     assert summary["autopilot"] == "ardupilot"
-    assert summary["telemetry_streams"] == "local_position+attitude"  # no quaternion on this vehicle
+    assert (
+        summary["telemetry_streams"] == "local_position+attitude"
+    )  # no quaternion on this vehicle
     assert summary["exit_code"] == 0
     assert summary["rmse_m"]["3d"] < 0.3  # a hover on a point mass, on the estimated state
     assert flight.wall_s < 25.0
@@ -109,9 +132,18 @@ def test_that_the_modes_are_commanded_in_order_and_the_vehicle_disarms(flight):
     v = flight.vehicle
     assert v.modes_requested == [GUIDED, BRAKE, LAND]
     kinds = [e for _, e in v.events]
-    assert kinds == [f"mode {GUIDED}", "armed", "takeoff", f"mode {BRAKE}", f"mode {LAND}", "disarmed"]
+    assert kinds == [
+        f"mode {GUIDED}",
+        "armed",
+        "takeoff",
+        f"mode {BRAKE}",
+        f"mode {LAND}",
+        "disarmed",
+    ]
     arms = [p for c, p in v.commands if c == ARM]
-    assert len(arms) == 2 and all(p[0] == 1.0 for p in arms)  # refused once ("PreArm"), then accepted
+    assert len(arms) == 2 and all(
+        p[0] == 1.0 for p in arms
+    )  # refused once ("PreArm"), then accepted
     assert flight.lines_with("MOT_THST_HOVER")  # read once airborne; it matches the model here
     assert not flight.lines_with("warning: MOT_THST_HOVER")
 
@@ -138,7 +170,9 @@ def test_that_the_setpoints_are_attitude_and_normalised_thrust_only_in_the_fligh
     assert timing["steps"] >= 0.5 * RATE_HZ * FLY_S
     for sp in sps:
         assert sp.type_mask == 0  # attitude, body rates and thrust all used
-        assert math.isclose(math.sqrt(sum(c * c for c in sp.q)), 1.0, abs_tol=1e-3)  # ArduCopter's check
+        assert math.isclose(
+            math.sqrt(sum(c * c for c in sp.q)), 1.0, abs_tol=1e-3
+        )  # ArduCopter's check
         assert 0.0 <= sp.thrust <= 1.0
     mean_thrust = sum(sp.thrust for sp in sps) / len(sps)
     assert mean_thrust == pytest.approx(HOVER, rel=0.15)

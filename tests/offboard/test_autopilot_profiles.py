@@ -37,7 +37,11 @@ def test_that_the_px4_profile_holds_the_constants_the_sequence_used_before_profi
 
 
 def test_that_the_ardupilot_profile_has_arducopters_mode_numbers_and_checks():
-    assert (ARDUPILOT.fly_mode, ARDUPILOT.hold_mode, ARDUPILOT.land_mode) == (4, 17, 9)  # GUIDED, BRAKE, LAND
+    assert (ARDUPILOT.fly_mode, ARDUPILOT.hold_mode, ARDUPILOT.land_mode) == (
+        4,
+        17,
+        9,
+    )  # GUIDED, BRAKE, LAND
     assert autopilot.COPTER_LOITER == 5
     assert ARDUPILOT.takeoff == "guided" and ARDUPILOT.takeoff_done_mode == 4
     assert ARDUPILOT.set_mode_params(4) == (1, 4, 0)  # the mode number in param 2
@@ -62,7 +66,9 @@ def test_that_profiles_are_frozen_and_named_as_the_cli_takes_them():
         profile_named("inav")
 
 
-@pytest.mark.parametrize(("heartbeat_autopilot", "expected"), [(3, "ardupilot"), (12, "px4"), (0, "px4"), (4, "px4")])
+@pytest.mark.parametrize(
+    ("heartbeat_autopilot", "expected"), [(3, "ardupilot"), (12, "px4"), (0, "px4"), (4, "px4")]
+)
 def test_that_the_profile_follows_heartbeat_autopilot(heartbeat_autopilot, expected):
     assert profile_for(heartbeat_autopilot).name == expected
 
@@ -70,7 +76,9 @@ def test_that_the_profile_follows_heartbeat_autopilot(heartbeat_autopilot, expec
 # -- the choice in the process -----------------------------------------------------------
 
 
-def _process(*, lockstep: bool = False, setpoint_mode: str = "attitude", given=None) -> tuple[OffboardProcess, list[str]]:
+def _process(
+    *, lockstep: bool = False, setpoint_mode: str = "attitude", given=None
+) -> tuple[OffboardProcess, list[str]]:
     said: list[str] = []
     cfg = OffboardConfig(setpoint_mode=setpoint_mode, rate_hz=50.0, duration_s=1.0,  # type: ignore[arg-type]
                          takeoff_altitude_m=1.5, lead_s=0.02, lockstep=lockstep)  # fmt: skip
@@ -98,7 +106,9 @@ def test_that_ardupilot_refuses_torque_setpoints_before_anything_flies():
     with pytest.raises(MissionAbort) as abort:
         process._choose_profile(3)
     assert abort.value.code is ExitCode.BAD_INPUT
-    assert "GUIDED takes no torque setpoints: use --setpoint-mode attitude or rates" in str(abort.value)
+    assert "GUIDED takes no torque setpoints: use --setpoint-mode attitude or rates" in str(
+        abort.value
+    )
 
 
 def test_that_lockstep_becomes_real_time_on_ardupilot_and_stays_on_px4():
@@ -107,7 +117,10 @@ def test_that_lockstep_becomes_real_time_on_ardupilot_and_stays_on_px4():
     process, said = _process(lockstep=True)
     process._choose_profile(3)
     assert process.cfg.lockstep is False
-    assert said[-1] == "ardupilot does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
+    assert (
+        said[-1]
+        == "ardupilot does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
+    )
     process, said = _process(lockstep=True)
     process._choose_profile(12)
     assert process.cfg.lockstep is True and len(said) == 1
@@ -140,14 +153,18 @@ def test_that_parameters_are_read_and_set_with_their_values_read_back(linked):
     assert link.read_param("GUID_OPTIONS") == 9.0
     assert vehicle.param_sets == [("GUID_OPTIONS", 9.0)]
     t0 = time.monotonic()
-    assert link.read_param("NO_SUCH_PARAM", timeout_s=0.2, retries=2) is None  # ArduPilot stays silent
+    assert (
+        link.read_param("NO_SUCH_PARAM", timeout_s=0.2, retries=2) is None
+    )  # ArduPilot stays silent
     assert 0.35 < time.monotonic() - t0 < 1.5
 
 
 @pytest.mark.parametrize(("linked", "expected"), [({"quaternion": True}, "local_position+attitude_quaternion"),
                                                  ({"quaternion": False}, "local_position+attitude")],
                          indirect=["linked"])  # fmt: skip
-def test_that_the_state_pair_is_asked_without_odometry_and_falls_back_to_euler_attitude(linked, expected):
+def test_that_the_state_pair_is_asked_without_odometry_and_falls_back_to_euler_attitude(
+    linked, expected
+):
     link, vehicle = linked
     assert link.request_telemetry(50.0, odometry=False) == expected
     requested = [int(params[0]) for command, params in vehicle.commands if command == 511]

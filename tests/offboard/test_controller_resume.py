@@ -48,7 +48,11 @@ def test_that_resuming_restarts_thrust_at_what_holds_the_vehicle_against_the_est
     controller = _flown_until_the_gap()
     controller.xi1, controller.xi2 = 40.0, 25.0  # what the law last commanded, long ago
     controller.resume(AFTER_THE_GAP)
-    need = np.array([0.0, 0.0, MODEL.gravity_m_s2]) - WIND + MODEL.drag_per_mass_1_s * AFTER_THE_GAP.vel_m_s
+    need = (
+        np.array([0.0, 0.0, MODEL.gravity_m_s2])
+        - WIND
+        + MODEL.drag_per_mass_1_s * AFTER_THE_GAP.vel_m_s
+    )
     assert controller.xi1 == pytest.approx(MODEL.mass_kg * np.linalg.norm(need), rel=1e-12)
     assert controller.xi2 == 0.0
 

@@ -40,8 +40,12 @@ def test_that_an_empty_histogram_has_no_quantile_and_odd_values_land_in_the_end_
 def test_that_rows_read_back_as_written_and_only_counts_stay_in_memory() -> None:
     log = FlightLog()
     for k in range(250):
-        state = VehicleState(0.01 * k, np.full(3, k), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
-        step = PilotStep(PositionSetpoint(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.0), None, np.arange(3.0))
+        state = VehicleState(
+            0.01 * k, np.full(3, k), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3)
+        )
+        step = PilotStep(
+            PositionSetpoint(np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.0), None, np.arange(3.0)
+        )
         log.add(state, step, latency_s=1e-4 * (k + 1))
     series = log.series()
     assert log.steps == 250 and log.last_t_s == pytest.approx(2.49)

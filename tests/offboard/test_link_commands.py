@@ -186,7 +186,9 @@ def test_that_waiting_for_a_lost_ack_keeps_calling_while_waiting(pair) -> None:
     assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.25
 
 
-def test_that_a_spinning_poll_takes_a_sample_that_comes_within_the_spin_and_says_when_it_slept(pair) -> None:
+def test_that_a_spinning_poll_takes_a_sample_that_comes_within_the_spin_and_says_when_it_slept(
+    pair,
+) -> None:
     link, vehicle = pair
     address = ("127.0.0.1", link.local_port)
     # the sample is sent while the poll spins: taken without sleeping, nothing missed

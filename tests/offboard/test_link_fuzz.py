@@ -56,7 +56,9 @@ SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[Heal
 # ---------------------------------------------------------------------------------------
 
 
-def frame(msg_id: int, payload: bytes, *, sys: int = VEHICLE_SYSID, comp: int = 1, crc_extra: int = 0) -> bytes:
+def frame(
+    msg_id: int, payload: bytes, *, sys: int = VEHICLE_SYSID, comp: int = 1, crc_extra: int = 0
+) -> bytes:
     """A MAVLink 2 frame from the vehicle (by default) around ``payload``."""
     return mavlink_frames.frame(msg_id, payload, sys=sys, comp=comp, crc_extra=crc_extra)
 

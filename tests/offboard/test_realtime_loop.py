@@ -29,7 +29,9 @@ class ScriptedLink:
     """``poll(timeout)`` lets the clock run to the next sample's arrival (returning every
     sample due by then, as one burst) or to the end of the timeout."""
 
-    def __init__(self, clock: Clock, arrivals_s: list[float], freeze: tuple[float, float] | None = None) -> None:
+    def __init__(
+        self, clock: Clock, arrivals_s: list[float], freeze: tuple[float, float] | None = None
+    ) -> None:
         self.clock = clock
         self.arrivals = deque(sorted(arrivals_s))
         self.freeze = freeze  # (from, for): the first wait from then on returns that much late
@@ -92,7 +94,9 @@ def test_that_each_fresh_sample_is_stepped_on_as_it_arrives():
     # arrival while the credit re-locks the loop, and as it arrives from then on
     assert taken[1][0] == pytest.approx(REALTIME_FALLBACK * PERIOD_S)
     on_samples = taken[2:]
-    assert [stamp for _, stamp in on_samples] == [round(t * 1000) for t in arrivals[: len(on_samples)]]
+    assert [stamp for _, stamp in on_samples] == [
+        round(t * 1000) for t in arrivals[: len(on_samples)]
+    ]
     waits = np.array([t for t, _ in on_samples]) - arrivals[: len(on_samples)]
     assert waits.min() >= 0.0 and waits.max() < PERIOD_S
     assert waits[20:] == pytest.approx(0.0, abs=1e-9)
@@ -124,7 +128,9 @@ def test_that_a_faster_stream_is_stepped_on_at_most_once_per_min_gap():
     gaps = np.diff([t for t, _ in taken])
     assert gaps.min() >= REALTIME_MIN_GAP * PERIOD_S - 1e-12
     assert np.median(gaps) == pytest.approx(PERIOD_S, rel=0.05)  # the control rate, not 133 Hz
-    assert len(taken) - 1 <= (1 + REALTIME_CREDIT_GAIN) * taken[-1][0] / PERIOD_S + REALTIME_CREDIT_MAX
+    assert (
+        len(taken) - 1 <= (1 + REALTIME_CREDIT_GAIN) * taken[-1][0] / PERIOD_S + REALTIME_CREDIT_MAX
+    )
 
 
 def test_that_jittery_samples_never_make_it_step_faster_than_the_rate():
@@ -148,7 +154,11 @@ def test_that_slow_steps_still_take_in_telemetry_and_fly_on_the_newest_sample():
 
 def test_that_without_samples_it_steps_on_the_newest_at_the_fallback_and_a_burst_is_one_step():
     # 10 samples, then nothing for 100 ms, then the 10 ms that were held back, at once
-    arrivals = [PERIOD_S * k for k in range(1, 11)] + [0.2] * 10 + [0.2 + PERIOD_S * k for k in range(1, 10)]
+    arrivals = (
+        [PERIOD_S * k for k in range(1, 11)]
+        + [0.2] * 10
+        + [0.2 + PERIOD_S * k for k in range(1, 10)]
+    )
     process, taken = fly(arrivals, steps=30)
     times = np.array([t for t, _ in taken])
     quiet = times[(times > 0.1 + 1e-9) & (times < 0.2 - 1e-9)]
@@ -168,13 +178,17 @@ def test_that_a_step_that_overruns_counts_the_periods_it_missed():
     assert process.log.deadline_miss_events == [(pytest.approx(taken[6][1] / 1000), 4)]
 
 
-@pytest.mark.parametrize("cost_periods, expected_share", [(1.5, 1 / 3), (1.3, 0.3 / 1.3), (2.2, 1.2 / 2.2)])
+@pytest.mark.parametrize(
+    "cost_periods, expected_share", [(1.5, 1 / 3), (1.3, 0.3 / 1.3), (2.2, 1.2 / 2.2)]
+)
 def test_that_sustained_slow_steps_count_the_periods_without_a_step(cost_periods, expected_share):
     # every step takes longer than a period: the loop is never idle, and the share of
     # periods it missed is 1 - 1/cost
     arrivals = [PERIOD_S * k for k in range(1, 1000)]
     steps = 300
-    process, taken = fly(arrivals, steps=steps, step_cost_s={k: cost_periods * PERIOD_S for k in range(steps)})
+    process, taken = fly(
+        arrivals, steps=steps, step_cost_s={k: cost_periods * PERIOD_S for k in range(steps)}
+    )
     periods = (taken[-1][0] - taken[0][0]) / PERIOD_S + 1
     assert process.log.deadline_misses / periods == pytest.approx(expected_share, abs=0.01)
     assert process.log.deadline_misses + steps == pytest.approx(periods, abs=1.0)

@@ -54,11 +54,25 @@ class ScriptedPx4:
         self.clock.t = max(self.clock.t, t)
         if t == self.next_state_s:
             self.next_state_s += 0.01
-            state = VehicleState(t, np.array([0.0, 0.0, 10.0]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+            state = VehicleState(
+                t,
+                np.array([0.0, 0.0, 10.0]),
+                np.zeros(3),
+                np.array([1.0, 0.0, 0.0, 0.0]),
+                np.zeros(3),
+            )
             return StateUpdate(state, round(t * 1000))
         if t == self.next_heartbeat_s:
             self.next_heartbeat_s += 1.0
-            return Heartbeat(1, 1, ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_PX4, ARMED, self.mode, ml.MAV_STATE_ACTIVE)
+            return Heartbeat(
+                1,
+                1,
+                ml.MAV_TYPE_QUADROTOR,
+                ml.MAV_AUTOPILOT_PX4,
+                ARMED,
+                self.mode,
+                ml.MAV_STATE_ACTIVE,
+            )
         index = [when for when, _ in self.pending].index(t)
         return self.pending.pop(index)[1]
 
@@ -70,7 +84,9 @@ class ScriptedPx4:
             return []
         return [event]
 
-    def send_command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
+    def send_command_long(
+        self, command: int, params: tuple[float, ...], confirmation: int = 0
+    ) -> None:
         now = self.clock.t
         self.pending.append((now + 0.02, CommandAck(command, ACCEPTED)))
         if command == ml.MAV_CMD_DO_SET_MODE:
@@ -81,7 +97,9 @@ class ScriptedPx4:
             else:
                 self.mode = custom_mode
 
-    def command_long(self, command, params, *, timeout_s=1.0, retries=3, on_event=None, while_waiting=None):  # type: ignore[no-untyped-def]
+    def command_long(
+        self, command, params, *, timeout_s=1.0, retries=3, on_event=None, while_waiting=None
+    ):  # type: ignore[no-untyped-def]
         self.send_command_long(command, params)
         deadline = self.clock.t + timeout_s
         while self.clock.t < deadline:
@@ -110,7 +128,9 @@ class RecordingPilot:
 
     def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
         self.observing.append(self._on)
-        return PilotStep(AttitudeSetpoint(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), 0.5), None, state.pos_m)
+        return PilotStep(
+            AttitudeSetpoint(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), 0.5), None, state.pos_m
+        )
 
     def resume(self, state: VehicleState) -> None:
         self.resumed_at.append(state.t_s)
@@ -119,7 +139,9 @@ class RecordingPilot:
         self._on = on
 
 
-def _process(mode: int, refuse: bool = False, **vehicle: float) -> tuple[OffboardProcess, ScriptedPx4, RecordingPilot]:
+def _process(
+    mode: int, refuse: bool = False, **vehicle: float
+) -> tuple[OffboardProcess, ScriptedPx4, RecordingPilot]:
     """The moment telemetry is back after a loss: the last heartbeat heard is from before
     the outage and shows OFFBOARD."""
     clock = Clock()

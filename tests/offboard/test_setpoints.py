@@ -163,7 +163,9 @@ def test_that_the_flat_rates_are_the_derivative_of_the_flat_attitude() -> None:
 
 
 @pytest.mark.parametrize("airframe_name", ["paper", "sih-quadx"])
-def test_that_a_normalised_torque_comes_back_as_the_same_torque_through_the_sitls_mixer(airframe_name):
+def test_that_a_normalised_torque_comes_back_as_the_same_torque_through_the_sitls_mixer(
+    airframe_name,
+):
     """The law's torque, normalised for SET_ACTUATOR_CONTROL_TARGET, through the bundled
     SITL's PX4 allocator (motor commands), rotor speeds and the airframe's own mixer
     matrix: the body torque the rotors then give is the law's (a unit mismatch here had

@@ -22,7 +22,9 @@ PARAMS = ControllerParams()
 
 
 def _state(t_s: float, z_m: float = 0.0, q=LEVEL) -> VehicleState:
-    return VehicleState(t_s, np.array([0.0, 0.0, z_m]), np.zeros(3), np.asarray(q, float), np.zeros(3))
+    return VehicleState(
+        t_s, np.array([0.0, 0.0, z_m]), np.zeros(3), np.asarray(q, float), np.zeros(3)
+    )
 
 
 def _thrust_at_step_start(out) -> float:
@@ -49,10 +51,14 @@ def test_that_steps_a_period_apart_start_where_the_last_one_left_the_thrust() ->
     law = FLMPCController(MODEL, PARAMS, Helix())
     out = law.update(_state(0.13, z_m=-1.0))
     # 0.14 - 0.13 is not 0.01 in floating point: lockstep stays exactly on the plan
-    assert _thrust_at_step_start(law.update(_state(0.14, z_m=-1.0))) == pytest.approx(out.xi1_n, abs=1e-12)
+    assert _thrust_at_step_start(law.update(_state(0.14, z_m=-1.0))) == pytest.approx(
+        out.xi1_n, abs=1e-12
+    )
 
 
-def test_that_a_delayed_sample_is_modelled_with_the_thrust_sent_before_it_and_its_own_attitude() -> None:
+def test_that_a_delayed_sample_is_modelled_with_the_thrust_sent_before_it_and_its_own_attitude() -> (
+    None
+):
     """A vehicle hanging still at a 0.3 rad roll, seen 30 ms late: the observer's model
     acceleration is the thrust of the last step before each sample along the *sample's*
     tilt (the predicted state is level, and the law's thrust state has moved on), so the
@@ -60,7 +66,10 @@ def test_that_a_delayed_sample_is_modelled_with_the_thrust_sent_before_it_and_it
     law = FLMPCController(MODEL, PARAMS, Helix())
     assert law.observer is not None
     tilted = rotmat_to_quat(rotmat_from_euler_zyx(0.3, 0.0, 0.0))
-    sent = [law.update(_state(k * PERIOD, z_m=-1.0), _state(k * PERIOD - 0.03, q=tilted)).thrust_n for k in range(4)]
+    sent = [
+        law.update(_state(k * PERIOD, z_m=-1.0), _state(k * PERIOD - 0.03, q=tilted)).thrust_n
+        for k in range(4)
+    ]
     assert sent[1] != sent[0]  # a ramp: which step's thrust is taken matters
     law.observer.reset()
     law.update(_state(0.04), _state(0.005, q=tilted))
@@ -74,14 +83,24 @@ def test_that_a_delayed_sample_is_modelled_with_the_thrust_sent_before_it_and_it
 
 
 @pytest.mark.parametrize("pilot_kind", ["flmpc", "baseline"])
-def test_that_a_delayed_sample_is_compared_with_the_reference_at_its_own_time(pilot_kind: str) -> None:
+def test_that_a_delayed_sample_is_compared_with_the_reference_at_its_own_time(
+    pilot_kind: str,
+) -> None:
     """The logged and guarded tracking error of a sample 50 ms old: against the reference
     where the sample was taken, not where the reference is now (the helix moves at
     0.31 m/s: 16 mm of error that is not there)."""
     helix = Helix()
     law = FLMPCController(MODEL, PARAMS, helix)
-    pilot = FlmpcPilot(law, MODEL, "attitude", 0.2) if pilot_kind == "flmpc" else PositionTargetPilot(helix)
+    pilot = (
+        FlmpcPilot(law, MODEL, "attitude", 0.2)
+        if pilot_kind == "flmpc"
+        else PositionTargetPilot(helix)
+    )
     pilot.step(_state(1.0))  # the FL-MPC predicts from its last acceleration from here on
     step = pilot.step(_state(1.01), age_s=0.05)
-    np.testing.assert_allclose(step.ref_pos_m, helix.evaluate(np.array([1.01])).pos_derivs_m[0, 0], atol=1e-12)
-    assert np.linalg.norm(step.ref_pos_m - helix.evaluate(np.array([1.06])).pos_derivs_m[0, 0]) > 0.01
+    np.testing.assert_allclose(
+        step.ref_pos_m, helix.evaluate(np.array([1.01])).pos_derivs_m[0, 0], atol=1e-12
+    )
+    assert (
+        np.linalg.norm(step.ref_pos_m - helix.evaluate(np.array([1.06])).pos_derivs_m[0, 0]) > 0.01
+    )

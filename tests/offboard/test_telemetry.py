@@ -78,7 +78,9 @@ def test_that_bad_samples_never_change_the_state(fields, reason):
 
 def test_that_unknown_odometry_frames_are_rejected():
     est = StateEstimator()
-    assert est.on_odometry(1, 99, MAV_FRAME_BODY_FRD, (0, 0, 0), (0, 0, 0), Q_NED, (0, 0, 0)) is None
+    assert (
+        est.on_odometry(1, 99, MAV_FRAME_BODY_FRD, (0, 0, 0), (0, 0, 0), Q_NED, (0, 0, 0)) is None
+    )
     assert est.rejections[Rejection.UNSUPPORTED_FRAME] == 1
 
 
@@ -90,7 +92,9 @@ def test_that_local_position_pairs_with_a_recent_attitude_quaternion():
     state = est.on_local_position_ned(110, (1.0, 2.0, -3.0), (0.0, 0.0, -1.0))
     assert_allclose(state.pos_m, [2.0, 1.0, 3.0])
     assert_allclose(state.vel_m_s, [0.0, 0.0, 1.0])
-    assert est.on_local_position_ned(500, (1.0, 2.0, -3.0), (0.0, 0.0, 0.0)) is None  # attitude too old
+    assert (
+        est.on_local_position_ned(500, (1.0, 2.0, -3.0), (0.0, 0.0, 0.0)) is None
+    )  # attitude too old
 
 
 def test_that_ardupilot_attitude_euler_angles_give_the_same_state_as_the_quaternion():
@@ -99,7 +103,9 @@ def test_that_ardupilot_attitude_euler_angles_give_the_same_state_as_the_quatern
     a.on_attitude(10, roll, pitch, yaw, (0.0, 0.0, 0.0))
     from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
 
-    b.on_attitude_quaternion(10, tuple(rotmat_to_quat(rotmat_from_euler_zyx(roll, pitch, yaw))), (0, 0, 0))
+    b.on_attitude_quaternion(
+        10, tuple(rotmat_to_quat(rotmat_from_euler_zyx(roll, pitch, yaw))), (0, 0, 0)
+    )
     sa = a.on_local_position_ned(20, (0, 0, 0), (0, 0, 0))
     sb = b.on_local_position_ned(20, (0, 0, 0), (0, 0, 0))
     assert quat_angle_between(sa.q_wxyz, sb.q_wxyz) < 1e-12
