@@ -6,7 +6,7 @@ nothing here reads a clock, a socket or a file. ``sitl_plant.vehicle.Vehicle`` f
 server (``sitl_plant.mavlink``) only ever talks to the vehicle.
 
 What it mirrors (PX4 v1.18, checked against the SIH capture in
-``shared/reference/px4-sih/px4-reference.json``):
+``tests/data/px4-sih/px4-reference.json``):
 
 - modes: PX4's custom mode ``main << 16 | sub << 24`` and the base_mode flags PX4 sends
   (AUTO.* 29 disarmed / 157 armed; OFFBOARD 17 / 145, as measured);

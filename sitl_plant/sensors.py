@@ -1,7 +1,7 @@
 """Simulated sensors with PX4 SIH's noise: IMU, GPS, barometer, magnetometer.
 
 What PX4 v1.18 SITL with the SIH quadrotor (airframe 10040) feeds its estimator, as in
-the PX4 build of the reference capture (``shared/reference/px4-sih``, March 2026):
+the PX4 build of the reference capture (``tests/data/px4-sih``, March 2026):
 
 - IMU (``simulator_sih/sih.cpp``, ``reconstruct_sensors_signals``): every simulation step
   (250 Hz: ``min(IMU_GYRO_RATEMAX 800, IMU_INTEG_RATE 250)``), accelerometer = specific

@@ -1,5 +1,5 @@
 # ArduPilot SITL's built-in `quad` model (`arducopter --model quad`, default copter
-# parameters), from ../shared/reference/ardupilot-sitl/README.md (ArduPilot's SIM_Frame and
+# parameters), from tests/data/ardupilot-sitl/README.md (ArduPilot's SIM_Frame and
 # SIM_Motor at the measured commit, checked in flight):
 # - plus frame (FRAME_TYPE 0), motors 0.35 m from the centre: right and left CCW, front
 #   and back CW;

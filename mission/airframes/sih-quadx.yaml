@@ -1,4 +1,4 @@
-# PX4 SIH quadrotor (airframe 10040), from ../shared/reference/px4-sih/px4-params.json:
+# PX4 SIH quadrotor (airframe 10040), from tests/data/px4-sih/px4-params.json:
 # SIH_MASS 1.0, SIH_IXX/IYY 0.025, SIH_IZZ 0.03, SIH_L_ROLL/L_PITCH 0.2 m,
 # SIH_T_MAX 5 N and SIH_Q_MAX 0.1 N m per rotor, SIH_T_TAU 0.05 s, SIH_KDV 1.0,
 # SIH_KDW 0.025. Rotor order, positions and spins as PX4's CA_ROTOR0..3 (KM > 0: spin +1).

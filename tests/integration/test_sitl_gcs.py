@@ -1,6 +1,6 @@
 """The SITL seen by a raw ground station (pymavlink): PX4 SITL's wire behaviour.
 
-Reference figures: shared/reference/px4-sih/px4-reference.json (PX4 v1.18 SIH capture).
+Reference figures: tests/data/px4-sih/px4-reference.json (PX4 v1.18 SIH capture).
 Each test starts its own SITL on its own ports; every wait is bounded.
 """
 

@@ -17,7 +17,7 @@ from mission.schema import ConfigError, read_yaml
 from sitl_plant.airframe import G_M_S2
 
 PX4_PARAMS = (
-    Path(__file__).resolve().parents[3] / "shared" / "reference" / "px4-sih" / "px4-params.json"
+    Path(__file__).resolve().parents[1] / "data" / "px4-sih" / "px4-params.json"
 )
 
 
@@ -60,8 +60,6 @@ def test_that_the_paper_mixer_in_flu_is_its_equation_7() -> None:
 def test_that_sih_quadx_matches_the_px4_parameters() -> None:
     af = load_airframe("sih-quadx")
     assert af.hover_thrust_normalized == pytest.approx(0.4905)  # PX4 measured 0.49
-    if not PX4_PARAMS.is_file():
-        pytest.skip(f"{PX4_PARAMS} not available")
     p = json.loads(PX4_PARAMS.read_text())
     assert af.mass_kg == pytest.approx(p["SIH_MASS"])
     assert_allclose(af.inertia_kg_m2, [p["SIH_IXX"], p["SIH_IYY"], p["SIH_IZZ"]], rtol=1e-6)

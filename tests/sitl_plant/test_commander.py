@@ -1,7 +1,7 @@
 """Unit tests of the SITL autopilot's pure parts: parameters, mode encoding, the
 commander's state machine, the land detector, the battery and the truth log.
 
-Reference values are PX4 v1.18 SIH's, from shared/reference/px4-sih/px4-reference.json
+Reference values are PX4 v1.18 SIH's, from tests/data/px4-sih/px4-reference.json
 (base_mode 29 idle in AUTO.LOITER, 157 armed, 145 armed in OFFBOARD; custom_mode
 0x3040000 for AUTO.LOITER, 0x60000 for OFFBOARD; COMMAND_ACK sequences).
 """

@@ -35,7 +35,7 @@ from sitl_plant.modes import NavState  # noqa: E402
 from sitl_plant.sensors import Sensors, SensorSpec  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
 
-CAPTURE_TLOG = REPO.parent / "shared" / "reference" / "px4-sih" / "px4-reference.tlog"
+CAPTURE_TLOG = REPO / "tests" / "data" / "px4-sih" / "px4-reference.tlog"
 CAPTURE_HOVER_S = (10.5, 22.5)  # AUTO.LOITER, s after the first LOCAL_POSITION_NED
 SAMPLE_PERIOD_S = 0.05  # the capture's telemetry (~30 Hz) resampled at 20 Hz
 MISMATCH_AVERAGE_S = 1.0
@@ -142,11 +142,6 @@ def hover() -> HoverSignature:
     return hover_signature(seed=0)
 
 
-@pytest.mark.skipif(
-    not CAPTURE_TLOG.exists(),
-    reason="the PX4 SIH capture lives in the reference data beside the checkout, not in it "
-    "(a clone elsewhere); the figures taken from it (CAPTURE) are still checked below",
-)
 def test_that_the_capture_figures_are_the_tlog_s():
     measured = capture_signature(CAPTURE_TLOG)
     for name in ("hold_m", "mismatch_m_s", "fast_mismatch_m_s"):

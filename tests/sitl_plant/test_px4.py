@@ -2,7 +2,7 @@
 
 Unit tests of the pure parts, then closed-loop tests on the real Plant with the
 sih-quadx airframe, compared with step responses measured on PX4 SITL (SIH, v1.18
-development, default gains; ../shared/reference/px4-sih/):
+development, default gains; ../tests/data/px4-sih/):
 
     attitude 10 deg roll/pitch step: 90 % at 0.434 s, 10-90 % rise 0.33 s, no overshoot
     attitude 30 deg yaw step:        90 % at 0.804 s, rise 0.505 s, 22.8 % overshoot
@@ -49,7 +49,7 @@ from sitl_plant.quat import (
 )
 
 PX4_PARAMS_JSON = (
-    Path(__file__).resolve().parents[3] / "shared" / "reference" / "px4-sih" / "px4-params.json"
+    Path(__file__).resolve().parents[1] / "data" / "px4-sih" / "px4-params.json"
 )
 NAN3 = [math.nan, math.nan, math.nan]
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -71,8 +71,6 @@ def params() -> Px4Params:
 
 
 def test_that_defaults_equal_the_px4_parameter_dump() -> None:
-    if not PX4_PARAMS_JSON.exists():
-        pytest.skip(f"{PX4_PARAMS_JSON} not available")
     dump = json.loads(PX4_PARAMS_JSON.read_text())
     defaults = Px4Params.defaults()
     compared = 0

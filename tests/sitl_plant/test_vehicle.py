@@ -1,6 +1,6 @@
 """Closed-loop tests of the SITL vehicle (physics + PX4-like autopilot) in simulated time.
 
-The scenarios mirror PX4 v1.18 SIH as captured in shared/reference/px4-sih/
+The scenarios mirror PX4 v1.18 SIH as captured in tests/data/px4-sih/
 (px4-reference.json): takeoff to MIS_TAKEOFF_ALT then AUTO.LOITER (PX4: 6.09 s to the
 loiter heartbeat for 2.5 m), OFFBOARD refused without a stream, offboard loss detected
 about COM_OF_LOSS_T after the last setpoint (PX4: 1.08 s), "Landing detected" then
