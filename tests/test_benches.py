@@ -28,6 +28,8 @@ BENCHES = [
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
+    (["bench_relay.py", "--count", "50", "--repeats", "1"],
+     ["relay's added latency", "p99 ratio relay / direct", "stop() with 100 datagrams queued"]),
     (["bench_campaign.py", "--duration", "1", "--cases", "2", "--lockstep-cases", "0", "--no-ray"],
      ["cases/min", "workers 2 / workers 1 throughput ratio"]),
 ]  # fmt: skip

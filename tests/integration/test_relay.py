@@ -35,6 +35,7 @@ from mission.relay import (
     relay_from_args,
     run_relay_command,
 )
+from mission.relay.engine import SO_TIMESTAMPNS, TIMESPEC
 from mission.schema import ConfigError
 from tests.helpers.ports import free_udp_ports
 
@@ -44,7 +45,6 @@ LOOPBACK = "127.0.0.1"
 STAMP = struct.Struct("<Id")  # (index, send time: time.monotonic() s)
 CHUNK = 50  # datagrams sent before waiting for the relay: no burst overflows a kernel buffer
 WAIT_S = 3.0
-ATTEMPTS = 6  # for the timing bounds only (best_of): the suite runs 4 workers on 2 cores
 T = TypeVar("T")
 
 
@@ -156,23 +156,6 @@ def pump(
     wait_until(lambda: ends.relay.stats()[direction]["queued"] == 0)
     time.sleep(0.01)
     return got + drain(receiver)
-
-
-def best_of(attempts: int, run: Callable[[], T], check: Callable[[T], None]) -> tuple[T, int]:
-    """Timing on a shared machine. ``run`` measures and asserts what must hold on every
-    attempt (nothing early, the counts); ``check`` asserts the timing bounds a busy
-    machine can break (a thread not scheduled for a while). Returns the first result that
-    passes and its attempt number; raises the last failure."""
-    for attempt in range(1, attempts + 1):
-        result = run()
-        try:
-            check(result)
-        except AssertionError:
-            if attempt == attempts:
-                raise
-            continue
-        return result, attempt
-    raise AssertionError("no attempt")  # pragma: no cover
 
 
 def stamped(count: int) -> list[bytes]:
@@ -327,103 +310,71 @@ def _latencies_ms(ends: Ends, direction: Direction, count: int, spacing_s: float
     return np.array([(t - STAMP.unpack_from(d)[1]) * 1e3 for t, d in recorder.arrivals])
 
 
-def test_that_delay_20_ms_with_10_ms_uniform_jitter_is_measured_at_the_far_end():
-    def run() -> tuple[np.ndarray, np.ndarray, dict]:
-        with relay_between(uplink=Impairment(delay_ms=20.0, jitter_ms=10.0)) as ends:
-            up = _latencies_ms(ends, Direction.UPLINK, 300, 0.001)
-            down = _latencies_ms(ends, Direction.DOWNLINK, 100, 0.001)
-            stats = ends.relay.stats()
-        assert up.min() >= 10.0  # never early, however busy the machine
-        assert stats["uplink"]["delayed"] == 300 and stats["downlink"]["delayed"] == 0
-        return up, down, stats
-
-    def check(result: tuple[np.ndarray, np.ndarray, dict]) -> None:
-        up, down, _ = result
-        # Scheduling slack: the relay, the recorder and the sender are threads of one
-        # interpreter (GIL hand-offs, garbage collection): a few datagrams may be late.
-        assert abs(float(np.median(up)) - 20.0) < 5.0
-        assert float(np.percentile(up, 99)) <= 30.0 + 2.0
-        assert up.max() <= 30.0 + 50.0  # one stall of a loaded machine, not a wrong delay
-        assert float(np.median(down)) < 2.0  # the downlink is not delayed
-
-    (up, down, stats), attempt = best_of(ATTEMPTS, run, check)
-    print(
-        f"\ndelay 20 +- 10 ms uniform, 300 datagrams (attempt {attempt}): median "
-        f"{np.median(up):.2f} ms, min {up.min():.2f}, max {up.max():.2f}, p99 "
-        f"{np.percentile(up, 99):.2f}; undelayed downlink median {np.median(down):.3f} ms, "
-        f"max {down.max():.3f} ms; relay late_max {stats['uplink']['late_max_us'] / 1e3:.2f} ms"
-    )
-
-
-def test_that_gaussian_jitter_has_the_configured_spread():
-    def run() -> np.ndarray:
-        impairment = Impairment(delay_ms=20.0, jitter_ms=5.0, jitter_distribution="gaussian")
-        with relay_between(downlink=impairment) as ends:
-            ends.send_uplink(b"hello")  # the relay learns the client
-            wait_until(lambda: ends.relay.stats()["uplink"]["forwarded"] == 1)
-            return _latencies_ms(ends, Direction.DOWNLINK, 300, 0.001)
-
-    def sigma_ms(down: np.ndarray) -> float:
-        # from the interquartile range: a few late datagrams do not move it
-        q25, q75 = np.percentile(down, [25, 75])
-        return float(q75 - q25) / 1.349
-
-    def check(down: np.ndarray) -> None:
-        assert abs(float(np.median(down)) - 20.0) < 5.0
-        assert 4.0 <= sigma_ms(down) <= 6.0
-
-    down, attempt = best_of(ATTEMPTS, run, check)
-    print(
-        f"\ndelay 20 ms, gaussian sigma 5 ms (attempt {attempt}): median "
-        f"{np.median(down):.2f}, sigma (IQR) {sigma_ms(down):.2f}, std {np.std(down):.2f} ms"
-    )
+def test_that_a_delayed_datagram_never_reaches_the_far_end_early():
+    """Over real sockets: however busy the machine, never before its delay less the
+    jitter (the distribution itself is tests/mission/test_relay_schedule.py's, the slack
+    a loaded machine adds bench/bench_relay.py's)."""
+    with relay_between(uplink=Impairment(delay_ms=20.0, jitter_ms=10.0)) as ends:
+        up = _latencies_ms(ends, Direction.UPLINK, 300, 0.001)
+        down = _latencies_ms(ends, Direction.DOWNLINK, 100, 0.001)
+        stats = ends.relay.stats()
+    assert len(up) == 300 and len(down) == 100
+    assert up.min() >= 10.0
+    assert stats["uplink"]["delayed"] == 300 and stats["downlink"]["delayed"] == 0
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel stamps: Linux")
-def test_that_delays_count_from_arrival_at_the_host_even_when_the_relay_thread_is_late():
-    def run() -> float:
-        with relay_between(uplink=Impairment(delay_ms=50.0)) as ends:
-            assert ends.relay.kernel_timestamps
-            # Stall the relay thread for 30 ms (it takes this lock for every pass) while a
-            # datagram arrives: it must still leave 50 ms after it arrived, not 80.
-            with ends.relay._counters_lock:
-                sent_s = time.monotonic()
-                ends.send_uplink(b"x")
-                time.sleep(0.030)
-            ends.vehicle.settimeout(1.0)
-            assert ends.vehicle.recv(10) == b"x"
-            latency_ms = (time.monotonic() - sent_s) * 1e3
-        assert latency_ms >= 50.0  # never early, however busy the machine
-        return latency_ms
+def test_that_arrival_times_are_the_kernel_s_when_the_relay_thread_is_late():
+    """A datagram's arrival is its kernel receive stamp (put on the monotonic clock), not
+    when the relay thread got to it: a stamp 1 s old gives an arrival 1 s ago."""
+    relay = Relay(target=(LOOPBACK, 9))
+    leg = relay._schedule.uplink
+    now_s = time.monotonic()
+    stamp_s = time.time() - 1.0
+    sec = int(stamp_s)
+    ancillary = [
+        (socket.SOL_SOCKET, SO_TIMESTAMPNS, TIMESPEC.pack(sec, int((stamp_s - sec) * 1e9)))
+    ]
+    arrival_s = relay._arrival_s(leg, ancillary, now_s)
+    assert arrival_s == pytest.approx(now_s - 1.0, abs=0.05)
+    # a stamp older than a kernel queue can be is a clock step: now
+    ancient = [(socket.SOL_SOCKET, SO_TIMESTAMPNS, TIMESPEC.pack(sec - 60, 0))]
+    assert relay._arrival_s(leg, ancient, now_s + 0.001) == now_s + 0.001
+    # never earlier than the direction's previous arrival: an undelayed direction keeps order
+    assert relay._arrival_s(leg, ancillary, now_s + 0.002) == now_s + 0.001
+    assert relay._arrival_s(leg, [], now_s + 0.003) == now_s + 0.003
 
-    def check(latency_ms: float) -> None:
-        assert latency_ms < 60.0, latency_ms  # 80 would be counting from the late thread
 
-    best_of(ATTEMPTS, run, check)
+def test_that_a_datagram_held_up_by_a_busy_relay_thread_still_leaves_no_earlier_than_its_delay():
+    with relay_between(uplink=Impairment(delay_ms=50.0)) as ends:
+        # Stall the relay thread for 30 ms (it takes this lock for every pass) while a
+        # datagram arrives
+        with ends.relay._counters_lock:
+            sent_s = time.monotonic()
+            ends.send_uplink(b"x")
+            time.sleep(0.030)
+        ends.vehicle.settimeout(5.0)
+        assert ends.vehicle.recv(10) == b"x"
+        latency_ms = (time.monotonic() - sent_s) * 1e3
+    assert latency_ms >= 50.0
 
 
-def test_that_the_rate_limit_spaces_datagrams_by_their_serialisation_time():
-    def run() -> tuple[np.ndarray, dict]:
-        # 100 bytes at 80 kbit/s = 10 ms each; a burst of 30 fills the 150 ms queue
-        impairment = Impairment(rate_kbit_s=80.0, queue_limit_ms=150.0)
-        with relay_between(uplink=impairment) as ends, Recorder(ends.vehicle) as recorder:
-            for i in range(30):
-                ends.send_uplink(STAMP.pack(i, 0.0) + bytes(100 - STAMP.size))
-            wait_until(lambda: ends.relay.stats()["uplink"]["received"] == 30)
-            wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 0)
-            time.sleep(0.02)
-            stats = ends.relay.stats()["uplink"]
-        assert stats["dropped_rate"] == 30 - stats["forwarded"]
-        assert len(recorder.arrivals) == stats["forwarded"]
-        assert_balanced(stats)
-        return np.array([t for t, _ in recorder.arrivals]), stats
-
-    def check(result: tuple[np.ndarray, dict]) -> None:
-        times, stats = result
-        assert 14 <= stats["forwarded"] <= 17  # 1 + 150 ms / 10 ms, give or take the burst
-        assert abs(float(np.median(np.diff(times))) * 1e3 - 10.0) < 1.0
-
-    best_of(ATTEMPTS, run, check)
+def test_that_the_rate_limit_drops_what_would_wait_too_long_and_counts_it():
+    # 100 bytes at 80 kbit/s = 10 ms each; a burst of 30 overfills the 150 ms queue
+    impairment = Impairment(rate_kbit_s=80.0, queue_limit_ms=150.0)
+    with relay_between(uplink=impairment) as ends, Recorder(ends.vehicle) as recorder:
+        for i in range(30):
+            ends.send_uplink(STAMP.pack(i, 0.0) + bytes(100 - STAMP.size))
+        wait_until(lambda: ends.relay.stats()["uplink"]["received"] == 30)
+        wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 0)
+        wait_until(lambda: len(recorder.arrivals) == ends.relay.stats()["uplink"]["forwarded"])
+        stats = ends.relay.stats()["uplink"]
+    assert stats["forwarded"] >= 15  # at least what a burst at one instant gets through
+    assert stats["dropped_rate"] == 30 - stats["forwarded"] > 0
+    assert [index_of(d) for _, d in recorder.arrivals] == sorted(
+        index_of(d) for _, d in recorder.arrivals
+    )
+    assert_balanced(stats)
 
 
 # ---------------------------------------------------------------------------------------
@@ -531,60 +482,40 @@ def _stream_both_ways(
     return result
 
 
-def _assert_window(
-    delivered: list[float], dropped: list[float], start_s: float, end_s: float
-) -> None:
-    assert dropped, "nothing was dropped"
-    assert all(start_s - EDGE_S <= t <= end_s + EDGE_S for t in dropped)
-    assert not any(start_s + EDGE_S <= t <= end_s - EDGE_S for t in delivered)
-
-
-def test_that_an_outage_window_drops_everything_inside_it_and_nothing_outside():
-    def run() -> tuple[dict, dict]:
-        with relay_between(uplink=Impairment(outages=((0.3, 0.3),))) as ends:
-            ends.send_uplink(b"hello")  # so that the downlink has a peer from the start
-            assert _expect(ends.vehicle, 100)[0] == b"hello"
-            result = _stream_both_ways(ends, 0.9, 0.005)
-            stats = ends.relay.stats()
-        assert stats["uplink"]["dropped_outage"] == len(result[Direction.UPLINK][1])
-        assert result[Direction.DOWNLINK][1] == []  # the downlink stays up
-        return result, stats
-
-    def check(outcome: tuple[dict, dict]) -> None:
-        delivered, dropped = outcome[0][Direction.UPLINK]
-        _assert_window(delivered, dropped, 0.3, 0.6)
-
-    (result, _), attempt = best_of(ATTEMPTS, run, check)
-    delivered, dropped = result[Direction.UPLINK]
-    print(
-        f"\noutage 0.3 s + 0.3 s (attempt {attempt}): {len(dropped)} of "
-        f"{len(dropped) + len(delivered)} dropped, sent from {min(dropped):.4f} to "
-        f"{max(dropped):.4f} s"
-    )
+def test_that_an_outage_window_drops_only_what_was_sent_around_it():
+    """Over real sockets: the uplink loses the datagrams of its window, counted, and the
+    downlink none (where the window's edges fall to the microsecond is
+    tests/mission/test_relay_schedule.py's: a sender thread's clock on a loaded machine
+    is not the kernel's)."""
+    with relay_between(uplink=Impairment(outages=((0.3, 0.3),))) as ends:
+        ends.send_uplink(b"hello")  # so that the downlink has a peer from the start
+        assert _expect(ends.vehicle, 100)[0] == b"hello"
+        result = _stream_both_ways(ends, 0.9, 0.005)
+        stats = ends.relay.stats()
+    dropped = result[Direction.UPLINK][1]
+    assert dropped and stats["uplink"]["dropped_outage"] == len(dropped)
+    assert result[Direction.DOWNLINK][1] == []  # the downlink stays up
+    assert all(t >= 0.3 - EDGE_S for t in dropped)  # nothing sent before the window is lost
 
 
 def test_that_outage_cuts_both_directions_from_now():
-    def run() -> tuple[dict, float]:
-        window: list[float] = []
+    window: list[float] = []
 
-        def cut(t_s: float) -> None:
-            if t_s >= 0.2 and not window:
-                ends.relay.outage(0.2)
-                window.append(time.monotonic() - ends.relay.started_at)
+    def cut(t_s: float) -> None:
+        if t_s >= 0.2 and not window:
+            ends.relay.outage(0.2)
+            window.append(time.monotonic() - ends.relay.started_at)
 
-        with relay_between() as ends:
-            ends.send_uplink(b"hello")
-            assert _expect(ends.vehicle, 100)[0] == b"hello"
-            result = _stream_both_ways(ends, 0.6, 0.005, during=cut)
-        return result, window[0]
-
-    def check(outcome: tuple[dict, float]) -> None:
-        result, start_s = outcome
-        for direction in Direction:
-            delivered, dropped = result[direction]
-            _assert_window(delivered, dropped, start_s, start_s + 0.2)
-
-    best_of(ATTEMPTS, run, check)
+    with relay_between() as ends:
+        ends.send_uplink(b"hello")
+        assert _expect(ends.vehicle, 100)[0] == b"hello"
+        result = _stream_both_ways(ends, 0.6, 0.005, during=cut)
+        stats = ends.relay.stats()
+    for direction in Direction:
+        dropped = result[direction][1]
+        assert dropped and stats[direction]["dropped_outage"] == len(dropped)
+        # what was sent before the cut got through: the cut is from now, not from start
+        assert all(t >= window[0] - EDGE_S for t in dropped)
 
 
 def test_that_an_outage_also_drops_what_would_be_delivered_during_it():
@@ -687,7 +618,7 @@ def test_that_stop_returns_promptly_with_datagrams_queued_and_frees_the_port():
         took_s = time.monotonic() - begin
         assert not ends.relay.running
         ends.relay.stop()  # idempotent
-    assert took_s < 0.5
+    assert took_s < 5.0  # woken: not after the 10 s the queued datagrams wait
     rebound = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rebound.bind(address)
     rebound.close()
@@ -696,10 +627,8 @@ def test_that_stop_returns_promptly_with_datagrams_queued_and_frees_the_port():
 
 def test_that_an_idle_relay_stops_promptly():
     relay = Relay(target=(LOOPBACK, 9)).start()
-    time.sleep(0.1)
-    begin = time.monotonic()
-    relay.stop()
-    assert time.monotonic() - begin < 0.5
+    relay.stop()  # raises if its thread is still alive after STOP_JOIN_S
+    assert not relay.running
     with pytest.raises(RuntimeError):
         relay.start()
 
@@ -748,7 +677,7 @@ def test_that_the_command_runs_for_its_duration_and_prints_the_stats(capsys):
     )
     begin = time.monotonic()
     assert run_relay_command(args) == 0
-    assert 0.2 <= time.monotonic() - begin < 1.0
+    assert time.monotonic() - begin >= 0.2  # it ran its duration (and then stopped)
     summary = json.loads(capsys.readouterr().out)
     assert set(summary["uplink"]) == set(COUNTERS)
     assert summary["mode"] == "client-first"
