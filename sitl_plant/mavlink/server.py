@@ -42,7 +42,7 @@ class SitlServer:
     With ``config.signing_key`` every frame sent is signed and every frame received is
     checked (``sitl_plant.mavlink``); ``warn`` gets the rate-limited drop warnings
     (default: stderr). ``signing_timestamp`` is the next signing timestamp (to store at
-    exit).
+    exit). ``clock`` is the wall clock the serve loops pace and wait by.
     """
 
     def __init__(
@@ -51,8 +51,10 @@ class SitlServer:
         config: SitlWireConfig | None = None,
         *,
         warn: Callable[[str], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.vehicle = vehicle
+        self.clock = clock  # wall-clock seconds: pacing, lockstep waits (tests script it)
         self.config = config if config is not None else SitlWireConfig()
         self.system_id = self.config.system_id
         self.counters: Counter[str] = Counter()
@@ -70,7 +72,9 @@ class SitlServer:
         self.gate = LockstepGate(
             timeout_s=self.config.lockstep_timeout_s, resend_s=self.config.lockstep_resend_s
         )
-        self.wire = Wire(self.config, self.counters, warn if warn is not None else stderr_warning)
+        self.wire = Wire(
+            self.config, self.counters, warn if warn is not None else stderr_warning, clock
+        )
         self.parameters = Parameters(
             vehicle, self.wire, self.config.params_per_pass, self._send_statustexts
         )
@@ -180,7 +184,7 @@ class SitlServer:
         step_us = self._step_us
         speed_us = self.config.speed_factor * 1e6  # simulated us per wall second
         max_behind_us = round(self.config.max_catch_up_s * 1e6)
-        clock = time.monotonic
+        clock = self.clock
         wall0, sim0 = clock(), self.t_us
         self._send_due()
         self.wire.flush()
@@ -203,7 +207,7 @@ class SitlServer:
     def _run_lockstep(self, end_us: int | None) -> None:
         """Tick, send, wait for the peer's answer (``docs/lockstep.md``)."""
         gate = self.gate
-        clock = time.monotonic
+        clock = self.clock
         if gate.sent_ms < 0:
             self._send_due()  # the first tick's telemetry, at the start time
             self.wire.flush()
@@ -240,7 +244,7 @@ class SitlServer:
         if self._spin_skip > 0:
             self._spin_skip -= 1
             return False
-        clock = time.monotonic
+        clock = self.clock
         end = started + spin
         while clock() < end:
             if self.poll(0.0) or self._stop:  # (a stop request's wake-up is read here)

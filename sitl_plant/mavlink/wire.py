@@ -120,6 +120,7 @@ class Wire:
         config: SitlWireConfig,
         counters: Counter[str],
         warn: Callable[[str], None],
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.config = config
         self.system_id = config.system_id
@@ -129,7 +130,7 @@ class Wire:
         self.signature_check: SignatureCheck | None = None
         if key is not None:
             self.signature_check = SignatureCheck(key, config.signing_initial_timestamp)
-        self._drop_warnings = DropWarnings(warn)
+        self._drop_warnings = DropWarnings(warn, clock=clock)
         self._closed_signing_timestamp = 0
         self.links: list[Link] = []
         try:

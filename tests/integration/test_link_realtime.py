@@ -56,9 +56,9 @@ def test_that_the_helix_flies_in_real_time_and_a_lossy_delayed_link_at_most_doub
         assert sum(periods for _, periods in stretches) == timing["deadline_misses"]
     assert timing["steps"] >= 0.75 * 20.0 * 100.0  # most periods ran, even on a loaded machine
     assert clean["rmse_m"]["3d"] <= 0.25
-    # The loop is locked to the state stream: a step follows each sample at once instead of
-    # at a free-running clock's next tick (a free clock's median wait was 8.4 ms here).
-    assert timing["telemetry_to_setpoint_ms"]["median"] < 0.5 * 1e3 / 100.0
+    # That a step follows each sample at once (the loop is locked to the state stream) is
+    # tests/offboard/test_realtime_loop.py's, on a scripted clock; how soon, on this
+    # machine, bench/bench_latency.py's and bench/bench_realtime.py's.
     lossy = _realtime_helix(start_sitl, tmp_path, "lossy", "attitude",
                             ["--loss", "0.1", "--delay-ms", "20", "--jitter-ms", "10"])  # fmt: skip
     print(f"real time, attitude setpoints, 20 s helix: clean {clean['rmse_m']['3d']:.4f} m "

@@ -42,6 +42,7 @@ from sitl_plant.mavlink.signing import SignatureCheck, signing_timestamp_now
 from sitl_plant.truth_log import read_truth_log
 from sitl_plant.vehicle import Vehicle
 from tests.helpers.ports import free_udp_ports
+from tests.helpers.scripted_clock import Clock
 
 pytestmark = pytest.mark.integration
 
@@ -106,6 +107,7 @@ class Bench:
     gcs: socket.socket
     stranger: socket.socket
     warnings: list[str] = field(default_factory=list)
+    clock: Clock = field(default_factory=Clock)
 
     def port(self, link: str) -> int:
         return self.server.local_ports[link]
@@ -148,9 +150,10 @@ def bench(request: pytest.FixtureRequest) -> Iterator[Bench]:
         gcs_quiet_in_lockstep=False,
     )  # fmt: skip
     warnings: list[str] = []
-    server = SitlServer(vehicle, config, warn=warnings.append)
+    clock = Clock()  # the drop warnings' rate limit counts on it
+    server = SitlServer(vehicle, config, warn=warnings.append, clock=clock)
     try:
-        yield Bench(server, api, gcs, stranger, warnings)
+        yield Bench(server, api, gcs, stranger, warnings, clock)
     finally:
         server.close()
         vehicle.close()
@@ -325,23 +328,21 @@ def test_that_the_lockstep_gate_opens_only_for_a_signed_answer(bench):
 def test_that_drop_warnings_are_rate_limited_per_reason_and_never_show_the_key(bench):
     stranger, wrong = sender(None, GCS_IDS), sender(WRONG_KEY, GCS_IDS)
     disarm = stranger.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)
-    t0 = time.monotonic()
     for _ in range(30):
         bench.send(disarm.pack(stranger))
+        bench.clock.t += 0.01  # 30 drops in 0.3 s
     bench.send(wrong.command_long_encode(1, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0).pack(wrong))
-    elapsed_s = time.monotonic() - t0
     unsigned = [w for w in bench.warnings if "dropped an unsigned frame" in w]
     bad = [w for w in bench.warnings if "dropped a frame with a bad signature" in w]
-    assert 1 <= len(unsigned) <= 1 + int(elapsed_s)  # at most one a second
+    assert len(unsigned) == 1  # at most one a second
     assert len(bad) == 1 and len(bench.warnings) == len(unsigned) + 1
     first = bench.warnings[0]
     assert "COMMAND_LONG from 127.0.0.1:" in first and "system 255 component 190, api link" in first
-    time.sleep(1.05)
+    bench.clock.t += 1.0
     bench.send(disarm.pack(stranger))
     unsigned = [w for w in bench.warnings if "dropped an unsigned frame" in w]
     suppressed = [int(m) for w in unsigned for m in re.findall(r"\((\d+) more since the last", w)]
-    assert len(unsigned) + sum(suppressed) == 31  # every drop warned or counted as suppressed
-    assert suppressed and suppressed[-1] >= 1
+    assert len(unsigned) == 2 and suppressed == [29]  # every drop warned or counted
     text = "\n".join(bench.warnings)
     assert KEY.as_hex() not in text and PASSPHRASE not in text
 

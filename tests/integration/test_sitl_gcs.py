@@ -551,46 +551,54 @@ def test_a_signal_stops_the_sitl_cleanly_with_its_truth_log_closed(
 
 def test_a_stop_request_ends_a_lockstep_wait_for_the_peer_at_once():
     # waiting in select() for an answer that never comes: the request (what the SIGINT
-    # handler calls) must wake it, not the 0.5 s re-send or the lockstep timeout (60 s)
+    # handler calls) must wake it, not the re-send (30 s here) or the lockstep timeout
     vehicle = Vehicle(load_airframe("sih-quadx"))
     config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9,
-                            lockstep=True, lockstep_timeout_s=60.0)  # fmt: skip
+                            lockstep=True, lockstep_timeout_s=60.0, lockstep_resend_s=30.0)  # fmt: skip
     with SitlServer(vehicle, config) as server:
         serving = threading.Thread(target=server.run)
         serving.start()
         time.sleep(0.1)  # in its wait: no peer answers
-        t0 = time.monotonic()
         server.request_stop()
-        serving.join(timeout=5.0)
+        serving.join(timeout=10.0)  # a third of the re-send: woken, however busy the machine
         assert not serving.is_alive()
-        assert time.monotonic() - t0 < 0.2  # the next re-send was 0.4 s away
+
+
+class _TickingClock:
+    """Each reading 1 ms after the one before: how long a loop spun is how often it read."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.reads = 0
+
+    def __call__(self) -> float:
+        self.t += 0.001
+        self.reads += 1
+        return self.t
 
 
 def test_a_lockstep_vehicle_stops_spinning_for_a_while_after_a_wait_outlasts_its_spin():
     """A peer that does not answer within ``lockstep_spin_s``: that wait spins, then the
-    next SPIN_BACKOFF_WAITS waits sleep at once (a starved peer gets the CPU back)."""
+    next SPIN_BACKOFF_WAITS waits do not spin at all (a starved peer gets the CPU back),
+    then waits spin again."""
     vehicle = Vehicle(load_airframe("sih-quadx"))
     config = SitlWireConfig(api_local_port=0, gcs_local_port=0, api_port=9, gcs_port=9,
                             lockstep=True, lockstep_spin_s=0.005)  # fmt: skip
-    with SitlServer(vehicle, config) as server:
+    clock = _TickingClock()
+    with SitlServer(vehicle, config, clock=clock) as server:
         server.tick()
-        now = time.monotonic()
-        server.gate.start_wait(now)
-        assert server._spin_for_answer(now) is False  # nothing came within 5 ms
-        assert time.monotonic() - now >= 0.005
-        backoff_start = time.monotonic()
-        for _ in range(SPIN_BACKOFF_WAITS):
+
+        def spun_reads() -> int:
             server.gate.end_wait()
-            t0 = time.monotonic()
-            server.gate.start_wait(t0)
-            assert server._spin_for_answer(t0) is False
-        # spinning, these waits would take 50 x 5 ms; without, microseconds each
-        assert time.monotonic() - backoff_start < 0.1
-        server.gate.end_wait()
-        t0 = time.monotonic()
-        server.gate.start_wait(t0)
-        assert server._spin_for_answer(t0) is False
-        assert time.monotonic() - t0 >= 0.005  # spins again once the backoff is over
+            now = clock()
+            server.gate.start_wait(now)
+            before = clock.reads
+            assert server._spin_for_answer(now) is False  # nothing comes from port 9
+            return clock.reads - before
+
+        assert spun_reads() >= 4  # spun until 5 ms after the wait began
+        assert [spun_reads() for _ in range(SPIN_BACKOFF_WAITS)] == [0] * SPIN_BACKOFF_WAITS
+        assert spun_reads() >= 4  # spins again once the backoff is over
 
 
 def test_lockstep_gate_waits_for_an_echo_of_the_awaited_tick():

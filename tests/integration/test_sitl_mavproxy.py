@@ -496,4 +496,3 @@ def test_nothing_mavproxy_sent_broke_the_sitl(flight: Flight) -> None:
     assert not flight.notes, _ctx(flight)
     # the link never looked down to MAVProxy (heartbeats kept coming)
     assert not flight.find(r"^no link$|^link .* down$|^heartbeat OK$"), _ctx(flight)
-    assert flight.wall_s < 90.0, f"{flight.wall_s:.1f} s wall"

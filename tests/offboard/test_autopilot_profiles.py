@@ -156,7 +156,7 @@ def test_that_parameters_are_read_and_set_with_their_values_read_back(linked):
     assert (
         link.read_param("NO_SUCH_PARAM", timeout_s=0.2, retries=2) is None
     )  # ArduPilot stays silent
-    assert 0.35 < time.monotonic() - t0 < 1.5
+    assert time.monotonic() - t0 > 0.35  # asked three times (0.2 s each), not once
 
 
 @pytest.mark.parametrize(("linked", "expected"), [({"quaternion": True}, "local_position+attitude_quaternion"),

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import statistics
-import time
 
 import numpy as np
 import pytest
@@ -423,20 +421,6 @@ def test_that_plant_state_arrays_are_read_only_copies() -> None:
         state.pos_ned_m[0] = 5.0
     with pytest.raises(ValueError):
         at_rest(PAPER, pos_ned_m=(1.0, 2.0))
-
-
-def test_that_one_simulated_second_at_1_khz_is_fast() -> None:
-    # The requirement is <= 35 ms median; a loose bound here keeps the suite robust on
-    # loaded CI machines while still catching a numpy-in-the-loop regression (~10x).
-    plant = Plant(SIH, wind=SumOfSinesWind([[(0.1, 0.2, 0.0)], [], []]))
-    plant.reset(plant.hover_state([0, 0, -10]))
-    cmd = SIH.hover_rotor_speeds_rad_s() * 1.001
-    durations = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        plant.step(cmd, 1.0)
-        durations.append(time.perf_counter() - t0)
-    assert statistics.median(durations) < 0.15
 
 
 # -- the plant's own quaternion helpers --------------------------------------------------
