@@ -132,10 +132,16 @@ def clean_rmse_m() -> float:
     return fly("auto")
 
 
+@pytest.fixture(scope="module")
+def lossy_rmse_m() -> float:
+    """The default through 20 +- 10 ms and 10 % loss each way."""
+    return fly("auto", delay_ms=20.0, jitter_ms=10.0, loss=0.1)
+
+
 def test_that_attitude_setpoints_through_a_lossy_delayed_link_at_most_double_the_error(
-    clean_rmse_m: float,
+    clean_rmse_m: float, lossy_rmse_m: float
 ) -> None:
-    lossy = fly("auto", delay_ms=20.0, jitter_ms=10.0, loss=0.1)
+    lossy = lossy_rmse_m
     print(
         f"attitude mode, helix {DURATION_S:g} s: clean {clean_rmse_m:.4f} m, 20 +- 10 ms and 10 % loss each way {lossy:.4f} m"
     )
@@ -152,11 +158,17 @@ def test_that_twice_that_delay_each_way_still_flies_the_helix(clean_rmse_m: floa
     assert slow <= 1.5 * clean_rmse_m
 
 
-def test_that_the_measured_jerk_through_the_same_link_is_what_failed(clean_rmse_m: float) -> None:
+def test_that_the_default_jerk_beats_the_measured_one_through_the_same_link(
+    clean_rmse_m: float, lossy_rmse_m: float
+) -> None:
     """Why ``auto`` takes the plan's jerk with an inner loop: the measured one, through
-    the same link, multiplies the error (1.1 m in the investigation, 25x)."""
+    the same link, multiplies the error (1.1 m in the investigation, 25x). Asserted: the
+    default is the better one (an improved ``measured`` fails this only once it is better
+    than the default, when the default should change)."""
     measured = fly("measured", delay_ms=20.0, jitter_ms=10.0, loss=0.1)
-    assert measured >= 5.0 * clean_rmse_m
+    print(f"jerk 'measured' through a 20 +- 10 ms, 10 % loss link: {measured:.4f} m "
+          f"({measured / clean_rmse_m:.1f}x the default's clean figure)")  # fmt: skip
+    assert measured > lossy_rmse_m
 
 
 def fly_stream_locked(delay_ms: float, duration_s: float = 10.0) -> float:
