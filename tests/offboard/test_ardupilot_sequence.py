@@ -29,6 +29,8 @@ from offboard.telemetry import StateEstimator
 from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
 from tests.helpers.ports import free_udp_ports
 
+pytestmark = pytest.mark.integration  # over loopback UDP
+
 REPO = Path(__file__).resolve().parents[2]
 HOVER = controller_model(load_airframe("sih-quadx")).hover_thrust_normalized
 TAKEOFF_M = 1.5

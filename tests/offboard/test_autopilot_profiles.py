@@ -145,6 +145,7 @@ def linked(request) -> Iterator[tuple[MavLink, ArduCopterLike]]:
 
 
 @pytest.mark.parametrize("linked", [{"guid_options": 1, "hover_thrust": 0.37}], indirect=True)
+@pytest.mark.integration  # over loopback UDP
 def test_that_parameters_are_read_and_set_with_their_values_read_back(linked):
     link, vehicle = linked
     assert link.read_param("GUID_OPTIONS") == 1.0
@@ -162,6 +163,7 @@ def test_that_parameters_are_read_and_set_with_their_values_read_back(linked):
 @pytest.mark.parametrize(("linked", "expected"), [({"quaternion": True}, "local_position+attitude_quaternion"),
                                                  ({"quaternion": False}, "local_position+attitude")],
                          indirect=["linked"])  # fmt: skip
+@pytest.mark.integration  # over loopback UDP
 def test_that_the_state_pair_is_asked_without_odometry_and_falls_back_to_euler_attitude(
     linked, expected
 ):

@@ -26,6 +26,8 @@ from offboard.link import (
 )
 from offboard.telemetry import StateEstimator
 
+pytestmark = pytest.mark.integration  # over loopback UDP
+
 
 class ScriptedVehicle:
     """A UDP socket that speaks as system 1 / component 1 (a PX4 autopilot)."""

@@ -273,6 +273,7 @@ def _counts(link: MavLink) -> Counter[LinkEvent]:
     return Counter({k: v for k, v in link.counters.items() if v})
 
 
+@pytest.mark.integration  # over loopback UDP
 @SETTINGS
 @given(datagrams=st.lists(st.one_of(mutated(), telemetry_frames), min_size=1, max_size=8))
 def test_that_poll_never_raises_and_every_state_it_yields_is_plausible(
@@ -319,6 +320,7 @@ def whole_frame(draw: st.DrawFn) -> tuple[bytes, dict[LinkEvent, int]]:
     return junk + bytes(good), {LinkEvent.BAD_DATA: 1, LinkEvent.MESSAGE: 1}
 
 
+@pytest.mark.integration  # over loopback UDP
 @SETTINGS
 @given(frames=st.lists(whole_frame(), min_size=1, max_size=8))
 def test_that_whole_frames_from_the_vehicle_are_counted_one_each(
@@ -345,6 +347,7 @@ def test_that_whole_frames_from_the_vehicle_are_counted_one_each(
         w.close()
 
 
+@pytest.mark.integration  # over loopback UDP
 def test_that_the_vehicles_heartbeat_pins_its_system_id_and_other_systems_are_not_heard(
     wire: Wire,
 ) -> None:
@@ -368,6 +371,7 @@ STRANGER_DATAGRAMS = [
 ]
 
 
+@pytest.mark.integration  # over loopback UDP
 def test_that_datagrams_from_a_stranger_are_counted_as_foreign_and_never_heard(wire: Wire) -> None:
     before = _counts(wire.link)
     for datagram in STRANGER_DATAGRAMS:
@@ -378,6 +382,7 @@ def test_that_datagrams_from_a_stranger_are_counted_as_foreign_and_never_heard(w
     assert added == Counter({LinkEvent.FOREIGN_ADDRESS: len(STRANGER_DATAGRAMS)})
 
 
+@pytest.mark.integration  # over loopback UDP
 def test_that_a_cut_frame_does_not_swallow_the_vehicles_next_datagram(wire: Wire) -> None:
     odometry = packed(ml.MAVLink_odometry_message(
         2_000_000, 1, 1, 1.0, 2.0, -3.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -389,6 +394,7 @@ def test_that_a_cut_frame_does_not_swallow_the_vehicles_next_datagram(wire: Wire
     assert len(states) == 1 and states[0].time_boot_ms == 2000
 
 
+@pytest.mark.integration  # over loopback UDP
 def test_that_a_stranger_does_not_receive_our_setpoints(wire: Wire) -> None:
     wire.send(b"hello", stranger=True)
     wire.drain()
