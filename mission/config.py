@@ -109,7 +109,7 @@ class StartSpec:
 
 @dataclass(frozen=True)
 class InnerLoopSpec:
-    """First-order model of the autopilot's own attitude and rate loops (design note,
+    """First-order model of the autopilot's own attitude and rate loops (docs/math.md,
     last section): the controller predicts with it instead of assuming instant response."""
 
     model_lag: bool = True

@@ -1,7 +1,7 @@
 """Identification of the autopilot's inner loop: a first-order response with a dead time,
 ``y(t) = 1 - exp(-(t - delay) / tau)`` for ``t > delay``, fitted to measured steps.
 
-The controller predicts with the time constants (design note, last section); `flmpc
+The controller predicts with the time constants (docs/math.md, last section); `flmpc
 identify` flies the steps (:class:`StepTestPilot`) and writes what this module fits.
 """
 

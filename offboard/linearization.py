@@ -1,4 +1,4 @@
-"""Feedback linearization of the quadrotor with dynamic extension (design note, section
+"""Feedback linearization of the quadrotor with dynamic extension (docs/math.md, section
 "Dynamic extension and feedback linearisation").
 
 Outputs ``y = [x, y, z, psi]``; thrust ``U1`` is delayed by two controller integrators
@@ -169,7 +169,7 @@ def inverse(lin: Linearized, V: Vec, model: VehicleModel) -> tuple[float, Vec]:
 
 
 def chain_matrices() -> tuple[Vec, Vec, Vec]:
-    """Continuous ``W_dot = A W + B V + Bd d`` (design note, paper (15) and (28))."""
+    """Continuous ``W_dot = A W + B V + Bd d`` (docs/math.md, paper (15) and (28))."""
     A = np.zeros((W_SIZE, W_SIZE))
     B = np.zeros((W_SIZE, V_SIZE))
     Bd = np.zeros((W_SIZE, 3))

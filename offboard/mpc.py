@@ -1,4 +1,4 @@
-"""Condensed linear MPC on the feedback-linearized chains (design note, section "MPC").
+"""Condensed linear MPC on the feedback-linearized chains (docs/math.md, section "MPC").
 
 Prediction over ``p`` steps of ``T`` (exact zero-order-hold discretisation):
 

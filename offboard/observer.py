@@ -2,7 +2,7 @@
 
     gamma_dot = -L Bd (gamma + L W) - L (A W + B V),     d_hat = gamma + L W
 
-With ``L = l Bd^T`` (design note) the estimation error obeys ``e_dot = -l e + d_dot``:
+With ``L = l Bd^T`` (docs/math.md) the estimation error obeys ``e_dot = -l e + d_dot``:
 a first-order estimate of the wind acceleration with bandwidth ``l`` rad/s per axis.
 Substituting ``L W = l v`` and ``L (A W + B V) = l a_nominal`` gives
 ``d_hat_dot = l (v_dot - a_nominal - d_hat)``; it is discretised exactly over a sample

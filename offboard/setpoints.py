@@ -4,7 +4,7 @@ The autopilot closes its own attitude and rate loops, so the thrust and torques 
 control step cannot be sent as they are (except to an actuator-level interface). The
 controller's own rigid-body model is propagated ``lead_s`` ahead with the step's torque
 held: that gives the attitude and body rates the law expects the vehicle to have then,
-which is what an attitude or rate setpoint asks for (design note, "From the law to
+which is what an attitude or rate setpoint asks for (docs/math.md, "From the law to
 MAVLink setpoints" and "Through an autopilot's inner loop").
 
 Normalisation (one place, :func:`normalize_thrust` and :func:`normalize_torque`):
