@@ -13,7 +13,6 @@ command line, so ``ps`` does not show it.
 from __future__ import annotations
 
 import argparse
-import ast
 import contextlib
 import math
 import os
@@ -45,7 +44,12 @@ from mission.signing import (
     start_timestamp,
     write_timestamp_file,
 )
-from mission.sitl_launch import DEFAULT_LOCKSTEP_PERIOD_S, REALTIME_STEP_S, choose_control_rate
+from mission.sitl_launch import (
+    DEFAULT_LOCKSTEP_PERIOD_S,
+    REALTIME_STEP_S,
+    choose_control_rate,
+    read_counters_file,
+)
 from mission.status_line import StatusLine
 from mission.trajectories import Relative
 from offboard import frames
@@ -67,6 +71,7 @@ RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an ans
 # without sleeping this long before it sleeps (`--lockstep-spin`; docs/lockstep.md)
 RUN_LOCKSTEP_SPIN_S = 0.001
 TRUTH_FILE = "truth.csv"
+SITL_COUNTERS_FILE = "sitl-counters.json"  # the SITL child's wire counters, written at its exit
 FLMPC = "flmpc"
 BASELINE = "px4-position"
 
@@ -358,6 +363,7 @@ def sitl_child(
     *,
     lockstep: bool,
     signing_key: SigningKey | None,
+    counters_path: Path | None = None,
     environ: dict[str, str] | None = None,
     sensor_noise: bool = False,
     lockstep_spin_s: float = 0.0,
@@ -379,6 +385,8 @@ def sitl_child(
         # deterministic. A dead peer is the offboard process's own link-loss check.
         cmd += ["--lockstep", "--lockstep-timeout", f"{RUN_LOCKSTEP_TIMEOUT_S:g}",
                 "--lockstep-spin", f"{lockstep_spin_s:g}"]  # fmt: skip
+    if counters_path is not None:
+        cmd += ["--counters-file", str(counters_path)]
     if sensor_noise:
         cmd.append("--sensor-noise")
     if seed is not None:  # the vehicle's sensor noise and its gusts (campaign draws)
@@ -393,18 +401,6 @@ def sitl_child(
         env[CHILD_KEY_ENV] = signing_key.as_hex()
         cmd += ["--signing-key-env", CHILD_KEY_ENV]
     return cmd, env
-
-
-def sitl_counters(log_text: str) -> dict[str, int] | None:
-    """The counters the SITL printed when it stopped (its last 'stopped at' line)."""
-    for line in reversed(log_text.splitlines()):
-        if "stopped at t =" in line and "{" in line:
-            try:
-                counters = ast.literal_eval(line[line.index("{") :])
-            except (ValueError, SyntaxError):
-                return None
-            return counters if isinstance(counters, dict) else None
-    return None
 
 
 def _check_sitl_physics_rate(mission: Mission, path: Path, lockstep: bool) -> None:
@@ -473,6 +469,8 @@ def run_with_sitl(
             initial_timestamp=start_timestamp(signing_timestamp_file),
         )  # fmt: skip
     log_path = out_dir / "sitl.log"
+    counters_path = out_dir / SITL_COUNTERS_FILE
+    counters_path.unlink(missing_ok=True)  # a resumed directory's old run says nothing of this one
     log = log_path.open("w")
     children: list[subprocess.Popen[bytes]] = []
 
@@ -485,7 +483,7 @@ def run_with_sitl(
         assert link.local_port is not None  # a udpin link
         cmd, env = sitl_child(
             mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
-            sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s, vehicle_airframe=vehicle,
+            counters_path=counters_path, sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s, vehicle_airframe=vehicle,
             seed=seed,
         )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
@@ -502,7 +500,7 @@ def run_with_sitl(
                 sitl.wait()
 
     def against_truth(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
-        summary["sitl_counters"] = sitl_counters(log_path.read_text(errors="replace"))
+        summary["sitl_counters"] = read_counters_file(counters_path)
         if truth_path.exists() and process.log.steps:
             summary = truth_summary(truth_path, process, summary)
         return summary

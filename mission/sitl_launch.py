@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import os
 import signal
@@ -179,6 +180,12 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
         help="the true state for the loops and the telemetry, whatever the airframe sets",
     )
     p.add_argument("--truth-log", type=Path, metavar="PATH", help="CSV of the true state")
+    p.add_argument(
+        "--counters-file",
+        type=Path,
+        metavar="PATH",
+        help="at exit, write the wire counters (drops, signing, lockstep) there as JSON",
+    )
     p.add_argument(
         "--duration",
         type=float,
@@ -418,7 +425,29 @@ def run_sitl(args: argparse.Namespace) -> int:
             write_timestamp_file(timestamp_file, server.signing_timestamp)
     counts = {str(k): v for k, v in sorted(server.counters.items())}
     print(f"flmpc sitl: stopped at t = {server.t_us / 1e6:.3f} s; {counts}", file=sys.stderr)
+    if args.counters_file is not None:
+        write_counters_file(args.counters_file, server.t_us / 1e6, counts)
     return 0
+
+
+def write_counters_file(path: Path, t_s: float, counters: dict[str, int]) -> None:
+    """``{"t_s": ..., "counters": {...}}``, replaced whole (a reader never sees half)."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps({"t_s": t_s, "counters": counters}, indent=1) + "\n")
+    partial.replace(path)
+
+
+def read_counters_file(path: Path) -> dict[str, int] | None:
+    """The counters a SITL wrote with ``--counters-file``; None if it wrote none (it was
+    killed) or the file is not its."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    counters = data.get("counters") if isinstance(data, dict) else None
+    if not isinstance(counters, dict):
+        return None
+    return {str(k): int(v) for k, v in counters.items() if isinstance(v, int)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

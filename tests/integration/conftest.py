@@ -6,7 +6,6 @@ next to a PX4 or SITL on the default ports. Every wait is bounded.
 
 from __future__ import annotations
 
-import ast
 import os
 import signal
 import subprocess
@@ -25,6 +24,7 @@ from pymavlink import mavutil
 
 from mission.scheduling import use_realtime_priority
 from mission.schema import ConfigError
+from mission.sitl_launch import read_counters_file
 from tests.helpers.ports import free_udp_ports
 
 REPO = Path(__file__).resolve().parents[2]
@@ -41,6 +41,7 @@ class SitlProcess:
     api_local_port: int
     gcs_local_port: int
     stderr_path: Path
+    counters_path: Path
     stopped: bool = False
 
     def stop(self, timeout_s: float = 10.0) -> str:
@@ -57,12 +58,12 @@ class SitlProcess:
         return self.stderr_path.read_text(encoding="utf-8", errors="replace")
 
     def counters(self) -> dict[str, int]:
-        """The counters the SITL printed when it stopped (call ``stop`` first)."""
-        text = self.stderr_path.read_text(encoding="utf-8", errors="replace")
-        for line in reversed(text.splitlines()):
-            if "stopped at t =" in line:
-                return dict(ast.literal_eval(line[line.index("{") :]))
-        raise AssertionError(f"SITL printed no counters:\n{text}")
+        """The counters the SITL wrote when it stopped (``--counters-file``; call ``stop``
+        first)."""
+        counters = read_counters_file(self.counters_path)
+        if counters is None:
+            raise AssertionError(f"SITL wrote no counters:\n{self.stop()}")
+        return counters
 
 
 def launch_sitl(
@@ -73,18 +74,19 @@ def launch_sitl(
     caller stops it (``start_sitl`` does for a test; module fixtures call ``stop``)."""
     api, gcs, api_local, gcs_local = free_udp_ports(4)
     stderr_path = out_dir / f"{name}.stderr"
+    counters_path = out_dir / f"{name}-counters.json"
     args = [
         sys.executable, "-m", "mission.sitl_launch",
         "--api-port", str(api), "--gcs-port", str(gcs),
         "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
-        *extra,
+        "--counters-file", str(counters_path), *extra,
     ]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with stderr_path.open("w") as err:
         proc = subprocess.Popen(
             args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
         )
-    sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path)
+    sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path, counters_path)
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline and proc.poll() is None:
         if "flmpc sitl:" in stderr_path.read_text(errors="replace"):

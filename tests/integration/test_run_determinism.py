@@ -24,6 +24,8 @@ def test_that_two_runs_of_a_mission_write_identical_truth_logs(tmp_path: Path) -
         assert code == 0, summary
         logs.append((tmp_path / name / "truth.csv").read_bytes().splitlines())
         counters.append((summary["sitl_counters"], summary["link"]["counters"]))
+        # the SITL child's own count of what it read, from the file it writes at exit
+        assert summary["sitl_counters"]["message"] > 1000, summary["sitl_counters"]
     assert len(logs[0]) > 1000  # arming, takeoff, 4 s of helix, landing: 100 rows a second
     first_difference = next(
         (k for k, (a, b) in enumerate(zip(*logs, strict=False)) if a != b), None

@@ -63,3 +63,19 @@ def test_that_flmpc_run_spins_in_lockstep_only_with_a_cpu_for_each_process(
     monkeypatch.setattr(offboard_run.os, "sched_getaffinity", lambda pid: {0}, raising=False)
     assert offboard_run._lockstep_spin(None) == 0.0  # one CPU: the spinner would hold it
     assert offboard_run._lockstep_spin(0.002) == 0.002
+
+
+def test_that_the_sitl_counters_file_round_trips_and_a_missing_or_foreign_one_reads_none(
+    tmp_path: Path,
+) -> None:
+    from mission.sitl_launch import read_counters_file, write_counters_file
+
+    path = tmp_path / "sitl-counters.json"
+    assert read_counters_file(path) is None  # a killed SITL wrote none
+    write_counters_file(path, 12.5, {"message": 1200, "bad_data": 0})
+    assert read_counters_file(path) == {"message": 1200, "bad_data": 0}
+    assert not path.with_name(path.name + ".partial").exists()
+    path.write_text("[1, 2]")
+    assert read_counters_file(path) is None
+    path.write_text("not json")
+    assert read_counters_file(path) is None
