@@ -60,7 +60,8 @@ CASES: dict[str, dict[str, Any]] = {
     "motor-0.5": {"vehicle_mismatch": {"motor_time_constant_scale": 0.5}},
     "motor-3": {"vehicle_mismatch": {"motor_time_constant_scale": 3.0}},
 }
-FLIGHTS = (("flmpc", "attitude"), ("flmpc", "rates"), ("px4-position", "attitude"))
+MODES = ("attitude", "rates", "torque")
+BASELINE = ("px4-position", "attitude")  # the vehicle's own cascade: the mode is not the law's
 
 
 def _mission_file(case: str, estimate_from: str, folder: Path) -> Path:
@@ -116,8 +117,14 @@ def main() -> int:
     parser.add_argument("--cases", nargs="*", choices=sorted(CASES), default=list(CASES))
     parser.add_argument("--estimate-from", choices=("vehicle", "file"), default="vehicle")
     parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument(
+        "--modes", nargs="*", choices=MODES, default=["attitude", "rates"],
+        help="the FL-MPC's setpoint modes (torque: the bundled SITL's actuator setpoints)",
+    )  # fmt: skip
     args = parser.parse_args()
-    flights = [f for f in FLIGHTS if not (args.no_baseline and f[0] != "flmpc")]
+    flights = [("flmpc", mode) for mode in args.modes]
+    if not args.no_baseline:
+        flights.append(BASELINE)
     with tempfile.TemporaryDirectory() as root:
         jobs = [
             (c, ctl, m, args.duration, args.estimate_from, root)
@@ -136,7 +143,7 @@ def main() -> int:
         hover = "-" if r["hover_error"] is None else f"{100 * r['hover_error']:+.2f}%"
         print(f"{r['case']:16} {r['controller']:13} {r['mode']:9} {r['exit']:>4} {_fmt(r['rmse'], '9.4f')} "
               f"{_fmt(r['after10'], '9.4f')} {_fmt(r['max'], '8.3f')} {hover:>9}")  # fmt: skip
-    for mode in ("attitude", "rates"):
+    for mode in args.modes:
         own = [r for r in rows if r["controller"] == "flmpc" and r["mode"] == mode]
         figures = [r["rmse"] for r in own if r["rmse"] is not None]
         failed = [r["case"] for r in own if r["exit"] != 0]
