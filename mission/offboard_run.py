@@ -79,6 +79,7 @@ def _offboard_config(
     quiet_streams: bool,
     set_thrust_option: bool = False,
     lockstep_spin_s: float = 0.0,
+    position_timeout_s: float | None = None,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
@@ -102,6 +103,7 @@ def _offboard_config(
         quiet_unused_streams=quiet_streams,
         set_thrust_option=set_thrust_option,
         lockstep_spin_s=lockstep_spin_s,
+        position_timeout_s=position_timeout_s,
         hover_thrust=mission.controller.hover_thrust,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
@@ -128,6 +130,7 @@ def run_offboard(
     autopilot: str = "auto",
     set_guid_options: bool = False,
     lockstep_spin_s: float = 0.0,
+    position_timeout_s: float | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -141,7 +144,8 @@ def run_offboard(
     (``run`` adds the figures against the SITL's truth log). ``autopilot``: "auto" (from
     the vehicle's heartbeat), "px4" or "ardupilot" (``offboard.autopilot``);
     ``set_guid_options`` sets ArduPilot's GUID_OPTIONS thrust bit instead of refusing
-    (``docs/ardupilot.md``)."""
+    (``docs/ardupilot.md``); ``position_timeout_s`` (``--position-timeout``): the wait
+    for the vehicle's first position, wall seconds (default: the autopilot profile's)."""
     status = StatusLine(sys.stderr)
 
     def say_on_stderr(text: str) -> None:
@@ -157,8 +161,9 @@ def run_offboard(
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
     profile = profile_named(autopilot)  # ValueError before anything opens
     cfg = _offboard_config(
-        mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s
-    )
+        mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s,
+        position_timeout_s,
+    )  # fmt: skip
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
@@ -241,6 +246,11 @@ def _hover_summary(process: OffboardProcess, file_hover: float, mission: Mission
         "param": process.profile.hover_thrust_param,
         "file": file_hover,
         "vehicle": process.hover_thrust_param_value,  # None: not read (or not airborne)
+        # what was read (ArduPilot: again a second later) and whether it was taken as the
+        # vehicle's (not a default, not still being learned)
+        "vehicle_reads": process.hover_thrust_param_reads,
+        "vehicle_trusted": process.hover_thrust_param_value is not None
+        and process.hover_thrust_param_doubt is None,
         "start": process.hover_thrust_start,
         "estimated": None if estimator is None else estimator.hover,
         "estimated_at_10s": float(at_10s[0]) if at_10s.size else None,
@@ -599,6 +609,7 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
         "vehicle and read it back, instead of refusing to fly without it",
     )
+    add_position_timeout_argument(off)
     off.add_argument(
         "--quiet-streams",
         action="store_true",
@@ -638,6 +649,22 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     run.set_defaults(handler=run_run_command)
 
 
+def add_position_timeout_argument(p: argparse.ArgumentParser) -> None:
+    """``--position-timeout`` (``flmpc offboard`` and ``flmpc identify``)."""
+    p.add_argument(
+        "--position-timeout",
+        type=float,
+        metavar="S",
+        help="wait this long (wall seconds) for the vehicle's first position (default: PX4 10, "
+        "ArduPilot 90: its EKF sends none until it uses GPS, ~42 s after a SITL starts)",
+    )
+
+
+def check_position_timeout(value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and 0 < value <= 3600):
+        raise ConfigError("--position-timeout", value, "0 < timeout <= 3600 s")
+
+
 def _lockstep_spin(requested: float | None) -> float:
     """``--lockstep-spin``, or the default: spinning needs a CPU for each process (on one,
     the spinner would hold the CPU its peer needs to answer)."""
@@ -658,6 +685,7 @@ def _check_args(args: argparse.Namespace) -> None:
         math.isfinite(args.duration) and 0 < args.duration <= 7200
     ):
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
+    check_position_timeout(getattr(args, "position_timeout", None))
     spin = getattr(args, "lockstep_spin", None)
     if spin is not None and not (math.isfinite(spin) and 0.0 <= spin <= MAX_LOCKSTEP_SPIN_S):
         raise ConfigError("--lockstep-spin", spin, f"0 <= spin <= {MAX_LOCKSTEP_SPIN_S:g} s")
@@ -733,6 +761,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         duration_s=args.duration, controller=args.controller, signing=signing,
         signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
         autopilot=args.autopilot, set_guid_options=args.set_guid_options,
+        position_timeout_s=args.position_timeout,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {url} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)

@@ -21,8 +21,11 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 PX4_OFFBOARD = 6 << 16
 PX4_AUTO_LOITER = 4 << 16 | 3 << 24
 PX4_AUTO_TAKEOFF = 4 << 16 | 2 << 24
+PX4_AUTO_LAND = 4 << 16 | 6 << 24
 # ArduCopter custom_mode: the mode number
+COPTER_STABILIZE = 0
 COPTER_GUIDED = 4
+COPTER_RTL = 6
 COPTER_LOITER = 5
 COPTER_LAND = 9
 COPTER_BRAKE = 17
@@ -40,6 +43,8 @@ class AutopilotProfile:
     hold_mode: int  # after the trajectory, while airborne
     hold_mode_name: str
     land_mode: int | None  # None: MAV_CMD_NAV_LAND (PX4 switches to AUTO.LAND itself)
+    # (custom_mode, name) of the modes the end of a flight may show, for its messages
+    mode_names: tuple[tuple[int, str], ...]
     # "px4_auto": NAV_TAKEOFF (AMSL altitude) from any mode, done in AUTO.LOITER; the fly
     # mode is entered afterwards. "guided": the fly mode before arming, NAV_TAKEOFF in it
     # (altitude above home), done when the height is reached in the fly mode.
@@ -54,11 +59,31 @@ class AutopilotProfile:
     # (parameter, bit) that must be set for SET_ATTITUDE_TARGET.thrust to be a thrust
     thrust_option: tuple[str, int] | None
     hover_thrust_param: str | None  # read and compared with the airframe model
+    # whether the autopilot learns it in flight (0: off), and its default values: a
+    # default, or a value that moves between two reads, is not taken (vehicle_checks)
+    hover_learn_param: str | None
+    hover_param_defaults: tuple[float, ...]
+    # ATC_ANGLE_BOOST: on, the thrust of an attitude setpoint is divided by the cosine of
+    # its tilt; the process then sends thrust x cos(tilt)
+    angle_boost_param: str | None
+    # the GCS failsafe that lands the vehicle when the offboard process dies: its enable
+    # parameter, the ground station id parameter (and the older name), its upper bound
+    gcs_failsafe_params: tuple[str, str, str, str] | None
     hover_thrust_note: str  # added to a disagreement warning: how the autopilot sets it
     arm_window_s: float  # keep retrying arming this long (vehicle time) after the first try
     arm_hint: str  # added to the message when arming stays denied
+    # wall seconds to wait for the first position (OffboardConfig.position_timeout_s
+    # overrides), and why it may take long (said while waiting)
+    position_wait_s: float
+    position_hint: str
     link_loss_mode: int | None  # asked for once when telemetry goes stale in flight
     lockstep: bool  # can run lockstep with us (the bundled SITL)
+
+    def mode_name(self, custom_mode: int | None) -> str:
+        """The name of a mode the sequence uses, else its number."""
+        if custom_mode is None:
+            return "unknown mode"
+        return dict(self.mode_names).get(custom_mode, f"custom mode {custom_mode}")
 
     def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE params 1-3 for ``custom_mode``."""
@@ -79,27 +104,41 @@ class AutopilotProfile:
 PX4 = AutopilotProfile(
     name="px4", fly_mode=PX4_OFFBOARD, fly_mode_name="OFFBOARD",
     hold_mode=PX4_AUTO_LOITER, hold_mode_name="AUTO.LOITER", land_mode=None,
+    mode_names=((PX4_OFFBOARD, "OFFBOARD"), (PX4_AUTO_LOITER, "AUTO.LOITER"), (PX4_AUTO_LAND, "AUTO.LAND"),
+                (PX4_AUTO_TAKEOFF, "AUTO.TAKEOFF")),
     takeoff="px4_auto", setpoints_before_switch=True, request_odometry=True,
     custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=("attitude", "rates", "torque"),
-    thrust_option=None, hover_thrust_param="MPC_THR_HOVER",
+    thrust_option=None, hover_thrust_param="MPC_THR_HOVER", hover_learn_param=None,
+    hover_param_defaults=(), angle_boost_param=None,
+    gcs_failsafe_params=None,  # PX4's offboard-loss failsafe (COM_OBL_RC_ACT) acts on a dead stream
     hover_thrust_note="MPC_THR_HOVER is the airframe's setting (PX4's hover-thrust estimator "
     "works from it in flight)",
-    arm_window_s=0.0, arm_hint="", link_loss_mode=None,  # PX4's offboard-loss failsafe flies
+    arm_window_s=0.0, arm_hint="", position_wait_s=10.0, position_hint="",
+    link_loss_mode=None,  # PX4's offboard-loss failsafe flies
     lockstep=True,
 )  # fmt: skip
 
 ARDUPILOT = AutopilotProfile(
     name="ardupilot", fly_mode=COPTER_GUIDED, fly_mode_name="GUIDED",
     hold_mode=COPTER_BRAKE, hold_mode_name="BRAKE", land_mode=COPTER_LAND,
+    mode_names=((COPTER_GUIDED, "GUIDED"), (COPTER_LOITER, "LOITER"), (COPTER_LAND, "LAND"),
+                (COPTER_BRAKE, "BRAKE"), (COPTER_RTL, "RTL"), (COPTER_STABILIZE, "STABILIZE")),
     takeoff="guided", setpoints_before_switch=False, request_odometry=False,
     custom_mode_mask=0xFFFFFFFF, mode_encoding="number",
     setpoint_modes=("attitude", "rates"),  # no SET_ACTUATOR_CONTROL_TARGET in GUIDED
     thrust_option=("GUID_OPTIONS", 8), hover_thrust_param="MOT_THST_HOVER",
-    hover_thrust_note="MOT_THST_HOVER is learned in flight (about 10 s time constant), so this "
-    "early value may still move",
+    hover_thrust_note="MOT_THST_HOVER is what ArduCopter learned in a level hover (MOT_HOVER_LEARN)",
+    hover_learn_param="MOT_HOVER_LEARN",
+    hover_param_defaults=(0.35, 0.39),  # the firmware's default, the SITL's copter.parm
+    angle_boost_param="ATC_ANGLE_BOOST",
+    gcs_failsafe_params=("FS_GCS_ENABLE", "MAV_GCS_SYSID", "SYSID_MYGCS", "MAV_GCS_SYSID_HI"),
     # measured on ArduCopter SITL: "Need Position Estimate" for 31-37 s after start
     arm_window_s=60.0,
     arm_hint="ArduPilot refuses arming until its EKF has a position (about 35 s after a SITL starts)",
+    # measured on ArduCopter SITL: no LOCAL_POSITION_NED until EKF3 uses GPS, 41.5-42 s
+    # after its first client connected (its clock starts then)
+    position_wait_s=90.0,
+    position_hint="ArduPilot sends no LOCAL_POSITION_NED until its EKF uses GPS (about 42 s after a SITL starts)",
     # GUIDED's own timeout (GUID_TIMEOUT) only levels the vehicle and holds its height
     link_loss_mode=COPTER_LAND,
     lockstep=False,

@@ -287,6 +287,7 @@ class MavLink:
     ) -> None:
         device, baud = mavutil_address(url)
         self.url = url
+        self.system_id = system_id  # ours: what the vehicle's GCS failsafe may watch
         self.estimator = estimator
         self.clock = clock
         self.counters: Counter[LinkEvent] = Counter()

@@ -58,6 +58,7 @@ from offboard.pilots import Pilot, PilotStep
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint
 from offboard.state import VehicleState
+from offboard.vehicle_checks import gcs_failsafe_gap, hover_param_doubt, unboosted
 
 Array = NDArray[np.float64]
 
@@ -65,6 +66,7 @@ MAV_LANDED_STATE_ON_GROUND = 1
 MAV_PARAM_TYPE_INT32 = 6
 SPIN_BACKOFF_POLLS = 50  # lockstep flight: polls without spinning after one the spin missed
 HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
+POSITION_PROGRESS_S = 10.0  # wall: a line this often while waiting for the first position
 
 
 class ExitCode(enum.IntEnum):
@@ -114,11 +116,13 @@ class OffboardConfig:
     lead_s: float  # setpoint lead (offboard.setpoints.lead_time_s)
     lockstep: bool = True
     heartbeat_timeout_s: float = 10.0  # wall
-    position_timeout_s: float = 10.0  # wall
+    # wall; None: the autopilot profile's (PX4 10 s, ArduPilot 90 s: its EKF's GPS start)
+    position_timeout_s: float | None = None
     command_timeout_s: float = 1.0  # wall, per try
     command_retries: int = 3
     arm_retries: int = 5
     takeoff_timeout_s: float = 60.0  # vehicle time
+    takeoff_settled_m_s: float = 0.1  # a GUIDED takeoff is done below this speed (near the height)
     pre_offboard_stream_s: float = 0.6  # vehicle time of hover setpoints before OFFBOARD
     hold_s: float = 2.0  # vehicle time in HOLD after the trajectory
     land_timeout_s: float = 60.0  # vehicle time until disarm
@@ -328,7 +332,14 @@ class OffboardProcess:
         # None: from the vehicle's heartbeat at connect; PX4's until then
         self._profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
+        self._modes_seen: list[int | None] = []
+        self.angle_boost = False  # ArduCopter's ATC_ANGLE_BOOST: thrust sent x cos(tilt)
+        self.companion_failsafe: bool | None = (
+            None  # does a dead process end in a landing  # after the flight, as the heartbeats show them
+        )
         self.hover_thrust_param_value: float | None = None
+        self.hover_thrust_param_reads: list[float] = []  # the first, and one a second later
+        self.hover_thrust_param_doubt: str | None = None  # why it was not taken
         # what the flight starts from (offboard.hover_thrust.starting_hover): the file's
         # until the vehicle's parameter is read
         self.hover_thrust_start = model.hover_thrust_normalized
@@ -349,6 +360,9 @@ class OffboardProcess:
         elif isinstance(event, Heartbeat):
             self.heartbeat = event
             self.heartbeat_wall_s = self.clock()
+            mode = self._custom_mode()
+            if self.phase in (Phase.HOLD, Phase.LAND) and self._modes_seen[-1:] != [mode]:
+                self._modes_seen.append(mode)
         elif isinstance(event, StatusText):
             self.statustexts.append(event.text)
         elif isinstance(event, CommandAck):
@@ -576,13 +590,33 @@ class OffboardProcess:
                 retries=1,
                 on_event=self._on_event,
             )
-        if not self._wait(lambda: self.state is not None, self.cfg.position_timeout_s):
-            raise MissionAbort(ExitCode.NO_VEHICLE,
-                               f"no valid position from the vehicle within "
-                               f"{self.cfg.position_timeout_s:g} s (telemetry: {self.telemetry})")  # fmt: skip
+        self._wait_for_position()
         assert self.state is not None
         self.ground_z_m = float(self.state.pos_m[2])
         self.link.send_timesync()
+
+    def _wait_for_position(self) -> None:
+        """Up to the position timeout (wall), saying every ``POSITION_PROGRESS_S`` that it
+        still waits and why it may take long (ArduPilot: its EKF's GPS start)."""
+        timeout = self.cfg.position_timeout_s
+        timeout = self.profile.position_wait_s if timeout is None else timeout
+        start = self.clock()
+        while not self._wait(
+            lambda: self.state is not None,
+            min(POSITION_PROGRESS_S, timeout - (self.clock() - start)),
+        ):
+            waited = self.clock() - start
+            if self.stop_requested:
+                raise MissionAbort(ExitCode.INTERRUPTED, "interrupted while waiting for a position")
+            if waited >= timeout:
+                raise MissionAbort(ExitCode.NO_VEHICLE,
+                                   f"no valid position from the vehicle within {timeout:g} s (telemetry: "
+                                   f"{self.telemetry}); {self.profile.position_hint or 'is its estimator running?'} "
+                                   f"(--position-timeout S waits longer)")  # fmt: skip
+            hint = f": {self.profile.position_hint}" if self.profile.position_hint else ""
+            self.say(
+                f"waiting for a position from the vehicle: {waited:.0f} s of up to {timeout:g} s{hint}"
+            )
 
     def _choose_profile(self, heartbeat_autopilot: int) -> None:
         """The profile from the heartbeat (unless given), and what it cannot fly."""
@@ -605,12 +639,61 @@ class OffboardProcess:
                                f"{p.name} {p.fly_mode_name} takes no {self.cfg.setpoint_mode} setpoints: "
                                f"use --setpoint-mode {' or '.join(p.setpoint_modes)}")  # fmt: skip
 
-    def _read_param(self, name: str) -> float | None:
-        return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s, retries=self.cfg.command_retries,
+    def _read_param(self, name: str, retries: int | None = None) -> float | None:
+        return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s,
+                                    retries=self.cfg.command_retries if retries is None else retries,
                                     on_event=self._on_event, while_waiting=self._stream_hold)  # fmt: skip
 
     def _check_setup(self) -> None:
-        """Before arming: the profile's thrust option must be set (ArduPilot reads
+        """Before arming: the thrust option, the angle boost, the companion failsafe."""
+        self._check_thrust_option()
+        self._check_angle_boost()
+        self._check_companion_failsafe()
+
+    def _check_angle_boost(self) -> None:
+        """ArduCopter's ATC_ANGLE_BOOST (on by default) divides the thrust of GUIDED's
+        attitude setpoints by the cosine of the target tilt: on, or unreadable (then
+        taken as its default), the process sends thrust x cos(tilt) (vehicle_checks.unboosted)."""
+        name = self.profile.angle_boost_param
+        if name is None:
+            return
+        value = self._read_param(name)
+        self.angle_boost = value is None or int(value) != 0
+        if value is None:
+            self.say(f"could not read {name}: taken as on (its default); thrust sent x cos(tilt)")
+        elif self.angle_boost:
+            self.say(f"{name} = {int(value)}: {self.profile.fly_mode_name} divides the thrust by "
+                     f"cos(tilt); thrust sent x cos(tilt)")  # fmt: skip
+        else:
+            self.say(f"{name} = 0: thrust sent as the law's")
+
+    def _check_companion_failsafe(self) -> None:
+        """Warn unless the vehicle's GCS failsafe lands it when this process dies (ArduPilot
+        in GUIDED: the last setpoint for GUID_TIMEOUT, then its height held, armed, for good)."""
+        if self.profile.gcs_failsafe_params is None:
+            return
+        enable_name, sysid_name, old_sysid_name, hi_name = self.profile.gcs_failsafe_params
+        enable = self._read_param(enable_name)
+        sysid, sysid_param, high = None, sysid_name, None
+        if enable is not None and int(enable) != 0:
+            sysid = self._read_param(sysid_name)
+            if sysid is None:  # before ArduPilot 4.7 it was SYSID_MYGCS, without a range
+                sysid, sysid_param = self._read_param(old_sysid_name, retries=1), old_sysid_name
+            else:
+                high = self._read_param(hi_name, retries=1)
+        own = self.link.system_id
+        gap = gcs_failsafe_gap(enable, sysid, high, own, sysid_param)
+        self.companion_failsafe = gap is None
+        if gap is None:
+            self.say(f"{enable_name} {int(enable or 0)}: the vehicle's GCS failsafe lands it if flmpc "
+                     f"(system {own}) stops sending heartbeats")  # fmt: skip
+            return
+        self.say(f"warning: {gap}: if this process dies in flight, the vehicle flies its last setpoint "
+                 f"for GUID_TIMEOUT, then holds its height, armed, in {self.profile.fly_mode_name}; for a "
+                 f"landing set {enable_name} 5 (Land) and {sysid_param} {own} (docs/ardupilot.md)")  # fmt: skip
+
+    def _check_thrust_option(self) -> None:
+        """The profile's thrust option must be set (ArduPilot reads
         SET_ATTITUDE_TARGET.thrust as a climb rate without GUID_OPTIONS bit 3). It is
         set only when asked (``set_thrust_option``), and then read back."""
         if self.profile.thrust_option is None:
@@ -652,14 +735,20 @@ class OffboardProcess:
             return
         value = self._read_param(name)
         self.hover_thrust_param_value = value
+        self.hover_thrust_param_doubt = self._hover_param_doubt(name, value)
         model = self.model.hover_thrust_normalized
         hover = self.cfg.hover_thrust
-        self.hover_thrust_start, self.hover_thrust_start_std = starting_hover(hover, model, value)
+        taken = None if self.hover_thrust_param_doubt else value
+        self.hover_thrust_start, self.hover_thrust_start_std = starting_hover(hover, model, taken)
         flown = {"estimate": f"estimated in flight from {self.hover_thrust_start:.3f}",
                  "vehicle": f"held at {self.hover_thrust_start:.3f}",
                  "file": "held at the file's"}[hover.source]  # fmt: skip
         if value is None:
             self.say(f"warning: could not read {name}; hover thrust {flown}")
+            return
+        if self.hover_thrust_param_doubt:
+            self.say(f"{self.hover_thrust_param_doubt}: not taken as the vehicle's hover thrust; the "
+                     f"airframe file's is {model:.3f}, hover thrust {flown}")  # fmt: skip
             return
         if not plausible_hover(value) or abs(value - model) > HOVER_THRUST_TOLERANCE * model:
             self.say(f"warning: {name} {value:.3f}, the airframe file's hover thrust {model:.3f} "
@@ -671,6 +760,29 @@ class OffboardProcess:
             self.say(
                 f"{name} {value:.3f}, the airframe file's hover thrust {model:.3f}; hover thrust {flown}"
             )
+
+    def _hover_param_doubt(self, name: str, value: float | None) -> str | None:
+        """Why the hover thrust parameter just read is not the vehicle's yet (ArduPilot:
+        its default, or still being learned; offboard.vehicle_checks), None if it is. A
+        value that is not a default is read again after a second of the vehicle's own
+        level hover (GUIDED's, after the takeoff) to see whether it moves."""
+        learn_name = self.profile.hover_learn_param
+        self.hover_thrust_param_reads = [] if value is None else [value]
+        if learn_name is None or value is None:
+            return None
+        learn = self._read_param(learn_name)
+        reads = [value]
+        doubt = hover_param_doubt(name, learn, reads, self.profile.hover_param_defaults)
+        if doubt is None and not (learn is not None and int(learn) == 0):
+            t0 = self._vehicle_time_s()
+            self._wait(lambda: self._vehicle_time_s() >= t0 + 1.0, 3.0)
+            again = self._read_param(name)
+            if again is not None:
+                reads.append(again)
+                self.hover_thrust_param_value = again
+            doubt = hover_param_doubt(name, learn, reads, self.profile.hover_param_defaults)
+        self.hover_thrust_param_reads = reads
+        return doubt
 
     def _arm(self) -> None:
         self.phase = Phase.ARM
@@ -721,13 +833,22 @@ class OffboardProcess:
                                f"takeoff refused ({result_name(result)}): {self._last_text('')}")  # fmt: skip
         done_mode = self.profile.takeoff_done_mode
         near = lambda: (self._custom_mode() == done_mode  # noqa: E731
-                        and abs(self._height_m() - alt) < max(0.5, 0.1 * alt))  # fmt: skip
+                        and abs(self._height_m() - alt) < max(0.5, 0.1 * alt) and self._settled())  # fmt: skip
         if not self._wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
             if self.stop_requested:
                 raise MissionAbort(ExitCode.INTERRUPTED, "interrupted during takeoff")
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                f"takeoff to {alt:g} m not completed (height {self._height_m():.2f} m, "
                                f"mode {self._custom_mode()})")  # fmt: skip
+
+    def _settled(self) -> bool:
+        """The takeoff is over: PX4 says so by its mode (AUTO.LOITER); in GUIDED,
+        ArduCopter's takeoff is still climbing (~1 m/s) within 0.5 m of the height, and a
+        law handed a climbing vehicle overshoots: its speed must have come down."""
+        if self.profile.takeoff != "guided":
+            return True
+        assert self.state is not None
+        return float(np.linalg.norm(self.state.vel_m_s)) < self.cfg.takeoff_settled_m_s
 
     def _pre_offboard(self) -> None:
         self.phase = Phase.PRE_OFFBOARD
@@ -790,7 +911,8 @@ class OffboardProcess:
             else self.clock() - received_wall_s + self.link.one_way_latency_s()
         )
         step = self.pilot.step(local, age)
-        self.link.send_setpoint(stamp_ms, step.setpoint)
+        sent = unboosted(step.setpoint, state.q_wxyz) if self.angle_boost else step.setpoint
+        self.link.send_setpoint(stamp_ms, sent)
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
         self.log.add(local, step, latency)
@@ -808,7 +930,7 @@ class OffboardProcess:
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                f"tracking error {error:.2f} m at t = {local.t_s:.2f} s exceeds the start's "
                                f"{self.start_error_m:.2f} m by more than safety.max_tracking_error_m "
-                               f"({self.cfg.max_tracking_error_m:g} m): offboard ended, the vehicle holds and lands")  # fmt: skip
+                               f"({self.cfg.max_tracking_error_m:g} m): offboard ended")  # fmt: skip
 
     def _fly_lockstep(self) -> None:
         end = self.cfg.duration_s
@@ -1040,40 +1162,76 @@ class OffboardProcess:
             )
             self.phase = Phase.DONE
             return
+        height = (
+            self._height_m() if self.state is not None and self.ground_z_m is not None else None
+        )
         airborne = self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
-            self.state is not None and self.ground_z_m is not None and self._height_m() > 0.3
+            height is not None and height > 0.3
         )
         if self.state is not None:
             self.hold_setpoint = self._level_hover()
         self.phase = Phase.HOLD
+        self._modes_seen = []
         # Lockstep: command only on a tick not yet answered (the flight loop answered its
         # last one; a command sent now could reach the vehicle before or after its next
         # tick, depending on the wall clock: docs/lockstep.md)
         self._wait(lambda: True, 5.0)
         self._apply_state_rate()
+        done: list[str] = []
+        end_t_s = self._vehicle_time_s()
         if airborne:
-            self._set_mode(self.profile.hold_mode)
+            done.append(
+                f"{self.profile.hold_mode_name} ({result_name(self._set_mode(self.profile.hold_mode))})"
+            )
             if not self.stop_requested:
                 t0 = self.state.t_s if self.state else 0.0
                 self._wait(
                     lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.hold_s, 30.0
                 )
             if self.stop_requested and not self.cfg.land_on_stop:
+                self.say(f"{self._end_what(height, done)}; not landing (land_on_stop off)")
                 return
         self.phase = Phase.LAND
-        if airborne and self.profile.land_mode is not None:
-            self._set_mode(self.profile.land_mode)
-        elif airborne:
-            self._command(ml.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, math.nan, math.nan, math.nan))
-        else:
-            self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
+        self._land(airborne, done)
         # A high vehicle needs longer: descent at the autopilot's ~0.7 m/s, with margin.
-        height = self._height_m() if self.state is not None and self.ground_z_m is not None else 0.0
-        land_timeout = max(self.cfg.land_timeout_s, 30.0 + 2.0 * height / 0.7)
-        if not self._wait(lambda: not self._armed(), max(120.0, land_timeout), land_timeout):
-            self.phase = Phase.DONE
-            raise MissionAbort(ExitCode.FLIGHT_FAILED, "landing not confirmed (still armed)")
+        land_timeout = max(self.cfg.land_timeout_s, 30.0 + 2.0 * (height or 0.0) / 0.7)
+        disarmed = self._wait(lambda: not self._armed(), max(120.0, land_timeout), land_timeout)
         self.phase = Phase.DONE
+        what = self._end_what(height, done)
+        seen = ", ".join(self.profile.mode_name(m) for m in self._modes_seen) or "no heartbeat"
+        took_s = self._vehicle_time_s() - end_t_s
+        if not disarmed:
+            now = (
+                f"{self._height_m():.2f} m"
+                if self.state is not None and self.ground_z_m is not None
+                else "unknown height"
+            )
+            raise MissionAbort(ExitCode.FLIGHT_FAILED,
+                               f"{what}; landing not confirmed: the vehicle ({seen}) still armed after "
+                               f"{took_s:.0f} s, at {now} in {self.profile.mode_name(self._custom_mode())}")  # fmt: skip
+        self.say(f"{what}; the vehicle ({seen}) landed and disarmed {took_s:.1f} s later")
+
+    def _land(self, airborne: bool, done: list[str]) -> None:
+        """Ask for the landing; ``done`` gets what was asked and the answers. The
+        profile's land mode whatever the height (ArduCopter refuses a disarm in flight,
+        also just above the ground, and in GUIDED would fly the last setpoint on; LAND
+        disarms once landed); without one, NAV_LAND in the air, a disarm on the ground
+        and NAV_LAND if that is refused."""
+        if self.profile.land_mode is not None:
+            result = self._set_mode(self.profile.land_mode)
+            done.append(f"{self.profile.mode_name(self.profile.land_mode)} ({result_name(result)})")
+            return
+        nav_land = (0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+        if not airborne:
+            result = self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
+            done.append(f"disarm ({result_name(result)})")
+            if result == MAV_RESULT_ACCEPTED:
+                return
+        done.append(f"NAV_LAND ({result_name(self._command(ml.MAV_CMD_NAV_LAND, nav_land))})")
+
+    def _end_what(self, height_m: float | None, done: list[str]) -> str:
+        at = "unknown height" if height_m is None else f"{height_m:.2f} m"
+        return f"end of offboard at {at}: asked for {', then '.join(done)}"
 
     # -- figures ----------------------------------------------------------------------------
 

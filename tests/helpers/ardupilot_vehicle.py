@@ -1,5 +1,6 @@
 """A scripted ArduCopter-like vehicle for the tests of flmpc's ArduPilot profile: a
-pymavlink UDP peer in a thread, in real time (vehicle time = wall time since start).
+pymavlink UDP peer in a thread, in real time (vehicle time = its ``clock`` since start,
+the wall clock unless a test gives another).
 
 What it does the way ArduCopter does (``docs/ardupilot.md``; source and a measured
 ArduCopter 4.8 SITL): HEARTBEAT with autopilot ARDUPILOTMEGA (3), type QUADROTOR and
@@ -12,6 +13,17 @@ one COMMAND_ACK per command: DO_SET_MODE ACCEPTED or FAILED, arming FAILED with
 armed in GUIDED (param7: metres above home); SET_ATTITUDE_TARGET only in GUIDED, its
 thrust a climb rate unless GUID_OPTIONS bit 3, GUID_TIMEOUT 3 s (then level, climb 0);
 LAND descends and disarms on the ground.
+
+And what the measured SITL does (``tests/data/ardupilot-sitl/README.md``): no
+LOCAL_POSITION_NED (and "Need Position Estimate") until its EKF uses GPS
+(``ekf_gps_s``, 42 s on the SITL); disarm refused unless landed; NAV_TAKEOFF climbing
+at ~1 m/s and still climbing within 0.5 m of the height; ``ATC_ANGLE_BOOST`` (on by
+default) dividing the thrust of GUIDED's thrust setpoints by the cosine of the target
+tilt; ``MOT_THST_HOVER`` learned (10 s time constant) only in a level hover of its own
+(climb under 0.6 m/s, tilt under 5 deg), never while SET_ATTITUDE_TARGET flies it;
+after ``GUID_TIMEOUT`` the height held, the horizontal velocity kept (no position hold);
+the GCS failsafe (``FS_GCS_ENABLE``, off by default) watching the heartbeat of system
+``MAV_GCS_SYSID`` (255 by default) and landing ``FS_GCS_TIMEOUT`` after its last one.
 
 What it does not: any real dynamics. A point mass under the commanded thrust along a
 body z axis that follows the commanded attitude with a first-order lag; no EKF, no
@@ -27,6 +39,7 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +61,9 @@ G = 9.80665
 GUID_OPTIONS_THRUST = 8
 GUID_TIMEOUT_S = 3.0
 MIN_INTERVAL_US = 3000  # measured: ATTITUDE up to 333 Hz, 400 Hz DENIED
+HOVER_LEARN_TAU_S = 10.0  # MOT_THST_HOVER's learning (measured: 0.386 after 6 s from 0.390)
+LEVEL_CLIMB_M_S, LEVEL_TILT_RAD = 0.6, math.radians(5.0)  # ArduCopter's "level hover"
+LAND_DETECT_S = 1.0  # on the ground with low thrust this long: landed (disarm accepted)
 
 
 @dataclass
@@ -67,12 +83,19 @@ class ArduCopterLike:
     guid_options: int = 0
     hover_thrust: float = 0.4  # the true hover thrust (normalised)
     mot_thst_hover: float | None = None  # the parameter's value (default: hover_thrust)
+    hover_learn: int = 2  # MOT_HOVER_LEARN: 0 off, 1 learn, 2 learn and save
+    angle_boost: int = 1  # ATC_ANGLE_BOOST
+    ekf_gps_s: float = 0.0  # no LOCAL_POSITION_NED (nor arming) before this vehicle time
+    fs_gcs_enable: int = 0  # FS_GCS_ENABLE: any non-zero lands here (5 Land, 7 Brake or Land)
+    gcs_sysid: int = 255  # MAV_GCS_SYSID
+    fs_gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT
+    clock: Callable[[], float] = time.monotonic
     arm_refused_s: float = 0.0  # "PreArm: Need Position Estimate" this long after start
     arm_refusals: int = 0  # ... or for this many arming requests (independent of start-up time)
     quaternion: bool = False  # answer ATTITUDE_QUATERNION requests (else DENIED)
     heartbeat_s: float = 1.0
     attitude_tau_s: float = 0.15
-    climb_m_s: float = 2.5  # takeoff climb (WPNAV_SPEED_UP)
+    climb_m_s: float = 1.0  # takeoff climb (measured ~1 m/s)
     land_m_s: float = 1.5
     tick_s: float = 0.0025
     # records
@@ -82,6 +105,7 @@ class ArduCopterLike:
     param_sets: list[tuple[str, float]] = field(default_factory=list)
     events: list[tuple[float, str]] = field(default_factory=list)  # (t, "armed" / "mode 4" / ...)
     intervals_us: dict[int, int] = field(default_factory=dict)
+    max_height_m: float = 0.0
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -105,17 +129,26 @@ class ArduCopterLike:
             "MOT_THST_HOVER": (self.hover_thrust if self.mot_thst_hover is None else self.mot_thst_hover,
                                ml.MAV_PARAM_TYPE_REAL32),
             "GUID_TIMEOUT": (GUID_TIMEOUT_S, ml.MAV_PARAM_TYPE_REAL32),
+            "MOT_HOVER_LEARN": (float(self.hover_learn), ml.MAV_PARAM_TYPE_INT8),
+            "ATC_ANGLE_BOOST": (float(self.angle_boost), ml.MAV_PARAM_TYPE_INT8),
+            "FS_GCS_ENABLE": (float(self.fs_gcs_enable), ml.MAV_PARAM_TYPE_INT8),
+            "FS_GCS_TIMEOUT": (self.fs_gcs_timeout_s, ml.MAV_PARAM_TYPE_REAL32),
+            "MAV_GCS_SYSID": (float(self.gcs_sysid), ml.MAV_PARAM_TYPE_INT16),
+            "MAV_GCS_SYSID_HI": (0.0, ml.MAV_PARAM_TYPE_INT16),
         }  # fmt: skip
+        self.gcs_seen_s: float | None = None  # last heartbeat from MAV_GCS_SYSID
+        self.gcs_failsafe = False
+        self.flown = False  # left the ground since arming (disarm then needs a landing)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
-        self._t0 = time.monotonic()
+        self._t0 = self.clock()
         self._next_due: dict[int, float] = {}
         self._lock = threading.Lock()
 
     # -- running ----------------------------------------------------------------------------
 
     def start(self) -> ArduCopterLike:
-        self._t0 = time.monotonic()
+        self._t0 = self.clock()
         self._thread.start()
         return self
 
@@ -125,7 +158,7 @@ class ArduCopterLike:
         self.sock.close()
 
     def now(self) -> float:
-        return time.monotonic() - self._t0
+        return self.clock() - self._t0
 
     def height_m(self) -> float:
         return -self.pos[2]
@@ -172,7 +205,7 @@ class ArduCopterLike:
                 self._send(
                     ml.MAVLink_attitude_quaternion_message(boot_ms, *q, *self.rates, [0.0] * 4)
                 )
-            elif msg_id == ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            elif msg_id == ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED and t >= self.ekf_gps_s:
                 self._send(ml.MAVLink_local_position_ned_message(boot_ms, *self.pos, *self.vel))
 
     # -- receiving --------------------------------------------------------------------------
@@ -243,6 +276,8 @@ class ArduCopterLike:
             if self.armed:
                 self.target = sp
                 self.sub = "angle"
+        elif kind == "HEARTBEAT" and msg.get_srcSystem() == int(self.params["MAV_GCS_SYSID"][0]):
+            self.gcs_seen_s = t
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self._send(ml.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1))
 
@@ -265,7 +300,7 @@ class ArduCopterLike:
             return ml.MAV_RESULT_ACCEPTED
         if command == ml.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
-                if t < self.arm_refused_s or self.arm_refusals > 0:
+                if t < max(self.arm_refused_s, self.ekf_gps_s) or self.arm_refusals > 0:
                     self.arm_refusals -= 1
                     self._text("PreArm: Need Position Estimate")
                     return ml.MAV_RESULT_FAILED
@@ -273,9 +308,11 @@ class ArduCopterLike:
                     self._text("Arm: Mode not armable")
                     return ml.MAV_RESULT_FAILED
                 self.armed = True
+                self.flown = False
                 self.events.append((t, "armed"))
                 return ml.MAV_RESULT_ACCEPTED
-            if self.height_m() > 0.05:
+            if not self._landed(t):  # ArduCopter: not in flight, also just above the ground
+                self.events.append((t, "disarm refused"))
                 return ml.MAV_RESULT_FAILED
             self._disarm(t)
             return ml.MAV_RESULT_ACCEPTED
@@ -309,6 +346,7 @@ class ArduCopterLike:
             self.vel = [0.0, 0.0, 0.0]
             self.rates = [0.0, 0.0, 0.0]
             return
+        self._gcs_failsafe_check(t)
         level = [0.0, 0.0, self.euler[2]]
         acc: list[float] | None = None
         if self.mode == GUIDED and self.sub == "angle" and self.target is not None:
@@ -323,7 +361,12 @@ class ArduCopterLike:
                     target = list(_euler_from_quat(sp.q))
                 self._follow(target, dt)
                 if int(self.params["GUID_OPTIONS"][0]) & GUID_OPTIONS_THRUST:
-                    acc = self._thrust_acc(G * max(0.0, sp.thrust) / self.hover_thrust)
+                    # ATC_ANGLE_BOOST: the throttle over the cosine of the target tilt (its
+                    # attitude target; with rates only, integrated from where it is)
+                    boost = 1.0
+                    if int(self.params["ATC_ANGLE_BOOST"][0]):
+                        boost = 1.0 / min(1.0, max(0.1, math.cos(target[0]) * math.cos(target[1])))
+                    acc = self._thrust_acc(G * max(0.0, sp.thrust) * boost / self.hover_thrust)
                 else:  # ArduCopter: thrust 0.5 is hold, 1 climbs at WPNAV_SPEED_UP
                     self._climb_rate(
                         (min(max(sp.thrust, 0.0), 1.0) - 0.5) * 2.0 * self.climb_m_s, dt
@@ -343,9 +386,12 @@ class ArduCopterLike:
             self._follow(level, dt)
             self._brake_xy(dt)
             self._climb_rate(0.0, dt)
+            self._learn_hover(dt)
         if acc is not None:
             self.vel = [v + a * dt for v, a in zip(self.vel, acc, strict=True)]
         self.pos = [p + v * dt for p, v in zip(self.pos, self.vel, strict=True)]
+        self.max_height_m = max(self.max_height_m, self.height_m())
+        self.flown = self.flown or self.height_m() > 0.05
         if self.pos[2] >= 0.0:  # the ground
             self.pos[2] = 0.0
             self.vel = [0.0, 0.0, min(0.0, self.vel[2])]
@@ -353,10 +399,42 @@ class ArduCopterLike:
                 self.sub == "angle" and self.target is not None and self.target.thrust < 0.1
             ):
                 self.landed_since = t if self.landed_since is None else self.landed_since
-                if t - self.landed_since > 0.5:
+                if t - self.landed_since > LAND_DETECT_S:
                     self._disarm(t)
         else:
             self.landed_since = None
+
+    def _landed(self, t: float) -> bool:
+        """ArduCopter's land detector: before the take-off on the ground; after it, low
+        thrust on the ground for ``LAND_DETECT_S``."""
+        if not self.flown:
+            return self.height_m() <= 0.05
+        return self.landed_since is not None and t - self.landed_since >= LAND_DETECT_S
+
+    def _learn_hover(self, dt: float) -> None:
+        """MOT_THST_HOVER towards the throttle of a level hover of its own (the throttle
+        that holds the height is the true hover thrust here)."""
+        roll, pitch, _ = self.euler
+        level = abs(self.vel[2]) < LEVEL_CLIMB_M_S and max(abs(roll), abs(pitch)) < LEVEL_TILT_RAD
+        if self.hover_learn and level and self.height_m() > 0.05:
+            value, kind = self.params["MOT_THST_HOVER"]
+            value += (self.hover_thrust - value) * min(1.0, dt / HOVER_LEARN_TAU_S)
+            self.params["MOT_THST_HOVER"] = (value, kind)
+
+    def _gcs_failsafe_check(self, t: float) -> None:
+        """FS_GCS_ENABLE: once a heartbeat of MAV_GCS_SYSID was seen, FS_GCS_TIMEOUT
+        without one lands an armed vehicle (ArduCopter's failsafe_gcs_check)."""
+        if (
+            int(self.params["FS_GCS_ENABLE"][0]) == 0
+            or self.gcs_seen_s is None
+            or self.gcs_failsafe
+        ):
+            return
+        if t - self.gcs_seen_s > self.params["FS_GCS_TIMEOUT"][0]:
+            self.gcs_failsafe = True
+            self.events.append((t, "gcs failsafe"))
+            self._text("GCS Failsafe")
+            self._set_mode(LAND, t)
 
     def _follow(self, target: list[float], dt: float) -> None:
         k = min(1.0, dt / self.attitude_tau_s)

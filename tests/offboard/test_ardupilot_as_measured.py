@@ -1,0 +1,207 @@
+"""The offboard process on the scripted ArduCopter doing what the measured SITL does
+(``tests/data/ardupilot-sitl/README.md``): no position until its EKF uses GPS, a takeoff
+still climbing near its height, disarm refused in flight, the angle boost, the hover
+thrust learned only in its own level hover, the GCS failsafe. In process
+(``run_offboard``), in real time on a short flight; nothing here bounds the wall clock."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import offboard.process
+from mission.airframes import controller_model, load_airframe
+from mission.config import load_mission
+from mission.offboard_run import run_offboard
+from offboard import frames
+from offboard.pilots import PilotStep
+from offboard.process import ExitCode
+from offboard.reference import HeldStart
+from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
+from offboard.setpoints import AttitudeSetpoint
+from offboard.state import VehicleState
+from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
+from tests.helpers.ports import free_udp_ports
+
+TAKEOFF_M = 1.5
+HOVER = controller_model(load_airframe("ardupilot-quad")).hover_thrust_normalized
+TRUE_HOVER = 0.364  # the measured SITL's learned MOT_THST_HOVER
+
+
+def _mission(tmp: Path, port: int, duration_s: float = 2.0, guard_m: float = 5.0):
+    tmp.mkdir(parents=True, exist_ok=True)
+    path = tmp / "mission.yaml"
+    path.write_text(f"""name: ardupilot-as-measured
+airframe: ardupilot-quad
+duration_s: {duration_s}
+connect: udpin://127.0.0.1:{port}
+start: {{takeoff_altitude_m: {TAKEOFF_M}}}
+safety: {{max_tracking_error_m: {guard_m}}}
+trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
+""")
+    return load_mission(path)
+
+
+def _fly(tmp: Path, *, pilot=None, duration_s: float = 2.0, guard_m: float = 5.0,
+         position_timeout_s: float | None = None, **vehicle):  # fmt: skip
+    """One flight against the scripted vehicle (guid_options 8 unless given); returns
+    (exit code, summary, the lines said, the vehicle, the process)."""
+    (port,) = free_udp_ports(1)
+    mission = _mission(tmp, port, duration_s, guard_m)
+    vehicle.setdefault("guid_options", 8)
+    vehicle.setdefault("hover_thrust", TRUE_HOVER)
+    v = ArduCopterLike(port, heartbeat_s=0.25, **vehicle).start()
+    said: list[str] = []
+    try:
+        code, summary, process = run_offboard(mission, mission.connect, tmp / "run", say=said.append,
+                                              lockstep=False, pilot_factory=pilot,
+                                              position_timeout_s=position_timeout_s)  # fmt: skip
+    finally:
+        v.stop()
+    return code, summary, said, v, process
+
+
+def _lines(said: list[str], needle: str) -> list[str]:
+    return [line for line in said if needle in line]
+
+
+class FixedAttitudePilot:
+    """Holds one attitude and normalised thrust, the reference at the start: a law gone
+    wrong (thrust low: it sinks; tilted: it drifts away) that the tracking guard ends."""
+
+    def __init__(self, start: VehicleState, roll_rad: float, thrust_norm: float) -> None:
+        from mission.trajectories import Waypoint
+
+        x, y, z = (float(c) for c in start.pos_m)
+        self.trajectory = HeldStart(Waypoint(target_m=(x, y, z), duration_s=60.0))
+        self.start = start.pos_m.copy()
+        q_enu_flu = rotmat_to_quat(rotmat_from_euler_zyx(roll_rad, 0.0, 0.0))
+        self.setpoint = AttitudeSetpoint(frames.quat_enu_flu_to_ned_frd(q_enu_flu), np.zeros(3),
+                                         thrust_norm)  # fmt: skip
+
+    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
+        return PilotStep(self.setpoint, None, self.start, HOVER)
+
+    def resume(self, state: VehicleState) -> None:
+        pass
+
+    def set_observing(self, on: bool) -> None:
+        pass
+
+
+def test_that_a_cold_start_waits_for_the_ekf_says_so_and_flies(tmp_path, monkeypatch):
+    monkeypatch.setattr(offboard.process, "POSITION_PROGRESS_S", 1.0)
+    code, summary, said, v, _ = _fly(tmp_path, ekf_gps_s=2.5)  # 42 s on the SITL
+    assert code is ExitCode.OK, said
+    waiting = _lines(said, "waiting for a position from the vehicle")
+    assert waiting and "of up to 90 s" in waiting[0] and "EKF uses GPS" in waiting[0]
+    armed_t = next(t for t, e in v.events if e == "armed")
+    assert armed_t >= 2.5  # refused before ("Need Position Estimate"), accepted after
+    assert summary["timing"]["offboard_t0_s"] > armed_t
+    assert [e for _, e in v.events][-1] == "disarmed"
+
+
+def test_that_the_takeoff_is_handed_over_settled_without_overshoot(tmp_path):
+    code, summary, said, v, process = _fly(tmp_path)
+    assert code is ExitCode.OK, said
+    assert v.max_height_m - TAKEOFF_M < 0.05  # 0.31-0.40 m handed over climbing at ~1 m/s
+    t0 = summary["timing"]["offboard_t0_s"]
+    start = process.log.series()["vel_m_s"][0]
+    assert np.linalg.norm(start) < 0.1 and t0 > 0.0
+
+
+def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_path):
+    # thrust well under hover: the vehicle sinks from 1.5 m, the guard trips at 1.3 m from
+    # the start, 0.2 m above the ground, where ArduCopter refuses a disarm
+    code, _, said, v, _ = _fly(tmp_path, guard_m=1.3, duration_s=10.0,
+                               pilot=lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER))  # fmt: skip
+    assert code is ExitCode.FLIGHT_FAILED
+    assert _lines(said, "tracking error")
+    (end,) = _lines(said, "end of offboard at")
+    height = float(end.split("end of offboard at ")[1].split(" m")[0])
+    assert height < 0.3
+    assert "asked for LAND (MAV_RESULT_ACCEPTED)" in end and "landed and disarmed" in end
+    assert v.modes_requested[-1] == LAND and BRAKE not in v.modes_requested
+    assert [e for _, e in v.events][-1] == "disarmed" and v.height_m() == 0.0
+    assert not any(c == 400 and p[0] == 0.0 for c, p in v.commands)  # no DISARM it would refuse
+
+
+def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_path):
+    code, _, said, v, _ = _fly(tmp_path, guard_m=0.5, duration_s=10.0,
+                               pilot=lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER))  # fmt: skip
+    assert code is ExitCode.FLIGHT_FAILED
+    (end,) = _lines(said, "end of offboard at")
+    assert float(end.split("end of offboard at ")[1].split(" m")[0]) > 1.0
+    assert "asked for BRAKE (MAV_RESULT_ACCEPTED), then LAND (MAV_RESULT_ACCEPTED)" in end
+    assert "the vehicle (BRAKE, LAND) landed and disarmed" in end
+    assert v.modes_requested == [GUIDED, BRAKE, LAND]
+    assert [e for _, e in v.events][-1] == "disarmed" and v.height_m() == 0.0
+
+
+@pytest.mark.parametrize("boost", [1, 0])
+def test_that_the_thrust_sent_undoes_the_angle_boost_when_it_is_on(tmp_path, boost):
+    roll, thrust = math.radians(20.0), 0.4
+    code, _, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
+                               pilot=lambda s: FixedAttitudePilot(s, roll, thrust))  # fmt: skip
+    assert code is ExitCode.OK, said
+    assert _lines(said, f"ATC_ANGLE_BOOST = {boost}")
+    expected = thrust * (math.cos(roll) if boost else 1.0)
+    assert v.setpoints and all(sp.thrust == pytest.approx(expected, abs=1e-6) for sp in v.setpoints)
+
+
+def test_that_the_default_mot_thst_hover_is_not_taken_and_the_estimate_starts_from_the_file(
+    tmp_path,
+):
+    code, summary, said, _, _ = _fly(tmp_path, mot_thst_hover=0.390)
+    assert code is ExitCode.OK, said
+    (line,) = _lines(said, "MOT_THST_HOVER 0.390 is ArduCopter's default")
+    assert "not taken" in line and f"{HOVER:.3f}" in line
+    assert not _lines(said, "warning: MOT_THST_HOVER")
+    hover = summary["hover_thrust"]
+    assert hover["start"] == pytest.approx(HOVER) and hover["vehicle_trusted"] is False
+    assert hover["vehicle_reads"] == [pytest.approx(0.390, abs=1e-6)]
+
+
+def test_that_a_mot_thst_hover_still_moving_is_not_taken_and_a_learned_one_is(tmp_path):
+    # 10 s time constant: from 0.380 towards 0.364, 0.0016 in a second of its own hover
+    _, summary, said, _, _ = _fly(tmp_path / "moving", mot_thst_hover=0.380)
+    assert _lines(said, "MOT_THST_HOVER still being learned (0.380, then 0.37")
+    assert summary["hover_thrust"]["vehicle_trusted"] is False
+    _, summary, said, _, _ = _fly(tmp_path / "learned", mot_thst_hover=TRUE_HOVER)
+    hover = summary["hover_thrust"]
+    assert hover["vehicle_trusted"] is True and len(hover["vehicle_reads"]) == 2
+    assert hover["start"] == pytest.approx(TRUE_HOVER, abs=1e-4)
+
+
+def test_that_without_a_gcs_failsafe_for_flmpc_a_warning_names_the_parameters(tmp_path):
+    _, _, said, _, _ = _fly(tmp_path / "off", duration_s=0.5)
+    (line,) = _lines(said, "warning: FS_GCS_ENABLE is 0")
+    assert "set FS_GCS_ENABLE 5 (Land) and MAV_GCS_SYSID 245" in line
+    _, _, said, _, _ = _fly(tmp_path / "other", duration_s=0.5, fs_gcs_enable=5)
+    assert _lines(
+        said, "warning: MAV_GCS_SYSID is 255: the failsafe watches system 255, not flmpc's 245"
+    )
+    _, _, said, _, _ = _fly(tmp_path / "on", duration_s=0.5, fs_gcs_enable=5, gcs_sysid=245)
+    assert _lines(said, "FS_GCS_ENABLE 5: the vehicle's GCS failsafe lands it")
+    assert not _lines(said, "warning: FS_GCS")
+
+
+def test_that_the_scripted_vehicle_refuses_a_disarm_in_flight():
+    v = ArduCopterLike(0)
+    v.armed, v.flown, v.pos = True, True, [0.0, 0.0, -0.2]
+    assert v._command(400, (0.0,) * 7, 1.0) == 4  # MAV_RESULT_FAILED
+    assert v.armed
+    v.pos, v.landed_since = [0.0, 0.0, 0.0], 0.0
+    assert v._command(400, (0.0,) * 7, 2.0) == 0 and not v.armed
+    v.sock.close()
+
+
+def test_that_no_position_within_the_timeout_ends_with_exit_3_naming_the_option(tmp_path):
+    code, _, said, v, _ = _fly(tmp_path, ekf_gps_s=1e9, position_timeout_s=1.5)
+    assert code is ExitCode.NO_VEHICLE
+    (line,) = _lines(said, "no valid position from the vehicle within 1.5 s")
+    assert "EKF uses GPS" in line and "--position-timeout" in line
+    assert v.modes_requested == [] and not v.armed
