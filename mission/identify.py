@@ -1,5 +1,5 @@
 """``flmpc identify --connect URL``: fly small attitude and body-rate steps on a vehicle in
-OFFBOARD, fit the autopilot's inner-loop time constants, and write them as the
+OFFBOARD (PX4) or GUIDED (ArduPilot), fit the autopilot's inner-loop time constants, and write them as the
 ``inner_loop`` section a mission can use (``inner_loop_file: path/to/file.yaml``)."""
 
 from __future__ import annotations
@@ -16,7 +16,12 @@ import yaml
 
 from mission.airframes import controller_model, load_airframe
 from mission.config import InnerLoopSpec, Mission, SafetySpec, StartSpec
-from mission.offboard_run import run_offboard
+from mission.offboard_run import (
+    add_autopilot_arguments,
+    add_position_timeout_argument,
+    check_position_timeout,
+    run_offboard,
+)
 from mission.schema import ConfigError
 from mission.trajectories import Waypoint
 from offboard.identification import StepPlan, StepTestPilot, fit_plan
@@ -35,9 +40,14 @@ def identify(
     takeoff_altitude_m: float,
     out_dir: Path | None,
     plan: StepPlan | None = None,
+    *,
+    autopilot: str = "auto",
+    set_guid_options: bool = False,
+    position_timeout_s: float | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Fly the step plan on the vehicle at ``url`` and fit; returns the exit code and the
-    fitted figures (empty when the flight failed)."""
+    fitted figures (empty when the flight failed). ``autopilot``, ``set_guid_options``
+    and ``position_timeout_s`` as for ``flmpc offboard`` (``run_offboard``)."""
     plan = plan or StepPlan()
     model = controller_model(load_airframe(airframe_name))
     mission = Mission(
@@ -52,7 +62,9 @@ def identify(
         hold = Waypoint(target_m=(x, y, z), yaw_rad=yaw, duration_s=plan.duration_s)
         return StepTestPilot(plan, model, yaw, hold)
 
-    code, _, process = run_offboard(mission, url, out_dir, pilot_factory=make_pilot)
+    code, _, process = run_offboard(mission, url, out_dir, pilot_factory=make_pilot, autopilot=autopilot,
+                                    set_guid_options=set_guid_options,
+                                    position_timeout_s=position_timeout_s)  # fmt: skip
     series = process.log.series()
     if code != ExitCode.OK or series["t_s"].size == 0:
         return code, {}
@@ -82,10 +94,13 @@ def inner_loop_document(fit: dict[str, float], url: str) -> dict[str, Any]:
 def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "identify", help="fit the autopilot's inner-loop lag from small attitude and rate steps",
-        description="Take off, fly 10 deg roll and pitch steps and 60 deg/s rate steps in OFFBOARD, land, "
-        "and write the fitted first-order time constants as a YAML 'inner_loop' section.",
+        description="Take off, fly 10 deg roll and pitch steps and 60 deg/s rate steps (PX4: in OFFBOARD, "
+        "ArduPilot: in GUIDED), land, and write the fitted first-order time constants as a YAML "
+        "'inner_loop' section. Exit codes as for flmpc offboard.",
     )  # fmt: skip
     p.add_argument("--connect", required=True, metavar="URL")
+    add_autopilot_arguments(p)
+    add_position_timeout_argument(p)
     p.add_argument(
         "--airframe",
         default="sih-quadx",
@@ -102,8 +117,11 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
 def run_identify_command(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.takeoff_altitude) and 1.0 <= args.takeoff_altitude <= 100.0):
         raise ConfigError("--takeoff-altitude", args.takeoff_altitude, "1 to 100 m")
+    check_position_timeout(args.position_timeout)
     load_airframe(args.airframe)
-    code, fit = identify(args.connect, args.airframe, args.takeoff_altitude, args.out)
+    code, fit = identify(args.connect, args.airframe, args.takeoff_altitude, args.out,
+                         autopilot=args.autopilot, set_guid_options=args.set_guid_options,
+                         position_timeout_s=args.position_timeout)  # fmt: skip
     if code != ExitCode.OK:
         return int(code)
     document = inner_loop_document(fit, args.connect)

@@ -596,19 +596,7 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud "
         "(default: the mission's connect:, udpin://0.0.0.0:14540 unless the file says)",
     )
-    off.add_argument(
-        "--autopilot",
-        choices=AUTOPILOT_CHOICES,
-        default="auto",
-        help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
-        "else PX4), px4 or ardupilot (docs/ardupilot.md)",
-    )
-    off.add_argument(
-        "--set-guid-options",
-        action="store_true",
-        help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
-        "vehicle and read it back, instead of refusing to fly without it",
-    )
+    add_autopilot_arguments(off)
     add_position_timeout_argument(off)
     off.add_argument(
         "--quiet-streams",
@@ -647,6 +635,23 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     )
     _common(run)
     run.set_defaults(handler=run_run_command)
+
+
+def add_autopilot_arguments(p: argparse.ArgumentParser) -> None:
+    """``--autopilot`` and ``--set-guid-options`` (``flmpc offboard`` and ``flmpc identify``)."""
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_CHOICES,
+        default="auto",
+        help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
+        "else PX4), px4 or ardupilot (docs/ardupilot.md)",
+    )
+    p.add_argument(
+        "--set-guid-options",
+        action="store_true",
+        help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
+        "vehicle and read it back, instead of refusing to fly without it",
+    )
 
 
 def add_position_timeout_argument(p: argparse.ArgumentParser) -> None:
@@ -786,4 +791,11 @@ def run_run_command(args: argparse.Namespace) -> int:
     return int(code)
 
 
-__all__ = ["add_offboard_parsers", "run_offboard", "run_with_sitl"]
+__all__ = [
+    "add_autopilot_arguments",
+    "add_offboard_parsers",
+    "add_position_timeout_argument",
+    "check_position_timeout",
+    "run_offboard",
+    "run_with_sitl",
+]
