@@ -31,6 +31,7 @@ import numpy as np
 
 from mission.airframes import controller_model, load_airframe, write_vehicle_airframe
 from mission.config import Mission, check_link_url, load_mission, mission_path
+from mission.live_record import LiveRecord
 from mission.metrics import format_table, tracking_summary
 from mission.runs import SeriesWriter, summary_json, write_run, write_summary
 from mission.scheduling import OPTION, scheduling_figures, use_realtime_priority
@@ -54,7 +55,7 @@ from offboard.controller import FLMPCController
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
-from offboard.process import ExitCode, OffboardConfig, OffboardProcess
+from offboard.process import ExitCode, OffboardConfig, OffboardProcess, Progress
 from offboard.reference import HeldStart
 from offboard.setpoints import lead_time_s
 from offboard.state import VehicleState
@@ -190,17 +191,27 @@ def run_offboard(
         except BaseException:
             link.close()
             raise
-    # the status line costs a step nothing unless it is shown (stderr a terminal)
-    progress = status if status.enabled else None
     writers: list[SeriesWriter] = []
+    live: list[LiveRecord] = []  # the run directory kept current in flight (mission.live_record)
+
+    def after_step(step: Progress) -> None:
+        if status.enabled:  # the status line costs a step nothing unless shown (a terminal)
+            status(step)
+        if live:
+            live[0].update()
 
     def write_series_meanwhile() -> None:
         # the time series and figures, drawn by a child process while the vehicle lands
+        if live:
+            live[0].close()
         if out_dir is not None and process.log.steps:
             writers.append(SeriesWriter(out_dir, process.log.series()))
 
-    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress,
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=after_step,
                               on_flight_end=write_series_meanwhile, autopilot=profile)  # fmt: skip
+    if out_dir is not None:
+        base = lambda: {**mission.summary_keys(), "autopilot": process.profile.name}  # noqa: E731
+        live.append(LiveRecord(out_dir, process.log, base, lambda: process.phase.value))
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -210,6 +221,8 @@ def run_offboard(
             signal.signal(sig, handler)
         status.clear()
         link.close()
+        if live:
+            live[0].close()
         if signing_timestamp_file is not None and link.signing_timestamp:
             write_timestamp_file(signing_timestamp_file, link.signing_timestamp)
         if on_flown is not None:
@@ -287,7 +300,9 @@ def _install_signal_handlers(process: OffboardProcess) -> dict[int, Any]:
     previous: dict[int, Any] = {}
 
     def stop(signum: int, frame: FrameType | None) -> None:
-        process.request_stop()
+        # the process says what it does about it (one line) from its own loop: a print
+        # here could land inside one of its own
+        process.request_stop(signal.Signals(signum).name)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError):  # not the main thread: caller stops it

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -42,13 +43,19 @@ def _columns(series: dict[str, Array]) -> tuple[list[str], Array]:
 def write_series(run_dir: Path, series: dict[str, Array]) -> list[Path]:
     """``timeseries.csv`` and the figures; returns the files written."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    names, table = _columns(series)
     series_path = run_dir / SERIES_FILE
     with series_path.open("w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(names)
-        writer.writerows([f"{v:.9g}" for v in row] for row in table)
+        write_series_rows(handle, series, header=True)
     return [series_path, *draw_figures(run_dir, series)]
+
+
+def write_series_rows(handle: Any, series: dict[str, Array], *, header: bool) -> None:
+    """The rows of ``series`` as CSV on an open text file, after the header if asked."""
+    names, table = _columns(series)
+    writer = csv.writer(handle)
+    if header:
+        writer.writerow(names)
+    writer.writerows([f"{v:.9g}" for v in row] for row in table)
 
 
 def summary_json(summary: dict[str, Any]) -> str:
@@ -72,9 +79,13 @@ def _finite_or_null(value: Any) -> Any:
 
 
 def write_summary(run_dir: Path, summary: dict[str, Any]) -> Path:
+    """``summary.json``, replaced at once (a reader, or a process killed meanwhile, finds
+    the old or the new file, never half of one)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     summary_path = run_dir / SUMMARY_FILE
-    summary_path.write_text(summary_json(summary) + "\n", encoding="utf-8")
+    part = summary_path.with_name(summary_path.name + ".part")
+    part.write_text(summary_json(summary) + "\n", encoding="utf-8")
+    os.replace(part, summary_path)
     return summary_path
 
 

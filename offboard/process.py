@@ -237,10 +237,11 @@ class FlightLog:
         self.last_t_s = state.t_s
         self.latency.add(latency_s)
 
-    def series(self) -> dict[str, Array]:
+    def series(self, from_step: int = 0) -> dict[str, Array]:
+        """The rows from step ``from_step`` on (all by default), a column each."""
         width = sum(w for _, w in self.COLUMNS)
         self._file.flush()
-        self._file.seek(0)
+        self._file.seek(from_step * width * 8)
         table = np.frombuffer(self._file.read(), dtype=np.float64).reshape(-1, width)
         self._file.seek(0, 2)
         out: dict[str, Array] = {}
@@ -321,6 +322,7 @@ class OffboardProcess:
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
         self.stop_requested = False
+        self._stop_reason: str | None = None  # a stop not yet answered by a line
         self.answered_ms = -1
         self._unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
         self.link_losses = 0
@@ -347,8 +349,33 @@ class OffboardProcess:
 
     # -- events -----------------------------------------------------------------------------
 
-    def request_stop(self) -> None:
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """From a signal handler: end the flight phase; the process says, once, from its
+        own loop, what it does about it (``_say_stop_plan``)."""
         self.stop_requested = True
+        self._stop_reason = reason
+
+    def _say_stop_plan(self) -> None:
+        if self._stop_reason is None:
+            return
+        reason, self._stop_reason = self._stop_reason, None
+        p = self.profile
+        if self.phase is Phase.LINK_LOST:
+            plan = "not commanding (link lost): watching the vehicle's failsafe land it"
+        elif not self._armed():
+            plan = "the vehicle is not armed: nothing to land, exiting"
+        elif self.phase is Phase.LAND:
+            plan = "already landing: waiting for the touchdown and the disarm"
+        elif self._airborne() and not self.cfg.land_on_stop:
+            plan = f"ending the flight: {p.hold_mode_name}, holding there (land_on_stop off)"
+        elif self._airborne():
+            land = "NAV_LAND" if p.land_mode is None else p.mode_name(p.land_mode)
+            plan = (f"ending the flight: {p.hold_mode_name} for {self.cfg.hold_s:g} s, then {land}, "
+                    f"waiting for the touchdown and the disarm")  # fmt: skip
+        else:
+            plan = ("on the ground: " + (f"{p.mode_name(p.land_mode)} until it disarms" if p.land_mode is not None
+                                          else "disarming"))  # fmt: skip
+        self.say(f"{reason}: {plan} (exit 130)")
 
     def _on_event(self, event: Event) -> None:
         if isinstance(event, StateUpdate):
@@ -409,6 +436,7 @@ class OffboardProcess:
                               self.model, self.hover_thrust_start)  # fmt: skip
 
     def _pump(self, timeout_s: float) -> None:
+        self._say_stop_plan()
         self._answer_tick()
         for event in self.link.poll(timeout_s):
             self._on_event(event)
@@ -571,6 +599,10 @@ class OffboardProcess:
     def _connect(self) -> None:
         self.phase = Phase.CONNECT
         if not self._wait(lambda: self.heartbeat is not None, self.cfg.heartbeat_timeout_s):
+            if self.stop_requested:
+                raise MissionAbort(
+                    ExitCode.INTERRUPTED, "interrupted while waiting for the vehicle"
+                )
             raise MissionAbort(ExitCode.NO_VEHICLE,
                                f"no vehicle heartbeat on {self.link.url} within "
                                f"{self.cfg.heartbeat_timeout_s:g} s: is the autopilot running "
@@ -794,6 +826,7 @@ class OffboardProcess:
         first_try_s = self._vehicle_time_s()
         while True:
             if self.stop_requested:
+                self._say_stop_plan()
                 raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before arming")
             result = self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
             if result == MAV_RESULT_ACCEPTED:
@@ -1151,6 +1184,7 @@ class OffboardProcess:
     def _finish(self) -> None:
         """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a
         link loss it commands nothing: the failsafe is flying, only watch it land."""
+        self._say_stop_plan()
         if not self._armed():
             self.phase = Phase.DONE
             return
@@ -1162,12 +1196,8 @@ class OffboardProcess:
             )
             self.phase = Phase.DONE
             return
-        height = (
-            self._height_m() if self.state is not None and self.ground_z_m is not None else None
-        )
-        airborne = self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
-            height is not None and height > 0.3
-        )
+        height = self._height_or_none()
+        airborne = self._airborne()
         if self.state is not None:
             self.hold_setpoint = self._level_hover()
         self.phase = Phase.HOLD
@@ -1210,6 +1240,16 @@ class OffboardProcess:
                                f"{what}; landing not confirmed: the vehicle ({seen}) still armed after "
                                f"{took_s:.0f} s, at {now} in {self.profile.mode_name(self._custom_mode())}")  # fmt: skip
         self.say(f"{what}; the vehicle ({seen}) landed and disarmed {took_s:.1f} s later")
+
+    def _height_or_none(self) -> float | None:
+        known = self.state is not None and self.ground_z_m is not None
+        return self._height_m() if known else None
+
+    def _airborne(self) -> bool:
+        height = self._height_or_none()
+        return self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
+            height is not None and height > 0.3
+        )
 
     def _land(self, airborne: bool, done: list[str]) -> None:
         """Ask for the landing; ``done`` gets what was asked and the answers. The

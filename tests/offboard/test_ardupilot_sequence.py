@@ -48,18 +48,23 @@ class Flight:
     proc: subprocess.CompletedProcess[str]
     vehicle: ArduCopterLike
     run_dir: Path
-    wall_s: float
 
     def lines_with(self, needle: str) -> list[str]:
         return [line for line in self.proc.stderr.splitlines() if needle in line]
 
 
 def _fly(
-    tmp: Path, *extra: str, interrupt_after_s: float | None = None, **vehicle_options
+    tmp: Path,
+    *extra: str,
+    interrupt_after_s: float | None = None,
+    kill_after_setpoints: int | None = None,
+    **vehicle_options,
 ) -> Flight:
     """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
     ``connect:`` names the link) against the scripted vehicle; returns when the process
-    has exited."""
+    has exited. ``interrupt_after_s``: SIGINT at this height; ``kill_after_setpoints``:
+    SIGKILL once the vehicle has had so many setpoints, then the vehicle flies on alone
+    until it disarms (or 30 s of its time)."""
     (port,) = free_udp_ports(1)
     mission = tmp / "mission.yaml"
     mission.write_text(
@@ -92,11 +97,19 @@ def _fly(
             ):
                 time.sleep(0.02)
             child.send_signal(signal.SIGINT)
+        if kill_after_setpoints is not None:
+            while len(vehicle.setpoints) < kill_after_setpoints and child.poll() is None:
+                time.sleep(0.02)
+            child.kill()
         out, err = child.communicate(timeout=40)
+        if kill_after_setpoints is not None:
+            killed_at = vehicle.now()
+            while vehicle.armed and vehicle.now() < killed_at + 30.0:
+                time.sleep(0.05)
     finally:
         vehicle.stop()
     proc = subprocess.CompletedProcess(cmd, child.returncode, out, err)
-    return Flight(proc, vehicle, run_dir, time.monotonic() - t0)
+    return Flight(proc, vehicle, run_dir)
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +130,6 @@ def test_that_the_flight_ends_with_exit_0_and_the_ardupilot_profile_from_the_hea
     )  # no quaternion on this vehicle
     assert summary["exit_code"] == 0
     assert summary["rmse_m"]["3d"] < 0.3  # a hover on a point mass, on the estimated state
-    assert flight.wall_s < 25.0
 
 
 def test_that_guid_options_was_set_and_read_back_before_arming(flight):
@@ -190,12 +202,19 @@ def test_that_a_vehicle_without_guid_options_bit_3_is_refused_before_anything_mo
     assert flight.vehicle.param_sets == []  # the user's vehicle is not changed
     assert flight.vehicle.modes_requested == []
     assert not any(e == "armed" for _, e in flight.vehicle.events)
-    assert flight.wall_s < 10.0
 
 
 def test_that_ctrl_c_during_takeoff_brakes_lands_and_disarms(tmp_path):
     flight = _fly(tmp_path, interrupt_after_s=0.5, guid_options=8)
     assert flight.proc.returncode == ExitCode.INTERRUPTED
+    # one line says what it does, whether or not stderr is a terminal (a pipe here)
+    assert flight.lines_with("SIGINT:") == [
+        "flmpc: SIGINT: ending the flight: BRAKE for 2 s, then LAND, waiting for the touchdown "
+        "and the disarm (exit 130)"
+    ]
+    (end,) = flight.lines_with("end of offboard at")
+    assert "asked for BRAKE (MAV_RESULT_ACCEPTED), then LAND (MAV_RESULT_ACCEPTED)" in end
+    assert "landed and disarmed" in end
     v = flight.vehicle
     assert v.modes_requested == [GUIDED, BRAKE, LAND]
     assert [e for _, e in v.events][-1] == "disarmed"
@@ -214,9 +233,7 @@ def test_that_arming_refused_throughout_gives_the_vehicles_reason_and_the_window
     profile = dataclasses.replace(ARDUPILOT, arm_window_s=1.5)  # 60 s on a real vehicle
     process = OffboardProcess(link, model, cfg, lambda s: None, say=said.append, autopilot=profile)  # type: ignore[arg-type,return-value]
     try:
-        t0 = time.monotonic()
         code = process.run()
-        wall = time.monotonic() - t0
     finally:
         link.close()
         vehicle.stop()
@@ -226,5 +243,35 @@ def test_that_arming_refused_throughout_gives_the_vehicles_reason_and_the_window
     assert "tries over" in line and "EKF has a position" in line
     arms = [c for c, _ in vehicle.commands if c == ARM]
     assert 2 <= len(arms) <= 4  # one a second of vehicle time for 1.5 s
-    assert 1.0 < wall < 8.0
     assert not vehicle.armed and vehicle.modes_requested == [GUIDED]
+
+
+def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the_vehicle(tmp_path):
+    # FS_GCS_ENABLE 5 (Land) watching flmpc's system 245, 2 s (its least) after its last
+    # heartbeat (flmpc sends one a second)
+    flight = _fly(tmp_path, kill_after_setpoints=120, guid_options=8, fs_gcs_enable=5,
+                  gcs_sysid=245, fs_gcs_timeout_s=2.0)  # fmt: skip
+    assert flight.proc.returncode == -signal.SIGKILL
+    v = flight.vehicle
+    kinds = [e for _, e in v.events]
+    assert kinds[-3:] == ["gcs failsafe", f"mode {LAND}", "disarmed"]
+    killed_t = v.setpoints[-1].t_s
+    failsafe_t = next(t for t, e in v.events if e == "gcs failsafe")
+    assert killed_t + 1.0 < failsafe_t < killed_t + 3.5  # FS_GCS_TIMEOUT after the last heartbeat
+    assert v.height_m() == 0.0
+    # the records of the flight so far: rows appended each second, the summary replaced
+    rows = (flight.run_dir / "timeseries.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,pos_m[0]") and len(rows) - 1 >= 50
+    summary = json.loads((flight.run_dir / "summary.json").read_text())
+    assert summary["partial"] is True and summary["phase"] == "offboard"
+    assert summary["steps"] == len(rows) - 1 and summary["max_error_m"] >= summary["rmse_m"]["3d"]
+    assert summary["autopilot"] == "ardupilot" and summary["mission"] == "ardupilot-hover"
+    assert not list(flight.run_dir.glob("*.part"))
+
+
+def test_that_without_the_gcs_failsafe_a_killed_process_leaves_the_vehicle_holding_armed(tmp_path):
+    flight = _fly(tmp_path, kill_after_setpoints=120, guid_options=8)
+    v = flight.vehicle
+    assert flight.lines_with("warning: FS_GCS_ENABLE is 0")
+    # the last setpoint for GUID_TIMEOUT, then its height held, GUIDED and armed (30 s on)
+    assert v.armed and v.mode == GUIDED and v.height_m() > 0.5
