@@ -30,6 +30,7 @@ import numpy as np
 
 from mission.airframes import controller_model, load_airframe, write_vehicle_airframe
 from mission.config import Mission, check_link_url, load_mission, mission_path
+from mission.live_record import LiveRecord
 from mission.metrics import format_table, tracking_summary
 from mission.runs import SeriesWriter, summary_json, write_run, write_summary
 from mission.scheduling import OPTION, scheduling_figures, use_realtime_priority
@@ -58,7 +59,7 @@ from offboard.controller import FLMPCController
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
-from offboard.process import ExitCode, OffboardConfig, OffboardProcess
+from offboard.process import ExitCode, OffboardConfig, OffboardProcess, Progress
 from offboard.reference import HeldStart
 from offboard.setpoints import lead_time_s
 from offboard.state import VehicleState
@@ -84,6 +85,7 @@ def _offboard_config(
     quiet_streams: bool,
     set_thrust_option: bool = False,
     lockstep_spin_s: float = 0.0,
+    position_timeout_s: float | None = None,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
@@ -107,6 +109,7 @@ def _offboard_config(
         quiet_unused_streams=quiet_streams,
         set_thrust_option=set_thrust_option,
         lockstep_spin_s=lockstep_spin_s,
+        position_timeout_s=position_timeout_s,
         hover_thrust=mission.controller.hover_thrust,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
@@ -133,6 +136,7 @@ def run_offboard(
     autopilot: str = "auto",
     set_guid_options: bool = False,
     lockstep_spin_s: float = 0.0,
+    position_timeout_s: float | None = None,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -146,7 +150,8 @@ def run_offboard(
     (``run`` adds the figures against the SITL's truth log). ``autopilot``: "auto" (from
     the vehicle's heartbeat), "px4" or "ardupilot" (``offboard.autopilot``);
     ``set_guid_options`` sets ArduPilot's GUID_OPTIONS thrust bit instead of refusing
-    (``docs/ardupilot.md``)."""
+    (``docs/ardupilot.md``); ``position_timeout_s`` (``--position-timeout``): the wait
+    for the vehicle's first position, wall seconds (default: the autopilot profile's)."""
     status = StatusLine(sys.stderr)
 
     def say_on_stderr(text: str) -> None:
@@ -162,8 +167,9 @@ def run_offboard(
     quiet = mission.link.quiet_unused_streams if quiet_streams is None else quiet_streams
     profile = profile_named(autopilot)  # ValueError before anything opens
     cfg = _offboard_config(
-        mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s
-    )
+        mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s,
+        position_timeout_s,
+    )  # fmt: skip
 
     def make_pilot(start: VehicleState) -> Pilot:
         _, _, yaw = _yaw_of(start)
@@ -190,17 +196,27 @@ def run_offboard(
         except BaseException:
             link.close()
             raise
-    # the status line costs a step nothing unless it is shown (stderr a terminal)
-    progress = status if status.enabled else None
     writers: list[SeriesWriter] = []
+    live: list[LiveRecord] = []  # the run directory kept current in flight (mission.live_record)
+
+    def after_step(step: Progress) -> None:
+        if status.enabled:  # the status line costs a step nothing unless shown (a terminal)
+            status(step)
+        if live:
+            live[0].update()
 
     def write_series_meanwhile() -> None:
         # the time series and figures, drawn by a child process while the vehicle lands
+        if live:
+            live[0].close()
         if out_dir is not None and process.log.steps:
             writers.append(SeriesWriter(out_dir, process.log.series()))
 
-    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=progress,
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=after_step,
                               on_flight_end=write_series_meanwhile, autopilot=profile)  # fmt: skip
+    if out_dir is not None:
+        base = lambda: {**mission.summary_keys(), "autopilot": process.profile.name}  # noqa: E731
+        live.append(LiveRecord(out_dir, process.log, base, lambda: process.phase.value))
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -210,6 +226,8 @@ def run_offboard(
             signal.signal(sig, handler)
         status.clear()
         link.close()
+        if live:
+            live[0].close()
         if signing_timestamp_file is not None and link.signing_timestamp:
             write_timestamp_file(signing_timestamp_file, link.signing_timestamp)
         if on_flown is not None:
@@ -246,6 +264,11 @@ def _hover_summary(process: OffboardProcess, file_hover: float, mission: Mission
         "param": process.profile.hover_thrust_param,
         "file": file_hover,
         "vehicle": process.hover_thrust_param_value,  # None: not read (or not airborne)
+        # what was read (ArduPilot: again a second later) and whether it was taken as the
+        # vehicle's (not a default, not still being learned)
+        "vehicle_reads": process.hover_thrust_param_reads,
+        "vehicle_trusted": process.hover_thrust_param_value is not None
+        and process.hover_thrust_param_doubt is None,
         "start": process.hover_thrust_start,
         "estimated": None if estimator is None else estimator.hover,
         "estimated_at_10s": float(at_10s[0]) if at_10s.size else None,
@@ -282,7 +305,9 @@ def _install_signal_handlers(process: OffboardProcess) -> dict[int, Any]:
     previous: dict[int, Any] = {}
 
     def stop(signum: int, frame: FrameType | None) -> None:
-        process.request_stop()
+        # the process says what it does about it (one line) from its own loop: a print
+        # here could land inside one of its own
+        process.request_stop(signal.Signals(signum).name)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError):  # not the main thread: caller stops it
@@ -584,19 +609,8 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
         help="udpin://host:port, udpout://host:port, tcp://host:port, serial:///dev/ttyX:baud "
         "(default: the mission's connect:, udpin://0.0.0.0:14540 unless the file says)",
     )
-    off.add_argument(
-        "--autopilot",
-        choices=AUTOPILOT_CHOICES,
-        default="auto",
-        help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
-        "else PX4), px4 or ardupilot (docs/ardupilot.md)",
-    )
-    off.add_argument(
-        "--set-guid-options",
-        action="store_true",
-        help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
-        "vehicle and read it back, instead of refusing to fly without it",
-    )
+    add_autopilot_arguments(off)
+    add_position_timeout_argument(off)
     off.add_argument(
         "--quiet-streams",
         action="store_true",
@@ -636,6 +650,39 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     run.set_defaults(handler=run_run_command)
 
 
+def add_autopilot_arguments(p: argparse.ArgumentParser) -> None:
+    """``--autopilot`` and ``--set-guid-options`` (``flmpc offboard`` and ``flmpc identify``)."""
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_CHOICES,
+        default="auto",
+        help="the vehicle's autopilot: auto (default: from its HEARTBEAT, ArduPilot if 3, "
+        "else PX4), px4 or ardupilot (docs/ardupilot.md)",
+    )
+    p.add_argument(
+        "--set-guid-options",
+        action="store_true",
+        help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust, not a climb rate) on the "
+        "vehicle and read it back, instead of refusing to fly without it",
+    )
+
+
+def add_position_timeout_argument(p: argparse.ArgumentParser) -> None:
+    """``--position-timeout`` (``flmpc offboard`` and ``flmpc identify``)."""
+    p.add_argument(
+        "--position-timeout",
+        type=float,
+        metavar="S",
+        help="wait this long (wall seconds) for the vehicle's first position (default: PX4 10, "
+        "ArduPilot 90: its EKF sends none until it uses GPS, ~42 s after a SITL starts)",
+    )
+
+
+def check_position_timeout(value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and 0 < value <= 3600):
+        raise ConfigError("--position-timeout", value, "0 < timeout <= 3600 s")
+
+
 def _lockstep_spin(requested: float | None) -> float:
     """``--lockstep-spin``, or the default: spinning needs a CPU for each process (on one,
     the spinner would hold the CPU its peer needs to answer)."""
@@ -656,6 +703,7 @@ def _check_args(args: argparse.Namespace) -> None:
         math.isfinite(args.duration) and 0 < args.duration <= 7200
     ):
         raise ConfigError("--duration", args.duration, "0 < duration <= 7200 s")
+    check_position_timeout(getattr(args, "position_timeout", None))
     spin = getattr(args, "lockstep_spin", None)
     if spin is not None and not (math.isfinite(spin) and 0.0 <= spin <= MAX_LOCKSTEP_SPIN_S):
         raise ConfigError("--lockstep-spin", spin, f"0 <= spin <= {MAX_LOCKSTEP_SPIN_S:g} s")
@@ -731,6 +779,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         duration_s=args.duration, controller=args.controller, signing=signing,
         signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
         autopilot=args.autopilot, set_guid_options=args.set_guid_options,
+        position_timeout_s=args.position_timeout,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {url} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)
@@ -755,4 +804,11 @@ def run_run_command(args: argparse.Namespace) -> int:
     return int(code)
 
 
-__all__ = ["add_offboard_parsers", "run_offboard", "run_with_sitl"]
+__all__ = [
+    "add_autopilot_arguments",
+    "add_offboard_parsers",
+    "add_position_timeout_argument",
+    "check_position_timeout",
+    "run_offboard",
+    "run_with_sitl",
+]
