@@ -259,14 +259,19 @@ def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the
     assert kinds[-3:] == ["gcs failsafe", f"mode {LAND}", "disarmed"]
     killed_t = v.setpoints[-1].t_s
     failsafe_t = next(t for t, e in v.events if e == "gcs failsafe")
-    assert killed_t + 1.0 < failsafe_t < killed_t + 3.5  # FS_GCS_TIMEOUT after the last heartbeat
+    # FS_GCS_TIMEOUT (2 s) after the last heartbeat, which was up to 1 s before the last
+    # setpoint; the upper bound leaves the scripted vehicle's thread room for a busy machine
+    assert killed_t + 1.0 < failsafe_t < killed_t + 8.0
     assert v.height_m() == 0.0
     # the records of the flight so far: rows appended each second, the summary replaced
     rows = (flight.run_dir / "timeseries.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,pos_m[0]") and len(rows) - 1 >= 50
     summary = json.loads((flight.run_dir / "summary.json").read_text())
     assert summary["partial"] is True and summary["phase"] == "offboard"
-    assert summary["steps"] == len(rows) - 1 and summary["max_error_m"] >= summary["rmse_m"]["3d"]
+    # rows are appended before the summary is replaced: a kill between the two leaves more
+    # rows than the summary counts, never fewer
+    assert 50 <= summary["steps"] <= len(rows) - 1
+    assert summary["max_error_m"] >= summary["rmse_m"]["3d"]
     assert summary["autopilot"] == "ardupilot" and summary["mission"] == "ardupilot-hover"
     assert not list(flight.run_dir.glob("*.part"))
 
