@@ -363,6 +363,7 @@ def sitl_child(
     lockstep_spin_s: float = 0.0,
     vehicle_airframe: Path | None = None,
     seed: int | None = None,
+    accept_actuator_setpoints: bool = False,
 ) -> tuple[list[str], dict[str, str]]:
     """The command line and environment of ``run``'s SITL child. The key travels in the
     environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
@@ -381,6 +382,8 @@ def sitl_child(
                 "--lockstep-spin", f"{lockstep_spin_s:g}"]  # fmt: skip
     if sensor_noise:
         cmd.append("--sensor-noise")
+    if accept_actuator_setpoints:  # torque mode: PX4 1.14+ would ignore these setpoints
+        cmd.append("--accept-actuator-setpoints")
     if seed is not None:  # the vehicle's sensor noise and its gusts (campaign draws)
         cmd += ["--seed", str(seed)]
     if not mission.wind.is_calm:
@@ -486,7 +489,7 @@ def run_with_sitl(
         cmd, env = sitl_child(
             mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
             sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s, vehicle_airframe=vehicle,
-            seed=seed,
+            seed=seed, accept_actuator_setpoints=(setpoint_mode or mission.setpoint_mode) == "torque",
         )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True))  # fmt: skip

@@ -178,6 +178,12 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
         action="store_false",
         help="the true state for the loops and the telemetry, whatever the airframe sets",
     )
+    p.add_argument(
+        "--accept-actuator-setpoints",
+        action="store_true",
+        help="take SET_ACTUATOR_CONTROL_TARGET (torque setpoints; 'flmpc run' asks for it in "
+        "torque mode), which PX4 1.14 and later ignore, as this SITL does without it",
+    )
     p.add_argument("--truth-log", type=Path, metavar="PATH", help="CSV of the true state")
     p.add_argument(
         "--duration",
@@ -364,6 +370,7 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
         truth_log_path=args.truth_log,
         seed=0 if args.seed is None else args.seed,
         sensor_noise=sensor_noise,
+        accept_actuator_setpoints=args.accept_actuator_setpoints,
     )
     try:
         server = SitlServer(vehicle, config)
@@ -403,7 +410,8 @@ def run_sitl(args: argparse.Namespace) -> int:
             f"flmpc sitl: {vehicle.airframe.name}, system id {server.system_id}, {links}, "
             f"{mode}, physics {vehicle.plant.physics_rate_hz:g} Hz, control "
             f"{vehicle.control_rate_hz:g} Hz, "
-            f"{'sensor noise + estimator' if vehicle.sensor_noise else 'true state'}, {signing}",
+            f"{'sensor noise + estimator' if vehicle.sensor_noise else 'true state'}, {signing}"
+            f"{', actuator setpoints taken' if vehicle.accept_actuator_setpoints else ''}",
             file=sys.stderr,
             flush=True,
         )

@@ -1,7 +1,9 @@
 """Offboard setpoints as the vehicle takes them: each SET_* message, decoded and checked
-as PX4 checks it, becomes the ``OffboardSetpoint`` that drives the vehicle in OFFBOARD
-until the next one, carrying what the inner loop runs each tick (``InnerCommand``).
-Pure: a decoder takes the arrival time and returns None for a setpoint PX4 would ignore.
+as PX4 checks it, becomes an ``OffboardSetpoint``, carrying what the inner loop runs
+(``InnerCommand``). Pure: a decoder takes the arrival time and returns None for a
+setpoint PX4 would ignore. ``OffboardControl`` is what PX4 makes of the stream: the
+control mode Commander refreshes at 2 Hz, and the rate setpoint that the message's body
+rates and the attitude controller both publish.
 """
 
 from __future__ import annotations
@@ -53,6 +55,9 @@ class OffboardSetpoint:
     trajectory: TrajectorySetpoint | None = None  # POSITION
     command: InnerCommand | None = None  # ATTITUDE, RATES, ACTUATOR: what the inner loop runs
     thrust_norm: float = 0.0
+    # SET_ATTITUDE_TARGET's body rates unless all three are ignored (NaN: that axis
+    # ignored): PX4 publishes them as a rate setpoint of their own, also with an attitude
+    rates_command: InnerCommand | None = None
 
 
 def _finite_pair(v: Vec) -> bool:
@@ -88,20 +93,23 @@ def attitude_setpoint(
     if not math.isfinite(thrust_norm):
         return None
     thrust = min(max(float(thrust_norm), 0.0), 1.0)
+    rates = None
+    if any(math.isfinite(r) for r in (roll_rate, pitch_rate, yaw_rate)):
+        rates = InnerCommand("rates", rates_frd_rad_s=(roll_rate, pitch_rate, yaw_rate),
+                             thrust_norm=thrust)  # fmt: skip
     if q_wxyz is not None:
         w, x, y, z = (float(c) for c in q_wxyz)
         norm = math.sqrt(w * w + x * x + y * y + z * z)
         if not (math.isfinite(norm) and norm > 1e-6):
             return None
         command = InnerCommand(
-            "attitude", q_wxyz=(w / norm, x / norm, y / norm, z / norm), thrust_norm=thrust,
-            yaw_rate_ff_rad_s=yaw_rate if math.isfinite(yaw_rate) else 0.0,  # fed forward
-        )  # fmt: skip
-        return OffboardSetpoint(SetpointKind.ATTITUDE, t_s, command=command, thrust_norm=thrust)
-    if any(math.isfinite(r) for r in (roll_rate, pitch_rate, yaw_rate)):
-        command = InnerCommand("rates", rates_frd_rad_s=(roll_rate, pitch_rate, yaw_rate),
-                               thrust_norm=thrust)  # fmt: skip
-        return OffboardSetpoint(SetpointKind.RATES, t_s, command=command, thrust_norm=thrust)
+            "attitude", q_wxyz=(w / norm, x / norm, y / norm, z / norm), thrust_norm=thrust
+        )
+        return OffboardSetpoint(SetpointKind.ATTITUDE, t_s, command=command, thrust_norm=thrust,
+                                rates_command=rates)  # fmt: skip
+    if rates is not None:
+        return OffboardSetpoint(SetpointKind.RATES, t_s, command=rates, thrust_norm=thrust,
+                                rates_command=rates)  # fmt: skip
     return None
 
 
@@ -116,3 +124,64 @@ def actuator_setpoint(
     roll, pitch, yaw = (min(max(c, -1.0), 1.0) for c in torque)
     command = InnerCommand("torque", torque_norm=(roll, pitch, yaw), thrust_norm=thrust)
     return OffboardSetpoint(SetpointKind.ACTUATOR, t_s, command=command, thrust_norm=thrust)
+
+
+CONTROL_MODE_PERIOD_S = 0.5  # PX4 Commander publishes its status (and the control mode) at 2 Hz
+
+
+class OffboardControl:
+    """What PX4 makes of the offboard stream, between the MAVLink receiver and the loops.
+
+    - The control mode (``kind``): which loop the setpoints drive. Commander recomputes
+      it from the latest message only when it publishes its status, every
+      ``CONTROL_MODE_PERIOD_S`` or on a status change (``refresh``): a switch between
+      attitude and rate setpoints takes effect up to 0.5 s late.
+    - The rate setpoint: one topic that the message's body rates (``receive``) and the
+      attitude controller both publish; the rate controller takes the newest sample, so
+      a message's body rates win until the attitude controller runs again (the next
+      tick, ``command``), also when the message carries an attitude.
+    """
+
+    def __init__(self) -> None:
+        self.latest: OffboardSetpoint | None = None
+        self.kind: SetpointKind | None = None  # the control mode's
+        self._by_kind: dict[SetpointKind, OffboardSetpoint] = {}
+        self._rates: InnerCommand | None = None  # the messages' newest rate setpoint
+        self._rates_from_message = False  # newer than the attitude controller's
+        self._refreshed_t_s = -math.inf
+        self._status: object = None
+
+    def receive(self, sp: OffboardSetpoint) -> None:
+        self.latest = sp
+        self._by_kind[sp.kind] = sp
+        if sp.rates_command is not None:
+            self._rates = sp.rates_command
+            self._rates_from_message = True
+
+    def refresh(self, t_s: float, status: object) -> None:
+        """Commander's status publication: on ``status`` changing (nav state, arming) or
+        ``CONTROL_MODE_PERIOD_S`` after the last, the control mode follows the latest
+        message."""
+        if status != self._status or t_s >= self._refreshed_t_s + CONTROL_MODE_PERIOD_S - 1e-9:
+            self._status = status
+            self._refreshed_t_s = t_s
+            self.kind = None if self.latest is None else self.latest.kind
+
+    @property
+    def trajectory(self) -> TrajectorySetpoint | None:
+        """The position setpoint when the control mode is position control."""
+        sp = self._by_kind.get(SetpointKind.POSITION)
+        return sp.trajectory if self.kind is SetpointKind.POSITION and sp is not None else None
+
+    def command(self) -> InnerCommand | None:
+        """What the inner loop runs this tick in OFFBOARD (None: hold the attitude). In
+        attitude control, a message's body rates published since the attitude controller
+        last ran win this tick."""
+        kind = self.kind
+        if kind is SetpointKind.RATES:
+            return self._rates
+        if kind is SetpointKind.ATTITUDE and self._rates_from_message:
+            self._rates_from_message = False  # the attitude controller publishes next tick
+            return self._rates
+        sp = self._by_kind.get(kind) if kind is not None else None
+        return None if sp is None else sp.command

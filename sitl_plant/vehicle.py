@@ -57,6 +57,7 @@ from sitl_plant.offboard_setpoints import (
     OFF,
     Floats,
     InnerCommand,
+    OffboardControl,
     OffboardSetpoint,
     SetpointKind,
     actuator_setpoint,
@@ -150,7 +151,9 @@ class Vehicle:
     ``sitl_plant.ekf2``) instead of the true state for the loops and the telemetry;
     None takes the parameter ``SIM_SENS_NOISE`` (the airframe's ``autopilot_params`` or
     ``params`` may set it). The vehicle starts at the origin, on the ground, disarmed, in
-    AUTO.LOITER.
+    AUTO.LOITER. ``accept_actuator_setpoints``: take SET_ACTUATOR_CONTROL_TARGET (torque
+    setpoints), which PX4 has no handler for since v1.14; off, as on PX4, they are
+    ignored.
     """
 
     def __init__(
@@ -168,6 +171,7 @@ class Vehicle:
         truth_log_period_s: float = 0.01,
         seed: int = 0,
         sensor_noise: bool | None = None,
+        accept_actuator_setpoints: bool = False,
     ) -> None:
         if not control_rate_hz >= 250.0:
             raise ValueError(f"control_rate_hz {control_rate_hz!r}: must be >= 250 Hz")
@@ -178,6 +182,7 @@ class Vehicle:
                 f"control_rate_hz {control_rate_hz!r}"
             )
         self.airframe = airframe
+        self.accept_actuator_setpoints = bool(accept_actuator_setpoints)
         self.seed = int(seed)
         self.home_lat_deg = float(home_lat_deg)
         self.home_lon_deg = float(home_lon_deg)
@@ -209,7 +214,7 @@ class Vehicle:
         self._rotor: list[float] = []
         self._task: FlightTask | None = None
         self._task_epoch = -1
-        self._offboard: OffboardSetpoint | None = None
+        self._offboard = OffboardControl()
         self._command = OFF
         self._thrust_norm = 0.0
         self._climb_rate_controlled = True
@@ -340,7 +345,15 @@ class Vehicle:
 
     @property
     def offboard_setpoint_kind(self) -> SetpointKind | None:
-        return None if self._offboard is None else self._offboard.kind
+        """The latest offboard setpoint's kind."""
+        latest = self._offboard.latest
+        return None if latest is None else latest.kind
+
+    @property
+    def control_mode_kind(self) -> SetpointKind | None:
+        """The setpoint kind the control mode follows in OFFBOARD: the latest one when
+        Commander last published its status (2 Hz, or a status change; PX4)."""
+        return self._offboard.kind
 
     @property
     def status(self) -> VehicleStatus:
@@ -415,7 +428,7 @@ class Vehicle:
     def _accept_setpoint(self, sp: OffboardSetpoint | None) -> bool:
         if sp is None:
             return False  # ignored: not an offboard signal either
-        self._offboard = sp
+        self._offboard.receive(sp)
         self.last_setpoint_t_s = sp.t_s
         self.commander.setpoint_received(sp.t_s)
         return True
@@ -449,17 +462,23 @@ class Vehicle:
         """SET_ATTITUDE_TARGET, decoded: ``q_wxyz`` FRD -> NED (None: attitude ignored),
         body rates (3,) rad/s FRD (NaN: that rate ignored), collective thrust 0..1.
 
-        With an attitude it drives the attitude controller (a body yaw rate, if given,
-        is fed forward); without, the rate controller (ignored axes hold their current
-        rate). A non-finite thrust or a zero quaternion is ignored (returns False)."""
+        With an attitude it drives the attitude controller; without, the rate controller
+        (ignored axes hold their current rate). Body rates given with an attitude are
+        not a feed-forward: as on PX4 they are a rate setpoint of their own, which the
+        rate controller takes until the attitude controller's next one
+        (``OffboardControl``). A non-finite thrust or a zero quaternion is ignored
+        (returns False)."""
         return self._accept_setpoint(
             attitude_setpoint(self.t_s, q_wxyz, body_rates_frd_rad_s, thrust_norm)
         )
 
     def set_actuator_control_target(self, torque_norm: Floats, thrust_norm: float) -> bool:
         """SET_ACTUATOR_CONTROL_TARGET: normalised torque (3,) FRD in [-1, 1] and
-        collective thrust 0..1, straight to the allocator. PX4 removed this message in
-        v1.14; the SITL keeps it for direct torque control and older autopilots."""
+        collective thrust 0..1, straight to the allocator. PX4 has no handler for this
+        message since v1.14: ignored (returns False) unless the vehicle was built with
+        ``accept_actuator_setpoints``, for direct torque control and older autopilots."""
+        if not self.accept_actuator_setpoints:
+            return False
         return self._accept_setpoint(actuator_setpoint(self.t_s, torque_norm, thrust_norm))
 
     # -- lifecycle --------------------------------------------------------------------
@@ -601,6 +620,7 @@ class Vehicle:
     def _outer_update(self, state: _Kinematics) -> None:
         c = self.commander
         c.update(self._commander_input(state))
+        self._offboard.refresh(self.t_s, (c.nav_state, c.armed))
         ts = self._task_state(state)
         if c.mode_epoch != self._task_epoch:
             self._start_task(ts)
@@ -612,9 +632,7 @@ class Vehicle:
 
         trajectory: TrajectorySetpoint | None = None
         if c.nav_state is NavState.OFFBOARD:
-            sp = self._offboard
-            if sp is not None and sp.kind is SetpointKind.POSITION:
-                trajectory = sp.trajectory
+            trajectory = self._offboard.trajectory
         elif self._task is not None:
             trajectory = self._task.update(ts)
             if isinstance(self._task, TakeoffTask) and self._task.done:
@@ -725,14 +743,11 @@ class Vehicle:
         return rotor
 
     def _offboard_command(self, state: _Kinematics) -> InnerCommand:
-        sp = self._offboard
-        if sp is None:
-            return InnerCommand("attitude", q_wxyz=state.q_wxyz)
-        self._thrust_norm = sp.thrust_norm
-        if sp.command is not None:
-            return sp.command
-        # a position setpoint arrived since the last outer update: hold attitude meanwhile
-        return InnerCommand("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
+        command = self._offboard.command()
+        if command is None:  # nothing for the control mode's loop yet: hold the attitude
+            return InnerCommand("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
+        self._thrust_norm = command.thrust_norm
+        return command
 
     def _advance_physics(self, rotor: list[float], steps: int) -> None:
         remaining = steps

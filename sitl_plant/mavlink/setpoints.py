@@ -1,6 +1,6 @@
 """SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED and SET_ACTUATOR_CONTROL_TARGET
-into the vehicle's setpoints, with PX4's type_mask rules; in lockstep each of them also
-answers a tick."""
+into the vehicle's setpoints, with PX4's type_mask rules (body rates are a rate setpoint
+unless bits 0-2 ignore them); in lockstep each of them also answers a tick."""
 
 from __future__ import annotations
 
@@ -141,10 +141,15 @@ class Setpoints:
 
     def on_set_actuator_control_target(self, link: Link, msg: Any) -> None:
         """Group 0: controls[0..3] = roll, pitch, yaw torque (normalised, -1..1) and
-        thrust (0..1). PX4 removed this message in v1.14; kept for the torque mode."""
+        thrust (0..1). PX4 has no handler for it since v1.14: ignored unless the vehicle
+        accepts actuator setpoints (the torque mode). Its stamp still answers a lockstep
+        tick: the lockstep protocol is the SITL's, not PX4's."""
         if not self._wire.for_us(msg.target_system, msg.target_component):
             return
         self._answer_tick(link, msg.time_usec // 1000)
+        if not self._vehicle.accept_actuator_setpoints:
+            self._counters[WireEvent.IGNORED] += 1
+            return
         if msg.group_mlx != 0:
             self._counters[WireEvent.INVALID_SETPOINT] += 1
             return

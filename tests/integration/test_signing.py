@@ -691,6 +691,7 @@ def test_that_a_stranger_changes_nothing_in_a_signed_flight_and_is_counted(
         sitl = start_sitl(
             "--api-port", str(sniffer.port), "--lockstep", "--airframe", mission.airframe,
             "--physics-rate", f"{mission.physics_rate_hz:g}", "--truth-log", str(truth),
+            "--accept-actuator-setpoints",  # the torque mode's
         )  # fmt: skip
         cmdline = Path(f"/proc/{sitl.proc.pid}/cmdline").read_bytes()
         assert PASSPHRASE.encode() not in cmdline and KEY.as_hex().encode() not in cmdline

@@ -447,7 +447,7 @@ class _RecordingVehicle:
     """The real vehicle, with every setpoint call recorded (name, args)."""
 
     def __init__(self, vehicle: Vehicle) -> None:
-        self._vehicle = vehicle
+        self._vehicle = self.wrapped = vehicle
         self.calls: list[tuple[str, tuple]] = []
 
     def __getattr__(self, name: str):
@@ -480,7 +480,7 @@ def test_setpoints_reach_the_vehicle_decoded_with_px4_semantics():
                 pass
             return list(vehicle.calls)
 
-        # attitude + thrust, yaw rate fed forward (roll / pitch rates ignored)
+        # attitude + thrust, and a yaw rate (roll / pitch rates ignored)
         (name, (q, rates, thrust)), = send(
             mav.set_attitude_target_encode(10, 1, 1, 0b011, [1, 0, 0, 0], 0, 0, 0.3, 0.55)
         )  # fmt: skip
@@ -525,7 +525,14 @@ def test_setpoints_reach_the_vehicle_decoded_with_px4_semantics():
             )
             == []
         )
-        # actuator controls, group 0: roll, pitch, yaw torque and thrust (PX4 < 1.14)
+        # actuator controls: no handler on PX4 1.14 and later, ignored as there
+        actuator = mav.set_actuator_control_target_encode(
+            80_000, 0, 1, 1, [0.1, -0.1, 0.05, 0.6, 0, 0, 0, 0]
+        )
+        assert send(actuator) == [] and server.counters["ignored"] == 1
+        # taken when asked for (`--accept-actuator-setpoints`, the torque mode): group 0 is
+        # roll, pitch, yaw torque and thrust (PX4 < 1.14)
+        vehicle.wrapped.accept_actuator_setpoints = True
         (name, (torque, thrust)), = send(
             mav.set_actuator_control_target_encode(80_000, 0, 1, 1, [0.1, -0.1, 0.05, 0.6, 0, 0, 0, 0])
         )  # fmt: skip

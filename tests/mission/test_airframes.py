@@ -16,9 +16,7 @@ from mission.airframes import bundled_airframes, load_airframe
 from mission.schema import ConfigError, read_yaml
 from sitl_plant.airframe import G_M_S2
 
-PX4_PARAMS = (
-    Path(__file__).resolve().parents[1] / "data" / "px4-sih" / "px4-params.json"
-)
+PX4_PARAMS = Path(__file__).resolve().parents[1] / "data" / "px4-sih" / "px4-params.json"
 
 
 def test_that_both_bundled_airframes_load() -> None:

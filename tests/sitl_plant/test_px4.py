@@ -48,9 +48,7 @@ from sitl_plant.quat import (
     quat_to_euler_zyx,
 )
 
-PX4_PARAMS_JSON = (
-    Path(__file__).resolve().parents[1] / "data" / "px4-sih" / "px4-params.json"
-)
+PX4_PARAMS_JSON = Path(__file__).resolve().parents[1] / "data" / "px4-sih" / "px4-params.json"
 NAN3 = [math.nan, math.nan, math.nan]
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 

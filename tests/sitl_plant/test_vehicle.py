@@ -217,12 +217,21 @@ def test_that_rate_and_actuator_setpoints_drive_the_inner_loops(hovering):
     assert hovering.offboard_setpoint_kind is SetpointKind.RATES
     assert hovering.plant_state.rates_frd_rad_s[2] == pytest.approx(0.5, abs=0.1)
     assert_allclose(hovering.attitude_target.body_rates_frd_rad_s, [0.0, 0.0, 0.5])
-    for _ in range(25):
-        hovering.set_actuator_control_target((0.0, 0.0, 0.0), 0.3)
+    hovering.accept_actuator_setpoints = True  # as `flmpc sitl --accept-actuator-setpoints`
+    for _ in range(30):  # the control mode follows within 0.5 s
+        assert hovering.set_actuator_control_target((0.0, 0.0, 0.0), 0.3)
         hovering.step(0.02)
-    assert hovering.offboard_setpoint_kind is SetpointKind.ACTUATOR
+    assert hovering.control_mode_kind is SetpointKind.ACTUATOR
     assert hovering.plant_state.vel_ned_m_s[2] > 0.5  # less than hover thrust: sinking
     assert_allclose(hovering.motor_outputs, 0.3, atol=0.05)
+
+
+def test_that_actuator_setpoints_are_ignored_as_px4_ignores_them_unless_accepted(hovering):
+    for _ in range(10):
+        assert not hovering.set_actuator_control_target((0.0, 0.0, 0.0), 0.5)
+        hovering.step(0.02)
+    assert hovering.last_setpoint_t_s is None  # no offboard signal either: OFFBOARD refused
+    assert not hovering.command_set_mode(CUSTOM, MainMode.OFFBOARD, 0).accepted
 
 
 def test_that_invalid_setpoints_are_ignored(hovering):
