@@ -19,14 +19,16 @@ from mission.config import InnerLoopSpec, Mission, SafetySpec, StartSpec
 from mission.offboard_run import run_offboard
 from mission.schema import ConfigError
 from mission.trajectories import Waypoint
-from offboard.identification import StepPlan, StepTestPilot, fit_plan
-from offboard.process import ExitCode
+from offboard.identification import PlanFit, StepPlan, StepTestPilot, fit_plan
+from offboard.process import ExitCode, OffboardProcess
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.state import VehicleState
 
 # The steps are flown open loop and the vehicle drifts by design (5 m by t = 11 s on the
 # SITL's sih-quadx): the tracking guard there only catches a vehicle flying off.
 STEP_TEST_DRIFT_LIMIT_M = 50.0
+# the flight went well, its steps did not give a fit the controller can use
+FIT_REFUSED = ExitCode.FLIGHT_FAILED
 
 
 def identify(
@@ -35,9 +37,10 @@ def identify(
     takeoff_altitude_m: float,
     out_dir: Path | None,
     plan: StepPlan | None = None,
-) -> tuple[ExitCode, dict[str, Any]]:
+) -> tuple[ExitCode, PlanFit | None]:
     """Fly the step plan on the vehicle at ``url`` and fit; returns the exit code and the
-    fitted figures (empty when the flight failed)."""
+    fit (None when the flight failed). The run directory's summary carries the fit, not
+    a tracking error: the steps are meant to leave the start."""
     plan = plan or StepPlan()
     model = controller_model(load_airframe(airframe_name))
     mission = Mission(
@@ -52,15 +55,35 @@ def identify(
         hold = Waypoint(target_m=(x, y, z), yaw_rad=yaw, duration_s=plan.duration_s)
         return StepTestPilot(plan, model, yaw, hold)
 
-    code, _, process = run_offboard(mission, url, out_dir, pilot_factory=make_pilot)
-    series = process.log.series()
-    if code != ExitCode.OK or series["t_s"].size == 0:
-        return code, {}
+    fitted: list[PlanFit] = []
+
+    def fit_in_summary(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
+        series = process.log.series()
+        if series["t_s"].size:
+            fitted.append(_fit_flight(plan, series))
+        out = {k: v for k, v in summary.items() if not k.startswith(_TRACKING_KEYS)}
+        if fitted:
+            out["identify"] = {"figures": fitted[0].figures, "problems": list(fitted[0].problems)}
+        return out
+
+    code, _, _ = run_offboard(
+        mission, url, out_dir, pilot_factory=make_pilot, amend_summary=fit_in_summary
+    )
+    if code != ExitCode.OK or not fitted:
+        return code, None
+    return code, fitted[0]
+
+
+# a tracking error means nothing for a flight that steps away from its start on purpose
+_TRACKING_KEYS = ("rmse", "max_error", "final_error", "disturbance_estimate")
+
+
+def _fit_flight(plan: StepPlan, series: dict[str, Any]) -> PlanFit:
     euler = series["euler_rad"]
     # The log is z-up/FLU; the steps were commanded in FRD: pitch and q change sign.
     euler_frd = np.column_stack([euler[:, 0], -euler[:, 1], euler[:, 2]])
     rates_frd = series["rates_rad_s"] * np.array([1.0, -1.0, -1.0])
-    return code, fit_plan(plan, series["t_s"], euler_frd, rates_frd)
+    return fit_plan(plan, series["t_s"], euler_frd, rates_frd)
 
 
 def _hold_spec() -> Any:
@@ -83,7 +106,10 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "identify", help="fit the autopilot's inner-loop lag from small attitude and rate steps",
         description="Take off, fly 10 deg roll and pitch steps and 60 deg/s rate steps in OFFBOARD, land, "
-        "and write the fitted first-order time constants as a YAML 'inner_loop' section.",
+        "and write the fitted first-order time constants as a YAML 'inner_loop' section. The setpoints go "
+        "out as a flight's do (the autopilot profile's type_mask, the controller's rate), each rate step "
+        "in a rate-only segment from 1 s before it. A step that never reaches 90 % or fits a first-order "
+        "lag poorly is named and the fit refused: exit 6, no file written.",
     )  # fmt: skip
     p.add_argument("--connect", required=True, metavar="URL")
     p.add_argument(
@@ -106,7 +132,14 @@ def run_identify_command(args: argparse.Namespace) -> int:
     code, fit = identify(args.connect, args.airframe, args.takeoff_altitude, args.out)
     if code != ExitCode.OK:
         return int(code)
-    document = inner_loop_document(fit, args.connect)
+    assert fit is not None  # a flight that ended OK logged its steps
+    if fit.problems:
+        # what a controller would predict with a bad fit is not what the vehicle flies
+        for problem in fit.problems:
+            print(f"flmpc identify: {problem}", file=sys.stderr)
+        print(f"flmpc identify: fit refused, {args.output} not written", file=sys.stderr)
+        return int(FIT_REFUSED)
+    document = inner_loop_document(fit.figures, args.connect)
     args.output.write_text(
         "# written by flmpc identify\n" + yaml.safe_dump(document, sort_keys=False),
         encoding="utf-8",

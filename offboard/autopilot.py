@@ -51,6 +51,10 @@ class AutopilotProfile:
     custom_mode_mask: int  # the bits of custom_mode that name the mode
     mode_encoding: ModeEncoding
     setpoint_modes: tuple[str, ...]  # what the fly mode takes
+    # SET_ATTITUDE_TARGET with an attitude also carries the body rates (type_mask 0)
+    # instead of ignoring them (7). PX4 makes them a second rate setpoint racing its
+    # attitude controller's, not a feed-forward: measured (docs/controller-parameters.md)
+    attitude_body_rates: bool
     # (parameter, bit) that must be set for SET_ATTITUDE_TARGET.thrust to be a thrust
     thrust_option: tuple[str, int] | None
     hover_thrust_param: str | None  # read and compared with the airframe model
@@ -81,6 +85,7 @@ PX4 = AutopilotProfile(
     hold_mode=PX4_AUTO_LOITER, hold_mode_name="AUTO.LOITER", land_mode=None,
     takeoff="px4_auto", setpoints_before_switch=True, request_odometry=True,
     custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=("attitude", "rates", "torque"),
+    attitude_body_rates=False,
     thrust_option=None, hover_thrust_param="MPC_THR_HOVER",
     hover_thrust_note="MPC_THR_HOVER is the airframe's setting (PX4's hover-thrust estimator "
     "works from it in flight)",
@@ -94,6 +99,7 @@ ARDUPILOT = AutopilotProfile(
     takeoff="guided", setpoints_before_switch=False, request_odometry=False,
     custom_mode_mask=0xFFFFFFFF, mode_encoding="number",
     setpoint_modes=("attitude", "rates"),  # no SET_ACTUATOR_CONTROL_TARGET in GUIDED
+    attitude_body_rates=True,  # as sent before profiles had the field: not measured yet
     thrust_option=("GUID_OPTIONS", 8), hover_thrust_param="MOT_THST_HOVER",
     hover_thrust_note="MOT_THST_HOVER is learned in flight (about 10 s time constant), so this "
     "early value may still move",

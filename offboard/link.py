@@ -70,6 +70,7 @@ MAV_RESULT_IN_PROGRESS = 5
 ATT_IGNORE_ROLL_RATE = 1
 ATT_IGNORE_PITCH_RATE = 2
 ATT_IGNORE_YAW_RATE = 4
+ATT_IGNORE_BODY_RATES = ATT_IGNORE_ROLL_RATE | ATT_IGNORE_PITCH_RATE | ATT_IGNORE_YAW_RATE
 ATT_IGNORE_ATTITUDE = 128
 # SET_POSITION_TARGET_LOCAL_NED type_mask: use position + yaw only; or everything
 POS_USE_POSITION_YAW = 0b100111111000
@@ -349,6 +350,9 @@ class MavLink:
         self._text_chunks: dict[int, dict[int, str]] = {}  # STATUSTEXT id -> chunks so far
         self._next_heartbeat_s = -math.inf
         self.sent_setpoints = 0
+        # SET_ATTITUDE_TARGET with an attitude carries its body rates (type_mask 0), or
+        # ignores them (7): the autopilot profile's choice (``AutopilotProfile``)
+        self.attitude_body_rates = True
         self.timesync_rtt_s: list[float] = []
         self.timesync_offset_ns: float | None = None  # vehicle clock - our clock
         self._timesync_pending: dict[int, float] = {}
@@ -802,11 +806,13 @@ class MavLink:
         return ok
 
     def send_attitude_target(self, time_boot_ms: int, sp: AttitudeSetpoint | RatesSetpoint) -> bool:
-        """SET_ATTITUDE_TARGET: attitude + rates feed-forward + thrust, or (RatesSetpoint)
+        """SET_ATTITUDE_TARGET: attitude + thrust, with the body rates unless
+        ``attitude_body_rates`` is off (then ignored by the type_mask), or (RatesSetpoint)
         body rates + thrust with the attitude ignored."""
         rates = [float(x) for x in sp.body_rates_frd]
         if isinstance(sp, AttitudeSetpoint):
-            mask, q = 0, [float(x) for x in sp.q_ned_frd]
+            mask = 0 if self.attitude_body_rates else ATT_IGNORE_BODY_RATES
+            q = [float(x) for x in sp.q_ned_frd]
         else:
             mask, q = ATT_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0]
         return self._send(self.mav.set_attitude_target_send, time_boot_ms & 0xFFFFFFFF,

@@ -589,6 +589,7 @@ class OffboardProcess:
         if not self._profile_given:
             self.profile = profile_for(heartbeat_autopilot)
         p = self.profile
+        self.link.attitude_body_rates = p.attitude_body_rates
         self.say(
             f"autopilot profile: {p.name} (fly in {p.fly_mode_name}, hold in {p.hold_mode_name})"
         )

@@ -3,11 +3,13 @@ tracking error with the lag modelled in the controller's setpoints and without i
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 import yaml
 
+from mission.cli import main
 from mission.config import load_mission
 from mission.identify import identify, inner_loop_document
 from mission.offboard_run import run_with_sitl
@@ -20,26 +22,51 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
     start_sitl, tmp_path: Path
 ) -> None:
     sitl = start_sitl("--lockstep", "--no-gcs")
-    code, fit = identify(f"udpin://127.0.0.1:{sitl.api_port}", "sih-quadx", 5.0, None)
-    assert code == 0
-    # The inner loops behave like PX4's, flown over MAVLink: PX4 SIH reaches 90 % of a
-    # 10 deg roll or pitch step at 0.434 s and of a 60 deg/s rate step at 0.143-0.173 s.
-    print({k: round(v, 3) for k, v in fit.items()})
+    code, fit = identify(f"udpin://127.0.0.1:{sitl.api_port}", "sih-quadx", 5.0, tmp_path / "run")
+    assert code == 0 and fit is not None
+    print({k: round(v, 3) for k, v in fit.figures.items()})
+    assert fit.problems == ()
+    # The SITL reads setpoints as PX4 does and identify sends them as a flight does (the
+    # PX4 profile's type_mask, the controller's rate; rate steps rates-only from 1 s
+    # before): PX4 SIH reaches 90 % of a 10 deg step at 0.434 s with body rates ignored
+    # (px4-attitude-step.json), of a 60 deg/s rate step at 0.13 s flown rates-only
+    # (README; 0.143-0.173 s in px4-rate-step.json). Within 15 %.
     for axis in ("roll", "pitch"):
-        assert 0.7 * 0.434 <= fit[f"attitude_{axis}_t90_s"] <= 1.3 * 0.434
-        assert 0.7 * 0.143 <= fit[f"rate_{axis}_t90_s"] <= 1.3 * 0.173
-    assert 0.15 <= fit["attitude_time_constant_s"] <= 0.35
-    assert 0.03 <= fit["rate_time_constant_s"] <= 0.15
+        assert fit.figures[f"attitude_{axis}_t90_s"] == pytest.approx(0.434, rel=0.15)
+        assert 0.85 * 0.13 <= fit.figures[f"rate_{axis}_t90_s"] <= 1.15 * 0.173
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["identify"]["figures"] == pytest.approx(fit.figures, nan_ok=True)
+    assert not any(k.startswith("rmse") for k in summary)  # no tracking figures
     lag_file = tmp_path / "inner-loop.yaml"
-    lag_file.write_text(yaml.safe_dump(inner_loop_document(fit, "test")))
+    lag_file.write_text(yaml.safe_dump(inner_loop_document(fit.figures, "test")))
     mission_file = tmp_path / "mission.yaml"
     mission_file.write_text(
         "name: m\nairframe: sih-quadx\ntrajectory: {kind: helix}\ninner_loop_file: inner-loop.yaml\n"
     )
     mission = load_mission(mission_file)
     assert mission.inner_loop.attitude_time_constant_s == pytest.approx(
-        fit["attitude_time_constant_s"], abs=1e-3
+        fit.figures["attitude_time_constant_s"], abs=1e-3
     )
+
+
+def test_that_identify_refuses_a_poor_fit_and_writes_no_file(
+    start_sitl, tmp_path: Path, capsys
+) -> None:
+    # an attitude gain a twelfth of PX4's: the 10 deg steps are still short of 90 % when
+    # the plan levels again (tau ~2 s)
+    sitl = start_sitl(
+        "--lockstep", "--no-gcs", "--param", "MC_ROLL_P=0.5", "--param", "MC_PITCH_P=0.5"
+    )
+    output = tmp_path / "inner-loop.yaml"
+    code = main(
+        ["identify", "--connect", f"udpin://127.0.0.1:{sitl.api_port}", "--output", str(output)]
+    )
+    err = capsys.readouterr().err
+    assert code == int(ExitCode.FLIGHT_FAILED)
+    assert "attitude_roll step: never reached 90 %" in err
+    assert "attitude_pitch step: never reached 90 %" in err
+    assert f"fit refused, {output} not written" in err
+    assert not output.exists()
 
 
 def _helix_from_hover(tmp_path: Path, model_lag: bool) -> Path:

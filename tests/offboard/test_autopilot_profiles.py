@@ -8,6 +8,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Iterator
+from types import SimpleNamespace
 
 import pytest
 
@@ -83,7 +84,8 @@ def _process(
     cfg = OffboardConfig(setpoint_mode=setpoint_mode, rate_hz=50.0, duration_s=1.0,  # type: ignore[arg-type]
                          takeoff_altitude_m=1.5, lead_s=0.02, lockstep=lockstep)  # fmt: skip
     model = controller_model(load_airframe("sih-quadx"))
-    process = OffboardProcess(None, model, cfg, lambda s: None, say=said.append, autopilot=given)  # type: ignore[arg-type]
+    link = SimpleNamespace(attitude_body_rates=None)  # what the profile sets on it
+    process = OffboardProcess(link, model, cfg, lambda s: None, say=said.append, autopilot=given)  # type: ignore[arg-type]
     return process, said
 
 
