@@ -6,7 +6,9 @@
 # (docs/sitl-vehicle.md, "Sensor noise and the estimator"). The baseline (--controller
 # px4-position) then measures 0.372 m against its estimate, 0.389 m against the truth
 # (0.137 m on the true state; real PX4 SIH: 0.47 m against its estimate); the FL-MPC
-# 0.215 m against the truth (0.0006 m on the true state), with sih-quadx's controller section.
+# 0.121 m against the truth, 0.050 m against its estimate (0.0012 m on the true state),
+# with sih-quadx's controller section (measured Dec 2026, attitude setpoints with the body
+# rates ignored as flmpc sends them to PX4; docs/controller-parameters.md).
 name: helix-sih
 description: "paper helix from a hover (10 s ramp), on sih-quadx"
 airframe: sih-quadx

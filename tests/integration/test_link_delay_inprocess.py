@@ -19,6 +19,7 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.sim import vehicle_state_from_truth
 from mission.trajectories import Relative, build_trajectory
+from offboard.autopilot import PX4
 from offboard.controller import ControllerParams, FLMPCController
 from offboard.pilots import FlmpcPilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
@@ -28,6 +29,14 @@ from sitl_plant.vehicle import Vehicle
 
 DURATION_S = 15.0
 TICK_S = 0.001
+
+
+def send_as_px4_profile(vehicle: Vehicle, sp: object) -> None:
+    """SET_ATTITUDE_TARGET as flmpc's link sends it to PX4: the body rates only if the
+    profile sends them (``AutopilotProfile.attitude_body_rates``)."""
+    assert isinstance(sp, AttitudeSetpoint)
+    rates = sp.body_rates_frd if PX4.attitude_body_rates else (math.nan,) * 3
+    vehicle.set_attitude_target(sp.q_ned_frd, rates, sp.thrust_norm)
 
 
 def _hovering_in_offboard(airframe_name: str) -> Vehicle:
@@ -119,9 +128,7 @@ def fly(
                 if rng.random() >= loss:
                     uplink.append((arrival(t), step.setpoint))
             while uplink and uplink[0][0] <= t + 1e-9:
-                sp = uplink.popleft()[1]
-                assert isinstance(sp, AttitudeSetpoint)
-                vehicle.set_attitude_target(sp.q_ned_frd, sp.body_rates_frd, sp.thrust_norm)
+                send_as_px4_profile(vehicle, uplink.popleft()[1])
             vehicle.step(TICK_S)
         del k
     return float(np.sqrt(np.mean(np.square(errors))))
@@ -194,9 +201,7 @@ def fly_stream_locked(delay_ms: float, duration_s: float = 10.0) -> float:
             last_step = t
             uplink.append((t + delay_ms * 1e-3, pilot.step(latest, t - latest.t_s).setpoint))
         while uplink and uplink[0][0] <= t + 1e-9:
-            sp = uplink.popleft()[1]
-            assert isinstance(sp, AttitudeSetpoint)
-            vehicle.set_attitude_target(sp.q_ned_frd, sp.body_rates_frd, sp.thrust_norm)
+            send_as_px4_profile(vehicle, uplink.popleft()[1])
         vehicle.step(TICK_S)
     return max(errors[len(errors) * 2 // 3 :])
 

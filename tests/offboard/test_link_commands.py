@@ -11,11 +11,13 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as ml
 
+from offboard.autopilot import ARDUPILOT, PX4
 from offboard.link import (
     STATE_PAIR_STREAMS,
     UNUSED_STREAMS,
@@ -24,6 +26,7 @@ from offboard.link import (
     StateUpdate,
     mavutil_address,
 )
+from offboard.setpoints import AttitudeSetpoint
 from offboard.telemetry import StateEstimator
 
 
@@ -231,3 +234,26 @@ def test_that_a_link_listening_on_port_0_reports_the_port_it_got(pair) -> None:
     link, _ = pair
     assert link.local_port is not None and link.local_port > 0
     assert link.target_system == 1
+
+
+@pytest.mark.parametrize(("profile", "mask"), [(PX4, 7), (ARDUPILOT, 0)], ids=["px4", "ardupilot"])
+def test_that_attitude_setpoints_carry_their_body_rates_as_the_profile_decides(
+    pair, profile, mask
+) -> None:
+    # PX4 makes sent body rates a rate setpoint racing its attitude controller's
+    # (docs/controller-parameters.md, "Attitude setpoints: body rates sent or ignored")
+    link, vehicle = pair
+    link.attitude_body_rates = profile.attitude_body_rates
+    sp = AttitudeSetpoint(np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.1, -0.2, 0.3]), 0.5)
+    assert link.send_setpoint(1234, sp)
+    msgs: list[Any] = []
+    while not msgs:  # past any heartbeat of ours
+        data, _ = vehicle.sock.recvfrom(65535)
+        msgs = [
+            m
+            for m in vehicle.parser.parse_buffer(data) or []
+            if m.get_type() == "SET_ATTITUDE_TARGET"
+        ]
+    msg = msgs[0]
+    assert msg.type_mask == mask
+    assert msg.body_roll_rate == pytest.approx(0.1)  # the values go along either way
