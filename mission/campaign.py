@@ -37,11 +37,14 @@ import yaml
 
 from mission.config import MISSIONS_DIR, Mission, load_mission
 from mission.schema import ConfigError, build, bundled_names, read_yaml, require, resolve_bundled
+from offboard.nmpc import import_casadi
+from offboard.validation import InvalidValue
 
 CAMPAIGNS_DIR = Path(__file__).parent / "campaigns"
 
 FLIGHTS = ("sim", "lockstep")  # in process (flmpc sim), or over MAVLink (flmpc run)
-CONTROLLERS = ("flmpc", "px4-position")
+CONTROLLERS = ("flmpc", "nmpc", "px4-position")
+IN_PROCESS_CONTROLLERS = ("flmpc", "nmpc")  # the laws that fly the plant in process
 # Run options a case may set besides mission keys, with their defaults.
 RUN_OPTIONS: dict[str, Any] = {
     "mission": None,  # the campaign's base mission unless a dimension names another
@@ -428,6 +431,11 @@ def _check_run_options(case: Case, source: Path) -> None:
         fail("flight", "one of " + ", ".join(repr(f) for f in FLIGHTS))
     if p["controller"] not in CONTROLLERS:
         fail("controller", "one of " + ", ".join(repr(c) for c in CONTROLLERS))
+    if p["controller"] == "nmpc":
+        try:
+            import_casadi()
+        except InvalidValue as exc:
+            fail("controller", exc.expected)
     if not isinstance(p["sensor_noise"], bool):
         fail("sensor_noise", "true or false")
     seed = p["seed"]
@@ -445,10 +453,10 @@ def _check_run_options(case: Case, source: Path) -> None:
             )
     except ConfigError as exc:
         fail("mission", exc.expected)
-    if p["flight"] == "sim" and p["controller"] != "flmpc":
+    if p["flight"] == "sim" and p["controller"] not in IN_PROCESS_CONTROLLERS:
         fail(
             "controller",
-            "flmpc with flight: sim (the baseline flies its vehicle's own loops: lockstep)",
+            "flmpc or nmpc with flight: sim (the baseline flies its vehicle's own loops: lockstep)",
         )
     if p["flight"] == "sim":
         # flmpc run's SITL flies the mismatched vehicle; in process the plant is the

@@ -39,6 +39,12 @@ def _sim_parser(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument(
         "--out", type=Path, metavar="DIR", help="write time series, summary and figures"
     )
+    sim.add_argument(
+        "--controller",
+        choices=("flmpc", "nmpc"),
+        default="flmpc",
+        help="flmpc (default), or nmpc: the nonlinear MPC (CasADi, docs/nmpc.md)",
+    )
     sim.set_defaults(handler=run_sim_command)
 
 
@@ -48,6 +54,10 @@ def run_sim_command(args: argparse.Namespace) -> int:
     from mission.runs import write_run
     from mission.sim import run_sim
 
+    if args.controller == "nmpc":
+        from offboard.nmpc import import_casadi
+
+        import_casadi()  # a missing extra is the one-line error, before anything starts
     mission = load_mission(args.mission)
     if args.rate is not None and not 0 < args.rate <= mission.physics_rate_hz:
         raise ConfigError(
@@ -60,6 +70,7 @@ def run_sim_command(args: argparse.Namespace) -> int:
         observer=False if args.no_observer else None,
         rate_hz=args.rate,
         duration_s=args.duration,
+        controller=args.controller,
     )
     if args.out is not None:
         write_run(args.out, result.series, result.summary)

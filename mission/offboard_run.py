@@ -50,9 +50,10 @@ from mission.status_line import StatusLine
 from mission.trajectories import Relative
 from offboard import frames
 from offboard.autopilot import AUTOPILOT_CHOICES, profile_named
-from offboard.controller import FLMPCController
+from offboard.controller import FLMPCController, ObservedLaw
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
+from offboard.nmpc import import_casadi
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
 from offboard.process import ExitCode, OffboardConfig, OffboardProcess
 from offboard.reference import HeldStart
@@ -68,6 +69,7 @@ RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an ans
 RUN_LOCKSTEP_SPIN_S = 0.001
 TRUTH_FILE = "truth.csv"
 FLMPC = "flmpc"
+NMPC = "nmpc"
 BASELINE = "px4-position"
 
 
@@ -142,6 +144,8 @@ def run_offboard(
     the vehicle's heartbeat), "px4" or "ardupilot" (``offboard.autopilot``);
     ``set_guid_options`` sets ArduPilot's GUID_OPTIONS thrust bit instead of refusing
     (``docs/ardupilot.md``)."""
+    if controller == NMPC:
+        import_casadi()  # a missing extra is the one-line error, before anything starts
     status = StatusLine(sys.stderr)
 
     def say_on_stderr(text: str) -> None:
@@ -169,8 +173,15 @@ def run_offboard(
         # held at its start until the hover thrust is known well enough (FlmpcPilot); the
         # solver on a wall-clock budget only when the vehicle does not wait for us
         # (process.cfg: lockstep is off with an autopilot that cannot, process._choose_profile)
-        law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
-                              wall_clock=not process.cfg.lockstep)  # fmt: skip
+        law: ObservedLaw
+        if controller == NMPC:
+            from offboard.nmpc_controller import NmpcController
+
+            law = NmpcController(model, params, HeldStart(trajectory), wall_clock=not process.cfg.lockstep,
+                                 lead_s=cfg.lead_s)  # fmt: skip
+        else:
+            law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
+                                  wall_clock=not process.cfg.lockstep)  # fmt: skip
         hover = HoverThrustEstimator(process.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
                                      model.drag_per_mass_1_s, process.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)
@@ -451,6 +462,8 @@ def run_with_sitl(
     (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
     once, as the test suite, would only take CPU from each other). ``seed``: the SITL's
     ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's)."""
+    if controller == NMPC:
+        import_casadi()
     mission = load_mission(mission_ref)
     path = mission_path(mission_ref)
     if vehicle_airframe is not None:
@@ -541,10 +554,11 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--controller",
-        choices=(FLMPC, BASELINE),
+        choices=(FLMPC, NMPC, BASELINE),
         default=FLMPC,
-        help="flmpc (default), or px4-position: the same reference as position, velocity and "
-        "acceleration targets to the autopilot's own position controller (the baseline)",
+        help="flmpc (default); nmpc: the nonlinear MPC (CasADi, docs/nmpc.md); or px4-position: "
+        "the same reference as position, velocity and acceleration targets to the autopilot's own "
+        "position controller (the baseline)",
     )
     timing = p.add_mutually_exclusive_group()
     timing.add_argument(

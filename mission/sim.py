@@ -19,7 +19,7 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
 from mission.metrics import tracking_summary
 from offboard import frames
-from offboard.controller import FLMPCController
+from offboard.controller import FLMPCController, ObservedLaw
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.state import VehicleState
 from sitl_plant.physics import Plant, PlantState
@@ -52,8 +52,10 @@ def run_sim(
     observer: bool | None = None,
     rate_hz: float | None = None,
     duration_s: float | None = None,
+    controller: str = "flmpc",
 ) -> SimResult:
-    """Fly ``mission`` in process. ``observer`` and ``rate_hz`` override the mission's."""
+    """Fly ``mission`` in process. ``observer`` and ``rate_hz`` override the mission's;
+    ``controller``: "flmpc" or "nmpc" (torque in, as the FL-MPC's)."""
     params = mission.controller
     if observer is not None:
         params = replace(params, observer=replace(params.observer, enabled=observer))
@@ -62,7 +64,13 @@ def run_sim(
     duration = mission.duration_s if duration_s is None else duration_s
     airframe = load_airframe(mission.airframe)
     trajectory = mission.trajectory_for(duration)
-    controller = FLMPCController(controller_model(airframe), params, trajectory)
+    law: ObservedLaw
+    if controller == "nmpc":
+        from offboard.nmpc_controller import NmpcController
+
+        law = NmpcController(controller_model(airframe), params, trajectory)
+    else:
+        law = FLMPCController(controller_model(airframe), params, trajectory)
     wind = wind_model_ned(mission.wind)
     # The paper's start: hovering at rest at the origin, heading along world x (east).
     plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)
@@ -83,7 +91,7 @@ def run_sim(
         t = k * period
         truth = plant.state
         state = vehicle_state_from_truth(t, truth)
-        output = controller.update(state)
+        output = law.update(state)
         ref = trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
         row = columns
         row["t_s"][k] = t
@@ -107,7 +115,7 @@ def run_sim(
     series = {
         name: (value[:, 0] if value.shape[1] == 1 else value) for name, value in columns.items()
     }
-    observing = controller.observer is not None
+    observing = law.observer is not None
     summary = tracking_summary(
         series["t_s"], series["pos_m"], series["ref_pos_m"],
         series["d_hat_m_s2"] if observing else None, series["wind_m_s2"] if observing else None,
@@ -126,7 +134,8 @@ def run_sim(
                 "p99": 1e3 * float(np.percentile(solve, 99)),
                 "solver_share": float(np.mean(series["used_solver"])),
             },
-            "faults": controller.faults.as_dict(),
+            "faults": law.faults.as_dict(),
+            "controller": controller,
         }
     )
     return SimResult(series=series, summary=summary)

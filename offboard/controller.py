@@ -19,6 +19,7 @@ from offboard.hover_thrust import HoverThrustParams
 from offboard.linearization import SingularLinearization, inverse, linearize, thrust_acceleration
 from offboard.model import VehicleModel
 from offboard.mpc import NO_TIME_LIMIT_S, CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
+from offboard.nmpc_params import NmpcParams
 from offboard.observer import DisturbanceObserver
 from offboard.reference import Trajectory
 from offboard.rotations import quat_to_rotmat
@@ -140,6 +141,8 @@ class ControllerParams:
     hover_thrust: HoverThrustParams = field(default_factory=HoverThrustParams)
     # what the law trusts of an estimated state's velocity (offboard.state_filter)
     state_filter: StateFilterParams = field(default_factory=StateFilterParams)
+    # the nonlinear MPC's own settings (--controller nmpc; docs/nmpc.md)
+    nmpc: NmpcParams = field(default_factory=NmpcParams)
     tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)
     # Where the x and y chains' jerk comes from: "measured" (the body rates), "planned"
     # (the controller's own plan, propagated), or "auto": planned when an autopilot's
@@ -178,9 +181,131 @@ class ControlOutput:
     used_solver: bool
     solve_time_s: float
     fault: Fault | None
+    # (q_wxyz body FLU -> ENU, body rates FLU) that the law's own plan predicts at the
+    # setpoint's lead (the NMPC's); None: from W and V by flatness (offboard.setpoints)
+    attitude_ahead: tuple[Vec, Vec] | None = None
 
 
-class FLMPCController:
+class ObservedLaw:
+    """What a law around a model of the rigid body shares (the FL-MPC's and the NMPC's):
+    the disturbance observer fed with the thrust sent, the fault counter, the hover-hold
+    fallback and the one ``update`` verb. A subclass sets ``_control`` and ``_on_hold``."""
+
+    def __init__(
+        self, model: VehicleModel, params: ControllerParams, trajectory: Trajectory
+    ) -> None:
+        self.model = model
+        self.params = params
+        self.trajectory = trajectory
+        self.period_s = 1.0 / params.rate_hz
+        # The collective thrust the rotors can give: the file's, until the vehicle's hover
+        # thrust says otherwise (set_hover_thrust)
+        self.thrust_max_n = model.thrust_max_n
+        self.observer = (
+            DisturbanceObserver(params.observer.bandwidth_rad_s)
+            if params.observer.enabled
+            else None
+        )
+        # (step time, thrust sent): what the vehicle flew when a (delayed) sample was measured
+        self._thrust_history: deque[tuple[float, float]] = deque(
+            maxlen=round(THRUST_HISTORY_S * params.rate_hz) + 2
+        )
+        self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
+        self._xi_min = 0.05 * model.hover_thrust_n
+        self.faults = FaultCounter()
+        self.observing = True  # whether the observer takes in the samples (set_observing)
+
+    def set_observing(self, on: bool) -> None:
+        """Off: steps keep the disturbance estimate as it is (the vehicle may be flying
+        something else than this law). Back on, the observer starts from the next sample:
+        it would difference across the pause."""
+        if on and not self.observing and self.observer is not None:
+            self.observer.reset(self.observer.d_hat)
+        self.observing = on
+
+    @property
+    def d_hat(self) -> Vec:
+        return self.observer.d_hat.copy() if self.observer is not None else np.zeros(3)
+
+    def update(self, state: VehicleState, measured: VehicleState | None = None) -> ControlOutput:
+        """One control step at ``state.t_s`` (s since the trajectory's start). ``measured``:
+        the sample ``state`` was predicted from (over the link's latency), which is what
+        the observer takes in: differencing its own predictions would read the law's
+        acceleration back as disturbance, and a sample stepped on twice adds nothing."""
+        out = self._control(state, measured)
+        if math.isfinite(out.t_s) and math.isfinite(out.thrust_n):
+            self._thrust_history.append((out.t_s, out.thrust_n))
+        return out
+
+    def set_hover_thrust(self, hover_norm: float) -> None:
+        """The vehicle's normalised hover thrust: the law's thrust range follows it."""
+        raise NotImplementedError
+
+    def resume(self, state: VehicleState) -> None:
+        """Take over again after something else flew the vehicle."""
+        raise NotImplementedError
+
+    def _control(self, state: VehicleState, measured: VehicleState | None) -> ControlOutput:
+        raise NotImplementedError
+
+    def _on_hold(self, thrust_n: float) -> None:
+        """The hover-hold law flies ``thrust_n``: the law's own states follow it."""
+        raise NotImplementedError
+
+    def _observe(self, state: VehicleState, rot: Vec, measured: VehicleState | None) -> Vec:
+        """The disturbance estimate after this step's sample (held while not observing)."""
+        if self.observer is None or not self.observing:
+            return self.d_hat
+        # The acceleration the vehicle had when the sample was measured: its attitude
+        # then, and the thrust sent to it before then. The law's own thrust state, or
+        # the state predicted over the sample's age, lead the measured velocity; the
+        # observer would read that lead as disturbance, in a loop that 40 ms of
+        # delay each way made unstable (docs/controller-parameters.md).
+        if measured is None or measured is state or not measured.is_finite():
+            sample, sample_rot = state, rot
+        else:
+            sample, sample_rot = measured, quat_to_rotmat(measured.q_wxyz)
+        acc = thrust_acceleration(sample_rot, self._thrust_before(sample.t_s), self.model)
+        drag = self.model.drag_per_mass_1_s * sample.vel_m_s
+        d_hat = self.observer.update(sample.t_s, sample.vel_m_s, acc - drag)
+        if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
+            self.observer.reset()
+            d_hat = self.observer.d_hat
+        return d_hat
+
+    def _thrust_before(self, t_s: float) -> float:
+        """The thrust sent by the last step before ``t_s`` (hover before the first step)."""
+        return sent_before(self._thrust_history, t_s, self._thrust_now())
+
+    def _thrust_now(self) -> float:
+        return self.model.hover_thrust_n
+
+    def _hover_hold(self, t: float, state: VehicleState | None, fault: Fault) -> ControlOutput:
+        """Fallback law: level the vehicle and hold hover thrust; stop the thrust ramp."""
+        self.faults.record(fault)
+        torque = np.zeros(3)
+        thrust = self.model.hover_thrust_n
+        if state is not None and state.is_finite():
+            rot = quat_to_rotmat(state.q_wxyz)
+            z_body = rot[:, 2]
+            # Rotation axis taking the body z axis to world up, in body coordinates.
+            error_body = rot.T @ np.cross(z_body, [0.0, 0.0, 1.0])
+            inertia = np.asarray(self.model.inertia_kg_m2)
+            torque = inertia * (16.0 * error_body - 8.0 * np.asarray(state.rates_rad_s))
+            torque[2] = -inertia[2] * 8.0 * float(state.rates_rad_s[2])
+            thrust = min(self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.thrust_max_n)
+        self._on_hold(thrust)
+        nan_w = np.full(14, np.nan)
+        return ControlOutput(
+            t_s=t, thrust_n=thrust, torque_n_m=torque, V=np.zeros(4), W=nan_w, reference_W=nan_w,
+            ref_pos_m=self.trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
+            if math.isfinite(t) else np.full(3, np.nan),
+            d_hat=self.d_hat, xi1_n=thrust, xi2_n_s=0.0, mpc_status="skipped",
+            used_solver=False, solve_time_s=0.0, fault=fault,
+        )  # fmt: skip
+
+
+class FLMPCController(ObservedLaw):
     """FL-MPC tracking ``trajectory`` (z-up world), one ``update`` per control period.
 
     ``inner_loop``: the output goes to an autopilot's attitude or rate loop (attitude and
@@ -204,16 +329,10 @@ class FLMPCController:
         solver stops at ``mpc.solver_time_limit_s``; otherwise (in process, lockstep) only
         OSQP's iteration limit bounds it, so that a result is a function of its inputs and
         never of the machine's load."""
-        self.model = model
+        super().__init__(model, params, trajectory)
         feedback = params.jerk_feedback
         self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
-        self.params = params
-        self.trajectory = trajectory
-        self.period_s = 1.0 / params.rate_hz
         mp = params.mpc
-        # The collective thrust the rotors can give: the file's, until the vehicle's hover
-        # thrust says otherwise (set_hover_thrust)
-        self.thrust_max_n = model.thrust_max_n
         h, lo, hi = self._acceleration_bounds(self.thrust_max_n)
         self.bounds = MpcBounds(
             snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
@@ -244,19 +363,6 @@ class FLMPCController:
             velocity_damping_1_s=model.drag_per_mass_1_s,
         )
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
-        self.observer = (
-            DisturbanceObserver(params.observer.bandwidth_rad_s)
-            if params.observer.enabled
-            else None
-        )
-        # (step time, thrust sent): what the vehicle flew when a (delayed) sample was measured
-        self._thrust_history: deque[tuple[float, float]] = deque(
-            maxlen=round(THRUST_HISTORY_S * params.rate_hz) + 2
-        )
-        self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
-        self._xi_min = 0.05 * model.hover_thrust_n
-        self.faults = FaultCounter()
-        self.observing = True  # whether the observer takes in the samples (set_observing)
         self.reset()
 
     def _acceleration_bounds(self, thrust_max_n: float) -> tuple[float, float, float]:
@@ -322,28 +428,6 @@ class FLMPCController:
         if self.observer is not None:
             self.observer.reset(d_hat)
 
-    def set_observing(self, on: bool) -> None:
-        """Off: steps keep the disturbance estimate as it is (the vehicle may be flying
-        something else than this law). Back on, the observer starts from the next sample:
-        it would difference across the pause."""
-        if on and not self.observing and self.observer is not None:
-            self.observer.reset(self.observer.d_hat)
-        self.observing = on
-
-    @property
-    def d_hat(self) -> Vec:
-        return self.observer.d_hat.copy() if self.observer is not None else np.zeros(3)
-
-    def update(self, state: VehicleState, measured: VehicleState | None = None) -> ControlOutput:
-        """One control step at ``state.t_s`` (s since the trajectory's start). ``measured``:
-        the sample ``state`` was predicted from (over the link's latency), which is what
-        the observer takes in: differencing its own predictions would read the law's
-        acceleration back as disturbance, and a sample stepped on twice adds nothing."""
-        out = self._control(state, measured)
-        if math.isfinite(out.t_s) and math.isfinite(out.thrust_n):
-            self._thrust_history.append((out.t_s, out.thrust_n))
-        return out
-
     def _control(self, state: VehicleState, measured: VehicleState | None) -> ControlOutput:
         t = state.t_s
         if not state.is_finite():
@@ -367,24 +451,7 @@ class FLMPCController:
         if self.planned_jerk and self._next_jerk is not None:
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
-        if self.observer is not None and self.observing:
-            # The acceleration the vehicle had when the sample was measured: its attitude
-            # then, and the thrust sent to it before then. The law's own thrust state, or
-            # the state predicted over the sample's age, lead the measured velocity; the
-            # observer would read that lead as disturbance, in a loop that 40 ms of
-            # delay each way made unstable (docs/controller-parameters.md).
-            if measured is None or measured is state or not measured.is_finite():
-                sample, sample_rot = state, rot
-            else:
-                sample, sample_rot = measured, quat_to_rotmat(measured.q_wxyz)
-            acc = thrust_acceleration(sample_rot, self._thrust_before(sample.t_s), self.model)
-            drag = self.model.drag_per_mass_1_s * sample.vel_m_s
-            d_hat = self.observer.update(sample.t_s, sample.vel_m_s, acc - drag)
-            if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
-                self.observer.reset()
-                d_hat = self.observer.d_hat
-        else:
-            d_hat = self.d_hat
+        d_hat = self._observe(state, rot, measured)
         W_ref = np.concatenate([pd[:, 0:4, 0], pd[:, 0:4, 1], pd[:, 0:4, 2], yd[:, 0:2]], axis=1)
         # Offset-free: the nominal acceleration must make up for the disturbance.
         W_ref[:, [2, 6, 10]] -= d_hat
@@ -418,9 +485,8 @@ class FLMPCController:
             used_solver=solution.used_solver, solve_time_s=solution.solve_time_s, fault=fault,
         )  # fmt: skip
 
-    def _thrust_before(self, t_s: float) -> float:
-        """The thrust sent by the last step before ``t_s`` (the law's own before its first step)."""
-        return sent_before(self._thrust_history, t_s, self.xi1)
+    def _thrust_now(self) -> float:
+        return self.xi1  # the law's own thrust before its first step
 
     def _catch_up(self, t_s: float) -> None:
         """Steps follow the samples, not a fixed clock (a 100 Hz stream from a 250 Hz
@@ -457,29 +523,8 @@ class FLMPCController:
         self._clamp_thrust()
         return min(max(mean, 0.0), self.thrust_max_n)
 
-    def _hover_hold(self, t: float, state: VehicleState | None, fault: Fault) -> ControlOutput:
-        """Fallback law: level the vehicle and hold hover thrust; stop the thrust ramp."""
-        self.faults.record(fault)
-        torque = np.zeros(3)
-        thrust = self.model.hover_thrust_n
-        if state is not None and state.is_finite():
-            rot = quat_to_rotmat(state.q_wxyz)
-            z_body = rot[:, 2]
-            # Rotation axis taking the body z axis to world up, in body coordinates.
-            error_body = rot.T @ np.cross(z_body, [0.0, 0.0, 1.0])
-            inertia = np.asarray(self.model.inertia_kg_m2)
-            torque = inertia * (16.0 * error_body - 8.0 * np.asarray(state.rates_rad_s))
-            torque[2] = -inertia[2] * 8.0 * float(state.rates_rad_s[2])
-            thrust = min(self.model.hover_thrust_n / max(float(z_body[2]), 0.5), self.thrust_max_n)
-        self.xi1 = thrust
+    def _on_hold(self, thrust_n: float) -> None:
+        self.xi1 = thrust_n
         self.xi2 = 0.0
         self._next_jerk = None  # the next plan starts from the measured jerk
         self._last_inputs = None
-        nan_w = np.full(14, np.nan)
-        return ControlOutput(
-            t_s=t, thrust_n=thrust, torque_n_m=torque, V=np.zeros(4), W=nan_w, reference_W=nan_w,
-            ref_pos_m=self.trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
-            if math.isfinite(t) else np.full(3, np.nan),
-            d_hat=self.d_hat, xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status="skipped",
-            used_solver=False, solve_time_s=0.0, fault=fault,
-        )  # fmt: skip

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
-from offboard.controller import THRUST_HISTORY_S, ControlOutput, FLMPCController, sent_before
+from offboard.controller import THRUST_HISTORY_S, ControlOutput, ObservedLaw, sent_before
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.model import VehicleModel
 from offboard.reference import HeldStart, Trajectory
@@ -89,12 +89,13 @@ def predict_state(state: VehicleState, age_s: float, acc_m_s2: Array) -> Vehicle
 
 
 class FlmpcPilot:
-    """The FL-MPC over MAVLink: the vehicle's hover thrust (estimated from each sample, or
-    held: ``hover``) sets the law's thrust range and normalises its thrust setpoints."""
+    """The FL-MPC (or the NMPC, the same way) over MAVLink: the vehicle's hover thrust
+    (estimated from each sample, or held: ``hover``) sets the law's thrust range and
+    normalises its thrust setpoints."""
 
     def __init__(
         self,
-        controller: FLMPCController,
+        controller: ObservedLaw,
         model: VehicleModel,
         mode: SetpointMode,
         lead_s: float,

@@ -168,7 +168,8 @@ def make_setpoint(
         return TorqueSetpoint(
             torque_norm_frd=normalize_torque(output.torque_n_m, model), thrust_norm=thrust
         )
-    flat = flat_attitude_ahead(output, model, lead_s)
+    # a law with a plan of its own (the NMPC) says where it puts the attitude
+    flat = output.attitude_ahead or flat_attitude_ahead(output, model, lead_s)
     if flat is None:
         # A fallback step has no linear state: propagate the rigid body instead.
         q, w = propagate_attitude(state.q_wxyz, state.rates_rad_s, output.torque_n_m, model, lead_s)

@@ -150,7 +150,7 @@ def test_that_an_index_into_a_list_the_mission_lacks_takes_the_default(tmp_path:
         ({"fixed": {"controller.mpc.wieght_jerk": 1.0}},
          "fixed.controller.mpc.wieght_jerk: got 1.0, expected no such key"),
         ({"grid": {"controller": ["px4-position"]}},
-         "grid.controller[0]: got 'px4-position', expected flmpc with flight: sim"),
+         "grid.controller[0]: got 'px4-position', expected flmpc or nmpc with flight: sim"),
         ({"fixed": {"flight": "air"}}, "fixed.flight: got 'air', expected one of 'sim', 'lockstep'"),
         ({"fixed": {"sensor_noise": True}}, "fixed.sensor_noise: got True, expected false with flight: sim"),
         ({"grid": {"vehicle_mismatch.mass_scale": [1.5]}},

@@ -1,0 +1,345 @@
+"""Nonlinear MPC of the rigid body, multiple shooting, solved with CasADi (docs/nmpc.md).
+
+State ``x = [p (3), v (3), q_wxyz (4), w (3)]`` (z-up world, body FLU), input
+``u = [U1, tau (3)]`` (N, N m) held over each of ``N`` intervals of ``dt``:
+
+    p' = v,  v' = (U1/m) R(q) e3 - g e3 - c v + d,  q' = q [0, w] / 2,
+    J w' = tau - w x J w
+
+the model the FL-MPC linearises (same airframe, drag ``c`` and disturbance estimate
+``d``, held over the horizon). Decision vector, node by node:
+``z = [x_0, u_0, x_1, u_1, ..., x_N]``. Constraints: ``x_0`` is the measured state, each
+interval's RK4 end meets the next node, the body z axis within the tilt bound at nodes
+1..N; bounds on ``U1`` and ``tau``. The cost is a sum of squares ``|r(z)|^2 / 2``:
+position, velocity, the nominal acceleration ``(U1/m) R e3 - g e3`` and jerk
+``(U1/m) R [w]x e3`` (the FL-MPC's chain states, with its weights), yaw (``sin`` of its
+error, through the heading of the body x axis), yaw rate and roll/pitch rates against the
+reference, thrust against the reference's, torque against zero, and a terminal weight
+on the last node. Without the acceleration and jerk terms a horizon of 1 s leaves the
+paper's vehicle tilted and turning at its end, and the waypoint runs diverge.
+
+Two solvers of one problem: :class:`RtiSolver`, one SQP step with the Gauss-Newton
+Hessian ``Jr' Jr`` (a QP through CasADi's conic interface), and :class:`IpoptSolver`,
+the full solve. Pure: no clock, no I/O; CasADi is imported by :func:`import_casadi`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from offboard.model import VehicleModel
+from offboard.validation import InvalidValue
+
+Vec = NDArray[np.float64]
+
+NX, NU = 13, 4
+# per node: position (3), velocity (3), nominal acceleration (3), jerk (3), yaw, yaw rate,
+# thrust (N)
+REF_WIDTH = 15
+INSTALL_HINT = "pip install -e '.[nmpc]'"
+
+
+def import_casadi() -> Any:
+    """The casadi module, or InvalidValue naming the install command (one line)."""
+    try:
+        import casadi
+    except ImportError:
+        raise InvalidValue("--controller", "nmpc", f"CasADi installed: {INSTALL_HINT}") from None
+    return casadi
+
+
+@dataclass(frozen=True)
+class NmpcWeights:
+    position: float
+    velocity: float
+    acceleration: float
+    jerk: float
+    yaw: float
+    yaw_rate: float
+    rates: float
+    thrust: float  # on (U1 - U1_ref) / (m g)
+    torque: float  # on tau_i / torque_max_i
+    terminal_factor: float
+
+
+@dataclass(frozen=True)
+class NmpcProblem:
+    """Horizon ``horizon_steps`` of ``sample_time_s``; tilt bound at the nodes."""
+
+    sample_time_s: float
+    horizon_steps: int
+    weights: NmpcWeights
+    tilt_max_rad: float
+    rk4_steps: int = 1
+
+
+@dataclass
+class NmpcResult:
+    z: Vec  # the new iterate (decision vector)
+    status: str  # "solved", "failed" or "time_budget"
+    iterations: int
+
+
+def _dynamics(ca: Any, x: Any, u: Any, d: Any, model: VehicleModel) -> Any:
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    p, q, r = x[10], x[11], x[12]
+    ix, iy, iz = model.inertia_kg_m2
+    thrust_per_mass = u[0] / model.mass_kg
+    # R(q) e3, the body z axis in the world
+    b3 = ca.vertcat(2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
+    acc = thrust_per_mass * b3 - model.drag_per_mass_1_s * x[3:6] + d
+    acc[2] -= model.gravity_m_s2
+    q_dot = 0.5 * ca.vertcat(
+        -qx * p - qy * q - qz * r,
+        qw * p + qy * r - qz * q,
+        qw * q + qz * p - qx * r,
+        qw * r + qx * q - qy * p,
+    )
+    w_dot = ca.vertcat(
+        (u[1] - (iz - iy) * q * r) / ix,
+        (u[2] - (ix - iz) * p * r) / iy,
+        (u[3] - (iy - ix) * p * q) / iz,
+    )
+    return ca.vertcat(x[3:6], acc, q_dot, w_dot)
+
+
+def _rk4(ca: Any, x: Any, u: Any, d: Any, h: Any, steps: int, model: VehicleModel) -> Any:
+    step = h / steps
+    for _ in range(steps):
+        k1 = _dynamics(ca, x, u, d, model)
+        k2 = _dynamics(ca, x + 0.5 * step * k1, u, d, model)
+        k3 = _dynamics(ca, x + 0.5 * step * k2, u, d, model)
+        k4 = _dynamics(ca, x + step * k3, u, d, model)
+        x = x + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+class RigidBodyOcp:
+    """The optimal control problem as CasADi expressions of ``z`` and the parameter
+    vector ``[x0 (13), d (3), ref (15, N+1) column-major]``."""
+
+    def __init__(self, model: VehicleModel, problem: NmpcProblem, jit: bool = False) -> None:
+        ca = import_casadi()
+        self.ca, self.model, self.problem = ca, model, problem
+        n, dt = problem.horizon_steps, problem.sample_time_s
+        self.n = n
+        self.n_z = (n + 1) * NX + n * NU
+        w = problem.weights
+        self.function_options: dict[str, Any] = (
+            {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
+        )
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", NU)
+        d = ca.SX.sym("d", 3)
+        h = ca.SX.sym("h")
+        # one interval of the model, of any length: the plan between its nodes
+        self.propagate = ca.Function(
+            "propagate", [x, u, d, h], [_rk4(ca, x, u, d, h, problem.rk4_steps, model)]
+        )
+        z = ca.SX.sym("z", self.n_z)
+        par = ca.SX.sym("par", NX + 3 + REF_WIDTH * (n + 1))
+        x0, dist = par[:NX], par[NX : NX + 3]
+        ref = ca.reshape(par[NX + 3 :], REF_WIDTH, n + 1)
+        xs = [z[k * (NX + NU) : k * (NX + NU) + NX] for k in range(n + 1)]
+        us = [z[k * (NX + NU) + NX : (k + 1) * (NX + NU)] for k in range(n)]
+        interval = _rk4(ca, x, u, d, dt, problem.rk4_steps, model)
+        step = ca.Function("interval", [x, u, d], [interval])
+        cos_tilt = math.cos(problem.tilt_max_rad)
+        gaps = [xs[0] - x0] + [xs[k + 1] - step(xs[k], us[k], dist) for k in range(n)]
+        tilt = [1 - 2 * (xs[k][7] ** 2 + xs[k][8] ** 2) for k in range(1, n + 1)]
+        self.g = ca.vertcat(*gaps, *tilt)
+        n_eq = NX * (n + 1)
+        self.lbg = np.concatenate([np.zeros(n_eq), np.full(n, cos_tilt)])
+        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n, np.inf)])
+        hover = model.hover_thrust_n
+        torque_max = np.asarray(model.torque_max_n_m, dtype=float)
+        residuals = []
+        for k in range(1, n + 1):
+            xk, rk = xs[k], ref[:, k]
+            s = math.sqrt(w.terminal_factor) if k == n else 1.0
+            # heading error: sin(psi - psi_ref) for a level body x axis R e1
+            qw, qx, qy, qz = xk[6], xk[7], xk[8], xk[9]
+            b1x = 1 - 2 * (qy * qy + qz * qz)
+            b1y = 2 * (qx * qy + qw * qz)
+            yaw_error = b1y * ca.cos(rk[12]) - b1x * ca.sin(rk[12])
+            rot = ca.vertcat(
+                ca.horzcat(b1x, 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)),
+                ca.horzcat(b1y, 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
+                ca.horzcat(
+                    2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
+                ),
+            )
+            # the thrust of the interval that ends here, as the FL-MPC's acceleration state
+            thrust_per_mass = us[k - 1][0] / model.mass_kg
+            acc = thrust_per_mass * rot[:, 2] - ca.vertcat(0, 0, model.gravity_m_s2)
+            jerk = thrust_per_mass * ca.mtimes(rot, ca.vertcat(xk[11], -xk[10], 0))
+            residuals += [
+                s * math.sqrt(w.position) * (xk[0:3] - rk[0:3]),
+                s * math.sqrt(w.velocity) * (xk[3:6] - rk[3:6]),
+                s * math.sqrt(w.acceleration) * (acc - rk[6:9]),
+                s * math.sqrt(w.jerk) * (jerk - rk[9:12]),
+                s * math.sqrt(w.yaw) * yaw_error,
+                s * math.sqrt(w.yaw_rate) * (xk[12] - rk[13]),
+                s * math.sqrt(w.rates) * xk[10:12],
+            ]
+        for k in range(n):
+            residuals += [
+                math.sqrt(w.thrust) * (us[k][0] - ref[14, k]) / hover,
+                math.sqrt(w.torque) * us[k][1:4] / torque_max,
+            ]
+        r = ca.vertcat(*residuals)
+        self.z, self.par, self.residual = z, par, r
+        jr = ca.jacobian(r, z)
+        jg = ca.jacobian(self.g, z)
+        hessian = ca.mtimes(jr.T, jr)  # Gauss-Newton
+        gradient = ca.mtimes(jr.T, r)
+        self.qp_terms = ca.Function(
+            "qp_terms", [z, par], [hessian, gradient, jg, self.g], self.function_options
+        )
+        self.hessian_sparsity = hessian.sparsity()
+        self.jacobian_sparsity = jg.sparsity()
+        self.cost = ca.Function("cost", [z, par], [0.5 * ca.dot(r, r)])
+
+    def parameters(self, x0: Vec, d_hat: Vec, ref: Vec) -> Vec:
+        """``ref`` (N+1, 15): per node position, velocity, nominal acceleration, jerk, yaw,
+        yaw rate, thrust (N)."""
+        return np.concatenate([x0, d_hat, np.asarray(ref, dtype=float).reshape(-1)])
+
+    def bounds(
+        self, thrust_min_n: float, thrust_max_n: float, torque_fraction: float
+    ) -> tuple[Vec, Vec]:
+        """Bounds on ``z``: the states free, the inputs boxed (torque: ``torque_fraction``
+        of ``model.torque_max_n_m`` per axis)."""
+        lower = np.full(self.n_z, -np.inf)
+        upper = np.full(self.n_z, np.inf)
+        torque_max = torque_fraction * np.asarray(self.model.torque_max_n_m, dtype=float)
+        for k in range(self.n):
+            base = k * (NX + NU) + NX
+            lower[base], upper[base] = thrust_min_n, thrust_max_n
+            lower[base + 1 : base + 4], upper[base + 1 : base + 4] = -torque_max, torque_max
+        return lower, upper
+
+    def split(self, z: Vec) -> tuple[Vec, Vec]:
+        """States (N+1, 13) and inputs (N, 4) of ``z``."""
+        body = np.asarray(z[: self.n * (NX + NU)]).reshape(self.n, NX + NU)
+        states = np.vstack([body[:, :NX], np.asarray(z[-NX:]).reshape(1, NX)])
+        return states, body[:, NX:].copy()
+
+    def join(self, states: Vec, inputs: Vec) -> Vec:
+        body = np.hstack([states[:-1], inputs]).reshape(-1)
+        return np.concatenate([body, states[-1]])
+
+    def initial_guess(self, x0: Vec, thrust_n: float) -> Vec:
+        """Every node at ``x0``, every input ``thrust_n`` without torque: a cold start."""
+        inputs = np.tile(np.array([thrust_n, 0.0, 0.0, 0.0]), (self.n, 1))
+        return self.join(np.tile(x0, (self.n + 1, 1)), inputs)
+
+    def shifted(self, z: Vec, by_s: float) -> Vec:
+        """The plan ``z`` started ``by_s`` later: nodes interpolated along it (the last
+        held), inputs of the interval each new node falls in, quaternions renormalised."""
+        states, inputs = self.split(z)
+        dt, n = self.problem.sample_time_s, self.n
+        when = np.arange(n + 1) * dt + by_s
+        knots = np.arange(n + 1) * dt
+        moved = np.column_stack([np.interp(when, knots, states[:, i]) for i in range(NX)])
+        quat = moved[:, 6:10]
+        moved[:, 6:10] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+        index = np.minimum((when[:-1] / dt + 1e-9).astype(int), n - 1)
+        return self.join(moved, inputs[index])
+
+    def ahead(self, z: Vec, d_hat: Vec, lead_s: float) -> Vec:
+        """The plan's state ``lead_s`` after its first node (13,)."""
+        states, inputs = self.split(z)
+        dt = self.problem.sample_time_s
+        k = min(int(lead_s / dt + 1e-9), self.n - 1)
+        rest = lead_s - k * dt
+        if rest <= 0.0:
+            return states[k].copy()
+        return np.asarray(self.propagate(states[k], inputs[k], d_hat, rest)).reshape(-1)
+
+
+class RtiSolver:
+    """One SQP step per call: the QP of the Gauss-Newton model at ``z``, full step."""
+
+    def __init__(self, ocp: RigidBodyOcp, qp_solver: str = "osqp", eps: float = 1e-5) -> None:
+        ca = ocp.ca
+        self.ocp = ocp
+        options: dict[str, Any] = {"error_on_fail": False}
+        if qp_solver == "qrqp":
+            options.update({"print_iter": False, "print_header": False, "print_info": False})
+        else:
+            options["osqp"] = {"verbose": False, "eps_abs": eps, "eps_rel": eps, "polish": False}
+        self.qp = ca.conic(
+            "rti",
+            qp_solver,
+            {"h": ocp.hessian_sparsity, "a": ocp.jacobian_sparsity},
+            options,
+        )
+
+    def solve(
+        self, z: Vec, par: Vec, lower: Vec, upper: Vec, time_limit_s: float | None = None
+    ) -> NmpcResult:
+        """``time_limit_s``: the step is refused ("time_budget") if it took longer; a QP
+        of CasADi's cannot be stopped on the way."""
+        start = time.perf_counter()
+        ocp = self.ocp
+        hessian, gradient, jac, g = ocp.qp_terms(z, par)
+        g = np.asarray(g).reshape(-1)
+        sol = self.qp(
+            h=hessian, g=gradient, a=jac, lba=ocp.lbg - g, uba=ocp.ubg - g,
+            lbx=lower - z, ubx=upper - z, x0=np.zeros(ocp.n_z),
+        )  # fmt: skip
+        step = np.asarray(sol["x"]).reshape(-1)
+        if not self.qp.stats().get("success", False) or not np.isfinite(step).all():
+            return NmpcResult(z, "failed", 1)
+        if time_limit_s is not None and time.perf_counter() - start > time_limit_s:
+            return NmpcResult(z, "time_budget", 1)
+        return NmpcResult(z + step, "solved", 1)
+
+
+class IpoptSolver:
+    """The full nonlinear solve (exact Hessian), warm started from ``z``."""
+
+    def __init__(self, ocp: RigidBodyOcp, max_iter: int = 100, tol: float = 1e-8) -> None:
+        ca = ocp.ca
+        self.ocp = ocp
+        nlp = {"x": ocp.z, "p": ocp.par, "f": 0.5 * ca.dot(ocp.residual, ocp.residual), "g": ocp.g}
+        self._options: dict[str, Any] = {
+            **ocp.function_options,
+            "error_on_fail": False,
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": max_iter,
+            "ipopt.tol": tol,
+        }
+        self._nlp = nlp
+        self._limit: float | None = None
+        self.nlp = ca.nlpsol("nmpc", "ipopt", nlp, self._options)
+
+    def solve(
+        self, z: Vec, par: Vec, lower: Vec, upper: Vec, time_limit_s: float | None = None
+    ) -> NmpcResult:
+        """``time_limit_s``: IPOPT's own wall-time limit ("time_budget" when it stops)."""
+        if time_limit_s != self._limit:  # a new limit is a new solver (real time only)
+            options = dict(self._options)
+            if time_limit_s is not None:
+                options["ipopt.max_wall_time"] = time_limit_s
+            self.nlp = self.ocp.ca.nlpsol("nmpc", "ipopt", self._nlp, options)
+            self._limit = time_limit_s
+        ocp = self.ocp
+        sol = self.nlp(x0=z, p=par, lbx=lower, ubx=upper, lbg=ocp.lbg, ubg=ocp.ubg)
+        stats = self.nlp.stats()
+        new = np.asarray(sol["x"]).reshape(-1)
+        iterations = int(stats.get("iter_count", 0))
+        if stats.get("return_status") == "Maximum_WallTime_Exceeded":
+            return NmpcResult(z, "time_budget", iterations)
+        if not stats.get("success", False) or not np.isfinite(new).all():
+            return NmpcResult(z, "failed", iterations)
+        return NmpcResult(new, "solved", iterations)
