@@ -31,6 +31,8 @@ Vec = NDArray[np.float64]
 
 
 JERK_FEEDBACK = ("auto", "measured", "planned")
+# a solve that fails, or runs out of its wall-clock budget: the shifted previous plan flies
+SOLVER_FAULTS = {"failed": Fault.QP_FAILED, "time_budget": Fault.QP_TIME_BUDGET}
 # Steps further apart than this (a stall, lost telemetry) do not take the integrators on
 # along the last step's ramp: the vehicle holds the last setpoint meanwhile.
 MAX_CATCH_UP_PERIODS = 3.0
@@ -252,6 +254,13 @@ class ObservedLaw:
         """The hover-hold law flies ``thrust_n``: the law's own states follow it."""
         raise NotImplementedError
 
+    def _solver_fault(self, status: str) -> Fault | None:
+        """The fault of a solve that did not succeed ("failed", "time_budget"), counted."""
+        fault = SOLVER_FAULTS.get(status)
+        if fault is not None:
+            self.faults.record(fault)
+        return fault
+
     def _observe(self, state: VehicleState, rot: Vec, measured: VehicleState | None) -> Vec:
         """The disturbance estimate after this step's sample (held while not observing)."""
         if self.observer is None or not self.observing:
@@ -463,13 +472,7 @@ class FLMPCController(ObservedLaw):
         W_ref[:, [0, 4, 8]] += np.clip(offset, -reach, reach) - offset
         V_ref = np.concatenate([pd[:-1, 4, :], yd[:-1, 2:3]], axis=1)
         solution = self.mpc.solve(W, d_hat, W_ref[1:], V_ref)
-        fault: Fault | None = None
-        if solution.status == "failed":
-            fault = Fault.QP_FAILED
-        elif solution.status == "time_budget":
-            fault = Fault.QP_TIME_BUDGET
-        if fault is not None:
-            self.faults.record(fault)
+        fault = self._solver_fault(solution.status)
 
         u1, torque = inverse(lin, solution.V, self.model)
         if not (math.isfinite(u1) and np.isfinite(torque).all()):

@@ -7,8 +7,8 @@ from collections import Counter
 
 
 class Fault(enum.Enum):
-    QP_FAILED = "qp_failed"  # OSQP did not return a solution; shifted previous plan used
-    QP_TIME_BUDGET = "qp_time_budget"  # OSQP hit its time limit; its iterate is not trusted
+    QP_FAILED = "qp_failed"  # the solver (OSQP, IPOPT) did not return a solution: shifted plan used
+    QP_TIME_BUDGET = "qp_time_budget"  # the solver hit its time limit: its iterate is not trusted
     THRUST_LOW = "thrust_low"  # collective thrust below the range where beta is invertible
     TILT_LIMIT = "tilt_limit"  # attitude beyond the guard: inverse refused, hover-hold law
     NONFINITE_STATE = "nonfinite_state"  # NaN or inf in the state: hover-hold law

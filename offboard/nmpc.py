@@ -267,9 +267,18 @@ class RigidBodyOcp:
 class RtiSolver:
     """One SQP step per call: the QP of the Gauss-Newton model at ``z``, full step."""
 
-    def __init__(self, ocp: RigidBodyOcp, qp_solver: str = "osqp", eps: float = 1e-5) -> None:
+    def __init__(
+        self,
+        ocp: RigidBodyOcp,
+        qp_solver: str = "osqp",
+        eps: float = 1e-4,
+        time_limit_s: float | None = None,
+    ) -> None:
+        """``time_limit_s``: a step that took longer is refused ("time_budget"): a QP of
+        CasADi's cannot be stopped on the way."""
         ca = ocp.ca
         self.ocp = ocp
+        self.time_limit_s = time_limit_s
         options: dict[str, Any] = {"error_on_fail": False}
         if qp_solver == "qrqp":
             options.update({"print_iter": False, "print_header": False, "print_info": False})
@@ -282,11 +291,7 @@ class RtiSolver:
             options,
         )
 
-    def solve(
-        self, z: Vec, par: Vec, lower: Vec, upper: Vec, time_limit_s: float | None = None
-    ) -> NmpcResult:
-        """``time_limit_s``: the step is refused ("time_budget") if it took longer; a QP
-        of CasADi's cannot be stopped on the way."""
+    def solve(self, z: Vec, par: Vec, lower: Vec, upper: Vec) -> NmpcResult:
         start = time.perf_counter()
         ocp = self.ocp
         hessian, gradient, jac, g = ocp.qp_terms(z, par)
@@ -298,7 +303,8 @@ class RtiSolver:
         step = np.asarray(sol["x"]).reshape(-1)
         if not self.qp.stats().get("success", False) or not np.isfinite(step).all():
             return NmpcResult(z, "failed", 1)
-        if time_limit_s is not None and time.perf_counter() - start > time_limit_s:
+        limit = self.time_limit_s
+        if limit is not None and time.perf_counter() - start > limit:
             return NmpcResult(z, "time_budget", 1)
         return NmpcResult(z + step, "solved", 1)
 
@@ -306,11 +312,18 @@ class RtiSolver:
 class IpoptSolver:
     """The full nonlinear solve (exact Hessian), warm started from ``z``."""
 
-    def __init__(self, ocp: RigidBodyOcp, max_iter: int = 100, tol: float = 1e-8) -> None:
+    def __init__(
+        self,
+        ocp: RigidBodyOcp,
+        max_iter: int = 100,
+        tol: float = 1e-8,
+        time_limit_s: float | None = None,
+    ) -> None:
+        """``time_limit_s``: IPOPT's own wall-time limit ("time_budget" when it stops)."""
         ca = ocp.ca
         self.ocp = ocp
         nlp = {"x": ocp.z, "p": ocp.par, "f": 0.5 * ca.dot(ocp.residual, ocp.residual), "g": ocp.g}
-        self._options: dict[str, Any] = {
+        options: dict[str, Any] = {
             **ocp.function_options,
             "error_on_fail": False,
             "print_time": False,
@@ -319,20 +332,11 @@ class IpoptSolver:
             "ipopt.max_iter": max_iter,
             "ipopt.tol": tol,
         }
-        self._nlp = nlp
-        self._limit: float | None = None
-        self.nlp = ca.nlpsol("nmpc", "ipopt", nlp, self._options)
+        if time_limit_s is not None:
+            options["ipopt.max_wall_time"] = time_limit_s
+        self.nlp = ca.nlpsol("nmpc", "ipopt", nlp, options)
 
-    def solve(
-        self, z: Vec, par: Vec, lower: Vec, upper: Vec, time_limit_s: float | None = None
-    ) -> NmpcResult:
-        """``time_limit_s``: IPOPT's own wall-time limit ("time_budget" when it stops)."""
-        if time_limit_s != self._limit:  # a new limit is a new solver (real time only)
-            options = dict(self._options)
-            if time_limit_s is not None:
-                options["ipopt.max_wall_time"] = time_limit_s
-            self.nlp = self.ocp.ca.nlpsol("nmpc", "ipopt", self._nlp, options)
-            self._limit = time_limit_s
+    def solve(self, z: Vec, par: Vec, lower: Vec, upper: Vec) -> NmpcResult:
         ocp = self.ocp
         sol = self.nlp(x0=z, p=par, lbx=lower, ubx=upper, lbg=ocp.lbg, ubg=ocp.ubg)
         stats = self.nlp.stats()

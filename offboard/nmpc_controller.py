@@ -74,16 +74,16 @@ class NmpcController(ObservedLaw):
         )
         problem = NmpcProblem(dt, steps, weights, math.radians(mp.tilt_max_deg), nm.rk4_steps)
         self.ocp = RigidBodyOcp(model, problem, jit=nm.jit)
-        self.solver: RtiSolver | IpoptSolver = (
-            RtiSolver(self.ocp, nm.qp_solver)
-            if nm.solver == "rti"
-            else IpoptSolver(self.ocp, nm.ipopt_max_iter, nm.ipopt_tol)
-        )
         limit = nm.solver_time_limit_s
         self.time_limit_s = (
             (DEFAULT_PERIOD_SHARE * self.period_s if limit is None else limit)
             if wall_clock
             else None
+        )
+        self.solver: RtiSolver | IpoptSolver = (
+            RtiSolver(self.ocp, nm.qp_solver, time_limit_s=self.time_limit_s)
+            if nm.solver == "rti"
+            else IpoptSolver(self.ocp, nm.ipopt_max_iter, nm.ipopt_tol, self.time_limit_s)
         )
         self.lead_s = lead_s
         self._offsets = dt * np.arange(steps + 1, dtype=np.float64)
@@ -176,15 +176,9 @@ class NmpcController(ObservedLaw):
             guess = self.ocp.shifted(z_last, max(t - t_last, 0.0))
         par = self.ocp.parameters(x0, d_hat, nodes)
         start = time.perf_counter()
-        result = self.solver.solve(guess, par, self._lower, self._upper, self.time_limit_s)
+        result = self.solver.solve(guess, par, self._lower, self._upper)
         solve_time = time.perf_counter() - start
-        fault: Fault | None = None
-        if result.status == "failed":
-            fault = Fault.QP_FAILED
-        elif result.status == "time_budget":
-            fault = Fault.QP_TIME_BUDGET
-        if fault is not None:
-            self.faults.record(fault)
+        fault = self._solver_fault(result.status)
         # the previous plan, shifted (a cold hover plan before any), when the solve failed
         z = result.z if fault is None else guess
         _, inputs = self.ocp.split(z)

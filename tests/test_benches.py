@@ -28,6 +28,8 @@ BENCHES = [
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
+    (["bench_nmpc.py", "--missions", "no3", "--settings", "process", "--duration", "0.5", "--realtime-missions", ""],
+     ["| no3 | process | nmpc-rti |", "| no3 | process | nmpc-ipopt |", "cost ratio of the cheapest NMPC"]),
     (["bench_campaign.py", "--duration", "1", "--cases", "2", "--lockstep-cases", "0", "--no-ray"],
      ["cases/min", "workers 2 / workers 1 throughput ratio"]),
 ]  # fmt: skip

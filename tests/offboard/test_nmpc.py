@@ -102,7 +102,7 @@ def test_that_the_nmpc_tracks_the_helix_in_process() -> None:
 
 
 def _failing(status: str):  # type: ignore[no-untyped-def]
-    def solve(z, par, lower, upper, time_limit_s=None):  # type: ignore[no-untyped-def]
+    def solve(z, par, lower, upper):  # type: ignore[no-untyped-def]
         return NmpcResult(z, status, 1)
 
     return solve
