@@ -16,7 +16,7 @@ from typing import IO, Any
 import numpy as np
 
 from mission.runs import SERIES_FILE, write_series_rows, write_summary
-from offboard.process import FlightLog
+from offboard.flight_log import FlightLog
 
 LIVE_PERIOD_S = 1.0
 

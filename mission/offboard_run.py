@@ -193,8 +193,8 @@ def run_offboard(
         else:
             law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
                                   wall_clock=not process.cfg.lockstep)  # fmt: skip
-        hover = HoverThrustEstimator(process.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
-                                     model.drag_per_mass_1_s, process.hover_thrust_start_std)  # fmt: skip
+        hover = HoverThrustEstimator(process.setup.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
+                                     model.drag_per_mass_1_s, process.setup.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)
 
     if out_dir is not None:
@@ -274,16 +274,16 @@ def _hover_summary(process: OffboardProcess, file_hover: float, mission: Mission
         "source": mission.controller.hover_thrust.source,
         "param": process.profile.hover_thrust_param,
         "file": file_hover,
-        "vehicle": process.hover_thrust_param_value,  # None: not read (or not airborne)
+        "vehicle": process.setup.hover_thrust_param_value,  # None: not read (or not airborne)
         # what was read (ArduPilot: again a second later) and whether it was taken as the
         # vehicle's (not a default, not still being learned)
-        "vehicle_reads": process.hover_thrust_param_reads,
-        "vehicle_trusted": process.hover_thrust_param_value is not None
-        and process.hover_thrust_param_doubt is None,
-        "start": process.hover_thrust_start,
+        "vehicle_reads": process.setup.hover_thrust_param_reads,
+        "vehicle_trusted": process.setup.hover_thrust_param_value is not None
+        and process.setup.hover_thrust_param_doubt is None,
+        "start": process.setup.hover_thrust_start,
         "estimated": None if estimator is None else estimator.hover,
         "estimated_at_10s": float(at_10s[0]) if at_10s.size else None,
-        "start_std": process.hover_thrust_start_std,
+        "start_std": process.setup.hover_thrust_start_std,
         "held_start_s": pilot.trajectory.hold_s
         if isinstance(pilot, FlmpcPilot) and isinstance(pilot.trajectory, HeldStart)
         else 0.0,

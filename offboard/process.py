@@ -28,9 +28,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-import tempfile
 import time
-from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NoReturn
@@ -40,7 +38,8 @@ from numpy.typing import NDArray
 
 from offboard import frames
 from offboard.autopilot import PX4, AutopilotProfile, profile_for
-from offboard.hover_thrust import HoverThrustParams, plausible_hover, starting_hover
+from offboard.flight_log import FlightLog
+from offboard.hover_thrust import HoverThrustParams
 from offboard.link import (
     MAV_RESULT_ACCEPTED,
     CommandAck,
@@ -54,11 +53,13 @@ from offboard.link import (
     ml,
 )
 from offboard.model import VehicleModel
-from offboard.pilots import Pilot, PilotStep
+from offboard.outcome import ExitCode, MissionAbort
+from offboard.pilots import Pilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint
 from offboard.state import VehicleState
-from offboard.vehicle_checks import gcs_failsafe_gap, hover_param_doubt, unboosted
+from offboard.vehicle_checks import unboosted
+from offboard.vehicle_setup import SetupFindings, VehicleSetup
 
 Array = NDArray[np.float64]
 
@@ -67,18 +68,6 @@ MAV_PARAM_TYPE_INT32 = 6
 SPIN_BACKOFF_POLLS = 50  # lockstep flight: polls without spinning after one the spin missed
 HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
 POSITION_PROGRESS_S = 10.0  # wall: a line this often while waiting for the first position
-
-
-class ExitCode(enum.IntEnum):
-    OK = 0
-    BAD_INPUT = 2
-    NO_VEHICLE = 3  # no heartbeat / no valid position in time
-    ARM_DENIED = 4
-    OFFBOARD_REJECTED = 5
-    FLIGHT_FAILED = 6  # takeoff not completed, landing not confirmed
-    LINK_LOST = 7  # telemetry stale in flight: commanding stopped, the vehicle's failsafe flew
-    VEHICLE_SETUP = 8  # a vehicle parameter must change first (ArduPilot's GUID_OPTIONS)
-    INTERRUPTED = 130
 
 
 class Phase(enum.Enum):
@@ -149,109 +138,6 @@ class OffboardConfig:
     set_thrust_option: bool = False
 
 
-class LatencyHistogram:
-    """Quantiles of a stream of durations in fixed memory: log-spaced bins from 1 us to
-    100 s, ``PER_DECADE`` a decade (a bin is 1.2 % wide; a quantile is its bin's centre)."""
-
-    PER_DECADE = 200
-    LOW_S = 1e-6
-    BINS = 8 * PER_DECADE
-
-    def __init__(self) -> None:
-        self.counts = [0] * self.BINS
-        self.count = 0
-        self.max_s = 0.0
-
-    def add(self, seconds: float) -> None:
-        if not seconds > 0.0:  # also NaN: the smallest bin
-            index = 0
-        else:
-            index = min(
-                self.BINS - 1, max(0, int(math.log10(seconds / self.LOW_S) * self.PER_DECADE))
-            )
-        self.counts[index] += 1
-        self.count += 1
-        self.max_s = max(self.max_s, seconds)
-
-    def quantile(self, q: float) -> float | None:
-        """The ``q`` quantile (0..1), None before the first sample."""
-        if self.count == 0:
-            return None
-        rank = q * (self.count - 1)
-        seen = 0
-        for index, n in enumerate(self.counts):
-            seen += n
-            if seen > rank:
-                return self.LOW_S * 10.0 ** ((index + 0.5) / self.PER_DECADE)
-        return self.max_s
-
-
-MAX_MISS_EVENTS = 100  # deadline-miss stretches kept for the summary (all are counted)
-
-
-class FlightLog:
-    """Per-step series of the offboard phase (z-up world) and timing figures.
-
-    Rows stream to a temporary file (one row of float64 per step, buffered) instead of
-    staying in memory, so an hour-long flight does not grow the process; in memory stay
-    only the step count, the last time and a fixed-size latency histogram (for the
-    summary's figures). ``series()`` reads the file back.
-    """
-
-    COLUMNS = (("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
-               ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1), ("used_solver", 1),
-               ("euler_rad", 3), ("rates_rad_s", 3), ("latency_s", 1), ("thrust_norm", 1),
-               ("hover_thrust", 1))  # fmt: skip
-
-    def __init__(self) -> None:
-        # Lives as long as the log; the OS removes it when it is closed or collected.
-        self._file = tempfile.TemporaryFile("w+b")  # noqa: SIM115
-        self.steps = 0
-        self.last_t_s: float | None = None
-        self.latency = LatencyHistogram()
-        self.deadline_misses = 0
-        # (vehicle time, periods) of each stretch of misses, the first MAX_MISS_EVENTS
-        self.deadline_miss_events: list[tuple[float, int]] = []
-        self.setpoint_gaps = 0
-
-    def add_deadline_miss(self, t_s: float, periods: int) -> None:
-        self.deadline_misses += periods
-        if len(self.deadline_miss_events) < MAX_MISS_EVENTS:
-            self.deadline_miss_events.append((t_s, periods))
-
-    def add(self, state: VehicleState, step: PilotStep, latency_s: float) -> None:
-        """One step; its ``output`` is None for a pilot without the FL-MPC law (NaN columns)."""
-        out, ref = step.output, step.ref_pos_m
-        thrust_norm = getattr(step.setpoint, "thrust_norm", math.nan)
-        nan3, nan4 = (math.nan,) * 3, (math.nan,) * 4
-        values = [
-            state.t_s, *state.pos_m.tolist(), *state.vel_m_s.tolist(), *ref.tolist(),
-            *(nan3 if out is None else out.d_hat.tolist()), math.nan if out is None else out.thrust_n,
-            *(nan3 if out is None else out.torque_n_m.tolist()), *(nan4 if out is None else out.V.tolist()),
-            0.0 if out is None else out.solve_time_s, 0.0 if out is None else float(out.used_solver),
-            *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s.tolist(), latency_s,
-            thrust_norm, step.hover_thrust,
-        ]  # fmt: skip
-        array("d", values).tofile(self._file)  # binary: formatting text cost more than the step
-        self.steps += 1
-        self.last_t_s = state.t_s
-        self.latency.add(latency_s)
-
-    def series(self, from_step: int = 0) -> dict[str, Array]:
-        """The rows from step ``from_step`` on (all by default), a column each."""
-        width = sum(w for _, w in self.COLUMNS)
-        self._file.flush()
-        self._file.seek(from_step * width * 8)
-        table = np.frombuffer(self._file.read(), dtype=np.float64).reshape(-1, width)
-        self._file.seek(0, 2)
-        out: dict[str, Array] = {}
-        column = 0
-        for name, w in self.COLUMNS:
-            out[name] = table[:, column] if w == 1 else table[:, column : column + w]
-            column += w
-        return out
-
-
 def result_name(result: int | None) -> str:
     """``MAV_RESULT_TEMPORARILY_REJECTED`` for 1; "no answer" for None (a timeout)."""
     if result is None:
@@ -268,12 +154,6 @@ class Progress:
     error_m: float  # 3D distance to the reference, from the state the step used
     custom_mode: int | None  # the vehicle's, from its last heartbeat
     steps: int  # offboard steps so far
-
-
-class MissionAbort(Exception):
-    def __init__(self, code: ExitCode, message: str) -> None:
-        super().__init__(message)
-        self.code = code
 
 
 PilotFactory = Callable[[VehicleState], Pilot]
@@ -335,17 +215,9 @@ class OffboardProcess:
         self._profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
         self._modes_seen: list[int | None] = []
-        self.angle_boost = False  # ArduCopter's ATC_ANGLE_BOOST: thrust sent x cos(tilt)
-        self.companion_failsafe: bool | None = (
-            None  # does a dead process end in a landing  # after the flight, as the heartbeats show them
-        )
-        self.hover_thrust_param_value: float | None = None
-        self.hover_thrust_param_reads: list[float] = []  # the first, and one a second later
-        self.hover_thrust_param_doubt: str | None = None  # why it was not taken
-        # what the flight starts from (offboard.hover_thrust.starting_hover): the file's
-        # until the vehicle's parameter is read
-        self.hover_thrust_start = model.hover_thrust_normalized
-        self.hover_thrust_start_std = HoverThrustParams().initial_std
+        # what the vehicle's set-up showed (offboard.vehicle_setup): the file's hover thrust
+        # until its parameter is read
+        self.setup = SetupFindings(hover_thrust_start=model.hover_thrust_normalized)
 
     # -- events -----------------------------------------------------------------------------
 
@@ -433,7 +305,7 @@ class OffboardProcess:
     def _level_hover(self) -> Setpoint:
         assert self.state is not None
         return hover_setpoint(self.cfg.setpoint_mode, frames.quat_enu_flu_to_ned_frd(self.state.q_wxyz),
-                              self.model, self.hover_thrust_start)  # fmt: skip
+                              self.model, self.setup.hover_thrust_start)  # fmt: skip
 
     def _pump(self, timeout_s: float) -> None:
         self._say_stop_plan()
@@ -577,7 +449,7 @@ class OffboardProcess:
         code = ExitCode.FLIGHT_FAILED
         try:
             self._connect()
-            self._check_setup()
+            self._vehicle_setup().before_arming()
             self._arm()
             self._takeoff()
             self._pre_offboard()
@@ -677,145 +549,17 @@ class OffboardProcess:
                                     retries=self.cfg.command_retries if retries is None else retries,
                                     on_event=self._on_event, while_waiting=self._stream_hold)  # fmt: skip
 
-    def _check_setup(self) -> None:
-        """Before arming: the thrust option, the angle boost, the companion failsafe."""
-        self._check_thrust_option()
-        self._check_angle_boost()
-        self._check_companion_failsafe()
-
-    def _check_angle_boost(self) -> None:
-        """ArduCopter's ATC_ANGLE_BOOST (on by default) divides the thrust of GUIDED's
-        attitude setpoints by the cosine of the target tilt: on, or unreadable (then
-        taken as its default), the process sends thrust x cos(tilt) (vehicle_checks.unboosted)."""
-        name = self.profile.angle_boost_param
-        if name is None:
-            return
-        value = self._read_param(name)
-        self.angle_boost = value is None or int(value) != 0
-        if value is None:
-            self.say(f"could not read {name}: taken as on (its default); thrust sent x cos(tilt)")
-        elif self.angle_boost:
-            self.say(f"{name} = {int(value)}: {self.profile.fly_mode_name} divides the thrust by "
-                     f"cos(tilt); thrust sent x cos(tilt)")  # fmt: skip
-        else:
-            self.say(f"{name} = 0: thrust sent as the law's")
-
-    def _check_companion_failsafe(self) -> None:
-        """Warn unless the vehicle's GCS failsafe lands it when this process dies (ArduPilot
-        in GUIDED: the last setpoint for GUID_TIMEOUT, then its height held, armed, for good)."""
-        if self.profile.gcs_failsafe_params is None:
-            return
-        enable_name, sysid_name, old_sysid_name, hi_name = self.profile.gcs_failsafe_params
-        enable = self._read_param(enable_name)
-        sysid, sysid_param, high = None, sysid_name, None
-        if enable is not None and int(enable) != 0:
-            sysid = self._read_param(sysid_name)
-            if sysid is None:  # before ArduPilot 4.7 it was SYSID_MYGCS, without a range
-                sysid, sysid_param = self._read_param(old_sysid_name, retries=1), old_sysid_name
-            else:
-                high = self._read_param(hi_name, retries=1)
-        own = self.link.system_id
-        gap = gcs_failsafe_gap(enable, sysid, high, own, sysid_param)
-        self.companion_failsafe = gap is None
-        if gap is None:
-            self.say(f"{enable_name} {int(enable or 0)}: the vehicle's GCS failsafe lands it if flmpc "
-                     f"(system {own}) stops sending heartbeats")  # fmt: skip
-            return
-        self.say(f"warning: {gap}: if this process dies in flight, the vehicle flies its last setpoint "
-                 f"for GUID_TIMEOUT, then holds its height, armed, in {self.profile.fly_mode_name}; for a "
-                 f"landing set {enable_name} 5 (Land) and {sysid_param} {own} (docs/ardupilot.md)")  # fmt: skip
-
-    def _check_thrust_option(self) -> None:
-        """The profile's thrust option must be set (ArduPilot reads
-        SET_ATTITUDE_TARGET.thrust as a climb rate without GUID_OPTIONS bit 3). It is
-        set only when asked (``set_thrust_option``), and then read back."""
-        if self.profile.thrust_option is None:
-            return
-        name, bit = self.profile.thrust_option
-        value = self._read_param(name)
-        if value is None:
-            raise MissionAbort(
-                ExitCode.VEHICLE_SETUP, f"could not read {name} from the vehicle (no PARAM_VALUE)"
-            )
-        current = int(value)
-        if current & bit:
-            self.say(
-                f"{name} = {current}: bit {bit.bit_length() - 1} ({bit}) set, thrust is normalised thrust"
-            )
-            return
-        wanted = current | bit
-        if not self.cfg.set_thrust_option:
-            raise MissionAbort(ExitCode.VEHICLE_SETUP,
-                               f"{name} is {current}: bit {bit.bit_length() - 1} (value {bit}) is not set, so "
-                               f"{self.profile.fly_mode_name} reads SET_ATTITUDE_TARGET's thrust as a climb rate; "
-                               f"set {name} to {wanted} on the vehicle (MAVProxy: param set {name} {wanted}), "
-                               f"or run with --set-guid-options")  # fmt: skip
-        answer = self.link.set_param(name, float(wanted), MAV_PARAM_TYPE_INT32, timeout_s=self.cfg.command_timeout_s,
-                                     retries=self.cfg.command_retries, on_event=self._on_event)  # fmt: skip
-        back = self._read_param(name)
-        if answer is None or back is None or not int(back) & bit:
-            raise MissionAbort(ExitCode.VEHICLE_SETUP,
-                               f"setting {name} to {wanted} did not hold (the vehicle answers "
-                               f"{'nothing' if back is None else int(back)})")  # fmt: skip
-        self.say(f"{name} set from {current} to {int(back)} (read back)")
-
-    def _check_hover_thrust(self) -> None:
-        """Once airborne (ArduPilot learns MOT_THST_HOVER in flight, slowly): the
-        vehicle's hover thrust parameter against the airframe file's, and the one the
-        flight starts from (``cfg.hover_thrust``; estimated in flight by default)."""
-        name = self.profile.hover_thrust_param
-        if name is None:
-            return
-        value = self._read_param(name)
-        self.hover_thrust_param_value = value
-        self.hover_thrust_param_doubt = self._hover_param_doubt(name, value)
-        model = self.model.hover_thrust_normalized
-        hover = self.cfg.hover_thrust
-        taken = None if self.hover_thrust_param_doubt else value
-        self.hover_thrust_start, self.hover_thrust_start_std = starting_hover(hover, model, taken)
-        flown = {"estimate": f"estimated in flight from {self.hover_thrust_start:.3f}",
-                 "vehicle": f"held at {self.hover_thrust_start:.3f}",
-                 "file": "held at the file's"}[hover.source]  # fmt: skip
-        if value is None:
-            self.say(f"warning: could not read {name}; hover thrust {flown}")
-            return
-        if self.hover_thrust_param_doubt:
-            self.say(f"{self.hover_thrust_param_doubt}: not taken as the vehicle's hover thrust; the "
-                     f"airframe file's is {model:.3f}, hover thrust {flown}")  # fmt: skip
-            return
-        if not plausible_hover(value) or abs(value - model) > HOVER_THRUST_TOLERANCE * model:
-            self.say(f"warning: {name} {value:.3f}, the airframe file's hover thrust {model:.3f} "
-                     f"({100.0 * (value - model) / model:+.0f} %); hover thrust {flown} "
-                     f"(controller.hover_thrust.source: {hover.source}). {self.profile.hover_thrust_note}; "
-                     f"a vehicle that is not the file's (payload, battery) flies, but the file's mass_kg "
-                     f"and thrust_coeff_n_s2 are what the law's model is made of")  # fmt: skip
-        else:
-            self.say(
-                f"{name} {value:.3f}, the airframe file's hover thrust {model:.3f}; hover thrust {flown}"
-            )
-
-    def _hover_param_doubt(self, name: str, value: float | None) -> str | None:
-        """Why the hover thrust parameter just read is not the vehicle's yet (ArduPilot:
-        its default, or still being learned; offboard.vehicle_checks), None if it is. A
-        value that is not a default is read again after a second of the vehicle's own
-        level hover (GUIDED's, after the takeoff) to see whether it moves."""
-        learn_name = self.profile.hover_learn_param
-        self.hover_thrust_param_reads = [] if value is None else [value]
-        if learn_name is None or value is None:
-            return None
-        learn = self._read_param(learn_name)
-        reads = [value]
-        doubt = hover_param_doubt(name, learn, reads, self.profile.hover_param_defaults)
-        if doubt is None and not (learn is not None and int(learn) == 0):
+    def _vehicle_setup(self) -> VehicleSetup:
+        def wait_vehicle_s(seconds: float) -> None:
             t0 = self._vehicle_time_s()
-            self._wait(lambda: self._vehicle_time_s() >= t0 + 1.0, 3.0)
-            again = self._read_param(name)
-            if again is not None:
-                reads.append(again)
-                self.hover_thrust_param_value = again
-            doubt = hover_param_doubt(name, learn, reads, self.profile.hover_param_defaults)
-        self.hover_thrust_param_reads = reads
-        return doubt
+            self._wait(lambda: self._vehicle_time_s() >= t0 + seconds, seconds + 2.0)
+
+        return VehicleSetup(
+            self.profile, self.link, self.model, self.cfg.hover_thrust, self.setup,
+            say=self.say, read_param=self._read_param, wait_vehicle_s=wait_vehicle_s,
+            on_event=self._on_event, set_thrust_option=self.cfg.set_thrust_option,
+            command_timeout_s=self.cfg.command_timeout_s, command_retries=self.cfg.command_retries,
+        )  # fmt: skip
 
     def _arm(self) -> None:
         self.phase = Phase.ARM
@@ -899,7 +643,7 @@ class OffboardProcess:
             )
         if self.stop_requested:
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
-        self._check_hover_thrust()
+        self._vehicle_setup().hover_thrust()
         self.hold_setpoint = self._level_hover()  # with the hover thrust just read
         if self.profile.takeoff == "guided":
             # in the fly mode since before arming; the first setpoint takes over from its hold
@@ -945,7 +689,7 @@ class OffboardProcess:
             else self.clock() - received_wall_s + self.link.one_way_latency_s()
         )
         step = self.pilot.step(local, age)
-        sent = unboosted(step.setpoint, state.q_wxyz) if self.angle_boost else step.setpoint
+        sent = unboosted(step.setpoint, state.q_wxyz) if self.setup.angle_boost else step.setpoint
         self.link.send_setpoint(stamp_ms, sent)
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)

@@ -9,8 +9,8 @@ import json
 import numpy as np
 
 from mission.live_record import LiveRecord
+from offboard.flight_log import FlightLog
 from offboard.pilots import PilotStep
-from offboard.process import FlightLog
 from offboard.setpoints import RatesSetpoint
 from offboard.state import VehicleState
 

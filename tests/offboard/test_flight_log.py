@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from offboard.flight_log import FlightLog, LatencyHistogram
 from offboard.pilots import PilotStep
-from offboard.process import FlightLog, LatencyHistogram
 from offboard.setpoints import PositionSetpoint
 from offboard.state import VehicleState
 
