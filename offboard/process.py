@@ -779,7 +779,7 @@ class OffboardProcess:
             self.say(f"warning: could not read {name}; hover thrust {flown}")
             return
         if self.hover_thrust_param_doubt:
-            self.say(f"{self.hover_thrust_param_doubt}: not taken as the vehicle's hover thrust; the "
+            self.say(f"{self.hover_thrust_param_doubt}; not taken as the vehicle's hover thrust: the "
                      f"airframe file's is {model:.3f}, hover thrust {flown}")  # fmt: skip
             return
         if not plausible_hover(value) or abs(value - model) > HOVER_THRUST_TOLERANCE * model:

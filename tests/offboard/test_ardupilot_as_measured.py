@@ -16,14 +16,9 @@ import offboard.process
 from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
-from offboard import frames
-from offboard.pilots import PilotStep
 from offboard.process import ExitCode
-from offboard.reference import HeldStart
-from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
-from offboard.setpoints import AttitudeSetpoint
-from offboard.state import VehicleState
 from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
+from tests.helpers.fixed_pilot import FixedAttitudePilot
 from tests.helpers.ports import free_udp_ports
 
 TAKEOFF_M = 1.5
@@ -68,30 +63,6 @@ def _lines(said: list[str], needle: str) -> list[str]:
     return [line for line in said if needle in line]
 
 
-class FixedAttitudePilot:
-    """Holds one attitude and normalised thrust, the reference at the start: a law gone
-    wrong (thrust low: it sinks; tilted: it drifts away) that the tracking guard ends."""
-
-    def __init__(self, start: VehicleState, roll_rad: float, thrust_norm: float) -> None:
-        from mission.trajectories import Waypoint
-
-        x, y, z = (float(c) for c in start.pos_m)
-        self.trajectory = HeldStart(Waypoint(target_m=(x, y, z), duration_s=60.0))
-        self.start = start.pos_m.copy()
-        q_enu_flu = rotmat_to_quat(rotmat_from_euler_zyx(roll_rad, 0.0, 0.0))
-        self.setpoint = AttitudeSetpoint(frames.quat_enu_flu_to_ned_frd(q_enu_flu), np.zeros(3),
-                                         thrust_norm)  # fmt: skip
-
-    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
-        return PilotStep(self.setpoint, None, self.start, HOVER)
-
-    def resume(self, state: VehicleState) -> None:
-        pass
-
-    def set_observing(self, on: bool) -> None:
-        pass
-
-
 def test_that_a_cold_start_waits_for_the_ekf_says_so_and_flies(tmp_path, monkeypatch):
     monkeypatch.setattr(offboard.process, "POSITION_PROGRESS_S", 1.0)
     code, summary, said, v, _ = _fly(tmp_path, ekf_gps_s=2.5)  # 42 s on the SITL
@@ -117,7 +88,7 @@ def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_pat
     # thrust well under hover: the vehicle sinks from 1.5 m, the guard trips at 1.3 m from
     # the start, 0.2 m above the ground, where ArduCopter refuses a disarm
     code, _, said, v, _ = _fly(tmp_path, guard_m=1.3, duration_s=10.0,
-                               pilot=lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER))  # fmt: skip
+                               pilot=lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER, HOVER))  # fmt: skip
     assert code is ExitCode.FLIGHT_FAILED
     assert _lines(said, "tracking error")
     (end,) = _lines(said, "end of offboard at")
@@ -131,7 +102,7 @@ def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_pat
 
 def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_path):
     code, _, said, v, _ = _fly(tmp_path, guard_m=0.5, duration_s=10.0,
-                               pilot=lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER))  # fmt: skip
+                               pilot=lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER, HOVER))  # fmt: skip
     assert code is ExitCode.FLIGHT_FAILED
     (end,) = _lines(said, "end of offboard at")
     assert float(end.split("end of offboard at ")[1].split(" m")[0]) > 1.0
@@ -145,7 +116,7 @@ def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_pa
 def test_that_the_thrust_sent_undoes_the_angle_boost_when_it_is_on(tmp_path, boost):
     roll, thrust = math.radians(20.0), 0.4
     code, _, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
-                               pilot=lambda s: FixedAttitudePilot(s, roll, thrust))  # fmt: skip
+                               pilot=lambda s: FixedAttitudePilot(s, roll, thrust, HOVER))  # fmt: skip
     assert code is ExitCode.OK, said
     assert _lines(said, f"ATC_ANGLE_BOOST = {boost}")
     expected = thrust * (math.cos(roll) if boost else 1.0)
