@@ -370,8 +370,8 @@ class OffboardProcess:
             plan = f"ending the flight: {p.hold_mode_name}, holding there (land_on_stop off)"
         elif self._airborne():
             land = "NAV_LAND" if p.land_mode is None else p.mode_name(p.land_mode)
-            plan = (f"ending the flight: {p.hold_mode_name} for {self.cfg.hold_s:g} s, then {land}, "
-                    f"waiting for the touchdown and the disarm")  # fmt: skip
+            # a stop does not wait out hold_s: the land request follows the hold's answer
+            plan = f"ending the flight: {p.hold_mode_name}, then {land}, waiting for the touchdown and the disarm"
         else:
             plan = ("on the ground: " + (f"{p.mode_name(p.land_mode)} until it disarms" if p.land_mode is not None
                                           else "disarming"))  # fmt: skip
@@ -770,6 +770,7 @@ class OffboardProcess:
         self.hover_thrust_param_doubt = self._hover_param_doubt(name, value)
         model = self.model.hover_thrust_normalized
         hover = self.cfg.hover_thrust
+        value = self.hover_thrust_param_value  # read again a second later, if it was
         taken = None if self.hover_thrust_param_doubt else value
         self.hover_thrust_start, self.hover_thrust_start_std = starting_hover(hover, model, taken)
         flown = {"estimate": f"estimated in flight from {self.hover_thrust_start:.3f}",

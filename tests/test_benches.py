@@ -27,6 +27,8 @@ BENCHES = [
       "--spin", "0.001"],
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
+    (["bench_ardupilot_scripted.py", "--ekf-gps", "1", "--duration", "2"],
+     ["exit 0", "start to GUIDED flight", "takeoff overshoot", "estimated against the truth"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
     (["bench_campaign.py", "--duration", "1", "--cases", "2", "--lockstep-cases", "0", "--no-ray"],
      ["cases/min", "workers 2 / workers 1 throughput ratio"]),

@@ -47,7 +47,7 @@ def test_that_ctrl_c_mid_flight_holds_lands_and_disarms(tmp_path: Path) -> None:
     assert "Traceback" not in err
     # one line says what the process does, stderr a pipe here (no status line)
     plan = [line for line in err.splitlines() if line.startswith("flmpc: SIGINT:")]
-    assert plan == ["flmpc: SIGINT: ending the flight: AUTO.LOITER for 2 s, then NAV_LAND, "
+    assert plan == ["flmpc: SIGINT: ending the flight: AUTO.LOITER, then NAV_LAND, "
                     "waiting for the touchdown and the disarm (exit 130)"], err  # fmt: skip
     assert [
         line for line in err.splitlines() if "end of offboard at" in line and "disarmed" in line

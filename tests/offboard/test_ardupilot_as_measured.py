@@ -17,7 +17,8 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
 from offboard.process import ExitCode
-from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
+from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
+from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike, Setpoint
 from tests.helpers.fixed_pilot import FixedAttitudePilot
 from tests.helpers.ports import free_udp_ports
 
@@ -158,6 +159,59 @@ def test_that_without_a_gcs_failsafe_for_flmpc_a_warning_names_the_parameters(tm
     _, _, said, _, _ = _fly(tmp_path / "on", duration_s=0.5, fs_gcs_enable=5, gcs_sysid=245)
     assert _lines(said, "FS_GCS_ENABLE 5: the vehicle's GCS failsafe lands it")
     assert not _lines(said, "warning: FS_GCS")
+
+
+def _hovering(**options) -> ArduCopterLike:
+    """The scripted vehicle armed in GUIDED's own hold at 2 m, stepped by hand (its
+    thread not started: its time is what the test gives ``_step``)."""
+    v = ArduCopterLike(0, guid_options=8, hover_thrust=TRUE_HOVER, **options)
+    v.armed, v.flown, v.mode, v.pos = True, True, GUIDED, [0.0, 0.0, -2.0]
+    return v
+
+
+def _run(v: ArduCopterLike, t0: float, t1: float, dt: float = 0.01) -> None:
+    for i in range(round((t1 - t0) / dt)):
+        v._step(t0 + (i + 1) * dt, dt)
+
+
+def test_that_the_scripted_vehicle_learns_its_hover_thrust_only_in_its_own_level_hover():
+    v = _hovering(mot_thst_hover=0.390)
+    _run(v, 0.0, 6.0)
+    assert v.params["MOT_THST_HOVER"][0] == pytest.approx(0.364 + 0.026 * math.exp(-0.6), abs=5e-4)
+    flown = _hovering(mot_thst_hover=0.390)  # SET_ATTITUDE_TARGET flies it: nothing learned
+    flown.sub, flown.target = (
+        "angle",
+        Setpoint(0.0, 0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), TRUE_HOVER),
+    )
+    _run(flown, 0.0, 2.0)
+    assert flown.params["MOT_THST_HOVER"][0] == pytest.approx(0.390)
+    for vehicle in (v, flown):
+        vehicle.sock.close()
+
+
+@pytest.mark.parametrize(("boost", "sinks"), [(1, False), (0, True)])
+def test_that_the_scripted_vehicle_boosts_thrust_by_the_cosine_of_the_target_tilt(boost, sinks):
+    roll = math.radians(25.0)
+    v = _hovering(angle_boost=boost)
+    q = rotmat_to_quat(rotmat_from_euler_zyx(roll, 0.0, 0.0))  # the same in FRD/NED for a roll
+    v.sub, v.target = "angle", Setpoint(0.0, 0, tuple(q), (0.0, 0.0, 0.0), TRUE_HOVER)
+    v.euler = [roll, 0.0, 0.0]
+    _run(v, 0.0, 1.0)
+    # boosted, hover thrust at 25 deg holds the height; without, it sinks (1 - cos 25 deg) g
+    assert (v.vel[2] > 0.5) is sinks and abs(v.vel[2]) < (1.0 if sinks else 0.05)
+    v.sock.close()
+
+
+def test_that_the_scripted_vehicle_lands_on_its_gcs_failsafe_after_the_timeout():
+    v = _hovering(fs_gcs_enable=5, gcs_sysid=245, fs_gcs_timeout_s=5.0)
+    _run(v, 0.0, 10.0)
+    assert v.mode == GUIDED  # never saw its GCS: no failsafe (ArduCopter waits for a first one)
+    v.gcs_seen_s = 10.0
+    _run(v, 10.0, 14.9)
+    assert v.mode == GUIDED
+    _run(v, 14.9, 15.2)
+    assert v.mode == LAND and "gcs failsafe" in [e for _, e in v.events]
+    v.sock.close()
 
 
 def test_that_the_scripted_vehicle_refuses_a_disarm_in_flight():

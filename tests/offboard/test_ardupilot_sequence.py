@@ -57,14 +57,14 @@ def _fly(
     tmp: Path,
     *extra: str,
     interrupt_after_s: float | None = None,
-    kill_after_setpoints: int | None = None,
+    kill_in_flight_s: float | None = None,
     **vehicle_options,
 ) -> Flight:
     """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
     ``connect:`` names the link) against the scripted vehicle; returns when the process
-    has exited. ``interrupt_after_s``: SIGINT at this height; ``kill_after_setpoints``:
-    SIGKILL once the vehicle has had so many setpoints, then the vehicle flies on alone
-    until it disarms (or 30 s of its time)."""
+    has exited. ``interrupt_after_s``: SIGINT at this height; ``kill_in_flight_s``:
+    SIGKILL this long (vehicle time) after the first setpoint, then the vehicle flies on
+    alone until it disarms (or 30 s of its time)."""
     (port,) = free_udp_ports(1)
     mission = tmp / "mission.yaml"
     mission.write_text(
@@ -97,12 +97,14 @@ def _fly(
             ):
                 time.sleep(0.02)
             child.send_signal(signal.SIGINT)
-        if kill_after_setpoints is not None:
-            while len(vehicle.setpoints) < kill_after_setpoints and child.poll() is None:
+        if kill_in_flight_s is not None:
+            while child.poll() is None and not (
+                vehicle.setpoints and vehicle.now() - vehicle.setpoints[0].t_s >= kill_in_flight_s
+            ):
                 time.sleep(0.02)
             child.kill()
         out, err = child.communicate(timeout=40)
-        if kill_after_setpoints is not None:
+        if kill_in_flight_s is not None:
             killed_at = vehicle.now()
             while vehicle.armed and vehicle.now() < killed_at + 30.0:
                 time.sleep(0.05)
@@ -209,8 +211,8 @@ def test_that_ctrl_c_during_takeoff_brakes_lands_and_disarms(tmp_path):
     assert flight.proc.returncode == ExitCode.INTERRUPTED
     # one line says what it does, whether or not stderr is a terminal (a pipe here)
     assert flight.lines_with("SIGINT:") == [
-        "flmpc: SIGINT: ending the flight: BRAKE for 2 s, then LAND, waiting for the touchdown "
-        "and the disarm (exit 130)"
+        "flmpc: SIGINT: ending the flight: BRAKE, then LAND, waiting for the touchdown and the "
+        "disarm (exit 130)"
     ]
     (end,) = flight.lines_with("end of offboard at")
     assert "asked for BRAKE (MAV_RESULT_ACCEPTED), then LAND (MAV_RESULT_ACCEPTED)" in end
@@ -249,7 +251,7 @@ def test_that_arming_refused_throughout_gives_the_vehicles_reason_and_the_window
 def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the_vehicle(tmp_path):
     # FS_GCS_ENABLE 5 (Land) watching flmpc's system 245, 2 s (its least) after its last
     # heartbeat (flmpc sends one a second)
-    flight = _fly(tmp_path, kill_after_setpoints=120, guid_options=8, fs_gcs_enable=5,
+    flight = _fly(tmp_path, kill_in_flight_s=1.4, guid_options=8, fs_gcs_enable=5,
                   gcs_sysid=245, fs_gcs_timeout_s=2.0)  # fmt: skip
     assert flight.proc.returncode == -signal.SIGKILL
     v = flight.vehicle
@@ -261,7 +263,7 @@ def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the
     assert v.height_m() == 0.0
     # the records of the flight so far: rows appended each second, the summary replaced
     rows = (flight.run_dir / "timeseries.csv").read_text().splitlines()
-    assert rows[0].startswith("t_s,pos_m[0]") and len(rows) - 1 >= 50
+    assert rows[0].startswith("t_s,pos_m[0]") and len(rows) - 1 >= 20  # a second's, loaded
     summary = json.loads((flight.run_dir / "summary.json").read_text())
     assert summary["partial"] is True and summary["phase"] == "offboard"
     assert summary["steps"] == len(rows) - 1 and summary["max_error_m"] >= summary["rmse_m"]["3d"]
@@ -270,7 +272,8 @@ def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the
 
 
 def test_that_without_the_gcs_failsafe_a_killed_process_leaves_the_vehicle_holding_armed(tmp_path):
-    flight = _fly(tmp_path, kill_after_setpoints=120, guid_options=8)
+    flight = _fly(tmp_path, kill_in_flight_s=1.0, guid_options=8)
+    assert flight.proc.returncode == -signal.SIGKILL
     v = flight.vehicle
     assert flight.lines_with("warning: FS_GCS_ENABLE is 0")
     # the last setpoint for GUID_TIMEOUT, then its height held, GUIDED and armed (30 s on)

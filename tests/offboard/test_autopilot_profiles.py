@@ -178,3 +178,23 @@ def test_that_the_state_pair_is_asked_without_odometry_and_falls_back_to_euler_a
     # the vehicle's yaw 0.3 rad (NED, FRD) is 90 deg - 0.3 rad in ENU
     w, _, _, z = state.q_wxyz
     assert 2.0 * math.atan2(z, w) == pytest.approx(math.pi / 2 - 0.3, abs=1e-3)
+
+
+def test_that_the_first_position_is_waited_for_longer_than_arducopters_ekf_takes():
+    # measured: no LOCAL_POSITION_NED for 41.5-42 s after a SITL's first client
+    assert ARDUPILOT.position_wait_s >= 60.0 and "EKF" in ARDUPILOT.position_hint
+    assert PX4.position_wait_s == 10.0  # as before profiles had one
+
+
+def test_that_the_profiles_name_the_modes_an_end_of_flight_shows():
+    assert [ARDUPILOT.mode_name(m) for m in (4, 17, 9, None)] == [
+        "GUIDED",
+        "BRAKE",
+        "LAND",
+        "unknown mode",
+    ]
+    assert PX4.mode_name(4 << 16 | 6 << 24) == "AUTO.LAND" and PX4.mode_name(7) == "custom mode 7"
+    assert ARDUPILOT.angle_boost_param == "ATC_ANGLE_BOOST" and PX4.angle_boost_param is None
+    assert (
+        ARDUPILOT.hover_learn_param == "MOT_HOVER_LEARN" and 0.39 in ARDUPILOT.hover_param_defaults
+    )
