@@ -345,6 +345,10 @@ def _summary(
             "telemetry_source": "estimate",
             "autopilot": process.profile.name,
             "telemetry_streams": process.telemetry,
+            # ArduPilot: thrust sent x cos(tilt) (ATC_ANGLE_BOOST), and whether its GCS
+            # failsafe would land it if the process died (None: not checked)
+            "angle_boost_compensated": process.angle_boost,
+            "companion_failsafe": process.companion_failsafe,
         }
     )
     return summary

@@ -334,11 +334,10 @@ class OffboardProcess:
         # None: from the vehicle's heartbeat at connect; PX4's until then
         self._profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
-        self._modes_seen: list[int | None] = []
+        self._modes_seen: list[int | None] = []  # after the flight, as the heartbeats show them
         self.angle_boost = False  # ArduCopter's ATC_ANGLE_BOOST: thrust sent x cos(tilt)
-        self.companion_failsafe: bool | None = (
-            None  # does a dead process end in a landing  # after the flight, as the heartbeats show them
-        )
+        # would the vehicle's failsafe land it if this process died (None: not checked)
+        self.companion_failsafe: bool | None = None
         self.hover_thrust_param_value: float | None = None
         self.hover_thrust_param_reads: list[float] = []  # the first, and one a second later
         self.hover_thrust_param_doubt: str | None = None  # why it was not taken

@@ -116,10 +116,11 @@ def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_pa
 @pytest.mark.parametrize("boost", [1, 0])
 def test_that_the_thrust_sent_undoes_the_angle_boost_when_it_is_on(tmp_path, boost):
     roll, thrust = math.radians(20.0), 0.4
-    code, _, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
+    code, summary, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
                                pilot=lambda s: FixedAttitudePilot(s, roll, thrust, HOVER))  # fmt: skip
     assert code is ExitCode.OK, said
     assert _lines(said, f"ATC_ANGLE_BOOST = {boost}")
+    assert summary["angle_boost_compensated"] is bool(boost)
     expected = thrust * (math.cos(roll) if boost else 1.0)
     assert v.setpoints and all(sp.thrust == pytest.approx(expected, abs=1e-6) for sp in v.setpoints)
 
@@ -149,16 +150,18 @@ def test_that_a_mot_thst_hover_still_moving_is_not_taken_and_a_learned_one_is(tm
 
 
 def test_that_without_a_gcs_failsafe_for_flmpc_a_warning_names_the_parameters(tmp_path):
-    _, _, said, _, _ = _fly(tmp_path / "off", duration_s=0.5)
+    _, summary, said, _, _ = _fly(tmp_path / "off", duration_s=0.5)
     (line,) = _lines(said, "warning: FS_GCS_ENABLE is 0")
+    assert summary["companion_failsafe"] is False
     assert "set FS_GCS_ENABLE 5 (Land) and MAV_GCS_SYSID 245" in line
     _, _, said, _, _ = _fly(tmp_path / "other", duration_s=0.5, fs_gcs_enable=5)
     assert _lines(
         said, "warning: MAV_GCS_SYSID is 255: the failsafe watches system 255, not flmpc's 245"
     )
-    _, _, said, _, _ = _fly(tmp_path / "on", duration_s=0.5, fs_gcs_enable=5, gcs_sysid=245)
+    _, summary, said, _, _ = _fly(tmp_path / "on", duration_s=0.5, fs_gcs_enable=5, gcs_sysid=245)
     assert _lines(said, "FS_GCS_ENABLE 5: the vehicle's GCS failsafe lands it")
     assert not _lines(said, "warning: FS_GCS")
+    assert summary["companion_failsafe"] is True
 
 
 def _hovering(**options) -> ArduCopterLike:
