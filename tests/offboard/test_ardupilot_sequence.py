@@ -57,12 +57,13 @@ def _fly(
     tmp: Path,
     *extra: str,
     interrupt_after_s: float | None = None,
+    interrupt_signal: signal.Signals = signal.SIGINT,
     kill_in_flight_s: float | None = None,
     **vehicle_options,
 ) -> Flight:
     """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
     ``connect:`` names the link) against the scripted vehicle; returns when the process
-    has exited. ``interrupt_after_s``: SIGINT at this height; ``kill_in_flight_s``:
+    has exited. ``interrupt_after_s``: ``interrupt_signal`` at this height; ``kill_in_flight_s``:
     SIGKILL this long (vehicle time) after the first setpoint, then the vehicle flies on
     alone until it disarms (or 30 s of its time)."""
     (port,) = free_udp_ports(1)
@@ -96,7 +97,7 @@ def _fly(
                 and time.monotonic() - t0 < 20
             ):
                 time.sleep(0.02)
-            child.send_signal(signal.SIGINT)
+            child.send_signal(interrupt_signal)
         if kill_in_flight_s is not None:
             while child.poll() is None and not (
                 vehicle.setpoints and vehicle.now() - vehicle.setpoints[0].t_s >= kill_in_flight_s
@@ -206,13 +207,14 @@ def test_that_a_vehicle_without_guid_options_bit_3_is_refused_before_anything_mo
     assert not any(e == "armed" for _, e in flight.vehicle.events)
 
 
-def test_that_ctrl_c_during_takeoff_brakes_lands_and_disarms(tmp_path):
-    flight = _fly(tmp_path, interrupt_after_s=0.5, guid_options=8)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_that_ctrl_c_during_takeoff_brakes_lands_and_disarms(tmp_path, sig):
+    flight = _fly(tmp_path, interrupt_after_s=0.5, interrupt_signal=sig, guid_options=8)
     assert flight.proc.returncode == ExitCode.INTERRUPTED
     # one line says what it does, whether or not stderr is a terminal (a pipe here)
-    assert flight.lines_with("SIGINT:") == [
-        "flmpc: SIGINT: ending the flight: BRAKE, then LAND, waiting for the touchdown and the "
-        "disarm (exit 130)"
+    assert flight.lines_with(f"{sig.name}:") == [
+        f"flmpc: {sig.name}: ending the flight: BRAKE, then LAND, waiting for the touchdown and "
+        "the disarm (exit 130)"
     ]
     (end,) = flight.lines_with("end of offboard at")
     assert "asked for BRAKE (MAV_RESULT_ACCEPTED), then LAND (MAV_RESULT_ACCEPTED)" in end
