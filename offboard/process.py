@@ -708,7 +708,7 @@ class OffboardProcess:
         sysid, sysid_param, high = None, sysid_name, None
         if enable is not None and int(enable) != 0:
             sysid = self._read_param(sysid_name)
-            if sysid is None:  # before ArduPilot 4.7 it was SYSID_MYGCS, without a range
+            if sysid is None:  # SYSID_MYGCS, without a range, before its 2025 rename
                 sysid, sysid_param = self._read_param(old_sysid_name, retries=1), old_sysid_name
             else:
                 high = self._read_param(hi_name, retries=1)
