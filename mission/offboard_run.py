@@ -195,7 +195,7 @@ def run_offboard(
     live: list[LiveRecord] = []  # the run directory kept current in flight (mission.live_record)
 
     def after_step(step: Progress) -> None:
-        if status.enabled:  # the status line costs a step nothing unless shown (a terminal)
+        if status.enabled:  # the status line, only on a terminal
             status(step)
         if live:
             live[0].update()
@@ -207,7 +207,10 @@ def run_offboard(
         if out_dir is not None and process.log.steps:
             writers.append(SeriesWriter(out_dir, process.log.series()))
 
-    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say, progress=after_step,
+    # a step calls nothing when neither is on (no terminal, no run directory)
+    watched = status.enabled or out_dir is not None
+    process = OffboardProcess(link, model, cfg, pilot_factory or make_pilot, say=say,
+                              progress=after_step if watched else None,
                               on_flight_end=write_series_meanwhile, autopilot=profile)  # fmt: skip
     if out_dir is not None:
         base = lambda: {**mission.summary_keys(), "autopilot": process.profile.name}  # noqa: E731
