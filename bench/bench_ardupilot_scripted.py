@@ -9,6 +9,8 @@ prints how the flight ended. Takes the EKF's wait plus about 10 s plus ``--durat
     python bench/bench_ardupilot_scripted.py                     # cold start, 42 s
     python bench/bench_ardupilot_scripted.py --ekf-gps 0 --guard-trip low
     python bench/bench_ardupilot_scripted.py --ekf-gps 0 --guard-trip high
+    python bench/bench_ardupilot_scripted.py --ekf-gps 0 --airframe sih-quadx   # a 1 kg file on it
+    python bench/bench_ardupilot_scripted.py --ekf-gps 0 --mot-thst-hover 0.364 # learned before
 """
 
 from __future__ import annotations
@@ -36,12 +38,24 @@ def main() -> None:
     parser.add_argument("--ekf-gps", type=float, default=42.0, metavar="S")
     parser.add_argument("--duration", type=float, default=20.0, metavar="S")
     parser.add_argument("--guard-trip", choices=("low", "high"))
+    parser.add_argument(
+        "--airframe",
+        default="ardupilot-quad",
+        help="the controller's (the vehicle's true hover stays 0.364)",
+    )
+    parser.add_argument(
+        "--mot-thst-hover",
+        type=float,
+        default=0.390,
+        metavar="H",
+        help="MOT_THST_HOVER at the start (0.390: the SITL's default, not learned)",
+    )
     args = parser.parse_args()
     (port,) = free_udp_ports(1)
     out = Path(tempfile.mkdtemp(prefix="bench-ardupilot-"))
     guard_m = {"low": 1.3, "high": 0.5}.get(args.guard_trip or "", 5.0)
     (out / "mission.yaml").write_text(f"""name: bench-ardupilot-hover
-airframe: ardupilot-quad
+airframe: {args.airframe}
 duration_s: {args.duration}
 connect: udpin://127.0.0.1:{port}
 start: {{takeoff_altitude_m: {TAKEOFF_M}}}
@@ -49,13 +63,13 @@ safety: {{max_tracking_error_m: {guard_m}}}
 trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
 """)
     mission = load_mission(out / "mission.yaml")
-    file_hover = controller_model(load_airframe("ardupilot-quad")).hover_thrust_normalized
+    file_hover = controller_model(load_airframe(args.airframe)).hover_thrust_normalized
     pilot = None
     if args.guard_trip == "low":  # sinks from the takeoff height: the guard at 0.2 m
         pilot = lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER, file_hover)  # noqa: E731
     elif args.guard_trip == "high":  # tilted 15 deg at hover thrust: drifts away at height
         pilot = lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER, file_hover)  # noqa: E731
-    vehicle = ArduCopterLike(port, guid_options=8, hover_thrust=TRUE_HOVER, mot_thst_hover=0.390,
+    vehicle = ArduCopterLike(port, guid_options=8, hover_thrust=TRUE_HOVER, mot_thst_hover=args.mot_thst_hover,
                              ekf_gps_s=args.ekf_gps).start()  # fmt: skip
     wall0 = time.monotonic()
     said: list[str] = []
@@ -75,6 +89,7 @@ trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
     print(f"exit {int(code)}; wall {wall:.1f} s; vehicle events {kinds}")
     print(f"start to GUIDED flight (vehicle time = its wall clock since start): {t0:.1f} s"
           if t0 is not None else "no GUIDED flight")  # fmt: skip
+    # the takeoff's overshoot, and any transient of the flight's start (a hover thrust off)
     print(f"takeoff overshoot (highest above {TAKEOFF_M} m, whole run): "
           f"{vehicle.max_height_m - TAKEOFF_M:+.3f} m")  # fmt: skip
     print(f"end: armed {vehicle.armed}, height {vehicle.height_m():.2f} m, mode {vehicle.mode}")
