@@ -242,8 +242,8 @@ class OffboardProcess:
             plan = f"ending the flight: {p.hold_mode_name}, holding there (land_on_stop off)"
         elif self._airborne():
             land = "NAV_LAND" if p.land_mode is None else p.mode_name(p.land_mode)
-            plan = (f"ending the flight: {p.hold_mode_name} for {self.cfg.hold_s:g} s, then {land}, "
-                    f"waiting for the touchdown and the disarm")  # fmt: skip
+            # a stop does not wait out hold_s: the land request follows the hold's answer
+            plan = f"ending the flight: {p.hold_mode_name}, then {land}, waiting for the touchdown and the disarm"
         else:
             plan = ("on the ground: " + (f"{p.mode_name(p.land_mode)} until it disarms" if p.land_mode is not None
                                           else "disarming"))  # fmt: skip

@@ -101,7 +101,7 @@ class VehicleSetup:
         sysid, sysid_param, high = None, sysid_name, None
         if enable is not None and int(enable) != 0:
             sysid = self.read_param(sysid_name)
-            if sysid is None:  # before ArduPilot 4.7 it was SYSID_MYGCS, without a range
+            if sysid is None:  # SYSID_MYGCS, without a range, before its 2025 rename
                 sysid, sysid_param = self.read_param(old_sysid_name, retries=1), old_sysid_name
             else:
                 high = self.read_param(hi_name, retries=1)
@@ -162,6 +162,7 @@ class VehicleSetup:
         self.found.hover_thrust_param_doubt = self._hover_param_doubt(name, value)
         model = self.model.hover_thrust_normalized
         hover = self.hover
+        value = self.found.hover_thrust_param_value  # read again a second later, if it was
         taken = None if self.found.hover_thrust_param_doubt else value
         self.found.hover_thrust_start, self.found.hover_thrust_start_std = starting_hover(
             hover, model, taken
@@ -173,7 +174,7 @@ class VehicleSetup:
             self.say(f"warning: could not read {name}; hover thrust {flown}")
             return
         if self.found.hover_thrust_param_doubt:
-            self.say(f"{self.found.hover_thrust_param_doubt}: not taken as the vehicle's hover thrust; the "
+            self.say(f"{self.found.hover_thrust_param_doubt}; not taken as the vehicle's hover thrust: the "
                      f"airframe file's is {model:.3f}, hover thrust {flown}")  # fmt: skip
             return
         if not plausible_hover(value) or abs(value - model) > HOVER_THRUST_TOLERANCE * model:

@@ -16,14 +16,10 @@ import offboard.process
 from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
-from offboard import frames
-from offboard.pilots import PilotStep
 from offboard.process import ExitCode
-from offboard.reference import HeldStart
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
-from offboard.setpoints import AttitudeSetpoint
-from offboard.state import VehicleState
-from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike
+from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike, Setpoint
+from tests.helpers.fixed_pilot import FixedAttitudePilot
 from tests.helpers.ports import free_udp_ports
 
 TAKEOFF_M = 1.5
@@ -68,30 +64,6 @@ def _lines(said: list[str], needle: str) -> list[str]:
     return [line for line in said if needle in line]
 
 
-class FixedAttitudePilot:
-    """Holds one attitude and normalised thrust, the reference at the start: a law gone
-    wrong (thrust low: it sinks; tilted: it drifts away) that the tracking guard ends."""
-
-    def __init__(self, start: VehicleState, roll_rad: float, thrust_norm: float) -> None:
-        from mission.trajectories import Waypoint
-
-        x, y, z = (float(c) for c in start.pos_m)
-        self.trajectory = HeldStart(Waypoint(target_m=(x, y, z), duration_s=60.0))
-        self.start = start.pos_m.copy()
-        q_enu_flu = rotmat_to_quat(rotmat_from_euler_zyx(roll_rad, 0.0, 0.0))
-        self.setpoint = AttitudeSetpoint(frames.quat_enu_flu_to_ned_frd(q_enu_flu), np.zeros(3),
-                                         thrust_norm)  # fmt: skip
-
-    def step(self, state: VehicleState, age_s: float = 0.0) -> PilotStep:
-        return PilotStep(self.setpoint, None, self.start, HOVER)
-
-    def resume(self, state: VehicleState) -> None:
-        pass
-
-    def set_observing(self, on: bool) -> None:
-        pass
-
-
 def test_that_a_cold_start_waits_for_the_ekf_says_so_and_flies(tmp_path, monkeypatch):
     monkeypatch.setattr(offboard.process, "POSITION_PROGRESS_S", 1.0)
     code, summary, said, v, _ = _fly(tmp_path, ekf_gps_s=2.5)  # 42 s on the SITL
@@ -117,7 +89,7 @@ def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_pat
     # thrust well under hover: the vehicle sinks from 1.5 m, the guard trips at 1.3 m from
     # the start, 0.2 m above the ground, where ArduCopter refuses a disarm
     code, _, said, v, _ = _fly(tmp_path, guard_m=1.3, duration_s=10.0,
-                               pilot=lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER))  # fmt: skip
+                               pilot=lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER, HOVER))  # fmt: skip
     assert code is ExitCode.FLIGHT_FAILED
     assert _lines(said, "tracking error")
     (end,) = _lines(said, "end of offboard at")
@@ -131,7 +103,7 @@ def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_pat
 
 def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_path):
     code, _, said, v, _ = _fly(tmp_path, guard_m=0.5, duration_s=10.0,
-                               pilot=lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER))  # fmt: skip
+                               pilot=lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER, HOVER))  # fmt: skip
     assert code is ExitCode.FLIGHT_FAILED
     (end,) = _lines(said, "end of offboard at")
     assert float(end.split("end of offboard at ")[1].split(" m")[0]) > 1.0
@@ -144,10 +116,11 @@ def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_pa
 @pytest.mark.parametrize("boost", [1, 0])
 def test_that_the_thrust_sent_undoes_the_angle_boost_when_it_is_on(tmp_path, boost):
     roll, thrust = math.radians(20.0), 0.4
-    code, _, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
-                               pilot=lambda s: FixedAttitudePilot(s, roll, thrust))  # fmt: skip
+    code, summary, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
+                               pilot=lambda s: FixedAttitudePilot(s, roll, thrust, HOVER))  # fmt: skip
     assert code is ExitCode.OK, said
     assert _lines(said, f"ATC_ANGLE_BOOST = {boost}")
+    assert summary["angle_boost_compensated"] is bool(boost)
     expected = thrust * (math.cos(roll) if boost else 1.0)
     assert v.setpoints and all(sp.thrust == pytest.approx(expected, abs=1e-6) for sp in v.setpoints)
 
@@ -177,16 +150,71 @@ def test_that_a_mot_thst_hover_still_moving_is_not_taken_and_a_learned_one_is(tm
 
 
 def test_that_without_a_gcs_failsafe_for_flmpc_a_warning_names_the_parameters(tmp_path):
-    _, _, said, _, _ = _fly(tmp_path / "off", duration_s=0.5)
+    _, summary, said, _, _ = _fly(tmp_path / "off", duration_s=0.5)
     (line,) = _lines(said, "warning: FS_GCS_ENABLE is 0")
+    assert summary["companion_failsafe"] is False
     assert "set FS_GCS_ENABLE 5 (Land) and MAV_GCS_SYSID 245" in line
     _, _, said, _, _ = _fly(tmp_path / "other", duration_s=0.5, fs_gcs_enable=5)
     assert _lines(
         said, "warning: MAV_GCS_SYSID is 255: the failsafe watches system 255, not flmpc's 245"
     )
-    _, _, said, _, _ = _fly(tmp_path / "on", duration_s=0.5, fs_gcs_enable=5, gcs_sysid=245)
+    _, summary, said, _, _ = _fly(tmp_path / "on", duration_s=0.5, fs_gcs_enable=5, gcs_sysid=245)
     assert _lines(said, "FS_GCS_ENABLE 5: the vehicle's GCS failsafe lands it")
     assert not _lines(said, "warning: FS_GCS")
+    assert summary["companion_failsafe"] is True
+
+
+def _hovering(**options) -> ArduCopterLike:
+    """The scripted vehicle armed in GUIDED's own hold at 2 m, stepped by hand (its
+    thread not started: its time is what the test gives ``_step``)."""
+    v = ArduCopterLike(0, guid_options=8, hover_thrust=TRUE_HOVER, **options)
+    v.armed, v.flown, v.mode, v.pos = True, True, GUIDED, [0.0, 0.0, -2.0]
+    return v
+
+
+def _run(v: ArduCopterLike, t0: float, t1: float, dt: float = 0.01) -> None:
+    for i in range(round((t1 - t0) / dt)):
+        v._step(t0 + (i + 1) * dt, dt)
+
+
+def test_that_the_scripted_vehicle_learns_its_hover_thrust_only_in_its_own_level_hover():
+    v = _hovering(mot_thst_hover=0.390)
+    _run(v, 0.0, 6.0)
+    assert v.params["MOT_THST_HOVER"][0] == pytest.approx(0.364 + 0.026 * math.exp(-0.6), abs=5e-4)
+    flown = _hovering(mot_thst_hover=0.390)  # SET_ATTITUDE_TARGET flies it: nothing learned
+    flown.sub, flown.target = (
+        "angle",
+        Setpoint(0.0, 0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), TRUE_HOVER),
+    )
+    _run(flown, 0.0, 2.0)
+    assert flown.params["MOT_THST_HOVER"][0] == pytest.approx(0.390)
+    for vehicle in (v, flown):
+        vehicle.sock.close()
+
+
+@pytest.mark.parametrize(("boost", "sinks"), [(1, False), (0, True)])
+def test_that_the_scripted_vehicle_boosts_thrust_by_the_cosine_of_the_target_tilt(boost, sinks):
+    roll = math.radians(25.0)
+    v = _hovering(angle_boost=boost)
+    q = rotmat_to_quat(rotmat_from_euler_zyx(roll, 0.0, 0.0))  # the same in FRD/NED for a roll
+    v.sub, v.target = "angle", Setpoint(0.0, 0, tuple(q), (0.0, 0.0, 0.0), TRUE_HOVER)
+    v.euler = [roll, 0.0, 0.0]
+    _run(v, 0.0, 1.0)
+    # boosted, hover thrust at 25 deg holds the height; without, it sinks (1 - cos 25 deg) g
+    assert (v.vel[2] > 0.5) is sinks and abs(v.vel[2]) < (1.0 if sinks else 0.05)
+    v.sock.close()
+
+
+def test_that_the_scripted_vehicle_lands_on_its_gcs_failsafe_after_the_timeout():
+    v = _hovering(fs_gcs_enable=5, gcs_sysid=245, fs_gcs_timeout_s=5.0)
+    _run(v, 0.0, 10.0)
+    assert v.mode == GUIDED  # never saw its GCS: no failsafe (ArduCopter waits for a first one)
+    v.gcs_seen_s = 10.0
+    _run(v, 10.0, 14.9)
+    assert v.mode == GUIDED
+    _run(v, 14.9, 15.2)
+    assert v.mode == LAND and "gcs failsafe" in [e for _, e in v.events]
+    v.sock.close()
 
 
 def test_that_the_scripted_vehicle_refuses_a_disarm_in_flight():
