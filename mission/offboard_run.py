@@ -88,6 +88,7 @@ def _offboard_config(
     set_thrust_option: bool = False,
     lockstep_spin_s: float = 0.0,
     position_timeout_s: float | None = None,
+    actuator_setpoints: bool = False,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
@@ -112,6 +113,7 @@ def _offboard_config(
         set_thrust_option=set_thrust_option,
         lockstep_spin_s=lockstep_spin_s,
         position_timeout_s=position_timeout_s,
+        actuator_setpoints=actuator_setpoints,
         hover_thrust=mission.controller.hover_thrust,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
@@ -139,6 +141,7 @@ def run_offboard(
     set_guid_options: bool = False,
     lockstep_spin_s: float = 0.0,
     position_timeout_s: float | None = None,
+    actuator_setpoints: bool = False,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -172,7 +175,7 @@ def run_offboard(
     profile = profile_named(autopilot)  # ValueError before anything opens
     cfg = _offboard_config(
         mission, mode, lockstep, duration, quiet, set_guid_options, lockstep_spin_s,
-        position_timeout_s,
+        position_timeout_s, actuator_setpoints,
     )  # fmt: skip
 
     def make_pilot(start: VehicleState) -> Pilot:
@@ -561,6 +564,7 @@ def run_with_sitl(
             signing_timestamp_file=signing_timestamp_file if signing is not None else None,
             quiet_streams=True,  # the SITL's api link is ours alone
             lockstep_spin_s=lockstep_spin_s,
+            actuator_setpoints=True,  # the SITL child takes them in torque mode (sitl_child)
             on_link_open=start_sitl,
             on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
             amend_summary=against_truth,
@@ -636,6 +640,13 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     )
     add_autopilot_arguments(off)
     add_position_timeout_argument(off)
+    off.add_argument(
+        "--actuator-setpoints",
+        action="store_true",
+        help="the vehicle takes SET_ACTUATOR_CONTROL_TARGET (the bundled SITL run with "
+        "--accept-actuator-setpoints): allows --setpoint-mode torque on PX4's profile, which "
+        "PX4 1.14 and later refuse",
+    )
     off.add_argument(
         "--quiet-streams",
         action="store_true",
@@ -804,7 +815,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         duration_s=args.duration, controller=args.controller, signing=signing,
         signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
         autopilot=args.autopilot, set_guid_options=args.set_guid_options,
-        position_timeout_s=args.position_timeout,
+        position_timeout_s=args.position_timeout, actuator_setpoints=args.actuator_setpoints,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {url} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)

@@ -136,6 +136,9 @@ class OffboardConfig:
     # Set the profile's thrust option bit on the vehicle (and read it back) instead of
     # refusing (ArduPilot: GUID_OPTIONS bit 3).
     set_thrust_option: bool = False
+    # The vehicle takes SET_ACTUATOR_CONTROL_TARGET (the bundled SITL run with
+    # --accept-actuator-setpoints; no PX4 since 1.14): torque setpoints on the PX4 profile
+    actuator_setpoints: bool = False
 
 
 def result_name(result: int | None) -> str:
@@ -539,10 +542,18 @@ class OffboardProcess:
             self.say(
                 f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
             )
-        if self.cfg.setpoint_mode not in p.setpoint_modes:
+        mode = self.cfg.setpoint_mode
+        taken = mode in p.setpoint_modes or (
+            mode == "torque" and p.name == "px4" and self.cfg.actuator_setpoints
+        )
+        if not taken:
+            why = p.no_torque_reason if mode == "torque" and p.no_torque_reason else (
+                f"{p.name} {p.fly_mode_name} takes no {mode} setpoints")  # fmt: skip
+            bundled = (" (the bundled SITL takes them: flmpc sitl --accept-actuator-setpoints with "
+                       "flmpc offboard --actuator-setpoints; flmpc run does both)"
+                       if mode == "torque" and p.name == "px4" else "")  # fmt: skip
             raise MissionAbort(ExitCode.BAD_INPUT,
-                               f"{p.name} {p.fly_mode_name} takes no {self.cfg.setpoint_mode} setpoints: "
-                               f"use --setpoint-mode {' or '.join(p.setpoint_modes)}")  # fmt: skip
+                               f"{why}: use --setpoint-mode {' or '.join(p.setpoint_modes)}{bundled}")  # fmt: skip
 
     def _read_param(self, name: str, retries: int | None = None) -> float | None:
         return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s,

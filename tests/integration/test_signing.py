@@ -702,7 +702,7 @@ def test_that_a_stranger_changes_nothing_in_a_signed_flight_and_is_counted(
         rogue.start()
         code, summary, process = run_offboard(
             mission, f"udpin://{LOOPBACK}:{offboard_port}", tmp_path / "run", setpoint_mode="torque",
-            lockstep=True, duration_s=FLIGHT_S, signing=LinkSigning(KEY.secret),
+            lockstep=True, duration_s=FLIGHT_S, signing=LinkSigning(KEY.secret), actuator_setpoints=True,
         )  # fmt: skip
         rogue.join(10.0)
     sitl.stop()

@@ -34,7 +34,7 @@ def test_that_the_px4_profile_holds_the_constants_the_sequence_used_before_profi
     assert PX4.setpoints_before_switch and PX4.request_odometry and PX4.lockstep
     assert PX4.thrust_option is None and PX4.hover_thrust_param == "MPC_THR_HOVER"
     assert PX4.arm_window_s == 0.0 and PX4.link_loss_mode is None
-    assert set(PX4.setpoint_modes) == {"attitude", "rates", "torque"}
+    assert set(PX4.setpoint_modes) == {"attitude", "rates"}  # torque: the bundled SITL, asked
 
 
 def test_that_the_ardupilot_profile_has_arducopters_mode_numbers_and_checks():
@@ -78,11 +78,12 @@ def test_that_the_profile_follows_heartbeat_autopilot(heartbeat_autopilot, expec
 
 
 def _process(
-    *, lockstep: bool = False, setpoint_mode: str = "attitude", given=None
+    *, lockstep: bool = False, setpoint_mode: str = "attitude", given=None, actuator_setpoints=False
 ) -> tuple[OffboardProcess, list[str]]:
     said: list[str] = []
     cfg = OffboardConfig(setpoint_mode=setpoint_mode, rate_hz=50.0, duration_s=1.0,  # type: ignore[arg-type]
-                         takeoff_altitude_m=1.5, lead_s=0.02, lockstep=lockstep)  # fmt: skip
+                         takeoff_altitude_m=1.5, lead_s=0.02, lockstep=lockstep,
+                         actuator_setpoints=actuator_setpoints)  # fmt: skip
     model = controller_model(load_airframe("sih-quadx"))
     link = SimpleNamespace(attitude_body_rates=None)  # what the profile sets on it
     process = OffboardProcess(link, model, cfg, lambda s: None, say=said.append, autopilot=given)  # type: ignore[arg-type]
@@ -108,9 +109,26 @@ def test_that_ardupilot_refuses_torque_setpoints_before_anything_flies():
     with pytest.raises(MissionAbort) as abort:
         process._choose_profile(3)
     assert abort.value.code is ExitCode.BAD_INPUT
-    assert "GUIDED takes no torque setpoints: use --setpoint-mode attitude or rates" in str(
-        abort.value
+    assert (
+        "GUIDED takes no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET): use --setpoint-mode "
+        "attitude or rates" in str(abort.value)
     )
+
+
+def test_that_px4_refuses_torque_setpoints_before_take_off_unless_the_vehicle_takes_them():
+    """PX4 1.14+ has no SET_ACTUATOR_CONTROL_TARGET handler: the one line says so and how to
+    fly (exit 2, BAD_INPUT) when the heartbeat shows PX4; the bundled SITL run with
+    --accept-actuator-setpoints takes them (--actuator-setpoints)."""
+    process, _ = _process(setpoint_mode="torque")
+    with pytest.raises(MissionAbort) as abort:
+        process._choose_profile(12)  # MAV_AUTOPILOT_PX4
+    assert abort.value.code is ExitCode.BAD_INPUT
+    text = str(abort.value)
+    assert text.startswith("PX4 1.14 and later take no actuator setpoints")
+    assert "use --setpoint-mode attitude or rates" in text and "--actuator-setpoints" in text
+    asked, said = _process(setpoint_mode="torque", actuator_setpoints=True)
+    asked._choose_profile(12)
+    assert asked.profile is PX4 and said[-1].startswith("autopilot profile: px4")
 
 
 def test_that_lockstep_becomes_real_time_on_ardupilot_and_stays_on_px4():
