@@ -29,6 +29,7 @@ import dataclasses
 import enum
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NoReturn
@@ -56,7 +57,7 @@ from offboard.model import VehicleModel
 from offboard.outcome import ExitCode, MissionAbort
 from offboard.pilots import Pilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
-from offboard.setpoints import Setpoint, SetpointMode, hover_setpoint
+from offboard.setpoints import SETPOINT_KINDS, Setpoint, SetpointMode, hover_setpoint
 from offboard.state import VehicleState
 from offboard.vehicle_checks import unboosted
 from offboard.vehicle_setup import SetupFindings, VehicleSetup
@@ -218,6 +219,7 @@ class OffboardProcess:
         self._profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
         self._modes_seen: list[int | None] = []
+        self.sent_kinds: Counter[str] = Counter()  # the flight's setpoints, by SETPOINT_KINDS
         # what the vehicle's set-up showed (offboard.vehicle_setup): the file's hover thrust
         # until its parameter is read
         self.setup = SetupFindings(hover_thrust_start=model.hover_thrust_normalized)
@@ -702,6 +704,7 @@ class OffboardProcess:
         step = self.pilot.step(local, age)
         sent = unboosted(step.setpoint, state.q_wxyz) if self.setup.angle_boost else step.setpoint
         self.link.send_setpoint(stamp_ms, sent)
+        self.sent_kinds[SETPOINT_KINDS[type(sent)]] += 1
         latency = self.clock() - received_wall_s
         self.answered_ms = max(self.answered_ms, stamp_ms)
         self.log.add(local, step, latency)
@@ -1036,7 +1039,12 @@ class OffboardProcess:
         median, p99 = lat.quantile(0.5), lat.quantile(0.99)
         return {
             "mode": "lockstep" if self.cfg.lockstep else "realtime",
-            "setpoint_mode": self.cfg.setpoint_mode,
+            # what the flight sent (the baseline: position targets); before any, what it would
+            "setpoint_mode": (
+                self.sent_kinds.most_common(1)[0][0] if self.sent_kinds else self.cfg.setpoint_mode
+            ),
+            "setpoints_by_kind": dict(self.sent_kinds),
+            "attitude_body_rates": bool(getattr(self.link, "attitude_body_rates", False)),
             "lead_s": self.cfg.lead_s,
             "steps": self.log.steps,
             "telemetry_to_setpoint_ms": {  # from LatencyHistogram: 1.2 % bins

@@ -83,6 +83,14 @@ class PositionSetpoint:
 
 Setpoint = AttitudeSetpoint | RatesSetpoint | TorqueSetpoint | PositionSetpoint
 
+# What a setpoint asks the autopilot for, as a run's summary names it
+SETPOINT_KINDS: dict[type, str] = {
+    AttitudeSetpoint: "attitude",
+    RatesSetpoint: "rates",
+    TorqueSetpoint: "torque",
+    PositionSetpoint: "position",
+}
+
 
 def normalize_thrust(
     thrust_n: float, model: VehicleModel, hover_norm: float | None = None

@@ -34,6 +34,11 @@ def test_that_both_controllers_flew_the_whole_mission(flights):
         assert summary["mission"] == "no4-hover"
         assert summary["telemetry_source"] == "truth"
         assert summary["timing"]["steps"] == 10_001  # 100 s at 100 Hz
+    # what each sent, not what the command line's default setpoint mode says
+    assert flights["flmpc"]["timing"]["setpoint_mode"] == "attitude"
+    assert flights["flmpc"]["timing"]["setpoints_by_kind"] == {"attitude": 10_001}
+    assert flights["px4-position"]["timing"]["setpoint_mode"] == "position"
+    assert flights["px4-position"]["timing"]["setpoints_by_kind"] == {"position": 10_001}
 
 
 def test_that_the_fl_mpc_beats_the_baseline_3x_over_the_whole_run(flights):
