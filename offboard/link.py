@@ -265,6 +265,8 @@ UNUSED_STREAMS = (
 STATE_PAIR_STREAMS = (
     ml.MAVLINK_MSG_ID_ATTITUDE, ml.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
 )  # fmt: skip
+# the messages that carry the state, by name (what _decode_known reads)
+STATE_MESSAGES = frozenset({"ODOMETRY", "ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED"})
 # request_telemetry's answers and their streams (the attitude one first)
 TELEMETRY_STREAMS = {
     "odometry": (ml.MAVLINK_MSG_ID_ODOMETRY,),
@@ -354,6 +356,8 @@ class MavLink:
         # SET_ATTITUDE_TARGET with an attitude carries its body rates (type_mask 0), or
         # ignores them (7): the autopilot profile's choice (``AutopilotProfile``)
         self.attitude_body_rates = True
+        # which messages carry the state: all of them until request_telemetry chooses
+        self.state_messages: frozenset[str] = STATE_MESSAGES
         self.timesync_rtt_s: list[float] = []
         self.timesync_offset_ns: float | None = None  # vehicle clock - our clock
         self._timesync_pending: dict[int, float] = {}
@@ -564,6 +568,8 @@ class MavLink:
         if not self._from_vehicle(msg):
             return None
         est = self.estimator
+        if kind in STATE_MESSAGES and kind not in self.state_messages:
+            return None  # a stream beside the one chosen (request_telemetry)
         if kind == "ODOMETRY":
             state = est.on_odometry(
                 msg.time_usec, msg.frame_id, msg.child_frame_id, (msg.x, msg.y, msg.z),
@@ -782,17 +788,28 @@ class MavLink:
         """ODOMETRY at ``rate_hz`` (unless ``odometry`` is off), else LOCAL_POSITION_NED
         with ATTITUDE_QUATERNION, or ATTITUDE if that is refused; returns which (a key of
         ``TELEMETRY_STREAMS``, or "none")."""
+        chosen = "none"
         if odometry and self.request_message_interval(
             ml.MAVLINK_MSG_ID_ODOMETRY, rate_hz, **kwargs
         ):
-            return "odometry"
-        ok_pos = self.request_message_interval(
-            ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, **kwargs
-        )
-        for telemetry in ("local_position+attitude_quaternion", "local_position+attitude"):
-            if self.request_message_interval(TELEMETRY_STREAMS[telemetry][0], rate_hz, **kwargs):
-                return telemetry if ok_pos else "none"
-        return "none"
+            chosen = "odometry"
+        else:
+            ok_pos = self.request_message_interval(
+                ml.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate_hz, **kwargs
+            )
+            for telemetry in ("local_position+attitude_quaternion", "local_position+attitude"):
+                if self.request_message_interval(
+                    TELEMETRY_STREAMS[telemetry][0], rate_hz, **kwargs
+                ):
+                    chosen = telemetry if ok_pos else "none"
+                    break
+        if chosen != "none":
+            # one source of the state: a second one (PX4 streams LOCAL_POSITION_NED beside
+            # ODOMETRY) would be read as thousands of duplicate samples a flight
+            self.state_messages = frozenset(
+                ml.mavlink_map[msg_id].msgname for msg_id in TELEMETRY_STREAMS[chosen]
+            )
+        return chosen
 
     def send_setpoint(self, time_boot_ms: int, setpoint: Setpoint) -> bool:
         """The setpoint's message, stamped ``time_boot_ms`` (the lockstep answer)."""

@@ -259,3 +259,26 @@ def test_that_attitude_setpoints_carry_their_body_rates_as_the_profile_decides(
     msg = msgs[0]
     assert msg.type_mask == mask
     assert msg.body_roll_rate == pytest.approx(0.1)  # the values go along either way
+
+
+def test_that_once_odometry_is_chosen_a_local_position_stream_beside_it_is_not_read(pair) -> None:
+    """PX4 streams LOCAL_POSITION_NED beside ODOMETRY on an onboard link: read too, each of
+    its samples was a duplicate (the same time as the ODOMETRY before it), thousands a
+    flight. After request_telemetry chose ODOMETRY only ODOMETRY carries the state."""
+    link, vehicle = pair
+    _answer_in_thread(vehicle, 1, lambda msg: vehicle.ack(msg.command))
+    assert link.request_telemetry(100.0, timeout_s=2.0, retries=1) == "odometry"
+    assert link.state_messages == {"ODOMETRY"}
+    address = ("127.0.0.1", link.local_port)
+    states = []
+    for k in range(1, 6):
+        t_us = 3_000_000 + 10_000 * k
+        local = ml.MAVLink_local_position_ned_message(t_us // 1000, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0)
+        vehicle.sock.sendto(vehicle.odometry(t_us) + vehicle.frame(local), address)
+        for _ in range(20):
+            got = [e for e in link.poll(0.05) if isinstance(e, StateUpdate)]
+            if got:
+                states += got
+                break
+    assert [s.time_boot_ms for s in states] == [3_000_000 // 1000 + 10 * k for k in range(1, 6)]
+    assert link.estimator.rejections_dict()["duplicate"] == 0
