@@ -178,7 +178,7 @@ def run_offboard(
             from offboard.nmpc_controller import NmpcController
 
             law = NmpcController(model, params, HeldStart(trajectory), wall_clock=not process.cfg.lockstep,
-                                 lead_s=cfg.lead_s)  # fmt: skip
+                                 lead_s=cfg.lead_s, planner=planner)  # fmt: skip
         else:
             law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
                                   wall_clock=not process.cfg.lockstep)  # fmt: skip
@@ -186,6 +186,11 @@ def run_offboard(
                                      model.drag_per_mass_1_s, process.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)
 
+    planner = None
+    if controller == NMPC:  # built now: offboard's failsafe would not wait for it
+        from offboard.nmpc_controller import NmpcPlanner
+
+        planner = NmpcPlanner(model, mission.controller, wall_clock=not lockstep)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE,

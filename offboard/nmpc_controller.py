@@ -38,6 +38,47 @@ Vec = NDArray[np.float64]
 DEFAULT_PERIOD_SHARE = 0.8
 
 
+class NmpcPlanner:
+    """The problem and its solver for ``model`` and ``params``: CasADi takes about a second
+    to build them (more on a loaded computer), so a flight builds them before it enters
+    offboard, where the vehicle's offboard-loss failsafe would not wait (PX4: 0.5 s).
+    ``wall_clock``: the solve is limited to ``nmpc.solver_time_limit_s`` (real time)."""
+
+    def __init__(self, model: VehicleModel, params: ControllerParams, wall_clock: bool) -> None:
+        mp, nm = params.mpc, params.nmpc
+        self.wall_clock = wall_clock
+        self.sample_time_s = mp.sample_time_s if nm.sample_time_s is None else nm.sample_time_s
+        self.horizon_steps = mp.horizon_steps if nm.horizon_steps is None else nm.horizon_steps
+        weights = NmpcWeights(
+            position=mp.weight_position,
+            velocity=mp.weight_velocity,
+            acceleration=mp.weight_acceleration,
+            jerk=mp.weight_jerk,
+            yaw=mp.weight_yaw,
+            yaw_rate=mp.weight_yaw_rate,
+            rates=nm.weight_rates,
+            thrust=nm.weight_thrust,
+            torque=nm.weight_torque,
+            terminal_factor=nm.terminal_factor,
+        )
+        problem = NmpcProblem(
+            self.sample_time_s, self.horizon_steps, weights, math.radians(mp.tilt_max_deg),
+            nm.rk4_steps,
+        )  # fmt: skip
+        self.ocp = RigidBodyOcp(model, problem, jit=nm.jit)
+        limit = nm.solver_time_limit_s
+        self.time_limit_s = (
+            (DEFAULT_PERIOD_SHARE / params.rate_hz if limit is None else limit)
+            if wall_clock
+            else None
+        )
+        self.solver: RtiSolver | IpoptSolver = (
+            RtiSolver(self.ocp, nm.qp_solver, time_limit_s=self.time_limit_s)
+            if nm.solver == "rti"
+            else IpoptSolver(self.ocp, nm.ipopt_max_iter, nm.ipopt_tol, self.time_limit_s)
+        )
+
+
 class NmpcController(ObservedLaw):
     """Nonlinear MPC tracking ``trajectory`` (z-up world), one ``update`` per period.
 
@@ -55,36 +96,16 @@ class NmpcController(ObservedLaw):
         *,
         wall_clock: bool = False,
         lead_s: float = 0.0,
+        planner: NmpcPlanner | None = None,
     ) -> None:
+        """``planner``: the problem and solver built beforehand (:class:`NmpcPlanner`),
+        used if it was built for the same ``wall_clock``."""
         super().__init__(model, params, trajectory)
-        mp, nm = params.mpc, params.nmpc
-        dt = mp.sample_time_s if nm.sample_time_s is None else nm.sample_time_s
-        steps = mp.horizon_steps if nm.horizon_steps is None else nm.horizon_steps
-        weights = NmpcWeights(
-            position=mp.weight_position,
-            velocity=mp.weight_velocity,
-            acceleration=mp.weight_acceleration,
-            jerk=mp.weight_jerk,
-            yaw=mp.weight_yaw,
-            yaw_rate=mp.weight_yaw_rate,
-            rates=nm.weight_rates,
-            thrust=nm.weight_thrust,
-            torque=nm.weight_torque,
-            terminal_factor=nm.terminal_factor,
-        )
-        problem = NmpcProblem(dt, steps, weights, math.radians(mp.tilt_max_deg), nm.rk4_steps)
-        self.ocp = RigidBodyOcp(model, problem, jit=nm.jit)
-        limit = nm.solver_time_limit_s
-        self.time_limit_s = (
-            (DEFAULT_PERIOD_SHARE * self.period_s if limit is None else limit)
-            if wall_clock
-            else None
-        )
-        self.solver: RtiSolver | IpoptSolver = (
-            RtiSolver(self.ocp, nm.qp_solver, time_limit_s=self.time_limit_s)
-            if nm.solver == "rti"
-            else IpoptSolver(self.ocp, nm.ipopt_max_iter, nm.ipopt_tol, self.time_limit_s)
-        )
+        if planner is None or planner.wall_clock != wall_clock:
+            planner = NmpcPlanner(model, params, wall_clock)
+        self.ocp, self.solver, self.time_limit_s = planner.ocp, planner.solver, planner.time_limit_s
+        mp = params.mpc
+        dt, steps = planner.sample_time_s, planner.horizon_steps
         self.lead_s = lead_s
         self._offsets = dt * np.arange(steps + 1, dtype=np.float64)
         # Thrust kept above a share of hover, as the FL-MPC's plan: below it the rotors have

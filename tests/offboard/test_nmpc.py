@@ -17,7 +17,7 @@ from mission.trajectories import Helix
 from offboard.controller import ControllerParams
 from offboard.faults import Fault
 from offboard.nmpc import IpoptSolver, NmpcResult, RtiSolver
-from offboard.nmpc_controller import NmpcController
+from offboard.nmpc_controller import NmpcController, NmpcPlanner
 from offboard.nmpc_params import NmpcParams
 from offboard.reference import FlatReference
 from offboard.rotations import quat_angle_between
@@ -152,3 +152,11 @@ def test_that_a_nan_state_gives_the_hover_hold_law_and_the_loop_goes_on() -> Non
     assert out.thrust_n == MODEL.hover_thrust_n
     assert law.faults.count(Fault.NONFINITE_STATE) == 1
     assert law.update(hovering(0.01)).fault is None
+
+
+def test_that_a_planner_built_beforehand_serves_the_clock_it_was_built_for() -> None:
+    planner = NmpcPlanner(MODEL, params(), wall_clock=True)
+    real_time = NmpcController(MODEL, params(), Helix(), wall_clock=True, planner=planner)
+    assert real_time.solver is planner.solver and real_time.time_limit_s == planner.time_limit_s
+    lockstep = NmpcController(MODEL, params(), Helix(), planner=planner)
+    assert lockstep.solver is not planner.solver and lockstep.time_limit_s is None
