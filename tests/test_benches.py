@@ -27,6 +27,8 @@ BENCHES = [
       "--spin", "0.001"],
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
+    (["attitude_body_rates.py", "--duration", "2"],
+     ["attitude, body rates sent (type_mask 0): exit 0", "attitude, body rates ignored (type_mask 7): exit 0"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
     (["bench_campaign.py", "--duration", "1", "--cases", "2", "--lockstep-cases", "0", "--no-ray"],
      ["cases/min", "workers 2 / workers 1 throughput ratio"]),

@@ -33,7 +33,9 @@ rotors:
 # steps. Measured with `flmpc run MISSION --json` (whole-run 3D RMSE, attitude mode;
 # defaults -> these): figure-eight 0.0109 -> 0.0025 m, step 0.0116 -> 0.0044 m, helix-sih
 # 0.0016 -> 0.0006 m; with --sensor-noise 0.309 -> 0.224, 0.248 -> 0.190, 0.290 -> 0.215 m;
-# torque and rates modes alike (docs/controller-parameters.md). Measured on the bundled
+# torque and rates modes alike (docs/controller-parameters.md); measured before the SITL
+# read setpoints as PX4 and its estimate carried the position error (Dec 2026; helix-sih
+# now 0.0012 m, with --sensor-noise 0.335 m, these weights). Measured on the bundled
 # SITL, not on PX4's own SIH: `flmpc offboard` there inherits them too.
 controller:
   mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5, weight_snap_inner_loop: 3.0e-4}

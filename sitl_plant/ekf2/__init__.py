@@ -57,7 +57,8 @@ What it leaves out (documented approximations):
   origin, which offsets PX4's local frame from the truth by that fix's error);
 - the vertical "alternative" output filter (EKF2 publishes the same vertical velocity).
 
-The output velocity error (an empirical fit to the capture, not EKF2):
+The output errors (empirical fits to the captures, not EKF2). First the velocity's,
+fitted to the hover:
 
 In the reference capture's AUTO.LOITER hover (10.5-22.5 s, a fixed position target)
 EKF2's published velocity is not the rate of change of its published position: their
@@ -92,10 +93,22 @@ without the error); and the error is coupled to nothing (in the capture it came 
 roll error EKF2 did not see, about 30 mrad in the level hold that followed), so the
 attitude estimate stays about 2 mrad from the truth (RMS, hover).
 
+Then the position's, fitted to the flight (``OutputPositionError``): in the helix capture
+(``tests/data/px4-sih/px4-sih-helix-estimate-vs-truth.csv``, 100 s in OFFBOARD) EKF2's
+position wanders from SIH's truth with a spread of 0.070 / 0.199 / 0.282 m (north /
+east / down, std), slowly (the autocorrelation falls to 1/e in 2.9 / 3.2 / 5.9 s),
+unexplained by the position, altitude (5-100 m) or velocity; this filter's own spread is
+0.053 / 0.054 / 0.071 m. The published position carries white noise through two equal
+lags per axis of ``output_pos_err_tau_s`` 1.34 / 1.47 / 2.74 s (the 1/e times over
+2.146) and steady-state SD ``output_pos_err_sd_m`` 0.046 / 0.19 / 0.27 m (what the
+filter's own spread leaves of the capture's); the published velocity carries its rate
+too, so the estimate stays consistent with itself (the hover's velocity-minus-position-
+rate signature is unchanged). In the air only, as the velocity's; seed stream 6.
+
 Every step is deterministic given the sensor samples and the seed.
 
 Modules: ``spec`` (``EstimatorSpec``, EKF2's parameters; ``EstimatedState``),
 ``error_filters`` (the four small error-state Kalman filters), ``output_error``
-(``OutputVelocityError``), ``estimator`` (``Estimator``: the delayed core, the fusion and
+(``OutputVelocityError``, ``OutputPositionError``), ``estimator`` (``Estimator``: the delayed core, the fusion and
 the output predictor).
 """

@@ -39,6 +39,7 @@ from sitl_plant.quat import quat_to_euler_zyx  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
 
 CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
+HELIX_CAPTURE = REPO / "tests" / "data" / "px4-sih" / "px4-sih-helix-estimate-vs-truth.csv"
 SETPOINT_PERIOD_S = 0.02  # 50 Hz, as the PX4 measurement
 HOVER_BEFORE_OFFBOARD_S = 3.0
 
@@ -48,6 +49,8 @@ class BaselineFigures:
     estimate_rmse_m: float  # whole-run 3D RMSE, position the vehicle reports vs reference
     truth_rmse_m: float  # the same against the true position
     estimate_error_rms_m: float  # |estimate - truth| RMS over the flight
+    position_error_std_m: tuple[float, float, float]  # estimate - truth, N / E / D
+    velocity_error_rms_m_s: tuple[float, float, float]  # estimate - truth, N / E / D
 
 
 def fly_baseline(
@@ -92,7 +95,7 @@ def fly_baseline(
     t0 = vehicle.t_s
     send(0.0)
     assert vehicle.command_set_mode(CUSTOM, MainMode.OFFBOARD, 0).accepted
-    est, truth, ref_pos = [], [], []
+    est, truth, ref_pos, vel_err = [], [], [], []
     steps = round(duration / SETPOINT_PERIOD_S)
     for k in range(steps):
         send(vehicle.t_s - t0)
@@ -100,6 +103,9 @@ def fly_baseline(
         t_local = vehicle.t_s - t0
         est.append(vehicle.navigation_state.pos_ned_m)
         truth.append(vehicle.plant_state.pos_ned_m.tolist())
+        vel_err.append(
+            np.subtract(vehicle.navigation_state.vel_ned_m_s, vehicle.plant_state.vel_ned_m_s)
+        )
         ref = trajectory.evaluate(np.array([t_local])).pos_derivs_m[0, 0]
         ref_pos.append(frames.enu_to_ned(ref))
         if k % 50 == 0:
@@ -113,6 +119,8 @@ def fly_baseline(
         estimate_rmse_m=rmse(e),
         truth_rmse_m=rmse(tr),
         estimate_error_rms_m=float(np.sqrt(np.mean(np.sum((e - tr) ** 2, axis=1)))),
+        position_error_std_m=tuple((e - tr).std(axis=0).tolist()),  # type: ignore[arg-type]
+        velocity_error_rms_m_s=tuple(np.sqrt(np.mean(np.square(vel_err), axis=0)).tolist()),  # type: ignore[arg-type]
     )
 
 
@@ -132,20 +140,39 @@ def test_the_baseline_on_the_true_state_tracks_the_helix_to_a_seventh_of_a_metre
     assert 0.12 < perfect.truth_rmse_m < 0.16  # flmpc run: 0.137 m
 
 
-def test_the_baseline_flying_on_its_estimate_tracks_within_a_factor_of_two_of_px4(perfect):
-    noisy = fly_baseline(sensor_noise=True, seed=0)
-    # measured: 0.360-0.412 m against the estimate over seeds 0-3 (PX4: 0.47 m)
+@pytest.fixture(scope="module")
+def noisy() -> BaselineFigures:
+    return fly_baseline(sensor_noise=True, seed=0)
+
+
+def test_the_baseline_flying_on_its_estimate_tracks_within_a_factor_of_two_of_px4(perfect, noisy):
+    # measured: 0.371-0.425 m against the estimate over seeds 0-3 (PX4: 0.47 m)
     assert PX4_PVA_RMSE_M / 2.0 < noisy.estimate_rmse_m < PX4_PVA_RMSE_M * 2.0
     # the estimate's errors reach the tracking, against the estimate and more so the truth
+    # (0.495-0.569 m over seeds 0-3)
     assert noisy.estimate_rmse_m > perfect.estimate_rmse_m + 0.1
     assert noisy.truth_rmse_m > noisy.estimate_rmse_m
-    # the velocity error does not reach the position: about a decimetre from the truth
-    assert 0.05 < noisy.estimate_error_rms_m < 0.16
+
+
+def test_that_the_estimate_errs_in_flight_as_ekf2_on_sih_within_a_factor_of_two(noisy):
+    # the helix capture, estimate - truth over 100 s of OFFBOARD: position std 0.070 /
+    # 0.199 / 0.282 m, velocity RMS 0.089 / 0.288 / 0.159 m/s (N / E / D). Seeds 0-3:
+    # position 0.050-0.071 / 0.158-0.234 / 0.148-0.342 m (fitted to it, the position's
+    # output error); velocity 0.156-0.177 / 0.302-0.338 / 0.088-0.117 m/s (its error is
+    # fitted to the hover: north about 1.8x, down 0.6-0.7x of the flight's)
+    capture = np.genfromtxt(HELIX_CAPTURE, delimiter=",", names=True)
+    offboard = capture["nav_state"] == NavState.OFFBOARD
+    for axis, name in enumerate("xyz"):
+        position = capture[f"est_{name}"][offboard] - capture[f"truth_{name}"][offboard]
+        velocity = capture[f"est_v{name}"][offboard] - capture[f"truth_v{name}"][offboard]
+        px4_std, px4_rms = float(np.std(position)), float(np.sqrt(np.mean(velocity**2)))
+        assert 0.5 < noisy.position_error_std_m[axis] / px4_std < 2.0, (axis, px4_std)
+        assert 0.5 < noisy.velocity_error_rms_m_s[axis] / px4_rms < 2.0, (axis, px4_rms)
 
 
 def test_the_baseline_with_position_targets_only_lags_by_about_a_metre_as_px4():
     noisy = fly_baseline(sensor_noise=True, seed=0, position_only=True)
-    # measured: 1.105-1.166 m over seeds 0-3; MPC_XY_P / MPC_Z_P 0.95 / 1 m/s per m:
+    # measured: 1.108-1.170 m over seeds 0-3; MPC_XY_P / MPC_Z_P 0.95 / 1 m/s per m:
     # 1 m/s of climb alone lags 1 m
     assert PX4_POSITION_ONLY_RMSE_M / 2.0 < noisy.estimate_rmse_m < PX4_POSITION_ONLY_RMSE_M * 2.0
     assert PX4_POSITION_ONLY_RMSE_M * 0.8 < noisy.estimate_rmse_m < PX4_POSITION_ONLY_RMSE_M * 1.1
@@ -165,7 +192,9 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((f.estimate_rmse_m, f.truth_rmse_m, f.estimate_error_rms_m))
         print(
             f"seed {seed}: RMSE vs estimate {f.estimate_rmse_m:.3f} m, vs truth "
-            f"{f.truth_rmse_m:.3f} m, |estimate - truth| RMS {f.estimate_error_rms_m:.3f} m"
+            f"{f.truth_rmse_m:.3f} m, |estimate - truth| RMS {f.estimate_error_rms_m:.3f} m, "
+            f"per axis N / E / D: position std {'/'.join(f'{x:.3f}' for x in f.position_error_std_m)} m, "
+            f"velocity RMS {'/'.join(f'{x:.3f}' for x in f.velocity_error_rms_m_s)} m/s"
         )
     mean = np.mean(rows, axis=0)
     print(

@@ -29,7 +29,11 @@ if str(REPO) not in sys.path:  # run as a script
 
 from mission.airframes import load_airframe  # noqa: E402
 from sitl_plant.ekf2.estimator import Estimator  # noqa: E402
-from sitl_plant.ekf2.output_error import OutputVelocityError  # noqa: E402
+from sitl_plant.ekf2.output_error import (  # noqa: E402
+    OutputPositionError,
+    OutputVelocityError,
+    TwoLagError,
+)
 from sitl_plant.ekf2.spec import EstimatorSpec  # noqa: E402
 from sitl_plant.modes import NavState  # noqa: E402
 from sitl_plant.sensors import Sensors, SensorSpec  # noqa: E402
@@ -208,41 +212,55 @@ def _estimators(seeds: list[int | None], seconds: float, in_air_after_s: float =
         for est, out in zip(estimators, states, strict=True):
             est.in_air = t >= in_air_after_s
             est.update(imu, gps, baro, mag)
-            out.append((est.state, est.output_vel_err_ned_m_s))
+            out.append((est.state, est.output_vel_err_ned_m_s, est.output_pos_err_ned_m))
     return estimators, states
 
 
-def test_that_only_the_published_velocity_carries_the_error():
+def test_that_only_the_published_velocity_and_position_carry_the_errors():
     _, (plain, noisy) = _estimators([None, 3], 20.0)
-    for (a, zero), (b, err) in zip(plain, noisy, strict=True):
-        assert zero == (0.0, 0.0, 0.0)
-        assert b.pos_ned_m == a.pos_ned_m  # the position does not integrate it
+    for (a, zero, (zero_pos, zero_rate)), (b, err, (pos_err, pos_rate)) in zip(
+        plain, noisy, strict=True
+    ):
+        assert zero == zero_pos == zero_rate == (0.0, 0.0, 0.0)
         assert b.q_wxyz == a.q_wxyz and b.rates_frd_rad_s == a.rates_frd_rad_s
-        np.testing.assert_allclose(np.subtract(b.vel_ned_m_s, a.vel_ned_m_s), err, atol=1e-12)
-    errors = np.array([err for _, err in noisy[round(5.0 / DT) :]])
+        # the position does not integrate the velocity error; the velocity follows the
+        # position's own wander
+        np.testing.assert_allclose(np.subtract(b.pos_ned_m, a.pos_ned_m), pos_err, atol=1e-12)
+        np.testing.assert_allclose(
+            np.subtract(b.vel_ned_m_s, a.vel_ned_m_s), np.add(err, pos_rate), atol=1e-12
+        )
+    errors = np.array([err for _, err, _ in noisy[round(5.0 / DT) :]])
     assert (np.abs(errors).max(axis=0) > 0.01).all()
+    position = np.array([pos for _, _, (pos, _) in noisy[round(5.0 / DT) :]])
+    assert (np.abs(position).max(axis=0) > 0.02).all()
 
 
 def test_that_the_error_is_the_same_for_a_seed_and_another_for_another_seed():
     _, (a, b, c) = _estimators([3, 3, 4], 5.0)
-    assert [err for _, err in a] == [err for _, err in b]
-    assert [err for _, err in a] != [err for _, err in c]
+    assert [err for _, err, _ in a] == [err for _, err, _ in b]
+    assert [err for _, err, _ in a] != [err for _, err, _ in c]
 
 
-def test_that_the_error_has_the_spec_s_size_and_correlation():
+@pytest.mark.parametrize("kind", ["velocity", "position"])
+def test_that_the_error_has_the_spec_s_size_and_correlation(kind):
     spec = EstimatorSpec()
-    error = OutputVelocityError(spec, DT, seed=5)
+    if kind == "velocity":
+        error: TwoLagError = OutputVelocityError(spec, DT, seed=5)
+        sd, tau = spec.output_vel_err_sd_m_s, spec.output_vel_err_tau_s
+    else:
+        error = OutputPositionError(spec, DT, seed=5)
+        sd, tau = spec.output_pos_err_sd_m, spec.output_pos_err_tau_s[1]
     samples = np.array([error.step(in_air=True) for _ in range(round(600.0 / DT))])
-    np.testing.assert_allclose(samples.std(axis=0), spec.output_vel_err_sd_m_s, rtol=0.15)
+    np.testing.assert_allclose(samples.std(axis=0), sd, rtol=0.15)
     # two equal first-order lags: correlation (1 + t / tau) exp(-t / tau)
-    tau, lag = spec.output_vel_err_tau_s, round(1.0 / DT)
+    lag = round(1.0 / DT)
     rho = np.corrcoef(samples[:-lag, 1], samples[lag:, 1])[0, 1]
     assert rho == pytest.approx((1.0 + 1.0 / tau) * np.exp(-1.0 / tau), abs=0.06)
 
 
 def test_that_the_error_grows_only_in_the_air_and_fades_on_the_ground():
     _, (states,) = _estimators([3], 12.0, in_air_after_s=4.0)
-    errors = np.array([err for _, err in states])
+    errors = np.array([err for _, err, _ in states])
     t = np.arange(1, len(errors) + 1) * DT
     assert (errors[t < 4.0] == 0.0).all()  # at rest on the ground: EKF2's 0.04 m/s RMS
     assert np.abs(errors[t > 6.0]).max() > 0.05
@@ -263,6 +281,10 @@ def test_that_the_error_grows_only_in_the_air_and_fades_on_the_ground():
         ("output_vel_err_sd_m_s", (0.1, float("nan"), 0.0)),
         ("output_vel_err_tau_s", 0.0),
         ("output_vel_err_tau_s", float("inf")),
+        ("output_pos_err_sd_m", (0.1, 0.1)),
+        ("output_pos_err_sd_m", (0.1, -0.1, 0.0)),
+        ("output_pos_err_tau_s", (1.0, 0.0, 1.0)),
+        ("output_pos_err_tau_s", (1.0, 1.0, float("nan"))),
     ],
 )
 def test_that_a_bad_output_error_spec_is_refused(field, value):
