@@ -40,13 +40,24 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
     lag_file = tmp_path / "inner-loop.yaml"
     lag_file.write_text(yaml.safe_dump(inner_loop_document(fit.figures, "test")))
     mission_file = tmp_path / "mission.yaml"
-    mission_file.write_text(
-        "name: m\nairframe: sih-quadx\ntrajectory: {kind: helix}\ninner_loop_file: inner-loop.yaml\n"
-    )
+    helix_sih = "name: m\nairframe: sih-quadx\nstart: {takeoff_altitude_m: 5.0}\ntrajectory: {kind: helix, ramp_s: 10.0}\n"
+    mission_file.write_text(helix_sih + "inner_loop_file: inner-loop.yaml\n")
     mission = load_mission(mission_file)
     assert mission.inner_loop.attitude_time_constant_s == pytest.approx(
         fit.figures["attitude_time_constant_s"], abs=1e-3
     )
+    # flown with the file, helix-sih is no worse than with the airframe's inner_loop
+    # (100 s: 0.0011 against 0.0012 m; 0.1201 against 0.1211 m before the position error
+    # with --sensor-noise, bench/attitude_body_rates.py)
+    defaults_file = tmp_path / "defaults.yaml"
+    defaults_file.write_text(helix_sih)
+    identified = run_with_sitl(str(mission_file), tmp_path / "identified", duration_s=30.0)
+    defaults = run_with_sitl(str(defaults_file), tmp_path / "defaults", duration_s=30.0)
+    assert identified[0] == defaults[0] == ExitCode.OK
+    print(
+        f"helix-sih 30 s, identified {identified[1]['rmse_m']['3d']:.5f} m, defaults {defaults[1]['rmse_m']['3d']:.5f} m"
+    )
+    assert identified[1]["rmse_m"]["3d"] <= defaults[1]["rmse_m"]["3d"]
 
 
 def test_that_identify_refuses_a_poor_fit_and_writes_no_file(
