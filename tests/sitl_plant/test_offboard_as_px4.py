@@ -3,6 +3,10 @@ SET_ATTITUDE_TARGET's body rates are a rate setpoint that races the attitude con
 unless type_mask bits 0-2 ignore them; the control mode follows the messages only when
 Commander publishes its status (2 Hz, or a status change). Step figures against PX4 SIH's
 (px4-attitude-step.json, px4-rate-step.json and the README's), each way the step is sent.
+
+Run as a script for the SITL's figures beside PX4's (a few seconds)::
+
+    python tests/sitl_plant/test_offboard_as_px4.py
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +42,8 @@ def reference_figures(name: str) -> dict:
     return json.loads((REFERENCE / name).read_text())["figures"]
 
 
-@pytest.fixture(scope="module")
-def hovering_template() -> Vehicle:
+def hovering_at_5_m() -> Vehicle:
+    """Taken off to 5 m in AUTO.LOITER and settled."""
     vehicle = Vehicle(load_airframe("sih-quadx"))
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
@@ -47,6 +52,11 @@ def hovering_template() -> Vehicle:
         vehicle.step(0.02)
     vehicle.step(3.0)
     return vehicle
+
+
+@pytest.fixture(scope="module")
+def hovering_template() -> Vehicle:
+    return hovering_at_5_m()
 
 
 @pytest.fixture
@@ -222,3 +232,34 @@ def test_that_a_rate_step_right_after_attitude_setpoints_waits_for_the_control_m
     assert math.isnan(t90_s(short))
     above = np.flatnonzero(short > 0.5)
     assert above.size and 0.2 <= above[0] * SAMPLE_S < 0.25
+
+
+def main() -> int:
+    template = hovering_at_5_m()
+    attitude = reference_figures("px4-attitude-step.json")["roll_step_10deg"]["t90_s"]
+    rates = reference_figures("px4-rate-step.json")
+    print("10 deg roll step, t90 (SITL / PX4 SIH):")
+    for hz, body_rates, label, px4 in (
+        (50.0, NAN3, "body rates ignored, 50 Hz", f"{attitude} s (0.42-0.45)"),
+        (100.0, NAN3, "body rates ignored, 100 Hz", "-"),
+        (50.0, ZERO3, "zero body rates, 50 Hz", "0.54-0.60 s"),
+        (100.0, ZERO3, "zero body rates, 100 Hz", "0.84-0.90 s"),
+    ):
+        t90 = attitude_step_t90(copy.deepcopy(template), hz, body_rates, axis=0)
+        print(f"  {label}: {t90:.3f} s / {px4}")
+    print("60 deg/s roll rate step at 100 Hz, t90 (SITL / PX4 SIH):")
+    only = rate_step(copy.deepcopy(template), zero_rates, 2.0)
+    px4 = rates["roll_rate_step_60dps"]["t90_s"], rates["pitch_rate_step_60dps"]["t90_s"]
+    print(
+        f"  rates only from 2 s before: {t90_s(only):.3f} s / 0.13 s ({px4[0]} / {px4[1]} s roll / pitch)"
+    )
+    for lead in (2.2, 2.3):
+        y = rate_step(copy.deepcopy(template), level_attitude, lead)
+        print(
+            f"  {lead} s after attitude setpoints: t90 {t90_s(y):.3f} s, peak {y.max():.2f} of the step"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
