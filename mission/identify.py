@@ -62,6 +62,7 @@ def identify(
         if series["t_s"].size:
             fitted.append(_fit_flight(plan, series))
         out = {k: v for k, v in summary.items() if not k.startswith(_TRACKING_KEYS)}
+        out["controller"] = "identify"  # the step plan flew, not a controller
         if fitted:
             out["identify"] = {"figures": fitted[0].figures, "problems": list(fitted[0].problems)}
         return out

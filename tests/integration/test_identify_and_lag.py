@@ -37,6 +37,7 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["identify"]["figures"] == pytest.approx(fit.figures, nan_ok=True)
     assert not any(k.startswith("rmse") for k in summary)  # no tracking figures
+    assert summary["controller"] == "identify"
     lag_file = tmp_path / "inner-loop.yaml"
     lag_file.write_text(yaml.safe_dump(inner_loop_document(fit.figures, "test")))
     mission_file = tmp_path / "mission.yaml"
