@@ -29,6 +29,8 @@ BENCHES = [
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
     (["bench_ardupilot_scripted.py", "--ekf-gps", "1", "--duration", "2"],
      ["exit 0", "start to GUIDED flight", "takeoff overshoot", "estimated against the truth"]),
+    (["attitude_body_rates.py", "--duration", "2"],
+     ["attitude, body rates sent (type_mask 0): exit 0", "attitude, body rates ignored (type_mask 7): exit 0"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
     (["bench_relay.py", "--count", "50", "--repeats", "1"],
      ["relay's added latency", "p99 ratio relay / direct", "stop() with 100 datagrams queued"]),
