@@ -40,6 +40,7 @@ capture has "Failsafe activated\\t"); ``CommandOutcome.text`` has no tab.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, IntEnum
 
@@ -180,6 +181,10 @@ class Commander:
         self._geofence_breached = False
         self._queue: list[tuple[int, str]] = []
         self._t_s = 0.0
+        # the navigator's (``sitl_plant.navigator``): is there a mission to fly, is a
+        # position inside the fence list's geofence (lat, lon deg)
+        self.mission_available: Callable[[], bool] = lambda: False
+        self.inside_fence: Callable[[float, float], bool] = lambda lat, lon: True
 
     # -- announcements ----------------------------------------------------------------
 
@@ -357,6 +362,9 @@ class Commander:
             return f"Geofence exceeded max horizontal distance by {hor - hor_max:.1f} m"
         if ver_max > 0.0 and ver > ver_max:
             return f"Geofence exceeded max vertical distance by {ver - ver_max:.1f} m"
+        lat, lon, _ = inp.lat_lon_alt
+        if not self.inside_fence(lat, lon):
+            return "Geofence: approaching or outside geofence"
         return None
 
     def _update_failsafe_progress(self, t: float) -> None:
@@ -490,8 +498,10 @@ class Commander:
         return self._request_mode(nav, inp)
 
     def _mode_available(self, nav: NavState, inp: CommanderInput) -> bool:
-        if nav in NEEDS_PILOT or nav is NavState.AUTO_MISSION:
-            return False  # no pilot, no mission
+        if nav in NEEDS_PILOT:
+            return False  # no pilot
+        if nav is NavState.AUTO_MISSION:
+            return self.mission_available()
         if nav is NavState.OFFBOARD:
             return self.offboard_signal_ok(inp.t_s)
         return True
@@ -537,6 +547,37 @@ class Commander:
     def return_to_launch(self, inp: CommanderInput) -> CommandOutcome:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self._request_mode(NavState.AUTO_RTL, inp)
+
+    def mission_start(self, inp: CommanderInput) -> CommandOutcome:
+        """MAV_CMD_MISSION_START: AUTO.MISSION and arm (PX4); DENIED without a mission."""
+        if not self.mission_available():
+            text = "Mission start denied! No valid mission"
+            self.announce(Severity.CRITICAL, text)
+            return CommandOutcome(MavResult.DENIED, text)
+        outcome = self._request_mode(NavState.AUTO_MISSION, inp)
+        if outcome.accepted and not self.armed:
+            armed = self.arm(inp)
+            if not armed.accepted:
+                return armed
+        return outcome
+
+    def navigator_task(self, nav: NavState, inp: CommanderInput) -> CommandOutcome:
+        """A mode whose task the navigator sets up anew (DO_REPOSITION's Hold, DO_ORBIT),
+        restarted when already in it."""
+        if not self.home.valid:
+            text = f"Switching to {mode_name(nav)} is currently not available"
+            self.announce(Severity.CRITICAL, text)
+            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+        self.user_intended = nav
+        if self.failsafe is not None and not self.terminated:
+            self.failsafe = None
+        self._resolve_nav_state(force_new_task=True)
+        return CommandOutcome(MavResult.ACCEPTED)
+
+    def navigator_switch(self, nav: NavState) -> None:
+        """The navigator's own mode change (a mission's RTL item)."""
+        self.user_intended = nav
+        self._resolve_nav_state()
 
     def takeoff_complete(self) -> None:
         """The takeoff task reached its altitude: PX4's navigator goes to Hold."""

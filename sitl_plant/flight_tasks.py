@@ -271,6 +271,43 @@ class LandTask(FlightTask):
         return TrajectorySetpoint(pos_ned_m=pos, vel_ned_m_s=vel, yaw_rad=self._yaw)
 
 
+def leg_profile(
+    dist_m: float, v_max_m_s: float, acc_m_s2: float, tau_s: float, v0_m_s: float = 0.0
+) -> tuple[float, float, float]:
+    """Distance, speed and acceleration along a straight leg of ``dist_m`` ``tau_s`` after
+    its start: from ``v0_m_s`` to ``v_max_m_s`` (or as fast as the leg allows) and down to
+    a stop at its end, at ``acc_m_s2`` (trapezoidal). A start too fast to stop in the leg
+    brakes harder, so that the setpoint never passes the leg's end."""
+    v0 = max(float(v0_m_s), 0.0)
+    if dist_m <= 0.0 or acc_m_s2 <= 0.0 or v_max_m_s <= 0.0:
+        return max(dist_m, 0.0), 0.0, 0.0
+    acc = acc_m_s2
+    if v0 * v0 / (2.0 * acc) >= dist_m:  # cannot stop in time at acc: brake at once
+        dec = v0 * v0 / (2.0 * dist_m)
+        t_stop = v0 / dec
+        if tau_s >= t_stop:
+            return dist_m, 0.0, 0.0
+        return min(v0 * tau_s - 0.5 * dec * tau_s * tau_s, dist_m), v0 - dec * tau_s, -dec
+    if v0 > v_max_m_s:
+        v_peak = v_max_m_s  # slow down to the cruise speed first
+    else:
+        v_peak = min(v_max_m_s, math.sqrt(acc * dist_m + 0.5 * v0 * v0))
+    a1 = acc if v_peak >= v0 else -acc
+    t1 = abs(v_peak - v0) / acc
+    d1 = (v0 + v_peak) * 0.5 * t1
+    d3 = v_peak * v_peak / (2.0 * acc)
+    t2 = max(dist_m - d1 - d3, 0.0) / v_peak
+    if tau_s <= t1:
+        return v0 * tau_s + 0.5 * a1 * tau_s * tau_s, v0 + a1 * tau_s, a1
+    if tau_s <= t1 + t2:
+        return d1 + v_peak * (tau_s - t1), v_peak, 0.0
+    tau_dec = tau_s - t1 - t2
+    if tau_dec >= v_peak / acc:
+        return dist_m, 0.0, 0.0
+    d = d1 + v_peak * t2 + v_peak * tau_dec - 0.5 * acc * tau_dec * tau_dec
+    return min(d, dist_m), v_peak - acc * tau_dec, -acc
+
+
 class ReturnTask(FlightTask):
     """Return home at the current altitude, then land there."""
 
@@ -292,31 +329,13 @@ class ReturnTask(FlightTask):
         self._land = LandTask(s, self._params, xy_ned_m=self._home_xy)
         self.landing = True
 
-    def _profile(self, tau: float) -> tuple[float, float, float]:
-        """Distance, speed and acceleration along the path ``tau`` s after the start
-        (trapezoidal speed profile)."""
-        v_max = self._params.get_float("MPC_XY_CRUISE")
-        acc = self._params.get_float("MPC_ACC_HOR")
-        dist = self._dist
-        t_acc = v_max / acc
-        if acc * t_acc * t_acc > dist:  # triangle: never reaches cruise speed
-            t_acc = math.sqrt(dist / acc)
-            v_max = acc * t_acc
-        t_cruise = max((dist - acc * t_acc * t_acc) / v_max, 0.0)
-        if tau >= 2.0 * t_acc + t_cruise:
-            return dist, 0.0, 0.0
-        if tau <= t_acc:
-            return 0.5 * acc * tau * tau, acc * tau, acc
-        d_acc = 0.5 * acc * t_acc * t_acc
-        if tau <= t_acc + t_cruise:
-            return d_acc + v_max * (tau - t_acc), v_max, 0.0
-        tau_dec = tau - t_acc - t_cruise
-        d = d_acc + v_max * t_cruise + v_max * tau_dec - 0.5 * acc * tau_dec * tau_dec
-        return min(d, dist), max(v_max - acc * tau_dec, 0.0), -acc
-
     def update(self, s: TaskState) -> TrajectorySetpoint:
         if self._land is None:
-            d, v, a = self._profile(s.t_s - self._t0)
+            p = self._params
+            d, v, a = leg_profile(
+                self._dist, p.get_float("MPC_XY_CRUISE"), p.get_float("MPC_ACC_HOR"),
+                s.t_s - self._t0,
+            )  # fmt: skip
             near = math.hypot(s.pos_ned_m[0] - self._home_xy[0], s.pos_ned_m[1] - self._home_xy[1])
             if d >= self._dist and near < RETURN_ARRIVED_M:
                 self._start_landing(s)

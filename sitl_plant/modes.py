@@ -87,6 +87,7 @@ class NavState(IntEnum):
     STAB = 15
     AUTO_TAKEOFF = 17
     AUTO_LAND = 18
+    ORBIT = 21
 
 
 class MavState(IntEnum):
@@ -149,6 +150,8 @@ NAV_MODES: dict[NavState, tuple[MainMode, int, ModeFlag, str]] = {
     # measured on PX4 v1.18 SIH: OFFBOARD heartbeats carry base_mode 145 armed / 17 disarmed
     NavState.OFFBOARD: (MainMode.OFFBOARD, 0, ModeFlag.STABILIZE_ENABLED, "Offboard"),
     NavState.TERMINATION: (MainMode.MANUAL, 0, _MAN, "Termination"),
+    # PX4: POSCTL main mode, sub mode PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT (1)
+    NavState.ORBIT: (MainMode.POSCTL, 1, _AUTO, "Orbit"),
 }
 
 # Modes this SITL refuses: they need a pilot (RC / joystick), and there is none.
@@ -188,6 +191,8 @@ def px4_mode_string(nav: NavState) -> str:
     main, sub, _, _ = NAV_MODES[nav]
     if main is MainMode.AUTO:
         return f"AUTO.{AutoSubMode(sub).name}"
+    if nav is NavState.ORBIT:
+        return "POSCTL.ORBIT"
     return main.name
 
 

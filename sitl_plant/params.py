@@ -277,6 +277,9 @@ _VEHICLE_SPECS: tuple[ParamSpec, ...] = (
     # -- navigator / flight tasks ---------------------------------------------------
     ParamSpec("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 1000.0, "m", "Default takeoff altitude above home"),
     ParamSpec("NAV_MC_ALT_RAD", R, 0.8, 0.05, 200.0, "m", "Altitude acceptance radius"),
+    ParamSpec("NAV_ACC_RAD", R, 10.0, 0.05, 200.0, "m", "Default waypoint acceptance radius"),
+    ParamSpec("MPC_YAWRAUTO_MAX", R, 60.0, 5.0, 360.0, "deg/s", "Max yaw rate in auto modes"),
+    ParamSpec("MC_ORBIT_RAD_MAX", R, 1000.0, 1.0, 10000.0, "m", "Max orbit radius"),
     ParamSpec("MPC_TKO_SPEED", R, 1.5, 1.0, 5.0, "m/s", "Takeoff climb rate"),
     ParamSpec("MPC_TKO_RAMP_T", R, 3.0, 0.0, 3.0, "s", "Takeoff ramp time"),
     ParamSpec("MPC_LAND_SPEED", R, 0.7, 0.6, 10.0, "m/s", "Landing descend rate"),

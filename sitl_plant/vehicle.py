@@ -53,6 +53,7 @@ from sitl_plant.modes import (
     NavState,
     px4_mode_string,
 )
+from sitl_plant.navigator import Navigator, VehicleSide
 from sitl_plant.offboard_setpoints import (
     OFF,
     Floats,
@@ -200,6 +201,7 @@ class Vehicle:
         self.position_controller = PositionController(px4)
         self.commander = Commander(self.params, origin_alt_m=self.home_alt_m)
         self.takeoff = TakeoffHandling(self.params)
+        self.navigator = self._make_navigator()
         self.battery = Battery(self._battery_spec(), vehicle_mass_kg=airframe.mass_kg)
         self.params.subscribe(self._on_param_changed)
 
@@ -387,6 +389,10 @@ class Vehicle:
         return np.array([north, east, self.home_alt_m - alt_m])
 
     # -- commands ---------------------------------------------------------------------
+
+    def commander_input(self) -> CommanderInput:
+        """The commander's view of the vehicle now (for commands handled elsewhere)."""
+        return self._commander_input()
 
     def command_arm(self, arm: bool, force: bool = False) -> CommandOutcome:
         """MAV_CMD_COMPONENT_ARM_DISARM (``force``: param2 == 21196)."""
@@ -580,11 +586,28 @@ class Vehicle:
             height_above_ground_m=self._distance_to_ground(s.pos_ned_m[2]),
         )
 
+    def _make_navigator(self) -> Navigator:
+        """The navigator (``sitl_plant.navigator``), wired to the commander."""
+        c = self.commander
+        side = VehicleSide(
+            to_ned=self.ned_from_lat_lon_alt, home_ned_m=lambda: c.home.pos_ned_m,
+            home_alt_m=lambda: c.home.alt_m if c.home.valid else self.home_alt_m,
+            landed=lambda: c.landed, switch_mode=c.navigator_switch, announce=c.announce,
+        )  # fmt: skip
+        navigator = Navigator(self.params, side)
+        c.mission_available = navigator.has_mission
+        c.inside_fence = navigator.inside_fence
+        return navigator
+
     def _start_task(self, ts: TaskState) -> None:
         c = self.commander
-        self._task = task_for_nav_state(
-            c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m, c.home.pos_ned_m
-        )
+        task = self.navigator.task_for(c.nav_state, ts)
+        if task is None:
+            task = task_for_nav_state(
+                c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m,
+                c.home.pos_ned_m,
+            )  # fmt: skip
+        self._task = task
         self._task_epoch = c.mode_epoch
 
     def _control_update(self) -> list[float]:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as ml
 
+from sitl_plant import nav_commands
 from sitl_plant.mavlink.protocol import COMPONENT_ID, ProtocolVersion, WireEvent, finite_int
 from sitl_plant.mavlink.telemetry import Telemetry
 from sitl_plant.mavlink.wire import Link, Wire
@@ -21,6 +22,15 @@ if TYPE_CHECKING:
 FORCE_ARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that skips the arming checks
 _INT32_MAX_AS_FLOAT = float(2**31)  # float32(INT32_MAX) rounds to 2^31
 _INT32_MAX = 2**31 - 1
+
+
+_NAVIGATOR_COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...]], CommandOutcome]] = {
+    ml.MAV_CMD_MISSION_START: lambda v, p: nav_commands.mission_start(v, p[0]),
+    ml.MAV_CMD_DO_SET_MISSION_CURRENT: lambda v, p: nav_commands.set_mission_current(v, p[0]),
+    ml.MAV_CMD_DO_REPOSITION: nav_commands.reposition,
+    ml.MAV_CMD_DO_ORBIT: nav_commands.orbit,
+    ml.MAV_CMD_DO_CHANGE_SPEED: nav_commands.change_speed,
+}
 
 
 class Commands:
@@ -120,6 +130,8 @@ class Commands:
             self._ack_outcome(link, msg, command, v.command_land())
         elif command == ml.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._ack_outcome(link, msg, command, v.command_return_to_launch())
+        elif command in _NAVIGATOR_COMMANDS:
+            self._ack_outcome(link, msg, command, _NAVIGATOR_COMMANDS[command](v, p))
         elif command == ml.MAV_CMD_DO_LAND_START:
             # PX4's navigator: no landing sequence in the mission (we fly none), nothing to start
             self._ack(link, msg, command, MavResult.CANCELLED)

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20.common import MAVLink_message as Message
 from sitl_plant.lockstep import SPIN_BACKOFF_WAITS, GateEvent, LockstepGate
 from sitl_plant.mavlink.commands import Commands
 from sitl_plant.mavlink.config import API_RATES_HZ, GCS_RATES_HZ, SitlWireConfig, interval_us
+from sitl_plant.mavlink.missions import Missions
 from sitl_plant.mavlink.parameters import Parameters
 from sitl_plant.mavlink.protocol import Address, WireEvent
 from sitl_plant.mavlink.services import Services
@@ -81,7 +82,11 @@ class SitlServer:
         commands = Commands(vehicle, self.wire, self.telemetry, self._flush_statustexts)
         setpoints = Setpoints(vehicle, self.wire, self._answer_tick, self._send_statustexts)
         services = Services(self.wire, self.telemetry)
-        for handlers in (services, commands, setpoints, self.parameters):
+        self.missions = Missions(vehicle, self.wire, self.telemetry, self._send_statustexts)
+        self.telemetry.encoders[ml.MAVLINK_MSG_ID_MISSION_CURRENT] = (
+            self.missions.msg_mission_current
+        )
+        for handlers in (services, commands, setpoints, self.parameters, self.missions):
             self.wire.handlers.update(handlers.handlers)
         self._configure_streams()
 
@@ -275,6 +280,7 @@ class SitlServer:
         self.t_us += step_us
         self.telemetry.at(self.t_us)
         self._flush_statustexts()
+        self.missions.after_step()
         home = self.telemetry.home()
         if home != self._home_sent:
             # a new home goes out at once (PX4 waits for its 0.5 Hz stream; MAVSDK's

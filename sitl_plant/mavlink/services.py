@@ -1,13 +1,11 @@
-"""The small protocols a ground station expects an answer to: TIMESYNC, PING, missions
-(an empty plan; uploads unsupported) and MAVLink FTP (every request NAKed)."""
+"""The small protocols a ground station expects an answer to: TIMESYNC, PING and MAVLink
+FTP (every request NAKed). Missions are ``sitl_plant.mavlink.missions``."""
 
 from __future__ import annotations
 
 import struct
 from collections import Counter
 from typing import Any
-
-from pymavlink.dialects.v20 import common as ml
 
 from sitl_plant.mavlink.protocol import WireEvent
 from sitl_plant.mavlink.telemetry import Telemetry
@@ -25,9 +23,6 @@ class Services:
             "HEARTBEAT": self.on_ignore,
             "TIMESYNC": self.on_timesync,
             "PING": self.on_ping,
-            "MISSION_REQUEST_LIST": self.on_mission_request_list,
-            "MISSION_CLEAR_ALL": self.on_mission_clear_all,
-            "MISSION_COUNT": self.on_mission_count,
             "FILE_TRANSFER_PROTOCOL": self.on_file_transfer_protocol,
         }
 
@@ -48,34 +43,6 @@ class Services:
                 msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
             )
             self._wire.send(link, reply)
-
-    def on_mission_request_list(self, link: Link, msg: Any) -> None:
-        """No missions here: an empty plan of the requested type, so ground stations do
-        not time out on their initial download."""
-        if not self._wire.for_us(msg.target_system, msg.target_component):
-            return
-        reply = link.mav.mission_count_encode(
-            msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-        )
-        self._wire.send(link, reply)
-
-    def on_mission_clear_all(self, link: Link, msg: Any) -> None:
-        if not self._wire.for_us(msg.target_system, msg.target_component):
-            return
-        reply = link.mav.mission_ack_encode(
-            msg.get_srcSystem(), msg.get_srcComponent(), ml.MAV_MISSION_ACCEPTED,
-            getattr(msg, "mission_type", 0),
-        )  # fmt: skip
-        self._wire.send(link, reply)
-
-    def on_mission_count(self, link: Link, msg: Any) -> None:
-        if not self._wire.for_us(msg.target_system, msg.target_component):
-            return
-        reply = link.mav.mission_ack_encode(
-            msg.get_srcSystem(), msg.get_srcComponent(), ml.MAV_MISSION_UNSUPPORTED,
-            getattr(msg, "mission_type", 0),
-        )  # fmt: skip
-        self._wire.send(link, reply)
 
     def on_file_transfer_protocol(self, link: Link, msg: Any) -> None:
         """MAVLink FTP: no file system here; every request gets a NAK (FileNotFound)."""

@@ -99,7 +99,6 @@ class Telemetry:
             ml.MAVLINK_MSG_ID_GPS_RAW_INT: self.msg_gps_raw_int,
             ml.MAVLINK_MSG_ID_SCALED_PRESSURE: self.msg_scaled_pressure,
             ml.MAVLINK_MSG_ID_VIBRATION: self.msg_vibration,
-            ml.MAVLINK_MSG_ID_MISSION_CURRENT: self.msg_mission_current,
             ml.MAVLINK_MSG_ID_PING: self.msg_ping,
             ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.msg_autopilot_version,
             ProtocolVersion.id: ProtocolVersion,
@@ -398,10 +397,6 @@ class Telemetry:
 
     def msg_vibration(self) -> Message:
         return ml.MAVLink_vibration_message(self.t_us, 0.0, 0.0, 0.0, 0, 0, 0)
-
-    def msg_mission_current(self) -> Message:
-        # no mission: seq 0 of none (total UINT16_MAX), MISSION_STATE_NO_MISSION, as PX4
-        return ml.MAVLink_mission_current_message(0, 65535, 1, 2)
 
     def msg_autopilot_version(self) -> Message:
         uid = 0x4954_0000_0000_0000 | self.system_id  # stable, distinct per instance
