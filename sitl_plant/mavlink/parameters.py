@@ -1,5 +1,14 @@
 """The parameter protocol: PARAM_REQUEST_LIST (paced bursts), PARAM_REQUEST_READ and
-PARAM_SET, bytewise-encoded as PX4 (an INT32's bytes travel in the float field)."""
+PARAM_SET, bytewise-encoded as PX4 (an INT32's bytes travel in the float field).
+
+As PX4 v1.18 (``mavlink_parameters.cpp``, PARAM_ERROR since PX4 #25699, in the build of
+the reference capture): a PARAM_SET or PARAM_REQUEST_READ of a name (or index) the
+vehicle does not have is answered with PARAM_ERROR DOES_NOT_EXIST to the sender, a
+PARAM_SET whose ``param_type`` is not INT32 / REAL32 with TYPE_UNSUPPORTED, and one
+whose type is not the parameter's with TYPE_MISMATCH; nothing is stored then. PX4
+stores any value of the right type, range or not; this vehicle refuses a value outside
+the parameter's range (its loops would fly on it) and answers with the value it keeps,
+which a client reads as a failed set at once (MAVSDK: ``ParamResult`` in 0.01 s)."""
 
 from __future__ import annotations
 
@@ -7,6 +16,7 @@ import math
 import struct
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
+from enum import IntEnum
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as ml
@@ -18,6 +28,14 @@ from sitl_plant.params import ParamEntry, ParamType
 
 if TYPE_CHECKING:
     from sitl_plant.vehicle import Vehicle
+
+
+class ParamError(IntEnum):
+    """MAV_PARAM_ERROR (pymavlink 2.4.50 lacks the last ones)."""
+
+    DOES_NOT_EXIST = 1
+    TYPE_UNSUPPORTED = 6
+    TYPE_MISMATCH = 7
 
 
 def _param_raw(msg: ml.MAVLink_param_set_message) -> bytes:
@@ -90,8 +108,22 @@ class Parameters:
                 params.index_of(name)
         except (IndexError, KeyError):
             self._counters[WireEvent.PARAM_UNKNOWN] += 1
+            if msg.param_index >= 0:
+                self._send_error(link, msg, ParamError.DOES_NOT_EXIST, index=msg.param_index)
+            else:
+                self._send_error(link, msg, ParamError.DOES_NOT_EXIST, name=msg.param_id)
             return
         self._wire.send(link, self._param_value(params.entry(name)))
+
+    def _send_error(
+        self, link: Link, msg: Any, error: ParamError, name: str = "", index: int = -1
+    ) -> None:
+        """PARAM_ERROR to the sender (by name with index -1, or by index)."""
+        reply = ml.MAVLink_param_error_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), name.encode("ascii", "replace"),
+            index, int(error),
+        )  # fmt: skip
+        self._wire.send(link, reply)
 
     def on_param_set(self, link: Link, msg: Any) -> None:
         if not self._wire.for_us(msg.target_system, msg.target_component):
@@ -101,6 +133,15 @@ class Parameters:
         if name not in params:
             self._counters[WireEvent.PARAM_UNKNOWN] += 1
             self._send_statustexts([(6, f"[pm] unknown param: {name}")])
+            self._send_error(link, msg, ParamError.DOES_NOT_EXIST, name=name)
+            return
+        if msg.param_type not in (ParamType.INT32, ParamType.REAL32):
+            self._counters[WireEvent.PARAM_REFUSED] += 1
+            self._send_error(link, msg, ParamError.TYPE_UNSUPPORTED, name=name)
+            return
+        if msg.param_type != params.param_type(name):
+            self._counters[WireEvent.PARAM_REFUSED] += 1
+            self._send_error(link, msg, ParamError.TYPE_MISMATCH, name=name)
             return
         raw = _param_raw(msg)
         value: float | int

@@ -106,7 +106,7 @@ def test_param_request_list_streams_every_parameter_and_param_set_reads_back(sta
     reply = gcs.wait("PARAM_VALUE", condition=lambda m: m.param_id == "COM_OBL_RC_ACT")
     assert struct.unpack("<i", struct.pack("<f", reply.param_value))[0] == 5
 
-    # an invalid value is answered with the unchanged value (PX4 has no PARAM_ERROR)
+    # an out-of-range value is answered with the unchanged value (PX4 would store it)
     gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", -3.0, ml.MAV_PARAM_TYPE_REAL32)
     reply = gcs.wait("PARAM_VALUE", condition=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
     assert reply.param_value == pytest.approx(7.5)
