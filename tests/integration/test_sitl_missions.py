@@ -6,6 +6,7 @@ MISSION_START and the items reached in flight."""
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -13,7 +14,7 @@ from pymavlink.dialects.v20 import common as ml
 
 from sitl_plant.mavlink.protocol import WireEvent
 from sitl_plant.modes import custom_mode
-from tests.helpers.sitl_client import Client
+from tests.helpers.sitl_client import Client, stepped_sitl
 
 pytestmark = pytest.mark.integration
 
@@ -21,6 +22,12 @@ REL = ml.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 MISSION, FENCE, RALLY = 0, 1, 2
 AUTO_MISSION = custom_mode(4, 4)
 AUTO_RTL = custom_mode(4, 5)
+
+
+@pytest.fixture
+def client() -> Iterator[Client]:
+    with stepped_sitl() as c:
+        yield c
 
 
 def wp(c: Client, seq: int, north: float, east: float, alt: float = 10.0, **kw: Any) -> Any:
