@@ -27,6 +27,7 @@ BENCHES = [
       "--spin", "0.001"],
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
+    (["bench_sitl_mission.py", "--runs", "1"], ["| waypoint |", "wall time on the wire"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
     (["bench_relay.py", "--count", "50", "--repeats", "1"],
      ["relay's added latency", "p99 ratio relay / direct", "stop() with 100 datagrams queued"]),
