@@ -230,10 +230,12 @@ class Navigator:
         if nav is not NavState.AUTO_LOITER:
             return None
         rep, self.reposition = self.reposition, None
-        if ts.height_above_ground_m < TAKEOFF_TRIGGER_ALT_M:
-            return ground_hold(ts, self.params)
+        self.cruise_m_s = -1.0  # PX4's loiter resets the cruise speed
         if rep is None:
+            if ts.height_above_ground_m < TAKEOFF_TRIGGER_ALT_M:
+                return ground_hold(ts, self.params)
             return None  # the flight tasks' Hold
+        # armed (nav_commands keeps none otherwise): PX4 flies it, from the ground too
         yaw = fixed_heading(rep.yaw_rad) if math.isfinite(rep.yaw_rad) else None
         return GotoTask(ts, self.params, rep.target_ned_m, cruise_m_s=rep.speed_m_s, yaw_goal=yaw)
 
@@ -243,8 +245,7 @@ def ground_hold(ts: TaskState, params: ParamTable) -> FlightTask:
     after a takeoff command, before the climb): settle onto the ground at the landing
     crawl speed, so that the land detector sees the touch-down and the vehicle idles and
     auto-disarms (``COM_DISARM_LAND``, or ``COM_DISARM_PRFLT`` before any takeoff), as a
-    landed PX4 in Hold does. A reposition target is dropped (PX4's loiter flies none on
-    the ground)."""
+    landed PX4 in Hold does (its loiter sets an idle setpoint when landed)."""
     task = LandTask(ts, params)
     task.landing = False  # holding, not landing (EXTENDED_SYS_STATE stays ON_GROUND)
     return task

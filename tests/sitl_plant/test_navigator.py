@@ -256,3 +256,33 @@ def test_that_hold_on_the_ground_after_a_takeoff_command_idles_and_disarms(vehic
     fly(v, disarmed, 10.0)
     assert v.plant_state.pos_ned_m[2] > -0.2
     assert "Disarmed by landing\t" in [t for _, t in v.pop_statustexts()]
+
+
+def test_that_reposition_armed_on_the_ground_takes_off_to_the_point(vehicle):
+    v = vehicle
+    v.command_arm(True)
+    assert v.command_set_mode(*HOLD).accepted  # MAVSDK's goto: Hold first
+    lat, lon, _ = v.lat_lon_alt((-12.0, 6.0, 0.0))
+    assert nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, v.home_alt_m + 4.0)).accepted
+    fly(v, lambda v: np.linalg.norm(v.plant_state.pos_ned_m - (-12, 6, -4)) < 0.5, 40.0)
+    assert v.status.armed and v.nav_state is NavState.AUTO_LOITER
+
+
+def test_that_reposition_disarmed_is_dropped_and_hold_stays_idle(vehicle):
+    v = vehicle
+    lat, lon, _ = v.lat_lon_alt((-12.0, 6.0, 0.0))
+    assert nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, v.home_alt_m + 4.0)).accepted
+    v.command_arm(True)
+    v.step(5.0)
+    assert v.plant_state.pos_ned_m[2] > -0.05 and not v.motor_outputs.any()
+
+
+def test_that_arming_outside_an_inclusion_fence_is_denied(vehicle):
+    v = vehicle
+    lat, lon, _ = v.lat_lon_alt((100.0, 0.0, 0.0))  # a circle 100 m north, home outside it
+    circle = MissionItem(0, ml.MAV_FRAME_GLOBAL_INT, ml.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 0, 1,
+                         30.0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, 1)  # fmt: skip
+    v.navigator.store.replace(MissionType.FENCE, [circle], 0)
+    outcome = v.command_arm(True)
+    assert outcome.result is MavResult.TEMPORARILY_REJECTED
+    assert outcome.text == "Arming denied: vehicle outside geofence"
