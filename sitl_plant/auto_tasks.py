@@ -29,6 +29,7 @@ from sitl_plant.flight_tasks import FlightTask, TaskState, TrajectorySetpoint, V
 from sitl_plant.params import ParamTable
 
 YAW_TOWARDS_MIN_M = 2.0  # closer than this the heading stays (PX4 does not spin at a point)
+ROI_MIN_M = 0.1  # a region of interest closer than this horizontally keeps the heading
 ORBIT_ACC_MAX_M_S2 = 2.0  # FlightTaskOrbit's centripetal acceleration limit
 ORBIT_RADIUS_MIN_M = 1.0
 ORBIT_ON_CIRCLE_M = 2.0  # FlightTaskOrbit's horizontal acceptance radius
@@ -109,11 +110,7 @@ class GotoTask(FlightTask):
     def _heading_goal(self, s: TaskState) -> float:
         if self._yaw_goal is not None:
             return self._yaw_goal(s)
-        dn = self.target_ned_m[0] - s.pos_ned_m[0]
-        de = self.target_ned_m[1] - s.pos_ned_m[1]
-        if math.hypot(dn, de) > YAW_TOWARDS_MIN_M:
-            return math.atan2(de, dn)
-        return math.nan
+        return heading_to(self.target_ned_m, s, YAW_TOWARDS_MIN_M)
 
     def update(self, s: TaskState) -> TrajectorySetpoint:
         d, v, a = leg_profile(self._dist, self._v_max, self._acc, s.t_s - self._t0, self._v0)
@@ -132,15 +129,17 @@ class GotoTask(FlightTask):
         return sp
 
 
+def heading_to(point_ned_m: ArrayLike, s: TaskState, min_m: float) -> float:
+    """The heading from the vehicle to ``point_ned_m``; NaN (keep) within ``min_m``."""
+    p = np.asarray(point_ned_m, dtype=float)
+    dn, de = p[0] - s.pos_ned_m[0], p[1] - s.pos_ned_m[1]
+    return math.atan2(de, dn) if math.hypot(dn, de) > min_m else math.nan
+
+
 def toward_point(point_ned_m: ArrayLike) -> YawGoal:
-    """A heading goal: the nose towards ``point_ned_m`` (a region of interest)."""
+    """A heading goal: the nose towards ``point_ned_m``."""
     p = np.array(point_ned_m, dtype=float).reshape(3)
-
-    def goal(s: TaskState) -> float:
-        dn, de = p[0] - s.pos_ned_m[0], p[1] - s.pos_ned_m[1]
-        return math.atan2(de, dn) if math.hypot(dn, de) > 0.1 else math.nan
-
-    return goal
+    return lambda s: heading_to(p, s, ROI_MIN_M)
 
 
 def fixed_heading(yaw_rad: float) -> YawGoal:

@@ -574,6 +574,17 @@ class Commander:
         self._resolve_nav_state(force_new_task=True)
         return CommandOutcome(MavResult.ACCEPTED)
 
+    def set_home(self, inp: CommanderInput, home: HomePosition | None) -> CommandOutcome:
+        """MAV_CMD_DO_SET_HOME: ``home`` (None: the current position, refused before there
+        is one, as PX4's ``setHomePosition``)."""
+        if home is None:
+            if inp.t_s < PREARM_READY_S:
+                return CommandOutcome(MavResult.TEMPORARILY_REJECTED)
+            self._set_home(inp)
+        else:
+            self.home = home
+        return CommandOutcome(MavResult.ACCEPTED)
+
     def navigator_switch(self, nav: NavState) -> None:
         """The navigator's own mode change (a mission's RTL item)."""
         self.user_intended = nav

@@ -1,5 +1,6 @@
 """The navigator's commands, as PX4's commander and navigator answer them: MISSION_START,
-DO_SET_MISSION_CURRENT, DO_REPOSITION, DO_ORBIT, DO_CHANGE_SPEED. Each returns the
+DO_SET_MISSION_CURRENT, DO_REPOSITION, DO_ORBIT, DO_CHANGE_SPEED, the region of interest
+(DO_SET_ROI_LOCATION, DO_SET_ROI_NONE, DO_SET_ROI) and DO_SET_HOME. Each returns the
 COMMAND_ACK result (``modes.CommandOutcome``); params as ``mavlink.commands`` decodes
 them (param5 / param6 in degrees, param7 m AMSL, NaN = not given)."""
 
@@ -10,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sitl_plant.commander import HomePosition
 from sitl_plant.modes import CommandOutcome, MavResult, NavState
 from sitl_plant.navigator import Orbit, reposition_from_command
 
@@ -78,3 +80,44 @@ def change_speed(v: Vehicle, p: tuple[float, ...]) -> CommandOutcome:
     if math.isfinite(p[1]) and p[1] > 0.0:
         v.navigator.cruise_m_s = float(p[1])
     return CommandOutcome(MavResult.ACCEPTED)
+
+
+ROI_LOCATION = 3  # MAV_ROI_LOCATION (DO_SET_ROI's param1)
+
+
+def set_roi_location(v: Vehicle, p: tuple[float, ...]) -> CommandOutcome:
+    """MAV_CMD_DO_SET_ROI_LOCATION (param5-7 the location, altitude AMSL): the mission's
+    legs face it (PX4's navigator; no gimbal here). Always ACCEPTED, as PX4."""
+    lat, lon, alt = p[4], p[5], p[6]
+    if math.isfinite(lat) and math.isfinite(lon):
+        v.navigator.roi_ned_m = v.ned_from_lat_lon_alt(lat, lon, alt if math.isfinite(alt) else 0.0)
+    else:
+        v.navigator.roi_ned_m = None
+    return CommandOutcome(MavResult.ACCEPTED)
+
+
+def set_roi(v: Vehicle, p: tuple[float, ...]) -> CommandOutcome:
+    """MAV_CMD_DO_SET_ROI (deprecated): param1 ROI_LOCATION is DO_SET_ROI_LOCATION, any
+    other mode ends the region of interest (this vehicle has no next-waypoint ROI)."""
+    if math.isfinite(p[0]) and round(p[0]) == ROI_LOCATION:
+        return set_roi_location(v, p)
+    return clear_roi(v, p)
+
+
+def clear_roi(v: Vehicle, p: tuple[float, ...]) -> CommandOutcome:
+    """MAV_CMD_DO_SET_ROI_NONE."""
+    v.navigator.roi_ned_m = None
+    return CommandOutcome(MavResult.ACCEPTED)
+
+
+def set_home(v: Vehicle, p: tuple[float, ...]) -> CommandOutcome:
+    """MAV_CMD_DO_SET_HOME: param1 1 the current position, else param5-7 (lat, lon, alt
+    AMSL; DENIED unless all finite, as PX4's commander)."""
+    if math.isfinite(p[0]) and p[0] > 0.5:
+        return v.commander.set_home(v.commander_input(), None)
+    lat, lon, alt = p[4], p[5], p[6]
+    if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+        return CommandOutcome(MavResult.DENIED)
+    ned = v.ned_from_lat_lon_alt(lat, lon, alt)
+    home = HomePosition(True, (float(ned[0]), float(ned[1]), float(ned[2])), lat, lon, alt)
+    return v.commander.set_home(v.commander_input(), home)

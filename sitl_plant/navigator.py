@@ -15,13 +15,18 @@ What it mirrors (PX4 v1.18's navigator, ``mission_block.cpp``, ``mission.cpp``):
 - NAV_LAND flies to the item's position at the current altitude, then lands there; it
   is reached when landed ("Mission finished, landed"; the land detector disarms);
   NAV_RETURN_TO_LAUNCH switches to AUTO.RTL; DO_CHANGE_SPEED (param2 > 0) sets the
-  cruise speed; DO_SET_ROI_LOCATION points the nose at a location, DO_SET_ROI_NONE
-  ends that; the other DO_* items are done at once (no camera, no gimbal). DO_JUMP is
+  cruise speed; DO_SET_ROI_LOCATION / DO_SET_ROI_NONE set / end the region of
+  interest; the other DO_* items are done at once (no camera, no gimbal). DO_JUMP is
   not flown (done at once);
 - the end of the mission holds the last setpoint ("Mission finished, loitering");
 - a mission paused (another mode) resumes at its current item when AUTO.MISSION comes
-  back, from where the vehicle is; a finished mission stays finished (holding) until an
-  item is set current (MISSION_SET_CURRENT, MISSION_START's param1) or a new upload;
+  back, from where the vehicle is. A finished mission stays finished (holding), but
+  starts again from its first item when it comes back after a disarm in another mode
+  (PX4's ``checkMissionRestart``: e.g. after its RTL item landed), after an item is set
+  current (MISSION_SET_CURRENT, MISSION_START's param1), or after a new upload;
+- a region of interest (the DO_SET_ROI_LOCATION item or command) turns the nose
+  towards it on the legs (not on take-off or landing), as PX4 (``MIS_MNT_YAW_CTL`` 0);
+  reset by a new mission or a restart;
 - MISSION_ITEM_REACHED for each item done (``pop_reached``), MISSION_CURRENT's state.
 """
 
@@ -37,7 +42,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 from pymavlink.dialects.v20 import common as ml
 
-from sitl_plant.auto_tasks import GotoTask, OrbitTask, YawGoal, fixed_heading, toward_point
+from sitl_plant.auto_tasks import (
+    ROI_MIN_M,
+    YAW_TOWARDS_MIN_M,
+    GotoTask,
+    OrbitTask,
+    YawGoal,
+    fixed_heading,
+    heading_to,
+)
 from sitl_plant.flight_tasks import (
     RETURN_ARRIVED_M,
     TAKEOFF_TRIGGER_ALT_M,
@@ -96,13 +109,14 @@ ACTIVE_NAV = frozenset({NavState.AUTO_MISSION, NavState.AUTO_TAKEOFF, NavState.A
 @dataclass(frozen=True)
 class VehicleSide:
     """What the navigator needs of the vehicle: ``to_ned(lat, lon, alt AMSL)``, home's
-    NED position and altitude AMSL, whether it is landed, a mode switch of its own (the
-    RTL item), and announcements."""
+    NED position and altitude AMSL, whether it is landed / armed, a mode switch of its
+    own (the RTL item), and announcements."""
 
     to_ned: Callable[[float, float, float], Vec]
     home_ned_m: Callable[[], tuple[float, float, float]]
     home_alt_m: Callable[[], float]
     landed: Callable[[], bool]
+    armed: Callable[[], bool]
     switch_mode: Callable[[NavState], None]
     announce: Callable[[Severity, str], None]
 
@@ -135,6 +149,9 @@ class Navigator:
         self.cruise_m_s = -1.0  # DO_CHANGE_SPEED's; <= 0: MPC_XY_CRUISE
         self.reposition: Reposition | None = None
         self.orbit: Orbit | None = None
+        self.roi_ned_m: Vec | None = None  # region of interest (mission headings)
+        self._activated = False  # the mission has run (PX4's _mission_has_been_activated)
+        self._disarmed_while_inactive = False
         self._reached: deque[int] = deque()
         self._version = self.store.version
         self._fence_crc = -1
@@ -157,9 +174,15 @@ class Navigator:
     def _sync(self) -> None:
         if self.store.version != self._version:  # a new upload: start afresh
             self._version = self.store.version
-            self.finished = False
+            self._restart()
             self.seq_reached = -1
             self._reached.clear()
+            self._activated = False
+
+    def _restart(self) -> None:
+        self.finished = False
+        self.cruise_m_s = -1.0
+        self.roi_ned_m = None
 
     def set_current(self, seq: int) -> bool:
         """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT / MISSION_START param1."""
@@ -221,8 +244,15 @@ class Navigator:
     def task_for(self, nav: NavState, ts: TaskState) -> FlightTask | None:
         """The task of a mode the navigator flies (None: not one of them)."""
         self.active = nav is NavState.AUTO_MISSION
+        if not self.side.armed() and not self.active:
+            self._disarmed_while_inactive = True
         if nav is NavState.AUTO_MISSION:
             self._sync()
+            last = len(self.items) - 1
+            if self._activated and self._disarmed_while_inactive and self.store.current_seq >= last:
+                self.store.current_seq = 0  # PX4's checkMissionRestart
+                self._restart()
+            self._activated, self._disarmed_while_inactive = True, False
             return MissionTask(self, ts)
         if nav is NavState.ORBIT and self.orbit is not None:
             o = self.orbit
@@ -260,7 +290,6 @@ class MissionTask(FlightTask):
         self._sub: FlightTask | None = None
         self._seq = -1
         self._reached_t_s: float | None = None
-        self._roi: YawGoal | None = None
         self._climb_is_item = False
         if nav.finished:
             self._finish(ts, None)  # again (until MISSION_START or an item is set)
@@ -329,9 +358,10 @@ class MissionTask(FlightTask):
         target = self._target(it, ts)
         if it.command == ml.MAV_CMD_NAV_LAND:
             target[2] = ts.pos_ned_m[2]  # over the landing point first, then down
-        yaw = self._roi
-        if yaw is None and it.command == ml.MAV_CMD_NAV_WAYPOINT and math.isfinite(it.param4):
-            yaw = fixed_heading(math.radians(it.param4))
+        heading = math.nan
+        if it.command == ml.MAV_CMD_NAV_WAYPOINT and math.isfinite(it.param4):
+            heading = math.radians(it.param4)
+        yaw = self._yaw_goal(target, heading, roi=it.command != ml.MAV_CMD_NAV_LAND)
         start = None if previous is None else previous.pos_ned_m
         v0 = None if previous is None else previous.vel_ned_m_s
         if start is not None and not np.all(np.isfinite(start)):
@@ -351,11 +381,10 @@ class MissionTask(FlightTask):
             cmd == ml.MAV_CMD_DO_SET_ROI and round(it.param1) == ml.MAV_ROI_LOCATION
         ):
             side = nav.side
-            self._roi = toward_point(
-                side.to_ned(it.lat_deg, it.lon_deg, it.altitude_amsl_m(side.home_alt_m()))
-            )
+            alt = it.altitude_amsl_m(side.home_alt_m())
+            nav.roi_ned_m = side.to_ned(it.lat_deg, it.lon_deg, alt)
         elif cmd == ml.MAV_CMD_DO_SET_ROI_NONE or cmd == ml.MAV_CMD_DO_SET_ROI:
-            self._roi = None
+            nav.roi_ned_m = None
         elif cmd == ml.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             nav.item_reached(it.seq)
             nav.store.current_seq = it.seq + 1 if it.seq + 1 < len(nav.items) else it.seq
@@ -377,6 +406,20 @@ class MissionTask(FlightTask):
             if held is not None and not np.all(np.isfinite(held)):
                 held = None
             self._sub = HoldTask(ts, self._params, target_ned_m=held)
+
+    def _yaw_goal(self, target: Vec, heading_rad: float, roi: bool) -> YawGoal:
+        """A leg's heading now: towards the region of interest while there is one (not on a
+        take-off or landing, as PX4), else the item's heading, else towards its target."""
+        nav = self._nav
+
+        def goal(s: TaskState) -> float:
+            if roi and nav.roi_ned_m is not None:
+                return heading_to(nav.roi_ned_m, s, ROI_MIN_M)
+            if math.isfinite(heading_rad):
+                return heading_rad
+            return heading_to(target, s, YAW_TOWARDS_MIN_M)
+
+        return goal
 
     # -- flying ---------------------------------------------------------------------
 

@@ -592,7 +592,8 @@ class Vehicle:
         side = VehicleSide(
             to_ned=self.ned_from_lat_lon_alt, home_ned_m=lambda: c.home.pos_ned_m,
             home_alt_m=lambda: c.home.alt_m if c.home.valid else self.home_alt_m,
-            landed=lambda: c.landed, switch_mode=c.navigator_switch, announce=c.announce,
+            landed=lambda: c.landed, armed=lambda: c.armed, switch_mode=c.navigator_switch,
+            announce=c.announce,
         )  # fmt: skip
         navigator = Navigator(self.params, side)
         c.mission_available = navigator.has_mission

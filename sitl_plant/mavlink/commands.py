@@ -30,6 +30,10 @@ _NAVIGATOR_COMMANDS: dict[int, Callable[[Vehicle, tuple[float, ...]], CommandOut
     ml.MAV_CMD_DO_REPOSITION: nav_commands.reposition,
     ml.MAV_CMD_DO_ORBIT: nav_commands.orbit,
     ml.MAV_CMD_DO_CHANGE_SPEED: nav_commands.change_speed,
+    ml.MAV_CMD_DO_SET_ROI_LOCATION: nav_commands.set_roi_location,
+    ml.MAV_CMD_DO_SET_ROI_NONE: nav_commands.clear_roi,
+    ml.MAV_CMD_DO_SET_ROI: nav_commands.set_roi,
+    ml.MAV_CMD_DO_SET_HOME: nav_commands.set_home,
 }
 
 

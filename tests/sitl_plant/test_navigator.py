@@ -286,3 +286,47 @@ def test_that_arming_outside_an_inclusion_fence_is_denied(vehicle):
     outcome = v.command_arm(True)
     assert outcome.result is MavResult.TEMPORARILY_REJECTED
     assert outcome.text == "Arming denied: vehicle outside geofence"
+
+
+def test_that_a_mission_ended_by_rtl_starts_again_from_its_first_item(vehicle):
+    v = vehicle
+    upload(v, [waypoint(v, 0, 0, 0, alt=5.0, p2=1.0), waypoint(v, 1, 8, 0, alt=5.0, p2=1.0),
+               do_item(2, ml.MAV_CMD_NAV_RETURN_TO_LAUNCH)])  # fmt: skip
+    nav_commands.mission_start(v, -1)
+    fly(v, disarmed, 90.0)  # landed by the RTL item, disarmed in AUTO.RTL
+    assert v.navigator.mission_current(v.nav_state)[0] == 2
+    assert v.command_set_mode(*MISSION).accepted  # PX4's checkMissionRestart
+    v.step(0.05)  # (the mode's task starts at the next tick)
+    assert v.navigator.mission_current(v.nav_state)[0] == 0
+    assert v.command_arm(True).accepted
+    again = fly(v, lambda v: v.nav_state is NavState.AUTO_RTL, 60.0)
+    assert [s for *_, seqs in again for s in seqs] == [0, 1, 2]
+
+
+def test_that_a_region_of_interest_command_turns_the_mission_legs_to_it(vehicle):
+    v = vehicle
+    upload(v, [waypoint(v, 0, 0, 0, p2=1.0), waypoint(v, 1, 40, 0, p2=1.0)])
+    nav_commands.mission_start(v, 0)
+    fly(v, lambda v: v.navigator.seq_reached >= 0, 60.0)
+    lat, lon, _ = v.lat_lon_alt((20.0, -40.0, 0.0))
+    assert nav_commands.set_roi_location(v, (0, 0, 0, 0, lat, lon, v.home_alt_m)).accepted
+    _, pos, _, yaw, _ = fly(v, lambda v: v.navigator.seq_reached >= 1, 60.0)[-1]
+    assert yaw == pytest.approx(math.atan2(-40 - pos[1], 20 - pos[0]), abs=0.1)
+    assert nav_commands.clear_roi(v, (NAN,) * 7).accepted and v.navigator.roi_ned_m is None
+
+
+def test_that_set_home_moves_where_rtl_lands(vehicle):
+    v = vehicle
+    lat, lon, _ = v.lat_lon_alt((15.0, 5.0, 0.0))
+    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, NAN)).result is MavResult.DENIED
+    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, v.home_alt_m)).accepted
+    assert v.status.home.pos_ned_m == pytest.approx((15.0, 5.0, 0.0), abs=0.01)
+    v.command_arm(True)  # arming takes the current position as home again, as PX4 ...
+    assert v.status.home.pos_ned_m == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
+    v.command_takeoff(NAN)
+    fly(v, lambda v: v.nav_state is NavState.AUTO_LOITER, 30.0)
+    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, v.home_alt_m)).accepted  # ... so after
+    assert v.command_return_to_launch().accepted
+    fly(v, disarmed, 60.0)
+    pos = v.plant_state.pos_ned_m
+    assert math.hypot(pos[0] - 15.0, pos[1] - 5.0) < 1.0
