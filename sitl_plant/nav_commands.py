@@ -52,11 +52,13 @@ def _here(v: Vehicle) -> tuple[np.ndarray, float]:
 def reposition(v: Vehicle, p: tuple[float, ...]) -> CommandOutcome:
     """MAV_CMD_DO_REPOSITION: Hold at the point given (param1 speed, param2 flags: only
     CHANGE_MODE is supported, as PX4; param4 yaw deg). Armed only (PX4's navigator drops
-    it otherwise); landed, Hold idles (PX4's loiter)."""
+    it otherwise). Yaw and position all NaN is QGroundControl's pause: Hold, braking to
+    the stopping point, as PX4's navigator pre-projects it."""
     flags = int(p[1]) if math.isfinite(p[1]) else 0
     if flags & REPOSITION_CHANGE_MODE == 0 or flags & ~REPOSITION_CHANGE_MODE:
         return CommandOutcome(MavResult.UNSUPPORTED)
-    if v.commander.armed:
+    pause = not any(math.isfinite(x) for x in (p[3], p[4], p[5], p[6]))
+    if v.commander.armed and not pause:  # (all NaN: PX4 pauses at the stopping point)
         here, alt = _here(v)
         v.navigator.reposition = reposition_from_command(
             v.ned_from_lat_lon_alt, here, alt, p[0], p[3], p[4], p[5], p[6]

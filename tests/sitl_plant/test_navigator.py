@@ -330,3 +330,16 @@ def test_that_set_home_moves_where_rtl_lands(vehicle):
     fly(v, disarmed, 60.0)
     pos = v.plant_state.pos_ned_m
     assert math.hypot(pos[0] - 15.0, pos[1] - 5.0) < 1.0
+
+
+def test_that_reposition_with_everything_nan_pauses_braking_to_a_stop(vehicle):
+    v = vehicle
+    upload(v, [waypoint(v, 0, 0, 0, p2=1.0), waypoint(v, 1, 60, 0, p2=1.0)])
+    nav_commands.mission_start(v, 0)
+    fly(v, lambda v: v.plant_state.vel_ned_m_s[0] > 4.5, 60.0)
+    x0 = v.plant_state.pos_ned_m[0]
+    assert nav_commands.reposition(v, (-1, 1, 0, NAN, NAN, NAN, NAN)).accepted
+    assert v.nav_state is NavState.AUTO_LOITER
+    fly(v, lambda v: np.linalg.norm(v.plant_state.vel_ned_m_s) < 0.05, 20.0)
+    stop = v.plant_state.pos_ned_m[0] - x0
+    assert 3.0 < stop < 6.0  # ~v^2 / (2 MPC_ACC_HOR) = 4.2 m, no swing back
