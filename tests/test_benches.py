@@ -31,6 +31,7 @@ BENCHES = [
      ["exit 0", "start to GUIDED flight", "takeoff overshoot", "estimated against the truth"]),
     (["attitude_body_rates.py", "--duration", "2"],
      ["attitude, body rates sent (type_mask 0): exit 0", "attitude, body rates ignored (type_mask 7): exit 0"]),
+    (["bench_sitl_mission.py", "--runs", "1"], ["| waypoint |", "wall time on the wire"]),
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
     (["bench_relay.py", "--count", "50", "--repeats", "1"],
      ["relay's added latency", "p99 ratio relay / direct", "stop() with 100 datagrams queued"]),
