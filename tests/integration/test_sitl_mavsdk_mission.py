@@ -34,6 +34,11 @@ from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
+from tests.helpers.mavsdk_system import instance_for, our_autopilot
+from tests.helpers.ports import free_udp_ports
+
+from .conftest import SitlProcess
+
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
 SPEED = 2.0  # simulated seconds per wall second
@@ -72,12 +77,19 @@ async def first(
         await stream.aclose()  # type: ignore[attr-defined]
 
 
-async def with_drone(api_port: int, flight: Callable[[System], Awaitable[dict[str, Any]]]) -> Any:
+def start(start_sitl: Callable[..., SitlProcess]) -> tuple[SitlProcess, int]:
+    """A SITL at ``SPEED`` with a system id of its own (``tests/helpers/mavsdk_system``)."""
+    instance = instance_for(free_udp_ports(1)[0])
+    return start_sitl("--speed", str(SPEED), "--instance", str(instance), wait_s=30.0), instance + 1
+
+
+async def with_drone(
+    sitl: tuple[SitlProcess, int], flight: Callable[[System], Awaitable[dict[str, Any]]]
+) -> Any:
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
-        await mavsdk.add_any_connection(f"udpin://0.0.0.0:{api_port}")
-        drone = await mavsdk.first_autopilot(timeout_s=10.0)
-        assert drone is not None, "no autopilot within 10 s"
+        await mavsdk.add_any_connection(f"udpin://0.0.0.0:{sitl[0].api_port}")
+        drone = await our_autopilot(mavsdk, sitl[1])
         telemetry = TelemetryAsync(drone)
         await first(
             telemetry.subscribe_health(),
@@ -135,6 +147,18 @@ async def fly_raw_mission(drone: System) -> dict[str, Any]:
     try:
         await action.arm()
         await raw.start_mission()
+        await first(raw.subscribe_mission_progress(), lambda p: p.current >= 3, sim_s=90.0)
+        await raw.pause_mission()  # Hold at item 3, then on again from it
+        report["paused_mode"] = await first(
+            telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0
+        )
+        report["paused_from"] = len(report["progress"])
+        await asyncio.sleep(4.0 / SPEED)
+        vel = await first(telemetry.subscribe_velocity_ned())
+        report["paused_speed"] = math.hypot(vel.north_m_s, vel.east_m_s)
+        report["resumed_from"] = len(report["progress"])
+        report["resumed_at"] = report["path"][-1]
+        await raw.start_mission()
         report["landed_disarmed"] = await landed_and_disarmed(telemetry, sim_s=200.0)
     finally:
         for task in tasks:
@@ -143,8 +167,8 @@ async def fly_raw_mission(drone: System) -> dict[str, Any]:
 
 
 def test_mavsdk_flies_a_raw_mission_of_takeoff_five_waypoints_and_rtl(start_sitl):
-    sitl = start_sitl("--speed", str(SPEED), wait_s=30.0)
-    report = asyncio.run(asyncio.wait_for(with_drone(sitl.api_port, fly_raw_mission), 300.0))
+    sitl = start(start_sitl)
+    report = asyncio.run(asyncio.wait_for(with_drone(sitl, fly_raw_mission), 300.0))
     sent = raw_mission()
     got = report["downloaded"]
     assert [(i.seq, i.command, i.x, i.y) for i in got] == [
@@ -162,8 +186,16 @@ def test_mavsdk_flies_a_raw_mission_of_takeoff_five_waypoints_and_rtl(start_sitl
     assert max(p[2] for p in path) < ALT_M + 1.5
     assert math.hypot(path[-1][0], path[-1][1]) < 1.5  # back home
     assert max(c for c, _ in report["progress"]) >= len(sent) - 1
-    sitl.stop()
-    counters = sitl.counters()
+    assert report["paused_mode"] == FlightMode.HOLD and report["paused_speed"] < 0.5
+    paused = [c for c, _ in report["progress"][report["paused_from"] : report["resumed_from"]]]
+    after = [c for c, _ in report["progress"][report["resumed_from"] :]]
+    # MAVSDK reports changes only: none while paused, then item 3 done (current 4), flown
+    # from where the vehicle held, more than NAV_ACC_RAD from it (not skipped, no restart)
+    assert set(paused) <= {3} and after[0] == 4 and after == sorted(after)
+    n3, e3 = WAYPOINTS[2]
+    assert math.hypot(report["resumed_at"][0] - n3, report["resumed_at"][1] - e3) > 10.0
+    sitl[0].stop()
+    counters = sitl[0].counters()
     assert counters.get("handler_error", 0) == 0 and counters.get("encode_error", 0) == 0
 
 
@@ -191,8 +223,8 @@ async def plans_and_fences(drone: System) -> dict[str, Any]:
 
 
 def test_mavsdk_mission_and_geofence_plugins_round_trip(start_sitl):
-    sitl = start_sitl("--speed", str(SPEED), wait_s=30.0)
-    report = asyncio.run(asyncio.wait_for(with_drone(sitl.api_port, plans_and_fences), 120.0))
+    sitl = start(start_sitl)
+    report = asyncio.run(asyncio.wait_for(with_drone(sitl, plans_and_fences), 120.0))
     got = report["mission"].mission_items
     assert len(got) == 3
     for item, (n, e) in zip(got, WAYPOINTS[:3], strict=True):
@@ -241,8 +273,8 @@ async def goto_and_orbit(drone: System) -> dict[str, Any]:
 
 
 def test_mavsdk_goto_and_orbit_fly_as_commanded_then_rtl_lands(start_sitl):
-    sitl = start_sitl("--speed", str(SPEED), wait_s=30.0)
-    report = asyncio.run(asyncio.wait_for(with_drone(sitl.api_port, goto_and_orbit), 200.0))
+    sitl = start(start_sitl)
+    report = asyncio.run(asyncio.wait_for(with_drone(sitl, goto_and_orbit), 200.0))
     assert report["goto_mode"] == FlightMode.HOLD
     path = report["path"]
     orbit = path[report["orbit_from"] : report["orbit_to"]]

@@ -13,6 +13,8 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as ml
 
+from tests.helpers.mavsdk_system import instance_for, our_autopilot
+from tests.helpers.ports import free_udp_ports
 from tests.helpers.sitl_client import Client, stepped_sitl
 
 pytestmark = pytest.mark.integration
@@ -81,8 +83,7 @@ def test_mavsdk_gets_an_unknown_parameter_refused_without_retrying(start_sitl):
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mavsdk:
             await mavsdk.add_any_connection(f"udpin://0.0.0.0:{sitl.api_port}")
-            drone = await mavsdk.first_autopilot(timeout_s=20.0)
-            assert drone is not None
+            drone = await our_autopilot(mavsdk, instance + 1)
             param = ParamAsync(drone)
             out: dict[str, tuple[object, float]] = {}
             for key, call in {
@@ -99,7 +100,8 @@ def test_mavsdk_gets_an_unknown_parameter_refused_without_retrying(start_sitl):
                 out[key] = (result, time.monotonic() - started)
             return out
 
-    sitl = start_sitl(wait_s=30.0)
+    instance = instance_for(free_udp_ports(1)[0])
+    sitl = start_sitl("--instance", str(instance), wait_s=30.0)
     out = asyncio.run(asyncio.wait_for(attempts(), 120.0))
     assert out["set"][0] == ParamResult.DOES_NOT_EXIST
     assert out["get"][0] == ParamResult.DOES_NOT_EXIST

@@ -1,0 +1,33 @@
+"""The SITL's own system in MAVSDK when other SITLs on the machine may send to the same
+port (a port freed by one test and taken by the next still gets another developer's
+SITL datagrams): each SITL gets its own system id (``--instance``), and the test takes
+the MAVSDK system with that id instead of ``first_autopilot``'s first one."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any
+
+
+def instance_for(port: int) -> int:
+    """A PX4 instance (system id = instance + 1, 2..201) unlikely to be another SITL's."""
+    return 1 + port % 200
+
+
+async def our_autopilot(mavsdk: Any, system_id: int, timeout_s: float = 30.0) -> Any:
+    """The MAVSDK system ``system_id`` once its autopilot is seen (AssertionError after
+    ``timeout_s`` wall seconds)."""
+    deadline = time.monotonic() + timeout_s
+    seen: list[tuple[int, bool]] = []
+    while time.monotonic() < deadline:
+        seen = []
+        for system in await mavsdk.get_systems():
+            sysid, autopilot = await system.get_system_id(), await system.has_autopilot()
+            if sysid == system_id and autopilot:
+                return system
+            seen.append((sysid, autopilot))
+        await asyncio.sleep(0.1)
+    raise AssertionError(
+        f"no autopilot with system id {system_id} within {timeout_s} s; (id, autopilot) seen: {seen}"
+    )
