@@ -52,7 +52,9 @@ DURATION_S = 30.0  # offboard flight, simulated: the mission outlasts the fuzzer
 DATAGRAMS = 10_000  # to each process
 RATE_HZ = 2000.0  # datagrams per second to each process: all sent within the flight
 OVERSIZED = 20  # of them 65,507 bytes long (each fills a third of a default socket buffer)
-WALL_LIMIT_S = 50.0  # whole offboard mission, wall; then it is stopped
+# whole offboard mission, wall, then it is stopped: a guard against a hung flight, not a
+# bound on speed (at load 11-12 on 2 cores a flight took 57 s)
+WALL_LIMIT_S = 180.0
 RMSE_FACTOR = 1.2
 VEHICLE_SYSID = 1
 STRANGER_SYSID, STRANGER_COMPID = 77, 190

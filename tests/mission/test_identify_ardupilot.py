@@ -48,8 +48,12 @@ def test_that_identify_with_set_guid_options_flies_the_steps_in_guided_and_fits(
     assert code is ExitCode.OK
     assert vehicle.param_sets == [("GUID_OPTIONS", 8.0)]
     assert vehicle.setpoints and vehicle.modes_requested[0] == 4  # GUIDED
-    assert math.isfinite(fit["attitude_time_constant_s"])
-    assert fit["attitude_time_constant_s"] == pytest.approx(0.15, abs=0.15)  # its first-order lag
+    # (the scripted ArduCopter flies no rate steps: those are named in fit.problems)
+    assert fit is not None
+    assert math.isfinite(fit.figures["attitude_time_constant_s"])
+    assert fit.figures["attitude_time_constant_s"] == pytest.approx(
+        0.15, abs=0.15
+    )  # its first-order lag
 
 
 def test_that_identify_help_says_offboard_for_px4_and_guided_for_ardupilot(capsys):
