@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any
+from collections.abc import AsyncIterator, Callable
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 
 def instance_for(port: int) -> int:
@@ -31,3 +34,25 @@ async def our_autopilot(mavsdk: Any, system_id: int, timeout_s: float = 30.0) ->
     raise AssertionError(
         f"no autopilot with system id {system_id} within {timeout_s} s; (id, autopilot) seen: {seen}"
     )
+
+
+async def first(
+    stream: AsyncIterator[T],
+    condition: Callable[[T], bool] = lambda _: True,
+    sim_s: float = 10.0,
+    *,
+    speed: float,
+) -> T:
+    """The first item of ``stream`` meeting ``condition`` within ``sim_s`` simulated seconds
+    of a SITL running at ``speed`` (simulated seconds per wall second)."""
+
+    async def scan() -> T:
+        async for item in stream:
+            if condition(item):
+                return item
+        raise AssertionError("stream ended")
+
+    try:
+        return await asyncio.wait_for(scan(), sim_s / speed)
+    finally:
+        await stream.aclose()  # type: ignore[attr-defined]

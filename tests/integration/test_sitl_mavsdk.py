@@ -27,6 +27,7 @@ from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from mission.airframes import load_airframe
+from tests.helpers.mavsdk_system import first as first_within
 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
@@ -39,18 +40,7 @@ T = TypeVar("T")
 async def first(
     stream: AsyncIterator[T], condition: Callable[[T], bool] = lambda _: True, sim_s: float = 10.0
 ) -> T:
-    """The first item of ``stream`` meeting ``condition`` within ``sim_s`` simulated seconds."""
-
-    async def scan() -> T:
-        async for item in stream:
-            if condition(item):
-                return item
-        raise AssertionError("stream ended")
-
-    try:
-        return await asyncio.wait_for(scan(), sim_s / SPEED)
-    finally:
-        await stream.aclose()  # type: ignore[attr-defined]
+    return await first_within(stream, condition, sim_s, speed=SPEED)
 
 
 async def sim_sleep(sim_s: float) -> None:

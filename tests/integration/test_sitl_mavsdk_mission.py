@@ -34,6 +34,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
+from tests.helpers.mavsdk_system import first as first_within
 from tests.helpers.mavsdk_system import instance_for, our_autopilot
 from tests.helpers.ports import free_udp_ports
 
@@ -63,18 +64,7 @@ def north_east(lat: float, lon: float) -> tuple[float, float]:
 async def first(
     stream: AsyncIterator[T], condition: Callable[[T], bool] = lambda _: True, sim_s: float = 10.0
 ) -> T:
-    """The first item of ``stream`` meeting ``condition`` within ``sim_s`` simulated seconds."""
-
-    async def scan() -> T:
-        async for item in stream:
-            if condition(item):
-                return item
-        raise AssertionError("stream ended")
-
-    try:
-        return await asyncio.wait_for(scan(), sim_s / SPEED)
-    finally:
-        await stream.aclose()  # type: ignore[attr-defined]
+    return await first_within(stream, condition, sim_s, speed=SPEED)
 
 
 def start(start_sitl: Callable[..., SitlProcess]) -> tuple[SitlProcess, int]:
