@@ -18,16 +18,21 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from mission.airframes import controller_model, load_airframe
-from mission.config import load_mission
-from mission.offboard_run import run_offboard
-from tests.helpers.ardupilot_vehicle import ArduCopterLike
-from tests.helpers.fixed_pilot import FixedAttitudePilot
-from tests.helpers.ports import free_udp_ports
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # the scripted vehicle lives with the tests
+    sys.path.insert(0, str(REPO))
+
+from mission.airframes import controller_model, load_airframe  # noqa: E402
+from mission.config import load_mission  # noqa: E402
+from mission.offboard_run import run_offboard  # noqa: E402
+from tests.helpers.ardupilot_vehicle import ArduCopterLike  # noqa: E402
+from tests.helpers.fixed_pilot import FixedAttitudePilot  # noqa: E402
+from tests.helpers.ports import free_udp_ports  # noqa: E402
 
 TAKEOFF_M = 1.5
 TRUE_HOVER = 0.364  # the measured SITL's learned MOT_THST_HOVER
