@@ -56,10 +56,12 @@ class AutopilotProfile:
     custom_mode_mask: int  # the bits of custom_mode that name the mode
     mode_encoding: ModeEncoding
     setpoint_modes: tuple[str, ...]  # what the fly mode takes
-    # Why torque setpoints are not among them, for the refusal; None: they are. PX4 1.14+
-    # has no SET_ACTUATOR_CONTROL_TARGET handler; the bundled SITL (a PX4 stand-in) takes
-    # them when asked (OffboardConfig.actuator_setpoints)
-    no_torque_reason: str | None
+    # Why torque setpoints are not among them, for the refusal (PX4 1.14+ has no
+    # SET_ACTUATOR_CONTROL_TARGET handler)
+    no_torque_reason: str
+    # whether a vehicle of this profile may take them when asked: the bundled SITL, a PX4
+    # stand-in, run with --accept-actuator-setpoints (OffboardConfig.actuator_setpoints)
+    torque_when_asked: bool
     # SET_ATTITUDE_TARGET with an attitude also carries the body rates (type_mask 0)
     # instead of ignoring them (7). PX4 makes them a second rate setpoint racing its
     # attitude controller's, not a feed-forward: measured (docs/controller-parameters.md)
@@ -117,7 +119,7 @@ PX4 = AutopilotProfile(
     takeoff="px4_auto", setpoints_before_switch=True, request_odometry=True,
     custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=("attitude", "rates"),
     no_torque_reason="PX4 1.14 and later take no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET has no "
-    "handler, OFFBOARD is refused)", attitude_body_rates=False,
+    "handler, OFFBOARD is refused)", torque_when_asked=True, attitude_body_rates=False,
     thrust_option=None, hover_thrust_param="MPC_THR_HOVER", hover_learn_param=None,
     hover_param_defaults=(), angle_boost_param=None,
     gcs_failsafe_params=None,  # PX4's offboard-loss failsafe (COM_OBL_RC_ACT) acts on a dead stream
@@ -137,6 +139,7 @@ ARDUPILOT = AutopilotProfile(
     custom_mode_mask=0xFFFFFFFF, mode_encoding="number",
     setpoint_modes=("attitude", "rates"),
     no_torque_reason="ArduCopter's GUIDED takes no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET)",
+    torque_when_asked=False,
     attitude_body_rates=True,  # as sent before profiles had the field: not measured yet
     thrust_option=("GUID_OPTIONS", 8), hover_thrust_param="MOT_THST_HOVER",
     hover_thrust_note="MOT_THST_HOVER is what ArduCopter learned in a level hover (MOT_HOVER_LEARN)",

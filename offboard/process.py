@@ -545,15 +545,18 @@ class OffboardProcess:
                 f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
             )
         mode = self.cfg.setpoint_mode
-        taken = mode in p.setpoint_modes or (
-            mode == "torque" and p.name == "px4" and self.cfg.actuator_setpoints
-        )
-        if not taken:
-            why = p.no_torque_reason if mode == "torque" and p.no_torque_reason else (
-                f"{p.name} {p.fly_mode_name} takes no {mode} setpoints")  # fmt: skip
+        torque = mode == "torque"
+        if mode not in p.setpoint_modes and not (
+            torque and p.torque_when_asked and self.cfg.actuator_setpoints
+        ):
+            why = (
+                p.no_torque_reason
+                if torque
+                else f"{p.name} {p.fly_mode_name} takes no {mode} setpoints"
+            )
             bundled = (" (the bundled SITL takes them: flmpc sitl --accept-actuator-setpoints with "
                        "flmpc offboard --actuator-setpoints; flmpc run does both)"
-                       if mode == "torque" and p.name == "px4" else "")  # fmt: skip
+                       if torque and p.torque_when_asked else "")  # fmt: skip
             raise MissionAbort(ExitCode.BAD_INPUT,
                                f"{why}: use --setpoint-mode {' or '.join(p.setpoint_modes)}{bundled}")  # fmt: skip
 
@@ -1044,7 +1047,7 @@ class OffboardProcess:
                 self.sent_kinds.most_common(1)[0][0] if self.sent_kinds else self.cfg.setpoint_mode
             ),
             "setpoints_by_kind": dict(self.sent_kinds),
-            "attitude_body_rates": bool(getattr(self.link, "attitude_body_rates", False)),
+            "attitude_body_rates": self.link.attitude_body_rates,
             "lead_s": self.cfg.lead_s,
             "steps": self.log.steps,
             "telemetry_to_setpoint_ms": {  # from LatencyHistogram: 1.2 % bins

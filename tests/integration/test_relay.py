@@ -38,6 +38,7 @@ from mission.relay import (
 from mission.relay.engine import SO_TIMESTAMPNS, TIMESPEC
 from mission.schema import ConfigError
 from tests.helpers.ports import free_udp_ports
+from tests.helpers.relay_counters import assert_balanced
 
 pytestmark = pytest.mark.integration
 
@@ -164,12 +165,6 @@ def stamped(count: int) -> list[bytes]:
 
 def index_of(data: bytes) -> int:
     return STAMP.unpack_from(data)[0]
-
-
-def assert_balanced(stats: dict[str, int]) -> None:
-    """Every datagram is accounted for: forwarded, dropped for a reason, or queued."""
-    dropped = sum(v for k, v in stats.items() if k.startswith("dropped_"))
-    assert stats["received"] + stats["duplicated"] == stats["forwarded"] + dropped + stats["queued"]
 
 
 @dataclass

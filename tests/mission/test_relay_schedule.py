@@ -12,6 +12,7 @@ import pytest
 
 from mission.relay.impairment import Impairment, Mode
 from mission.relay.schedule import LinkSchedule
+from tests.helpers.relay_counters import assert_balanced
 
 INDEX = struct.Struct("<I")
 UP = 0  # client-first: leg 0 (listen -> target) is the uplink
@@ -47,11 +48,6 @@ def _fly(schedule: LinkSchedule, arrivals: list[float], size: int = 32) -> list[
         schedule.deliver_due(now_s, send)
 
 
-def _balanced(stats: dict[str, int]) -> bool:
-    dropped = sum(v for k, v in stats.items() if k.startswith("dropped_"))
-    return stats["received"] + stats["duplicated"] == stats["forwarded"] + dropped + stats["queued"]
-
-
 def test_that_each_datagram_waits_the_delay_plus_a_uniform_jitter_within_its_bounds() -> None:
     arrivals = [i * 1e-3 for i in range(2000)]
     schedule = _schedule(Impairment(delay_ms=20.0, jitter_ms=10.0))
@@ -67,7 +63,8 @@ def test_that_each_datagram_waits_the_delay_plus_a_uniform_jitter_within_its_bou
     late = sum(1 for k, i in enumerate(order) if i < max(order[: k + 1]))
     stats = schedule.stats()["uplink"]
     assert late == stats["reordered"] > 0
-    assert stats["delayed"] == 2000 and _balanced(stats)
+    assert stats["delayed"] == 2000
+    assert_balanced(stats)
     # the same seed, the same delays
     again = _fly(_schedule(Impairment(delay_ms=20.0, jitter_ms=10.0)), arrivals)
     assert again == sent
@@ -99,7 +96,7 @@ def test_that_the_rate_limit_spaces_a_burst_by_its_serialisation_time_and_drops_
     assert stats["dropped_rate"] == 30 - len(sent)
     assert np.allclose(np.diff([t for t, _ in sent]), 0.010, atol=1e-9)
     assert [i for _, i in sent] == list(range(len(sent)))
-    assert _balanced(stats)
+    assert_balanced(stats)
 
 
 def test_that_an_outage_window_drops_what_arrives_inside_it_and_nothing_outside() -> None:
