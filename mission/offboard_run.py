@@ -186,7 +186,7 @@ def run_offboard(
         params = mission.controller
         # held at its start until the hover thrust is known well enough (FlmpcPilot); the
         # solver on a wall-clock budget only when the vehicle does not wait for us
-        # (process.cfg: lockstep is off with an autopilot that cannot, process._choose_profile)
+        # (process.cfg: lockstep is off with an autopilot that cannot, OffboardProcess._choose_profile)
         law: ObservedLaw
         if controller == NMPC:
             from offboard.nmpc_controller import NmpcController

@@ -78,6 +78,14 @@ POS_USE_ALL = 0
 MAV_FRAME_LOCAL_NED = 1
 
 
+def result_name(result: int | None) -> str:
+    """``MAV_RESULT_TEMPORARILY_REJECTED`` for 1; "no answer" for None (a timeout)."""
+    if result is None:
+        return "no answer"
+    entry = ml.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
 class LinkEvent(enum.Enum):
     MESSAGE = "message"
     BAD_DATA = "bad_data"  # CRC, prefix or length errors reported by the parser

@@ -26,18 +26,17 @@ keep streaming whenever the vehicle is armed.
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard import frames
+from offboard import flight_end, flight_loops, frames
 from offboard.autopilot import PX4, AutopilotProfile, profile_for
 from offboard.flight_log import FlightLog
 from offboard.hover_thrust import HoverThrustParams
@@ -52,9 +51,11 @@ from offboard.link import (
     StateUpdate,
     StatusText,
     ml,
+    result_name,
 )
 from offboard.model import VehicleModel
 from offboard.outcome import ExitCode, MissionAbort
+from offboard.phase import Phase
 from offboard.pilots import Pilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import SETPOINT_KINDS, Setpoint, SetpointMode, hover_setpoint
@@ -66,35 +67,8 @@ Array = NDArray[np.float64]
 
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_PARAM_TYPE_INT32 = 6
-SPIN_BACKOFF_POLLS = 50  # lockstep flight: polls without spinning after one the spin missed
 HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
 POSITION_PROGRESS_S = 10.0  # wall: a line this often while waiting for the first position
-
-
-class Phase(enum.Enum):
-    CONNECT = "connect"
-    ARM = "arm"
-    TAKEOFF = "takeoff"
-    PRE_OFFBOARD = "pre_offboard"
-    OFFBOARD = "offboard"
-    LINK_LOST = "link_lost"  # not commanding: the vehicle's offboard-loss failsafe flies it
-    RESUME = "resume"  # the link is back: the law streams (not learning) until it flies the vehicle again
-    HOLD = "hold"
-    LAND = "land"
-    DONE = "done"
-
-
-# The real-time loop (_fly_realtime), in control periods: the least spacing of two steps,
-# and how long after a step one follows without a fresh sample.
-REALTIME_MIN_GAP = 0.75
-REALTIME_FALLBACK = 1.25
-# Its step credit: at most this many steps in advance, earned this much faster than one
-# per period (a loop held back by the credit then re-locks to the stream within ~20 steps).
-REALTIME_CREDIT_MAX = 1.5
-REALTIME_CREDIT_GAIN = 0.05
-# After a link loss, how long to wait for a heartbeat that shows the vehicle's mode (1 Hz:
-# two may be lost) before asking for the fly mode anyway
-RESUME_HEARTBEAT_WAIT_S = 2.5
 
 
 @dataclass(frozen=True)
@@ -140,14 +114,6 @@ class OffboardConfig:
     # The vehicle takes SET_ACTUATOR_CONTROL_TARGET (the bundled SITL run with
     # --accept-actuator-setpoints; no PX4 since 1.14): torque setpoints on the PX4 profile
     actuator_setpoints: bool = False
-
-
-def result_name(result: int | None) -> str:
-    """``MAV_RESULT_TEMPORARILY_REJECTED`` for 1; "no answer" for None (a timeout)."""
-    if result is None:
-        return "no answer"
-    entry = ml.enums["MAV_RESULT"].get(result)
-    return entry.name if entry is not None else f"MAV_RESULT {result}"
 
 
 @dataclass(frozen=True)
@@ -206,9 +172,9 @@ class OffboardProcess:
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
         self.stop_requested = False
-        self._stop_reason: str | None = None  # a stop not yet answered by a line
+        self.stop_reason: str | None = None  # a stop not yet answered by a line
         self.answered_ms = -1
-        self._unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
+        self.unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
         self.link_losses = 0
         self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
@@ -218,7 +184,7 @@ class OffboardProcess:
         # None: from the vehicle's heartbeat at connect; PX4's until then
         self._profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
-        self._modes_seen: list[int | None] = []
+        self.modes_seen: list[int | None] = []
         self.sent_kinds: Counter[str] = Counter()  # the flight's setpoints, by SETPOINT_KINDS
         # what the vehicle's set-up showed (offboard.vehicle_setup): the file's hover thrust
         # until its parameter is read
@@ -230,31 +196,9 @@ class OffboardProcess:
         """From a signal handler: end the flight phase; the process says, once, from its
         own loop, what it does about it (``_say_stop_plan``)."""
         self.stop_requested = True
-        self._stop_reason = reason
+        self.stop_reason = reason
 
-    def _say_stop_plan(self) -> None:
-        if self._stop_reason is None:
-            return
-        reason, self._stop_reason = self._stop_reason, None
-        p = self.profile
-        if self.phase is Phase.LINK_LOST:
-            plan = "not commanding (link lost): watching the vehicle's failsafe land it"
-        elif not self._armed():
-            plan = "the vehicle is not armed: nothing to land, exiting"
-        elif self.phase is Phase.LAND:
-            plan = "already landing: waiting for the touchdown and the disarm"
-        elif self._airborne() and not self.cfg.land_on_stop:
-            plan = f"ending the flight: {p.hold_mode_name}, holding there (land_on_stop off)"
-        elif self._airborne():
-            land = "NAV_LAND" if p.land_mode is None else p.mode_name(p.land_mode)
-            # a stop does not wait out hold_s: the land request follows the hold's answer
-            plan = f"ending the flight: {p.hold_mode_name}, then {land}, waiting for the touchdown and the disarm"
-        else:
-            plan = ("on the ground: " + (f"{p.mode_name(p.land_mode)} until it disarms" if p.land_mode is not None
-                                          else "disarming"))  # fmt: skip
-        self.say(f"{reason}: {plan} (exit 130)")
-
-    def _on_event(self, event: Event) -> None:
+    def on_event(self, event: Event) -> None:
         if isinstance(event, StateUpdate):
             self.state = event.state
             self.state_stamp_ms = event.time_boot_ms
@@ -264,9 +208,9 @@ class OffboardProcess:
         elif isinstance(event, Heartbeat):
             self.heartbeat = event
             self.heartbeat_wall_s = self.clock()
-            mode = self._custom_mode()
-            if self.phase in (Phase.HOLD, Phase.LAND) and self._modes_seen[-1:] != [mode]:
-                self._modes_seen.append(mode)
+            mode = self.custom_mode()
+            if self.phase in (Phase.HOLD, Phase.LAND) and self.modes_seen[-1:] != [mode]:
+                self.modes_seen.append(mode)
         elif isinstance(event, StatusText):
             self.statustexts.append(event.text)
         elif isinstance(event, CommandAck):
@@ -286,37 +230,37 @@ class OffboardProcess:
             return  # the flight loop answers
         if self.phase is Phase.LINK_LOST:
             return  # not commanding
-        self._unanswered_ms = event.time_boot_ms
+        self.unanswered_ms = event.time_boot_ms
 
     def _answer_tick(self) -> None:
-        if self._unanswered_ms is not None:
-            stamp, self._unanswered_ms = self._unanswered_ms, None
+        if self.unanswered_ms is not None:
+            stamp, self.unanswered_ms = self.unanswered_ms, None
             if self.phase is Phase.RESUME:
-                self._step_on_latest(stamp)
+                self.step_on_latest(stamp)
             else:
                 self._send_hold(stamp)
 
-    def _step_on_latest(self, stamp_ms: int) -> None:
+    def step_on_latest(self, stamp_ms: int) -> None:
         assert self.state is not None
-        self._step(self.state, stamp_ms, self.state_wall_s)
+        self.step(self.state, stamp_ms, self.state_wall_s)
 
     def _send_hold(self, stamp_ms: int) -> None:
         if self.hold_setpoint is None and self.state is not None:
-            self.hold_setpoint = self._level_hover()
+            self.hold_setpoint = self.level_hover()
         if self.hold_setpoint is not None and stamp_ms > self.answered_ms:
             self.link.send_setpoint(stamp_ms, self.hold_setpoint)
             self.answered_ms = stamp_ms
 
-    def _level_hover(self) -> Setpoint:
+    def level_hover(self) -> Setpoint:
         assert self.state is not None
         return hover_setpoint(self.cfg.setpoint_mode, frames.quat_enu_flu_to_ned_frd(self.state.q_wxyz),
                               self.model, self.setup.hover_thrust_start)  # fmt: skip
 
     def _pump(self, timeout_s: float) -> None:
-        self._say_stop_plan()
+        flight_end.say_stop_plan(self)
         self._answer_tick()
         for event in self.link.poll(timeout_s):
-            self._on_event(event)
+            self.on_event(event)
         self._stream_hold()
         if self.clock() - self.wall_start > self.cfg.wall_limit_s:
             raise MissionAbort(
@@ -335,24 +279,24 @@ class OffboardProcess:
             return
         if self.phase is Phase.RESUME:  # the law's setpoints, one for each new sample
             if self.state_stamp_ms > self.answered_ms:
-                self._step_on_latest(self.state_stamp_ms)
+                self.step_on_latest(self.state_stamp_ms)
             return
         if not self.profile.setpoints_before_switch:
             return  # ArduPilot GUIDED would fly the hold setpoint instead of its takeoff
         if self.clock() - self._last_hold_wall > 0.05:
             self._last_hold_wall = self.clock()
             if self.hold_setpoint is None:
-                self.hold_setpoint = self._level_hover()
+                self.hold_setpoint = self.level_hover()
             self.link.send_setpoint(int(self.state.t_s * 1000), self.hold_setpoint)
 
-    def _wait(
+    def wait(
         self, done: Callable[[], bool], wall_timeout_s: float, vehicle_timeout_s: float = math.inf
     ) -> bool:
         wall_end = self.clock() + wall_timeout_s
         t_start = self.state.t_s if self.state is not None else None
         while True:
             # lockstep: decide on a tick (the vehicle waits for our answer), not between
-            decide = not self.cfg.lockstep or self.state is None or self._unanswered_ms is not None
+            decide = not self.cfg.lockstep or self.state is None or self.unanswered_ms is not None
             if decide and done():
                 return True
             if self.stop_requested and self.phase not in (Phase.HOLD, Phase.LAND):
@@ -370,30 +314,30 @@ class OffboardProcess:
             self._pump(0.02)
         return True
 
-    def _command(
+    def command(
         self, command: int, params: tuple[float, ...], retries: int | None = None
     ) -> int | None:
         self.acks.clear()
         return self.link.command_long(
             command, params, timeout_s=self.cfg.command_timeout_s,
-            retries=self.cfg.command_retries if retries is None else retries, on_event=self._on_event,
+            retries=self.cfg.command_retries if retries is None else retries, on_event=self.on_event,
             while_waiting=self._stream_hold,
         )  # fmt: skip
 
-    def _vehicle_time_s(self) -> float:
+    def vehicle_time_s(self) -> float:
         return self.state.t_s if self.state is not None else -math.inf
 
-    def _custom_mode(self) -> int | None:
+    def custom_mode(self) -> int | None:
         return (
             None
             if self.heartbeat is None
             else self.heartbeat.custom_mode & self.profile.custom_mode_mask
         )
 
-    def _armed(self) -> bool:
+    def armed(self) -> bool:
         return self.heartbeat is not None and self.heartbeat.armed
 
-    def _height_m(self) -> float:
+    def height_m(self) -> float:
         assert self.state is not None and self.ground_z_m is not None
         return float(self.state.pos_m[2] - self.ground_z_m)
 
@@ -405,21 +349,21 @@ class OffboardProcess:
             else min(self.cfg.idle_rate_hz, self.cfg.rate_hz)
         )
 
-    def _apply_state_rate(self) -> None:
+    def apply_state_rate(self) -> None:
         """The state stream at the phase's rate (a no-op in real time: always the loop's)."""
         if self.cfg.lockstep and self.cfg.idle_rate_hz < self.cfg.rate_hz:
             self.link.set_state_rate(self.telemetry, self._state_rate_hz(), timeout_s=self.cfg.command_timeout_s,
-                                     retries=self.cfg.command_retries, on_event=self._on_event)  # fmt: skip
+                                     retries=self.cfg.command_retries, on_event=self.on_event)  # fmt: skip
 
-    def _set_mode(self, custom_mode: int) -> int | None:
-        return self._command(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(custom_mode))
+    def set_mode(self, custom_mode: int) -> int | None:
+        return self.command(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(custom_mode))
 
-    def _switch_mode(self, custom_mode: int, name: str) -> None:
+    def switch_mode(self, custom_mode: int, name: str) -> None:
         """DO_SET_MODE and watch the verdict and the heartbeat; OFFBOARD_REJECTED unless
         the vehicle is in ``custom_mode`` within the wait."""
         self.statustexts.clear()
         asked_wall_s = self.clock()
-        result = self._set_mode(custom_mode)
+        result = self.set_mode(custom_mode)
 
         def refusals() -> list[int]:
             return [
@@ -429,21 +373,21 @@ class OffboardProcess:
         # a heartbeat from before the request is no verdict (after a link loss the last
         # one may still show the mode the vehicle left)
         def in_mode() -> bool:
-            return self._custom_mode() == custom_mode and self.heartbeat_wall_s >= asked_wall_s
+            return self.custom_mode() == custom_mode and self.heartbeat_wall_s >= asked_wall_s
 
         if result == MAV_RESULT_ACCEPTED:
             # PX4 sends ACCEPTED, then possibly TEMPORARILY_REJECTED: watch both.
             # HEARTBEAT (1 Hz) shows the mode: allow for two lost ones on a lossy link.
-            self._wait(lambda: bool(refusals()) or in_mode(), 6.0, 3.5)
+            self.wait(lambda: bool(refusals()) or in_mode(), 6.0, 3.5)
         refused = refusals()
         if result != MAV_RESULT_ACCEPTED or refused or not in_mode():
             # PX4 answers ACCEPTED, then the verdict: report the refusing one
             result = refused[-1] if refused else result
             raise MissionAbort(ExitCode.OFFBOARD_REJECTED,
                                f"{name} rejected ({result_name(result)}): "
-                               f"{self._last_text('vehicle did not switch')}")  # fmt: skip
+                               f"{self.last_text('vehicle did not switch')}")  # fmt: skip
 
-    def _last_text(self, default: str) -> str:
+    def last_text(self, default: str) -> str:
         return self.statustexts[-1] if self.statustexts else default
 
     # -- the sequence ---------------------------------------------------------------------
@@ -467,7 +411,7 @@ class OffboardProcess:
             code = abort.code
         finally:
             try:
-                self._finish()
+                flight_end.finish(self)
             except MissionAbort as abort:
                 self.say(str(abort))
                 code = abort.code if code is ExitCode.OK else code
@@ -475,7 +419,7 @@ class OffboardProcess:
 
     def _connect(self) -> None:
         self.phase = Phase.CONNECT
-        if not self._wait(lambda: self.heartbeat is not None, self.cfg.heartbeat_timeout_s):
+        if not self.wait(lambda: self.heartbeat is not None, self.cfg.heartbeat_timeout_s):
             if self.stop_requested:
                 raise MissionAbort(
                     ExitCode.INTERRUPTED, "interrupted while waiting for the vehicle"
@@ -489,7 +433,7 @@ class OffboardProcess:
         self._choose_profile(self.heartbeat.autopilot)
         self.telemetry = self.link.request_telemetry(
             self._state_rate_hz(), odometry=self.profile.request_odometry,
-            timeout_s=self.cfg.command_timeout_s, retries=self.cfg.command_retries, on_event=self._on_event,
+            timeout_s=self.cfg.command_timeout_s, retries=self.cfg.command_retries, on_event=self.on_event,
         )  # fmt: skip
         if self.cfg.quiet_unused_streams:
             # one try each: a stream the autopilot does not have may go unanswered
@@ -497,7 +441,7 @@ class OffboardProcess:
                 self.telemetry,
                 timeout_s=self.cfg.command_timeout_s,
                 retries=1,
-                on_event=self._on_event,
+                on_event=self.on_event,
             )
         self._wait_for_position()
         assert self.state is not None
@@ -510,7 +454,7 @@ class OffboardProcess:
         timeout = self.cfg.position_timeout_s
         timeout = self.profile.position_wait_s if timeout is None else timeout
         start = self.clock()
-        while not self._wait(
+        while not self.wait(
             lambda: self.state is not None,
             min(POSITION_PROGRESS_S, timeout - (self.clock() - start)),
         ):
@@ -540,7 +484,7 @@ class OffboardProcess:
             # lockstep answers every state sample, also outside the flight: GUIDED would
             # fly those answers instead of its takeoff. Nothing has been sent yet.
             self.cfg = dataclasses.replace(self.cfg, lockstep=False)
-            self._unanswered_ms = None  # a sample that came with the heartbeat: no answer
+            self.unanswered_ms = None  # a sample that came with the heartbeat: no answer
             self.say(
                 f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
             )
@@ -563,17 +507,17 @@ class OffboardProcess:
     def _read_param(self, name: str, retries: int | None = None) -> float | None:
         return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s,
                                     retries=self.cfg.command_retries if retries is None else retries,
-                                    on_event=self._on_event, while_waiting=self._stream_hold)  # fmt: skip
+                                    on_event=self.on_event, while_waiting=self._stream_hold)  # fmt: skip
 
     def _vehicle_setup(self) -> VehicleSetup:
         def wait_vehicle_s(seconds: float) -> None:
-            t0 = self._vehicle_time_s()
-            self._wait(lambda: self._vehicle_time_s() >= t0 + seconds, seconds + 2.0)
+            t0 = self.vehicle_time_s()
+            self.wait(lambda: self.vehicle_time_s() >= t0 + seconds, seconds + 2.0)
 
         return VehicleSetup(
             self.profile, self.link, self.model, self.cfg.hover_thrust, self.setup,
             say=self.say, read_param=self._read_param, wait_vehicle_s=wait_vehicle_s,
-            on_event=self._on_event, set_thrust_option=self.cfg.set_thrust_option,
+            on_event=self.on_event, set_thrust_option=self.cfg.set_thrust_option,
             command_timeout_s=self.cfg.command_timeout_s, command_retries=self.cfg.command_retries,
         )  # fmt: skip
 
@@ -581,28 +525,28 @@ class OffboardProcess:
         self.phase = Phase.ARM
         if self.profile.takeoff == "guided":
             # never armed without a mode that flies it: GUIDED first (accepted disarmed)
-            self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
+            self.switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
         result = None
         attempt = 0
-        first_try_s = self._vehicle_time_s()
+        first_try_s = self.vehicle_time_s()
         while True:
             if self.stop_requested:
-                self._say_stop_plan()
+                flight_end.say_stop_plan(self)
                 raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before arming")
-            result = self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
+            result = self.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
             if result == MAV_RESULT_ACCEPTED:
-                self._wait(self._armed, 3.0)
-                if self._armed():
+                self.wait(self.armed, 3.0)
+                if self.armed():
                     return
             # PX4 refuses arming for ~2 s after boot, ArduPilot for ~35 s: let vehicle
             # time pass and retry.
             retry_after_s = (self.state.t_s if self.state else 0.0) + 1.0
-            self._wait(lambda: self._vehicle_time_s() > retry_after_s, 3.0)  # noqa: B023
+            self.wait(lambda: self.vehicle_time_s() > retry_after_s, 3.0)  # noqa: B023
             attempt += 1
-            tried_s = self._vehicle_time_s() - first_try_s
+            tried_s = self.vehicle_time_s() - first_try_s
             if attempt >= self.cfg.arm_retries and not tried_s < self.profile.arm_window_s:
                 break
-        message = f"arming denied ({result_name(result)}): {self._last_text('no reason given')}"
+        message = f"arming denied ({result_name(result)}): {self.last_text('no reason given')}"
         if self.profile.arm_window_s > 0:
             message += (
                 f" ({attempt} tries over {tried_s:.0f} s of vehicle time; {self.profile.arm_hint})"
@@ -619,21 +563,21 @@ class OffboardProcess:
             if self.global_position is not None:
                 gp = self.global_position
                 target = gp.alt_amsl_m - gp.relative_alt_m + alt
-        result = self._command(
+        result = self.command(
             ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target)
         )
         if result != MAV_RESULT_ACCEPTED:
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"takeoff refused ({result_name(result)}): {self._last_text('')}")  # fmt: skip
+                               f"takeoff refused ({result_name(result)}): {self.last_text('')}")  # fmt: skip
         done_mode = self.profile.takeoff_done_mode
-        near = lambda: (self._custom_mode() == done_mode  # noqa: E731
-                        and abs(self._height_m() - alt) < max(0.5, 0.1 * alt) and self._settled())  # fmt: skip
-        if not self._wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
+        near = lambda: (self.custom_mode() == done_mode  # noqa: E731
+                        and abs(self.height_m() - alt) < max(0.5, 0.1 * alt) and self._settled())  # fmt: skip
+        if not self.wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
             if self.stop_requested:
                 raise MissionAbort(ExitCode.INTERRUPTED, "interrupted during takeoff")
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"takeoff to {alt:g} m not completed (height {self._height_m():.2f} m, "
-                               f"mode {self._custom_mode()})")  # fmt: skip
+                               f"takeoff to {alt:g} m not completed (height {self.height_m():.2f} m, "
+                               f"mode {self.custom_mode()})")  # fmt: skip
 
     def _settled(self) -> bool:
         """The takeoff is over: PX4 says so by its mode (AUTO.LOITER); in GUIDED,
@@ -646,12 +590,12 @@ class OffboardProcess:
 
     def _pre_offboard(self) -> None:
         self.phase = Phase.PRE_OFFBOARD
-        self._apply_state_rate()
+        self.apply_state_rate()
         assert self.state is not None
-        self.hold_setpoint = self._level_hover()
+        self.hold_setpoint = self.level_hover()
         if self.profile.setpoints_before_switch:
             t0 = self.state.t_s
-            self._wait(
+            self.wait(
                 lambda: (
                     self.state is not None and self.state.t_s >= t0 + self.cfg.pre_offboard_stream_s
                 ),
@@ -660,15 +604,15 @@ class OffboardProcess:
         if self.stop_requested:
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before offboard")
         self._vehicle_setup().hover_thrust()
-        self.hold_setpoint = self._level_hover()  # with the hover thrust just read
+        self.hold_setpoint = self.level_hover()  # with the hover thrust just read
         if self.profile.takeoff == "guided":
             # in the fly mode since before arming; the first setpoint takes over from its hold
-            if self._custom_mode() != self.profile.fly_mode:
+            if self.custom_mode() != self.profile.fly_mode:
                 raise MissionAbort(ExitCode.FLIGHT_FAILED,
                                    f"vehicle left {self.profile.fly_mode_name} after takeoff (mode "
-                                   f"{self._custom_mode()}): {self._last_text('mode changed')}")  # fmt: skip
+                                   f"{self.custom_mode()}): {self.last_text('mode changed')}")  # fmt: skip
             return
-        self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
+        self.switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
 
     def _fly(self) -> None:
         assert self.state is not None
@@ -684,17 +628,17 @@ class OffboardProcess:
         wall0 = self.clock()
         try:
             if self.cfg.lockstep:
-                self._fly_lockstep()
+                flight_loops.fly_lockstep(self)
             else:
                 # building the pilot (OSQP set-up: 0.2 s here, more on a loaded or small
                 # computer) took no telemetry in: what queued meanwhile is fresh, not a loss
                 for event in self.link.poll(0.0):
-                    self._on_event(event)
-                self._fly_realtime()
+                    self.on_event(event)
+                flight_loops.fly_realtime(self)
         finally:
             self.offboard_wall_s = self.clock() - wall0
 
-    def _step(self, state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
+    def step(self, state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
         assert self.pilot is not None and self.offboard_t0_s is not None
         local = VehicleState(state.t_s - self.offboard_t0_s, state.pos_m, state.vel_m_s,
                              state.q_wxyz, state.rates_rad_s)  # fmt: skip
@@ -727,313 +671,30 @@ class OffboardProcess:
                                f"{self.start_error_m:.2f} m by more than safety.max_tracking_error_m "
                                f"({self.cfg.max_tracking_error_m:g} m): offboard ended")  # fmt: skip
 
-    def _fly_lockstep(self) -> None:
-        end = self.cfg.duration_s
-        self._answer_switch_tick()
-        spin_skip = 0  # polls left without spinning: a wait that outlasted the spin (a
-        # loaded machine) turns it off for a while, it would only take CPU from the vehicle
-        while not self.stop_requested:
-            spin = self.cfg.lockstep_spin_s if spin_skip == 0 else 0.0
-            spin_skip = max(0, spin_skip - 1)
-            events = self.link.poll(0.05, spin_s=spin)
-            if self.link.spin_missed:
-                spin_skip = SPIN_BACKOFF_POLLS
-            for event in events:
-                self._on_event(event)
-                if isinstance(event, StateUpdate):
-                    self._step(event.state, event.time_boot_ms, self.state_wall_s)
-            assert self.offboard_t0_s is not None
-            if self.state is not None and self.state.t_s - self.offboard_t0_s >= end:
-                return
-            self._require_fly_mode()
-            # Lockstep: the vehicle waits for us, so only a dead link (or a starved
-            # machine) leaves us without telemetry; allow for the latter.
-            if self.clock() - self.state_wall_s > max(5.0, self.cfg.telemetry_loss_s):
-                self._link_lost()
-            if self.clock() - self.wall_start > self.cfg.wall_limit_s:
-                raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")
-
-    def _answer_switch_tick(self) -> None:
+    def answer_switch_tick(self) -> None:
         """Lockstep: the tick the sequence switched on waits for an answer, the law's first step."""
-        if self._unanswered_ms is not None and self.state is not None:
-            stamp, self._unanswered_ms = self._unanswered_ms, None
-            self._step_on_latest(stamp)
+        if self.unanswered_ms is not None and self.state is not None:
+            stamp, self.unanswered_ms = self.unanswered_ms, None
+            self.step_on_latest(stamp)
 
-    def _require_fly_mode(self) -> None:
+    def require_fly_mode(self) -> None:
         """In flight: the vehicle still in the mode the law flies it in (unknown: fine)."""
-        if self._custom_mode() not in (self.profile.fly_mode, None):
+        if self.custom_mode() not in (self.profile.fly_mode, None):
             raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"vehicle left {self.profile.fly_mode_name}: {self._last_text('mode changed')}")  # fmt: skip
+                               f"vehicle left {self.profile.fly_mode_name}: {self.last_text('mode changed')}")  # fmt: skip
 
-    def _fly_realtime(self) -> None:
-        """The real-time loop, locked to the state stream (asked for at the control rate):
-        a step follows each fresh sample at once, so a sample waits only for the step's own
-        work, not for a free-running clock's next tick (up to a whole period). Never two
-        steps on fresh samples closer than ``REALTIME_MIN_GAP`` periods; with no fresh
-        sample ``REALTIME_FALLBACK`` periods after the last step, a step on the latest one
-        (counted in ``steps_without_new_telemetry``), and the next fresh one is stepped on
-        at once. A step credit (one per period, a little more so that the loop re-locks to
-        the stream after a delay, at most ``REALTIME_CREDIT_MAX``) bounds the rate, so a
-        stream faster than the control rate or jittery samples never make the loop step
-        faster than ``rate_hz`` (the controller integrates one period per step). Telemetry
-        that came in during a step is taken in before the next. Deadline misses are the
-        control periods that pass without a step while the loop is never idle (busy in
-        steps, or woken late from a wait): steps of 1.5 periods miss one period in three,
-        a 50 ms stall at 100 Hz four; a slow or silent stream, which the loop waits for,
-        misses none (that is ``steps_without_new_telemetry``). Never sleeps inside a
-        step: only between them."""
-        period = 1.0 / self.cfg.rate_hz
-        last_step = self.clock() - REALTIME_FALLBACK * period  # the first step at once
-        credit, credited_at = REALTIME_CREDIT_MAX, last_step
-        last_stamp = -1
-        stale = False
-        steps = 0
-        busy_since, busy_steps = self.clock(), 0  # the stretch since the loop last waited
-        assert self.offboard_t0_s is not None
-        t0 = self.offboard_t0_s
-        while not self.stop_requested:
-            for event in self.link.poll(0.0):  # what came in during the step; never blocks
-                self._on_event(event)
-            now = self.clock()
-            fallback = last_step + REALTIME_FALLBACK * period
-            credit = min(
-                REALTIME_CREDIT_MAX,
-                credit + (1.0 + REALTIME_CREDIT_GAIN) * (now - credited_at) / period,
-            )
-            credited_at = now
-            fresh = self.state_stamp_ms != last_stamp
-            earliest = last_step + (0.0 if stale else REALTIME_MIN_GAP * period)
-            if fresh and now >= earliest and credit >= 1.0:
-                stale = False
-            elif now >= fallback and credit >= 1.0:
-                stale = not fresh
-            else:  # wait for what holds the step back (a sample, the gap, the credit, the fallback)
-                credit_at = now + (1.0 - credit) * period / (1.0 + REALTIME_CREDIT_GAIN)
-                wake = min(
-                    t for t in (fallback, credit_at, earliest if fresh else fallback) if t > now
-                )
-                for event in self.link.poll(wake - now):
-                    self._on_event(event)
-                busy_since, busy_steps = min(self.clock(), wake), 0  # ready at the wake at latest
-                continue
-            assert self.state is not None
-            if now - self.state_wall_s > self.cfg.telemetry_loss_s:
-                self._link_lost()
-                last_step, last_stamp, stale = self.clock() - REALTIME_FALLBACK * period, -1, False
-                credit, credited_at = REALTIME_CREDIT_MAX, self.clock()
-                busy_since, busy_steps = self.clock(), 0
-                continue
-            # this step is due at the start of the stretch's period number busy_steps
-            missed = int((now - busy_since) / period + 1e-6) - busy_steps
-            if missed > 0:
-                self.log.add_deadline_miss(self.state.t_s - t0, missed)
-                busy_steps += missed
-            busy_steps += 1
-            if stale:
-                self.log.setpoint_gaps += 1  # no new sample since the last step
-            last_stamp = self.state_stamp_ms
-            last_step = now
-            credit -= 1.0
-            self._step(self.state, self.state_stamp_ms, self.state_wall_s)
-            if self.state.t_s - t0 >= self.cfg.duration_s:
-                return
-            self._require_fly_mode()
-            steps += 1
-            if steps % int(self.cfg.rate_hz) == 0:
-                self.link.send_timesync()  # keeps the latency estimate current
-
-    def _link_lost(self) -> None:
-        """Telemetry went stale in flight: stop commanding at once (the vehicle's
-        offboard-loss failsafe holds, then lands). Returns when the flight resumes
-        (``resume_on_link`` and the link came back with the vehicle airborne); otherwise
-        raises LINK_LOST once the vehicle has disarmed or the wait ends."""
-        self._declare_link_loss()
-        wall_end = self.clock() + max(120.0, self.cfg.land_timeout_s)
-        while not self.stop_requested and self.clock() < wall_end:
-            for event in self.link.poll(0.05):
-                self._on_event(event)
-            if not self._telemetry_fresh():
-                continue
-            if not self._armed():
-                break  # the failsafe landed and disarmed the vehicle
-            if self.cfg.resume_on_link and self._height_m() > 1.0:
-                if self._resume():
-                    return
-                self._declare_link_loss()  # stale again while resuming
-        raise MissionAbort(
-            ExitCode.LINK_LOST, "telemetry lost in flight; the vehicle's failsafe took over"
-        )
-
-    def _declare_link_loss(self) -> None:
-        stale = self.clock() - self.state_wall_s
-        self.link_losses += 1
-        self.phase = Phase.LINK_LOST
-        self._unanswered_ms = None  # not commanding
-        self.say(
-            f"telemetry stale for {stale:.2f} s: stopped commanding, the vehicle's failsafe takes over"
-        )
-        if self.profile.link_loss_mode is not None:
-            # its setpoint timeout only levels the vehicle: ask once, unanswered, for a mode that lands
-            self.link.send_command_long(
-                ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(self.profile.link_loss_mode)
-            )
-
-    def _telemetry_fresh(self) -> bool:
+    def telemetry_fresh(self) -> bool:
         return self.clock() - self.state_wall_s < self.cfg.telemetry_loss_s
 
-    def _resume(self) -> bool:
-        """``resume_on_link``: True once the law flies the vehicle again, False when
-        telemetry goes stale again meanwhile. The law streams its setpoints from the start
-        (after a short outage the vehicle may still be in the fly mode, flying the last
-        one), but learns nothing from what the vehicle does until it is known to fly them.
-        A heartbeat sent since the link came back tells: in the fly mode, the law just goes
-        on; otherwise, as at the first switch, the stream runs ``pre_offboard_stream_s``
-        (PX4), the mode is asked for, its verdict watched, and the law restarts from the
-        state the failsafe left (``Pilot.resume``). A refusal or a stop meanwhile ends
-        the flight as a link loss: the failsafe flies the vehicle, the process watches."""
-        assert self.state is not None and self.pilot is not None
-        self.say("telemetry back: resuming the trajectory (resume_on_link)")
-        back_wall_s, back_t_s = self.clock(), self.state.t_s
-        self.pilot.resume(self.state)  # its own commands stopped with the link
-        self.pilot.set_observing(False)
-        self.start_error_m = None
-        self.phase = Phase.RESUME
-        heard = lambda: self.heartbeat_wall_s >= back_wall_s  # noqa: E731
-        self._wait(lambda: heard() or not self._telemetry_fresh(), RESUME_HEARTBEAT_WAIT_S)
-        if self.stop_requested:
-            self._end_resumption("interrupted while resuming after a link loss")
-        if not self._telemetry_fresh():
-            return False
-        name = self.profile.fly_mode_name
-        if heard() and self._custom_mode() == self.profile.fly_mode:
-            self.say(f"vehicle back in {name} (heartbeat): the law flies on")
-        else:
-            # Known to be elsewhere: what the law streamed meanwhile was not flown, so it
-            # restarts once switched. Not heard: PX4 most likely went back by itself when
-            # the stream resumed, and a restart would cut the thrust it is flying.
-            elsewhere = heard()
-            self.say(f"vehicle in custom mode {self._custom_mode()}: asking for {name} again" if elsewhere
-                     else f"no heartbeat since the link returned: asking for {name} again")  # fmt: skip
-            if self.profile.setpoints_before_switch:
-
-                def streamed() -> bool:
-                    return (
-                        self.state is not None
-                        and self.state.t_s >= back_t_s + self.cfg.pre_offboard_stream_s
-                    )
-
-                self._wait(lambda: streamed() or not self._telemetry_fresh(), 10.0)
-            if not self._telemetry_fresh():
-                return False
-            try:
-                self._switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
-            except MissionAbort as refusal:
-                self._end_resumption(
-                    f"{'interrupted' if self.stop_requested else refusal} after a link loss"
-                )
-            if elsewhere:
-                self.pilot.resume(self.state)
-        self.pilot.set_observing(True)
-        self.phase = Phase.OFFBOARD
-        self._answer_switch_tick()
-        return True
-
-    def _end_resumption(self, why: str) -> NoReturn:
-        self.phase = Phase.LINK_LOST  # not commanding: _finish watches the failsafe land
-        self._unanswered_ms = None
-        raise MissionAbort(ExitCode.LINK_LOST, f"{why}; the vehicle's failsafe flies it")
-
-    def _finish(self) -> None:
-        """Leave offboard cleanly: HOLD if airborne, LAND, wait for the disarm. After a
-        link loss it commands nothing: the failsafe is flying, only watch it land."""
-        self._say_stop_plan()
-        if not self._armed():
-            self.phase = Phase.DONE
-            return
-        if self.phase is Phase.LINK_LOST:
-            self._wait(
-                lambda: not self._armed(),
-                max(120.0, self.cfg.land_timeout_s),
-                self.cfg.land_timeout_s,
-            )
-            self.phase = Phase.DONE
-            return
-        height = self._height_or_none()
-        airborne = self._airborne()
-        if self.state is not None:
-            self.hold_setpoint = self._level_hover()
-        self.phase = Phase.HOLD
-        self._modes_seen = []
-        # Lockstep: command only on a tick not yet answered (the flight loop answered its
-        # last one; a command sent now could reach the vehicle before or after its next
-        # tick, depending on the wall clock: docs/lockstep.md)
-        self._wait(lambda: True, 5.0)
-        self._apply_state_rate()
-        done: list[str] = []
-        end_t_s = self._vehicle_time_s()
-        if airborne:
-            done.append(
-                f"{self.profile.hold_mode_name} ({result_name(self._set_mode(self.profile.hold_mode))})"
-            )
-            if not self.stop_requested:
-                t0 = self.state.t_s if self.state else 0.0
-                self._wait(
-                    lambda: self.state is not None and self.state.t_s >= t0 + self.cfg.hold_s, 30.0
-                )
-            if self.stop_requested and not self.cfg.land_on_stop:
-                self.say(f"{self._end_what(height, done)}; not landing (land_on_stop off)")
-                return
-        self.phase = Phase.LAND
-        self._land(airborne, done)
-        # A high vehicle needs longer: descent at the autopilot's ~0.7 m/s, with margin.
-        land_timeout = max(self.cfg.land_timeout_s, 30.0 + 2.0 * (height or 0.0) / 0.7)
-        disarmed = self._wait(lambda: not self._armed(), max(120.0, land_timeout), land_timeout)
-        self.phase = Phase.DONE
-        what = self._end_what(height, done)
-        seen = ", ".join(self.profile.mode_name(m) for m in self._modes_seen) or "no heartbeat"
-        took_s = self._vehicle_time_s() - end_t_s
-        if not disarmed:
-            now = (
-                f"{self._height_m():.2f} m"
-                if self.state is not None and self.ground_z_m is not None
-                else "unknown height"
-            )
-            raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"{what}; landing not confirmed: the vehicle ({seen}) still armed after "
-                               f"{took_s:.0f} s, at {now} in {self.profile.mode_name(self._custom_mode())}")  # fmt: skip
-        self.say(f"{what}; the vehicle ({seen}) landed and disarmed {took_s:.1f} s later")
-
-    def _height_or_none(self) -> float | None:
+    def height_or_none(self) -> float | None:
         known = self.state is not None and self.ground_z_m is not None
-        return self._height_m() if known else None
+        return self.height_m() if known else None
 
-    def _airborne(self) -> bool:
-        height = self._height_or_none()
+    def airborne(self) -> bool:
+        height = self.height_or_none()
         return self.landed_state not in (MAV_LANDED_STATE_ON_GROUND, None) or (
             height is not None and height > 0.3
         )
-
-    def _land(self, airborne: bool, done: list[str]) -> None:
-        """Ask for the landing; ``done`` gets what was asked and the answers. The
-        profile's land mode whatever the height (ArduCopter refuses a disarm in flight,
-        also just above the ground, and in GUIDED would fly the last setpoint on; LAND
-        disarms once landed); without one, NAV_LAND in the air, a disarm on the ground
-        and NAV_LAND if that is refused."""
-        if self.profile.land_mode is not None:
-            result = self._set_mode(self.profile.land_mode)
-            done.append(f"{self.profile.mode_name(self.profile.land_mode)} ({result_name(result)})")
-            return
-        nav_land = (0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-        if not airborne:
-            result = self._command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
-            done.append(f"disarm ({result_name(result)})")
-            if result == MAV_RESULT_ACCEPTED:
-                return
-        done.append(f"NAV_LAND ({result_name(self._command(ml.MAV_CMD_NAV_LAND, nav_land))})")
-
-    def _end_what(self, height_m: float | None, done: list[str]) -> str:
-        at = "unknown height" if height_m is None else f"{height_m:.2f} m"
-        return f"end of offboard at {at}: asked for {', then '.join(done)}"
 
     # -- figures ----------------------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""The real-time loop (``OffboardProcess._fly_realtime``) on a scripted clock and link:
+"""The real-time loop (``offboard.flight_loops.fly_realtime``) on a scripted clock and link:
 when it steps relative to the samples' arrivals, what it counts as a step without new
 telemetry and as a deadline miss."""
 
@@ -10,15 +10,10 @@ import numpy as np
 import pytest
 
 from mission.airframes import controller_model, load_airframe
+from offboard.flight_loops import fly_realtime
 from offboard.link import StateUpdate
-from offboard.process import (
-    REALTIME_CREDIT_GAIN,
-    REALTIME_CREDIT_MAX,
-    REALTIME_FALLBACK,
-    REALTIME_MIN_GAP,
-    OffboardConfig,
-    OffboardProcess,
-)
+from offboard.process import OffboardConfig, OffboardProcess
+from offboard.realtime_schedule import CREDIT_GAIN, CREDIT_MAX, FALLBACK, MIN_GAP
 from offboard.state import VehicleState
 from tests.helpers.scripted_clock import Clock
 
@@ -81,8 +76,8 @@ def fly(arrivals_s: list[float], steps: int, step_cost_s: dict[int, float] | Non
         if len(taken) >= steps:
             process.request_stop()
 
-    process._step = step  # type: ignore[method-assign]
-    process._fly_realtime()
+    process.step = step  # type: ignore[method-assign]
+    fly_realtime(process)
     return process, taken
 
 
@@ -92,7 +87,7 @@ def test_that_each_fresh_sample_is_stepped_on_as_it_arrives():
     # the first step is on the initial state at once, the second on the fallback just
     # before the first sample; then a step on every sample, within a period of its
     # arrival while the credit re-locks the loop, and as it arrives from then on
-    assert taken[1][0] == pytest.approx(REALTIME_FALLBACK * PERIOD_S)
+    assert taken[1][0] == pytest.approx(FALLBACK * PERIOD_S)
     on_samples = taken[2:]
     assert [stamp for _, stamp in on_samples] == [
         round(t * 1000) for t in arrivals[: len(on_samples)]
@@ -126,11 +121,9 @@ def test_that_a_faster_stream_is_stepped_on_at_most_once_per_min_gap():
     arrivals = [0.0025 * k for k in range(1, 400)]  # 400 Hz
     _, taken = fly(arrivals, steps=60)
     gaps = np.diff([t for t, _ in taken])
-    assert gaps.min() >= REALTIME_MIN_GAP * PERIOD_S - 1e-12
+    assert gaps.min() >= MIN_GAP * PERIOD_S - 1e-12
     assert np.median(gaps) == pytest.approx(PERIOD_S, rel=0.05)  # the control rate, not 133 Hz
-    assert (
-        len(taken) - 1 <= (1 + REALTIME_CREDIT_GAIN) * taken[-1][0] / PERIOD_S + REALTIME_CREDIT_MAX
-    )
+    assert len(taken) - 1 <= (1 + CREDIT_GAIN) * taken[-1][0] / PERIOD_S + CREDIT_MAX
 
 
 def test_that_jittery_samples_never_make_it_step_faster_than_the_rate():
@@ -138,7 +131,7 @@ def test_that_jittery_samples_never_make_it_step_faster_than_the_rate():
     arrivals = sorted(PERIOD_S * k + rng.uniform(-0.003, 0.003) for k in range(1, 300))
     _, taken = fly(arrivals, steps=250)
     times = np.array([t for t, _ in taken])
-    assert len(times) - 1 <= (1 + REALTIME_CREDIT_GAIN) * times[-1] / PERIOD_S + REALTIME_CREDIT_MAX
+    assert len(times) - 1 <= (1 + CREDIT_GAIN) * times[-1] / PERIOD_S + CREDIT_MAX
     assert np.count_nonzero(np.diff(times) < 0.25 * PERIOD_S) <= 2  # no back-to-back pairs
 
 
@@ -162,7 +155,7 @@ def test_that_without_samples_it_steps_on_the_newest_at_the_fallback_and_a_burst
     process, taken = fly(arrivals, steps=30)
     times = np.array([t for t, _ in taken])
     quiet = times[(times > 0.1 + 1e-9) & (times < 0.2 - 1e-9)]
-    assert np.diff(quiet) == pytest.approx(REALTIME_FALLBACK * PERIOD_S)
+    assert np.diff(quiet) == pytest.approx(FALLBACK * PERIOD_S)
     assert process.log.setpoint_gaps >= len(quiet)
     assert np.count_nonzero(np.isclose(times, 0.2)) == 1  # the burst: one step
     assert process.log.deadline_misses == 0  # the loop itself was never late
@@ -201,6 +194,6 @@ def test_that_waking_late_from_a_wait_counts_the_periods_overslept():
     arrivals = [PERIOD_S * k for k in range(1, 40)]
     process, taken = fly(arrivals, steps=30, freeze=(0.1005, 0.080))
     late = next(k for k in range(1, len(taken)) if taken[k][0] - taken[k - 1][0] > 0.05)
-    overslept = taken[late][0] - (taken[late - 1][0] + REALTIME_FALLBACK * PERIOD_S)
-    assert overslept == pytest.approx(0.080 - (REALTIME_FALLBACK - 1) * PERIOD_S, abs=1e-3)
+    overslept = taken[late][0] - (taken[late - 1][0] + FALLBACK * PERIOD_S)
+    assert overslept == pytest.approx(0.080 - (FALLBACK - 1) * PERIOD_S, abs=1e-3)
     assert process.log.deadline_misses == int(overslept / PERIOD_S)

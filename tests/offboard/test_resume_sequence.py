@@ -1,4 +1,4 @@
-"""Resuming after a link loss (``OffboardProcess._resume``, ``link.resume_on_link``) against
+"""Resuming after a link loss (``offboard.link_recovery.resume``, ``link.resume_on_link``) against
 a scripted PX4: the state stream, a 1 Hz heartbeat and its answers to DO_SET_MODE (PX4
 answers a refused OFFBOARD with ACCEPTED, then TEMPORARILY_REJECTED)."""
 
@@ -13,6 +13,7 @@ import pytest
 from mission.airframes import controller_model, load_airframe
 from offboard.autopilot import PX4, PX4_AUTO_LOITER, PX4_OFFBOARD
 from offboard.link import CommandAck, Event, Heartbeat, StateUpdate
+from offboard.link_recovery import resume
 from offboard.pilots import PilotStep
 from offboard.process import ExitCode, MissionAbort, OffboardConfig, OffboardProcess, Phase
 from offboard.setpoints import AttitudeSetpoint
@@ -156,7 +157,7 @@ def _process(
     process.heartbeat_wall_s = -5.0
     process.ground_z_m = 0.0
     for event in link.poll(0.0):
-        process._on_event(event)
+        process.on_event(event)
     process.pilot, process.offboard_t0_s = pilot, 0.0  # type: ignore[assignment]
     process.phase = Phase.LINK_LOST
     return process, link, pilot
@@ -165,7 +166,7 @@ def _process(
 def test_that_a_vehicle_still_in_offboard_is_flown_by_the_law_at_once_without_a_mode_request():
     # the outage was shorter than PX4's offboard-loss timeout: it still flies our last setpoint
     process, link, pilot = _process(PX4_OFFBOARD)
-    assert process._resume() is True
+    assert resume(process) is True
     assert link.mode_requests == []
     assert process.phase is Phase.OFFBOARD
     assert link.setpoints and link.setpoints[0] <= 0.011  # the law streams from the first sample
@@ -175,7 +176,7 @@ def test_that_a_vehicle_still_in_offboard_is_flown_by_the_law_at_once_without_a_
 
 def test_that_a_vehicle_in_its_failsafe_is_switched_back_after_a_stream_and_the_law_restarts():
     process, link, pilot = _process(PX4_AUTO_LOITER)
-    assert process._resume() is True
+    assert resume(process) is True
     [(asked_s, mode)] = link.mode_requests
     assert mode == PX4_OFFBOARD
     assert asked_s >= process.cfg.pre_offboard_stream_s  # PX4 wants a setpoint stream first
@@ -190,10 +191,10 @@ def test_that_a_refusal_after_an_accepted_is_not_hidden_by_the_heartbeat_from_be
     # and the last heartbeat heard, from before the outage, still shows OFFBOARD
     process, _, _ = _process(PX4_AUTO_LOITER, refuse=True, heartbeat_phase_s=3.0)
     with pytest.raises(MissionAbort) as refusal:
-        process._resume()
+        resume(process)
     assert refusal.value.code is ExitCode.LINK_LOST
     assert "TEMPORARILY_REJECTED" in str(refusal.value)
-    assert process.phase is Phase.LINK_LOST  # _finish only watches the failsafe land
+    assert process.phase is Phase.LINK_LOST  # flight_end.finish only watches the failsafe land
 
 
 def test_that_a_stop_while_resuming_leaves_the_vehicle_to_its_failsafe():
@@ -208,7 +209,7 @@ def test_that_a_stop_while_resuming_leaves_the_vehicle_to_its_failsafe():
 
     process._pump = pump_and_stop  # type: ignore[method-assign]
     with pytest.raises(MissionAbort) as stopped:
-        process._resume()
+        resume(process)
     assert stopped.value.code is ExitCode.LINK_LOST and "interrupted" in str(stopped.value)
     assert process.phase is Phase.LINK_LOST
     assert link.mode_requests == []  # no HOLD over the failsafe's landing
@@ -216,5 +217,5 @@ def test_that_a_stop_while_resuming_leaves_the_vehicle_to_its_failsafe():
 
 def test_that_telemetry_stale_again_while_resuming_is_a_new_loss():
     process, link, _ = _process(PX4_AUTO_LOITER, state_until_s=0.3)
-    assert process._resume() is False
+    assert resume(process) is False
     assert link.mode_requests == []
