@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -19,13 +19,13 @@ from mission.trajectories import Trajectory, TrajectorySpec, build_trajectory
 from offboard import frames
 from offboard.controller import ControllerParams
 from offboard.link import mavutil_address
+from offboard.setpoints import SetpointMode
 from sitl_plant.wind import ConstantWind, GustWind, NoWind, SumOfSinesWind, SumWind, WindModel
 
 MISSIONS_DIR = Path(__file__).parent / "missions"
 
 Vec3 = tuple[float, float, float]
 SineTerm = tuple[float, float, float]  # (amplitude m/s^2, angular frequency rad/s, phase rad)
-SetpointMode = Literal["attitude", "rates", "torque"]
 LINK_URL_FORMS = "udpin://, udp://, udpout://, tcp://host:port or serial:///dev/ttyX:baud"
 
 
@@ -198,7 +198,7 @@ class Mission:
     duration_s: float = 100.0
     wind: WindSpec = field(default_factory=WindSpec)
     controller: ControllerParams = field(default_factory=ControllerParams)
-    setpoint_mode: SetpointMode = "attitude"
+    setpoint_mode: SetpointMode = SetpointMode.ATTITUDE
     inner_loop: InnerLoopSpec = field(default_factory=InnerLoopSpec)
     # A file written by `flmpc identify` (relative to the mission file); overrides inner_loop.
     inner_loop_file: str | None = None

@@ -25,9 +25,9 @@ from mission.offboard_run import (
 from mission.schema import ConfigError
 from mission.trajectories import Waypoint
 from offboard.identification import PlanFit, StepPlan, StepTestPilot, fit_plan
-from offboard.process import ExitCode, OffboardProcess
+from offboard.process import ExitCode, FlightStart, OffboardProcess
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
-from offboard.state import VehicleState
+from offboard.setpoints import SetpointMode
 
 # The steps are flown open loop and the vehicle drifts by design (5 m by t = 11 s on the
 # SITL's sih-quadx): the tracking guard there only catches a vehicle flying off.
@@ -56,11 +56,12 @@ def identify(
     model = controller_model(load_airframe(airframe_name))
     mission = Mission(
         name="identify", trajectory=_hold_spec(), airframe=airframe_name, duration_s=plan.duration_s,
-        start=StartSpec(takeoff_altitude_m=takeoff_altitude_m), setpoint_mode="attitude",
+        start=StartSpec(takeoff_altitude_m=takeoff_altitude_m), setpoint_mode=SetpointMode.ATTITUDE,
         safety=SafetySpec(max_tracking_error_m=STEP_TEST_DRIFT_LIMIT_M),
     )  # fmt: skip
 
-    def make_pilot(start: VehicleState) -> StepTestPilot:
+    def make_pilot(flight: FlightStart) -> StepTestPilot:
+        start = flight.state
         _, _, yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))
         x, y, z = (float(v) for v in start.pos_m)
         hold = Waypoint(target_m=(x, y, z), yaw_rad=yaw, duration_s=plan.duration_s)

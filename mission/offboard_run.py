@@ -60,9 +60,16 @@ from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.nmpc import import_casadi
 from offboard.pilots import FlmpcPilot, Pilot, PositionTargetPilot
-from offboard.process import ExitCode, OffboardConfig, OffboardProcess, Progress
+from offboard.process import (
+    ExitCode,
+    FlightStart,
+    OffboardConfig,
+    OffboardProcess,
+    PilotFactory,
+    Progress,
+)
 from offboard.reference import HeldStart
-from offboard.setpoints import lead_time_s
+from offboard.setpoints import SetpointMode, lead_time_s
 from offboard.state import VehicleState
 from offboard.telemetry import StateEstimator
 from sitl_plant.lockstep import MAX_LOCKSTEP_SPIN_S
@@ -81,7 +88,7 @@ BASELINE = "px4-position"
 
 def _offboard_config(
     mission: Mission,
-    mode: str,
+    mode: SetpointMode,
     lockstep: bool,
     duration_s: float,
     quiet_streams: bool,
@@ -93,14 +100,14 @@ def _offboard_config(
     rate = mission.controller.rate_hz
     il = mission.inner_loop
     lead = lead_time_s(
-        mode,  # type: ignore[arg-type]
+        mode,
         1.0 / rate,
         il.attitude_time_constant_s,
         il.rate_time_constant_s,
         il.model_lag,
     )
     return OffboardConfig(
-        setpoint_mode=mode,  # type: ignore[arg-type]
+        setpoint_mode=mode,
         rate_hz=rate,
         duration_s=duration_s,
         takeoff_altitude_m=mission.start.takeoff_altitude_m,
@@ -130,7 +137,7 @@ def run_offboard(
     duration_s: float | None = None,
     say: Any = None,
     controller: str = "flmpc",
-    pilot_factory: Callable[[VehicleState], Pilot] | None = None,
+    pilot_factory: PilotFactory | None = None,
     signing: LinkSigning | None = None,
     signing_timestamp_file: Path | None = None,
     quiet_streams: bool | None = None,
@@ -166,7 +173,7 @@ def run_offboard(
         print(f"flmpc: {text}", file=sys.stderr, flush=True)
 
     say = say or say_on_stderr
-    mode = setpoint_mode or mission.setpoint_mode
+    mode = SetpointMode(setpoint_mode or mission.setpoint_mode)
     duration = mission.duration_s if duration_s is None else duration_s
     airframe = load_airframe(mission.airframe)
     model = controller_model(airframe)
@@ -178,7 +185,8 @@ def run_offboard(
         position_timeout_s, actuator_setpoints,
     )  # fmt: skip
 
-    def make_pilot(start: VehicleState) -> Pilot:
+    def make_pilot(flight: FlightStart) -> Pilot:
+        start = flight.state
         _, _, yaw = _yaw_of(start)
         trajectory = Relative(inner, tuple(float(x) for x in start.pos_m), yaw)  # type: ignore[arg-type]
         if controller == BASELINE:
@@ -186,18 +194,17 @@ def run_offboard(
         params = mission.controller
         # held at its start until the hover thrust is known well enough (FlmpcPilot); the
         # solver on a wall-clock budget only when the vehicle does not wait for us
-        # (process.cfg: lockstep is off with an autopilot that cannot, OffboardProcess._choose_profile)
         law: ObservedLaw
         if controller == NMPC:
             from offboard.nmpc_controller import NmpcController
 
-            law = NmpcController(model, params, HeldStart(trajectory), wall_clock=not process.cfg.lockstep,
+            law = NmpcController(model, params, HeldStart(trajectory), wall_clock=not flight.lockstep,
                                  lead_s=cfg.lead_s, planner=planner)  # fmt: skip
         else:
-            law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
-                                  wall_clock=not process.cfg.lockstep)  # fmt: skip
-        hover = HoverThrustEstimator(process.setup.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
-                                     model.drag_per_mass_1_s, process.setup.hover_thrust_start_std)  # fmt: skip
+            law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode.inner_loop,
+                                  wall_clock=not flight.lockstep)  # fmt: skip
+        hover = HoverThrustEstimator(flight.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
+                                     model.drag_per_mass_1_s, flight.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)
 
     planner = None
@@ -541,7 +548,7 @@ def run_with_sitl(
             mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
             counters_path=counters_path, sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
             vehicle_airframe=vehicle, seed=seed,
-            accept_actuator_setpoints=(setpoint_mode or mission.setpoint_mode) == "torque",
+            accept_actuator_setpoints=not SetpointMode(setpoint_mode or mission.setpoint_mode).inner_loop,
         )  # fmt: skip
         children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                          start_new_session=True))  # fmt: skip
@@ -589,7 +596,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
         "--setpoint-mode",
-        choices=("attitude", "rates", "torque"),
+        choices=[m.value for m in SetpointMode],
         help="what to send (default: the mission's)",
     )
     p.add_argument(

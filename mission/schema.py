@@ -8,6 +8,7 @@ through :func:`build`, so a bad file always fails the same way, before anything 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import types
 import typing
@@ -113,6 +114,11 @@ def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
             except ConfigError as exc:
                 errors.append(exc.expected)
         raise ConfigError(key, data, " or ".join(errors), source)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        values = [member.value for member in tp]
+        if data not in values:
+            raise ConfigError(key, data, "one of " + ", ".join(repr(v) for v in values), source)
+        return tp(data)
     if origin is typing.Literal:
         literals = typing.get_args(tp)
         if data not in literals:

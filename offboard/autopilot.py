@@ -13,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from offboard.setpoints import SetpointMode
+
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -55,7 +57,7 @@ class AutopilotProfile:
     request_odometry: bool  # ask for ODOMETRY first (else LOCAL_POSITION_NED + attitude)
     custom_mode_mask: int  # the bits of custom_mode that name the mode
     mode_encoding: ModeEncoding
-    setpoint_modes: tuple[str, ...]  # what the fly mode takes
+    setpoint_modes: tuple[SetpointMode, ...]  # what the fly mode takes
     # Why torque setpoints are not among them, for the refusal (PX4 1.14+ has no
     # SET_ACTUATOR_CONTROL_TARGET handler)
     no_torque_reason: str
@@ -117,7 +119,7 @@ PX4 = AutopilotProfile(
     mode_names=((PX4_OFFBOARD, "OFFBOARD"), (PX4_AUTO_LOITER, "AUTO.LOITER"), (PX4_AUTO_LAND, "AUTO.LAND"),
                 (PX4_AUTO_TAKEOFF, "AUTO.TAKEOFF")),
     takeoff="px4_auto", setpoints_before_switch=True, request_odometry=True,
-    custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=("attitude", "rates"),
+    custom_mode_mask=0xFFFF0000, mode_encoding="px4_main_sub", setpoint_modes=(SetpointMode.ATTITUDE, SetpointMode.RATES),
     no_torque_reason="PX4 1.14 and later take no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET has no "
     "handler, OFFBOARD is refused)", torque_when_asked=True, attitude_body_rates=False,
     thrust_option=None, hover_thrust_param="MPC_THR_HOVER", hover_learn_param=None,
@@ -137,7 +139,7 @@ ARDUPILOT = AutopilotProfile(
                 (COPTER_BRAKE, "BRAKE"), (COPTER_RTL, "RTL"), (COPTER_STABILIZE, "STABILIZE")),
     takeoff="guided", setpoints_before_switch=False, request_odometry=False,
     custom_mode_mask=0xFFFFFFFF, mode_encoding="number",
-    setpoint_modes=("attitude", "rates"),
+    setpoint_modes=(SetpointMode.ATTITUDE, SetpointMode.RATES),
     no_torque_reason="ArduCopter's GUIDED takes no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET)",
     torque_when_asked=False,
     attitude_body_rates=True,  # as sent before profiles had the field: not measured yet

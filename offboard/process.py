@@ -115,6 +115,10 @@ class OffboardConfig:
     # --accept-actuator-setpoints; no PX4 since 1.14): torque setpoints on the PX4 profile
     actuator_setpoints: bool = False
 
+    def __post_init__(self) -> None:
+        # from a CLI option or a test as its plain name
+        object.__setattr__(self, "setpoint_mode", SetpointMode(self.setpoint_mode))
+
 
 @dataclass(frozen=True)
 class Progress:
@@ -126,11 +130,23 @@ class Progress:
     steps: int  # offboard steps so far
 
 
-PilotFactory = Callable[[VehicleState], Pilot]
+@dataclass(frozen=True)
+class FlightStart:
+    """What is known when the offboard phase starts, for the pilot built then: all of it
+    decided before (lockstep may have been ruled out by the profile at connect; the hover
+    thrust comes from the vehicle's set-up)."""
+
+    state: VehicleState  # the start pose: the trajectory is relative to it
+    lockstep: bool
+    hover_thrust_start: float
+    hover_thrust_start_std: float
+
+
+PilotFactory = Callable[[FlightStart], Pilot]
 
 
 class OffboardProcess:
-    """Runs one offboard mission over ``link``. ``make_pilot(start_state)`` builds what
+    """Runs one offboard mission over ``link``. ``make_pilot(FlightStart)`` builds what
     flies the offboard phase once its start pose is known (the trajectory is relative to it)."""
 
     def __init__(
@@ -489,7 +505,7 @@ class OffboardProcess:
                 f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
             )
         mode = self.cfg.setpoint_mode
-        torque = mode == "torque"
+        torque = mode is SetpointMode.TORQUE
         if mode not in p.setpoint_modes and not (
             torque and p.torque_when_asked and self.cfg.actuator_setpoints
         ):
@@ -621,7 +637,8 @@ class OffboardProcess:
         _, _, yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))
         self.start_pose = (start.pos_m.copy(), yaw)
         self.offboard_t0_s = start.t_s
-        self.pilot = self.make_pilot(start)
+        self.pilot = self.make_pilot(FlightStart(start, self.cfg.lockstep, self.setup.hover_thrust_start,
+                                                 self.setup.hover_thrust_start_std))  # fmt: skip
         self.say(
             f"offboard at t = {start.t_s:.2f} s, start ENU {np.round(start.pos_m, 2)}, yaw {yaw:.3f} rad"
         )

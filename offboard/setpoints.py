@@ -24,10 +24,10 @@ Normalisation (one place, :func:`normalize_thrust` and :func:`normalize_torque`)
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,8 +39,34 @@ from offboard.rotations import quat_multiply, rotmat_to_quat
 from offboard.state import VehicleState
 
 Vec = NDArray[np.float64]
-SetpointMode = Literal["attitude", "rates", "torque"]
 _MAX_SUBSTEP_S = 0.005  # propagation substep: the rigid body is stiff only at high rates
+
+
+class SetpointMode(enum.StrEnum):
+    """What the law sends, decided once for a flight: which message, and whether the
+    autopilot's own attitude or rate loop sits between it and the motors (and so which
+    lag the setpoint leads)."""
+
+    ATTITUDE = "attitude"  # SET_ATTITUDE_TARGET: attitude, body rates, thrust
+    RATES = "rates"  # SET_ATTITUDE_TARGET, attitude ignored: body rates, thrust
+    TORQUE = "torque"  # SET_ACTUATOR_CONTROL_TARGET: normalised torque and thrust
+
+    @property
+    def message(self) -> str:
+        return (
+            "SET_ACTUATOR_CONTROL_TARGET" if self is SetpointMode.TORQUE else "SET_ATTITUDE_TARGET"
+        )
+
+    @property
+    def inner_loop(self) -> bool:
+        """An autopilot loop tracks the setpoint (attitude, rates); torque goes to the mixer."""
+        return self is not SetpointMode.TORQUE
+
+    def inner_loop_lag_s(self, attitude_lag_s: float, rate_lag_s: float) -> float:
+        """The time constant of the loop between the setpoint and the vehicle (0: none)."""
+        if self is SetpointMode.ATTITUDE:
+            return attitude_lag_s
+        return rate_lag_s if self is SetpointMode.RATES else 0.0
 
 
 @dataclass(frozen=True)
@@ -154,10 +180,9 @@ def lead_time_s(
     """How far ahead the setpoint is taken: one control period, plus the inner loop's
     time constant when the lag is modelled (a first-order loop reaches a target sent
     ``tau`` early about when the law wants it). Torque mode has no inner loop."""
-    if mode == "torque":
+    if not mode.inner_loop:
         return 0.0
-    lag = attitude_lag_s if mode == "attitude" else rate_lag_s
-    return period_s + (lag if model_lag else 0.0)
+    return period_s + (mode.inner_loop_lag_s(attitude_lag_s, rate_lag_s) if model_lag else 0.0)
 
 
 def make_setpoint(
@@ -172,7 +197,7 @@ def make_setpoint(
     (ENU/FLU), the model propagated ``lead_s`` ahead (see :func:`lead_time_s`), thrust
     normalised for a vehicle that hovers at ``hover_norm`` (default: the file's)."""
     thrust = normalize_thrust(output.thrust_n, model, hover_norm)
-    if mode == "torque":
+    if mode is SetpointMode.TORQUE:
         return TorqueSetpoint(
             torque_norm_frd=normalize_torque(output.torque_n_m, model), thrust_norm=thrust
         )
@@ -188,15 +213,11 @@ def make_setpoint(
     # inner loop's lag, which a link delay of 20 ms each way made unstable from a hover
     # (docs/controller-parameters.md).
     rates_frd = frames.flu_to_frd(w)
-    if mode == "rates":
+    if mode is SetpointMode.RATES:
         return RatesSetpoint(body_rates_frd=rates_frd, thrust_norm=thrust)
-    if mode == "attitude":
-        return AttitudeSetpoint(
-            q_ned_frd=frames.quat_enu_flu_to_ned_frd(q),
-            body_rates_frd=rates_frd,
-            thrust_norm=thrust,
-        )
-    raise ValueError(f"setpoint mode {mode!r}: expected attitude, rates or torque")
+    return AttitudeSetpoint(
+        q_ned_frd=frames.quat_enu_flu_to_ned_frd(q), body_rates_frd=rates_frd, thrust_norm=thrust
+    )
 
 
 def flat_attitude_ahead(
@@ -268,8 +289,8 @@ def hover_setpoint(
     yaw = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
     level = np.array([math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)])
     thrust = model.hover_thrust_normalized if hover_norm is None else hover_norm
-    if mode == "torque":
+    if mode is SetpointMode.TORQUE:
         return TorqueSetpoint(torque_norm_frd=np.zeros(3), thrust_norm=thrust)
-    if mode == "rates":
+    if mode is SetpointMode.RATES:
         return RatesSetpoint(body_rates_frd=np.zeros(3), thrust_norm=thrust)
     return AttitudeSetpoint(q_ned_frd=level, body_rates_frd=np.zeros(3), thrust_norm=thrust)

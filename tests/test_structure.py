@@ -1,6 +1,6 @@
 """The layout's rules, read from the source: the packages import each other without a
 cycle, the SITL vehicle shares no code with the controller or the missions, and on the
-offboard side one module speaks MAVLink (``offboard/link.py``)."""
+offboard side one package speaks MAVLink (``offboard/link/``)."""
 
 from __future__ import annotations
 
@@ -84,4 +84,4 @@ def test_that_on_the_offboard_side_only_the_link_imports_pymavlink() -> None:
         for path in (REPO / "offboard").rglob("*.py")
         if any(name.split(".")[0] == "pymavlink" for name in _top_level_imports(path))
     )
-    assert speaking == ["offboard.link"]
+    assert speaking and all(m.startswith("offboard.link.") for m in speaking), speaking

@@ -23,7 +23,7 @@ from offboard.autopilot import PX4
 from offboard.controller import ControllerParams, FLMPCController
 from offboard.pilots import FlmpcPilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
-from offboard.setpoints import AttitudeSetpoint, lead_time_s
+from offboard.setpoints import AttitudeSetpoint, SetpointMode, lead_time_s
 from sitl_plant.modes import MainMode, ModeFlag
 from sitl_plant.vehicle import Vehicle
 
@@ -81,7 +81,7 @@ def _helix_from_here(
     model = controller_model(load_airframe(mission.airframe))
     il = mission.inner_loop
     lead = lead_time_s(
-        "attitude",
+        SetpointMode.ATTITUDE,
         1.0 / params.rate_hz,
         il.attitude_time_constant_s,
         il.rate_time_constant_s,
@@ -91,7 +91,7 @@ def _helix_from_here(
     yaw = euler_zyx_from_rotmat(quat_to_rotmat(start.q_wxyz))[2]
     trajectory = Relative(build_trajectory(mission.trajectory, duration_s), tuple(start.pos_m), yaw)
     law = FLMPCController(model, params, trajectory, inner_loop=True)
-    return trajectory, FlmpcPilot(law, model, "attitude", lead)
+    return trajectory, FlmpcPilot(law, model, SetpointMode.ATTITUDE, lead)
 
 
 def fly(

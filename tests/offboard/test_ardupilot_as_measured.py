@@ -89,7 +89,7 @@ def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_pat
     # thrust well under hover: the vehicle sinks from 1.5 m, the guard trips at 1.3 m from
     # the start, 0.2 m above the ground, where ArduCopter refuses a disarm
     code, _, said, v, _ = _fly(tmp_path, guard_m=1.3, duration_s=10.0,
-                               pilot=lambda s: FixedAttitudePilot(s, 0.0, 0.7 * TRUE_HOVER, HOVER))  # fmt: skip
+                               pilot=lambda f: FixedAttitudePilot(f.state, 0.0, 0.7 * TRUE_HOVER, HOVER))  # fmt: skip
     assert code is ExitCode.FLIGHT_FAILED
     assert _lines(said, "tracking error")
     (end,) = _lines(said, "end of offboard at")
@@ -103,7 +103,7 @@ def test_that_a_guard_trip_near_the_ground_lands_and_disarms_and_says_so(tmp_pat
 
 def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_path):
     code, _, said, v, _ = _fly(tmp_path, guard_m=0.5, duration_s=10.0,
-                               pilot=lambda s: FixedAttitudePilot(s, math.radians(15.0), TRUE_HOVER, HOVER))  # fmt: skip
+                               pilot=lambda f: FixedAttitudePilot(f.state, math.radians(15.0), TRUE_HOVER, HOVER))  # fmt: skip
     assert code is ExitCode.FLIGHT_FAILED
     (end,) = _lines(said, "end of offboard at")
     assert float(end.split("end of offboard at ")[1].split(" m")[0]) > 1.0
@@ -117,7 +117,7 @@ def test_that_a_guard_trip_at_height_brakes_lands_and_disarms_and_says_so(tmp_pa
 def test_that_the_thrust_sent_undoes_the_angle_boost_when_it_is_on(tmp_path, boost):
     roll, thrust = math.radians(20.0), 0.4
     code, summary, said, v, _ = _fly(tmp_path, angle_boost=boost, duration_s=0.5,
-                               pilot=lambda s: FixedAttitudePilot(s, roll, thrust, HOVER))  # fmt: skip
+                               pilot=lambda f: FixedAttitudePilot(f.state, roll, thrust, HOVER))  # fmt: skip
     assert code is ExitCode.OK, said
     assert _lines(said, f"ATC_ANGLE_BOOST = {boost}")
     assert summary["angle_boost_compensated"] is bool(boost)

@@ -105,7 +105,8 @@ def _fly(
             ):
                 time.sleep(0.02)
             child.kill()
-        out, err = child.communicate(timeout=40)
+        # a hang guard: a real-time flight on a loaded machine takes long
+        out, err = child.communicate(timeout=180)
         if kill_in_flight_s is not None:
             killed_at = vehicle.now()
             while vehicle.armed and vehicle.now() < killed_at + 30.0:

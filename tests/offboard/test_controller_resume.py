@@ -7,6 +7,7 @@ import pytest
 from mission.trajectories import Helix
 from offboard.controller import ControllerParams, FLMPCController
 from offboard.model import VehicleModel
+from offboard.setpoints import SetpointMode
 from offboard.state import VehicleState
 
 MODEL = VehicleModel(2.0, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39), drag_per_mass_1_s=0.1)
@@ -65,7 +66,7 @@ def test_that_a_stale_sample_stepped_on_again_and_again_leaves_the_estimate_alon
     controller = FLMPCController(MODEL, ControllerParams(), Helix())
     assert controller.observer is not None
     controller.observer.reset(WIND)
-    pilot = FlmpcPilot(controller, MODEL, "attitude", lead_s=0.0)
+    pilot = FlmpcPilot(controller, MODEL, SetpointMode.ATTITUDE, lead_s=0.0)
     last = _state(1.0, (0.5, 0.0, 0.0))
     pilot.step(last, age_s=0.002)
     estimates = [pilot.step(last, age_s=0.002 + 0.01 * k).output.d_hat for k in range(1, 50)]  # type: ignore[union-attr]

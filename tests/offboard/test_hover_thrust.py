@@ -14,7 +14,7 @@ from mission.config import load_mission
 from offboard.controller import FLMPCController
 from offboard.hover_thrust import HoverThrustEstimator, HoverThrustParams, starting_hover
 from offboard.mpc import acceleration_bounds
-from offboard.setpoints import normalize_thrust
+from offboard.setpoints import SetpointMode, normalize_thrust
 
 G = 9.81
 
@@ -137,7 +137,7 @@ def test_that_the_pilot_learns_from_the_thrust_it_sent() -> None:
     model = controller_model(load_airframe("sih-quadx"))
     law = FLMPCController(model, mission.controller, mission.trajectory_for(), inner_loop=True)
     estimator = HoverThrustEstimator(0.4905, HoverThrustParams(), G, model.drag_per_mass_1_s)
-    pilot = FlmpcPilot(law, model, "attitude", 0.01, estimator)
+    pilot = FlmpcPilot(law, model, SetpointMode.ATTITUDE, 0.01, estimator)
     # a vehicle that hovers at 0.4 (lighter than the file): it climbs on what is sent
     v, z, hover = 0.0, 0.0, 0.4
     level = np.array([1.0, 0.0, 0.0, 0.0])

@@ -17,6 +17,7 @@ from offboard.rotations import quat_angle_between
 from offboard.setpoints import (
     AttitudeSetpoint,
     RatesSetpoint,
+    SetpointMode,
     TorqueSetpoint,
     hover_setpoint,
     lead_time_s,
@@ -58,7 +59,7 @@ def test_that_the_controller_at_hover_asks_for_the_level_attitude_with_ned_yaw(y
         Waypoint(target_m=(0.0, 0.0, 0.0), yaw_rad=yaw_enu, duration_s=10.0),
     )
     output = controller.update(_hover_state(yaw_enu))
-    sp = make_setpoint("attitude", output, _hover_state(yaw_enu), MODEL, 0.2)
+    sp = make_setpoint(SetpointMode.ATTITUDE, output, _hover_state(yaw_enu), MODEL, 0.2)
     assert isinstance(sp, AttitudeSetpoint)
     yaw_ned = frames.yaw_enu_to_ned(yaw_enu)
     level_ned = np.array([math.cos(yaw_ned / 2), 0.0, 0.0, math.sin(yaw_ned / 2)])
@@ -69,7 +70,7 @@ def test_that_the_controller_at_hover_asks_for_the_level_attitude_with_ned_yaw(y
 
 def test_that_hover_thrust_normalises_to_the_models_hover_fraction():
     out = _output(MODEL.hover_thrust_n, np.zeros(3))
-    for mode in ("attitude", "rates", "torque"):
+    for mode in SetpointMode:
         sp = make_setpoint(mode, out, _hover_state(), MODEL, PERIOD)
         assert sp.thrust_norm == pytest.approx(MODEL.hover_thrust_normalized, abs=1e-12)
 
@@ -79,12 +80,12 @@ def test_that_a_known_torque_gives_the_expected_propagated_rate():
     torque_flu = np.array([0.5, 0.0, 0.0])
     out = _output(MODEL.hover_thrust_n, torque_flu)
     lead = 0.2
-    sp = make_setpoint("rates", out, _hover_state(), MODEL, lead)
+    sp = make_setpoint(SetpointMode.RATES, out, _hover_state(), MODEL, lead)
     assert isinstance(sp, RatesSetpoint)
     assert_allclose(sp.body_rates_frd, [0.5 * lead / 1.25, 0.0, 0.0], atol=1e-12)
     # Pitch in FLU (+y, nose down) is pitch in FRD with the sign flipped (nose up +y).
     out = _output(MODEL.hover_thrust_n, np.array([0.0, 0.25, 0.0]))
-    sp = make_setpoint("rates", out, _hover_state(), MODEL, lead)
+    sp = make_setpoint(SetpointMode.RATES, out, _hover_state(), MODEL, lead)
     assert_allclose(sp.body_rates_frd, [0.0, -0.25 * lead / 1.25, 0.0], atol=1e-12)
 
 
@@ -110,14 +111,14 @@ def test_that_a_spinning_free_body_conserves_its_angular_momentum():
 
 def test_that_torque_is_normalised_per_axis_in_frd_and_clipped():
     sp = make_setpoint(
-        "torque", _output(20.0, np.array([1.0, 1.0, 1.0])), _hover_state(), MODEL, 0.0
+        SetpointMode.TORQUE, _output(20.0, np.array([1.0, 1.0, 1.0])), _hover_state(), MODEL, 0.0
     )
     assert isinstance(sp, TorqueSetpoint)
     assert_allclose(sp.torque_norm_frd, [0.5, -0.5, -1.0])
     assert_allclose(normalize_torque(np.array([-0.25, 0.0, 0.1]), MODEL), [-0.125, 0.0, -0.2])
 
 
-@pytest.mark.parametrize("mode", ["attitude", "rates"])
+@pytest.mark.parametrize("mode", [SetpointMode.ATTITUDE, SetpointMode.RATES])
 def test_that_the_thrust_sent_is_the_laws_for_the_coming_period_not_taken_ahead(mode):
     """The attitude is taken a lag ahead; the thrust, which the autopilot applies at once,
     is the step's mean over the period even while the thrust ramps."""
@@ -127,10 +128,10 @@ def test_that_the_thrust_sent_is_the_laws_for_the_coming_period_not_taken_ahead(
 
 
 def test_that_lead_time_adds_the_inner_loop_lag_only_when_modelled():
-    assert lead_time_s("attitude", 0.01, 0.19, 0.06, True) == pytest.approx(0.2)
-    assert lead_time_s("rates", 0.01, 0.19, 0.06, True) == pytest.approx(0.07)
-    assert lead_time_s("attitude", 0.01, 0.19, 0.06, False) == pytest.approx(0.01)
-    assert lead_time_s("torque", 0.01, 0.19, 0.06, True) == 0.0
+    assert lead_time_s(SetpointMode.ATTITUDE, 0.01, 0.19, 0.06, True) == pytest.approx(0.2)
+    assert lead_time_s(SetpointMode.RATES, 0.01, 0.19, 0.06, True) == pytest.approx(0.07)
+    assert lead_time_s(SetpointMode.ATTITUDE, 0.01, 0.19, 0.06, False) == pytest.approx(0.01)
+    assert lead_time_s(SetpointMode.TORQUE, 0.01, 0.19, 0.06, True) == 0.0
 
 
 def test_that_the_hover_setpoint_keeps_the_heading_and_levels():
@@ -139,9 +140,9 @@ def test_that_the_hover_setpoint_keeps_the_heading_and_levels():
         np.array([math.cos(0.1), math.sin(0.1), 0.0, 0.0])
     )  # some attitude; replace the heading below
     q = np.array([math.cos(yaw_ned / 2), 0.0, 0.0, math.sin(yaw_ned / 2)])
-    sp = hover_setpoint("attitude", q, MODEL)
+    sp = hover_setpoint(SetpointMode.ATTITUDE, q, MODEL)
     assert quat_angle_between(sp.q_ned_frd, q) < 1e-9
-    assert hover_setpoint("attitude", tilted, MODEL).thrust_norm == pytest.approx(0.4905)
+    assert hover_setpoint(SetpointMode.ATTITUDE, tilted, MODEL).thrust_norm == pytest.approx(0.4905)
 
 
 def test_that_the_flat_rates_are_the_derivative_of_the_flat_attitude() -> None:

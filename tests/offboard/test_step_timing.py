@@ -12,6 +12,7 @@ from offboard.controller import MAX_CATCH_UP_PERIODS, ControllerParams, FLMPCCon
 from offboard.model import VehicleModel
 from offboard.pilots import FlmpcPilot, PositionTargetPilot
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
+from offboard.setpoints import SetpointMode
 from offboard.state import VehicleState
 
 MODEL = VehicleModel(2.0, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39), drag_per_mass_1_s=0.1)
@@ -92,7 +93,7 @@ def test_that_a_delayed_sample_is_compared_with_the_reference_at_its_own_time(
     helix = Helix()
     law = FLMPCController(MODEL, PARAMS, helix)
     pilot = (
-        FlmpcPilot(law, MODEL, "attitude", 0.2)
+        FlmpcPilot(law, MODEL, SetpointMode.ATTITUDE, 0.2)
         if pilot_kind == "flmpc"
         else PositionTargetPilot(helix)
     )
