@@ -178,3 +178,24 @@ def profile_named(name: str) -> AutopilotProfile | None:
     if name not in PROFILES:
         raise ValueError(f"autopilot {name!r}: expected one of {', '.join(AUTOPILOT_CHOICES)}")
     return PROFILES[name]
+
+
+def setpoint_mode_refusal(
+    profile: AutopilotProfile, mode: SetpointMode, actuator_setpoints: bool
+) -> str | None:
+    """Why ``profile``'s fly mode cannot take ``mode`` (a line that says what to use), or
+    None. Torque goes to PX4 only as actuator setpoints the vehicle was told to accept."""
+    torque = mode is SetpointMode.TORQUE
+    if mode in profile.setpoint_modes or (
+        torque and profile.torque_when_asked and actuator_setpoints
+    ):
+        return None
+    why = (
+        profile.no_torque_reason
+        if torque
+        else f"{profile.name} {profile.fly_mode_name} takes no {mode} setpoints"
+    )
+    bundled = (" (the bundled SITL takes them: flmpc sitl --accept-actuator-setpoints with "
+               "flmpc offboard --actuator-setpoints; flmpc run does both)"
+               if torque and profile.torque_when_asked else "")  # fmt: skip
+    return f"{why}: use --setpoint-mode {' or '.join(profile.setpoint_modes)}{bundled}"

@@ -7,16 +7,13 @@ What differs between autopilots comes from an :class:`~offboard.autopilot.Autopi
 GUIDED before arming, NAV_TAKEOFF in GUIDED, the FL-MPC in GUIDED, BRAKE, LAND
 (``docs/ardupilot.md``).
 
-The link and the pilot factory are injected; the loop never sleeps inside a
-control step. Two timings:
-
-- lockstep: every ODOMETRY is answered by exactly one setpoint stamped with its
-  ``time_boot_ms`` (the vehicle waits for it, ``docs/lockstep.md``);
-- real time: a loop on the wall clock locked to the state stream (asked for at the
-  control rate): a step follows each fresh sample at once, or the newest one 1.25
-  periods after the last step when none came, never faster than the control rate (a
-  step credit); waiting happens only between steps, and a control period that passes
-  without a step while the loop is never idle is a deadline miss (counted, logged).
+The link and the pilot factory are injected; a control step (:meth:`OffboardProcess.step`)
+is the pipeline state -> pilot (law, setpoint) -> link, and never sleeps. The stages live
+beside this module: :mod:`offboard.takeoff` (arm, take off), :mod:`offboard.flight_loops`
+(lockstep: every state sample answered by exactly one setpoint stamped with its
+``time_boot_ms``, ``docs/lockstep.md``; real time: locked to the state stream by
+:mod:`offboard.realtime_schedule`), :mod:`offboard.link_recovery` (telemetry lost in
+flight) and :mod:`offboard.flight_end` (hold, land, disarm).
 
 Interrupts (SIGINT/SIGTERM, via :meth:`OffboardProcess.request_stop`) end the flight
 phase at once: HOLD if airborne, then LAND (unless ``land_on_stop`` is off); setpoints
@@ -30,16 +27,15 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard import flight_end, flight_loops, frames
-from offboard.autopilot import PX4, AutopilotProfile, profile_for
+from offboard import flight_end, flight_loops, frames, takeoff
+from offboard.autopilot import PX4, AutopilotProfile, profile_for, setpoint_mode_refusal
 from offboard.flight_log import FlightLog
-from offboard.hover_thrust import HoverThrustParams
 from offboard.link import (
     MAV_RESULT_ACCEPTED,
     CommandAck,
@@ -54,11 +50,12 @@ from offboard.link import (
     result_name,
 )
 from offboard.model import VehicleModel
+from offboard.offboard_config import OffboardConfig
 from offboard.outcome import ExitCode, MissionAbort
 from offboard.phase import Phase
 from offboard.pilots import Pilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
-from offboard.setpoints import SETPOINT_KINDS, Setpoint, SetpointMode, hover_setpoint
+from offboard.setpoints import SETPOINT_KINDS, Setpoint, hover_setpoint
 from offboard.state import VehicleState
 from offboard.vehicle_checks import unboosted
 from offboard.vehicle_setup import SetupFindings, VehicleSetup
@@ -69,55 +66,6 @@ MAV_LANDED_STATE_ON_GROUND = 1
 MAV_PARAM_TYPE_INT32 = 6
 HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
 POSITION_PROGRESS_S = 10.0  # wall: a line this often while waiting for the first position
-
-
-@dataclass(frozen=True)
-class OffboardConfig:
-    setpoint_mode: SetpointMode
-    rate_hz: float
-    duration_s: float
-    takeoff_altitude_m: float
-    lead_s: float  # setpoint lead (offboard.setpoints.lead_time_s)
-    lockstep: bool = True
-    heartbeat_timeout_s: float = 10.0  # wall
-    # wall; None: the autopilot profile's (PX4 10 s, ArduPilot 90 s: its EKF's GPS start)
-    position_timeout_s: float | None = None
-    command_timeout_s: float = 1.0  # wall, per try
-    command_retries: int = 3
-    arm_retries: int = 5
-    takeoff_timeout_s: float = 60.0  # vehicle time
-    takeoff_settled_m_s: float = 0.1  # a GUIDED takeoff is done below this speed (near the height)
-    pre_offboard_stream_s: float = 0.6  # vehicle time of hover setpoints before OFFBOARD
-    hold_s: float = 2.0  # vehicle time in HOLD after the trajectory
-    land_timeout_s: float = 60.0  # vehicle time until disarm
-    telemetry_loss_s: float = 0.5  # wall time without a valid state in flight: stop commanding
-    resume_on_link: bool = False  # after a link loss, fly on when telemetry returns
-    # Distance from the reference beyond the first step's plus this: end offboard (the
-    # vehicle's hold mode, then land, exit FLIGHT_FAILED), a law gone wrong is not flown on.
-    max_tracking_error_m: float = 5.0
-    wall_limit_s: float = 600.0  # whole mission, wall
-    land_on_stop: bool = True
-    # Turn off the vehicle's streams nothing here reads (only on a link of our own).
-    quiet_unused_streams: bool = False
-    # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every
-    # sample is a round trip the vehicle waits for; these phases need no 100 Hz.
-    idle_rate_hz: float = 2.0
-    # where the hover thrust of the hold setpoints and of the law's start comes from
-    hover_thrust: HoverThrustParams = field(default_factory=HoverThrustParams)
-    # Lockstep flight: wait for the next tick without sleeping this long (s) first; the
-    # vehicle's answer comes within it, and a process that is awake costs the sender no
-    # wake-up (on a VM ~60 us a datagram). 0: sleep at once (a shared, loaded machine).
-    lockstep_spin_s: float = 0.0
-    # Set the profile's thrust option bit on the vehicle (and read it back) instead of
-    # refusing (ArduPilot: GUID_OPTIONS bit 3).
-    set_thrust_option: bool = False
-    # The vehicle takes SET_ACTUATOR_CONTROL_TARGET (the bundled SITL run with
-    # --accept-actuator-setpoints; no PX4 since 1.14): torque setpoints on the PX4 profile
-    actuator_setpoints: bool = False
-
-    def __post_init__(self) -> None:
-        # from a CLI option or a test as its plain name
-        object.__setattr__(self, "setpoint_mode", SetpointMode(self.setpoint_mode))
 
 
 @dataclass(frozen=True)
@@ -415,8 +363,8 @@ class OffboardProcess:
         try:
             self._connect()
             self._vehicle_setup().before_arming()
-            self._arm()
-            self._takeoff()
+            takeoff.arm(self)
+            takeoff.take_off(self)
             self._pre_offboard()
             self._fly()
             code = ExitCode.INTERRUPTED if self.stop_requested else ExitCode.OK
@@ -504,21 +452,9 @@ class OffboardProcess:
             self.say(
                 f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
             )
-        mode = self.cfg.setpoint_mode
-        torque = mode is SetpointMode.TORQUE
-        if mode not in p.setpoint_modes and not (
-            torque and p.torque_when_asked and self.cfg.actuator_setpoints
-        ):
-            why = (
-                p.no_torque_reason
-                if torque
-                else f"{p.name} {p.fly_mode_name} takes no {mode} setpoints"
-            )
-            bundled = (" (the bundled SITL takes them: flmpc sitl --accept-actuator-setpoints with "
-                       "flmpc offboard --actuator-setpoints; flmpc run does both)"
-                       if torque and p.torque_when_asked else "")  # fmt: skip
-            raise MissionAbort(ExitCode.BAD_INPUT,
-                               f"{why}: use --setpoint-mode {' or '.join(p.setpoint_modes)}{bundled}")  # fmt: skip
+        refusal = setpoint_mode_refusal(p, self.cfg.setpoint_mode, self.cfg.actuator_setpoints)
+        if refusal is not None:
+            raise MissionAbort(ExitCode.BAD_INPUT, refusal)
 
     def _read_param(self, name: str, retries: int | None = None) -> float | None:
         return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s,
@@ -536,73 +472,6 @@ class OffboardProcess:
             on_event=self.on_event, set_thrust_option=self.cfg.set_thrust_option,
             command_timeout_s=self.cfg.command_timeout_s, command_retries=self.cfg.command_retries,
         )  # fmt: skip
-
-    def _arm(self) -> None:
-        self.phase = Phase.ARM
-        if self.profile.takeoff == "guided":
-            # never armed without a mode that flies it: GUIDED first (accepted disarmed)
-            self.switch_mode(self.profile.fly_mode, self.profile.fly_mode_name)
-        result = None
-        attempt = 0
-        first_try_s = self.vehicle_time_s()
-        while True:
-            if self.stop_requested:
-                flight_end.say_stop_plan(self)
-                raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before arming")
-            result = self.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
-            if result == MAV_RESULT_ACCEPTED:
-                self.wait(self.armed, 3.0)
-                if self.armed():
-                    return
-            # PX4 refuses arming for ~2 s after boot, ArduPilot for ~35 s: let vehicle
-            # time pass and retry.
-            retry_after_s = (self.state.t_s if self.state else 0.0) + 1.0
-            self.wait(lambda: self.vehicle_time_s() > retry_after_s, 3.0)  # noqa: B023
-            attempt += 1
-            tried_s = self.vehicle_time_s() - first_try_s
-            if attempt >= self.cfg.arm_retries and not tried_s < self.profile.arm_window_s:
-                break
-        message = f"arming denied ({result_name(result)}): {self.last_text('no reason given')}"
-        if self.profile.arm_window_s > 0:
-            message += (
-                f" ({attempt} tries over {tried_s:.0f} s of vehicle time; {self.profile.arm_hint})"
-            )
-        raise MissionAbort(ExitCode.ARM_DENIED, message)
-
-    def _takeoff(self) -> None:
-        self.phase = Phase.TAKEOFF
-        alt = self.cfg.takeoff_altitude_m
-        if self.profile.takeoff == "guided":
-            target = alt  # ArduCopter: param7 is the altitude above home
-        else:
-            target = math.nan  # PX4: AMSL, NaN for its default
-            if self.global_position is not None:
-                gp = self.global_position
-                target = gp.alt_amsl_m - gp.relative_alt_m + alt
-        result = self.command(
-            ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target)
-        )
-        if result != MAV_RESULT_ACCEPTED:
-            raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"takeoff refused ({result_name(result)}): {self.last_text('')}")  # fmt: skip
-        done_mode = self.profile.takeoff_done_mode
-        near = lambda: (self.custom_mode() == done_mode  # noqa: E731
-                        and abs(self.height_m() - alt) < max(0.5, 0.1 * alt) and self._settled())  # fmt: skip
-        if not self.wait(near, self.cfg.wall_limit_s, self.cfg.takeoff_timeout_s):
-            if self.stop_requested:
-                raise MissionAbort(ExitCode.INTERRUPTED, "interrupted during takeoff")
-            raise MissionAbort(ExitCode.FLIGHT_FAILED,
-                               f"takeoff to {alt:g} m not completed (height {self.height_m():.2f} m, "
-                               f"mode {self.custom_mode()})")  # fmt: skip
-
-    def _settled(self) -> bool:
-        """The takeoff is over: PX4 says so by its mode (AUTO.LOITER); in GUIDED,
-        ArduCopter's takeoff is still climbing (~1 m/s) within 0.5 m of the height, and a
-        law handed a climbing vehicle overshoots: its speed must have come down."""
-        if self.profile.takeoff != "guided":
-            return True
-        assert self.state is not None
-        return float(np.linalg.norm(self.state.vel_m_s)) < self.cfg.takeoff_settled_m_s
 
     def _pre_offboard(self) -> None:
         self.phase = Phase.PRE_OFFBOARD
