@@ -24,6 +24,7 @@ estimate (what its loops and telemetry used, ``sitl_plant.ekf2``) at the end:
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -72,6 +73,18 @@ def truth_log_columns(rotor_count: int, estimate: bool = False) -> tuple[str, ..
     return TRUTH_LOG_COLUMNS + rotors + STATUS_COLUMNS + extra
 
 
+@dataclass(frozen=True)
+class ArmedSpan:
+    """The rows of one arming in the file: bytes ``[start_byte, end_byte)`` (the rows
+    from the first armed one to the last; ``end_byte`` grows while the vehicle is
+    armed) and the simulated times of its first and last rows (s)."""
+
+    start_byte: int
+    end_byte: int
+    start_t_s: float
+    end_t_s: float
+
+
 def _fmt(value: float) -> str:
     # '%.9g' is exact enough for float32-level review and repr-stable across runs
     return f"{value:.9g}"
@@ -110,6 +123,10 @@ class TruthLogWriter:
         self._file: TextIO | None = self.path.open("w", encoding="ascii", newline="\n")
         self._rows: list[str] = [",".join(self.columns)]
         self._last_flush_t_s = -math.inf
+        self.header_bytes = len(self._rows[0]) + 1  # the header row and its newline
+        self._size_bytes = self.header_bytes  # written and buffered
+        self._spans: list[ArmedSpan] = []
+        self._armed = False
 
     def write(
         self,
@@ -163,10 +180,42 @@ class TruthLogWriter:
                     raise ValueError(f"expected {size} estimate values, got {len(values)}")
                 est.extend(values)
             fields.extend(map(_fmt, est))
-        self._rows.append(",".join(fields))
+        row = ",".join(fields)
+        self._rows.append(row)
+        self._track_arming(ints[0] == 1, float(t_s), len(row) + 1)
         if t_s - self._last_flush_t_s >= self.flush_period_s:
             self.flush()
             self._last_flush_t_s = t_s
+
+    def _track_arming(self, armed: bool, t_s: float, row_bytes: int) -> None:
+        if armed and not self._armed:
+            self._spans.append(ArmedSpan(self._size_bytes, self._size_bytes, t_s, t_s))
+        if armed:
+            span = self._spans[-1]
+            self._spans[-1] = ArmedSpan(
+                span.start_byte, self._size_bytes + row_bytes, span.start_t_s, t_s
+            )
+        self._armed = armed
+        self._size_bytes += row_bytes
+
+    @property
+    def armed_spans(self) -> tuple[ArmedSpan, ...]:
+        """One span per arming so far, oldest first (the last one still growing while
+        the vehicle is armed)."""
+        return tuple(self._spans)
+
+    @property
+    def armed(self) -> bool:
+        """Whether the last row was armed."""
+        return self._armed
+
+    def read_bytes(self, start_byte: int, end_byte: int) -> bytes:
+        """Bytes ``[start_byte, end_byte)`` of the file, buffered rows included (they are
+        flushed first). The header is bytes ``[0, header_bytes)``."""
+        self.flush()
+        with self.path.open("rb") as handle:
+            handle.seek(start_byte)
+            return handle.read(max(0, end_byte - start_byte))
 
     def flush(self) -> None:
         """Write the buffered rows to the file and flush it to the OS."""

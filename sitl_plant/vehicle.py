@@ -487,6 +487,11 @@ class Vehicle:
             return False
         return self._accept_setpoint(actuator_setpoint(self.t_s, torque_norm, thrust_norm))
 
+    @property
+    def truth_log(self) -> TruthLogWriter | None:
+        """The truth log being written (None without ``truth_log_path``)."""
+        return self._log
+
     # -- lifecycle --------------------------------------------------------------------
 
     def close(self) -> None:

@@ -16,6 +16,8 @@ from pymavlink.dialects.v20.common import MAVLink_message as Message
 from sitl_plant.lockstep import SPIN_BACKOFF_WAITS, GateEvent, LockstepGate
 from sitl_plant.mavlink.commands import Commands
 from sitl_plant.mavlink.config import API_RATES_HZ, GCS_RATES_HZ, SitlWireConfig, interval_us
+from sitl_plant.mavlink.ftp import Ftp
+from sitl_plant.mavlink.log_service import LogService
 from sitl_plant.mavlink.missions import Missions
 from sitl_plant.mavlink.parameters import Parameters
 from sitl_plant.mavlink.protocol import Address, WireEvent
@@ -24,6 +26,7 @@ from sitl_plant.mavlink.setpoints import Setpoints
 from sitl_plant.mavlink.signing import SignatureCheck, stderr_warning
 from sitl_plant.mavlink.telemetry import Telemetry
 from sitl_plant.mavlink.wire import Link, Stream, Wire
+from sitl_plant.onboard_files import OnboardFiles
 
 if TYPE_CHECKING:
     from sitl_plant.vehicle import Vehicle
@@ -69,7 +72,8 @@ class SitlServer:
         self._stop = False
         self._tick_cache: dict[int, Message] = {}
         self._spin_skip = 0  # waits left without spinning (_spin_for_answer)
-        self.telemetry = Telemetry(vehicle, self.system_id, self.t_us, int(time.time() * 1e6))
+        unix0_us = int(time.time() * 1e6)
+        self.telemetry = Telemetry(vehicle, self.system_id, self.t_us, unix0_us)
         self.gate = LockstepGate(
             timeout_s=self.config.lockstep_timeout_s, resend_s=self.config.lockstep_resend_s
         )
@@ -86,8 +90,12 @@ class SitlServer:
         self.telemetry.encoders[ml.MAVLINK_MSG_ID_MISSION_CURRENT] = (
             self.missions.msg_mission_current
         )
+        files = OnboardFiles(vehicle.truth_log, (unix0_us - self.t_us) * 1e-6)
+        self.ftp = Ftp(files, self.wire, lambda: self.t_us)
+        self.logs = LogService(files, self.wire)
         for handlers in (services, commands, setpoints, self.parameters, self.missions):
             self.wire.handlers.update(handlers.handlers)
+        self.wire.handlers.update(self.ftp.handlers | self.logs.handlers)
         self._configure_streams()
 
     def _check_step(self, vehicle: Vehicle) -> None:
@@ -281,6 +289,8 @@ class SitlServer:
         self.telemetry.at(self.t_us)
         self._flush_statustexts()
         self.missions.after_step()
+        self.ftp.after_step()
+        self.logs.after_step()
         home = self.telemetry.home()
         if home != self._home_sent:
             # a new home goes out at once (PX4 waits for its 0.5 Hz stream; MAVSDK's

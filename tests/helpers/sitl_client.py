@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import socket
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as ml
@@ -61,16 +62,17 @@ class Client:
 
 
 @contextlib.contextmanager
-def stepped_sitl(boot_s: float = 3.0) -> Iterator[Client]:
-    """A ``Client`` of a fresh sih-quadx SITL stepped ``boot_s`` (home set by 2 s)."""
+def stepped_sitl(boot_s: float = 3.0, truth_log: Path | None = None) -> Iterator[Client]:
+    """A ``Client`` of a fresh sih-quadx SITL stepped ``boot_s`` (home set by 2 s),
+    writing ``truth_log`` if given."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         config = SitlWireConfig(
             api_port=sock.getsockname()[1], gcs_enabled=False, api_local_port=0,
             lockstep=True, lockstep_period_s=0.01,
         )  # fmt: skip
-        vehicle = Vehicle(load_airframe("sih-quadx"))
-        with SitlServer(vehicle, config) as server:
+        vehicle = Vehicle(load_airframe("sih-quadx"), truth_log_path=truth_log)
+        with vehicle, SitlServer(vehicle, config) as server:
             client = Client(server, sock)
             client.ticks(boot_s)
             client.take("HEARTBEAT")
