@@ -14,26 +14,11 @@ import pytest
 from sitl_plant.mavlink.ftp import MAX_DATA, Err, Op, Packet, px4_crc32
 from sitl_plant.onboard_files import LOG_DIR
 from tests.helpers.sitl_client import Client, stepped_sitl
+from tests.helpers.truth_flights import truth_flights
 
 pytestmark = pytest.mark.integration
 
 SYS = 1
-
-
-def truth_flights(path: Path) -> list[bytes]:
-    """The truth log's header and the rows of each arming, cut from the file itself."""
-    lines = path.read_bytes().splitlines(keepends=True)
-    armed_col = lines[0].decode().rstrip("\n").split(",").index("armed")
-    flights: list[list[bytes]] = []
-    was_armed = False
-    for line in lines[1:]:
-        armed = line.decode().split(",")[armed_col] == "1"
-        if armed and not was_armed:
-            flights.append([])
-        if armed:
-            flights[-1].append(line)
-        was_armed = armed
-    return [lines[0] + b"".join(rows) for rows in flights]
 
 
 def arm(client: Client, on: bool) -> None:

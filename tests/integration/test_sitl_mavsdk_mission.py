@@ -67,10 +67,12 @@ async def first(
     return await first_within(stream, condition, sim_s, speed=SPEED)
 
 
-def start(start_sitl: Callable[..., SitlProcess]) -> tuple[SitlProcess, int]:
-    """A SITL at ``SPEED`` with a system id of its own (``tests/helpers/mavsdk_system``)."""
+def start(start_sitl: Callable[..., SitlProcess], *extra: str) -> tuple[SitlProcess, int]:
+    """A SITL at ``SPEED`` with a system id of its own (``tests/helpers/mavsdk_system``);
+    ``extra``: more ``flmpc sitl`` options."""
     instance = instance_for(free_udp_ports(1)[0])
-    return start_sitl("--speed", str(SPEED), "--instance", str(instance), wait_s=30.0), instance + 1
+    args = ("--speed", str(SPEED), "--instance", str(instance), *extra)
+    return start_sitl(*args, wait_s=30.0), instance + 1
 
 
 async def with_drone(
