@@ -18,6 +18,7 @@ from mission.schema import ConfigError
 from mission.sitl_launch import add_sitl_parser
 
 EXIT_BAD_INPUT = 2
+EXIT_NO_FIGURES = 3  # flmpc report without the plot extra: the table only
 
 
 def _sim_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -90,25 +91,46 @@ def run_sim_command(args: argparse.Namespace) -> int:
 
 def _report_parser(subparsers: argparse._SubParsersAction) -> None:
     report = subparsers.add_parser(
-        "report", help="print the table and draw the figures of a past run"
+        "report",
+        help="print the table and draw the figures of a past run",
+        description="Print the tracking table of a run directory (flmpc sim --out, flmpc "
+        "run, flmpc offboard) and, with the plot extra, write its figures there: tracking "
+        "error, attitude, thrust and torque against bounds, disturbance, timing, and the "
+        "paper's position and 3-D path (docs/report.md). Without matplotlib: the table, "
+        f"a line saying how to get figures, and exit code {EXIT_NO_FIGURES}.",
     )
     report.add_argument("run_dir", metavar="RUN_DIR", type=Path)
     report.add_argument("--json", action="store_true", help="print the summary as JSON")
+    report.add_argument(
+        "--against",
+        type=Path,
+        metavar="RUN_DIR",
+        help="another run overlaid on the position and 3-D figures (the paper's with and "
+        "without the disturbance observer)",
+    )
     report.set_defaults(handler=run_report_command)
 
 
 def run_report_command(args: argparse.Namespace) -> int:
+    from mission import report
     from mission.metrics import format_table
-    from mission.runs import draw_figures, read_run
 
-    series, summary = read_run(args.run_dir)
+    run, notes = report.read_run_dir(args.run_dir)
     if args.json:
-        print(summary_json(summary))
-    else:
-        print(format_table(summary, str(summary.get("mission", args.run_dir))))
-    drawn = draw_figures(args.run_dir, series)
-    if drawn:
-        print("figures: " + ", ".join(str(p) for p in drawn), file=sys.stderr)
+        print(summary_json(run.summary))
+    elif run.summary:
+        print(format_table(run.summary, run.name))
+    against = None if args.against is None else report.read_run_dir(args.against)[0]
+    for note in notes:
+        print(f"flmpc report: {note}", file=sys.stderr)
+    try:
+        drawn, skipped = report.draw_report(args.run_dir, run, against)
+    except report.PlotExtraMissing as exc:
+        print(f"flmpc report: no figures: {exc}", file=sys.stderr)
+        return EXIT_NO_FIGURES
+    for note in skipped:
+        print(f"flmpc report: {note}", file=sys.stderr)
+    print("figures: " + ", ".join(str(p) for p in drawn), file=sys.stderr)
     return 0
 
 

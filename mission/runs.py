@@ -152,74 +152,59 @@ def _json_default(value: Any) -> Any:
 
 def read_run(run_dir: Path) -> tuple[dict[str, Array], dict[str, Any]]:
     """The series and summary of a run directory; a missing or broken one raises ValueError."""
+    return read_series(run_dir), read_summary(run_dir)
+
+
+def read_summary(run_dir: Path) -> dict[str, Any]:
+    """``summary.json`` of a run directory; ValueError if missing or broken."""
     try:
         summary = json.loads((run_dir / SUMMARY_FILE).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{run_dir}: not a readable run directory ({exc})") from exc
+    if not isinstance(summary, dict):
+        raise ValueError(f"{run_dir}: {SUMMARY_FILE} is not an object")
+    return summary
+
+
+def read_series(run_dir: Path) -> dict[str, Array]:
+    """``timeseries.csv`` of a run directory as columns (``name[i]`` columns joined into
+    one (N, k) array); ValueError if missing, empty or not numbers."""
+    try:
         with (run_dir / SERIES_FILE).open(newline="", encoding="utf-8") as handle:
             rows = list(csv.reader(handle))
-    except (OSError, json.JSONDecodeError) as exc:
+    except OSError as exc:
         raise ValueError(f"{run_dir}: not a readable run directory ({exc})") from exc
     if not rows:
         raise ValueError(f"{run_dir}: {SERIES_FILE} is empty")
-    header, body = rows[0], np.array(rows[1:], dtype=float)
+    header, body = rows[0], np.array(rows[1:], dtype=float).reshape(len(rows) - 1, len(rows[0]))
     series: dict[str, Array] = {}
     for index, name in enumerate(header):
         base = name.split("[", 1)[0]
         series.setdefault(base, np.empty((body.shape[0], 0)))
         series[base] = np.hstack([series[base], body[:, index : index + 1]])
-    return {k: (v[:, 0] if v.shape[1] == 1 else v) for k, v in series.items()}, summary
+    return {k: (v[:, 0] if v.shape[1] == 1 else v) for k, v in series.items()}
 
 
 def draw_figures(run_dir: Path, series: dict[str, Array]) -> list[Path]:
-    """The paper's figures as PNG; nothing (an empty list) without matplotlib."""
+    """The paper's figures as PNG (each axis and the 3-D path against the reference, the
+    disturbance estimate where there is one); nothing (an empty list) without matplotlib.
+    ``flmpc report`` draws these and the rest (``mission.report``)."""
+    from mission import report
+
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+        plt = report.import_pyplot()
+    except report.PlotExtraMissing:
         return []
-    t, pos, ref = series["t_s"], series["pos_m"], series["ref_pos_m"]
+    run = report.Run(str(run_dir.name), series, {}, series.get("wind_m_s2"), None)
     written = []
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
-    for axis, label in enumerate("xyz"):
-        axes[axis].plot(t, ref[:, axis], "k--", label="reference")
-        axes[axis].plot(t, pos[:, axis], label="vehicle")
-        axes[axis].set_ylabel(f"{label} (m)")
-    axes[0].legend(loc="best")
-    axes[-1].set_xlabel("t (s)")
-    written.append(_save(fig, run_dir / "position.png"))
-    fig = plt.figure(figsize=(6, 6))
-    ax3 = fig.add_subplot(projection="3d")
-    ax3.plot(*ref.T, "k--", label="reference")
-    ax3.plot(*pos.T, label="vehicle")
-    ax3.set_xlabel("x (m)")
-    ax3.set_ylabel("y (m)")
-    ax3.set_zlabel("z (m)")
-    ax3.legend(loc="best")
-    written.append(_save(fig, run_dir / "path3d.png"))
-    if (
-        "d_hat_m_s2" in series
-        and "wind_m_s2" in series
-        and math.isfinite(float(np.sum(series["d_hat_m_s2"])))
+    for file, fig in (
+        ("position.png", report.position(plt, run, None)),
+        ("path3d.png", report.path3d(plt, run, None)),
+        ("disturbance.png", report.disturbance(plt, run)),
     ):
-        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
-        for axis, label in enumerate("xyz"):
-            axes[axis].plot(t, series["wind_m_s2"][:, axis], "k--", label="true")
-            axes[axis].plot(t, series["d_hat_m_s2"][:, axis], label="estimate")
-            axes[axis].set_ylabel(f"d_{label} (m/s^2)")
-        axes[0].legend(loc="best")
-        axes[-1].set_xlabel("t (s)")
-        written.append(_save(fig, run_dir / "disturbance.png"))
+        if not isinstance(fig, str):
+            written.append(report.save(plt, fig, run_dir / file))
     return written
-
-
-def _save(fig: Any, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path
 
 
 if __name__ == "__main__":

@@ -19,8 +19,10 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
 from mission.metrics import tracking_summary
 from offboard import frames
-from offboard.controller import FLMPCController, ObservedLaw
+from offboard.controller import ControlOutput, FLMPCController, ObservedLaw
+from offboard.model import VehicleModel
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+from offboard.setpoints import flat_attitude_ahead
 from offboard.state import VehicleState
 from sitl_plant.physics import Plant, PlantState
 
@@ -46,6 +48,17 @@ def vehicle_state_from_truth(t_s: float, truth: PlantState) -> VehicleState:
     )
 
 
+def attitude_of_law(output: ControlOutput, model: VehicleModel) -> tuple[float, float, float]:
+    """The attitude (ZYX Euler, rad, FLU -> ENU) the law's step stands for: its own plan's
+    (the NMPC's), else its linear state's by flatness; NaN for a fallback step. In
+    process there is no autopilot to send it to: it is what an attitude setpoint would
+    be with no lead."""
+    flat = output.attitude_ahead or flat_attitude_ahead(output, model, 0.0)
+    if flat is None:
+        return (math.nan, math.nan, math.nan)
+    return euler_zyx_from_rotmat(quat_to_rotmat(flat[0]))
+
+
 def run_sim(
     mission: Mission,
     *,
@@ -65,12 +78,13 @@ def run_sim(
     airframe = load_airframe(mission.airframe)
     trajectory = mission.trajectory_for(duration)
     law: ObservedLaw
+    model = controller_model(airframe)
     if controller == "nmpc":
         from offboard.nmpc_controller import NmpcController
 
-        law = NmpcController(controller_model(airframe), params, trajectory)
+        law = NmpcController(model, params, trajectory)
     else:
-        law = FLMPCController(controller_model(airframe), params, trajectory)
+        law = FLMPCController(model, params, trajectory)
     wind = wind_model_ned(mission.wind)
     # The paper's start: hovering at rest at the origin, heading along world x (east).
     plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)
@@ -83,7 +97,7 @@ def run_sim(
         for name, width in (
             ("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
             ("wind_m_s2", 3), ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1),
-            ("used_solver", 1), ("euler_rad", 3),
+            ("used_solver", 1), ("euler_rad", 3), ("att_sp_euler_rad", 3),
         )
     }  # fmt: skip
     start = time.perf_counter()
@@ -106,6 +120,7 @@ def run_sim(
         row["solve_time_s"][k] = output.solve_time_s
         row["used_solver"][k] = output.used_solver
         row["euler_rad"][k] = euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
+        row["att_sp_euler_rad"][k] = attitude_of_law(output, model)
         if k == steps - 1:
             break
         rotor_speeds = airframe.allocate(output.thrust_n, frames.flu_to_frd(output.torque_n_m))

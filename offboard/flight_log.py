@@ -1,5 +1,5 @@
 """The offboard phase's record: one row per control step (the state, the reference, the
-law's output, the setpoint's thrust, the step's latency) streamed to a temporary file,
+law's output, the setpoint's thrust and attitude, the step's latency) streamed to a temporary file,
 and the timing figures a summary reports (a latency histogram in fixed memory, the
 deadline misses)."""
 
@@ -12,8 +12,10 @@ from array import array
 import numpy as np
 from numpy.typing import NDArray
 
+from offboard import frames
 from offboard.pilots import PilotStep
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
+from offboard.setpoints import AttitudeSetpoint
 from offboard.state import VehicleState
 
 Array = NDArray[np.float64]
@@ -71,7 +73,7 @@ class FlightLog:
     COLUMNS = (("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
                ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1), ("used_solver", 1),
                ("euler_rad", 3), ("rates_rad_s", 3), ("latency_s", 1), ("thrust_norm", 1),
-               ("hover_thrust", 1))  # fmt: skip
+               ("hover_thrust", 1), ("att_sp_euler_rad", 3))  # fmt: skip
 
     def __init__(self) -> None:
         # Lives as long as the log; the OS removes it when it is closed or collected.
@@ -94,13 +96,21 @@ class FlightLog:
         out, ref = step.output, step.ref_pos_m
         thrust_norm = getattr(step.setpoint, "thrust_norm", math.nan)
         nan3, nan4 = (math.nan,) * 3, (math.nan,) * 4
+        sp = step.setpoint
+        # the attitude asked for, in the state's frames (ZYX Euler of FLU -> ENU); none
+        # for rate, torque and position setpoints
+        att_sp = (
+            euler_zyx_from_rotmat(quat_to_rotmat(frames.quat_ned_frd_to_enu_flu(sp.q_ned_frd)))
+            if isinstance(sp, AttitudeSetpoint)
+            else nan3
+        )
         values = [
             state.t_s, *state.pos_m.tolist(), *state.vel_m_s.tolist(), *ref.tolist(),
             *(nan3 if out is None else out.d_hat.tolist()), math.nan if out is None else out.thrust_n,
             *(nan3 if out is None else out.torque_n_m.tolist()), *(nan4 if out is None else out.V.tolist()),
             0.0 if out is None else out.solve_time_s, 0.0 if out is None else float(out.used_solver),
             *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)), *state.rates_rad_s.tolist(), latency_s,
-            thrust_norm, step.hover_thrust,
+            thrust_norm, step.hover_thrust, *att_sp,
         ]  # fmt: skip
         array("d", values).tofile(self._file)  # binary: formatting text cost more than the step
         self.steps += 1
