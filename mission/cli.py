@@ -116,10 +116,12 @@ def run_report_command(args: argparse.Namespace) -> int:
     from mission.metrics import format_table
 
     run, notes = report.read_run_dir(args.run_dir)
+    table, note = report.table_summary(run)
+    notes += [note] if note else []
     if args.json:
         print(summary_json(run.summary))
-    elif run.summary:
-        print(format_table(run.summary, run.name))
+    elif table is not None:
+        print(format_table(table, run.name))
     against = None if args.against is None else report.read_run_dir(args.against)[0]
     for note in notes:
         print(f"flmpc report: {note}", file=sys.stderr)

@@ -134,6 +134,25 @@ def _bounds(summary: dict[str, Any]) -> Bounds | None:
     return Bounds(model.thrust_min_n, model.thrust_max_n, model.torque_max_n_m)
 
 
+TABLE_KEYS = ("rmse_m", "rmse_after_10s_m", "final_error_m", "max_error_after_10s_m")
+
+
+def table_summary(run: Run) -> tuple[dict[str, Any] | None, str | None]:
+    """The summary the tracking table prints and a note when it is not the run's own: a
+    run stopped early wrote only part of its summary, whose figures are then computed
+    from the time series. None: no figures to print at all."""
+    gone = [key for key in TABLE_KEYS if key not in run.summary]
+    if not gone:
+        return run.summary, None
+    if missing(run.series, "t_s", "pos_m", "ref_pos_m"):
+        return None, "no tracking table: the summary lacks " + ", ".join(gone)
+    from mission.metrics import tracking_summary
+
+    s = run.series
+    computed = {**run.summary, **tracking_summary(s["t_s"], s["pos_m"], s["ref_pos_m"])}
+    return computed, "the summary lacks " + ", ".join(gone) + ": the table is the time series'"
+
+
 def missing(series: dict[str, Array], *names: str) -> list[str]:
     """The columns among ``names`` the series lacks or holds only NaN in."""
     return [n for n in names if n not in series or not np.isfinite(series[n]).any()]
