@@ -37,11 +37,14 @@ AXES = "xyz"
 
 @dataclass(frozen=True)
 class Bounds:
-    """The airframe's actuator range as the controller knows it (N, N m, body FLU)."""
+    """The airframe's actuator range as the controller knows it (N, N m, body FLU), and
+    the roll / pitch torque the MPC's plan may use (``torque_fraction_for_snap`` of it;
+    None when the run's mission file is not found)."""
 
     thrust_min_n: float
     thrust_max_n: float
     torque_max_n_m: tuple[float, float, float]
+    plan_torque_max_n_m: tuple[float, float] | None
 
 
 @dataclass(frozen=True)
@@ -131,7 +134,20 @@ def _bounds(summary: dict[str, Any]) -> Bounds | None:
         model = controller_model(load_airframe(airframe))
     except (OSError, ValueError):
         return None
-    return Bounds(model.thrust_min_n, model.thrust_max_n, model.torque_max_n_m)
+    tau = model.torque_max_n_m
+    return Bounds(model.thrust_min_n, model.thrust_max_n, tau, _plan_torque(summary, tau))
+
+
+def _plan_torque(
+    summary: dict[str, Any], torque_max_n_m: tuple[float, float, float]
+) -> tuple[float, float] | None:
+    from mission.config import load_mission
+
+    try:
+        fraction = load_mission(str(summary.get("mission"))).controller.mpc.torque_fraction_for_snap
+    except (OSError, ValueError):
+        return None
+    return fraction * torque_max_n_m[0], fraction * torque_max_n_m[1]
 
 
 TABLE_KEYS = ("rmse_m", "rmse_after_10s_m", "final_error_m", "max_error_after_10s_m")
@@ -269,11 +285,17 @@ def thrust_torque(plt: Any, run: Run) -> Any:
         if b is not None:
             for sign in (-1.0, 1.0):
                 ax.axhline(sign * b.torque_max_n_m[i], color="r", ls=":", lw=1.0)
+        if b is not None and b.plan_torque_max_n_m is not None and i < 2:
+            for sign in (-1.0, 1.0):  # what the plan may use: where its torque tops out
+                ax.axhline(sign * b.plan_torque_max_n_m[i], color="orange", ls="--", lw=0.8)
         ax.set_ylabel(f"tau_{label} (N m)")
     for ax in axes:
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("t (s)")
-    bounds = "bounds dotted" if b is not None else "airframe unknown: no bounds"
+    bounds = "airframe unknown: no bounds"
+    if b is not None:
+        bounds = "rotors' bounds dotted"
+        bounds += "" if b.plan_torque_max_n_m is None else ", the MPC plan's dashed"
     axes[0].set_title(f"{run.name}: thrust and torques ({bounds})")
     return fig
 

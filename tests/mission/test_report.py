@@ -37,7 +37,10 @@ def sim_series(steps: int = 200) -> dict[str, np.ndarray]:
 
 
 def write(run_dir: Path, series: dict[str, np.ndarray], **summary: object) -> Path:
-    runs.write_run(run_dir, series, {"mission": "circle", "airframe": "paper", **summary})
+    """A run directory as a run of the bundled mission no3 on the paper airframe leaves
+    it (the bounds come from the two files)."""
+    summary = {"mission": "no3", "airframe": "paper", **summary}
+    runs.write_run(run_dir, series, summary)
     return run_dir
 
 
@@ -62,7 +65,7 @@ def test_that_the_figures_have_the_axes_titles_and_lines_a_reader_expects(tmp_pa
     run, _ = report.read_run_dir(write(tmp_path, sim_series(), control_rate_hz=20.0))
     fig = report.tracking_error(plt, run)
     (ax,) = fig.axes
-    assert ax.get_yscale() == "log" and ax.get_title() == "circle: tracking error per axis"
+    assert ax.get_yscale() == "log" and ax.get_title() == "no3: tracking error per axis"
     assert [ln.get_label() for ln in ax.get_lines()] == ["|e_x|", "|e_y|", "|e_z|", "|e|"]
     expected = 0.01 * np.exp(-run.series["t_s"])  # the CSV keeps nine digits
     np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), expected, atol=1e-8)
@@ -71,8 +74,11 @@ def test_that_the_figures_have_the_axes_titles_and_lines_a_reader_expects(tmp_pa
         "roll (deg)", "pitch (deg)", "yaw (deg)",
     ]  # fmt: skip
     fig = report.thrust_torque(plt, run)
-    # the series and its two bounds on each of the four axes (axhline is a line)
-    assert lines(fig) == [3, 3, 3, 3]
+    # the series and its two bounds on each axis (axhline is a line), the plan's on roll, pitch
+    assert lines(fig) == [3, 5, 5, 3]
+    assert fig.axes[1].get_lines()[3].get_ydata()[0] == pytest.approx(
+        -0.25 * run.bounds.torque_max_n_m[0]
+    )  # the missions' torque_fraction_for_snap
     assert fig.axes[0].get_lines()[2].get_ydata()[0] == pytest.approx(run.bounds.thrust_max_n)
     assert fig.axes[1].get_lines()[1].get_ydata()[0] == pytest.approx(-run.bounds.torque_max_n_m[0])
     fig = report.disturbance(plt, run)
@@ -108,7 +114,7 @@ def test_that_an_offboard_run_says_what_it_lacks_in_its_titles(tmp_path):
     )
     assert report.disturbance(plt, run).axes[0].get_title().endswith("(true wind unknown)")
     fig = report.timing(plt, run)
-    assert fig.axes[0].get_title() == "circle: timing (realtime), 2 deadline misses"
+    assert fig.axes[0].get_title() == "no3: timing (realtime), 2 deadline misses"
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
     assert labels == ["MPC solve", "step latency", "control period", "deadline miss"]
     plt.close("all")
@@ -143,7 +149,7 @@ def test_that_missing_columns_are_notes_and_not_a_crash(tmp_path):
 
 
 def test_that_a_run_without_series_prints_its_table_and_says_so(tmp_path, capsys):
-    runs.write_summary(tmp_path, {"mission": "circle", "rmse_m": {"3d": 0.1}})
+    runs.write_summary(tmp_path, {"mission": "no3", "rmse_m": {"3d": 0.1}})
     assert main(["report", str(tmp_path)]) == 0
     out, err = capsys.readouterr()
     assert out == ""  # a summary cut short and no series: no table to print
@@ -165,7 +171,7 @@ def test_that_without_the_plot_extra_report_prints_the_table_and_how_to_get_figu
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib raises
     assert main(["report", str(tmp_path)]) == EXIT_NO_FIGURES
     out, err = capsys.readouterr()
-    assert out.startswith("circle\nRMSE (m)")  # the table, from the series
+    assert out.startswith("no3\nRMSE (m)")  # the table, from the series
     assert (
         err.splitlines()[-1]
         == "flmpc report: no figures: figures need matplotlib: pip install -e '.[plot]'"
