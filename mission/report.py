@@ -184,7 +184,7 @@ def draw_report(
     written: list[Path] = []
     notes: list[str] = []
     for file, draw in (
-        ("tracking_error.png", lambda: tracking_error(plt, run)),
+        ("tracking_error.png", lambda: tracking_error(plt, run, against)),
         ("attitude.png", lambda: attitude(plt, run)),
         ("thrust_torque.png", lambda: thrust_torque(plt, run)),
         ("disturbance.png", lambda: disturbance(plt, run)),
@@ -212,22 +212,25 @@ def _lacks(series: dict[str, Array], *names: str) -> str | None:
     return None if not gone else "no " + ", ".join(gone) + " in the time series"
 
 
-def tracking_error(plt: Any, run: Run) -> Any:
+def tracking_error(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
     lack = _lacks(s, "t_s", "pos_m", "ref_pos_m")
     if lack:
         return lack
     err = np.abs(s["pos_m"] - s["ref_pos_m"])
-    norm = np.linalg.norm(err, axis=1)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i, label in enumerate(AXES):
         ax.semilogy(s["t_s"], _positive(err[:, i]), label=f"|e_{label}|", lw=0.8)
-    ax.semilogy(s["t_s"], _positive(norm), "k", label="|e|", lw=1.2)
+    ax.semilogy(s["t_s"], _positive(np.linalg.norm(err, axis=1)), "k", label="|e|", lw=1.2)
+    if against is not None and not missing(against.series, "t_s", "pos_m", "ref_pos_m"):
+        o = against.series
+        other = np.linalg.norm(o["pos_m"] - o["ref_pos_m"], axis=1)
+        ax.semilogy(o["t_s"], _positive(other), color="grey", ls="--", label=f"|e|, {against.name}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("tracking error (m)")
     ax.set_title(f"{run.name}: tracking error per axis")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper right", ncol=4)
+    ax.legend(loc="upper right", ncol=3)
     return fig
 
 
@@ -377,7 +380,8 @@ def path3d(plt: Any, run: Run, against: Run | None) -> Any:
     ax.plot(*s["pos_m"].T, label=run.name, lw=1.6)
     if against is not None and not missing(against.series, "pos_m"):
         ax.plot(*against.series["pos_m"].T, label=against.name, lw=1.2)
-    ax.plot(*s["ref_pos_m"].T, "k--", label="reference", lw=0.9)
+    # its end marked: a set point (No.1, No.2) is a reference of one point
+    ax.plot(*s["ref_pos_m"].T, "k--", label="reference", lw=0.9, marker="x", markevery=[-1])
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")

@@ -87,6 +87,8 @@ def test_that_the_figures_have_the_axes_titles_and_lines_a_reader_expects(tmp_pa
     assert [ln.get_label() for ln in fig.axes[0].get_lines()] == ["MPC solve", "control period"]
     fig = report.position(plt, run, run)  # against itself: reference, run, other run
     assert lines(fig) == [3, 3, 3]
+    fig = report.tracking_error(plt, run, run)
+    assert fig.axes[0].get_lines()[-1].get_label() == "|e|, no3"
     fig = report.path3d(plt, run, None)
     assert fig.axes[0].get_zlabel() == "z (m)" and len(fig.axes[0].get_lines()) == 2
     plt.close("all")
