@@ -4,8 +4,8 @@ engineer reads, and the paper's.
 - ``tracking_error.png``: |position - reference| per axis and its norm against time, log
   scale;
 - ``attitude.png``: roll, pitch, yaw of the attitude setpoint against the vehicle's
-  (the setpoint sent in attitude mode; in ``flmpc sim`` the attitude the law's linear
-  state stands for, by flatness: there is no autopilot between);
+  (the setpoint sent in attitude mode; in ``flmpc sim``, with no autopilot between, the
+  attitude the reference asks for, by flatness);
 - ``thrust_torque.png``: the law's thrust and torques against the airframe's bounds;
 - ``disturbance.png``: the observer's estimate against the true wind (the simulation's,
   or the SITL's truth log for ``flmpc run``);
@@ -245,19 +245,24 @@ def attitude(plt: Any, run: Run) -> Any:
     lack = _lacks(s, "t_s", "euler_rad")
     if lack:
         return lack
-    has_sp = not missing(s, "att_sp_euler_rad")
+    # offboard: the setpoint sent; in process: the reference's attitude (no autopilot)
+    target = next((n for n in ("att_sp_euler_rad", "att_ref_euler_rad") if not missing(s, n)), None)
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     for i, label in enumerate(("roll", "pitch", "yaw")):
         ax = axes[i]
         ax.plot(s["t_s"], np.degrees(_unwrap(s["euler_rad"][:, i])), label="vehicle", lw=1.6)
-        if has_sp:  # on top, thin and dashed: where the two agree both stay visible
-            ax.plot(s["t_s"], np.degrees(_unwrap(s["att_sp_euler_rad"][:, i])), "k--",
-                    label="setpoint", lw=0.9)  # fmt: skip
+        if target is not None:  # on top, thin and dashed: where the two agree both show
+            name = "setpoint" if target == "att_sp_euler_rad" else "reference"
+            ax.plot(s["t_s"], np.degrees(_unwrap(s[target][:, i])), "k--", label=name, lw=0.9)
         ax.set_ylabel(f"{label} (deg)")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("t (s)")
-    note = "" if has_sp else " (no attitude setpoint in this run)"
+    note = {
+        "att_sp_euler_rad": " setpoint against the vehicle's",
+        "att_ref_euler_rad": " the reference asks for (flatness) against the vehicle's",
+        None: " (no attitude setpoint in this run)",
+    }[target]
     axes[0].set_title(f"{run.name}: attitude{note}")
     return fig
 

@@ -48,12 +48,12 @@ def vehicle_state_from_truth(t_s: float, truth: PlantState) -> VehicleState:
     )
 
 
-def attitude_of_law(output: ControlOutput, model: VehicleModel) -> tuple[float, float, float]:
-    """The attitude (ZYX Euler, rad, FLU -> ENU) the law's step stands for: its own plan's
-    (the NMPC's), else its linear state's by flatness; NaN for a fallback step. In
-    process there is no autopilot to send it to: it is what an attitude setpoint would
-    be with no lead."""
-    flat = output.attitude_ahead or flat_attitude_ahead(output, model, 0.0)
+def reference_attitude(output: ControlOutput, model: VehicleModel) -> tuple[float, float, float]:
+    """The attitude (ZYX Euler, rad, FLU -> ENU) the reference asks for at this step: its
+    acceleration with the estimated disturbance taken off (the law's ``reference_W``),
+    by flatness; NaN for a fallback step. In process no setpoint goes to an autopilot:
+    this is what the vehicle's attitude is compared with."""
+    flat = flat_attitude_ahead(replace(output, W=output.reference_W), model, 0.0)
     if flat is None:
         return (math.nan, math.nan, math.nan)
     return euler_zyx_from_rotmat(quat_to_rotmat(flat[0]))
@@ -97,7 +97,7 @@ def run_sim(
         for name, width in (
             ("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
             ("wind_m_s2", 3), ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1),
-            ("used_solver", 1), ("euler_rad", 3), ("att_sp_euler_rad", 3),
+            ("used_solver", 1), ("euler_rad", 3), ("att_ref_euler_rad", 3),
         )
     }  # fmt: skip
     start = time.perf_counter()
@@ -120,7 +120,7 @@ def run_sim(
         row["solve_time_s"][k] = output.solve_time_s
         row["used_solver"][k] = output.used_solver
         row["euler_rad"][k] = euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
-        row["att_sp_euler_rad"][k] = attitude_of_law(output, model)
+        row["att_ref_euler_rad"][k] = reference_attitude(output, model)
         if k == steps - 1:
             break
         rotor_speeds = airframe.allocate(output.thrust_n, frames.flu_to_frd(output.torque_n_m))

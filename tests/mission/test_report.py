@@ -32,7 +32,7 @@ def sim_series(steps: int = 200) -> dict[str, np.ndarray]:
         "d_hat_m_s2": np.tile([0.1, -0.05, 0.0], (steps, 1)) * (1 - np.exp(-t))[:, None],
         "wind_m_s2": np.tile([0.1, -0.05, 0.0], (steps, 1)), "thrust_n": 19.6 + 0 * t,
         "torque_n_m": 0.01 * euler, "V": np.zeros((steps, 4)), "solve_time_s": 1e-4 + 0 * t,
-        "used_solver": 1 + 0 * t, "euler_rad": euler, "att_sp_euler_rad": euler + 1e-3,
+        "used_solver": 1 + 0 * t, "euler_rad": euler, "att_ref_euler_rad": euler + 1e-3,
     }  # fmt: skip
 
 
@@ -70,6 +70,10 @@ def test_that_the_figures_have_the_axes_titles_and_lines_a_reader_expects(tmp_pa
     expected = 0.01 * np.exp(-run.series["t_s"])  # the CSV keeps nine digits
     np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), expected, atol=1e-8)
     fig = report.attitude(plt, run)
+    assert fig.axes[0].get_title() == (
+        "no3: attitude the reference asks for (flatness) against the vehicle's"
+    )
+    assert [ln.get_label() for ln in fig.axes[0].get_lines()] == ["vehicle", "reference"]
     assert lines(fig) == [2, 2, 2] and [a.get_ylabel() for a in fig.axes] == [
         "roll (deg)", "pitch (deg)", "yaw (deg)",
     ]  # fmt: skip
@@ -99,6 +103,7 @@ def offboard_series() -> dict[str, np.ndarray]:
     setpoints, so no attitude setpoint."""
     s = sim_series()
     del s["wind_m_s2"]
+    del s["att_ref_euler_rad"]
     s["att_sp_euler_rad"] = np.full_like(s["euler_rad"], np.nan)
     s["latency_s"] = 2e-3 + 0 * s["t_s"]
     return s
