@@ -22,6 +22,7 @@ so (``notes``). Everything is in the controller's frames: z-up world (ENU), FLU 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -175,28 +176,23 @@ def missing(series: dict[str, Array], *names: str) -> list[str]:
 
 
 def draw_report(
-    run_dir: Path, run: Run, against: Run | None = None
+    run_dir: Path, run: Run, against: Run | None = None, files: Sequence[str] | None = None
 ) -> tuple[list[Path], list[str]]:
-    """Every figure ``run`` has the columns for, as PNG in ``run_dir``; returns the files
-    written and one note per figure not drawn (what it lacked). Raises
-    ``PlotExtraMissing`` without matplotlib."""
+    """The figures ``files`` (default: all, ``FIGURES``) that ``run`` has the columns
+    for, as PNG in ``run_dir``; returns the files written and one note per figure not
+    drawn (what it lacked). Raises ``PlotExtraMissing`` without matplotlib."""
     plt = import_pyplot()
     written: list[Path] = []
     notes: list[str] = []
-    for file, draw in (
-        ("tracking_error.png", lambda: tracking_error(plt, run, against)),
-        ("attitude.png", lambda: attitude(plt, run)),
-        ("thrust_torque.png", lambda: thrust_torque(plt, run)),
-        ("disturbance.png", lambda: disturbance(plt, run)),
-        ("timing.png", lambda: timing(plt, run)),
-        ("position.png", lambda: position(plt, run, against)),
-        ("path3d.png", lambda: path3d(plt, run, against)),
-    ):
-        fig = draw()
-        if isinstance(fig, str):
-            notes.append(f"{file}: not drawn: {fig}")
+    for figure in FIGURES:
+        if files is not None and figure.file not in files:
+            continue
+        gone = missing(run.series, *figure.needs)
+        if gone:
+            lack = "no " + ", ".join(gone) + " in the time series" + figure.when_missing
+            notes.append(f"{figure.file}: not drawn: {lack}")
         else:
-            written.append(save(plt, fig, run_dir / file))
+            written.append(save(plt, figure.draw(plt, run, against), run_dir / figure.file))
     return written, notes
 
 
@@ -207,16 +203,8 @@ def save(plt: Any, fig: Any, path: Path) -> Path:
     return path
 
 
-def _lacks(series: dict[str, Array], *names: str) -> str | None:
-    gone = missing(series, *names)
-    return None if not gone else "no " + ", ".join(gone) + " in the time series"
-
-
 def tracking_error(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "t_s", "pos_m", "ref_pos_m")
-    if lack:
-        return lack
     err = np.abs(s["pos_m"] - s["ref_pos_m"])
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for i, label in enumerate(AXES):
@@ -240,11 +228,8 @@ def _positive(values: Array) -> Array:
     return np.where(values > 0.0, values, np.nan)
 
 
-def attitude(plt: Any, run: Run) -> Any:
+def attitude(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "t_s", "euler_rad")
-    if lack:
-        return lack
     # offboard: the setpoint sent; in process: the reference's attitude (no autopilot)
     target = next((n for n in ("att_sp_euler_rad", "att_ref_euler_rad") if not missing(s, n)), None)
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
@@ -275,11 +260,8 @@ def _unwrap(angle_rad: Array) -> Array:
     return out
 
 
-def thrust_torque(plt: Any, run: Run) -> Any:
+def thrust_torque(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "t_s", "thrust_n", "torque_n_m")
-    if lack:
-        return lack
     t, b = s["t_s"], run.bounds
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8))
     axes[0].plot(t, s["thrust_n"], lw=1.0, label="thrust")
@@ -308,11 +290,8 @@ def thrust_torque(plt: Any, run: Run) -> Any:
     return fig
 
 
-def disturbance(plt: Any, run: Run) -> Any:
+def disturbance(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "t_s", "d_hat_m_s2")
-    if lack:
-        return lack + " (the observer was off)"
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     for i, label in enumerate(AXES):
         axes[i].plot(s["t_s"], s["d_hat_m_s2"][:, i], label="estimate", lw=1.6)
@@ -327,11 +306,8 @@ def disturbance(plt: Any, run: Run) -> Any:
     return fig
 
 
-def timing(plt: Any, run: Run) -> Any:
+def timing(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "t_s", "solve_time_s")
-    if lack:
-        return lack
     t = s["t_s"]
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ax.semilogy(t, np.maximum(s["solve_time_s"] * 1e3, 1e-3), lw=0.8, label="MPC solve")
@@ -355,11 +331,8 @@ def timing(plt: Any, run: Run) -> Any:
     return fig
 
 
-def position(plt: Any, run: Run, against: Run | None) -> Any:
+def position(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "t_s", "pos_m", "ref_pos_m")
-    if lack:
-        return lack
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     for i, label in enumerate(AXES):
         axes[i].plot(s["t_s"], s["pos_m"][:, i], label=run.name, lw=1.6)
@@ -375,11 +348,8 @@ def position(plt: Any, run: Run, against: Run | None) -> Any:
     return fig
 
 
-def path3d(plt: Any, run: Run, against: Run | None) -> Any:
+def path3d(plt: Any, run: Run, against: Run | None = None) -> Any:
     s = run.series
-    lack = _lacks(s, "pos_m", "ref_pos_m")
-    if lack:
-        return lack
     fig = plt.figure(figsize=(7, 6.5))
     ax = fig.add_subplot(projection="3d")
     ax.plot(*s["pos_m"].T, label=run.name, lw=1.6)
@@ -406,3 +376,26 @@ def _equal_xy(ax: Any, s: dict[str, Array]) -> None:
     half = max(float(np.max(xy.max(axis=0) - xy.min(axis=0))) / 2, 0.5)
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
+
+
+@dataclass(frozen=True)
+class Figure:
+    """A figure of the report: its file, the columns it needs, how it is drawn, and what
+    a missing column means (said in the note)."""
+
+    file: str
+    needs: tuple[str, ...]
+    draw: Callable[[Any, Run, Run | None], Any]
+    when_missing: str = ""
+
+
+FIGURES = (
+    Figure("tracking_error.png", ("t_s", "pos_m", "ref_pos_m"), tracking_error),
+    Figure("attitude.png", ("t_s", "euler_rad"), attitude),
+    Figure("thrust_torque.png", ("t_s", "thrust_n", "torque_n_m"), thrust_torque),
+    Figure("disturbance.png", ("t_s", "d_hat_m_s2"), disturbance, " (the observer was off)"),
+    Figure("timing.png", ("t_s", "solve_time_s"), timing),
+    Figure("position.png", ("t_s", "pos_m", "ref_pos_m"), position),
+    Figure("path3d.png", ("pos_m", "ref_pos_m"), path3d),
+)
+PAPER_FIGURES = ("position.png", "path3d.png", "disturbance.png")  # drawn when a run ends

@@ -191,20 +191,11 @@ def draw_figures(run_dir: Path, series: dict[str, Array]) -> list[Path]:
     ``flmpc report`` draws these and the rest (``mission.report``)."""
     from mission import report
 
+    run = report.Run(run_dir.name, series, {}, series.get("wind_m_s2"), None)
     try:
-        plt = report.import_pyplot()
+        return report.draw_report(run_dir, run, files=report.PAPER_FIGURES)[0]
     except report.PlotExtraMissing:
         return []
-    run = report.Run(str(run_dir.name), series, {}, series.get("wind_m_s2"), None)
-    written = []
-    for file, fig in (
-        ("position.png", report.position(plt, run, None)),
-        ("path3d.png", report.path3d(plt, run, None)),
-        ("disturbance.png", report.disturbance(plt, run)),
-    ):
-        if not isinstance(fig, str):
-            written.append(report.save(plt, fig, run_dir / file))
-    return written
 
 
 if __name__ == "__main__":
