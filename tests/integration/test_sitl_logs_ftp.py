@@ -260,3 +260,15 @@ def test_that_a_vehicle_without_truth_log_lists_no_log(tmp_path):
     with stepped_sitl() as client:
         (empty,) = entries(client)
         assert empty.num_logs == 0
+
+
+def test_that_a_session_idle_for_10_s_is_closed(flown):
+    client, _ = flown
+    path = log_paths(client, 900)[0].encode()
+    assert ftp(client, 910, Op.OPEN_FILE_RO, path).opcode == Op.ACK
+    client.ticks(9.0)
+    assert ftp(client, 912, Op.READ_FILE, size=10).opcode == Op.ACK  # activity: 10 s again
+    client.ticks(10.5)
+    assert nak(ftp(client, 914, Op.READ_FILE, size=10)) == Err.INVALID_SESSION
+    assert ftp(client, 916, Op.OPEN_FILE_RO, path).opcode == Op.ACK  # free for a new one
+    ftp(client, 918, Op.TERMINATE_SESSION)
