@@ -8,9 +8,13 @@ State ``x = [p (3), v (3), q_wxyz (4), w (3)]`` (z-up world, body FLU), input
 
 the model the FL-MPC linearises (same airframe, drag ``c`` and disturbance estimate
 ``d``, held over the horizon). Decision vector, node by node:
-``z = [x_0, u_0, x_1, u_1, ..., x_N]``. Constraints: ``x_0`` is the measured state, each
-interval's RK4 end meets the next node, the body z axis within the tilt bound at nodes
-1..N; bounds on ``U1`` and ``tau``. The cost is a sum of squares ``|r(z)|^2 / 2``:
+``z = [s_0, u_0, s_1, u_1, ..., s_N]``, ``s_k = [x_k, T_k]`` with ``T_k`` the thrust of
+the interval that ends at node ``k`` (``T_0`` that of the first): the cost of a node then
+depends on that node's variables only, the block structure a Riccati-based QP solver
+(HPIPM) needs. Constraints, stage by stage (``[gap_0, path_0, gap_1, path_1, ...,
+path_N]``, the order HPIPM reads): ``x_0`` is the measured state and ``T_0 = U1_0``; each
+interval's RK4 end meets the next node, ``T_{k+1} = U1_k``; the body z axis within the
+tilt bound at nodes 1..N; bounds on ``U1`` and ``tau``. The cost is a sum of squares ``|r(z)|^2 / 2``:
 position, velocity, the nominal acceleration ``(U1/m) R e3 - g e3`` and jerk
 ``(U1/m) R [w]x e3`` (the FL-MPC's chain states, with its weights), yaw (``sin`` of its
 error, through the heading of the body x axis), yaw rate and roll/pitch rates against the
@@ -39,6 +43,7 @@ from offboard.validation import InvalidValue
 Vec = NDArray[np.float64]
 
 NX, NU = 13, 4
+NS = NX + 1  # a node: the rigid body's state and the thrust of the interval ending there
 # per node: position (3), velocity (3), nominal acceleration (3), jerk (3), yaw, yaw rate,
 # thrust (N)
 REF_WIDTH = 15
@@ -129,7 +134,7 @@ class RigidBodyOcp:
         self.ca, self.model, self.problem = ca, model, problem
         n, dt = problem.horizon_steps, problem.sample_time_s
         self.n = n
-        self.n_z = (n + 1) * NX + n * NU
+        self.n_z = (n + 1) * NS + n * NU
         w = problem.weights
         self.function_options: dict[str, Any] = (
             {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
@@ -146,17 +151,32 @@ class RigidBodyOcp:
         par = ca.SX.sym("par", NX + 3 + REF_WIDTH * (n + 1))
         x0, dist = par[:NX], par[NX : NX + 3]
         ref = ca.reshape(par[NX + 3 :], REF_WIDTH, n + 1)
-        xs = [z[k * (NX + NU) : k * (NX + NU) + NX] for k in range(n + 1)]
-        us = [z[k * (NX + NU) + NX : (k + 1) * (NX + NU)] for k in range(n)]
+        xs = [z[k * (NS + NU) : k * (NS + NU) + NS] for k in range(n + 1)]
+        us = [z[k * (NS + NU) + NS : (k + 1) * (NS + NU)] for k in range(n)]
         interval = _rk4(ca, x, u, d, dt, problem.rk4_steps, model)
         step = ca.Function("interval", [x, u, d], [interval])
         cos_tilt = math.cos(problem.tilt_max_rad)
-        gaps = [xs[0] - x0] + [xs[k + 1] - step(xs[k], us[k], dist) for k in range(n)]
-        tilt = [1 - 2 * (xs[k][7] ** 2 + xs[k][8] ** 2) for k in range(1, n + 1)]
-        self.g = ca.vertcat(*gaps, *tilt)
-        n_eq = NX * (n + 1)
-        self.lbg = np.concatenate([np.zeros(n_eq), np.full(n, cos_tilt)])
-        self.ubg = np.concatenate([np.zeros(n_eq), np.full(n, np.inf)])
+        rows, lower_g, upper_g = [], [], []
+
+        def constrain(row: Any, lower: float, upper: float) -> None:
+            rows.append(row)
+            lower_g.extend([lower] * row.numel())
+            upper_g.extend([upper] * row.numel())
+
+        def tilt(k: int) -> Any:
+            return 1 - 2 * (xs[k][7] ** 2 + xs[k][8] ** 2)
+
+        for k in range(n):
+            # the gap as "next = f(node)": HPIPM reads -I on the next node
+            gap = ca.vertcat(step(xs[k][:NX], us[k], dist), us[k][0]) - xs[k + 1]
+            constrain(gap, 0.0, 0.0)
+            if k == 0:
+                constrain(ca.vertcat(xs[0][:NX] - x0, xs[0][NX] - us[0][0]), 0.0, 0.0)
+            else:
+                constrain(tilt(k), cos_tilt, np.inf)
+        constrain(tilt(n), cos_tilt, np.inf)
+        self.g = ca.vertcat(*rows)
+        self.lbg, self.ubg = np.array(lower_g), np.array(upper_g)
         hover = model.hover_thrust_n
         torque_max = np.asarray(model.torque_max_n_m, dtype=float)
         residuals = []
@@ -176,7 +196,7 @@ class RigidBodyOcp:
                 ),
             )
             # the thrust of the interval that ends here, as the FL-MPC's acceleration state
-            thrust_per_mass = us[k - 1][0] / model.mass_kg
+            thrust_per_mass = xk[NX] / model.mass_kg
             acc = thrust_per_mass * rot[:, 2] - ca.vertcat(0, 0, model.gravity_m_s2)
             jerk = thrust_per_mass * ca.mtimes(rot, ca.vertcat(xk[11], -xk[10], 0))
             residuals += [
@@ -220,20 +240,24 @@ class RigidBodyOcp:
         upper = np.full(self.n_z, np.inf)
         torque_max = torque_fraction * np.asarray(self.model.torque_max_n_m, dtype=float)
         for k in range(self.n):
-            base = k * (NX + NU) + NX
+            base = k * (NS + NU) + NS
             lower[base], upper[base] = thrust_min_n, thrust_max_n
             lower[base + 1 : base + 4], upper[base + 1 : base + 4] = -torque_max, torque_max
         return lower, upper
 
     def split(self, z: Vec) -> tuple[Vec, Vec]:
         """States (N+1, 13) and inputs (N, 4) of ``z``."""
-        body = np.asarray(z[: self.n * (NX + NU)]).reshape(self.n, NX + NU)
-        states = np.vstack([body[:, :NX], np.asarray(z[-NX:]).reshape(1, NX)])
-        return states, body[:, NX:].copy()
+        body = np.asarray(z[: self.n * (NS + NU)]).reshape(self.n, NS + NU)
+        states = np.vstack([body[:, :NX], np.asarray(z[-NS:-1]).reshape(1, NX)])
+        return states, body[:, NS:].copy()
 
     def join(self, states: Vec, inputs: Vec) -> Vec:
-        body = np.hstack([states[:-1], inputs]).reshape(-1)
-        return np.concatenate([body, states[-1]])
+        """``z`` of states (N+1, 13) and inputs (N, 4), each node's thrust slot that of
+        its interval (the constraints' values: the QP of such a ``z`` is the unlifted one's)."""
+        thrust = np.concatenate([inputs[:1, 0], inputs[:, 0]])[:, None]
+        nodes = np.hstack([states, thrust])
+        body = np.hstack([nodes[:-1], inputs]).reshape(-1)
+        return np.concatenate([body, nodes[-1]])
 
     def initial_guess(self, x0: Vec, thrust_n: float) -> Vec:
         """Every node at ``x0``, every input ``thrust_n`` without torque: a cold start."""
@@ -279,9 +303,20 @@ class RtiSolver:
         ca = ocp.ca
         self.ocp = ocp
         self.time_limit_s = time_limit_s
+        if not ca.has_conic(qp_solver):
+            raise InvalidValue(
+                "controller.nmpc.qp_solver",
+                qp_solver,
+                f"a QP plugin of this CasADi ({ca.__version__})",
+            )
         options: dict[str, Any] = {"error_on_fail": False}
         if qp_solver == "qrqp":
             options.update({"print_iter": False, "print_header": False, "print_info": False})
+        elif qp_solver == "hpipm":
+            # "robust": the only mode that converged on every QP of No.1's start (its free
+            # states are boxed at +-1e8 by the interface, which slows the faster modes)
+            tolerance = {key: 1e-6 for key in ("res_g_max", "res_b_max", "res_d_max", "res_m_max")}
+            options["hpipm"] = {"mode": "robust", "iter_max": 50, **tolerance}
         else:
             options["osqp"] = {"verbose": False, "eps_abs": eps, "eps_rel": eps, "polish": False}
         self.qp = ca.conic(

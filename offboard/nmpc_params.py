@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from offboard.validation import require
 
 NMPC_SOLVERS = ("rti", "ipopt")
-QP_SOLVERS = ("osqp", "qrqp")
+QP_SOLVERS = ("osqp", "qrqp", "hpipm")
 
 
 @dataclass(frozen=True)
@@ -23,9 +23,10 @@ class NmpcParams:
     weights here are the NMPC's own inputs and rates."""
 
     solver: str = "rti"
-    # the RTI's QP, through CasADi's conic interface; qrqp (CasADi's own) returned steps
-    # that broke the input bounds by up to 10 N m on No.1 while reporting success
-    qp_solver: str = "osqp"
+    # the RTI's QP, through CasADi's conic interface: HPIPM (Riccati recursion over the
+    # stages) the fastest, exact; qrqp (CasADi's own) returned steps that broke the input
+    # bounds by up to 10 N m on No.1 while reporting success
+    qp_solver: str = "hpipm"
     sample_time_s: float | None = None  # None: controller.mpc.sample_time_s
     horizon_steps: int | None = None  # None: controller.mpc.horizon_steps
     # thrust as a share of hover and torque as a share of what the rotors give at hover:

@@ -66,7 +66,7 @@ def test_that_a_campaign_with_nmpc_cases_names_the_install_without_casadi(
 @pytest.mark.usefixtures("nothing_may_start")
 @pytest.mark.parametrize(
     ("key", "value", "expected"),
-    [("solver", "sqp", "rti or ipopt"), ("qp_solver", "cplex", "osqp or qrqp"),
+    [("solver", "sqp", "rti or ipopt"), ("qp_solver", "cplex", "osqp or qrqp or hpipm"),
      ("torque_fraction", 0.0, "in (0, 1]"), ("horizon_steps", 1, "an integer >= 2 or null")],
 )  # fmt: skip
 def test_that_a_bad_nmpc_key_is_one_line_and_exit_2(

@@ -22,6 +22,7 @@ from offboard.nmpc_params import NmpcParams
 from offboard.reference import FlatReference
 from offboard.rotations import quat_angle_between
 from offboard.state import VehicleState
+from offboard.validation import InvalidValue
 
 MODEL = controller_model(load_airframe("paper"))
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -99,6 +100,50 @@ def test_that_the_nmpc_tracks_the_helix_in_process() -> None:
     error = np.linalg.norm(series["pos_m"][late] - series["ref_pos_m"][late], axis=1)
     assert error.max() < 1e-3
     assert summary["mpc_solve_ms"]["median"] > 0.0 and summary["controller"] == "nmpc"
+
+
+def _fly_with(mission_name: str, qp_solver: str, duration_s: float):  # type: ignore[no-untyped-def]
+    mission = load_mission(mission_name)
+    nmpc = dataclasses.replace(mission.controller.nmpc, qp_solver=qp_solver)
+    mission = dataclasses.replace(
+        mission, controller=dataclasses.replace(mission.controller, nmpc=nmpc)
+    )
+    return run_sim(mission, duration_s=duration_s, controller="nmpc")
+
+
+@pytest.mark.parametrize("qp_solver", ["hpipm", "qrqp"])
+def test_that_each_qp_solver_flies_the_helix_as_osqp(qp_solver: str) -> None:
+    """The same RTI with another QP solver, 1 s of the helix-sih start: the same flight,
+    within OSQP's own tolerance (1e-4)."""
+    reference, other = _fly_with("helix-sih", "osqp", 1.0), _fly_with("helix-sih", qp_solver, 1.0)
+    assert other.summary["faults"] == reference.summary["faults"] == {f.value: 0 for f in Fault}
+    np.testing.assert_allclose(other.series["thrust_n"], reference.series["thrust_n"], atol=0.02)
+    np.testing.assert_allclose(
+        other.series["torque_n_m"], reference.series["torque_n_m"], atol=1e-3
+    )
+    np.testing.assert_allclose(other.series["pos_m"], reference.series["pos_m"], atol=1e-4)
+
+
+def test_that_hpipm_flies_the_start_of_no1_as_osqp() -> None:
+    """No.1's step to a waypoint 14 m away, the hardest QPs of the missions (qrqp breaks
+    the input bounds there): HPIPM converges on each and flies OSQP's flight."""
+    reference, other = _fly_with("no1", "osqp", 1.0), _fly_with("no1", "hpipm", 1.0)
+    assert other.summary["faults"]["qp_failed"] == 0
+    np.testing.assert_allclose(other.series["thrust_n"], reference.series["thrust_n"], atol=0.05)
+    np.testing.assert_allclose(
+        other.series["torque_n_m"], reference.series["torque_n_m"], atol=0.01
+    )
+
+
+def test_that_a_qp_plugin_missing_from_casadi_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    import casadi
+
+    monkeypatch.setattr(casadi, "has_conic", lambda name: name != "hpipm")
+    with pytest.raises(InvalidValue) as raised:
+        NmpcPlanner(MODEL, params(qp_solver="hpipm"), wall_clock=False)
+    message = str(raised.value)
+    assert len(message.splitlines()) == 1
+    assert message.startswith("controller.nmpc.qp_solver: got 'hpipm', expected a QP plugin")
 
 
 def _failing(status: str):  # type: ignore[no-untyped-def]
