@@ -129,16 +129,13 @@ class RigidBodyOcp:
     """The optimal control problem as CasADi expressions of ``z`` and the parameter
     vector ``[x0 (13), d (3), ref (15, N+1) column-major]``."""
 
-    def __init__(self, model: VehicleModel, problem: NmpcProblem, jit: bool = False) -> None:
+    def __init__(self, model: VehicleModel, problem: NmpcProblem) -> None:
         ca = import_casadi()
         self.ca, self.model, self.problem = ca, model, problem
         n, dt = problem.horizon_steps, problem.sample_time_s
         self.n = n
         self.n_z = (n + 1) * NS + n * NU
         w = problem.weights
-        self.function_options: dict[str, Any] = (
-            {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}} if jit else {}
-        )
         x = ca.SX.sym("x", NX)
         u = ca.SX.sym("u", NU)
         d = ca.SX.sym("d", 3)
@@ -219,9 +216,7 @@ class RigidBodyOcp:
         jg = ca.jacobian(self.g, z)
         hessian = ca.mtimes(jr.T, jr)  # Gauss-Newton
         gradient = ca.mtimes(jr.T, r)
-        self.qp_terms = ca.Function(
-            "qp_terms", [z, par], [hessian, gradient, jg, self.g], self.function_options
-        )
+        self.qp_terms = ca.Function("qp_terms", [z, par], [hessian, gradient, jg, self.g])
         self.hessian_sparsity = hessian.sparsity()
         self.jacobian_sparsity = jg.sparsity()
         self.cost = ca.Function("cost", [z, par], [0.5 * ca.dot(r, r)])
@@ -297,11 +292,14 @@ class RtiSolver:
         qp_solver: str = "osqp",
         eps: float = 1e-4,
         time_limit_s: float | None = None,
+        terms: Any = None,
     ) -> None:
         """``time_limit_s``: a step that took longer is refused ("time_budget"): a QP of
-        CasADi's cannot be stopped on the way."""
+        CasADi's cannot be stopped on the way. ``terms``: ``ocp.qp_terms`` (default) or
+        its compiled copy (:mod:`offboard.nmpc_compile`)."""
         ca = ocp.ca
         self.ocp = ocp
+        self.terms = ocp.qp_terms if terms is None else terms
         self.time_limit_s = time_limit_s
         if not ca.has_conic(qp_solver):
             raise InvalidValue(
@@ -329,7 +327,7 @@ class RtiSolver:
     def solve(self, z: Vec, par: Vec, lower: Vec, upper: Vec) -> NmpcResult:
         start = time.perf_counter()
         ocp = self.ocp
-        hessian, gradient, jac, g = ocp.qp_terms(z, par)
+        hessian, gradient, jac, g = self.terms(z, par)
         g = np.asarray(g).reshape(-1)
         sol = self.qp(
             h=hessian, g=gradient, a=jac, lba=ocp.lbg - g, uba=ocp.ubg - g,
@@ -353,13 +351,17 @@ class IpoptSolver:
         max_iter: int = 100,
         tol: float = 1e-8,
         time_limit_s: float | None = None,
+        jit: bool = False,
     ) -> None:
-        """``time_limit_s``: IPOPT's own wall-time limit ("time_budget" when it stops)."""
+        """``time_limit_s``: IPOPT's own wall-time limit ("time_budget" when it stops);
+        ``jit``: CasADi compiles IPOPT's functions as it builds the solver (no cache)."""
         ca = ocp.ca
         self.ocp = ocp
         nlp = {"x": ocp.z, "p": ocp.par, "f": 0.5 * ca.dot(ocp.residual, ocp.residual), "g": ocp.g}
         options: dict[str, Any] = {
-            **ocp.function_options,
+            **(
+                {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"]}} if jit else {}
+            ),
             "error_on_fail": False,
             "print_time": False,
             "ipopt.print_level": 0,

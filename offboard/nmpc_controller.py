@@ -29,6 +29,7 @@ from offboard.nmpc import (
     RigidBodyOcp,
     RtiSolver,
 )
+from offboard.nmpc_compile import compiled, default_cache_dir
 from offboard.reference import Trajectory
 from offboard.rotations import quat_to_rotmat
 from offboard.state import VehicleState
@@ -65,18 +66,25 @@ class NmpcPlanner:
             self.sample_time_s, self.horizon_steps, weights, math.radians(mp.tilt_max_deg),
             nm.rk4_steps,
         )  # fmt: skip
-        self.ocp = RigidBodyOcp(model, problem, jit=nm.jit)
+        self.ocp = RigidBodyOcp(model, problem)
         limit = nm.solver_time_limit_s
         self.time_limit_s = (
             (DEFAULT_PERIOD_SHARE / params.rate_hz if limit is None else limit)
             if wall_clock
             else None
         )
-        self.solver: RtiSolver | IpoptSolver = (
-            RtiSolver(self.ocp, nm.qp_solver, time_limit_s=self.time_limit_s)
-            if nm.solver == "rti"
-            else IpoptSolver(self.ocp, nm.ipopt_max_iter, nm.ipopt_tol, self.time_limit_s)
-        )
+        self.solver: RtiSolver | IpoptSolver
+        if nm.solver == "rti":
+            terms = (
+                compiled(self.ocp.ca, self.ocp.qp_terms, default_cache_dir()) if nm.jit else None
+            )
+            self.solver = RtiSolver(
+                self.ocp, nm.qp_solver, time_limit_s=self.time_limit_s, terms=terms
+            )
+        else:
+            self.solver = IpoptSolver(
+                self.ocp, nm.ipopt_max_iter, nm.ipopt_tol, self.time_limit_s, jit=nm.jit
+            )
 
 
 class NmpcController(ObservedLaw):

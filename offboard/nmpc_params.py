@@ -44,7 +44,9 @@ class NmpcParams:
     # a real-time flight's wall-clock limit on one solve (None: 80 % of the control period);
     # in process and in lockstep no solve is ever cut short
     solver_time_limit_s: float | None = None
-    jit: bool = False  # compile the expression graphs with the C compiler (slow start)
+    # RTI: the QP's terms compiled to C, once per problem (offboard.nmpc_compile: about a
+    # minute, then cached); IPOPT: CasADi's own JIT of its functions, at every start
+    jit: bool = False
 
     def _validate(self) -> None:
         require(self.solver in NMPC_SOLVERS, "solver", self.solver, " or ".join(NMPC_SOLVERS))
