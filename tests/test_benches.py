@@ -35,8 +35,10 @@ BENCHES = [
     (["soak.py", "--hours", "0.005"], ["soak 18 s simulated", "tracking: first minute"]),
     (["bench_relay.py", "--count", "50", "--repeats", "1"],
      ["relay's added latency", "p99 ratio relay / direct", "stop() with 100 datagrams queued"]),
-    (["bench_nmpc.py", "--missions", "no3", "--settings", "process", "--duration", "0.5", "--realtime-missions", ""],
-     ["| no3 | process | nmpc-rti |", "| no3 | process | nmpc-ipopt |", "cost ratio of the cheapest NMPC"]),
+    (["bench_nmpc.py", "--missions", "no3", "--settings", "process", "--duration", "0.5",
+      "--controllers", "flmpc,nmpc-rti,nmpc-rti-osqp,nmpc-ipopt"],
+     ["| misses 100 Hz | misses 50 Hz |", "| no3 | process | nmpc-rti |", "| no3 | process | nmpc-rti-osqp |",
+      "| no3 | process | nmpc-ipopt |", "cost of the cheapest NMPC variant at equal or better whole-run RMSE"]),
     (["bench_campaign.py", "--duration", "1", "--cases", "2", "--lockstep-cases", "0", "--no-ray"],
      ["cases/min", "workers 2 / workers 1 throughput ratio"]),
 ]  # fmt: skip
