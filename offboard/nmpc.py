@@ -174,6 +174,7 @@ class RigidBodyOcp:
         constrain(tilt(n), cos_tilt, np.inf)
         self.g = ca.vertcat(*rows)
         self.lbg, self.ubg = np.array(lower_g), np.array(upper_g)
+        self.lbg_untilted = np.where(np.isinf(self.ubg), -np.inf, self.lbg)  # the tilt rows' off
         hover = model.hover_thrust_n
         torque_max = np.asarray(model.torque_max_n_m, dtype=float)
         residuals = []
@@ -325,21 +326,35 @@ class RtiSolver:
         )
 
     def solve(self, z: Vec, par: Vec, lower: Vec, upper: Vec) -> NmpcResult:
+        """Status "solved"; "relaxed" when the QP could not keep the tilt bound and was
+        solved again without it; "failed"; "time_budget"."""
         start = time.perf_counter()
         ocp = self.ocp
         hessian, gradient, jac, g = self.terms(z, par)
         g = np.asarray(g).reshape(-1)
-        sol = self.qp(
-            h=hessian, g=gradient, a=jac, lba=ocp.lbg - g, uba=ocp.ubg - g,
-            lbx=lower - z, ubx=upper - z, x0=np.zeros(ocp.n_z),
-        )  # fmt: skip
-        step = np.asarray(sol["x"]).reshape(-1)
-        if not self.qp.stats().get("success", False) or not np.isfinite(step).all():
+        status = "solved"
+        step = self._step(hessian, gradient, jac, ocp.lbg - g, ocp.ubg - g, lower - z, upper - z)
+        if step is None:
+            # The tilt bound cannot be met from here (over MAVLink the autopilot's attitude
+            # loop turns the vehicle faster than the plan's torque bound could stop): keep
+            # the dynamics and input bounds, as the FL-MPC drops its state box (ChainMpc)
+            status = "relaxed"
+            lba = ocp.lbg_untilted - g
+            step = self._step(hessian, gradient, jac, lba, ocp.ubg - g, lower - z, upper - z)
+        if step is None:
             return NmpcResult(z, "failed", 1)
         limit = self.time_limit_s
         if limit is not None and time.perf_counter() - start > limit:
             return NmpcResult(z, "time_budget", 1)
-        return NmpcResult(z + step, "solved", 1)
+        return NmpcResult(z + step, status, 1)
+
+    def _step(self, h: Any, g: Any, a: Any, lba: Vec, uba: Vec, lbx: Vec, ubx: Vec) -> Vec | None:
+        """The QP's solution, or None if the solver did not return one."""
+        sol = self.qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=np.zeros(self.ocp.n_z))
+        step = np.asarray(sol["x"]).reshape(-1)
+        if not self.qp.stats().get("success", False) or not np.isfinite(step).all():
+            return None
+        return step
 
 
 class IpoptSolver:
@@ -374,8 +389,14 @@ class IpoptSolver:
         self.nlp = ca.nlpsol("nmpc", "ipopt", nlp, options)
 
     def solve(self, z: Vec, par: Vec, lower: Vec, upper: Vec) -> NmpcResult:
-        ocp = self.ocp
-        sol = self.nlp(x0=z, p=par, lbx=lower, ubx=upper, lbg=ocp.lbg, ubg=ocp.ubg)
+        """As :meth:`RtiSolver.solve`: "relaxed" when solved again without the tilt bound."""
+        result = self._solve(z, par, lower, upper, self.ocp.lbg, "solved")
+        if result.status == "failed":
+            result = self._solve(z, par, lower, upper, self.ocp.lbg_untilted, "relaxed")
+        return result
+
+    def _solve(self, z: Vec, par: Vec, lower: Vec, upper: Vec, lbg: Vec, status: str) -> NmpcResult:
+        sol = self.nlp(x0=z, p=par, lbx=lower, ubx=upper, lbg=lbg, ubg=self.ocp.ubg)
         stats = self.nlp.stats()
         new = np.asarray(sol["x"]).reshape(-1)
         iterations = int(stats.get("iter_count", 0))
@@ -383,4 +404,4 @@ class IpoptSolver:
             return NmpcResult(z, "time_budget", iterations)
         if not stats.get("success", False) or not np.isfinite(new).all():
             return NmpcResult(z, "failed", iterations)
-        return NmpcResult(new, "solved", iterations)
+        return NmpcResult(new, status, iterations)

@@ -16,7 +16,7 @@ from mission.sim import run_sim
 from mission.trajectories import Helix
 from offboard.controller import ControllerParams
 from offboard.faults import Fault
-from offboard.nmpc import IpoptSolver, NmpcResult, RtiSolver
+from offboard.nmpc import NS, IpoptSolver, NmpcResult, RtiSolver
 from offboard.nmpc_controller import NmpcController, NmpcPlanner
 from offboard.nmpc_params import NmpcParams
 from offboard.reference import FlatReference
@@ -133,6 +133,19 @@ def test_that_hpipm_flies_the_start_of_no1_as_osqp() -> None:
     np.testing.assert_allclose(
         other.series["torque_n_m"], reference.series["torque_n_m"], atol=0.01
     )
+
+
+@pytest.mark.parametrize("qp_solver", ["hpipm", "osqp"])
+def test_that_a_tilt_bound_out_of_reach_is_dropped_for_the_step(qp_solver: str) -> None:
+    """30 degrees of roll, turning further at 1 rad/s: the torque bound cannot bring the
+    plan within the 45 degree tilt bound; the QP is solved again without it ("relaxed",
+    as the FL-MPC's state box), no fault, and the law torques against the turn."""
+    law = NmpcController(MODEL, params(qp_solver=qp_solver), Still())
+    q = np.array([math.cos(math.radians(15.0)), math.sin(math.radians(15.0)), 0.0, 0.0])
+    out = law.update(VehicleState(0.0, np.zeros(3), np.zeros(3), q, np.array([1.0, 0.0, 0.0])))
+    assert out.mpc_status == "relaxed" and out.fault is None
+    assert law.faults.total() == 0
+    assert out.torque_n_m[0] == pytest.approx(-law._upper[NS + 1], rel=1e-3)  # full opposite roll torque
 
 
 def test_that_a_qp_plugin_missing_from_casadi_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
