@@ -221,10 +221,7 @@ def cost_ratios(rows: list[dict[str, Any]], key: str) -> list[str]:
     """Per mission and setting: the cheapest NMPC variant (CPU median) whose ``key`` RMSE
     is the FL-MPC's or better (within EQUAL_RMSE_SHARE), as a multiple of the FL-MPC's."""
     lines = []
-    groups = sorted(
-        {(r["mission"], r["label"]) for r in rows},
-        key=lambda g: [r["mission"] for r in rows].index(g[0]),
-    )
+    groups = list(dict.fromkeys((r["mission"], r["label"]) for r in rows))  # the table's order
     for mission, label in groups:
         group = [r for r in rows if (r["mission"], r["label"]) == (mission, label)]
         flmpc = next((r for r in group if r["controller"] == "flmpc"), None)
