@@ -145,7 +145,9 @@ def test_that_a_tilt_bound_out_of_reach_is_dropped_for_the_step(qp_solver: str) 
     out = law.update(VehicleState(0.0, np.zeros(3), np.zeros(3), q, np.array([1.0, 0.0, 0.0])))
     assert out.mpc_status == "relaxed" and out.fault is None
     assert law.faults.total() == 0
-    assert out.torque_n_m[0] == pytest.approx(-law._upper[NS + 1], rel=1e-3)  # full opposite roll torque
+    assert out.torque_n_m[0] == pytest.approx(
+        -law._upper[NS + 1], rel=1e-3
+    )  # full opposite roll torque
 
 
 def test_that_a_qp_plugin_missing_from_casadi_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
