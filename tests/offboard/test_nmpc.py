@@ -16,12 +16,13 @@ from mission.sim import run_sim
 from mission.trajectories import Helix
 from offboard.controller import ControllerParams
 from offboard.faults import Fault
-from offboard.nmpc import IpoptSolver, NmpcResult, RtiSolver
+from offboard.nmpc import NS, IpoptSolver, NmpcResult, RtiSolver
 from offboard.nmpc_controller import NmpcController, NmpcPlanner
 from offboard.nmpc_params import NmpcParams
 from offboard.reference import FlatReference
 from offboard.rotations import quat_angle_between
 from offboard.state import VehicleState
+from offboard.validation import InvalidValue
 
 MODEL = controller_model(load_airframe("paper"))
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -99,6 +100,65 @@ def test_that_the_nmpc_tracks_the_helix_in_process() -> None:
     error = np.linalg.norm(series["pos_m"][late] - series["ref_pos_m"][late], axis=1)
     assert error.max() < 1e-3
     assert summary["mpc_solve_ms"]["median"] > 0.0 and summary["controller"] == "nmpc"
+
+
+def _fly_with(mission_name: str, qp_solver: str, duration_s: float):  # type: ignore[no-untyped-def]
+    mission = load_mission(mission_name)
+    nmpc = dataclasses.replace(mission.controller.nmpc, qp_solver=qp_solver)
+    mission = dataclasses.replace(
+        mission, controller=dataclasses.replace(mission.controller, nmpc=nmpc)
+    )
+    return run_sim(mission, duration_s=duration_s, controller="nmpc")
+
+
+@pytest.mark.parametrize("qp_solver", ["hpipm", "qrqp"])
+def test_that_each_qp_solver_flies_the_helix_as_osqp(qp_solver: str) -> None:
+    """The same RTI with another QP solver, 1 s of the helix-sih start: the same flight,
+    within OSQP's own tolerance (1e-4)."""
+    reference, other = _fly_with("helix-sih", "osqp", 1.0), _fly_with("helix-sih", qp_solver, 1.0)
+    assert other.summary["faults"] == reference.summary["faults"] == {f.value: 0 for f in Fault}
+    np.testing.assert_allclose(other.series["thrust_n"], reference.series["thrust_n"], atol=0.02)
+    np.testing.assert_allclose(
+        other.series["torque_n_m"], reference.series["torque_n_m"], atol=1e-3
+    )
+    np.testing.assert_allclose(other.series["pos_m"], reference.series["pos_m"], atol=1e-4)
+
+
+def test_that_hpipm_flies_the_start_of_no1_as_osqp() -> None:
+    """No.1's step to a waypoint 14 m away, the hardest QPs of the missions (qrqp breaks
+    the input bounds there): HPIPM converges on each and flies OSQP's flight."""
+    reference, other = _fly_with("no1", "osqp", 1.0), _fly_with("no1", "hpipm", 1.0)
+    assert other.summary["faults"]["qp_failed"] == 0
+    np.testing.assert_allclose(other.series["thrust_n"], reference.series["thrust_n"], atol=0.05)
+    np.testing.assert_allclose(
+        other.series["torque_n_m"], reference.series["torque_n_m"], atol=0.01
+    )
+
+
+@pytest.mark.parametrize("qp_solver", ["hpipm", "osqp"])
+def test_that_a_tilt_bound_out_of_reach_is_dropped_for_the_step(qp_solver: str) -> None:
+    """30 degrees of roll, turning further at 1 rad/s: the torque bound cannot bring the
+    plan within the 45 degree tilt bound; the QP is solved again without it ("relaxed",
+    as the FL-MPC's state box), no fault, and the law torques against the turn."""
+    law = NmpcController(MODEL, params(qp_solver=qp_solver), Still())
+    q = np.array([math.cos(math.radians(15.0)), math.sin(math.radians(15.0)), 0.0, 0.0])
+    out = law.update(VehicleState(0.0, np.zeros(3), np.zeros(3), q, np.array([1.0, 0.0, 0.0])))
+    assert out.mpc_status == "relaxed" and out.fault is None
+    assert law.faults.total() == 0
+    assert out.torque_n_m[0] == pytest.approx(
+        -law._upper[NS + 1], rel=1e-3
+    )  # full opposite roll torque
+
+
+def test_that_a_qp_plugin_missing_from_casadi_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    import casadi
+
+    monkeypatch.setattr(casadi, "has_conic", lambda name: name != "hpipm")
+    with pytest.raises(InvalidValue) as raised:
+        NmpcPlanner(MODEL, params(qp_solver="hpipm"), wall_clock=False)
+    message = str(raised.value)
+    assert len(message.splitlines()) == 1
+    assert message.startswith("controller.nmpc.qp_solver: got 'hpipm', expected a QP plugin")
 
 
 def _failing(status: str):  # type: ignore[no-untyped-def]
