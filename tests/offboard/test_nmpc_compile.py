@@ -3,6 +3,8 @@ the interpreted function's, and a missing compiler one line."""
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,11 @@ import casadi as ca
 from offboard.nmpc_compile import compiled
 from offboard.validation import InvalidValue
 
+# building needs a C compiler: a machine without one gets the one-line error (tested below)
+needs_compiler = pytest.mark.skipif(
+    shutil.which(os.environ.get("CC", "cc")) is None, reason="no C compiler ($CC or cc)"
+)
+
 
 def _function(name: str = "f"):  # type: ignore[no-untyped-def]
     x = ca.SX.sym("x", 3)
@@ -22,6 +29,7 @@ def _function(name: str = "f"):  # type: ignore[no-untyped-def]
     return ca.Function(name, [x, p], [ca.sin(x) * p[0] + p[1], ca.jacobian(ca.dot(x, x) * p[0], x)])
 
 
+@needs_compiler
 def test_that_the_compiled_function_gives_the_interpreted_values(tmp_path: Path) -> None:
     f = _function()
     g = compiled(ca, f, tmp_path)
@@ -30,6 +38,7 @@ def test_that_the_compiled_function_gives_the_interpreted_values(tmp_path: Path)
         np.testing.assert_allclose(np.asarray(ours), np.asarray(theirs), rtol=1e-14)
 
 
+@needs_compiler
 def test_that_a_source_is_compiled_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     compiled(ca, _function(), tmp_path)
     (library,) = tmp_path.glob("f_*.so")
