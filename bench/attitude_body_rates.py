@@ -21,7 +21,7 @@ from pathlib import Path
 
 import offboard.process
 from mission.config import mission_path
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 from offboard.autopilot import PX4
 
 

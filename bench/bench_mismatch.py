@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mission.airframes import load_airframe, write_vehicle_airframe
 from mission.config import MISSIONS_DIR, load_mission
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 
 MISSION = "helix-sih"
 INNER = load_mission(MISSION).inner_loop

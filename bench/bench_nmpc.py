@@ -41,8 +41,8 @@ import numpy as np
 import yaml
 
 from mission.config import load_mission, mission_path
-from mission.offboard_run import run_with_sitl
 from mission.sim import run_sim
+from mission.sitl_run import run_with_sitl
 from offboard.controller import ObservedLaw
 from offboard.nmpc_params import NMPC_SOLVERS, QP_SOLVERS
 

@@ -29,8 +29,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
 
-from mission.offboard_run import run_with_sitl
 from mission.scheduling import use_realtime_priority
+from mission.sitl_run import run_with_sitl
 
 
 def _burn() -> None:

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from mission.offboard_run import run_with_sitl
 from mission.runs import read_run
+from mission.sitl_run import run_with_sitl
 from sitl_plant.truth_log import read_truth_log
 
 

@@ -126,7 +126,7 @@ def _fly(task: CaseTask, run_dir: Path) -> tuple[int, dict[str, Any]]:
         result = run_sim(load_mission(mission_file), controller=task.params["controller"])
         write_summary(run_dir, result.summary)
         return 0, result.summary
-    from mission.offboard_run import run_with_sitl
+    from mission.sitl_run import run_with_sitl
 
     code, summary = run_with_sitl(
         str(mission_file), run_dir, controller=task.params["controller"], lockstep=True,

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mission.campaign_run import add_campaign_parser
 from mission.identify import add_identify_parser
-from mission.offboard_run import add_offboard_parsers
+from mission.offboard_cli import add_offboard_parsers
 from mission.relay import add_relay_parser
 from mission.runs import summary_json
 from mission.schema import ConfigError

@@ -16,12 +16,12 @@ import yaml
 
 from mission.airframes import controller_model, load_airframe
 from mission.config import InnerLoopSpec, Mission, SafetySpec, StartSpec
-from mission.offboard_run import (
+from mission.offboard_cli import (
     add_autopilot_arguments,
     add_position_timeout_argument,
     check_position_timeout,
-    run_offboard,
 )
+from mission.offboard_run import run_offboard
 from mission.schema import ConfigError
 from mission.trajectories import Waypoint
 from offboard.identification import PlanFit, StepPlan, StepTestPilot, fit_plan

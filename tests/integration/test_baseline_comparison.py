@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 
 pytestmark = pytest.mark.integration
 

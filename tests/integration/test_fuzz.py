@@ -37,7 +37,8 @@ from typing import Any
 import pytest
 
 from mission.config import load_mission
-from mission.offboard_run import run_offboard, run_with_sitl, truth_summary
+from mission.offboard_run import run_offboard
+from mission.sitl_run import run_with_sitl, truth_summary
 from offboard.process import OffboardProcess
 
 from .conftest import launch_sitl

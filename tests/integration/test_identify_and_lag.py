@@ -12,7 +12,7 @@ import yaml
 from mission.cli import main
 from mission.config import load_mission
 from mission.identify import identify, inner_loop_document
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 from offboard.process import ExitCode
 
 pytestmark = pytest.mark.integration

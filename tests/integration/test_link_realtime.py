@@ -23,7 +23,7 @@ def _realtime_helix(
     """The helix for 20 s in real time, the SITL and the offboard process talking through
     ``flmpc relay`` (its own process, as a user runs it: a relay thread in this process
     would share the interpreter with the offboard loop) with ``impairment`` flags."""
-    from mission.offboard_run import truth_summary
+    from mission.sitl_run import truth_summary
 
     relay_port, offboard_port = free_udp_ports(2)
     with RelayProcess(relay_port, offboard_port, seed=3, flags=tuple(impairment or ())) as relay:

@@ -13,7 +13,7 @@ import yaml
 
 from mission.airframes import load_airframe
 from mission.config import MISSIONS_DIR
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 
 pytestmark = pytest.mark.integration
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 
 pytest.importorskip("casadi")
 pytestmark = pytest.mark.integration

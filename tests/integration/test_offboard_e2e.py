@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from mission.offboard_run import run_with_sitl
 from mission.schema import ConfigError
+from mission.sitl_run import run_with_sitl
 
 pytestmark = pytest.mark.integration
 
@@ -52,7 +52,7 @@ def test_that_a_bad_mission_file_exits_2(tmp_path, capsys):
     import argparse
 
     from mission.cli import main
-    from mission.offboard_run import run_run_command
+    from mission.offboard_cli import run_run_command
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\ntrajectory: {kind: nope}\n")

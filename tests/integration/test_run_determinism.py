@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mission.offboard_run import RUN_LOCKSTEP_SPIN_S, run_with_sitl
+from mission.sitl_run import RUN_LOCKSTEP_SPIN_S, run_with_sitl
 
 pytestmark = pytest.mark.integration
 

@@ -31,8 +31,9 @@ from pymavlink.dialects.v20 import common as ml
 
 from mission.airframes import load_airframe
 from mission.config import load_mission
-from mission.offboard_run import run_offboard, run_with_sitl, truth_summary
+from mission.offboard_run import run_offboard
 from mission.signing import SigningKey, key_from_text
+from mission.sitl_run import run_with_sitl, truth_summary
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.telemetry import StateEstimator
 from sitl_plant.mavlink.config import SitlWireConfig
@@ -510,8 +511,8 @@ def test_that_a_signed_flight_flies_as_an_unsigned_one(unsigned_flight, signed_f
 
 
 def test_that_flmpc_run_passes_the_key_in_the_environment_not_on_the_command_line(tmp_path):
-    from mission.offboard_run import sitl_child
     from mission.signing import CHILD_KEY_ENV
+    from mission.sitl_run import sitl_child
 
     mission = load_mission("helix")
     cmd, env = sitl_child(mission, tmp_path / "m.yaml", 14540, tmp_path / "t.csv",

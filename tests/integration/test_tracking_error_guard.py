@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from mission.config import load_mission, mission_path
-from mission.offboard_run import run_with_sitl
+from mission.sitl_run import run_with_sitl
 from offboard.process import ExitCode
 
 pytestmark = pytest.mark.integration

@@ -6,8 +6,8 @@ import argparse
 from pathlib import Path
 
 from mission.config import load_mission
-from mission.offboard_run import sitl_child
 from mission.sitl_launch import _add_sitl_arguments, build_sitl
+from mission.sitl_run import sitl_child
 
 
 def _sitl_args(cmd: list[str]) -> argparse.Namespace:

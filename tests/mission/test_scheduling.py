@@ -50,7 +50,7 @@ def test_that_the_command_stops_with_exit_2_before_anything_starts(
         os, "sched_setscheduler", lambda *_: (_ for _ in ()).throw(PermissionError())
     )
     monkeypatch.setattr(
-        "mission.offboard_run.run_with_sitl", lambda *a, **k: pytest.fail("started")
+        "mission.offboard_cli.run_with_sitl", lambda *a, **k: pytest.fail("started")
     )
     assert main(["run", "helix", "--realtime", "--realtime-priority", "10"]) == 2
     assert capsys.readouterr().err.startswith(
@@ -60,10 +60,10 @@ def test_that_the_command_stops_with_exit_2_before_anything_starts(
 
 def test_that_lockstep_refuses_a_realtime_priority(monkeypatch, capsys):
     monkeypatch.setattr(
-        "mission.offboard_run.run_with_sitl", lambda *a, **k: pytest.fail("started")
+        "mission.offboard_cli.run_with_sitl", lambda *a, **k: pytest.fail("started")
     )
     monkeypatch.setattr(
-        "mission.offboard_run.use_realtime_priority", lambda *_: pytest.fail("applied")
+        "mission.offboard_cli.use_realtime_priority", lambda *_: pytest.fail("applied")
     )
     assert main(["run", "helix", "--realtime-priority", "10"]) == 2  # run: lockstep by default
     assert "expected a real-time flight (--realtime), not lockstep" in capsys.readouterr().err

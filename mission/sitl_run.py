@@ -1,0 +1,248 @@
+"""``flmpc run``: the bundled SITL started as a child (lockstep by default), the mission
+flown on it by :func:`~mission.offboard_run.run_offboard`, the SITL stopped, and the flight
+judged on the SITL's truth log (what the vehicle did, not what it said)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mission.airframes import load_airframe, write_vehicle_airframe
+from mission.config import Mission, load_mission, mission_path
+from mission.metrics import tracking_summary
+from mission.offboard_run import NMPC, run_offboard
+from mission.schema import ConfigError
+from mission.signing import (
+    CHILD_KEY_ENV,
+    DEFAULT_KEY_ENV,
+    SigningKey,
+    require_signed_telemetry,
+    start_timestamp,
+)
+from mission.sitl_launch import (
+    DEFAULT_LOCKSTEP_PERIOD_S,
+    REALTIME_STEP_S,
+    choose_control_rate,
+    read_counters_file,
+)
+from offboard import frames
+from offboard.link import LinkSigning, MavLink
+from offboard.nmpc import import_casadi
+from offboard.process import (
+    ExitCode,
+    OffboardProcess,
+)
+from offboard.setpoints import SetpointMode
+
+RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an answer
+# `flmpc run` owns both ends of its lockstep link: each side looks for the other's answer
+# without sleeping this long before it sleeps (`--lockstep-spin`; docs/lockstep.md)
+RUN_LOCKSTEP_SPIN_S = 0.001
+TRUTH_FILE = "truth.csv"
+SITL_COUNTERS_FILE = "sitl-counters.json"  # the SITL child's wire counters, written at its exit
+
+
+def truth_summary(
+    truth_path: Path, process: OffboardProcess, summary: dict[str, Any]
+) -> dict[str, Any]:
+    """The tracking figures recomputed against the vehicle's TRUE state (truth log) over
+    the offboard flight; the reference is the controller's (relative) trajectory."""
+    from sitl_plant.truth_log import read_truth_log
+
+    truth = read_truth_log(truth_path)
+    t0 = process.offboard_t0_s
+    if t0 is None or process.pilot is None:
+        return summary
+    t_local = truth["t_s"] - t0
+    duration = process.log.last_t_s or 0.0
+    window = (t_local >= 0.0) & (t_local <= duration + 1e-9)
+    if not window.any():
+        return summary
+    pos = np.array([frames.ned_to_enu(p) for p in truth["pos_ned_m"][window]])
+    ref = process.pilot.trajectory.evaluate(t_local[window]).pos_derivs_m[:, 0, :]
+    out = dict(summary)
+    out.update(tracking_summary(t_local[window], pos, ref))
+    out["telemetry_source"] = "truth"
+    out["estimate_rmse_m"] = summary.get("rmse_m")
+    return out
+
+
+def sitl_child(
+    mission: Mission,
+    mission_file: Path,
+    api_port: int,
+    truth_path: Path,
+    *,
+    lockstep: bool,
+    signing_key: SigningKey | None,
+    counters_path: Path | None = None,
+    environ: dict[str, str] | None = None,
+    sensor_noise: bool = False,
+    lockstep_spin_s: float = 0.0,
+    vehicle_airframe: Path | None = None,
+    seed: int | None = None,
+    accept_actuator_setpoints: bool = False,
+) -> tuple[list[str], dict[str, str]]:
+    """The command line and environment of ``run``'s SITL child. The key travels in the
+    environment (``CHILD_KEY_ENV``, 64 hex characters) and the command line only names
+    the variable: ``ps`` shows command lines to every user. Without a key the child gets
+    none either (``$FLMPC_SIGNING_KEY`` is removed from its environment)."""
+    cmd = [
+        sys.executable, "-m", "mission.sitl_launch", "--airframe", str(vehicle_airframe or mission.airframe),
+        "--api-port", str(api_port), "--api-local-port", "0", "--no-gcs",
+        "--truth-log", str(truth_path), "--physics-rate", f"{mission.physics_rate_hz:g}",
+    ]  # fmt: skip
+    if lockstep:
+        # Our own child, stopped by us: a stall of a loaded machine (the controller's
+        # set-up, a starved process) must not let it run ahead, or the run is not
+        # deterministic. A dead peer is the offboard process's own link-loss check.
+        cmd += ["--lockstep", "--lockstep-timeout", f"{RUN_LOCKSTEP_TIMEOUT_S:g}",
+                "--lockstep-spin", f"{lockstep_spin_s:g}"]  # fmt: skip
+    if counters_path is not None:
+        cmd += ["--counters-file", str(counters_path)]
+    if sensor_noise:
+        cmd.append("--sensor-noise")
+    if accept_actuator_setpoints:  # torque mode: PX4 1.14+ would ignore these setpoints
+        cmd.append("--accept-actuator-setpoints")
+    if seed is not None:  # the vehicle's sensor noise and its gusts (campaign draws)
+        cmd += ["--seed", str(seed)]
+    if not mission.wind.is_calm:
+        cmd += ["--wind", str(mission_file)]
+    env = dict(os.environ if environ is None else environ)
+    # the child signs exactly when we do: no key of the caller's environment decides
+    env.pop(CHILD_KEY_ENV, None)
+    env.pop(DEFAULT_KEY_ENV, None)
+    if signing_key is not None:
+        env[CHILD_KEY_ENV] = signing_key.as_hex()
+        cmd += ["--signing-key-env", CHILD_KEY_ENV]
+    return cmd, env
+
+
+def _check_sitl_physics_rate(mission: Mission, path: Path, lockstep: bool) -> None:
+    """The bundled SITL's own limits on ``physics_rate_hz`` (its inner loops at 250 Hz or
+    more, a whole number of physics steps per tick), as the mission's error before the
+    child starts: otherwise the child refuses and the run ends in 'no vehicle'."""
+    tick_s = DEFAULT_LOCKSTEP_PERIOD_S if lockstep else REALTIME_STEP_S
+    try:
+        choose_control_rate(mission.physics_rate_hz, tick_s)
+    except ConfigError as exc:
+        expected = (
+            exc.expected
+            if exc.key == "--physics-rate"
+            else f"a whole number of steps per {tick_s:g} s tick"
+        )
+        raise ConfigError("physics_rate_hz", mission.physics_rate_hz,
+                          f"{expected} on the bundled SITL vehicle (flmpc run)", str(path)) from None  # fmt: skip
+
+
+def run_with_sitl(
+    mission_ref: str,
+    out_dir: Path,
+    *,
+    setpoint_mode: str | None = None,
+    duration_s: float | None = None,
+    lockstep: bool = True,
+    controller: str = "flmpc",
+    signing_key: SigningKey | None = None,
+    require_signed: bool | None = None,
+    signing_timestamp_file: Path | None = None,
+    sensor_noise: bool = False,
+    lockstep_spin_s: float = 0.0,
+    vehicle_airframe: str | None = None,
+    seed: int | None = None,
+) -> tuple[ExitCode, dict[str, Any]]:
+    """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
+    flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
+    side drops unsigned telemetry unless ``require_signed`` is False, and starts its
+    timestamps past the one stored in ``signing_timestamp_file`` (updated at the end).
+    The summary's ``sitl_counters`` are the SITL's wire counters (signing drops among
+    them). ``vehicle_airframe`` (``--vehicle-airframe``) is what the SITL flies instead of
+    the mission's own ``vehicle_airframe`` (default its airframe): the controller keeps the
+    mission's airframe. ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
+    (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
+    once, as the test suite, would only take CPU from each other). ``seed``: the SITL's
+    ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's)."""
+    if controller == NMPC:
+        import_casadi()
+    mission = load_mission(mission_ref)
+    path = mission_path(mission_ref)
+    if vehicle_airframe is not None:
+        try:  # its own error, before anything starts
+            load_airframe(vehicle_airframe)
+        except ConfigError as exc:
+            key = (
+                "--vehicle-airframe" if exc.key == "airframe" else f"--vehicle-airframe ({exc.key})"
+            )
+            raise ConfigError(key, exc.value, exc.expected, exc.source) from None
+        mission = replace(mission, vehicle_airframe=vehicle_airframe)
+    _check_sitl_physics_rate(mission, path, lockstep)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    vehicle = write_vehicle_airframe(mission, out_dir)
+    truth_path = out_dir / TRUTH_FILE
+    signing = None
+    if signing_key is not None:
+        signing = LinkSigning(
+            signing_key.secret, require_signed_telemetry(signing_key, require_signed),
+            initial_timestamp=start_timestamp(signing_timestamp_file),
+        )  # fmt: skip
+    log_path = out_dir / "sitl.log"
+    counters_path = out_dir / SITL_COUNTERS_FILE
+    counters_path.unlink(missing_ok=True)  # a resumed directory's old run says nothing of this one
+    log = log_path.open("w")
+    children: list[subprocess.Popen[bytes]] = []
+
+    def start_sitl(link: MavLink) -> None:
+        # Once our socket is bound, on the port the kernel picked (a port found free and
+        # given up could be another program's by then): the vehicle's first heartbeat then
+        # finds it (a lockstep vehicle re-sends it only every 0.5 s). Its own session: a
+        # terminal's Ctrl-C reaches this process only, which then lands the vehicle and
+        # stops the SITL itself, instead of the vehicle vanishing mid-flight.
+        assert link.local_port is not None  # a udpin link
+        cmd, env = sitl_child(
+            mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
+            counters_path=counters_path, sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
+            vehicle_airframe=vehicle, seed=seed,
+            accept_actuator_setpoints=not SetpointMode(setpoint_mode or mission.setpoint_mode).inner_loop,
+        )  # fmt: skip
+        children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                         start_new_session=True))  # fmt: skip
+
+    def stop_sitl() -> None:
+        for sitl in children:
+            if sitl.poll() is None:
+                sitl.send_signal(signal.SIGINT)
+            try:
+                sitl.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                sitl.kill()
+                sitl.wait()
+
+    def against_truth(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
+        summary["sitl_counters"] = read_counters_file(counters_path)
+        if truth_path.exists() and process.log.steps:
+            summary = truth_summary(truth_path, process, summary)
+        return summary
+
+    try:
+        code, summary, _ = run_offboard(
+            mission, "udpin://127.0.0.1:0", out_dir, setpoint_mode=setpoint_mode,
+            lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
+            signing_timestamp_file=signing_timestamp_file if signing is not None else None,
+            quiet_streams=True,  # the SITL's api link is ours alone
+            lockstep_spin_s=lockstep_spin_s,
+            actuator_setpoints=True,  # the SITL child takes them in torque mode (sitl_child)
+            on_link_open=start_sitl,
+            on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
+            amend_summary=against_truth,
+        )  # fmt: skip
+    finally:
+        stop_sitl()
+        log.close()
+    return code, summary
