@@ -9,6 +9,9 @@ the PX4 build of the reference capture (``tests/data/px4-sih``, March 2026):
   earth's rotation + white noise of 0.01 rad/s per axis and sample. Measured on the
   capture's HIGHRES_IMU at rest (after PX4's 30 Hz / 40 Hz low-pass filters): 0.065 m/s^2
   and 0.0072 rad/s, as these densities give.
+- Accelerometer bias (not SIH's: the model of the error that makes EKF2's estimate wander
+  in flight, fitted to the helix capture, see "The accelerometer bias" below): a
+  first-order Gauss-Markov process per body axis added to the specific force.
 - GPS (``sensor_gps_sim``, before PX4 PR #26697 made it a Gauss-Markov process): every
   125 ms (8 Hz), the true position + white noise of 0.2 m north and east and 0.5 m down,
   the true velocity + white noise of (0.06, 0.077, 0.158) m/s; it reports eph 0.9 m,
@@ -23,6 +26,25 @@ the PX4 build of the reference capture (``tests/data/px4-sih``, March 2026):
   at ``SENS_MAG_RATE`` (15 Hz) as the mean of the samples since the last publication.
 - Distance sensor: SIH's is noise-free (the true height over the ground), so the
   vehicle keeps reading the true height for it.
+
+The accelerometer bias. SIH's accelerometer is unbiased, yet in the helix capture
+(``px4-sih-helix-estimate-vs-truth.csv``, 100 s in OFFBOARD) EKF2's estimate wanders from
+SIH's truth by 0.070 / 0.199 / 0.282 m (std, N / E / D) with velocity errors of 0.089 /
+0.288 / 0.159 m/s RMS, the velocity error mostly not the position error's rate (0.085 /
+0.262 / 0.117 m/s of it, 1 s means) and slow (autocorrelation 1/e at 2.8 / 2.6 / 4.2 s
+for the velocity, 2.9 / 3.2 / 5.9 s for the position); this estimator on white sensor
+noise alone errs 0.053 / 0.054 / 0.071 m and 0.03 m/s. Where the real error enters PX4 the
+captures cannot tell. What reproduces its signature through EKF2's own fusion is an
+acceleration error the filter's tuning cannot follow: a bias of ``accel_bias_sd_m_s2``
+(0.05 / 0.18 / 0.05 m/s^2 per body axis, forward / right / down) correlated over
+``accel_bias_tau_s`` (3 s), where ``EKF2_ACC_B_NOISE`` (0.003 m/s^3) lets EKF2 learn a
+bias over minutes. EKF2 takes most of a horizontal change for a tilt (the capture's
+hover had a roll error of about 30 mrad that EKF2 did not see) and the rest for a velocity
+change, which the GPS velocity (observation noise 0.4 m/s) corrects slowly while the GPS
+position holds the position: the velocity drifts from the truth more than the position
+does. Only the three SDs are fitted (to the flight's spread); the correlation times and
+the velocity-vs-position signature follow from the filter. It acts whenever the sensors
+do (the alignment on the ground absorbs the bias of the moment into its tilt).
 
 Noise comes from seeded, independent streams (one per sensor, numpy PCG64 from
 ``(seed, stream)``), drawn in batches and handed out as floats: a run is reproducible for
@@ -104,6 +126,8 @@ class SensorSpec:
 
     accel_noise_m_s2: float = 0.1
     gyro_noise_rad_s: float = 0.01
+    accel_bias_sd_m_s2: V3 = (0.05, 0.18, 0.05)  # steady-state SD per body axis F, R, D
+    accel_bias_tau_s: float = 3.0  # its correlation time
     earth_rate: bool = True  # the gyroscope senses the earth's rotation (SIH adds it)
     gps_rate_hz: float = 8.0
     gps_pos_noise_ne_m: float = 0.2
@@ -126,6 +150,15 @@ class SensorSpec:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not self.gps_delay_s >= 0.0:
             raise ValueError(f"gps_delay_s must be >= 0, got {self.gps_delay_s!r}")
+        sd = self.accel_bias_sd_m_s2
+        if len(sd) != 3 or not all(0.0 <= x < math.inf for x in sd):
+            raise ValueError(
+                f"accel_bias_sd_m_s2 must be three finite values >= 0 (F, R, D), got {sd!r}"
+            )
+        if not 0.0 < self.accel_bias_tau_s < math.inf:
+            raise ValueError(
+                f"accel_bias_tau_s must be finite and > 0, got {self.accel_bias_tau_s!r}"
+            )
 
 
 class ImuSample(NamedTuple):
@@ -196,6 +229,13 @@ class Sensors:
         self._gps_noise = NoiseStream(seed, 2)
         self._baro_noise = NoiseStream(seed, 3)
         self._mag_noise = NoiseStream(seed, 4)
+        self._bias_noise = NoiseStream(seed, 5)
+        # the bias starts from its steady-state distribution (it is there at power-on)
+        self.accel_bias_frd_m_s2: V3 = self._bias_noise.normal3(*spec.accel_bias_sd_m_s2)
+        self._bias_dt_s = math.nan  # the IMU period the decay below is for
+        self._bias_decay = 1.0
+        self._bias_drive: V3 = (0.0, 0.0, 0.0)
+        self._last_imu_t_s = 0.0
         self.home_lat_deg = home_lat_deg
         self.home_lon_deg = home_lon_deg
         self.home_alt_m = home_alt_m
@@ -238,10 +278,29 @@ class Sensors:
         lon = self.home_lon_deg + math.degrees(east_m / (self._earth_radius_m * self._coslat))
         return lat, lon, self.home_alt_m - down_m
 
+    def _step_accel_bias(self, t_s: float) -> V3:
+        """The accelerometer bias after the time since the last IMU sample (a first-order
+        Gauss-Markov step, exact for that interval)."""
+        dt = t_s - self._last_imu_t_s
+        self._last_imu_t_s = t_s
+        if dt <= 0.0:
+            return self.accel_bias_frd_m_s2
+        if dt != self._bias_dt_s:
+            a = math.exp(-dt / self.spec.accel_bias_tau_s)
+            k = math.sqrt(1.0 - a * a)
+            sx, sy, sz = self.spec.accel_bias_sd_m_s2
+            self._bias_dt_s, self._bias_decay, self._bias_drive = dt, a, (k * sx, k * sy, k * sz)
+        a = self._bias_decay
+        wx, wy, wz = self._bias_noise.normal3(*self._bias_drive)
+        bx, by, bz = self.accel_bias_frd_m_s2
+        bias = self.accel_bias_frd_m_s2 = (a * bx + wx, a * by + wy, a * bz + wz)
+        return bias
+
     def imu(self, t_s: float, specific_force_frd: V3, rates_frd: V3, q_wxyz: Quat) -> ImuSample:
-        """Accelerometer and gyroscope now (true specific force and rates + noise, plus the
-        earth's rotation in the gyro)."""
+        """Accelerometer and gyroscope now (true specific force + the accelerometer bias,
+        rates plus the earth's rotation, each + white noise)."""
         spec = self.spec
+        bx, by, bz = self._step_accel_bias(t_s)
         sa, sg = spec.accel_noise_m_s2, spec.gyro_noise_rad_s
         nx, ny, nz = self._imu_noise.normal3(sa, sa, sa)
         gx, gy, gz = self._imu_noise.normal3(sg, sg, sg)
@@ -255,7 +314,8 @@ class Sensors:
                 self._earth_body = qrotate_inverse(q_wxyz, self._earth_rate_ned)
             ex, ey, ez = self._earth_body
             wx, wy, wz = wx + ex, wy + ey, wz + ez
-        sample = ImuSample(t_s, (fx + nx, fy + ny, fz + nz), (wx + gx, wy + gy, wz + gz))
+        accel = (fx + bx + nx, fy + by + ny, fz + bz + nz)
+        sample = ImuSample(t_s, accel, (wx + gx, wy + gy, wz + gz))
         self.latest_imu = sample
         return sample
 

@@ -146,8 +146,8 @@ class Vehicle:
     ``airframe``: the vehicle; ``wind``: a ``sitl_plant.wind`` model (NED acceleration);
     ``home_*``: the NED origin (WGS-84 deg, m AMSL; PX4 SIH's default location);
     ``params``: parameter overrides (PX4 names); ``truth_log_path``: CSV of the true
-    state every ``truth_log_period_s`` (s, simulated); ``seed``: the sensor noise's and
-    the estimator's output velocity error's (wind models carry their own seed);
+    state every ``truth_log_period_s`` (s, simulated); ``seed``: the sensor noise's (wind
+    models carry their own seed);
     ``sensor_noise``: PX4 SIH's sensors and an EKF2-like estimator (``sitl_plant.sensors``,
     ``sitl_plant.ekf2``) instead of the true state for the loops and the telemetry;
     None takes the parameter ``SIM_SENS_NOISE`` (the airframe's ``autopilot_params`` or
@@ -256,7 +256,7 @@ class Vehicle:
         self.estimator = Estimator(
             EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
             mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
-            earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s, seed=self.seed,
+            earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s,
         )  # fmt: skip
         self._nav = self.estimator.state
 
@@ -567,7 +567,6 @@ class Vehicle:
             t, self.plant.specific_force_frd_floats(), truth.rates_frd_rad_s, truth.q_wxyz
         )
         gps, baro, mag = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
-        estimator.in_air = not self.commander.landed  # as PX4's ekf2 takes the land detector's
         estimator.update(imu, gps, baro, mag)
         nav = self._nav = estimator.state
         return nav

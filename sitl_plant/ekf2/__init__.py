@@ -57,58 +57,24 @@ What it leaves out (documented approximations):
   origin, which offsets PX4's local frame from the truth by that fix's error);
 - the vertical "alternative" output filter (EKF2 publishes the same vertical velocity).
 
-The output errors (empirical fits to the captures, not EKF2). First the velocity's,
-fitted to the hover:
+Its errors against the truth. On SIH's white sensor noise alone this filter's estimate
+stays within 0.053 / 0.054 / 0.071 m (position std, north / east / down) and 0.03 m/s of
+the truth in the helix, where PX4 SIH's EKF2 wanders 0.070 / 0.199 / 0.282 m and 0.089 /
+0.288 / 0.159 m/s (``tests/data/px4-sih/px4-sih-helix-estimate-vs-truth.csv``), its
+velocity mostly not its position's rate (the reference capture's hover shows the same).
+The estimate is not given that error after the fact: the vehicle's accelerometer carries
+a slow bias (``sitl_plant.sensors``, "The accelerometer bias"), faster than EKF2's bias
+random walk lets it follow, and the error arises from this filter's own fusion with
+EKF2's gains: part of the bias is taken for a tilt, part becomes a velocity error the GPS
+velocity corrects slowly while the GPS position holds the position. Fitted: the bias's
+three SDs to the flight's spread. Not fitted, and as the capture's: the correlation times
+(position 1/e at 2.3-3.5 / 2.8-3.5 / 4-7 s, the capture 2.9 / 3.2 / 5.9 s) and the
+velocity-not-position-rate signature. Measured in ``tests/sitl_plant/
+test_baseline_on_estimate.py`` (the helix) and ``test_estimate_in_hover.py`` (the hover).
 
-In the reference capture's AUTO.LOITER hover (10.5-22.5 s, a fixed position target)
-EKF2's published velocity is not the rate of change of its published position: their
-difference (1 s means) is 0.148 / 0.307 / 0.055 m/s RMS (north / east / down); its
-horizontal velocity barely correlates with the GPS velocity (-0.14 / +0.05) while its
-position's derivative does (0.70 / 0.85); and PX4 holds its own estimate to 0.186 /
-0.327 / 0.047 m RMS, what a velocity error b does through PX4's cascade (an offset
-b / ``MPC_XY_P`` from the estimate). This filter, on the same sensors, shows 0.04 m/s and
-0.05 m. No EKF2 parameter sets that error and its cause is not modelled here, so with a
-``seed`` the published velocity carries one drawn from a model (``OutputVelocityError``):
-per axis, white noise through two equal first-order lags (``output_vel_err_tau_s``
-1.5 s, correlation ``(1 + t / tau) exp(-t / tau)``) of steady-state SD
-``output_vel_err_sd_m_s`` 0.16 / 0.32 / 0.03 m/s. Two lags, not one (a first-order
-Gauss-Markov error), because the capture's error is slow: 0.03 m/s of it is faster than
-its 1 s mean, as this filter's own output, where a first-order error of the same SD and
-time constant gives 0.06 / 0.11 m/s (north / east). The position output does not
-integrate it (in the capture the position's derivative follows the GPS velocity, the
-velocity does not); the filter, its fusion and the output predictor never see it; the
-rate loop reads the gyro. It grows only in flight (``in_air``) and fades on the ground,
-where EKF2's velocity in the capture is within 0.04 m/s RMS of zero.
-
-Calibrated on the hover, not on any helix figure: in a 60 s AUTO.LOITER hover at 2.5 m
-after the takeoff, as the capture's, measured the same way
-(``tests/sitl_plant/test_output_velocity_error.py``), seeds 0-11 give a hold error of
-0.171 / 0.319 / 0.052 m and a mismatch of 0.164 / 0.307 / 0.055 m/s RMS (each seed
-0.68-1.34x of the capture per axis). What it does not reproduce: whether the north / east
-split (0.16 / 0.32) belongs to EKF2 on SIH or to the capture's one 12 s window, one
-capture cannot tell (the model keeps it in the NED frame); the capture's mismatch stays
-correlated longer (0.68 / 0.36 at 1 / 2 s within its window, here 0.57 / 0.15); the
-vertical output is rougher here (0.045 m/s faster than 1 s, the capture 0.008, with or
-without the error); and the error is coupled to nothing (in the capture it came with a
-roll error EKF2 did not see, about 30 mrad in the level hold that followed), so the
-attitude estimate stays about 2 mrad from the truth (RMS, hover).
-
-Then the position's, fitted to the flight (``OutputPositionError``): in the helix capture
-(``tests/data/px4-sih/px4-sih-helix-estimate-vs-truth.csv``, 100 s in OFFBOARD) EKF2's
-position wanders from SIH's truth with a spread of 0.070 / 0.199 / 0.282 m (north /
-east / down, std), slowly (the autocorrelation falls to 1/e in 2.9 / 3.2 / 5.9 s),
-unexplained by the position, altitude (5-100 m) or velocity; this filter's own spread is
-0.053 / 0.054 / 0.071 m. The published position carries white noise through two equal
-lags per axis of ``output_pos_err_tau_s`` 1.34 / 1.47 / 2.74 s (the 1/e times over
-2.146) and steady-state SD ``output_pos_err_sd_m`` 0.046 / 0.19 / 0.27 m (what the
-filter's own spread leaves of the capture's); the published velocity carries its rate
-too, so the estimate stays consistent with itself (the hover's velocity-minus-position-
-rate signature is unchanged). In the air only, as the velocity's; seed stream 6.
-
-Every step is deterministic given the sensor samples and the seed.
+Every step is deterministic given the sensor samples.
 
 Modules: ``spec`` (``EstimatorSpec``, EKF2's parameters; ``EstimatedState``),
-``error_filters`` (the four small error-state Kalman filters), ``output_error``
-(``OutputVelocityError``, ``OutputPositionError``), ``estimator`` (``Estimator``: the delayed core, the fusion and
-the output predictor).
+``error_filters`` (the four small error-state Kalman filters), ``estimator``
+(``Estimator``: the delayed core, the fusion and the output predictor).
 """

@@ -10,7 +10,6 @@ from collections import deque
 import numpy as np
 
 from sitl_plant.ekf2.error_filters import error_filters
-from sitl_plant.ekf2.output_error import OutputPositionError, OutputVelocityError
 from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
 from sitl_plant.quat import Quat, qexp, qmul, qnormalize, qrotate, qrotate_inverse, qyaw
 from sitl_plant.sensors import BaroSample, GpsSample, ImuSample, MagSample
@@ -50,12 +49,6 @@ class Estimator:
 
     Per control tick (IMU sample, period ``dt_s``): ``update(imu, gps, baro, mag)`` with
     the slow samples that arrived on that tick; then ``state`` is the estimate for now.
-
-    ``seed`` draws the ``OutputVelocityError`` and ``OutputPositionError`` that the
-    published velocity and position carry; without a seed the estimator publishes the
-    filter's output alone. ``in_air`` is
-    EKF2's in-air status (``set_in_air_status``, from the land detector): the error
-    grows only in flight.
     """
 
     def __init__(
@@ -66,7 +59,6 @@ class Estimator:
         home_alt_m: float,
         mag_field_ned_gauss: V3,
         earth_rate_ned_rad_s: V3 = (0.0, 0.0, 0.0),
-        seed: int | None = None,
     ) -> None:
         self.spec = spec
         self.dt_s = float(dt_s)
@@ -123,9 +115,6 @@ class Estimator:
         self._output_history: deque[tuple[Quat, V3, V3]] = deque()
         self._history_offset = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._rates: V3 = (0.0, 0.0, 0.0)
-        self.in_air = False
-        self._vel_err = None if seed is None else OutputVelocityError(spec, self.dt_s, seed)
-        self._pos_err = None if seed is None else OutputPositionError(spec, self.dt_s, seed)
         self.fusions = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
         self.rejections = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
 
@@ -204,28 +193,7 @@ class Estimator:
                 self._predict_core()
                 self._fuse_due()
                 self._correct_output()
-        v, p = self._vo, self._po
-        if self._vel_err is not None and self._pos_err is not None:
-            en, ee, ed = self._vel_err.step(self.in_air)
-            pn, pe, pd = self._pos_err.step(self.in_air)
-            # the position's wander moves the published velocity with it (its rate)
-            rn, re, rd = self._pos_err.rate
-            v = (v[0] + en + rn, v[1] + ee + re, v[2] + ed + rd)
-            p = (p[0] + pn, p[1] + pe, p[2] + pd)
-        self._state = EstimatedState(p, v, self._qo, self._rates)
-
-    @property
-    def output_vel_err_ned_m_s(self) -> V3:
-        """The error the published velocity carries now besides the position error's rate
-        (zero without a seed)."""
-        return _ZERO3 if self._vel_err is None else self._vel_err.value
-
-    @property
-    def output_pos_err_ned_m(self) -> tuple[V3, V3]:
-        """The error the published position carries now and its rate, which the published
-        velocity carries too (zeros without a seed)."""
-        err = self._pos_err
-        return (_ZERO3, _ZERO3) if err is None else (err.value, err.rate)
+        self._state = EstimatedState(self._po, self._vo, self._qo, self._rates)
 
     # -- alignment -------------------------------------------------------------------
 

@@ -3,7 +3,6 @@ vehicle publishes (``EstimatedState``)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -40,37 +39,11 @@ class EstimatorSpec:
     accel_bias_init_m_s2: float = 0.2  # EKF2_ABIAS_INIT
     align_s: float = 0.2  # accelerometer / magnetometer averaging before the first state
     gravity_m_s2: float = CONSTANTS_ONE_G
-    # the published velocity's error in flight: not EKF2 parameters, an empirical fit to
-    # the capture's hover (``sitl_plant.ekf2``, "The output velocity error")
-    output_vel_err_sd_m_s: V3 = (0.16, 0.32, 0.03)  # steady-state SD, m/s, per axis N, E, D
-    output_vel_err_tau_s: float = 1.5  # time constant of each of its two lags, s
-    # the published position's error in flight: an empirical fit to the helix capture
-    # (px4-sih-helix-estimate-vs-truth.csv; ``sitl_plant.ekf2``, "The output errors")
-    output_pos_err_sd_m: V3 = (0.046, 0.19, 0.27)  # steady-state SD, m, per axis N, E, D
-    output_pos_err_tau_s: V3 = (1.34, 1.47, 2.74)  # time constant of its two lags, s, N, E, D
 
     def __post_init__(self) -> None:
         for name in ("delay_max_s", "predict_period_s", "tau_vel_s", "tau_pos_s", "align_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        sd = self.output_vel_err_sd_m_s
-        if len(sd) != 3 or not all(0.0 <= x < math.inf for x in sd):
-            raise ValueError(
-                f"output_vel_err_sd_m_s must be three finite values >= 0 (N, E, D), got {sd!r}"
-            )
-        if not 0.0 < self.output_vel_err_tau_s < math.inf:
-            raise ValueError(
-                f"output_vel_err_tau_s must be finite and > 0, got {self.output_vel_err_tau_s!r}"
-            )
-        sd, tau = self.output_pos_err_sd_m, self.output_pos_err_tau_s
-        if len(sd) != 3 or not all(0.0 <= x < math.inf for x in sd):
-            raise ValueError(
-                f"output_pos_err_sd_m must be three finite values >= 0 (N, E, D), got {sd!r}"
-            )
-        if len(tau) != 3 or not all(0.0 < x < math.inf for x in tau):
-            raise ValueError(
-                f"output_pos_err_tau_s must be three finite values > 0 (N, E, D), got {tau!r}"
-            )
 
 
 class EstimatedState(NamedTuple):

@@ -22,12 +22,17 @@ pytestmark = pytest.mark.integration
 PX4_OFFBOARD, PX4_AUTO = 6, 4
 
 
-def test_that_ctrl_c_mid_flight_holds_lands_and_disarms(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("stop", "stderr_to"), [(signal.SIGINT, "pipe"), (signal.SIGTERM, "file")])
+def test_that_ctrl_c_or_sigterm_mid_flight_holds_lands_disarms_and_says_so(
+    tmp_path: Path, stop: signal.Signals, stderr_to: str
+) -> None:
     out = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(REPO))
+    err_file = (tmp_path / "stderr.txt").open("w")
     proc = subprocess.Popen(
         [sys.executable, "-m", "mission.cli", "run", "helix-sih", "--out", str(out)],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=REPO, env=env, stdout=subprocess.PIPE, text=True,
+        stderr=subprocess.PIPE if stderr_to == "pipe" else err_file,
     )  # fmt: skip
     truth = out / "truth.csv"
     deadline = time.monotonic() + 90.0
@@ -38,16 +43,19 @@ def test_that_ctrl_c_mid_flight_holds_lands_and_disarms(tmp_path: Path) -> None:
             offboard = np.flatnonzero(data["custom_main"] == PX4_OFFBOARD)
             if offboard.size and data["t_s"][-1] - data["t_s"][offboard[0]] > 3.0:
                 interrupted_at = float(data["t_s"][-1])
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(stop)
                 break
         time.sleep(0.1)
     assert interrupted_at is not None, "the flight never reached OFFBOARD"
     _, err = proc.communicate(timeout=120)
+    err_file.close()
+    if stderr_to == "file":
+        err = (tmp_path / "stderr.txt").read_text()
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    # one line says what the process does, stderr a pipe here (no status line)
-    plan = [line for line in err.splitlines() if line.startswith("flmpc: SIGINT:")]
-    assert plan == ["flmpc: SIGINT: ending the flight: AUTO.LOITER, then NAV_LAND, "
+    # one line says what the process does, stderr not a terminal here (no status line)
+    plan = [line for line in err.splitlines() if line.startswith(f"flmpc: {stop.name}:")]
+    assert plan == [f"flmpc: {stop.name}: ending the flight: AUTO.LOITER, then NAV_LAND, "
                     "waiting for the touchdown and the disarm (exit 130)"], err  # fmt: skip
     assert [
         line for line in err.splitlines() if "end of offboard at" in line and "disarmed" in line

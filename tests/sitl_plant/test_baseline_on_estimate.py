@@ -7,10 +7,11 @@ PX4 SIH measured 0.47 m whole-run 3D RMSE against its own estimate with position
 velocity and acceleration targets (1.21 m with position only). The figures here are
 the SITL's, measured the same way (against the estimate the vehicle reports) and
 against the truth; the requirement is PX4's within a factor of two. Most of the
-difference from the true state is the estimator's output velocity error, fitted to the
-capture's hover (``test_output_velocity_error.py``), not to these figures.
+difference from the true state is the estimate's error, which comes from the sensors'
+accelerometer bias through the estimator (``sitl_plant.sensors``, "The accelerometer
+bias"); its size is fitted to the helix capture's estimate-vs-truth spread, checked here.
 
-Run as a script for the figures of several seeds (about 10 s a flight)::
+Run as a script for the figures of several seeds (10-60 s a flight)::
 
     python tests/sitl_plant/test_baseline_on_estimate.py [--seeds 0 1 2] [--position-only]
 """
@@ -37,9 +38,14 @@ from offboard import frames  # noqa: E402
 from sitl_plant.modes import MainMode, ModeFlag, NavState  # noqa: E402
 from sitl_plant.quat import quat_to_euler_zyx  # noqa: E402
 from sitl_plant.vehicle import Vehicle  # noqa: E402
+from tests.helpers.estimate_errors import (  # noqa: E402
+    V3,
+    EstimateErrors,
+    capture_errors,
+    estimate_errors,
+)
 
 CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
-HELIX_CAPTURE = REPO / "tests" / "data" / "px4-sih" / "px4-sih-helix-estimate-vs-truth.csv"
 SETPOINT_PERIOD_S = 0.02  # 50 Hz, as the PX4 measurement
 HOVER_BEFORE_OFFBOARD_S = 3.0
 
@@ -49,8 +55,7 @@ class BaselineFigures:
     estimate_rmse_m: float  # whole-run 3D RMSE, position the vehicle reports vs reference
     truth_rmse_m: float  # the same against the true position
     estimate_error_rms_m: float  # |estimate - truth| RMS over the flight
-    position_error_std_m: tuple[float, float, float]  # estimate - truth, N / E / D
-    velocity_error_rms_m_s: tuple[float, float, float]  # estimate - truth, N / E / D
+    errors: EstimateErrors
 
 
 def fly_baseline(
@@ -119,8 +124,7 @@ def fly_baseline(
         estimate_rmse_m=rmse(e),
         truth_rmse_m=rmse(tr),
         estimate_error_rms_m=float(np.sqrt(np.mean(np.sum((e - tr) ** 2, axis=1)))),
-        position_error_std_m=tuple((e - tr).std(axis=0).tolist()),  # type: ignore[arg-type]
-        velocity_error_rms_m_s=tuple(np.sqrt(np.mean(np.square(vel_err), axis=0)).tolist()),  # type: ignore[arg-type]
+        errors=estimate_errors(SETPOINT_PERIOD_S, e - tr, np.array(vel_err)),
     )
 
 
@@ -154,20 +158,53 @@ def test_the_baseline_flying_on_its_estimate_tracks_within_a_factor_of_two_of_px
     assert noisy.truth_rmse_m > noisy.estimate_rmse_m
 
 
-def test_that_the_estimate_errs_in_flight_as_ekf2_on_sih_within_a_factor_of_two(noisy):
-    # the helix capture, estimate - truth over 100 s of OFFBOARD: position std 0.070 /
-    # 0.199 / 0.282 m, velocity RMS 0.089 / 0.288 / 0.159 m/s (N / E / D). Seeds 0-3:
-    # position 0.050-0.071 / 0.158-0.234 / 0.148-0.342 m (fitted to it, the position's
-    # output error); velocity 0.156-0.177 / 0.302-0.338 / 0.088-0.117 m/s (its error is
-    # fitted to the hover: north about 1.8x, down 0.6-0.7x of the flight's)
-    capture = np.genfromtxt(HELIX_CAPTURE, delimiter=",", names=True)
-    offboard = capture["nav_state"] == NavState.OFFBOARD
-    for axis, name in enumerate("xyz"):
-        position = capture[f"est_{name}"][offboard] - capture[f"truth_{name}"][offboard]
-        velocity = capture[f"est_v{name}"][offboard] - capture[f"truth_v{name}"][offboard]
-        px4_std, px4_rms = float(np.std(position)), float(np.sqrt(np.mean(velocity**2)))
-        assert 0.5 < noisy.position_error_std_m[axis] / px4_std < 2.0, (axis, px4_std)
-        assert 0.5 < noisy.velocity_error_rms_m_s[axis] / px4_rms < 2.0, (axis, px4_rms)
+# The capture's (``test_that_the_capture_s_figures_are_the_csv_s``): estimate - truth over
+# 100 s of OFFBOARD, N / E / D
+CAPTURE = EstimateErrors(
+    position_std_m=(0.070, 0.199, 0.282),
+    velocity_rms_m_s=(0.089, 0.288, 0.159),
+    position_tau_s=(2.88, 3.16, 5.88),
+    velocity_not_position_rate_m_s=(0.085, 0.262, 0.117),
+)
+
+
+def test_that_the_capture_s_figures_are_the_csv_s():
+    measured = capture_errors()
+    for name in ("position_std_m", "velocity_rms_m_s", "velocity_not_position_rate_m_s"):
+        np.testing.assert_allclose(getattr(measured, name), getattr(CAPTURE, name), atol=6e-4)
+    np.testing.assert_allclose(measured.position_tau_s, CAPTURE.position_tau_s, atol=0.041)
+
+
+@pytest.fixture(scope="module")
+def noisy_again() -> BaselineFigures:
+    return fly_baseline(sensor_noise=True, seed=1)
+
+
+def test_that_the_estimate_errs_in_flight_as_ekf2_on_sih(noisy, noisy_again):
+    # One 100 s flight against another: the spread of the spread is large (seeds 0-5
+    # measured 0.63-1.45x of the capture per figure, their RMS 0.94-1.03x). Asked: each
+    # seed's position std and velocity RMS within 0.6-1.6x of the capture's per axis,
+    # and the RMS of seeds 0 and 1 within 25 % (measured 0.88-1.06x)
+    flights = [noisy.errors, noisy_again.errors]
+    for name in ("position_std_m", "velocity_rms_m_s"):
+        capture = np.array(getattr(CAPTURE, name))
+        each = np.array([getattr(f, name) for f in flights]) / capture
+        assert ((each > 0.6) & (each < 1.6)).all(), (name, each)
+        both = np.sqrt(np.mean(np.array([getattr(f, name) for f in flights]) ** 2, axis=0))
+        np.testing.assert_allclose(both, capture, rtol=0.25, err_msg=name)
+
+
+def test_that_the_estimate_s_error_is_as_slow_as_ekf2_s_and_its_velocity_not_its_position_s_rate(
+    noisy, noisy_again
+):
+    # not fitted: the accelerometer bias's 3 s and the filter's gains set them
+    for f in (noisy.errors, noisy_again.errors):
+        tau = np.array(f.position_tau_s) / np.array(CAPTURE.position_tau_s)
+        assert ((tau > 0.5) & (tau < 2.0)).all(), f.position_tau_s
+        mismatch = np.array(f.velocity_not_position_rate_m_s)
+        assert (mismatch / np.array(CAPTURE.velocity_not_position_rate_m_s) > 0.5).all()
+        # most of the velocity error is not the position error's rate, as in the capture
+        assert (mismatch > 0.7 * np.array(f.velocity_rms_m_s)).all(), (mismatch, f.velocity_rms_m_s)
 
 
 def test_the_baseline_with_position_targets_only_lags_by_about_a_metre_as_px4():
@@ -178,12 +215,24 @@ def test_the_baseline_with_position_targets_only_lags_by_about_a_metre_as_px4():
     assert PX4_POSITION_ONLY_RMSE_M * 0.8 < noisy.estimate_rmse_m < PX4_POSITION_ONLY_RMSE_M * 1.1
 
 
+def _describe(e: EstimateErrors) -> str:
+    def fmt(v: V3) -> str:
+        return "/".join(f"{x:.3f}" for x in v)
+
+    return (
+        f"position std {fmt(e.position_std_m)} m, velocity RMS {fmt(e.velocity_rms_m_s)} m/s, "
+        f"position 1/e {fmt(e.position_tau_s)} s, velocity not the position's rate "
+        f"{fmt(e.velocity_not_position_rate_m_s)} m/s"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--position-only", action="store_true")
     args = parser.parse_args(argv)
     kind = "position only" if args.position_only else "position + velocity + acceleration"
+    print(f"capture: {_describe(capture_errors())}")
     perfect = fly_baseline(sensor_noise=False, position_only=args.position_only)
     print(f"{kind}; true state: RMSE {perfect.truth_rmse_m:.3f} m")
     rows = []
@@ -193,8 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"seed {seed}: RMSE vs estimate {f.estimate_rmse_m:.3f} m, vs truth "
             f"{f.truth_rmse_m:.3f} m, |estimate - truth| RMS {f.estimate_error_rms_m:.3f} m, "
-            f"per axis N / E / D: position std {'/'.join(f'{x:.3f}' for x in f.position_error_std_m)} m, "
-            f"velocity RMS {'/'.join(f'{x:.3f}' for x in f.velocity_error_rms_m_s)} m/s"
+            f"per axis N / E / D: {_describe(f.errors)}"
         )
     mean = np.mean(rows, axis=0)
     print(

@@ -2,7 +2,9 @@
 
 The sensors are fed a kinematically exact flight (attitude from the thrust direction, the
 gyro the rotation between samples, the accelerometer the specific force), so every error
-is the estimator's."""
+is the estimator's. They carry SIH's white noise, not the accelerometer bias the vehicle
+adds (``SensorSpec.accel_bias_sd_m_s2``, measured in ``test_estimate_in_flight.py``): the
+figures here are the filter's own."""
 
 from __future__ import annotations
 
@@ -20,6 +22,8 @@ from sitl_plant.sensors import GpsSample, Sensors, SensorSpec
 HOME = {"home_lat_deg": 47.397743, "home_lon_deg": 8.545594, "home_alt_m": 489.4}
 DT = 0.004
 G = 9.81  # the vehicle's gravity (the estimator uses PX4's 9.80665: its accel bias absorbs it)
+
+SIH_SENSORS = SensorSpec(accel_bias_sd_m_s2=(0.0, 0.0, 0.0))  # SIH's: white noise only
 
 # truth(t) -> position, velocity, acceleration (NED)
 Motion = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -80,7 +84,7 @@ def fly(
     inject: Callable[[float, list[GpsSample]], list[GpsSample]] | None = None,
 ):
     """Truth and estimate every 10 ms: (t, pos err, vel err, tilt err, heading err) rows."""
-    sensors = Sensors(sensor_spec or SensorSpec(), seed, **HOME)
+    sensors = Sensors(sensor_spec or SIH_SENSORS, seed, **HOME)
     est = Estimator(
         spec or EstimatorSpec(), DT, home_alt_m=HOME["home_alt_m"],
         mag_field_ned_gauss=sensors.spec.mag_field_ned_gauss,

@@ -28,6 +28,7 @@ def _quiet(**changes: object) -> SensorSpec:
     base = dict(
         accel_noise_m_s2=0.0, gyro_noise_rad_s=0.0, gps_pos_noise_ne_m=0.0, gps_pos_noise_d_m=0.0,
         gps_vel_noise_m_s=(0.0, 0.0, 0.0), baro_noise_pa=0.0, mag_noise_gauss=(0.0, 0.0, 0.0),
+        accel_bias_sd_m_s2=(0.0, 0.0, 0.0),
     )  # fmt: skip
     base.update(changes)
     return SensorSpec(**base)  # type: ignore[arg-type]
@@ -45,9 +46,12 @@ def _fly_still(sensors: Sensors, seconds: float, pos=(1.0, -2.0, -5.0), vel=(0.5
     return imu, gps, baro, mag
 
 
+SIH_SENSORS = SensorSpec(accel_bias_sd_m_s2=(0.0, 0.0, 0.0))  # SIH's: white noise only
+
+
 @pytest.fixture(scope="module")
 def still_flight():
-    return _fly_still(Sensors(SensorSpec(), 11, **HOME), 120.0)
+    return _fly_still(Sensors(SIH_SENSORS, 11, **HOME), 120.0)
 
 
 def test_that_the_imu_noise_has_sih_s_standard_deviation_per_sample(still_flight):
@@ -158,7 +162,33 @@ def test_that_noise_is_reproducible_for_a_seed_and_differs_between_seeds():
     assert one == two
 
 
+def test_that_the_accelerometer_bias_has_the_spec_s_size_and_correlation_time():
+    spec = _quiet(accel_bias_sd_m_s2=SensorSpec().accel_bias_sd_m_s2)
+    sensors = Sensors(spec, 2, **HOME)
+    every = _fly_still(sensors, 1800.0)[0]
+    imu = every[0::5]  # every 20 ms: 90 000 samples
+    bias = np.array([s.accel_frd_m_s2 for s in imu]) - (0.0, 0.0, -G)
+    # 1800 s is 600 correlation times: the SD's estimate is good to about 6 %
+    np.testing.assert_allclose(bias.std(axis=0), spec.accel_bias_sd_m_s2, rtol=0.12)
+    lag = round(spec.accel_bias_tau_s / (5 * DT))  # first order: exp(-1) after tau
+    rho = [np.corrcoef(bias[:-lag, i], bias[lag:, i])[0, 1] for i in range(3)]
+    np.testing.assert_allclose(rho, math.exp(-1.0), atol=0.08)
+    # the bias is the sensors' state, and a seed draws it again
+    last = np.subtract(every[-1].accel_frd_m_s2, (0.0, 0.0, -G))
+    np.testing.assert_allclose(last, sensors.accel_bias_frd_m_s2, atol=1e-12)
+    again = _fly_still(Sensors(spec, 2, **HOME), 10.0)[0][0::5]
+    assert again == imu[: len(again)]
+    other = _fly_still(Sensors(spec, 3, **HOME), 10.0)[0][0::5]
+    assert other[-1].accel_frd_m_s2 != again[-1].accel_frd_m_s2
+
+
 def test_that_a_bad_spec_is_refused():
+    for sd in ((0.1, 0.1), (0.1, -0.1, 0.0), (0.1, math.nan, 0.0)):
+        with pytest.raises(ValueError, match="accel_bias_sd_m_s2"):
+            SensorSpec(accel_bias_sd_m_s2=sd)  # type: ignore[arg-type]
+    for tau in (0.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="accel_bias_tau_s"):
+            SensorSpec(accel_bias_tau_s=tau)
     with pytest.raises(ValueError, match="gps_rate_hz"):
         SensorSpec(gps_rate_hz=0.0)
     with pytest.raises(ValueError, match="gps_delay_s"):

@@ -68,17 +68,20 @@ def test_that_the_vehicle_flies_on_its_estimate(hovering):
         truth.append(vehicle.plant_state.pos_ned_m.copy())
         nav.append(vehicle.navigation_state.pos_ned_m)
     truth_a, nav_a = np.array(truth), np.array(nav)
-    # the estimate holds the setpoint (it is what is controlled), offset by the published
-    # velocity's error through MPC_XY_P (0.1-0.3 m RMS, as EKF2's in the PX4 SIH capture) ...
+    # the estimate holds the setpoint (it is what is controlled), offset by its velocity's
+    # error through MPC_XY_P (0.1-0.3 m RMS, as EKF2's in the PX4 SIH capture) ...
     assert np.sqrt(np.mean((nav_a - HOLD) ** 2, axis=0)).max() < 0.5
     # ... the truth wanders with the estimate's error, a decimetre or so
     error = np.linalg.norm(truth_a - nav_a, axis=1)
     assert 0.005 < np.sqrt(np.mean(error**2)) < 0.3
     assert not np.allclose(truth_a, nav_a, atol=1e-3)
-    # the estimated attitude differs from the true one by a few mrad
+    # the estimated attitude differs from the true one by some tens of mrad: the filter
+    # takes the accelerometer bias partly for a tilt (EKF2's roll was about 30 mrad off
+    # in the PX4 SIH capture's hover), and the heading from the magnetometer, levelled
+    # with that tilt, errs with it (here 40 mrad, most of it yaw)
     est_q = np.array(vehicle.navigation_state.q_wxyz)
     true_q = vehicle.plant_state.q_wxyz
-    assert 0.0 < 2.0 * math.acos(min(1.0, abs(float(est_q @ true_q)))) < 0.03
+    assert 0.0 < 2.0 * math.acos(min(1.0, abs(float(est_q @ true_q)))) < 0.08
 
 
 def test_that_the_telemetry_sends_the_estimate_and_the_sensors(hovering):
