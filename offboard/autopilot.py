@@ -140,7 +140,10 @@ ARDUPILOT = AutopilotProfile(
     setpoint_modes=("attitude", "rates"),
     no_torque_reason="ArduCopter's GUIDED takes no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET)",
     torque_when_asked=False,
-    attitude_body_rates=True,  # as sent before profiles had the field: not measured yet
+    # GUIDED runs its attitude target on with the rates between messages (ArduCopter's
+    # input_quaternion): measured on the scripted ArduCopter, helix-sih 20 s, 0.0135 m
+    # sent against 0.0350 m ignored (docs/controller-parameters.md)
+    attitude_body_rates=True,
     thrust_option=("GUID_OPTIONS", 8), hover_thrust_param="MOT_THST_HOVER",
     hover_thrust_note="MOT_THST_HOVER is what ArduCopter learned in a level hover (MOT_HOVER_LEARN)",
     hover_learn_param="MOT_HOVER_LEARN",

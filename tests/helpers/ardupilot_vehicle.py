@@ -14,6 +14,17 @@ armed in GUIDED (param7: metres above home); SET_ATTITUDE_TARGET only in GUIDED,
 thrust a climb rate unless GUID_OPTIONS bit 3, GUID_TIMEOUT 3 s (then level, climb 0);
 LAND descends and disarms on the ground.
 
+SET_ATTITUDE_TARGET's body rates as ArduCopter's GUIDED reads them
+(``GCS_MAVLINK_Copter::handle_message_set_attitude_target``, ``ModeGuided::set_angle``
+and ``angle_control_run``, ``AC_AttitudeControl::input_quaternion``): all three taken or
+all three ignored (``type_mask`` bits 0-2), anything between is ill-defined and GUIDED
+holds its position, as it does when the thrust is ignored (bit 6); with the attitude
+ignored (bit 7) the rates are flown as rates; with an attitude, the rates are not a
+second setpoint (PX4's way) but advance the stored attitude target every attitude-loop
+tick until the next message replaces it (``input_quaternion`` integrates
+``attitude_desired_quat`` in place by the rates): the target runs on between messages
+instead of holding.
+
 And what the measured SITL does (``tests/data/ardupilot-sitl/README.md``): no
 LOCAL_POSITION_NED (and "Need Position Estimate") until its EKF uses GPS
 (``ekf_gps_s``, 42 s on the SITL); disarm refused unless landed; NAV_TAKEOFF climbing
@@ -59,6 +70,7 @@ KNOWN_MODES = {
 ARMABLE = {0, 2, 4, 5}
 G = 9.80665
 GUID_OPTIONS_THRUST = 8
+RATES_IGNORED, THRUST_IGNORED, ATTITUDE_IGNORED = 0b111, 64, 128  # type_mask bits
 GUID_TIMEOUT_S = 3.0
 MIN_INTERVAL_US = 3000  # measured: ATTITUDE up to 333 Hz, 400 Hz DENIED
 HOVER_LEARN_TAU_S = 10.0  # MOT_THST_HOVER's learning (measured: 0.386 after 6 s from 0.390)
@@ -123,6 +135,9 @@ class ArduCopterLike:
         self.euler = [0.0, 0.0, 0.3]  # roll, pitch, yaw (FRD -> NED)
         self.rates = [0.0, 0.0, 0.0]
         self.target: Setpoint | None = None
+        # GUIDED's attitude target: the message's, advanced by its rates until the next
+        self.target_q = (1.0, 0.0, 0.0, 0.0)
+        self._target_q_of: Setpoint | None = None
         self.landed_since: float | None = None
         self.params: dict[str, tuple[float, int]] = {
             "GUID_OPTIONS": (float(self.guid_options), ml.MAV_PARAM_TYPE_INT32),
@@ -273,7 +288,11 @@ class ArduCopterLike:
             sp = Setpoint(t, msg.type_mask, tuple(msg.q), (msg.body_roll_rate, msg.body_pitch_rate,
                           msg.body_yaw_rate), msg.thrust)  # type: ignore[arg-type]  # fmt: skip
             self.setpoints.append(sp)
-            if self.armed:
+            rates_ignored = msg.type_mask & RATES_IGNORED
+            if rates_ignored not in (0, RATES_IGNORED) or msg.type_mask & THRUST_IGNORED:
+                self.sub = "hold"  # ArduCopter: ill-defined, mode_guided.hold_position()
+                self.target = None
+            elif self.armed:
                 self.target = sp
                 self.sub = "angle"
         elif kind == "HEARTBEAT" and msg.get_srcSystem() == int(self.params["MAV_GCS_SYSID"][0]):
@@ -355,10 +374,14 @@ class ArduCopterLike:
                 self._follow(level, dt)
                 self._climb_rate(0.0, dt)
             else:
-                if sp.type_mask & 128:  # attitude ignored: integrate the body rates
+                if sp.type_mask & ATTITUDE_IGNORED:  # integrate the body rates
                     target = [a + r * dt for a, r in zip(self.euler, sp.rates, strict=True)]
                 else:
-                    target = list(_euler_from_quat(sp.q))
+                    if self._target_q_of is not sp:  # a new message: its attitude
+                        self.target_q, self._target_q_of = sp.q, sp
+                    if not sp.type_mask & RATES_IGNORED:  # the target runs on with them
+                        self.target_q = _advanced(self.target_q, sp.rates, dt)
+                    target = list(_euler_from_quat(self.target_q))
                 self._follow(target, dt)
                 if int(self.params["GUID_OPTIONS"][0]) & GUID_OPTIONS_THRUST:
                     # ATC_ANGLE_BOOST: the throttle over the cosine of the target tilt (its
@@ -489,6 +512,27 @@ def _euler_from_quat(q: tuple[float, float, float, float]) -> tuple[float, float
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+def _advanced(
+    q: tuple[float, float, float, float], rates_frd: tuple[float, float, float], dt: float
+) -> tuple[float, float, float, float]:
+    """``q`` turned by the body rates for ``dt`` (q * exp(rates dt / 2)), normalised."""
+    rx, ry, rz = (r * dt for r in rates_frd)
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return q
+    k = math.sin(0.5 * angle) / angle
+    dw, dx, dy, dz = math.cos(0.5 * angle), rx * k, ry * k, rz * k
+    w, x, y, z = q
+    out = (
+        w * dw - x * dx - y * dy - z * dz,
+        w * dx + x * dw + y * dz - z * dy,
+        w * dy - x * dz + y * dw + z * dx,
+        w * dz + x * dy - y * dx + z * dw,
+    )
+    norm = math.sqrt(sum(c * c for c in out))
+    return out[0] / norm, out[1] / norm, out[2] / norm, out[3] / norm
 
 
 def _quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -18,7 +18,15 @@ from mission.config import load_mission
 from mission.offboard_run import run_offboard
 from offboard.process import ExitCode
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
-from tests.helpers.ardupilot_vehicle import BRAKE, GUIDED, LAND, ArduCopterLike, Setpoint
+from tests.helpers.ardupilot_vehicle import (
+    BRAKE,
+    GUIDED,
+    LAND,
+    ArduCopterLike,
+    Setpoint,
+    _euler_from_quat,
+    ml,
+)
 from tests.helpers.fixed_pilot import FixedAttitudePilot
 from tests.helpers.ports import free_udp_ports
 
@@ -202,6 +210,44 @@ def test_that_the_scripted_vehicle_boosts_thrust_by_the_cosine_of_the_target_til
     _run(v, 0.0, 1.0)
     # boosted, hover thrust at 25 deg holds the height; without, it sinks (1 - cos 25 deg) g
     assert (v.vel[2] > 0.5) is sinks and abs(v.vel[2]) < (1.0 if sinks else 0.05)
+    v.sock.close()
+
+
+def _attitude_target(v: ArduCopterLike, type_mask: int, rates: tuple[float, float, float]) -> None:
+    """A level SET_ATTITUDE_TARGET with ``rates`` (FRD rad/s), through the vehicle's handler."""
+    msg = ml.MAVLink_set_attitude_target_message(
+        0, 1, 1, type_mask, [1.0, 0.0, 0.0, 0.0], *rates, TRUE_HOVER
+    )
+    v._handle(msg)
+
+
+def test_that_the_scripted_vehicle_runs_its_attitude_target_on_with_the_body_rates():
+    # ArduCopter's input_quaternion advances GUIDED's stored target by the message's body
+    # rates every attitude-loop tick until the next message: 0.5 rad/s of roll for 0.2 s
+    # turns a level target 0.1 rad; with the rates ignored (type_mask 7) it stays level
+    sent, ignored = _hovering(), _hovering()
+    _attitude_target(sent, 0, (0.5, 0.0, 0.0))
+    _attitude_target(ignored, 7, (0.5, 0.0, 0.0))
+    assert sent.sub == ignored.sub == "angle"
+    _run(sent, sent.now(), sent.now() + 0.2, dt=0.0025)
+    _run(ignored, ignored.now(), ignored.now() + 0.2, dt=0.0025)
+    roll, pitch, _ = _euler_from_quat(sent.target_q)
+    assert roll == pytest.approx(0.1, abs=1e-6) and abs(pitch) < 1e-9
+    assert ignored.target_q == (1.0, 0.0, 0.0, 0.0)
+    assert sent.euler[0] > 0.03 and abs(ignored.euler[0]) < 1e-9  # the vehicle follows it
+    for v in (sent, ignored):
+        v.sock.close()
+
+
+@pytest.mark.parametrize("type_mask", [1, 2, 4, 3, 6, 64])
+def test_that_the_scripted_vehicle_holds_on_partly_ignored_body_rates_or_ignored_thrust(type_mask):
+    # ArduCopter: some but not all of the three rates, or no thrust, is ill-defined and
+    # GUIDED holds its position (mode_guided.hold_position)
+    v = _hovering()
+    _attitude_target(v, 0, (0.0, 0.0, 0.0))
+    assert v.sub == "angle"
+    _attitude_target(v, type_mask, (0.1, 0.1, 0.1))
+    assert v.sub == "hold" and v.target is None
     v.sock.close()
 
 
