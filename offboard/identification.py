@@ -59,6 +59,11 @@ class StepPlan:
     """Steps, in s from the start of the offboard phase: attitude steps of ``angle_rad``
     about roll then pitch, then body-rate steps of ``rate_rad_s`` lasting ``rate_step_s``.
 
+    Each attitude step is followed by the opposite step for as long (``hold_s``), then
+    level: flown open loop, the first step's velocity is taken back (on an airframe with
+    little drag, the paper's, a single 10 deg step left the vehicle at 3.4 m/s, 50 m away
+    by the rate steps).
+
     Each rate step is flown in a rate-only segment, as a rates-mode flight sends: zero
     rates from ``rate_lead_s`` before the step (more than PX4's 0.5 s control-mode
     refresh, so the vehicle runs its rate loop by then), the step, the opposite step
@@ -85,7 +90,7 @@ class StepPlan:
         t = self.settle_s
         for axis in (0, 1):
             out.append((t, t + self.hold_s, "attitude", axis))
-            t += self.hold_s + self.settle_s
+            t += 2.0 * self.hold_s + self.settle_s  # the step, the opposite step, level
         for axis in (0, 1):
             t += self.rate_lead_s
             out.append((t, t + self.rate_step_s, "rate", axis))
@@ -117,7 +122,8 @@ class StepPlan:
 
 
 class StepTestPilot:
-    """Level hover at the start heading with hover thrust, and the plan's steps; angles
+    """Level hover at the start heading with hover thrust (over the cosine of the tilt
+    while tilted), and the plan's steps; angles
     and rates in the body FRD frame of MAVLink (roll right, pitch nose up positive).
     Attitude and rate setpoints go out as a flight's do (the same link, type_mask and
     rate)."""
@@ -140,8 +146,13 @@ class StepTestPilot:
         for start, end, kind, axis in self.segments:
             if kind == "attitude" and start <= t < end:
                 angles[axis] = self.plan.angle_rad
+            elif kind == "attitude" and end <= t < end + self.plan.hold_s:
+                angles[axis] = -self.plan.angle_rad  # back: the velocity of the step undone
         q = rotmat_to_quat(rotmat_from_euler_zyx(angles[0], angles[1], self.yaw_ned))
-        return PilotStep(AttitudeSetpoint(q, np.zeros(3), self.thrust), None, self._ref(t))
+        # tilted, the hover thrust over the cosine holds the height: open loop, a 1.5 %
+        # deficit per 10 deg step sank the paper airframe (little drag) 5 m in 15 s
+        thrust = self.thrust / (math.cos(angles[0]) * math.cos(angles[1]))
+        return PilotStep(AttitudeSetpoint(q, np.zeros(3), thrust), None, self._ref(t))
 
     def resume(self, state: VehicleState) -> None:
         pass  # open loop on the plan's clock: nothing refers to the last setpoints

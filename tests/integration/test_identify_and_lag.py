@@ -48,8 +48,8 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
         fit.figures["attitude_time_constant_s"], abs=1e-3
     )
     # flown with the file, helix-sih is no worse than with the airframe's inner_loop
-    # (100 s: 0.0011 against 0.0012 m; 0.1201 against 0.1211 m before the position error
-    # with --sensor-noise, bench/attitude_body_rates.py)
+    # (30 s: 0.00195 against 0.00200 m, with identify's attitude steps doubled back;
+    # 100 s: 0.0011 against 0.0012 m, bench/attitude_body_rates.py)
     defaults_file = tmp_path / "defaults.yaml"
     defaults_file.write_text(helix_sih)
     identified = run_with_sitl(str(mission_file), tmp_path / "identified", duration_s=30.0)
