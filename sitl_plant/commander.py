@@ -29,9 +29,14 @@ What it mirrors (PX4 v1.18, checked against the SIH capture in
   ``COM_DISARM_LAND`` after landing ("Disarmed by landing") or ``COM_DISARM_PRFLT``
   after arming without taking off ("Disarmed by auto preflight disarming");
 - geofence: ``GF_MAX_HOR_DIST`` / ``GF_MAX_VER_DIST`` from home, ``GF_ACTION``.
+- pilot (``sitl_plant.pilot``): the stick modes (POSCTL, ALTCTL, STABILIZED, MANUAL,
+  ACRO) only while MANUAL_CONTROL arrives; arming in them needs the throttle centred or
+  below (POSCTL, ALTCTL) or low (the others); manual control loss (no input for
+  ``COM_RC_LOSS_T``, armed with a pilot) is ``NAV_RCL_ACT`` (default Return, after a
+  Hold of ``COM_FAIL_ACT_T``), unless ``COM_RCL_EXCEPT`` excepts the mode.
 
-The modes and the enums shared with the wire are ``sitl_plant.modes``; the land
-detector is ``sitl_plant.land_detector``.
+The modes and the enums shared with the wire are ``sitl_plant.modes``; the failsafe
+actions ``sitl_plant.failsafes``; the land detector is ``sitl_plant.land_detector``.
 
 Statustexts end in a tab, as PX4's event-backed messages do on the wire (the reference
 capture has "Failsafe activated\\t"); ``CommandOutcome.text`` has no tab.
@@ -42,12 +47,22 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum, IntEnum
 
+from sitl_plant.failsafes import (
+    GF_ACTIONS,
+    OBL_ACTIONS,
+    RCL_ACTIONS,
+    ArmDenial,
+    Failsafe,
+    FailsafeAction,
+    FailsafeCause,
+    rc_loss_ignored,
+)
 from sitl_plant.land_detector import Hysteresis, LandDetector, LandDetectorInput
 from sitl_plant.modes import (
+    CLIMB_RATE_PILOT_MODES,
     NAV_MODES,
-    NEEDS_PILOT,
+    PILOT_MODES,
     CommandOutcome,
     LandedState,
     MainMode,
@@ -61,39 +76,13 @@ from sitl_plant.modes import (
     nav_custom_mode,
 )
 from sitl_plant.params import ParamTable
+from sitl_plant.pilot import ManualControl
 
 BOOT_UNINIT_S = 1.0  # system_status is UNINIT before this (s after boot)
 PREARM_READY_S = 2.0  # home / position valid, arming possible (PX4 measured 2.04 s)
 ARM_TILT_MAX_DEG = 30.0  # arming refused above this tilt
 ARM_HEIGHT_MAX_M = 0.3  # arming refused this far above the ground ...
 ARM_SPEED_MAX_M_S = 0.5  # ... or moving faster than this
-
-
-class ArmDenial(Enum):
-    """Why arming was refused; the value is the statustext (without the tab)."""
-
-    NOT_READY = "Arming denied: preflight checks not finished (no home position yet)"
-    NOT_LANDED = "Arming denied: vehicle not landed"
-    TILTED = "Arming denied: vehicle tilted"
-    BATTERY = "Arming denied: battery critically low"
-    GEOFENCE = "Arming denied: vehicle outside geofence"
-    MODE = "Arming denied: current mode cannot run (no offboard signal)"
-
-
-class FailsafeCause(Enum):
-    OFFBOARD_LOSS = "offboard_loss"
-    GEOFENCE = "geofence"
-
-
-class FailsafeAction(IntEnum):
-    """PX4's failsafe actions, in increasing severity."""
-
-    HOLD = 5
-    HOLD_THEN_LAND = 6  # Hold for COM_FAIL_ACT_T, then Land (our offboard-loss default)
-    RTL = 7
-    LAND = 8
-    DISARM = 9
-    TERMINATE = 10
 
 
 @dataclass(frozen=True)
@@ -126,32 +115,6 @@ class CommanderInput:
     lat_lon_alt: tuple[float, float, float]  # of pos_ned_m
 
 
-@dataclass
-class _Failsafe:
-    cause: FailsafeCause
-    action: FailsafeAction
-    start_t_s: float
-    landing: bool = False  # HOLD_THEN_LAND: in the land phase
-
-
-_OBL_ACTIONS = {
-    0: FailsafeAction.HOLD_THEN_LAND,
-    1: FailsafeAction.HOLD_THEN_LAND,
-    2: FailsafeAction.HOLD_THEN_LAND,
-    3: FailsafeAction.RTL,
-    4: FailsafeAction.LAND,
-    5: FailsafeAction.HOLD,
-    6: FailsafeAction.TERMINATE,
-    7: FailsafeAction.DISARM,
-}
-_GF_ACTIONS = {
-    2: FailsafeAction.HOLD,
-    3: FailsafeAction.RTL,
-    4: FailsafeAction.TERMINATE,
-    5: FailsafeAction.LAND,
-}
-
-
 class Commander:
     """PX4-like commander. ``update`` every outer-loop tick with a ``CommanderInput``;
     the command methods return a ``CommandOutcome``; ``pop_statustexts`` drains the
@@ -173,7 +136,9 @@ class Commander:
         self.mode_epoch = 0
         self.takeoff_target_ned_z_m: float | None = None
         self.home = HomePosition(False, (0.0, 0.0, 0.0), math.nan, math.nan, math.nan)
-        self.failsafe: _Failsafe | None = None
+        self.failsafe: Failsafe | None = None
+        self.pilot = ManualControl(params)  # the sticks (MANUAL_CONTROL)
+        self._pilot_lost_at_arming = True
         self.last_input: CommanderInput | None = None
         self.have_taken_off_since_arming = False
         self._offboard_last_t_s: float | None = None
@@ -277,6 +242,7 @@ class Commander:
         self._update_auto_disarm(t)
         if self.armed:
             self._update_offboard_loss(t)
+            self._update_manual_control_loss(t)
             self._update_geofence(inp)
             self._update_failsafe_progress(t)
 
@@ -328,8 +294,29 @@ class Commander:
             self.failsafe = None
             self._resolve_nav_state()
         elif fs is None and not ok:
-            action = _OBL_ACTIONS[self.params.get_int("COM_OBL_RC_ACT")]
-            self._trigger_failsafe(FailsafeCause.OFFBOARD_LOSS, action, t)
+            action, delayed = OBL_ACTIONS[self.params.get_int("COM_OBL_RC_ACT")]
+            delay = self.params.get_float("COM_FAIL_ACT_T") if delayed else 0.0
+            self._trigger_failsafe(FailsafeCause.OFFBOARD_LOSS, action, t, delay)
+
+    def _update_manual_control_loss(self, t: float) -> None:
+        """PX4's manual control loss: NAV_RCL_ACT once the sticks are older than
+        COM_RC_LOSS_T, unless the mode is excepted (COM_RCL_EXCEPT), input is disabled
+        (COM_RC_IN_MODE 4) or there was none at arming (then it is optional until it
+        comes)."""
+        ok = self.pilot.signal_ok(t)
+        if ok:
+            self._pilot_lost_at_arming = False
+        p = self.params
+        ignored = rc_loss_ignored(self.user_intended, p.get_int("COM_RCL_EXCEPT"))
+        if ok or ignored or self._pilot_lost_at_arming or p.get_int("COM_RC_IN_MODE") == 4:
+            return
+        fs = self.failsafe
+        if fs is not None and fs.cause is FailsafeCause.MANUAL_CONTROL_LOSS:
+            return
+        action, delayed = RCL_ACTIONS.get(p.get_int("NAV_RCL_ACT"), (None, False))
+        if action is not None:
+            delay = p.get_float("COM_FAIL_ACT_T") if delayed else 0.0
+            self._trigger_failsafe(FailsafeCause.MANUAL_CONTROL_LOSS, action, t, delay)
 
     def _update_geofence(self, inp: CommanderInput) -> None:
         if not self.home.valid:
@@ -345,8 +332,8 @@ class Commander:
         if action == 0:
             return
         self.announce(Severity.CRITICAL, breach)
-        if action in _GF_ACTIONS:
-            self._trigger_failsafe(FailsafeCause.GEOFENCE, _GF_ACTIONS[action], inp.t_s)
+        if action in GF_ACTIONS:
+            self._trigger_failsafe(FailsafeCause.GEOFENCE, GF_ACTIONS[action], inp.t_s)
 
     def geofence_breached(self, inp: CommanderInput) -> bool:
         return self.home.valid and self._geofence_breach_text(inp) is not None
@@ -369,20 +356,29 @@ class Commander:
 
     def _update_failsafe_progress(self, t: float) -> None:
         fs = self.failsafe
-        if fs is None or fs.action is not FailsafeAction.HOLD_THEN_LAND or fs.landing:
+        if fs is None or fs.acting:
             return
-        if t - fs.start_t_s >= self.params.get_float("COM_FAIL_ACT_T"):
-            fs.landing = True
+        if t - fs.start_t_s >= fs.delay_s:
+            fs.acting = True
             self._resolve_nav_state()
 
     # -- failsafe machinery -----------------------------------------------------------
 
-    def _trigger_failsafe(self, cause: FailsafeCause, action: FailsafeAction, t: float) -> None:
+    def _trigger_failsafe(
+        self, cause: FailsafeCause, action: FailsafeAction, t: float, delay_s: float = 0.0
+    ) -> None:
         current = self.failsafe
         if current is not None and current.action > action:
             return  # a more severe failsafe already acts
-        self.failsafe = _Failsafe(cause, action, t)
-        self.announce(Severity.CRITICAL, "Failsafe activated")
+        self.failsafe = Failsafe(cause, action, t, delay_s, acting=delay_s <= 0.0)
+        if delay_s > 0.0 and cause is not FailsafeCause.OFFBOARD_LOSS:
+            # PX4's delayed failsafe (the offboard-loss text is the reference capture's)
+            self.announce(
+                Severity.CRITICAL,
+                f"Failsafe activated: entering Hold for {int(delay_s + 0.5)} seconds",
+            )
+        else:
+            self.announce(Severity.CRITICAL, "Failsafe activated")
         if action is FailsafeAction.DISARM:
             self.failsafe = None
             self._disarm("failsafe")
@@ -391,22 +387,8 @@ class Commander:
             self.terminated = True
         self._resolve_nav_state()
 
-    def _failsafe_nav(self) -> NavState | None:
-        fs = self.failsafe
-        if fs is None:
-            return None
-        if fs.action is FailsafeAction.HOLD:
-            return NavState.AUTO_LOITER
-        if fs.action is FailsafeAction.HOLD_THEN_LAND:
-            return NavState.AUTO_LAND if fs.landing else NavState.AUTO_LOITER
-        if fs.action is FailsafeAction.RTL:
-            return NavState.AUTO_RTL
-        if fs.action is FailsafeAction.LAND:
-            return NavState.AUTO_LAND
-        return NavState.TERMINATION
-
     def _resolve_nav_state(self, force_new_task: bool = False) -> None:
-        nav = self._failsafe_nav() or self.user_intended
+        nav = self.user_intended if self.failsafe is None else self.failsafe.nav_state()
         if nav is not self.nav_state or force_new_task:
             self.nav_state = nav
             self.mode_epoch += 1
@@ -445,7 +427,22 @@ class Commander:
             return ArmDenial.GEOFENCE
         if self.user_intended is NavState.OFFBOARD and not self.offboard_signal_ok(inp.t_s):
             return ArmDenial.MODE
-        return None
+        return self._pilot_arm_denial(inp.t_s)
+
+    def _pilot_arm_denial(self, t: float) -> ArmDenial | None:
+        """PX4's checks of a stick mode: a pilot, and the throttle centred or below
+        (climb-rate modes) or low (thrust modes)."""
+        mode = self.user_intended
+        if mode not in PILOT_MODES:
+            return None
+        if not self._pilot_available(t):
+            return ArmDenial.NO_PILOT
+        if mode in CLIMB_RATE_PILOT_MODES:
+            return ArmDenial.THROTTLE_CENTER if self.pilot.throttle_above_center(t) else None
+        return ArmDenial.THROTTLE_HIGH if self.pilot.throttle_not_low(t) else None
+
+    def _pilot_available(self, t: float) -> bool:
+        return self.params.get_int("COM_RC_IN_MODE") != 4 and self.pilot.signal_ok(t)
 
     def arm(self, inp: CommanderInput, force: bool = False) -> CommandOutcome:
         """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (``force``: param2 = 21196)."""
@@ -463,6 +460,7 @@ class Commander:
         self._geofence_breached = False
         self._auto_disarm = Hysteresis(False)
         self._set_home(inp)
+        self._pilot_lost_at_arming = not self.pilot.signal_ok(inp.t_s)
         self.announce(Severity.INFO, "Armed by external command")
         self._resolve_nav_state(force_new_task=True)
         return CommandOutcome(MavResult.ACCEPTED)
@@ -498,8 +496,8 @@ class Commander:
         return self._request_mode(nav, inp)
 
     def _mode_available(self, nav: NavState, inp: CommanderInput) -> bool:
-        if nav in NEEDS_PILOT:
-            return False  # no pilot
+        if nav in PILOT_MODES:
+            return self._pilot_available(inp.t_s)
         if nav is NavState.AUTO_MISSION:
             return self.mission_available()
         if nav is NavState.OFFBOARD:

@@ -154,8 +154,10 @@ NAV_MODES: dict[NavState, tuple[MainMode, int, ModeFlag, str]] = {
     NavState.ORBIT: (MainMode.POSCTL, 1, _AUTO, "Orbit"),
 }
 
-# Modes this SITL refuses: they need a pilot (RC / joystick), and there is none.
-NEEDS_PILOT = {NavState.MANUAL, NavState.STAB, NavState.ACRO}
+# The stick-driven modes: they run only while MANUAL_CONTROL arrives (PX4's
+# mode_req_manual_control); in the first two the throttle is a climb rate.
+CLIMB_RATE_PILOT_MODES = frozenset({NavState.POSCTL, NavState.ALTCTL})
+PILOT_MODES = CLIMB_RATE_PILOT_MODES | {NavState.MANUAL, NavState.STAB, NavState.ACRO}
 
 
 def custom_mode(main: int, sub: int = 0) -> int:

@@ -244,6 +244,15 @@ OFFBOARD_LOSS_ACTIONS: tuple[tuple[int, str], ...] = (
     (7, "Disarm"),
 )
 
+# NAV_RCL_ACT: PX4's enum (gcs_connection_loss_failsafe_mode, 1..6).
+RC_LOSS_ACTIONS: tuple[tuple[int, str], ...] = (
+    (1, "Hold mode"),
+    (2, "Return mode (after a Hold of COM_FAIL_ACT_T)"),
+    (3, "Land mode (after a Hold of COM_FAIL_ACT_T)"),
+    (5, "Terminate"),
+    (6, "Disarm"),
+)
+
 # GF_ACTION: PX4's enum (geofence_violation_action).
 GEOFENCE_ACTIONS: tuple[tuple[int, str], ...] = (
     (0, "None"),
@@ -269,10 +278,17 @@ _VEHICLE_SPECS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec("COM_SPOOLUP_TIME", R, 1.0, 0.0, 5.0, "s", "Motor spool-up time after arming"),
     ParamSpec("COM_ARM_WO_GPS", INT, 1, 0, 2, "", "Arming without GPS", INFO),
-    ParamSpec("COM_RC_IN_MODE", INT, 1, 0, 4, "", "Manual control input source", INFO),
-    ParamSpec("COM_RCL_EXCEPT", INT, 0, 0, 31, "", "RC loss exceptions", INFO),
+    ParamSpec(
+        "COM_RC_IN_MODE", INT, 1, 0, 4, "", "Manual control input (4: disabled, else MAVLink)"
+    ),
+    ParamSpec("COM_RC_LOSS_T", R, 0.5, 0.0, 35.0, "s", "Manual control loss timeout"),
+    ParamSpec(
+        "COM_RCL_EXCEPT", INT, 0, 0, 31, "", "RC loss exceptions: 1 mission, 2 auto, 4 offboard"
+    ),
     ParamSpec("NAV_DLL_ACT", INT, 0, 0, 6, "", "GCS connection loss action", INFO),
-    ParamSpec("NAV_RCL_ACT", INT, 2, 0, 6, "", "RC loss action", INFO),
+    ParamSpec(
+        "NAV_RCL_ACT", INT, 2, 1, 6, "", "Manual control loss action", values=RC_LOSS_ACTIONS
+    ),
     ParamSpec("CBRK_SUPPLY_CHK", INT, 0, 0, 894281, "", "Supply check circuit breaker", INFO),
     # -- navigator / flight tasks ---------------------------------------------------
     ParamSpec("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 1000.0, "m", "Default takeoff altitude above home"),
@@ -296,6 +312,39 @@ _VEHICLE_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_TILTMAX_LND", R, 12.0, 0.0, 180.0, "deg", "Max tilt during landing", INFO),
     ParamSpec("MPC_MANTHR_MIN", R, 0.08, 0.0, 1.0, "", "Min manual thrust (land detector)"),
     ParamSpec("RTL_RETURN_ALT", R, 60.0, 0.0, 150.0, "m", "RTL altitude", INFO),
+    # -- stick modes (sitl_plant.manual_tasks) ------------------------------------------
+    ParamSpec("MAN_DEADZONE", R, 0.1, 0.0, 1.0, "", "Stick deadzone (POSCTL, ALTCTL, yaw)"),
+    ParamSpec(
+        "MPC_POS_MODE",
+        INT,
+        4,
+        0,
+        4,
+        "",
+        "Position mode stick input",
+        values=((0, "direct velocity"), (4, "acceleration based")),
+    ),
+    ParamSpec("MPC_VEL_MANUAL", R, 10.0, 3.0, 20.0, "m/s", "Max horizontal speed in POSCTL"),
+    ParamSpec("MPC_JERK_MAX", R, 8.0, 0.5, 500.0, "m/s^3", "Max horizontal jerk in POSCTL"),
+    ParamSpec("MPC_HOLD_MAX_XY", R, 0.8, 0.0, 3.0, "m/s", "Position lock below this speed"),
+    ParamSpec("MPC_HOLD_MAX_Z", R, 0.6, 0.0, 3.0, "m/s", "Altitude lock below this climb rate"),
+    ParamSpec("MPC_MAN_TILT_MAX", R, 35.0, 0.0, 90.0, "deg", "Max tilt in ALTCTL / STABILIZED"),
+    ParamSpec("MPC_MAN_Y_MAX", R, 150.0, 0.0, 400.0, "deg/s", "Max yaw rate from the stick"),
+    ParamSpec("MPC_MAN_Y_TAU", R, 0.08, 0.0, 5.0, "s", "Yaw stick filter time constant"),
+    ParamSpec("MC_MAN_TILT_TAU", R, 0.0, 0.0, 2.0, "s", "Tilt stick filter (STABILIZED)"),
+    ParamSpec(
+        "MPC_THR_CURVE",
+        INT,
+        0,
+        0,
+        2,
+        "",
+        "Throttle curve (STABILIZED)",
+        values=((0, "hover thrust at centre"), (1, "linear"), (2, "MPC_THR_HOVER at centre")),
+    ),
+    ParamSpec("MC_ACRO_R_MAX", R, 100.0, 0.0, 1800.0, "deg/s", "Max roll rate in ACRO"),
+    ParamSpec("MC_ACRO_P_MAX", R, 100.0, 0.0, 1800.0, "deg/s", "Max pitch rate in ACRO"),
+    ParamSpec("MC_ACRO_Y_MAX", R, 100.0, 0.0, 1800.0, "deg/s", "Max yaw rate in ACRO"),
     # -- geofence -------------------------------------------------------------------
     ParamSpec("GF_ACTION", INT, 2, 0, 5, "", "Geofence violation action", values=GEOFENCE_ACTIONS),
     ParamSpec(

@@ -46,7 +46,9 @@ from sitl_plant.flight_tasks import (
     task_for_nav_state,
     wants_takeoff,
 )
+from sitl_plant.manual_tasks import ManualAltitudeTask, StabilizedControl, manual_task
 from sitl_plant.modes import (
+    PILOT_MODES,
     CommandOutcome,
     LandedState,
     MavState,
@@ -72,6 +74,7 @@ from sitl_plant.params import (
     vehicle_params,
 )
 from sitl_plant.physics import Plant, PlantState
+from sitl_plant.pilot import Sticks
 from sitl_plant.px4.inner_loop import InnerLoop
 from sitl_plant.px4.position import PositionController
 from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
@@ -215,6 +218,7 @@ class Vehicle:
         self._physics_to_tick = 0  # physics steps left before the next control tick
         self._rotor: list[float] = []
         self._task: FlightTask | None = None
+        self._stabilized: StabilizedControl | None = None  # STABILIZED, MANUAL, ACRO
         self._task_epoch = -1
         self._offboard = OffboardControl()
         self._command = OFF
@@ -429,6 +433,11 @@ class Vehicle:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self.commander.return_to_launch(self._commander_input())
 
+    def set_manual_control(self, roll: float, pitch: float, yaw: float, throttle: float) -> None:
+        """MANUAL_CONTROL, decoded to PX4's ranges (``sitl_plant.pilot.Sticks``: each
+        axis -1..1, throttle zero-centred), stamped with the vehicle time."""
+        self.commander.pilot.receive(Sticks(self.t_s, roll, pitch, yaw, throttle))
+
     # -- offboard setpoints -----------------------------------------------------------
 
     def _accept_setpoint(self, sp: OffboardSetpoint | None) -> bool:
@@ -623,6 +632,11 @@ class Vehicle:
         c = self.commander
         task = self.navigator.task_for(c.nav_state, ts)
         if task is None:
+            task = manual_task(c.nav_state, ts, self.params, c.pilot.sticks)
+        self._stabilized = None
+        if c.nav_state in PILOT_MODES and task is None:
+            self._stabilized = StabilizedControl(self.params, c.nav_state)
+        elif task is None:
             task = task_for_nav_state(
                 c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m,
                 c.home.pos_ned_m,
@@ -666,12 +680,21 @@ class Vehicle:
             self.takeoff.update(self.t_s, motors, c.landed, False)
         else:
             want = wants_takeoff(trajectory, state.pos_ned_m)
+            if isinstance(self._task, ManualAltitudeTask):
+                want = self._task.want_takeoff  # the throttle stick's (PX4)
             self.takeoff.update(self.t_s, motors, c.landed, want)
 
         if not motors:
             self._set_idle(state, position_controlled=True)
             self._command = OFF
             self._trajectory = trajectory
+        elif self._stabilized is not None:
+            self._trajectory = None
+            cmd = self._stabilized.command(
+                c.pilot.sticks(self.t_s), state.q_wxyz, self.outer_period_s
+            )
+            self._command, self._thrust_norm = cmd, cmd.thrust_norm
+            self._climb_rate_controlled = self._in_descend = False
         elif c.nav_state is NavState.OFFBOARD and trajectory is None:
             self._trajectory = None
             self._climb_rate_controlled = False

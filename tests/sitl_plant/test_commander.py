@@ -45,6 +45,7 @@ from sitl_plant.params import (
     px4_params_from_table,
     vehicle_params,
 )
+from sitl_plant.pilot import Sticks
 from sitl_plant.truth_log import TruthLogWriter, read_truth_log, truth_log_columns
 
 CUSTOM = int(ModeFlag.CUSTOM_MODE_ENABLED)
@@ -357,13 +358,20 @@ def test_that_com_of_loss_t_0_never_validates_an_offboard_signal(params):
     assert not d.armed
 
 
-def test_that_pilot_modes_and_missions_are_not_available(params):
+def test_that_stick_modes_need_manual_control_and_missions_a_mission(params):
     c = airborne_commander(params)
-    for main, sub in ((MainMode.MANUAL, 0), (MainMode.STABILIZED, 0), (MainMode.AUTO, 4)):
+    stick_modes = (MainMode.MANUAL, MainMode.STABILIZED, MainMode.ACRO, MainMode.ALTCTL,
+                   MainMode.POSCTL)  # fmt: skip
+    for main, sub in (*((m, 0) for m in stick_modes), (MainMode.AUTO, 4)):
         assert c.set_mode(hovering(3.0), CUSTOM, main, sub).result is (
             MavResult.TEMPORARILY_REJECTED
         )
-    assert c.set_mode(hovering(3.0), CUSTOM, MainMode.POSCTL, 0).accepted  # centred sticks
+    c.pilot.receive(Sticks(3.0, 0.0, 0.0, 0.0, 0.0))
+    for main in stick_modes:
+        assert c.set_mode(hovering(3.2), CUSTOM, main, 0).accepted
+    assert c.set_mode(hovering(3.6), CUSTOM, MainMode.POSCTL, 0).result is (
+        MavResult.TEMPORARILY_REJECTED  # the input is older than COM_RC_LOSS_T (0.5 s)
+    )
 
 
 def test_that_takeoff_without_altitude_uses_mis_takeoff_alt(params):
