@@ -78,6 +78,11 @@ from sitl_plant.modes import (
 from sitl_plant.params import ParamTable
 from sitl_plant.pilot import ManualControl
 
+CBRK_FLIGHTTERM_KEY = 121212  # PX4: the breaker engaged, no flight termination
+_POSITION_MODES = frozenset(
+    {NavState.OFFBOARD, NavState.AUTO_MISSION, NavState.AUTO_LOITER, NavState.AUTO_RTL,
+     NavState.AUTO_TAKEOFF, NavState.POSCTL, NavState.ORBIT}
+)  # fmt: skip
 BOOT_UNINIT_S = 1.0  # system_status is UNINIT before this (s after boot)
 PREARM_READY_S = 2.0  # home / position valid, arming possible (PX4 measured 2.04 s)
 ARM_TILT_MAX_DEG = 30.0  # arming refused above this tilt
@@ -113,6 +118,7 @@ class CommanderInput:
     task_landing: bool  # the flight task is in a landing phase (AUTO.LAND, RTL's descent)
     battery_remaining: float  # 0..1
     lat_lon_alt: tuple[float, float, float]  # of pos_ned_m
+    position_valid: bool = True  # the estimator's local position (lost without GPS)
 
 
 class Commander:
@@ -139,6 +145,7 @@ class Commander:
         self.failsafe: Failsafe | None = None
         self.pilot = ManualControl(params)  # the sticks (MANUAL_CONTROL)
         self._pilot_lost_at_arming = True
+        self._armed_t_s = 0.0
         self.last_input: CommanderInput | None = None
         self.have_taken_off_since_arming = False
         self._offboard_last_t_s: float | None = None
@@ -243,6 +250,7 @@ class Commander:
         if self.armed:
             self._update_offboard_loss(t)
             self._update_manual_control_loss(t)
+            self._update_position_loss(inp)
             self._update_geofence(inp)
             self._update_failsafe_progress(t)
 
@@ -317,6 +325,27 @@ class Commander:
         if action is not None:
             delay = p.get_float("COM_FAIL_ACT_T") if delayed else 0.0
             self._trigger_failsafe(FailsafeCause.MANUAL_CONTROL_LOSS, action, t, delay)
+
+    def _update_position_loss(self, inp: CommanderInput) -> None:
+        """No local position in a mode that needs one: land (PX4 descends)."""
+        fs = self.failsafe
+        if inp.position_valid or self.user_intended not in _POSITION_MODES:
+            return
+        if fs is None or fs.cause is not FailsafeCause.POSITION_LOSS:
+            self._trigger_failsafe(FailsafeCause.POSITION_LOSS, FailsafeAction.LAND, inp.t_s)
+
+    def critical_failure(self, t_s: float) -> None:
+        """The failure detector's verdict (PX4 failsafe.cpp): disarm within COM_LKDOWN_TKO
+        of the spool-up, terminate when CBRK_FLIGHTTERM allows, else only warn."""
+        if not self.armed:
+            return
+        p = self.params
+        early = p.get_float("COM_LKDOWN_TKO") + p.get_float("COM_SPOOLUP_TIME")
+        self.announce(Severity.CRITICAL, "Critical failure detected (attitude)")
+        if t_s - self._armed_t_s < early:
+            self._disarm("failure detector")
+        elif p.get_int("CBRK_FLIGHTTERM") != CBRK_FLIGHTTERM_KEY:
+            self._trigger_failsafe(FailsafeCause.CRITICAL_FAILURE, FailsafeAction.TERMINATE, t_s)
 
     def _update_geofence(self, inp: CommanderInput) -> None:
         if not self.home.valid:
@@ -461,6 +490,7 @@ class Commander:
         self._auto_disarm = Hysteresis(False)
         self._set_home(inp)
         self._pilot_lost_at_arming = not self.pilot.signal_ok(inp.t_s)
+        self._armed_t_s = inp.t_s
         self.announce(Severity.INFO, "Armed by external command")
         self._resolve_nav_state(force_new_task=True)
         return CommandOutcome(MavResult.ACCEPTED)

@@ -27,12 +27,13 @@ class ArmDenial(Enum):
     NO_PILOT = "Arming denied: no manual control input"
     THROTTLE_CENTER = "Arming denied: throttle above center"
     THROTTLE_HIGH = "Arming denied: high throttle"
-    SENSOR = "Arming denied: sensor failure"
 
 
 class FailsafeCause(Enum):
     OFFBOARD_LOSS = "offboard_loss"
     MANUAL_CONTROL_LOSS = "manual_control_loss"
+    POSITION_LOSS = "position_loss"
+    CRITICAL_FAILURE = "critical_failure"
     GEOFENCE = "geofence"
 
 

@@ -290,6 +290,18 @@ _VEHICLE_SPECS: tuple[ParamSpec, ...] = (
         "NAV_RCL_ACT", INT, 2, 1, 6, "", "Manual control loss action", values=RC_LOSS_ACTIONS
     ),
     ParamSpec("CBRK_SUPPLY_CHK", INT, 0, 0, 894281, "", "Supply check circuit breaker", INFO),
+    ParamSpec("SYS_FAILURE_EN", INT, 0, 0, 1, "", "Failure injection (MAV_CMD_INJECT_FAILURE)"),
+    ParamSpec("FD_FAIL_R", INT, 60, 0, 180, "deg", "Failure detector: max roll (0: off)"),
+    ParamSpec("FD_FAIL_P", INT, 60, 0, 180, "deg", "Failure detector: max pitch (0: off)"),
+    ParamSpec("FD_FAIL_R_TTRI", R, 0.3, 0.02, 5.0, "s", "Failure detector: roll trigger time"),
+    ParamSpec("FD_FAIL_P_TTRI", R, 0.3, 0.02, 5.0, "s", "Failure detector: pitch trigger time"),
+    ParamSpec("COM_LKDOWN_TKO", R, 3.0, -1.0, 5.0, "s", "Critical failure after arming: disarm"),
+    ParamSpec(
+        "CBRK_FLIGHTTERM", INT, 121212, 0, 121212, "", "Flight termination breaker (121212: off)"
+    ),
+    ParamSpec(
+        "EKF2_NOAID_TOUT", INT, 5000000, 500000, 10000000, "us", "Position valid without GPS"
+    ),
     # -- navigator / flight tasks ---------------------------------------------------
     ParamSpec("MIS_TAKEOFF_ALT", R, 2.5, 0.0, 1000.0, "m", "Default takeoff altitude above home"),
     ParamSpec("NAV_MC_ALT_RAD", R, 0.8, 0.05, 200.0, "m", "Altitude acceptance radius"),

@@ -35,6 +35,7 @@ from sitl_plant.battery import Battery, BatterySpec, BatteryState
 from sitl_plant.commander import Commander, CommanderInput, HomePosition
 from sitl_plant.ekf2.estimator import Estimator
 from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
+from sitl_plant.failures import AttitudeFailureDetector, Failures
 from sitl_plant.flight_tasks import (
     FlightTask,
     TakeoffHandling,
@@ -51,8 +52,10 @@ from sitl_plant.modes import (
     PILOT_MODES,
     CommandOutcome,
     LandedState,
+    MavResult,
     MavState,
     NavState,
+    Severity,
     px4_mode_string,
 )
 from sitl_plant.navigator import Navigator, VehicleSide
@@ -240,6 +243,9 @@ class Vehicle:
         self._nav: NavigationState | None = None  # the estimate of the last control tick
         if self.sensor_noise:
             self._start_sensing()
+        self.failures = Failures(self.params, len(airframe.rotors), self.sensor_noise)
+        self._failure_detector = AttitudeFailureDetector(self.params)
+        self._critical = False
 
         self._log: TruthLogWriter | None = None
         self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
@@ -429,6 +435,18 @@ class Vehicle:
         """MAV_CMD_NAV_LAND at the current position."""
         return self.commander.land(self._commander_input())
 
+    def command_inject_failure(self, unit: int, ftype: int, instance: int) -> CommandOutcome:
+        """MAV_CMD_INJECT_FAILURE param1-3 (``sitl_plant.failures``)."""
+        result, text = self.failures.inject(self.t_s, unit, ftype, instance)
+        severity = Severity.WARNING if result is MavResult.ACCEPTED else Severity.ERROR
+        self.commander.announce(severity, text)
+        return CommandOutcome(result, None if result is MavResult.ACCEPTED else text)
+
+    @property
+    def position_valid(self) -> bool:
+        """The local position is known (lost after GPS has been off EKF2_NOAID_TOUT)."""
+        return self.failures.position_valid(self.t_s)
+
     def command_return_to_launch(self) -> CommandOutcome:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self.commander.return_to_launch(self._commander_input())
@@ -575,9 +593,12 @@ class Vehicle:
         imu = sensors.imu(
             t, self.plant.specific_force_frd_floats(), truth.rates_frd_rad_s, truth.q_wxyz
         )
-        gps, baro, mag = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
+        slow = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
+        gps, baro, mag = self.failures.slow(*slow)
         estimator.in_air = not self.commander.landed  # as PX4's ekf2 takes the land detector's
-        estimator.update(imu, gps, baro, mag)
+        sample = self.failures.imu(imu)
+        if sample is not None:  # no IMU: the estimate stops where it was
+            estimator.update(sample, gps, baro, mag)
         nav = self._nav = estimator.state
         return nav
 
@@ -602,6 +623,7 @@ class Vehicle:
             task_landing=task_landing,
             battery_remaining=self.battery.remaining,
             lat_lon_alt=self._geodetic(*pos),
+            position_valid=self.failures.position_valid(self.t_s),
         )
 
     def _task_state(self, s: _Kinematics) -> TaskState:
@@ -655,9 +677,19 @@ class Vehicle:
         self._tick += 1
         return rotor
 
+    def _detect_failure(self, state: _Kinematics) -> None:
+        """PX4's failure detector on the attitude the autopilot knows; the commander
+        hears each critical failure once."""
+        roll, pitch, _ = quat_to_euler_zyx(state.q_wxyz)
+        critical = self._failure_detector.update(self.t_s, roll, pitch)
+        if critical and not self._critical:
+            self.commander.critical_failure(self.t_s)
+        self._critical = critical
+
     def _outer_update(self, state: _Kinematics) -> None:
         c = self.commander
         c.update(self._commander_input(state))
+        self._detect_failure(state)
         self._offboard.refresh(self.t_s, (c.nav_state, c.armed))
         ts = self._task_state(state)
         if c.mode_epoch != self._task_epoch:
@@ -787,6 +819,12 @@ class Vehicle:
             )
             self._target_floats = (state.q_wxyz, _ZERO3, cmd.thrust_norm)
         self._motor_outputs = inner.last_motor_commands_floats
+        if self.failures.motor_stop_mask:  # a stopped motor: PX4's allocator does not know
+            rotor = [0.0 if self.failures.stopped(i) else r for i, r in enumerate(rotor)]
+            outputs = self._motor_outputs
+            self._motor_outputs = tuple(
+                0.0 if self.failures.stopped(i) else u for i, u in enumerate(outputs)
+            )
         return rotor
 
     def _offboard_command(self, state: _Kinematics) -> InnerCommand:

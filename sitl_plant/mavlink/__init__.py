@@ -25,8 +25,8 @@ The modules, in layers (each imports only those above it):
 - ``signing``: the receiving half of MAVLink 2 signing (``SignatureCheck``);
 - ``wire``: sockets, links, peers, datagram parsing, frame queues (``Wire``);
 - ``telemetry``: the encoders of every message the vehicle sends (``Telemetry``);
-- ``commands``, ``setpoints``, ``parameters``, ``services``: the handlers of what
-  peers send;
+- ``commands``, ``setpoints``, ``pilot``, ``parameters``, ``services``: the handlers of
+  what peers send;
 - ``server``: ``SitlServer``, which joins them to a ``Vehicle`` and runs the loop.
 
 The wire contents, PX4's measured behaviour they copy and the deviations:

@@ -136,6 +136,12 @@ class Commands:
             self._ack_outcome(link, msg, command, v.command_return_to_launch())
         elif command in _NAVIGATOR_COMMANDS:
             self._ack_outcome(link, msg, command, _NAVIGATOR_COMMANDS[command](v, p))
+        elif command == ml.MAV_CMD_INJECT_FAILURE:
+            unit, ftype, instance = (finite_int(x) for x in p[:3])
+            outcome = v.command_inject_failure(
+                -1 if unit is None else unit, -1 if ftype is None else ftype, instance or 0
+            )
+            self._ack_outcome(link, msg, command, outcome)
         elif command == ml.MAV_CMD_DO_LAND_START:
             # PX4's navigator: no landing sequence in the mission (we fly none), nothing to start
             self._ack(link, msg, command, MavResult.CANCELLED)

@@ -18,6 +18,7 @@ from sitl_plant.mavlink.commands import Commands
 from sitl_plant.mavlink.config import API_RATES_HZ, GCS_RATES_HZ, SitlWireConfig, interval_us
 from sitl_plant.mavlink.missions import Missions
 from sitl_plant.mavlink.parameters import Parameters
+from sitl_plant.mavlink.pilot import Pilot
 from sitl_plant.mavlink.protocol import Address, WireEvent
 from sitl_plant.mavlink.services import Services
 from sitl_plant.mavlink.setpoints import Setpoints
@@ -86,7 +87,8 @@ class SitlServer:
         self.telemetry.encoders[ml.MAVLINK_MSG_ID_MISSION_CURRENT] = (
             self.missions.msg_mission_current
         )
-        for handlers in (services, commands, setpoints, self.parameters, self.missions):
+        pilot = Pilot(vehicle, self.wire)
+        for handlers in (services, commands, setpoints, pilot, self.parameters, self.missions):
             self.wire.handlers.update(handlers.handlers)
         self._configure_streams()
 

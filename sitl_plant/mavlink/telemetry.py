@@ -230,17 +230,22 @@ class Telemetry:
     def msg_odometry(self) -> Message:
         """PX4 >= 1.14 ODOMETRY as the reference capture has it: frame_id and
         child_frame_id both MAV_FRAME_LOCAL_NED (velocity in NED, not body), q FRD -> NED,
-        rates body FRD, estimator_type AUTOPILOT."""
+        rates body FRD, estimator_type AUTOPILOT. Without a local position (GPS failed
+        for EKF2_NOAID_TOUT) position and velocity are NaN, MAVLink's "unknown"."""
         self._snap()
         x, y, z = self._pos
         vx, vy, vz = self._vel
+        if not self.vehicle.position_valid:
+            x = y = z = vx = vy = vz = math.nan
         wx, wy, wz = self._rates
         return ml.MAVLink_odometry_message(
             self.t_us, MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_NED, x, y, z, self._q,
             vx, vy, vz, wx, wy, wz, POSE_COV, VEL_COV, 0, MAV_ESTIMATOR_TYPE_AUTOPILOT, 0,
         )  # fmt: skip
 
-    def msg_local_position_ned(self) -> Message:
+    def msg_local_position_ned(self) -> Message | None:
+        if not self.vehicle.position_valid:
+            return None  # PX4 publishes no valid local position either
         self._snap()
         x, y, z = self._pos
         vx, vy, vz = self._vel
@@ -248,7 +253,9 @@ class Telemetry:
             self.time_boot_ms & 0xFFFFFFFF, x, y, z, vx, vy, vz
         )
 
-    def msg_global_position_int(self) -> Message:
+    def msg_global_position_int(self) -> Message | None:
+        if not self.vehicle.position_valid:
+            return None
         lat, lon, alt = self._lat_lon_alt()
         vx, vy, vz = self._vel
         home = self.home()
