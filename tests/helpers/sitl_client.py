@@ -61,15 +61,16 @@ class Client:
 
 
 @contextlib.contextmanager
-def stepped_sitl(boot_s: float = 3.0) -> Iterator[Client]:
-    """A ``Client`` of a fresh sih-quadx SITL stepped ``boot_s`` (home set by 2 s)."""
+def stepped_sitl(boot_s: float = 3.0, params: dict[str, float] | None = None) -> Iterator[Client]:
+    """A ``Client`` of a fresh sih-quadx SITL (``params``: parameter overrides) stepped
+    ``boot_s`` (home set by 2 s)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         config = SitlWireConfig(
             api_port=sock.getsockname()[1], gcs_enabled=False, api_local_port=0,
             lockstep=True, lockstep_period_s=0.01,
         )  # fmt: skip
-        vehicle = Vehicle(load_airframe("sih-quadx"))
+        vehicle = Vehicle(load_airframe("sih-quadx"), params=params)
         with SitlServer(vehicle, config) as server:
             client = Client(server, sock)
             client.ticks(boot_s)
