@@ -55,6 +55,12 @@ class _TruthTail:
             if main == PX4_OFFBOARD and self.first_offboard_s is None:
                 self.first_offboard_s = t_s
 
+    def offboard_for(self, seconds: float) -> float | None:
+        """The vehicle time now if OFFBOARD began more than ``seconds`` ago, else None."""
+        self.update()
+        first, last = self.first_offboard_s, self.last_s
+        return last if first is not None and last is not None and last - first > seconds else None
+
 
 def _outage_once_offboard(
     truth: Path, relay: RelayProcess, offboard_s: float
@@ -68,13 +74,9 @@ def _outage_once_offboard(
     def cut_when_flying() -> None:
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:
-            tail.update()
-            if (
-                tail.first_offboard_s is not None
-                and tail.last_s is not None
-                and tail.last_s - tail.first_offboard_s > offboard_s
-            ):
-                started.append(tail.last_s)
+            t_s = tail.offboard_for(offboard_s)
+            if t_s is not None:
+                started.append(t_s)
                 relay.outage()
                 return
             time.sleep(0.05)

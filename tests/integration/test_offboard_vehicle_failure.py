@@ -47,12 +47,10 @@ def _gps_off_when_flying(
             peer.wait("HEARTBEAT", timeout_s=30.0)
             deadline = time.monotonic() + 120.0  # a hang guard, not a bound on the flight
             while time.monotonic() < deadline:
-                tail.update()
-                first, last = tail.first_offboard_s, tail.last_s
-                if first is not None and last is not None and last - first > after_s:
+                t_s = tail.offboard_for(after_s)
+                if t_s is not None:
                     peer.command_long(mavutil.mavlink.MAV_CMD_INJECT_FAILURE, GPS, OFF, 0)
-                    ack = peer.wait("COMMAND_ACK", timeout_s=10.0)
-                    done.append((last, int(ack.result)))
+                    done.append((t_s, int(peer.wait("COMMAND_ACK", timeout_s=10.0).result)))
                     return
                 peer.recv(0.05)
         finally:
