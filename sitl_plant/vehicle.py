@@ -35,6 +35,7 @@ from sitl_plant.battery import Battery, BatterySpec, BatteryState
 from sitl_plant.commander import Commander, CommanderInput, HomePosition
 from sitl_plant.ekf2.estimator import Estimator
 from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
+from sitl_plant.failures import AttitudeFailureDetector, Failures
 from sitl_plant.flight_tasks import (
     FlightTask,
     TakeoffHandling,
@@ -46,11 +47,15 @@ from sitl_plant.flight_tasks import (
     task_for_nav_state,
     wants_takeoff,
 )
+from sitl_plant.manual_tasks import ManualAltitudeTask, StabilizedControl, manual_task
 from sitl_plant.modes import (
+    PILOT_MODES,
     CommandOutcome,
     LandedState,
+    MavResult,
     MavState,
     NavState,
+    Severity,
     px4_mode_string,
 )
 from sitl_plant.navigator import Navigator, VehicleSide
@@ -72,6 +77,7 @@ from sitl_plant.params import (
     vehicle_params,
 )
 from sitl_plant.physics import Plant, PlantState
+from sitl_plant.pilot import Sticks
 from sitl_plant.px4.inner_loop import InnerLoop
 from sitl_plant.px4.position import PositionController
 from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
@@ -215,6 +221,7 @@ class Vehicle:
         self._physics_to_tick = 0  # physics steps left before the next control tick
         self._rotor: list[float] = []
         self._task: FlightTask | None = None
+        self._stabilized: StabilizedControl | None = None  # STABILIZED, MANUAL, ACRO
         self._task_epoch = -1
         self._offboard = OffboardControl()
         self._command = OFF
@@ -236,6 +243,9 @@ class Vehicle:
         self._nav: NavigationState | None = None  # the estimate of the last control tick
         if self.sensor_noise:
             self._start_sensing()
+        self.failures = Failures(self.params, len(airframe.rotors), self.sensor_noise)
+        self._failure_detector = AttitudeFailureDetector(self.params)
+        self._critical = False
 
         self._log: TruthLogWriter | None = None
         self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
@@ -425,9 +435,26 @@ class Vehicle:
         """MAV_CMD_NAV_LAND at the current position."""
         return self.commander.land(self._commander_input())
 
+    def command_inject_failure(self, unit: int, ftype: int, instance: int) -> CommandOutcome:
+        """MAV_CMD_INJECT_FAILURE param1-3 (``sitl_plant.failures``)."""
+        result, text = self.failures.inject(self.t_s, unit, ftype, instance)
+        severity = Severity.WARNING if result is MavResult.ACCEPTED else Severity.ERROR
+        self.commander.announce(severity, text)
+        return CommandOutcome(result, None if result is MavResult.ACCEPTED else text)
+
+    @property
+    def position_valid(self) -> bool:
+        """The local position is known (lost after GPS has been off EKF2_NOAID_TOUT)."""
+        return self.failures.position_valid(self.t_s)
+
     def command_return_to_launch(self) -> CommandOutcome:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
         return self.commander.return_to_launch(self._commander_input())
+
+    def set_manual_control(self, roll: float, pitch: float, yaw: float, throttle: float) -> None:
+        """MANUAL_CONTROL, decoded to PX4's ranges (``sitl_plant.pilot.Sticks``: each
+        axis -1..1, throttle zero-centred), stamped with the vehicle time."""
+        self.commander.pilot.receive(Sticks(self.t_s, roll, pitch, yaw, throttle))
 
     # -- offboard setpoints -----------------------------------------------------------
 
@@ -571,8 +598,11 @@ class Vehicle:
         imu = sensors.imu(
             t, self.plant.specific_force_frd_floats(), truth.rates_frd_rad_s, truth.q_wxyz
         )
-        gps, baro, mag = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
-        estimator.update(imu, gps, baro, mag)
+        slow = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
+        gps, baro, mag = self.failures.slow(*slow)
+        sample = self.failures.imu(imu)
+        if sample is not None:  # no IMU: the estimate stops where it was
+            estimator.update(sample, gps, baro, mag)
         nav = self._nav = estimator.state
         return nav
 
@@ -597,6 +627,7 @@ class Vehicle:
             task_landing=task_landing,
             battery_remaining=self.battery.remaining,
             lat_lon_alt=self._geodetic(*pos),
+            position_valid=self.failures.position_valid(self.t_s),
         )
 
     def _task_state(self, s: _Kinematics) -> TaskState:
@@ -627,6 +658,11 @@ class Vehicle:
         c = self.commander
         task = self.navigator.task_for(c.nav_state, ts)
         if task is None:
+            task = manual_task(c.nav_state, ts, self.params, c.pilot.sticks)
+        self._stabilized = None
+        if c.nav_state in PILOT_MODES and task is None:
+            self._stabilized = StabilizedControl(self.params, c.nav_state)
+        elif task is None:
             task = task_for_nav_state(
                 c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m,
                 c.home.pos_ned_m,
@@ -645,9 +681,19 @@ class Vehicle:
         self._tick += 1
         return rotor
 
+    def _detect_failure(self, state: _Kinematics) -> None:
+        """PX4's failure detector on the attitude the autopilot knows; the commander
+        hears each critical failure once."""
+        roll, pitch, _ = quat_to_euler_zyx(state.q_wxyz)
+        critical = self._failure_detector.update(self.t_s, roll, pitch)
+        if critical and not self._critical:
+            self.commander.critical_failure(self.t_s)
+        self._critical = critical
+
     def _outer_update(self, state: _Kinematics) -> None:
         c = self.commander
         c.update(self._commander_input(state))
+        self._detect_failure(state)
         self._offboard.refresh(self.t_s, (c.nav_state, c.armed))
         ts = self._task_state(state)
         if c.mode_epoch != self._task_epoch:
@@ -670,12 +716,21 @@ class Vehicle:
             self.takeoff.update(self.t_s, motors, c.landed, False)
         else:
             want = wants_takeoff(trajectory, state.pos_ned_m)
+            if isinstance(self._task, ManualAltitudeTask):
+                want = self._task.want_takeoff  # the throttle stick's (PX4)
             self.takeoff.update(self.t_s, motors, c.landed, want)
 
         if not motors:
             self._set_idle(state, position_controlled=True)
             self._command = OFF
             self._trajectory = trajectory
+        elif self._stabilized is not None:
+            self._trajectory = None
+            cmd = self._stabilized.command(
+                c.pilot.sticks(self.t_s), state.q_wxyz, self.outer_period_s
+            )
+            self._command, self._thrust_norm = cmd, cmd.thrust_norm
+            self._climb_rate_controlled = self._in_descend = False
         elif c.nav_state is NavState.OFFBOARD and trajectory is None:
             self._trajectory = None
             self._climb_rate_controlled = False
@@ -768,6 +823,12 @@ class Vehicle:
             )
             self._target_floats = (state.q_wxyz, _ZERO3, cmd.thrust_norm)
         self._motor_outputs = inner.last_motor_commands_floats
+        if self.failures.motor_stop_mask:  # a stopped motor: PX4's allocator does not know
+            rotor = [0.0 if self.failures.stopped(i) else r for i, r in enumerate(rotor)]
+            outputs = self._motor_outputs
+            self._motor_outputs = tuple(
+                0.0 if self.failures.stopped(i) else u for i, u in enumerate(outputs)
+            )
         return rotor
 
     def _offboard_command(self, state: _Kinematics) -> InnerCommand:

@@ -20,6 +20,7 @@ from sitl_plant.mavlink.ftp import Ftp
 from sitl_plant.mavlink.log_service import LogService
 from sitl_plant.mavlink.missions import Missions
 from sitl_plant.mavlink.parameters import Parameters
+from sitl_plant.mavlink.pilot import Pilot
 from sitl_plant.mavlink.protocol import Address, WireEvent
 from sitl_plant.mavlink.services import Services
 from sitl_plant.mavlink.setpoints import Setpoints
@@ -93,7 +94,8 @@ class SitlServer:
         files = OnboardFiles(vehicle.truth_log, (unix0_us - self.t_us) * 1e-6)
         self.ftp = Ftp(files, self.wire, lambda: self.t_us)
         self.logs = LogService(files, self.wire)
-        for handlers in (services, commands, setpoints, self.parameters, self.missions):
+        pilot = Pilot(vehicle, self.wire)
+        for handlers in (services, commands, setpoints, pilot, self.parameters, self.missions):
             self.wire.handlers.update(handlers.handlers)
         self.wire.handlers.update(self.ftp.handlers | self.logs.handlers)
         self._configure_streams()
