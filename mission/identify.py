@@ -5,6 +5,7 @@ OFFBOARD (PX4) or GUIDED (ArduPilot), fit the autopilot's inner-loop time consta
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -117,6 +118,18 @@ def inner_loop_document(fit: dict[str, float], url: str) -> dict[str, Any]:
             "identified": {"connect": url, **{k: round(v, 4) for k, v in fit.items()}}}  # fmt: skip
 
 
+RATE_STEP_RANGE_S = (0.1, 1.5)
+MAX_RATE_STEP_TILT_RAD = math.radians(15.0)
+
+
+def rate_step_plan(rate_step_s: float) -> StepPlan:
+    """The default plan with rate steps of ``rate_step_s``, their rate lowered where a
+    step at the default rate would tilt the vehicle more than ``MAX_RATE_STEP_TILT_RAD``."""
+    default = StepPlan()
+    rate = min(default.rate_rad_s, MAX_RATE_STEP_TILT_RAD / rate_step_s)
+    return dataclasses.replace(default, rate_step_s=rate_step_s, rate_rad_s=rate)
+
+
 def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "identify", help="fit the autopilot's inner-loop lag from small attitude and rate steps",
@@ -137,6 +150,11 @@ def add_identify_parser(subparsers: argparse._SubParsersAction) -> None:
         help="for hover thrust (default sih-quadx)",
     )
     p.add_argument("--takeoff-altitude", type=float, default=5.0, metavar="M")
+    p.add_argument("--rate-step", type=float, default=StepPlan.rate_step_s, metavar="S",
+                   help=f"length of each rate step (default {StepPlan.rate_step_s:g} s; a slow rate "
+                   f"loop needs about 3 time constants to reach 90 %%), {RATE_STEP_RANGE_S[0]:g} to "
+                   f"{RATE_STEP_RANGE_S[1]:g} s; the rate is lowered so that a step tilts at most "
+                   f"{math.degrees(MAX_RATE_STEP_TILT_RAD):g} deg")  # fmt: skip
     p.add_argument("--output", type=Path, default=Path("inner-loop.yaml"), metavar="FILE")
     p.add_argument("--out", type=Path, metavar="DIR", help="also keep the flight's run directory")
     p.add_argument("--json", action="store_true")
@@ -147,8 +165,12 @@ def run_identify_command(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.takeoff_altitude) and 1.0 <= args.takeoff_altitude <= 100.0):
         raise ConfigError("--takeoff-altitude", args.takeoff_altitude, "1 to 100 m")
     check_position_timeout(args.position_timeout)
+    low, high = RATE_STEP_RANGE_S
+    if not (math.isfinite(args.rate_step) and low <= args.rate_step <= high):
+        raise ConfigError("--rate-step", args.rate_step, f"{low:g} to {high:g} s")
     load_airframe(args.airframe)
     code, fit = identify(args.connect, args.airframe, args.takeoff_altitude, args.out,
+                         plan=rate_step_plan(args.rate_step),
                          autopilot=args.autopilot, set_guid_options=args.set_guid_options,
                          position_timeout_s=args.position_timeout)  # fmt: skip
     if code != ExitCode.OK:
@@ -158,6 +180,10 @@ def run_identify_command(args: argparse.Namespace) -> int:
         # what a controller would predict with a bad fit is not what the vehicle flies
         for problem in fit.problems:
             print(f"flmpc identify: {problem}", file=sys.stderr)
+        if any(p.startswith("rate_") and "never reached 90 %" in p for p in fit.problems):
+            longer = min(RATE_STEP_RANGE_S[1], 2.0 * args.rate_step)
+            print(f"flmpc identify: a rate loop slower than the step: try --rate-step {longer:g}",
+                  file=sys.stderr)  # fmt: skip
         print(f"flmpc identify: fit refused, {args.output} not written", file=sys.stderr)
         return int(FIT_REFUSED)
     document = inner_loop_document(fit.figures, args.connect)
