@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -37,12 +38,21 @@ class SimResult:
 
 def vehicle_state_from_truth(t_s: float, truth: PlantState) -> VehicleState:
     """What the controller would see from a perfect estimator."""
+    return vehicle_state_from_rigid_body(
+        t_s, (*truth.pos_ned_m, *truth.vel_ned_m_s, *truth.q_wxyz, *truth.rates_frd_rad_s)
+    )
+
+
+def vehicle_state_from_rigid_body(t_s: float, y: Sequence[float]) -> VehicleState:
+    """:func:`vehicle_state_from_truth` from the plant's 13 rigid-body floats
+    (``Plant.rigid_body_state``: NED position, NED velocity, ``q_wxyz``, FRD rates), the
+    same values without building a ``PlantState`` snapshot each control step."""
     return VehicleState(
         t_s=t_s,
-        pos_m=frames.ned_to_enu(truth.pos_ned_m),
-        vel_m_s=frames.ned_to_enu(truth.vel_ned_m_s),
-        q_wxyz=frames.quat_ned_frd_to_enu_flu(truth.q_wxyz),
-        rates_rad_s=frames.frd_to_flu(truth.rates_frd_rad_s),
+        pos_m=np.array((y[1], y[0], -y[2])),  # frames.ned_to_enu
+        vel_m_s=np.array((y[4], y[3], -y[5])),
+        q_wxyz=frames.quat_ned_frd_to_enu_flu(y[6:10]),
+        rates_rad_s=np.array((y[10], -y[11], -y[12])),  # frames.frd_to_flu
     )
 
 
@@ -87,28 +97,41 @@ def run_sim(
         )
     }  # fmt: skip
     start = time.perf_counter()
+    # One flight is 10,000 steps: the columns bound to locals, the plant read as floats
+    # (no PlantState). The reference is evaluated at t alone: the law's own horizon
+    # evaluation can differ in the last bit (a matrix product of another shape).
+    t_col, pos_col, vel_col, ref_col = (
+        columns[n] for n in ("t_s", "pos_m", "vel_m_s", "ref_pos_m")
+    )
+    d_hat_col, wind_col, thrust_col, torque_col = (
+        columns[n] for n in ("d_hat_m_s2", "wind_m_s2", "thrust_n", "torque_n_m")
+    )
+    v_col, solve_col, solver_col, euler_col = (
+        columns[n] for n in ("V", "solve_time_s", "used_solver", "euler_rad")
+    )
     for k in range(steps):
         t = k * period
-        truth = plant.state
-        state = vehicle_state_from_truth(t, truth)
+        state = vehicle_state_from_rigid_body(t, plant.rigid_body_state())
         output = law.update(state)
-        ref = trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
-        row = columns
-        row["t_s"][k] = t
-        row["pos_m"][k] = state.pos_m
-        row["vel_m_s"][k] = state.vel_m_s
-        row["ref_pos_m"][k] = ref
-        row["d_hat_m_s2"][k] = output.d_hat
-        row["wind_m_s2"][k] = frames.ned_to_enu(np.array(wind.accel_ned(t)))
-        row["thrust_n"][k] = output.thrust_n
-        row["torque_n_m"][k] = output.torque_n_m
-        row["V"][k] = output.V
-        row["solve_time_s"][k] = output.solve_time_s
-        row["used_solver"][k] = output.used_solver
-        row["euler_rad"][k] = euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
+        t_col[k] = t
+        pos_col[k] = state.pos_m
+        vel_col[k] = state.vel_m_s
+        ref_col[k] = trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
+        d_hat_col[k] = output.d_hat
+        wind_x, wind_y, wind_z = wind.accel_ned(t)
+        wind_col[k] = (wind_y, wind_x, -wind_z)  # frames.ned_to_enu
+        thrust_col[k] = output.thrust_n
+        torque_col[k] = output.torque_n_m
+        v_col[k] = output.V
+        solve_col[k] = output.solve_time_s
+        solver_col[k] = output.used_solver
+        euler_col[k] = euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
         if k == steps - 1:
             break
-        rotor_speeds = airframe.allocate(output.thrust_n, frames.flu_to_frd(output.torque_n_m))
+        torque = output.torque_n_m
+        rotor_speeds = airframe.allocate_floats(
+            output.thrust_n, (float(torque[0]), -float(torque[1]), -float(torque[2]))
+        )  # frames.flu_to_frd
         plant.step(rotor_speeds, period)
     wall = time.perf_counter() - start
 

@@ -11,6 +11,7 @@ import ``mission``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -91,10 +92,18 @@ class Airframe:
     def allocate(self, thrust_n: float, torque_frd_n_m: ArrayLike) -> NDArray[np.float64]:
         """Rotor speeds (n,) in rad/s for collective thrust (N, up) and body FRD torque (3,)
         in N m: least-squares inverse of the mixer, ``w^2`` clipped to the speed range."""
-        wrench = np.concatenate(([float(thrust_n)], np.asarray(torque_frd_n_m, dtype=float)))
-        w2 = self._mixer_pinv @ wrench
-        w2 = np.clip(w2, self.rotor_speed_min_rad_s**2, self.rotor_speed_max_rad_s**2)
-        return np.sqrt(w2)
+        tx, ty, tz = np.asarray(torque_frd_n_m, dtype=float).tolist()
+        return np.array(self.allocate_floats(thrust_n, (tx, ty, tz)))
+
+    def allocate_floats(
+        self, thrust_n: float, torque_frd_n_m: tuple[float, float, float]
+    ) -> list[float]:
+        """:meth:`allocate` as floats (what ``Plant.step`` takes), for the in-process
+        loop: the same product with the mixer's inverse, the clip and the root per rotor
+        on floats (IEEE's, as numpy's), without the arrays in between."""
+        w2 = self._mixer_pinv @ np.array((float(thrust_n), *torque_frd_n_m))
+        low, high = self.rotor_speed_min_rad_s**2, self.rotor_speed_max_rad_s**2
+        return [math.sqrt(min(max(v, low), high)) for v in w2.tolist()]
 
     def hover_rotor_speeds_rad_s(self) -> NDArray[np.float64]:
         """Rotor speeds (n,) in rad/s balancing the weight with zero torque."""
