@@ -36,6 +36,7 @@ import numpy as np
 import yaml
 
 from mission.config import MISSIONS_DIR, Mission, load_mission
+from mission.relay.impairment import Direction, Impairment
 from mission.schema import ConfigError, build, bundled_names, read_yaml, require, resolve_bundled
 from offboard.nmpc import import_casadi
 from offboard.validation import InvalidValue
@@ -55,6 +56,20 @@ RUN_OPTIONS: dict[str, Any] = {
     # (its sensor noise): None leaves both to the mission (the vehicle's is 0).
     "seed": None,
 }
+# Link impairment, lockstep only: ``relay.KEY`` (both directions), ``relay.uplink.KEY`` or
+# ``relay.downlink.KEY`` (one, over the former), ``relay.seed``: a relay (flmpc relay's
+# engine) between the case's SITL and its offboard process. No defaults in RUN_OPTIONS:
+# a case without them keeps the hash it had before they existed.
+RELAY_PREFIX = "relay."
+# The lockstep vehicle waits for each tick's setpoint; it sends the tick's ODOMETRY again
+# after 0.5 s, but the offboard process answers a state once: a setpoint lost or damaged
+# on the way stalls the flight for the SITL's lockstep timeout (60 s) and then lets it
+# run ahead. Datagrams lost on the downlink are sent again (the vehicle's re-send).
+LOCKSTEP_LOSSLESS_UPLINK = ("loss", "corrupt")
+RELAY_KEYS = (
+    "loss", "delay_ms", "jitter_ms", "jitter_distribution", "duplicate", "reorder", "reorder_gap",
+    "reorder_timeout_ms", "corrupt", "corrupt_max_bytes", "rate_kbit_s", "queue_limit_ms",
+)  # fmt: skip
 # In process the solver's wall-clock budget would make a flight depend on the machine's
 # load: campaign flights run it on OSQP's iteration limit alone (as lockstep does).
 SOLVER_TIME_LIMIT_KEY = "controller.mpc.solver_time_limit_s"
@@ -214,7 +229,65 @@ class Case:
 
     @property
     def mission_overrides(self) -> dict[str, Any]:
-        return {k: v for k, v in self.params.items() if k not in RUN_OPTIONS}
+        return {
+            k: v
+            for k, v in self.params.items()
+            if k not in RUN_OPTIONS and not k.startswith(RELAY_PREFIX)
+        }
+
+
+@dataclass(frozen=True)
+class LinkImpairment:
+    """A lockstep case's relay: what it does to each direction, and its seed."""
+
+    uplink: Impairment
+    downlink: Impairment
+    seed: int
+
+
+def link_impairment(params: dict[str, Any]) -> LinkImpairment | None:
+    """The case's relay from its ``relay.*`` parameters; None when it sets none. The
+    relay's seed is ``relay.seed``, else the case's ``seed``, else 0: a case's datagram
+    decisions are the same on every run. Raises InvalidValue naming the parameter."""
+    relay = {k[len(RELAY_PREFIX) :]: v for k, v in params.items() if k.startswith(RELAY_PREFIX)}
+    if not relay:
+        return None
+    both: dict[str, Any] = {}
+    legs: dict[str, dict[str, Any]] = {d.value: {} for d in Direction}
+    seed = relay.pop("seed", None)
+    for name, value in relay.items():
+        leg, _, key = name.partition(".") if name.split(".")[0] in legs else ("", "", name)
+        if key not in RELAY_KEYS:
+            raise InvalidValue(RELAY_PREFIX + name, value, f"a relay key ({', '.join(RELAY_KEYS)}), "
+                               f"as relay.KEY, relay.uplink.KEY or relay.downlink.KEY")  # fmt: skip
+        (legs[leg] if leg else both)[key] = value
+    made = {}
+    for leg, own in legs.items():
+        merged = both | own
+        for key, value in merged.items():
+            expected = "a number" if key != "jitter_distribution" else "'uniform' or 'gaussian'"
+            if key != "jitter_distribution" and (
+                isinstance(value, bool) or not isinstance(value, int | float)
+            ):
+                raise InvalidValue(_relay_name(key, leg, own), value, expected)
+        try:
+            made[leg] = Impairment(**merged)
+        except InvalidValue as exc:
+            raise InvalidValue(_relay_name(exc.key, leg, own), exc.value, exc.expected) from None
+        for key in LOCKSTEP_LOSSLESS_UPLINK if leg == Direction.UPLINK else ():
+            if getattr(made[leg], key) > 0.0:
+                raise InvalidValue(_relay_name(key, leg, own), merged[key], "0 on the uplink in "
+                                   "lockstep (a setpoint lost there is not sent again: the vehicle "
+                                   "waits 60 s for it); set relay.downlink.KEY")  # fmt: skip
+    if seed is None:
+        seed = params.get("seed") or 0
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise InvalidValue(RELAY_PREFIX + "seed", seed, "an integer >= 0")
+    return LinkImpairment(uplink=made["uplink"], downlink=made["downlink"], seed=seed)
+
+
+def _relay_name(key: str, leg: str, own: dict[str, Any]) -> str:
+    return f"{RELAY_PREFIX}{leg}.{key}" if key in own else f"{RELAY_PREFIX}{key}"
 
 
 def case_hash(params: dict[str, Any]) -> str:
@@ -467,6 +540,15 @@ def _check_run_options(case: Case, source: Path) -> None:
                     name,
                     f"flight: lockstep for {name} (in process the plant is the mission's airframe)",
                 )
+    relay = [name for name in p if name.startswith(RELAY_PREFIX)]
+    if relay and p["flight"] != "lockstep":
+        fail(relay[0], f"flight: lockstep for {relay[0]} (the relay impairs the MAVLink link)")
+    try:
+        link_impairment(p)
+    except InvalidValue as exc:
+        raise ConfigError(
+            where.get(exc.key, exc.key), exc.value, exc.expected, str(source)
+        ) from None
     if p["flight"] == "sim" and p["sensor_noise"]:
         fail(
             "sensor_noise", "false with flight: sim (sensor noise is the SITL vehicle's: lockstep)"

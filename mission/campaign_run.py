@@ -33,7 +33,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from mission.campaign import Campaign, Case, write_mission
+from mission.campaign import Campaign, Case, link_impairment, write_mission
 from mission.schema import ConfigError
 
 RESULTS_FILE = "results.jsonl"  # the rows as they come, the resumable record
@@ -51,6 +51,10 @@ VOLATILE_PREFIXES = (
     "case_wall_s", "wall_s", "real_time_factor", "mpc_solve_ms.", "timing.telemetry_to_setpoint_ms.",
     "timing.offboard_wall_s", "timing.offboard_t0_s", "timing.scheduling.", "timing.deadline_miss",
     "link.timesync_",
+    # lockstep: what the offboard process sends includes its HEARTBEAT at 1 Hz of the wall
+    # clock, what the vehicle sends its re-sends of a tick's ODOMETRY every 0.5 s of it
+    "sitl_counters.datagram", "sitl_counters.message", "link.counters.message",
+    "timing.telemetry_rejections.duplicate", "relay.",
 )  # fmt: skip
 RAY_INSTALL = "pip install -e '.[ray]'"
 
@@ -128,10 +132,34 @@ def _fly(task: CaseTask, run_dir: Path) -> tuple[int, dict[str, Any]]:
         return 0, result.summary
     from mission.offboard_run import run_with_sitl
 
-    code, summary = run_with_sitl(
-        str(mission_file), run_dir, controller=task.params["controller"], lockstep=True,
-        sensor_noise=bool(task.params["sensor_noise"]), lockstep_spin_s=0.0, seed=task.params.get("seed"),
-    )  # fmt: skip
+    link = link_impairment(task.params)
+    relays: list[Any] = []
+
+    def through_relay(offboard_port: int) -> int:
+        # Started once the offboard link has its port; the SITL then sends to the relay's.
+        from mission.relay.engine import Relay
+        from mission.relay.impairment import Mode
+
+        assert link is not None
+        relay = Relay(("127.0.0.1", offboard_port), mode=Mode.TARGET_FIRST, uplink=link.uplink,
+                      downlink=link.downlink, seed=link.seed)  # fmt: skip
+        relays.append(relay.start())
+        return relay.listen_address[1]
+
+    try:
+        code, summary = run_with_sitl(
+            str(mission_file), run_dir, controller=task.params["controller"], lockstep=True,
+            sensor_noise=bool(task.params["sensor_noise"]), lockstep_spin_s=0.0, seed=task.params.get("seed"),
+            sitl_api_port=through_relay if link is not None else None,
+        )  # fmt: skip
+    finally:
+        for relay in relays:
+            relay.stop()
+    if relays:
+        from mission.runs import write_summary
+
+        summary["relay"] = relays[0].stats()
+        write_summary(run_dir, summary)
     return int(code), summary
 
 

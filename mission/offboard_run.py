@@ -489,6 +489,7 @@ def run_with_sitl(
     lockstep_spin_s: float = 0.0,
     vehicle_airframe: str | None = None,
     seed: int | None = None,
+    sitl_api_port: Callable[[int], int] | None = None,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
@@ -500,7 +501,9 @@ def run_with_sitl(
     mission's airframe. ``lockstep_spin_s``: each side's bounded busy wait for the other's answer
     (``flmpc run --lockstep-spin``, 1 ms there; 0 here: callers that run many flights at
     once, as the test suite, would only take CPU from each other). ``seed``: the SITL's
-    ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's)."""
+    ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's).
+    ``sitl_api_port``: the port the SITL is to send to, given our link's (a campaign's
+    relay between the two); default our link's own."""
     if controller == NMPC:
         import_casadi()
     mission = load_mission(mission_ref)
@@ -537,8 +540,9 @@ def run_with_sitl(
         # terminal's Ctrl-C reaches this process only, which then lands the vehicle and
         # stops the SITL itself, instead of the vehicle vanishing mid-flight.
         assert link.local_port is not None  # a udpin link
+        port = link.local_port if sitl_api_port is None else sitl_api_port(link.local_port)
         cmd, env = sitl_child(
-            mission, path, link.local_port, truth_path, lockstep=lockstep, signing_key=signing_key,
+            mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key,
             counters_path=counters_path, sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
             vehicle_airframe=vehicle, seed=seed,
             accept_actuator_setpoints=(setpoint_mode or mission.setpoint_mode) == "torque",

@@ -5,13 +5,12 @@ campaign goes on, and an interrupted campaign resumed to the same table."""
 from __future__ import annotations
 
 import csv
+import json
 import math
 import multiprocessing
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -231,35 +230,85 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
     assert all(math.isfinite(float(r["case_wall_s"])) for r in ray_rows)
 
 
-def test_that_ctrl_c_on_the_command_stops_it_with_130_and_the_same_command_resumes(
+def test_that_a_lossy_downlink_drops_datagrams_that_the_case_summary_counts(tmp_path: Path) -> None:
+    # One relay seed, two delays. In lockstep a delay costs wall time only; a lost tick's
+    # ODOMETRY is sent again by the vehicle. What else a lost datagram carried (an ack, a
+    # heartbeat) is not, and the vehicle's wall-clock re-sends shift which datagram is the
+    # n-th: a lossy case may fail, and two runs may lose different ones (docs/campaigns.md).
+    doc = {
+        "name": "lossy", "mission": "helix-sih",
+        "fixed": {"flight": "lockstep", "duration_s": 2.0, "trajectory.ramp_s": 0.5,
+                  "relay.downlink.loss": 0.01, "relay.seed": 4},
+        "grid": {"relay.delay_ms": [0.0, 1.0]},
+    }  # fmt: skip
+    run_campaign(
+        load_campaign(_campaign_file(tmp_path, doc)), tmp_path / "out", workers=2, keep_runs=True
+    )
+    rows = _csv(tmp_path / "out")
+    print("relay:", [(r["status"], r["error"], r["relay.downlink.dropped_loss"]) for r in rows])
+    assert {r["status"] for r in rows} <= {"ok", "failed"}  # a flight, not a crash or a hang
+    for row in rows:
+        dropped = int(row["relay.downlink.dropped_loss"])
+        assert 0 < dropped < int(row["relay.downlink.received"]) // 20  # about 1 %
+        assert int(row["relay.uplink.dropped_loss"]) == 0
+        summary = json.loads((tmp_path / "out" / row["run_dir"] / "summary.json").read_text())
+        assert summary["relay"]["downlink"]["dropped_loss"] == dropped  # the case's summary.json
+    assert int(rows[0]["relay.downlink.delayed"]) == 0 < int(rows[1]["relay.downlink.delayed"])
+
+
+# The command itself in a subprocess, SIGINT to it at a set point: once the row of its
+# STOP_AFTER-th case is recorded (the hook in run_campaign's on_row), not after a sleep.
+STOP_AFTER = 2
+INTERRUPTED_COMMAND = """
+import os, signal, sys
+import mission.campaign_run as campaign_run
+run_campaign = campaign_run.run_campaign
+def with_stop(*args, **kwargs):
+    rows = []
+    def stop(row):
+        rows.append(row)
+        if len(rows) == int(sys.argv[1]):
+            os.kill(os.getpid(), signal.SIGINT)  # as a terminal's Ctrl-C to the driver
+    return run_campaign(*args, on_row=stop, **kwargs)
+campaign_run.run_campaign = with_stop
+from mission.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_that_a_campaign_stopped_by_sigint_after_two_cases_resumes_to_the_uninterrupted_table(
     tmp_path: Path,
 ) -> None:
-    doc = {"name": "sigint", "mission": "helix", "grid": {"duration_s": [2.0, 2.1, 2.2, 2.3]}}
+    doc = {
+        "name": "sigint-at",
+        "mission": "helix",
+        "grid": {"duration_s": [1.0, 1.1, 1.2, 1.3, 1.4, 1.5]},
+    }
     path = _campaign_file(tmp_path, doc)
-    out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mission.cli",
-        "campaign",
-        str(path),
-        "--out",
-        str(out),
-        "--workers",
-        "1",
-    ]
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    results = out / "results.jsonl"
-    while proc.poll() is None and not (results.exists() and results.read_text().strip()):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    flown = len(results.read_text().splitlines())
-    if flown < 4:  # the interrupt came before the end (it may not, on a fast machine)
-        assert proc.returncode == 130, err
-        assert "run the same command again to resume" in err
-    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0, again.stderr
-    assert f"({flown} from before, {4 - flown} flown now): 4 ok" in again.stdout
-    assert [r["status"] for r in _csv(out)] == ["ok"] * 4
+
+    def command(out: Path) -> list[str]:
+        return ["campaign", str(path), "--out", str(out), "--workers", "2"]
+
+    out = tmp_path / "stopped"
+    stopped = subprocess.run(
+        [sys.executable, "-c", INTERRUPTED_COMMAND, str(STOP_AFTER), *command(out)],
+        env=env, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert stopped.returncode == 130, stopped.stderr
+    assert "run the same command again to resume" in stopped.stderr
+    # the case still in flight on the other worker finishes and is recorded: one more
+    assert len(table_rows(out, load_campaign(path))) == STOP_AFTER + 1
+    resumed = subprocess.run(
+        [sys.executable, "-m", "mission.cli", *command(out)], env=env, capture_output=True,
+        text=True, timeout=600,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"({STOP_AFTER + 1} from before, {6 - STOP_AFTER - 1} flown now): 6 ok" in resumed.stdout
+    whole = subprocess.run(
+        [sys.executable, "-m", "mission.cli", *command(tmp_path / "whole")], env=env,
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert whole.returncode == 0, whole.stderr
+    assert _steady(_csv(out)) == _steady(_csv(tmp_path / "whole"))
+    assert len((out / "results.jsonl").read_text().splitlines()) == 6  # none flown twice

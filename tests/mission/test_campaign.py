@@ -15,6 +15,7 @@ from mission.campaign import (
     bundled_campaigns,
     case_hash,
     case_mission,
+    link_impairment,
     load_campaign,
     mission_document,
 )
@@ -169,6 +170,16 @@ def test_that_an_index_into_a_list_the_mission_lacks_takes_the_default(tmp_path:
          "grid.duration_s: got 'duration_s', expected a dimension set once (also in fixed)"),
         ({"timeout_s": 0}, "timeout_s: got 0.0, expected 0 < timeout <= 86400 s"),
         ({"sweeps": [{}]}, "sweeps[0]: got {}, expected a mapping of dimensions"),
+        ({"fixed": {"relay.downlink.loss": 0.1}},
+         "fixed.relay.downlink.loss: got 0.1, expected flight: lockstep for relay.downlink.loss"),
+        ({"fixed": {"flight": "lockstep"}, "grid": {"relay.downlink.loss": [0.1, 1.5]}},
+         "grid.relay.downlink.loss[1]: got 1.5, expected a probability in [0, 1]"),
+        ({"fixed": {"flight": "lockstep"}, "grid": {"relay.loss": [0.1]}},
+         "grid.relay.loss[0]: got 0.1, expected 0 on the uplink in lockstep"),
+        ({"fixed": {"flight": "lockstep", "relay.downlink.lost": 0.1}},
+         "fixed.relay.downlink.lost: got 0.1, expected a relay key (loss, delay_ms,"),
+        ({"fixed": {"flight": "lockstep", "relay.jitter_ms": "lots"}},
+         "fixed.relay.jitter_ms: got 'lots', expected a number"),
     ],
 )  # fmt: skip
 def test_that_a_bad_campaign_is_one_line_naming_the_campaign_key(
@@ -193,3 +204,24 @@ def test_that_the_bundled_campaigns_expand() -> None:
     assert {c.params["controller"] for c in robustness.cases} == {"flmpc", "px4-position"}
     assert any("vehicle_mismatch.mass_scale" in c.params for c in robustness.cases)
     assert len(load_campaign("wind-sweep").cases) == 18
+
+
+def test_that_relay_keys_make_the_case_link_impairment_and_not_mission_keys(tmp_path: Path) -> None:
+    doc = {
+        "name": "link", "mission": "helix-sih",
+        "fixed": {"flight": "lockstep", "relay.delay_ms": 20.0, "relay.jitter_ms": 5.0},
+        "grid": {"relay.downlink.loss": [0.0, 0.1], "seed": [7]},
+    }  # fmt: skip
+    campaign = load_campaign(_write(tmp_path, doc))
+    first, second = campaign.cases
+    link = link_impairment(second.params)
+    assert link is not None
+    assert link.downlink.loss == 0.1 and link.uplink.loss == 0.0  # the direction's key alone
+    assert link.uplink.delay_ms == link.downlink.delay_ms == 20.0  # relay.KEY: both directions
+    assert link.downlink.jitter_ms == 5.0
+    assert link.seed == 7  # the case's seed, unless relay.seed says
+    assert link_impairment({**second.params, "relay.seed": 3}).seed == 3  # type: ignore[union-attr]
+    assert not any(k.startswith("relay.") for k in second.mission_overrides)
+    assert "relay" not in mission_document(second, campaign.path)
+    assert first.hash != second.hash
+    assert link_impairment({"flight": "lockstep", "seed": None}) is None  # no relay keys: no relay
