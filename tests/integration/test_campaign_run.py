@@ -22,6 +22,9 @@ from mission.campaign import load_campaign
 from mission.campaign_run import is_volatile, run_campaign, table_rows
 
 pytestmark = pytest.mark.integration
+# A case's timeout in the hang tests: 3000 s of flight take minutes of CPU; a 0.5 s one
+# (its controller's set-up most of it) took over 5 s at a load of 25 on 2 cores.
+HANG_TIMEOUT_S = 30.0
 
 SHORT = {
     "name": "short",
@@ -129,11 +132,10 @@ def test_that_an_interrupted_campaign_resumes_to_the_same_table(
 
 
 def test_that_a_case_past_its_timeout_is_recorded_and_the_campaign_goes_on(tmp_path: Path) -> None:
-    # 3000 s of simulated flight take minutes of CPU, 0.5 s a fraction of a second
     doc = {
         "name": "hang",
         "mission": "helix",
-        "timeout_s": 5.0,
+        "timeout_s": HANG_TIMEOUT_S,
         "grid": {"duration_s": [3000.0, 0.5]},
     }
     outcome = run_campaign(
@@ -141,7 +143,9 @@ def test_that_a_case_past_its_timeout_is_recorded_and_the_campaign_goes_on(tmp_p
     )
     rows = _csv(tmp_path / "out")
     assert [r["status"] for r in rows] == ["timeout", "ok"]
-    assert rows[0]["error"] == "no result within 5 s" and rows[0]["exit_code"] == ""
+    assert (
+        rows[0]["error"] == f"no result within {HANG_TIMEOUT_S:g} s" and rows[0]["exit_code"] == ""
+    )
     assert (tmp_path / "out" / rows[0]["run_dir"] / "mission.yaml").is_file()  # kept
     assert outcome.counts == {"ok": 1, "failed": 0, "timeout": 1, "crashed": 0}
 
@@ -209,7 +213,7 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
         hang = {
             "name": "hang",
             "mission": "helix",
-            "timeout_s": 5.0,
+            "timeout_s": HANG_TIMEOUT_S,
             "grid": {"duration_s": [3000.0, 0.5]},
         }
         run_campaign(
@@ -219,12 +223,12 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
         )
     finally:
         ray.shutdown()
-    # the timer works in Ray's workers too
-    assert [r["status"] for r in _csv(tmp_path / "ray-hang")] == ["timeout", "ok"]
     assert outcome.counts["ok"] == 4
     ray_rows, pool_rows = _csv(tmp_path / "ray"), _csv(out)
     assert list(ray_rows[0]) == list(pool_rows[0])
     assert _steady(ray_rows) == _steady(pool_rows)
+    # the timer works in Ray's workers too
+    assert [r["status"] for r in _csv(tmp_path / "ray-hang")] == ["timeout", "ok"]
     timing = [k for k in pool_rows[0] if is_volatile(k)]
     assert "wall_s" in timing and "case_wall_s" in timing
     assert all(math.isfinite(float(r["case_wall_s"])) for r in ray_rows)
