@@ -11,10 +11,14 @@ with the PX4-style baseline (``--controller px4-position``) beside it.
 
 Prints one row per flight (whole-run and after-10-s 3D RMSE against the truth, maximum
 error, exit code, the hover thrust estimate 10 s into offboard against the vehicle's), then
-the worst and median figures per setpoint mode and the baseline / FL-MPC ratio per case.
+the grid's table (FL-MPC attitude and rates, the baseline beside them, the hover estimate's
+error at 10 s, whether the FL-MPC is at least as good), the worst and median per mode, the
+matched case against its target and the 3 kg ArduPilot-like quad's headline figures.
 
     python bench/bench_mismatch.py                 # the whole grid, 100 s flights
     python bench/bench_mismatch.py --duration 40 --workers 2 --cases mass-1.5 ardupilot-quad
+    python bench/bench_mismatch.py --cases motor-3 motor-4 motor-5 motor-6 --no-baseline
+                                                   # the motor lag's margin
     python bench/bench_mismatch.py --estimate-from file   # the estimate started from the file
 """
 
@@ -37,6 +41,10 @@ from mission.config import MISSIONS_DIR, load_mission
 from mission.offboard_run import run_with_sitl
 
 MISSION = "helix-sih"
+# beyond the grid: how slow a motor the law stands (python bench/bench_mismatch.py --cases
+# motor-4 motor-5 motor-6)
+MARGIN_MOTOR_FACTORS = (4.0, 5.0, 6.0)
+MARGIN_CASES = {f"motor-{factor:g}" for factor in MARGIN_MOTOR_FACTORS}
 INNER = load_mission(MISSION).inner_loop
 CASES: dict[str, dict[str, Any]] = {
     "matched": {},
@@ -57,9 +65,14 @@ CASES: dict[str, dict[str, Any]] = {
         }
         for vehicle in (0.5, 2.0)
     },
-    "motor-0.5": {"vehicle_mismatch": {"motor_time_constant_scale": 0.5}},
-    "motor-3": {"vehicle_mismatch": {"motor_time_constant_scale": 3.0}},
+    **{
+        f"motor-{factor:g}": {"vehicle_mismatch": {"motor_time_constant_scale": factor}}
+        for factor in (0.5, 3.0, *MARGIN_MOTOR_FACTORS)
+    },
 }
+GRID = [case for case in CASES if case not in MARGIN_CASES]  # the issue's grid
+HEADLINE = "ardupilot-quad"  # whole run <= 0.10 m, after 10 s <= 0.02 m, exit 0
+MATCHED_TARGET_M = 0.0007  # the matched case's whole-run figure before the grid's fixes
 MODES = ("attitude", "rates", "torque")
 BASELINE = ("px4-position", "attitude")  # the vehicle's own cascade: the mode is not the law's
 
@@ -114,7 +127,7 @@ def main() -> int:
     )
     parser.add_argument("--duration", type=float, default=100.0)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--cases", nargs="*", choices=sorted(CASES), default=list(CASES))
+    parser.add_argument("--cases", nargs="*", choices=list(CASES), default=GRID)
     parser.add_argument("--estimate-from", choices=("vehicle", "file"), default="vehicle")
     parser.add_argument("--no-baseline", action="store_true")
     parser.add_argument(
@@ -143,30 +156,94 @@ def main() -> int:
         hover = "-" if r["hover_error"] is None else f"{100 * r['hover_error']:+.2f}%"
         print(f"{r['case']:16} {r['controller']:13} {r['mode']:9} {r['exit']:>4} {_fmt(r['rmse'], '9.4f')} "
               f"{_fmt(r['after10'], '9.4f')} {_fmt(r['max'], '8.3f')} {hover:>9}")  # fmt: skip
-    for mode in args.modes:
-        own = [r for r in rows if r["controller"] == "flmpc" and r["mode"] == mode]
+    _print_grid(rows, args.cases, args.modes)
+    return 0
+
+
+def _find(
+    rows: list[dict[str, Any]], case: str, controller: str, mode: str
+) -> dict[str, Any] | None:
+    return next(
+        (r for r in rows if (r["case"], r["controller"], r["mode"]) == (case, controller, mode)),
+        None,
+    )
+
+
+def _judged(row: dict[str, Any] | None) -> str:
+    if row is None:
+        return "-"
+    failed = "" if row["exit"] == 0 else f" exit {row['exit']}"
+    return f"{_fmt(row['rmse'], '.4f')}{failed}"
+
+
+def _print_grid(rows: list[dict[str, Any]], cases: list[str], modes: list[str]) -> None:
+    """The table of docs/results.md: one row per case, the baseline beside the FL-MPC, the
+    hover estimate's error 10 s into offboard; then the issue's figures."""
+    print()
+    print(
+        f"{'case':16} "
+        + " ".join(f"{m:>14}" for m in modes)
+        + f" {'baseline':>14} {'hover@10s':>9}  FL-MPC <= baseline"
+    )
+    for case in cases:
+        own = [_find(rows, case, "flmpc", m) for m in modes]
+        base = _find(rows, case, *BASELINE)
+        hover = max(
+            (abs(r["hover_error"]) for r in own if r and r["hover_error"] is not None), default=None
+        )
+        better = (
+            "-"
+            if base is None or base["rmse"] is None
+            else ", ".join(
+                f"{m} {'yes' if r and r['exit'] == 0 and r['rmse'] is not None and r['rmse'] <= base['rmse'] else 'NO'}"
+                for m, r in zip(modes, own, strict=True)
+            )
+        )
+        print(
+            f"{case:16} " + " ".join(f"{_judged(r):>14}" for r in own) + f" {_judged(base):>14} "
+            f"{_fmt(None if hover is None else 100 * hover, '8.2f')}%  {better}"
+        )
+    for mode in modes:
+        own = [
+            r
+            for r in rows
+            if r["controller"] == "flmpc" and r["mode"] == mode and r["case"] in GRID
+        ]
         figures = [r["rmse"] for r in own if r["rmse"] is not None]
         failed = [r["case"] for r in own if r["exit"] != 0]
-        worst_hover = max(
+        hover = max(
             (abs(r["hover_error"]) for r in own if r["hover_error"] is not None), default=None
         )
         if figures:
-            print(f"FL-MPC {mode}: worst {max(figures):.4f} m, median {statistics.median(figures):.4f} m, "
-                  f"non-zero exits {failed or 'none'}, worst hover estimate at 10 s "
-                  f"{_fmt(None if worst_hover is None else 100 * worst_hover, '.2f')} %")  # fmt: skip
-    for case in args.cases:
-        base = next((r for r in rows if r["case"] == case and r["controller"] != "flmpc"), None)
-        own = next(
-            (
-                r
-                for r in rows
-                if r["case"] == case and r["mode"] == "attitude" and r["controller"] == "flmpc"
-            ),
-            None,
-        )
-        if base and own and base["rmse"] and own["rmse"]:
-            print(f"{case:16} baseline / FL-MPC (attitude): {base['rmse'] / own['rmse']:.2f}x")
-    return 0
+            print(
+                f"FL-MPC {mode}, grid: worst {max(figures):.4f} m (<= 0.15), median "
+                f"{statistics.median(figures):.4f} m (<= 0.05), non-zero exits {failed or 'none'}, "
+                f"worst hover estimate at 10 s {_fmt(None if hover is None else 100 * hover, '.2f')} % (<= 3)"
+            )
+        matched = _find(rows, "matched", "flmpc", mode)
+        if matched:
+            print(
+                f"  matched, {mode}: {_judged(matched)} m whole run (target <= {MATCHED_TARGET_M} m), "
+                f"after 10 s {_fmt(matched['after10'], '.4f')} m"
+            )
+        head = _find(rows, HEADLINE, "flmpc", mode)
+        if head:
+            print(
+                f"  {HEADLINE} headline, {mode}: exit {head['exit']}, whole run {_fmt(head['rmse'], '.4f')} m "
+                f"(<= 0.10), after 10 s {_fmt(head['after10'], '.4f')} m (<= 0.02)"
+            )
+    margin = [c for c in cases if c in MARGIN_CASES or c.startswith("motor-")]
+    for mode in modes:
+        survived = [
+            c
+            for c in margin
+            if (r := _find(rows, c, "flmpc", mode))
+            and r["exit"] == 0
+            and r["rmse"] is not None
+            and r["rmse"] <= 0.15
+        ]
+        if survived:
+            print(f"  motor lag, {mode}: flies (exit 0, <= 0.15 m) {', '.join(survived)}")
 
 
 if __name__ == "__main__":

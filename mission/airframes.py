@@ -188,4 +188,5 @@ def controller_model(airframe: Airframe) -> VehicleModel:
         torque_max_n_m=(float(torque_frd[0]), float(torque_frd[1]), float(torque_frd[2])),
         drag_per_mass_1_s=airframe.drag_n_s_m / airframe.mass_kg,
         torque_per_unit_n_m=(abs(per_unit[0]), abs(per_unit[1]), abs(per_unit[2])),
+        motor_time_constant_s=airframe.motor_time_constant_s,
     )

@@ -195,6 +195,7 @@ def run_offboard(
                                  lead_s=cfg.lead_s, planner=planner)  # fmt: skip
         else:
             law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode != "torque",
+                                  rate_loop=cfg.setpoint_mode == "rates",
                                   wall_clock=not process.cfg.lockstep)  # fmt: skip
         hover = HoverThrustEstimator(process.setup.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
                                      model.drag_per_mass_1_s, process.setup.hover_thrust_start_std)  # fmt: skip

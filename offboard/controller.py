@@ -45,14 +45,39 @@ JERK = [3, 7, 11]  # jerk entries of W
 PLANNED_JERK = [3, 7]
 
 
-def sent_before(history: deque[tuple[float, float]], t_s: float, default: float) -> float:
-    """Of ``(step time, value sent)`` in time order, the value of the last step before
-    ``t_s``: what the vehicle flew when a sample at ``t_s`` was measured (the oldest kept if
-    none is before it; ``default`` if the history is empty)."""
-    for step_t, value in reversed(history):
-        if step_t < t_s:
-            return value
-    return history[0][1] if history else default
+class SentThrust:
+    """The thrust sent, a step at a time, and what the rotors made of it: a first-order
+    lag of ``lag_s`` (the motors') behind each value, held until the next step. What the
+    vehicle flew when a (delayed) sample was measured is the rotors' thrust at its time,
+    not the value last sent: through a lag the two differ by ``lag_s`` times the thrust
+    rate, which an observer would otherwise read as disturbance and feed back."""
+
+    def __init__(self, lag_s: float, keep: int) -> None:
+        self.lag_s = lag_s
+        # (step time, value sent, the rotors' value at the step time)
+        self._steps: deque[tuple[float, float, float]] = deque(maxlen=keep)
+
+    def __bool__(self) -> bool:
+        return bool(self._steps)
+
+    def clear(self) -> None:
+        self._steps.clear()
+
+    def append(self, t_s: float, value: float) -> None:
+        """``value`` sent at ``t_s`` (after the last step's; the rotors start at the first)."""
+        rotors = self.at(t_s, value) if self._steps else value
+        self._steps.append((t_s, value, rotors))
+
+    def at(self, t_s: float, default: float) -> float:
+        """The rotors' value at ``t_s``: the lag from the last step before it (the oldest
+        kept if none is before it; ``default`` if nothing was sent)."""
+        last = next((step for step in reversed(self._steps) if step[0] < t_s), None)
+        if last is None:
+            return self._steps[0][2] if self._steps else default
+        step_t, sent, rotors = last
+        if self.lag_s <= 0.0:
+            return sent
+        return sent + (rotors - sent) * math.exp(-(t_s - step_t) / self.lag_s)
 
 
 @dataclass(frozen=True)
@@ -72,6 +97,10 @@ class MpcParams:
     # setpoints): its lag is known only roughly, and a plan that leans on snap asks it for
     # what it cannot do (None: weight_snap; docs/controller-parameters.md, "Per airframe")
     weight_snap_inner_loop: float | None = None
+    # through a rate loop (rates setpoints; None: weight_snap_inner_loop): the vehicle's
+    # rate loop is what its motors' and inertia's lag reach first, and nothing of the
+    # attitude is held by the autopilot there ("Model mismatch")
+    weight_snap_rates: float | None = None
     weight_yaw_acceleration: float = 1e-2
     snap_vertical_max_m_s4: float = 1000.0
     torque_fraction_for_snap: float = 0.25  # share of the roll/pitch torque the plan may use
@@ -113,10 +142,9 @@ class MpcParams:
         ):
             value = getattr(self, name)
             require(value > 0, name, value, "a positive number")
-        inner = self.weight_snap_inner_loop
-        require(
-            inner is None or inner > 0, "weight_snap_inner_loop", inner, "a positive number or null"
-        )
+        for name in ("weight_snap_inner_loop", "weight_snap_rates"):
+            value = getattr(self, name)
+            require(value is None or value > 0, name, value, "a positive number or null")
 
 
 @dataclass(frozen=True)
@@ -150,6 +178,10 @@ class ControllerParams:
     # (the controller's own plan, propagated), or "auto": planned when an autopilot's
     # attitude or rate loop sits between the law and the rotors, measured in torque mode.
     jerk_feedback: str = "auto"
+    # Send the thrust the motors' time constant ahead (model.motor_time_constant_s), as
+    # ``xi1 + tau xi2``: through a first-order lag that gives the rotors the law's own
+    # thrust ``xi1``, which its rate ``xi2`` (the dynamic extension's state) makes exact.
+    motor_lead: bool = True
 
     def _validate(self) -> None:
         require(1 <= self.rate_hz <= 1000, "rate_hz", self.rate_hz, "1 to 1000 Hz")
@@ -208,9 +240,9 @@ class ObservedLaw:
             if params.observer.enabled
             else None
         )
-        # (step time, thrust sent): what the vehicle flew when a (delayed) sample was measured
-        self._thrust_history: deque[tuple[float, float]] = deque(
-            maxlen=round(THRUST_HISTORY_S * params.rate_hz) + 2
+        # what the vehicle flew when a (delayed) sample was measured
+        self._thrust_history = SentThrust(
+            model.motor_time_constant_s, round(THRUST_HISTORY_S * params.rate_hz) + 2
         )
         self._min_cos_tilt = math.cos(math.radians(params.tilt_guard_deg))
         self._xi_min = 0.05 * model.hover_thrust_n
@@ -236,7 +268,7 @@ class ObservedLaw:
         acceleration back as disturbance, and a sample stepped on twice adds nothing."""
         out = self._control(state, measured)
         if math.isfinite(out.t_s) and math.isfinite(out.thrust_n):
-            self._thrust_history.append((out.t_s, out.thrust_n))
+            self._thrust_history.append(out.t_s, out.thrust_n)
         return out
 
     def set_hover_thrust(self, hover_norm: float) -> None:
@@ -283,8 +315,8 @@ class ObservedLaw:
         return d_hat
 
     def _thrust_before(self, t_s: float) -> float:
-        """The thrust sent by the last step before ``t_s`` (hover before the first step)."""
-        return sent_before(self._thrust_history, t_s, self._thrust_now())
+        """The rotors' thrust at ``t_s`` (hover before the first step)."""
+        return self._thrust_history.at(t_s, self._thrust_now())
 
     def _thrust_now(self) -> float:
         return self.model.hover_thrust_n
@@ -332,15 +364,18 @@ class FLMPCController(ObservedLaw):
         trajectory: Trajectory,
         *,
         inner_loop: bool = False,
+        rate_loop: bool = False,
         wall_clock: bool = False,
     ) -> None:
-        """``wall_clock``: the step runs against real time (a real-time flight), and the
+        """``rate_loop``: that inner loop is the autopilot's rate loop (rates setpoints).
+        ``wall_clock``: the step runs against real time (a real-time flight), and the
         solver stops at ``mpc.solver_time_limit_s``; otherwise (in process, lockstep) only
         OSQP's iteration limit bounds it, so that a result is a function of its inputs and
         never of the machine's load."""
         super().__init__(model, params, trajectory)
         feedback = params.jerk_feedback
         self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
+        self._motor_lead_s = model.motor_time_constant_s if params.motor_lead else 0.0
         mp = params.mpc
         h, lo, hi = self._acceleration_bounds(self.thrust_max_n)
         self.bounds = MpcBounds(
@@ -361,10 +396,10 @@ class FLMPCController(ObservedLaw):
                 mp.weight_jerk,
                 mp.weight_yaw,
                 mp.weight_yaw_rate,
-                mp.weight_snap
-                if mp.weight_snap_inner_loop is None or not inner_loop
-                else mp.weight_snap_inner_loop,
+                self._horizontal_snap_weight(inner_loop, rate_loop),
                 mp.weight_yaw_acceleration,
+                # thrust reaches the rotors without the inner loop: its own weight
+                snap_vertical=mp.weight_snap,
             ),
             self.bounds,
             solver_time_limit_s=mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S,
@@ -373,6 +408,15 @@ class FLMPCController(ObservedLaw):
         )
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
         self.reset()
+
+    def _horizontal_snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
+        """The x and y chains' snap weight: ``weight_snap`` on the rotors (torque
+        setpoints), the inner loop's through the autopilot's attitude or rate loop."""
+        mp = self.params.mpc
+        if not inner_loop:
+            return mp.weight_snap
+        through = mp.weight_snap if mp.weight_snap_inner_loop is None else mp.weight_snap_inner_loop
+        return through if mp.weight_snap_rates is None or not rate_loop else mp.weight_snap_rates
 
     def _acceleration_bounds(self, thrust_max_n: float) -> tuple[float, float, float]:
         mp, model = self.params.mpc, self.model
@@ -517,10 +561,13 @@ class FLMPCController(ObservedLaw):
             self.xi2 = 0.0
 
     def _advance_thrust(self, u1: float) -> float:
-        """Integrate the two thrust integrators exactly over one period; returns the mean
-        thrust of the period (what a zero-order-hold actuator should get)."""
+        """Integrate the two thrust integrators exactly over one period; returns the thrust
+        to send: the period's mean (what a zero-order-hold actuator should get), led by the
+        motors' time constant times the period's mean thrust rate (``motor_lead``)."""
         T = self.period_s
         mean = self.xi1 + self.xi2 * T / 2.0 + u1 * T * T / 6.0
+        if self._motor_lead_s > 0.0:
+            mean += self._motor_lead_s * (self.xi2 + u1 * T / 2.0)
         self.xi1 += self.xi2 * T + u1 * T * T / 2.0
         self.xi2 += u1 * T
         self._clamp_thrust()

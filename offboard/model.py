@@ -26,6 +26,9 @@ class VehicleModel:
     # (torque setpoints); None: torque_max_n_m
     torque_per_unit_n_m: tuple[float, float, float] | None = None
     gravity_m_s2: float = GRAVITY_M_S2
+    # first-order lag of the rotors behind the thrust sent (s; 0: none): the law sends its
+    # thrust that much ahead, and models what the rotors gave with it (offboard.controller)
+    motor_time_constant_s: float = 0.0
 
     @property
     def hover_thrust_n(self) -> float:

@@ -11,7 +11,6 @@ setpoint to send.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -19,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
-from offboard.controller import THRUST_HISTORY_S, ControlOutput, ObservedLaw, sent_before
+from offboard.controller import THRUST_HISTORY_S, ControlOutput, ObservedLaw, SentThrust
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.model import VehicleModel
 from offboard.reference import HeldStart, Trajectory
@@ -112,9 +111,9 @@ class FlmpcPilot:
             controller.params.state_filter.velocity_bandwidth_rad_s
         )
         self._last_acc: Array | None = None
-        # (step time, normalised thrust sent): what the vehicle flew when a sample was measured
-        self._sent: deque[tuple[float, float]] = deque(
-            maxlen=round(THRUST_HISTORY_S * controller.params.rate_hz) + 2
+        # the normalised thrust sent: what the vehicle flew when a sample was measured
+        self._sent = SentThrust(
+            model.motor_time_constant_s, round(THRUST_HISTORY_S * controller.params.rate_hz) + 2
         )
         if hover is not None:
             controller.set_hover_thrust(hover.hover)
@@ -127,7 +126,7 @@ class FlmpcPilot:
         if self.hover is not None and self.controller.observing and self._sent:
             # the vertical velocity as measured: the filter's own lag would read as thrust lag
             self.hover.update(state.t_s, float(state.vel_m_s[2]),
-                              sent_before(self._sent, state.t_s, self.hover_thrust) * _up_component(state.q_wxyz))  # fmt: skip
+                              self._sent.at(state.t_s, self.hover_thrust) * _up_component(state.q_wxyz))  # fmt: skip
             self.controller.set_hover_thrust(self.hover.hover)
         state = self._velocity.filter(state)
         measured = state
@@ -141,7 +140,7 @@ class FlmpcPilot:
         if isinstance(
             setpoint, AttitudeSetpoint | RatesSetpoint | TorqueSetpoint
         ) and math.isfinite(out.t_s):
-            self._sent.append((out.t_s, setpoint.thrust_norm))
+            self._sent.append(out.t_s, setpoint.thrust_norm)
         ref = out.ref_pos_m if state is measured else _reference_at(self.trajectory, measured)
         return PilotStep(setpoint, out, ref, self.hover_thrust)
 

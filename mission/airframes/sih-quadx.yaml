@@ -38,4 +38,5 @@ rotors:
 # now 0.0012 m, with --sensor-noise 0.335 m, these weights). Measured on the bundled
 # SITL, not on PX4's own SIH: `flmpc offboard` there inherits them too.
 controller:
-  mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5, weight_snap_inner_loop: 3.0e-4}
+  mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5, weight_snap_inner_loop: 3.0e-4,
+        weight_snap_rates: 1.0e-3}
