@@ -17,7 +17,7 @@ matched case against its target and the 3 kg ArduPilot-like quad's headline figu
 
     python bench/bench_mismatch.py                 # the whole grid, 100 s flights
     python bench/bench_mismatch.py --duration 40 --workers 2 --cases mass-1.5 ardupilot-quad
-    python bench/bench_mismatch.py --cases motor-3 motor-4 motor-5 motor-6 --no-baseline
+    python bench/bench_mismatch.py --cases motor-3 motor-3.5 motor-4 motor-6 --no-baseline
                                                    # the motor lag's margin
     python bench/bench_mismatch.py --estimate-from file   # the estimate started from the file
 """
@@ -42,8 +42,8 @@ from mission.offboard_run import run_with_sitl
 
 MISSION = "helix-sih"
 # beyond the grid: how slow a motor the law stands (python bench/bench_mismatch.py --cases
-# motor-4 motor-5 motor-6)
-MARGIN_MOTOR_FACTORS = (4.0, 5.0, 6.0)
+# motor-3.5 motor-4 motor-6)
+MARGIN_MOTOR_FACTORS = (3.5, 4.0, 6.0)
 MARGIN_CASES = {f"motor-{factor:g}" for factor in MARGIN_MOTOR_FACTORS}
 INNER = load_mission(MISSION).inner_loop
 CASES: dict[str, dict[str, Any]] = {

@@ -14,7 +14,8 @@ unit of normalised thrust along world up, ``c`` the vertical drag per mass::
 
     v_z' = k T_z - g - c v_z + w_a        k' = w_k (a slow random walk: battery sag)   c' = 0
 
-with ``T_z`` the normalised thrust sent times the body z axis' world-up component. The
+with ``T_z`` the normalised thrust the rotors give (the thrust sent, through the file's
+motor lag: ``offboard.controller.SentThrust``) times the body z axis' world-up component. The
 measurement is ``v_z``. Drag is estimated with it, from the file's value: a vehicle of
 another mass has another drag per mass, and a file's drag taken as true biases the hover
 thrust by ``(c - c_file) v_z / g`` in a climb (7 % at 1 m/s for a 3 kg vehicle on a 1 kg

@@ -111,7 +111,8 @@ class FlmpcPilot:
             controller.params.state_filter.velocity_bandwidth_rad_s
         )
         self._last_acc: Array | None = None
-        # the normalised thrust sent: what the vehicle flew when a sample was measured
+        # the normalised thrust sent, and through the motors' lag what the vehicle flew
+        # when a sample was measured
         self._sent = SentThrust(
             model.motor_time_constant_s, round(THRUST_HISTORY_S * controller.params.rate_hz) + 2
         )

@@ -66,6 +66,20 @@ def test_that_a_heavier_vehicle_keeps_room_to_climb(tmp_path: Path) -> None:
     assert written["hover_thrust"]["estimated"] == pytest.approx(0.7358, rel=0.03)
 
 
+@pytest.mark.parametrize("mode", ["attitude", "rates"])
+def test_that_motors_three_times_slower_than_the_files_fly(tmp_path: Path, mode: str) -> None:
+    # the grid's worst case (python bench/bench_mismatch.py): before the law sent its thrust
+    # the motors' lag ahead, the first 15 s flew 0.051 m (attitude) and 0.22 m (rates, the
+    # tracking guard by 25 s), the hover estimate drifting +20-45 % over a longer flight
+    mission = _mission(tmp_path, vehicle_mismatch={"motor_time_constant_scale": 3.0})
+    code, summary = run_with_sitl(mission, tmp_path / "run", setpoint_mode=mode, duration_s=15.0)
+    assert code == 0, summary
+    assert summary["rmse_m"]["3d"] < 0.02
+    truth = load_airframe("sih-quadx").hover_thrust_normalized
+    assert summary["hover_thrust"]["estimated_at_10s"] == pytest.approx(truth, rel=0.03)
+    assert summary["hover_thrust"]["estimated"] == pytest.approx(truth, rel=0.03)
+
+
 @pytest.mark.parametrize(
     ("args", "named"),
     [
