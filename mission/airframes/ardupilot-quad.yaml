@@ -29,4 +29,4 @@ rotors:
   - {position_frd_m: [-0.35, 0.0, 0.0], spin: -1}  # back, CW
 controller:
   mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5, weight_snap_inner_loop: 3.0e-4,
-        weight_snap_rates: 1.0e-3}
+        weight_snap_rates: 3.0e-3}

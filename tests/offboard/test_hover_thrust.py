@@ -154,16 +154,16 @@ def test_that_the_pilot_learns_from_the_thrust_it_sent() -> None:
 
 
 def test_that_the_snap_weight_through_an_inner_loop_is_its_own() -> None:
-    """sih-quadx: 1e-5 on the rotors, 3e-4 through an attitude loop, 1e-3 through a rate
+    """sih-quadx: 1e-5 on the rotors, 3e-4 through an attitude loop, 3e-3 through a rate
     loop, for the x and y chains; the z chain's thrust passes no inner loop: 1e-5."""
     mission = load_mission("helix-sih")
     model = controller_model(load_airframe("sih-quadx"))
     mp = mission.controller.mpc
-    assert (mp.weight_snap, mp.weight_snap_inner_loop, mp.weight_snap_rates) == (1e-5, 3e-4, 1e-3)
+    assert (mp.weight_snap, mp.weight_snap_inner_loop, mp.weight_snap_rates) == (1e-5, 3e-4, 3e-3)
     for inner_loop, rate_loop, weight in (
         (False, False, 1e-5),
         (True, False, 3e-4),
-        (True, True, 1e-3),
+        (True, True, 3e-3),
     ):
         law = FLMPCController(model, mission.controller, mission.trajectory_for(),
                               inner_loop=inner_loop, rate_loop=rate_loop)  # fmt: skip
