@@ -173,6 +173,7 @@ def flying_pilot(plan: RunPlan) -> PilotFactory:
                                  lead_s=cfg.lead_s, planner=planner)  # fmt: skip
         else:
             law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode.inner_loop,
+                                  rate_loop=cfg.setpoint_mode is SetpointMode.RATES,
                                   wall_clock=not flight.lockstep)  # fmt: skip
         hover = HoverThrustEstimator(flight.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
                                      model.drag_per_mass_1_s, flight.hover_thrust_start_std)  # fmt: skip
