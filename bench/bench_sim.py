@@ -4,6 +4,7 @@ flown by turns in fresh interpreters, and whether the two flights are the same t
 bit (every series but the solver's timing, and the summary without its wall-clock keys).
 
     python bench/bench_sim.py [--baseline REV] [--runs 5] [--mission helix] [--duration S]
+                              [--require-identical]
 
 ``--baseline`` (default: the commit before the campaign speed-up of issue 12) is
 extracted with ``git archive`` into a temporary directory. On a shared machine the CPU
@@ -75,6 +76,11 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--mission", default="helix")
     parser.add_argument("--duration", type=float, default=None, metavar="S")
+    parser.add_argument(
+        "--require-identical",
+        action="store_true",
+        help="exit 1 unless the two trees fly the same flight to the bit",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="flmpc-bench-sim-") as scratch:
         base_tree = extract(args.baseline, Path(scratch))
@@ -100,7 +106,8 @@ def main() -> int:
           f"ratio of medians {statistics.median(base_cpu) / statistics.median(new_cpu):.2f}x")  # fmt: skip
     print(f"  same flight to the bit: {'yes' if identical else 'NO'} "
           f"(RMSE {base[0]['rmse_3d_m']} / {new[0]['rmse_3d_m']} m)")  # fmt: skip
-    return 0 if identical else 1
+    # a baseline with another law flies another flight: only a pure speed-up must match
+    return 1 if args.require_identical and not identical else 0
 
 
 if __name__ == "__main__":

@@ -396,10 +396,8 @@ class FLMPCController(ObservedLaw):
                 mp.weight_jerk,
                 mp.weight_yaw,
                 mp.weight_yaw_rate,
-                self._horizontal_snap_weight(inner_loop, rate_loop),
+                self._snap_weight(inner_loop, rate_loop),
                 mp.weight_yaw_acceleration,
-                # thrust reaches the rotors without the inner loop: its own weight
-                snap_vertical=mp.weight_snap,
             ),
             self.bounds,
             solver_time_limit_s=mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S,
@@ -409,9 +407,12 @@ class FLMPCController(ObservedLaw):
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
         self.reset()
 
-    def _horizontal_snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
-        """The x and y chains' snap weight: ``weight_snap`` on the rotors (torque
-        setpoints), the inner loop's through the autopilot's attitude or rate loop."""
+    def _snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
+        """The chains' snap weight: ``weight_snap`` on the rotors (torque setpoints), the
+        inner loop's through the autopilot's attitude or rate loop. The z chain takes the
+        same: its own, lower weight (``weight_snap``) flew the matched helix closer but
+        failed 108 of 500 QPs from a hover thrust 43 % off (the vehicle's parameter),
+        which then climbed into the tracking guard."""
         mp = self.params.mpc
         if not inner_loop:
             return mp.weight_snap

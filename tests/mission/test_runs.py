@@ -55,14 +55,14 @@ def test_that_a_failed_child_leaves_a_complete_run_anyway(
 def test_that_flmpc_run_spins_in_lockstep_only_with_a_cpu_for_each_process(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from mission import offboard_run
+    from mission import offboard_cli, sitl_run
 
-    monkeypatch.setattr(offboard_run.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
-    assert offboard_run._lockstep_spin(None) == offboard_run.RUN_LOCKSTEP_SPIN_S
-    assert offboard_run._lockstep_spin(0.0) == 0.0  # asked for: as asked
-    monkeypatch.setattr(offboard_run.os, "sched_getaffinity", lambda pid: {0}, raising=False)
-    assert offboard_run._lockstep_spin(None) == 0.0  # one CPU: the spinner would hold it
-    assert offboard_run._lockstep_spin(0.002) == 0.002
+    monkeypatch.setattr(offboard_cli.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert offboard_cli._lockstep_spin(None) == sitl_run.RUN_LOCKSTEP_SPIN_S
+    assert offboard_cli._lockstep_spin(0.0) == 0.0  # asked for: as asked
+    monkeypatch.setattr(offboard_cli.os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert offboard_cli._lockstep_spin(None) == 0.0  # one CPU: the spinner would hold it
+    assert offboard_cli._lockstep_spin(0.002) == 0.002
 
 
 def test_that_the_sitl_counters_file_round_trips_and_a_missing_or_foreign_one_reads_none(

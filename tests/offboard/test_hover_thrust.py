@@ -155,7 +155,7 @@ def test_that_the_pilot_learns_from_the_thrust_it_sent() -> None:
 
 def test_that_the_snap_weight_through_an_inner_loop_is_its_own() -> None:
     """sih-quadx: 1e-5 on the rotors, 3e-4 through an attitude loop, 3e-3 through a rate
-    loop, for the x and y chains; the z chain's thrust passes no inner loop: 1e-5."""
+    loop, for every chain (a lower z weight failed QPs from a hover thrust 43 % off)."""
     mission = load_mission("helix-sih")
     model = controller_model(load_airframe("sih-quadx"))
     mp = mission.controller.mpc
@@ -167,4 +167,4 @@ def test_that_the_snap_weight_through_an_inner_loop_is_its_own() -> None:
     ):
         law = FLMPCController(model, mission.controller, mission.trajectory_for(),
                               inner_loop=inner_loop, rate_loop=rate_loop)  # fmt: skip
-        assert [float(chain.Fbar[0, 0]) for chain in law.mpc.chains[:3]] == [weight, weight, 1e-5]
+        assert [float(chain.Fbar[0, 0]) for chain in law.mpc.chains[:3]] == [weight] * 3
