@@ -119,7 +119,8 @@ def inner_loop_document(fit: dict[str, float], url: str) -> dict[str, Any]:
 
 
 RATE_STEP_RANGE_S = (0.1, 1.5)
-MAX_RATE_STEP_TILT_RAD = math.radians(15.0)
+# the tilt one default rate step gives (15 deg): no longer step tilts more
+MAX_RATE_STEP_TILT_RAD = StepPlan.rate_rad_s * StepPlan.rate_step_s
 
 
 def rate_step_plan(rate_step_s: float) -> StepPlan:
