@@ -24,6 +24,7 @@ from mission.offboard_cli import (
 )
 from mission.offboard_run import run_offboard
 from mission.schema import ConfigError
+from mission.summary import OffboardSummary
 from mission.trajectories import Waypoint
 from offboard.identification import PlanFit, StepPlan, StepTestPilot, fit_plan
 from offboard.process import ExitCode, FlightStart, OffboardProcess
@@ -70,15 +71,20 @@ def identify(
 
     fitted: list[PlanFit] = []
 
-    def fit_in_summary(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
+    def fit_in_summary(summary: OffboardSummary, process: OffboardProcess) -> OffboardSummary:
         series = process.log.series()
         if series["t_s"].size:
             fitted.append(_fit_flight(plan, series))
-        out = {k: v for k, v in summary.items() if not k.startswith(_TRACKING_KEYS)}
-        out["controller"] = "identify"  # the step plan flew, not a controller
+        # a tracking error means nothing for a flight that steps away from its start on
+        # purpose, and the step plan flew, not a controller
+        flight = dataclasses.replace(summary.flight, tracking=None, controller="identify")
+        summary = dataclasses.replace(summary, flight=flight)
         if fitted:
-            out["identify"] = {"figures": fitted[0].figures, "problems": list(fitted[0].problems)}
-        return out
+            fit = fitted[0]
+            summary = summary.with_extra(
+                identify={"figures": fit.figures, "problems": list(fit.problems)}
+            )
+        return summary
 
     code, _, _ = run_offboard(
         mission, url, out_dir, pilot_factory=make_pilot, amend_summary=fit_in_summary,
@@ -88,10 +94,6 @@ def identify(
     if code != ExitCode.OK or not fitted:
         return code, None
     return code, fitted[0]
-
-
-# a tracking error means nothing for a flight that steps away from its start on purpose
-_TRACKING_KEYS = ("rmse", "max_error", "final_error", "disturbance_estimate")
 
 
 def _fit_flight(plan: StepPlan, series: dict[str, Any]) -> PlanFit:

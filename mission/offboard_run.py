@@ -21,18 +21,16 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
-
 from mission.airframes import controller_model, load_airframe
 from mission.config import Mission
 from mission.live_record import LiveRecord
-from mission.metrics import tracking_summary
 from mission.runs import SeriesWriter, write_run, write_summary
 from mission.scheduling import scheduling_figures
 from mission.signing import (
     write_timestamp_file,
 )
 from mission.status_line import StatusLine
+from mission.summary import OffboardSummary, flight_summary
 from mission.trajectories import Relative
 from offboard.autopilot import AutopilotProfile, profile_named
 from offboard.controller import FLMPCController, ObservedLaw
@@ -198,7 +196,7 @@ def run_offboard(
     quiet_streams: bool | None = None,
     on_link_open: Callable[[MavLink], None] | None = None,
     on_flown: Callable[[], None] | None = None,
-    amend_summary: Callable[[dict[str, Any], OffboardProcess], dict[str, Any]] | None = None,
+    amend_summary: Callable[[OffboardSummary, OffboardProcess], OffboardSummary] | None = None,
     autopilot: str = "auto",
     set_guid_options: bool = False,
     lockstep_spin_s: float = 0.0,
@@ -286,12 +284,10 @@ def run_offboard(
     wall = time.perf_counter() - wall0
     if code is ExitCode.NO_VEHICLE and signing is not None:
         _explain_signing_drops(link, say)
-    summary = _summary(mission, process, wall, code)
-    summary["controller"] = controller
-    summary["link"] = link.link_figures()
-    summary["hover_thrust"] = _hover_summary(process, model.hover_thrust_normalized, mission)
+    typed = _summary(plan, process, wall, code)
     if amend_summary is not None:
-        summary = amend_summary(summary, process)
+        typed = amend_summary(typed, process)
+    summary = typed.as_json()
     if out_dir is not None and writers:
         writers[0].finish()
         write_summary(out_dir, summary)
@@ -367,47 +363,26 @@ def _install_signal_handlers(process: OffboardProcess) -> dict[int, Any]:
 
 
 def _summary(
-    mission: Mission, process: OffboardProcess, wall_s: float, code: ExitCode
-) -> dict[str, Any]:
-    series = process.log.series()
-    t = series["t_s"]
-    if t.size:
-        flmpc = process.pilot.controller if isinstance(process.pilot, FlmpcPilot) else None
-        observing = flmpc is not None and flmpc.observer is not None
-        summary = tracking_summary(t, series["pos_m"], series["ref_pos_m"])
-        solve = series["solve_time_s"]
-        extra = {
-            "mpc_solve_ms": {
-                "median": 1e3 * float(np.median(solve)),
-                "p99": 1e3 * float(np.percentile(solve, 99)),
-                "solver_share": float(np.mean(series["used_solver"])),
-            },
-            "faults": flmpc.faults.as_dict() if flmpc is not None else {},
-            "observer": observing,
-        }
-    else:
-        summary, extra = {}, {"observer": mission.controller.observer.enabled, "faults": {}}
-    sim_s = float(t[-1]) if t.size else 0.0
-    summary.update(
-        {
-            **mission.summary_keys(),
-            "control_rate_hz": mission.controller.rate_hz,
-            "sim_s": sim_s,
-            "wall_s": wall_s,
-            "real_time_factor": sim_s / wall_s if wall_s > 0 else float("inf"),
-            **extra,
-            "exit_code": int(code),
-            "timing": {**process.timing_figures(), "scheduling": scheduling_figures()},
-            "telemetry_source": "estimate",
-            "autopilot": process.profile.name,
-            "telemetry_streams": process.telemetry,
-            # ArduPilot: thrust sent x cos(tilt) (ATC_ANGLE_BOOST), and whether its GCS
-            # failsafe would land it if the process died (None: not checked)
-            "angle_boost_compensated": process.setup.angle_boost,
-            "companion_failsafe": process.setup.companion_failsafe,
-        }
+    plan: RunPlan, process: OffboardProcess, wall_s: float, code: ExitCode
+) -> OffboardSummary:
+    mission = plan.mission
+    flmpc = process.pilot.controller if isinstance(process.pilot, FlmpcPilot) else None
+    observing = (
+        flmpc.observer is not None if flmpc is not None else mission.controller.observer.enabled
     )
-    return summary
-
-
-# -- CLI ---------------------------------------------------------------------------------
+    flight = flight_summary(
+        mission, process.log.series(), wall_s, controller=plan.controller,
+        control_rate_hz=mission.controller.rate_hz, observer=observing,
+        faults=flmpc.faults.as_dict() if flmpc is not None else {},
+    )  # fmt: skip
+    return OffboardSummary(
+        flight=flight,
+        exit_code=int(code),
+        autopilot=process.profile.name,
+        timing={**process.timing_figures(), "scheduling": scheduling_figures()},
+        telemetry_streams=process.telemetry,
+        angle_boost_compensated=process.setup.angle_boost,
+        companion_failsafe=process.setup.companion_failsafe,
+        link=process.link.link_figures(),
+        hover_thrust=_hover_summary(process, plan.model.hover_thrust_normalized, mission),
+    )

@@ -163,10 +163,10 @@ def table_summary(run: Run) -> tuple[dict[str, Any] | None, str | None]:
         return run.summary, None
     if missing(run.series, "t_s", "pos_m", "ref_pos_m"):
         return None, "no tracking table: the summary lacks " + ", ".join(gone)
-    from mission.metrics import tracking_summary
+    from mission.metrics import tracking_figures
 
     s = run.series
-    computed = {**run.summary, **tracking_summary(s["t_s"], s["pos_m"], s["ref_pos_m"])}
+    computed = {**run.summary, **tracking_figures(s["t_s"], s["pos_m"], s["ref_pos_m"]).as_json()}
     return computed, "the summary lacks " + ", ".join(gone) + ": the table is the time series'"
 
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
-from mission.metrics import tracking_summary
+from mission.summary import flight_summary
 from offboard import frames
 from offboard.controller import ControlOutput, FLMPCController, ObservedLaw
 from offboard.model import VehicleModel
@@ -154,26 +154,9 @@ def run_sim(
         name: (value[:, 0] if value.shape[1] == 1 else value) for name, value in columns.items()
     }
     observing = law.observer is not None
-    summary = tracking_summary(
-        series["t_s"], series["pos_m"], series["ref_pos_m"],
-        series["d_hat_m_s2"] if observing else None, series["wind_m_s2"] if observing else None,
-    )  # fmt: skip
-    solve = series["solve_time_s"]
-    summary.update(
-        {
-            **mission.summary_keys(),
-            "observer": observing,
-            "control_rate_hz": params.rate_hz,
-            "sim_s": float(series["t_s"][-1]),
-            "wall_s": wall,
-            "real_time_factor": float(series["t_s"][-1]) / wall if wall > 0 else float("inf"),
-            "mpc_solve_ms": {
-                "median": 1e3 * float(np.median(solve)),
-                "p99": 1e3 * float(np.percentile(solve, 99)),
-                "solver_share": float(np.mean(series["used_solver"])),
-            },
-            "faults": law.faults.as_dict(),
-            "controller": controller,
-        }
-    )
+    summary = flight_summary(
+        mission, series, wall, controller=controller, control_rate_hz=params.rate_hz,
+        observer=observing, faults=law.faults.as_dict(),
+        disturbance_true=series["wind_m_s2"] if observing else None,
+    ).as_json()  # fmt: skip
     return SimResult(series=series, summary=summary)

@@ -17,7 +17,7 @@ import numpy as np
 
 from mission.airframes import load_airframe, write_vehicle_airframe
 from mission.config import Mission, load_mission, mission_path
-from mission.metrics import tracking_summary
+from mission.metrics import tracking_figures
 from mission.offboard_run import NMPC, run_offboard
 from mission.schema import ConfigError
 from mission.signing import (
@@ -33,6 +33,7 @@ from mission.sitl_launch import (
     choose_control_rate,
     read_counters_file,
 )
+from mission.summary import OffboardSummary
 from offboard import frames
 from offboard.link import LinkSigning, MavLink
 from offboard.nmpc import import_casadi
@@ -51,8 +52,8 @@ SITL_COUNTERS_FILE = "sitl-counters.json"  # the SITL child's wire counters, wri
 
 
 def truth_summary(
-    truth_path: Path, process: OffboardProcess, summary: dict[str, Any]
-) -> dict[str, Any]:
+    truth_path: Path, process: OffboardProcess, summary: OffboardSummary
+) -> OffboardSummary:
     """The tracking figures recomputed against the vehicle's TRUE state (truth log) over
     the offboard flight; the reference is the controller's (relative) trajectory."""
     from sitl_plant.truth_log import read_truth_log
@@ -68,11 +69,7 @@ def truth_summary(
         return summary
     pos = np.array([frames.ned_to_enu(p) for p in truth["pos_ned_m"][window]])
     ref = process.pilot.trajectory.evaluate(t_local[window]).pos_derivs_m[:, 0, :]
-    out = dict(summary)
-    out.update(tracking_summary(t_local[window], pos, ref))
-    out["telemetry_source"] = "truth"
-    out["estimate_rmse_m"] = summary.get("rmse_m")
-    return out
+    return summary.against_truth(tracking_figures(t_local[window], pos, ref))
 
 
 def sitl_child(
@@ -229,8 +226,8 @@ def run_with_sitl(
                 sitl.kill()
                 sitl.wait()
 
-    def against_truth(summary: dict[str, Any], process: OffboardProcess) -> dict[str, Any]:
-        summary["sitl_counters"] = read_counters_file(counters_path)
+    def against_truth(summary: OffboardSummary, process: OffboardProcess) -> OffboardSummary:
+        summary = summary.with_extra(sitl_counters=read_counters_file(counters_path))
         if truth_path.exists() and process.log.steps:
             summary = truth_summary(truth_path, process, summary)
         return summary
