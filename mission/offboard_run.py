@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import signal
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,13 +22,11 @@ from typing import Any
 
 from mission.airframes import controller_model, load_airframe
 from mission.config import Mission
-from mission.live_record import LiveRecord
-from mission.runs import SeriesWriter, write_run, write_summary
+from mission.run_record import RunRecord
 from mission.scheduling import scheduling_figures
 from mission.signing import (
     write_timestamp_file,
 )
-from mission.status_line import StatusLine
 from mission.summary import OffboardSummary, flight_summary
 from mission.trajectories import Relative
 from offboard.autopilot import AutopilotProfile, profile_named
@@ -45,7 +42,6 @@ from offboard.process import (
     OffboardConfig,
     OffboardProcess,
     PilotFactory,
-    Progress,
 )
 from offboard.reference import HeldStart, Trajectory
 from offboard.setpoints import SetpointMode, lead_time_s
@@ -223,17 +219,30 @@ def run_offboard(
         set_guid_options=set_guid_options, lockstep_spin_s=lockstep_spin_s,
         position_timeout_s=position_timeout_s, actuator_setpoints=actuator_setpoints,
     )  # fmt: skip
-    status = StatusLine(sys.stderr)
+    return fly_plan(
+        plan, url, out_dir, say=say, pilot_factory=pilot_factory, signing=signing,
+        signing_timestamp_file=signing_timestamp_file, on_link_open=on_link_open,
+        on_flown=on_flown, amend_summary=amend_summary,
+    )  # fmt: skip
 
-    def say_on_stderr(text: str) -> None:
-        status.clear()
-        print(f"flmpc: {text}", file=sys.stderr, flush=True)
 
-    say = say or say_on_stderr
-    model, cfg, profile = plan.model, plan.config, plan.profile
-    make_pilot = pilot_factory or flying_pilot(plan)
-    if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
+def fly_plan(
+    plan: RunPlan,
+    url: str,
+    out_dir: Path | None,
+    *,
+    say: Any = None,
+    pilot_factory: PilotFactory | None = None,
+    signing: LinkSigning | None = None,
+    signing_timestamp_file: Path | None = None,
+    on_link_open: Callable[[MavLink], None] | None = None,
+    on_flown: Callable[[], None] | None = None,
+    amend_summary: Callable[[OffboardSummary, OffboardProcess], OffboardSummary] | None = None,
+) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
+    """:func:`run_offboard` for a plan already made."""
+    mission = plan.mission
+    record = RunRecord(out_dir)
+    say = say or record.say
     link = MavLink(url, StateEstimator(), tlog_path=None if out_dir is None else out_dir / TLOG_FILE,
                    signing=signing)  # fmt: skip
     if on_link_open is not None:
@@ -242,30 +251,10 @@ def run_offboard(
         except BaseException:
             link.close()
             raise
-    writers: list[SeriesWriter] = []
-    live: list[LiveRecord] = []  # the run directory kept current in flight (mission.live_record)
-
-    def after_step(step: Progress) -> None:
-        if status.enabled:  # the status line, only on a terminal
-            status(step)
-        if live:
-            live[0].update()
-
-    def write_series_meanwhile() -> None:
-        # the time series and figures, drawn by a child process while the vehicle lands
-        if live:
-            live[0].close()
-        if out_dir is not None and process.log.steps:
-            writers.append(SeriesWriter(out_dir, process.log.series()))
-
-    # a step calls nothing when neither is on (no terminal, no run directory)
-    watched = status.enabled or out_dir is not None
-    process = OffboardProcess(link, model, cfg, make_pilot, say=say,
-                              progress=after_step if watched else None,
-                              on_flight_end=write_series_meanwhile, autopilot=profile)  # fmt: skip
-    if out_dir is not None:
-        base = lambda: {**mission.summary_keys(), "autopilot": process.profile.name}  # noqa: E731
-        live.append(LiveRecord(out_dir, process.log, base, lambda: process.phase.value))
+    process = OffboardProcess(link, plan.model, plan.config, pilot_factory or flying_pilot(plan),
+                              say=say, progress=record.after_step if record.watched else None,
+                              on_flight_end=record.flight_ended, autopilot=plan.profile)  # fmt: skip
+    record.attach(process, mission.summary_keys())
     previous = _install_signal_handlers(process)
     wall0 = time.perf_counter()
     try:
@@ -273,10 +262,8 @@ def run_offboard(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        status.clear()
+        record.close()
         link.close()
-        if live:
-            live[0].close()
         if signing_timestamp_file is not None and link.signing_timestamp:
             write_timestamp_file(signing_timestamp_file, link.signing_timestamp)
         if on_flown is not None:
@@ -288,13 +275,7 @@ def run_offboard(
     if amend_summary is not None:
         typed = amend_summary(typed, process)
     summary = typed.as_json()
-    if out_dir is not None and writers:
-        writers[0].finish()
-        write_summary(out_dir, summary)
-    elif out_dir is not None and process.log.steps:
-        write_run(out_dir, process.log.series(), summary)
-    elif out_dir is not None:
-        write_summary(out_dir, summary)
+    record.write(summary)
     return code, summary, process
 
 

@@ -12,6 +12,7 @@ import enum
 import math
 import types
 import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -94,79 +95,92 @@ def _convert(tp: Any, data: Any, key: str, source: str) -> Any:
     if dataclasses.is_dataclass(tp) and isinstance(tp, type):
         return _convert_dataclass(tp, data, key, source)
     if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(tp)
-        if data is None and type(None) in options:
-            return None
-        by_kind = _kinds(options)
-        if by_kind:
-            # A tagged union: the 'kind' key picks the member, so errors name its keys.
-            kind = data.get("kind", "<missing>") if isinstance(data, dict) else data
-            if not isinstance(kind, str) or kind not in by_kind:
-                allowed = ", ".join(repr(k) for k in by_kind)
-                raise ConfigError(_join(key, "kind"), kind, f"one of {allowed}", source)
-            return _convert(by_kind[kind], data, key, source)
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _convert(option, data, key, source)
-            except ConfigError as exc:
-                errors.append(exc.expected)
-        raise ConfigError(key, data, " or ".join(errors), source)
+        return _convert_union(typing.get_args(tp), data, key, source)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        values = [member.value for member in tp]
-        if data not in values:
-            raise ConfigError(key, data, "one of " + ", ".join(repr(v) for v in values), source)
-        return tp(data)
+        return tp(_one_of([member.value for member in tp], data, key, source))
     if origin is typing.Literal:
-        literals = typing.get_args(tp)
-        if data not in literals:
-            raise ConfigError(key, data, "one of " + ", ".join(repr(a) for a in literals), source)
-        return data
+        return _one_of(typing.get_args(tp), data, key, source)
     if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(data, list | tuple):
-            raise ConfigError(key, data, "a list", source)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(
-                _convert(args[0], item, f"{key}[{i}]", source) for i, item in enumerate(data)
-            )
-        if len(data) != len(args):
-            raise ConfigError(key, data, f"a list of {len(args)} values", source)
-        return tuple(
-            _convert(arg, item, f"{key}[{i}]", source)
-            for i, (arg, item) in enumerate(zip(args, data, strict=True))
-        )
+        return _convert_tuple(typing.get_args(tp), data, key, source)
     if origin is dict:
-        key_type, value_type = typing.get_args(tp)
-        if not isinstance(data, dict):
-            raise ConfigError(key, data, "a mapping", source)
-        return {
-            _convert(key_type, name, key, source): _convert(
-                value_type, value, _join(key, str(name)), source
-            )
-            for name, value in data.items()
-        }
+        return _convert_dict(typing.get_args(tp), data, key, source)
+    if tp in _SCALARS:
+        return _convert_scalar(tp, data, key, source)
+    raise TypeError(f"unsupported field type {tp!r} at {key}")
+
+
+def _convert_union(options: tuple[Any, ...], data: Any, key: str, source: str) -> Any:
+    if data is None and type(None) in options:
+        return None
+    by_kind = _kinds(options)
+    if by_kind:
+        # A tagged union: the 'kind' key picks the member, so errors name its keys.
+        kind = data.get("kind", "<missing>") if isinstance(data, dict) else data
+        if not isinstance(kind, str) or kind not in by_kind:
+            allowed = ", ".join(repr(k) for k in by_kind)
+            raise ConfigError(_join(key, "kind"), kind, f"one of {allowed}", source)
+        return _convert(by_kind[kind], data, key, source)
+    errors = []
+    for option in options:
+        if option is type(None):
+            continue
+        try:
+            return _convert(option, data, key, source)
+        except ConfigError as exc:
+            errors.append(exc.expected)
+    raise ConfigError(key, data, " or ".join(errors), source)
+
+
+def _one_of(choices: Sequence[Any], data: Any, key: str, source: str) -> Any:
+    if data not in choices:
+        raise ConfigError(key, data, "one of " + ", ".join(repr(c) for c in choices), source)
+    return data
+
+
+def _convert_tuple(args: tuple[Any, ...], data: Any, key: str, source: str) -> tuple[Any, ...]:
+    if not isinstance(data, list | tuple):
+        raise ConfigError(key, data, "a list", source)
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_convert(args[0], item, f"{key}[{i}]", source) for i, item in enumerate(data))
+    if len(data) != len(args):
+        raise ConfigError(key, data, f"a list of {len(args)} values", source)
+    return tuple(
+        _convert(arg, item, f"{key}[{i}]", source)
+        for i, (arg, item) in enumerate(zip(args, data, strict=True))
+    )
+
+
+def _convert_dict(args: tuple[Any, ...], data: Any, key: str, source: str) -> dict[Any, Any]:
+    key_type, value_type = args
+    if not isinstance(data, dict):
+        raise ConfigError(key, data, "a mapping", source)
+    return {
+        _convert(key_type, name, key, source): _convert(
+            value_type, value, _join(key, str(name)), source
+        )
+        for name, value in data.items()
+    }
+
+
+# each scalar type: whether a YAML value is one, and what the message says was expected
+# (a bool is not a number here, though Python's bool is an int)
+_SCALARS: dict[type, tuple[Callable[[Any], bool], str]] = {
+    float: (lambda v: not isinstance(v, bool) and isinstance(v, int | float), "a number"),
+    int: (lambda v: not isinstance(v, bool) and isinstance(v, int), "an integer"),
+    bool: (lambda v: isinstance(v, bool), "true or false"),
+    str: (lambda v: isinstance(v, str), "a string"),
+}
+
+
+def _convert_scalar(tp: type, data: Any, key: str, source: str) -> Any:
+    accepts, expected = _SCALARS[tp]
+    if not accepts(data):
+        raise ConfigError(key, data, expected, source)
     if tp is float:
-        if isinstance(data, bool) or not isinstance(data, int | float):
-            raise ConfigError(key, data, "a number", source)
         if not math.isfinite(data):
             raise ConfigError(key, data, "a finite number", source)
         return float(data)
-    if tp is int:
-        if isinstance(data, bool) or not isinstance(data, int):
-            raise ConfigError(key, data, "an integer", source)
-        return data
-    if tp is bool:
-        if not isinstance(data, bool):
-            raise ConfigError(key, data, "true or false", source)
-        return data
-    if tp is str:
-        if not isinstance(data, str):
-            raise ConfigError(key, data, "a string", source)
-        return data
-    raise TypeError(f"unsupported field type {tp!r} at {key}")
+    return data
 
 
 def _convert_dataclass(cls: type, data: Any, key: str, source: str) -> Any:

@@ -66,105 +66,40 @@ def add_sitl_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
+    _add_vehicle_arguments(
+        p.add_argument_group(
+            "the vehicle", "what is flown: the airframe, its world and its parameters"
+        )
+    )
+    _add_port_arguments(
+        p.add_argument_group(
+            "links", "the offboard API and ground station links (PX4 SITL's ports)"
+        )
+    )
+    _add_clock_arguments(p.add_argument_group("clock", "how simulated time advances"))
+    _add_record_arguments(p.add_argument_group("records", "what is written beside the flight"))
+    add_signing_arguments(p)
+
+
+def _add_vehicle_arguments(g: argparse._ArgumentGroup) -> None:
+    g.add_argument(
         "--airframe",
         default=DEFAULT_AIRFRAME,
         metavar="NAME_OR_FILE",
         help=f"bundled airframe or YAML file (default {DEFAULT_AIRFRAME})",
     )
-    p.add_argument("--host", default="127.0.0.1", help="address of the peers (default 127.0.0.1)")
-    p.add_argument(
-        "--instance",
-        type=int,
-        default=0,
-        metavar="N",
-        help="PX4 instance: ports shifted by N, system id N+1 (default 0)",
-    )
-    p.add_argument(
-        "--api-port",
-        type=int,
-        metavar="PORT",
-        help="remote port of the offboard API link (default 14540+N)",
-    )
-    p.add_argument(
-        "--gcs-port",
-        type=int,
-        metavar="PORT",
-        help="remote port of the ground station link (default 14550)",
-    )
-    p.add_argument(
-        "--api-local-port",
-        type=int,
-        metavar="PORT",
-        help="local port of the API link (default 14580+N; 0: any)",
-    )
-    p.add_argument(
-        "--gcs-local-port",
-        type=int,
-        metavar="PORT",
-        help="local port of the ground station link (default 18570+N; 0: any)",
-    )
-    p.add_argument("--no-gcs", action="store_true", help="open no ground station link")
-    p.add_argument(
-        "--lockstep",
-        action="store_true",
-        help="advance only when the API peer has answered each tick (docs/lockstep.md)",
-    )
-    p.add_argument(
-        "--lockstep-period",
-        type=float,
-        default=DEFAULT_LOCKSTEP_PERIOD_S,
-        metavar="S",
-        help="simulated time per lockstep tick (default 0.01)",
-    )
-    p.add_argument(
-        "--lockstep-timeout",
-        type=float,
-        default=2.0,
-        metavar="S",
-        help="wall time to wait for an answer before advancing anyway (default 2)",
-    )
-    p.add_argument(
-        "--lockstep-spin",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="look for the answer without sleeping this long first (default 0: sleep at "
-        "once); on a machine of its own a fraction of a millisecond saves the wake-ups",
-    )
-    p.add_argument(
-        "--speed",
-        type=float,
-        default=1.0,
-        metavar="X",
-        help="real time: simulated seconds per wall second (default 1)",
-    )
-    p.add_argument(
-        "--physics-rate",
-        type=float,
-        default=1000.0,
-        metavar="HZ",
-        help="RK4 rate of the physics (default 1000)",
-    )
-    p.add_argument(
-        "--control-rate",
-        type=float,
-        metavar="HZ",
-        help="autopilot inner-loop rate (default: 250, or the lowest rate >= 250 "
-        "that divides the physics rate and the lockstep period)",
-    )
-    p.add_argument(
+    g.add_argument(
         "--wind",
         metavar="SPEC",
         help="'constant:x,y,z' (m/s^2, z-up world) or a mission-style YAML file",
     )
-    p.add_argument(
+    g.add_argument(
         "--seed",
         type=int,
         metavar="N",
         help="seed of the vehicle and of gusty wind (default: the wind file's, 0)",
     )
-    p.add_argument(
+    g.add_argument(
         "--sensor-noise",
         dest="sensor_noise",
         action="store_true",
@@ -173,39 +108,128 @@ def _add_sitl_arguments(p: argparse.ArgumentParser) -> None:
         "use the estimate (docs/sitl-vehicle.md; default: the airframe's SIM_SENS_NOISE, 0; "
         f"also ${SENSOR_NOISE_ENV}=1)",
     )
-    p.add_argument(
+    g.add_argument(
         "--no-sensor-noise",
         dest="sensor_noise",
         action="store_false",
         help="the true state for the loops and the telemetry, whatever the airframe sets",
     )
-    p.add_argument(
+    g.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT",
+        help="origin: deg, deg, m AMSL (default PX4 SIH's: 47.397743,8.545594,489.4)",
+    )
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a vehicle parameter at start (repeatable)")  # fmt: skip
+    g.add_argument(
         "--accept-actuator-setpoints",
         action="store_true",
         help="take SET_ACTUATOR_CONTROL_TARGET (torque setpoints; 'flmpc run' asks for it in "
         "torque mode), which PX4 1.14 and later ignore, as this SITL does without it",
     )
-    p.add_argument("--truth-log", type=Path, metavar="PATH", help="CSV of the true state")
-    p.add_argument(
-        "--counters-file",
-        type=Path,
-        metavar="PATH",
-        help="at exit, write the wire counters (drops, signing, lockstep) there as JSON",
+
+
+def _add_port_arguments(g: argparse._ArgumentGroup) -> None:
+    g.add_argument("--host", default="127.0.0.1", help="address of the peers (default 127.0.0.1)")
+    g.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        metavar="N",
+        help="PX4 instance: ports shifted by N, system id N+1 (default 0)",
     )
-    p.add_argument(
+    g.add_argument(
+        "--api-port",
+        type=int,
+        metavar="PORT",
+        help="remote port of the offboard API link (default 14540+N)",
+    )
+    g.add_argument(
+        "--gcs-port",
+        type=int,
+        metavar="PORT",
+        help="remote port of the ground station link (default 14550)",
+    )
+    g.add_argument(
+        "--api-local-port",
+        type=int,
+        metavar="PORT",
+        help="local port of the API link (default 14580+N; 0: any)",
+    )
+    g.add_argument(
+        "--gcs-local-port",
+        type=int,
+        metavar="PORT",
+        help="local port of the ground station link (default 18570+N; 0: any)",
+    )
+    g.add_argument("--no-gcs", action="store_true", help="open no ground station link")
+
+
+def _add_clock_arguments(g: argparse._ArgumentGroup) -> None:
+    g.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance only when the API peer has answered each tick (docs/lockstep.md)",
+    )
+    g.add_argument(
+        "--lockstep-period",
+        type=float,
+        default=DEFAULT_LOCKSTEP_PERIOD_S,
+        metavar="S",
+        help="simulated time per lockstep tick (default 0.01)",
+    )
+    g.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="wall time to wait for an answer before advancing anyway (default 2)",
+    )
+    g.add_argument(
+        "--lockstep-spin",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="look for the answer without sleeping this long first (default 0: sleep at "
+        "once); on a machine of its own a fraction of a millisecond saves the wake-ups",
+    )
+    g.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="real time: simulated seconds per wall second (default 1)",
+    )
+    g.add_argument(
+        "--physics-rate",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="RK4 rate of the physics (default 1000)",
+    )
+    g.add_argument(
+        "--control-rate",
+        type=float,
+        metavar="HZ",
+        help="autopilot inner-loop rate (default: 250, or the lowest rate >= 250 "
+        "that divides the physics rate and the lockstep period)",
+    )
+    g.add_argument(
         "--duration",
         type=float,
         metavar="S",
         help="stop after this simulated time (default: run until stopped)",
     )
-    p.add_argument(
-        "--home",
-        metavar="LAT,LON,ALT",
-        help="origin: deg, deg, m AMSL (default PX4 SIH's: 47.397743,8.545594,489.4)",
+
+
+def _add_record_arguments(g: argparse._ArgumentGroup) -> None:
+    g.add_argument("--truth-log", type=Path, metavar="PATH", help="CSV of the true state")
+    g.add_argument(
+        "--counters-file",
+        type=Path,
+        metavar="PATH",
+        help="at exit, write the wire counters (drops, signing, lockstep) there as JSON",
     )
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a vehicle parameter at start (repeatable)")  # fmt: skip
-    add_signing_arguments(p)
 
 
 # ---------------------------------------------------------------------------------------
@@ -314,57 +338,19 @@ def choose_control_rate(
 def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
     """The ``(vehicle, server)`` pair ``args`` describes (sockets bound, not yet serving)."""
     from mission.airframes import load_airframe
-    from sitl_plant.mavlink.config import SitlWireConfig
     from sitl_plant.mavlink.server import SitlServer
     from sitl_plant.vehicle import Vehicle
 
-    if not 0 <= args.instance <= 249:
-        raise ConfigError("--instance", args.instance, "0 to 249 (system id = instance + 1)")
-    if not 100.0 <= args.physics_rate <= 10000.0:
-        raise ConfigError("--physics-rate", args.physics_rate, "100 to 10000 Hz")
-    if not args.speed > 0:
-        raise ConfigError("--speed", args.speed, "a positive factor")
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError("--duration", args.duration, "a positive number of seconds")
-    if not args.lockstep_period > 0:
-        raise ConfigError("--lockstep-period", args.lockstep_period, "a positive number of seconds")
+    _check_ranges(args)
     airframe = load_airframe(args.airframe)
     home = parse_home(args.home)
     wind = parse_wind(args.wind, args.seed)
     params = parse_params(args.param)
     params.setdefault("MAV_SYS_ID", args.instance + 1)
-    sensor_noise = getattr(args, "sensor_noise", None)
-    if sensor_noise is None:
-        env = os.environ.get(SENSOR_NOISE_ENV, "")
-        if env not in ("", "0", "1"):
-            raise ConfigError(f"${SENSOR_NOISE_ENV}", env, "0 or 1")
-        sensor_noise = {"1": True, "0": False}.get(env)
+    sensor_noise = _sensor_noise_choice(args)
     step_s = args.lockstep_period if args.lockstep else REALTIME_STEP_S
     control_rate = choose_control_rate(args.physics_rate, step_s, args.control_rate)
-    # real time: the smallest whole number of control ticks of at least REALTIME_STEP_S
-    ticks = max(1, math.ceil(REALTIME_STEP_S * control_rate - 1e-9))
-    key = signing_key_from_args(args)
-    timestamp_file = getattr(args, "signing_timestamp_file", None)
-    if timestamp_file is not None and key is None:
-        raise ConfigError("--signing-timestamp-file", str(timestamp_file), "a signing key as well")
-    config = SitlWireConfig(
-        host=args.host,
-        instance=args.instance,
-        api_port=args.api_port,
-        gcs_port=args.gcs_port,
-        api_local_port=args.api_local_port,
-        gcs_local_port=args.gcs_local_port,
-        gcs_enabled=not args.no_gcs,
-        lockstep=args.lockstep,
-        lockstep_period_s=args.lockstep_period,
-        lockstep_timeout_s=args.lockstep_timeout,
-        lockstep_spin_s=args.lockstep_spin,
-        speed_factor=args.speed,
-        realtime_step_s=ticks / control_rate,
-        signing_key=None if key is None else key.secret,
-        signing_initial_timestamp=0 if key is None else start_timestamp(timestamp_file),
-    )
-    args.signing_origin = None if key is None else key.origin  # for the start line only
+    config = _wire_config(args, control_rate)
     vehicle = Vehicle(
         airframe,
         wind=wind,
@@ -385,6 +371,60 @@ def build_sitl(args: argparse.Namespace) -> tuple[Any, Any]:
         vehicle.close()
         raise
     return vehicle, server
+
+
+def _check_ranges(args: argparse.Namespace) -> None:
+    if not 0 <= args.instance <= 249:
+        raise ConfigError("--instance", args.instance, "0 to 249 (system id = instance + 1)")
+    if not 100.0 <= args.physics_rate <= 10000.0:
+        raise ConfigError("--physics-rate", args.physics_rate, "100 to 10000 Hz")
+    if not args.speed > 0:
+        raise ConfigError("--speed", args.speed, "a positive factor")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError("--duration", args.duration, "a positive number of seconds")
+    if not args.lockstep_period > 0:
+        raise ConfigError("--lockstep-period", args.lockstep_period, "a positive number of seconds")
+
+
+def _sensor_noise_choice(args: argparse.Namespace) -> bool | None:
+    """``--sensor-noise`` / ``--no-sensor-noise``, else the environment's; None: the
+    airframe's own."""
+    chosen = getattr(args, "sensor_noise", None)
+    if chosen is not None:
+        return bool(chosen)
+    env = os.environ.get(SENSOR_NOISE_ENV, "")
+    if env not in ("", "0", "1"):
+        raise ConfigError(f"${SENSOR_NOISE_ENV}", env, "0 or 1")
+    return {"1": True, "0": False}.get(env)
+
+
+def _wire_config(args: argparse.Namespace, control_rate_hz: float) -> Any:
+    from sitl_plant.mavlink.config import SitlWireConfig
+
+    # real time: the smallest whole number of control ticks of at least REALTIME_STEP_S
+    ticks = max(1, math.ceil(REALTIME_STEP_S * control_rate_hz - 1e-9))
+    key = signing_key_from_args(args)
+    timestamp_file = getattr(args, "signing_timestamp_file", None)
+    if timestamp_file is not None and key is None:
+        raise ConfigError("--signing-timestamp-file", str(timestamp_file), "a signing key as well")
+    args.signing_origin = None if key is None else key.origin  # for the start line only
+    return SitlWireConfig(
+        host=args.host,
+        instance=args.instance,
+        api_port=args.api_port,
+        gcs_port=args.gcs_port,
+        api_local_port=args.api_local_port,
+        gcs_local_port=args.gcs_local_port,
+        gcs_enabled=not args.no_gcs,
+        lockstep=args.lockstep,
+        lockstep_period_s=args.lockstep_period,
+        lockstep_timeout_s=args.lockstep_timeout,
+        lockstep_spin_s=args.lockstep_spin,
+        speed_factor=args.speed,
+        realtime_step_s=ticks / control_rate_hz,
+        signing_key=None if key is None else key.secret,
+        signing_initial_timestamp=0 if key is None else start_timestamp(timestamp_file),
+    )
 
 
 def run_sitl(args: argparse.Namespace) -> int:

@@ -17,8 +17,8 @@ import numpy as np
 
 from mission.airframes import load_airframe, write_vehicle_airframe
 from mission.config import Mission, load_mission, mission_path
-from mission.metrics import tracking_figures
-from mission.offboard_run import NMPC, run_offboard
+from mission.metrics import TrackingFigures, tracking_figures
+from mission.offboard_run import RunPlan, fly_plan, plan_run
 from mission.schema import ConfigError
 from mission.signing import (
     CHILD_KEY_ENV,
@@ -36,12 +36,10 @@ from mission.sitl_launch import (
 from mission.summary import OffboardSummary
 from offboard import frames
 from offboard.link import LinkSigning, MavLink
-from offboard.nmpc import import_casadi
 from offboard.process import (
     ExitCode,
     OffboardProcess,
 )
-from offboard.setpoints import SetpointMode
 
 RUN_LOCKSTEP_TIMEOUT_S = 60.0  # `flmpc run`'s SITL: wall seconds without an answer
 # `flmpc run` owns both ends of its lockstep link: each side looks for the other's answer
@@ -51,25 +49,24 @@ TRUTH_FILE = "truth.csv"
 SITL_COUNTERS_FILE = "sitl-counters.json"  # the SITL child's wire counters, written at its exit
 
 
-def truth_summary(
-    truth_path: Path, process: OffboardProcess, summary: OffboardSummary
-) -> OffboardSummary:
+def truth_figures(truth_path: Path, process: OffboardProcess) -> TrackingFigures | None:
     """The tracking figures recomputed against the vehicle's TRUE state (truth log) over
-    the offboard flight; the reference is the controller's (relative) trajectory."""
+    the offboard flight; the reference is the controller's (relative) trajectory. None:
+    no truth log, or no offboard step in it."""
     from sitl_plant.truth_log import read_truth_log
 
-    truth = read_truth_log(truth_path)
     t0 = process.offboard_t0_s
-    if t0 is None or process.pilot is None:
-        return summary
+    if t0 is None or process.pilot is None or not process.log.steps or not truth_path.exists():
+        return None
+    truth = read_truth_log(truth_path)
     t_local = truth["t_s"] - t0
     duration = process.log.last_t_s or 0.0
     window = (t_local >= 0.0) & (t_local <= duration + 1e-9)
     if not window.any():
-        return summary
+        return None
     pos = np.array([frames.ned_to_enu(p) for p in truth["pos_ned_m"][window]])
     ref = process.pilot.trajectory.evaluate(t_local[window]).pos_derivs_m[:, 0, :]
-    return summary.against_truth(tracking_figures(t_local[window], pos, ref))
+    return tracking_figures(t_local[window], pos, ref)
 
 
 def sitl_child(
@@ -170,54 +167,106 @@ def run_with_sitl(
     ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's).
     ``sitl_api_port``: the port the SITL is to send to, given our link's (a campaign's
     relay between the two); default our link's own."""
-    if controller == NMPC:
-        import_casadi()
-    mission = load_mission(mission_ref)
+    mission = _mission_flying(mission_ref, vehicle_airframe)
     path = mission_path(mission_ref)
-    if vehicle_airframe is not None:
-        try:  # its own error, before anything starts
-            load_airframe(vehicle_airframe)
-        except ConfigError as exc:
-            key = (
-                "--vehicle-airframe" if exc.key == "airframe" else f"--vehicle-airframe ({exc.key})"
-            )
-            raise ConfigError(key, exc.value, exc.expected, exc.source) from None
-        mission = replace(mission, vehicle_airframe=vehicle_airframe)
     _check_sitl_physics_rate(mission, path, lockstep)
+    plan = plan_run(
+        mission, setpoint_mode=setpoint_mode, lockstep=lockstep, duration_s=duration_s,
+        controller=controller, quiet_streams=True,  # the SITL's api link is ours alone
+        autopilot="auto", set_guid_options=False, lockstep_spin_s=lockstep_spin_s,
+        position_timeout_s=None,
+        actuator_setpoints=True,  # the SITL child takes them in torque mode (sitl_child)
+    )  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
-    vehicle = write_vehicle_airframe(mission, out_dir)
-    truth_path = out_dir / TRUTH_FILE
     signing = None
     if signing_key is not None:
         signing = LinkSigning(
             signing_key.secret, require_signed_telemetry(signing_key, require_signed),
             initial_timestamp=start_timestamp(signing_timestamp_file),
         )  # fmt: skip
-    log_path = out_dir / "sitl.log"
-    counters_path = out_dir / SITL_COUNTERS_FILE
-    counters_path.unlink(missing_ok=True)  # a resumed directory's old run says nothing of this one
-    log = log_path.open("w")
-    children: list[subprocess.Popen[bytes]] = []
+    child = _SitlChild(
+        plan, path, out_dir, signing_key=signing_key, sensor_noise=sensor_noise, seed=seed,
+        api_port=sitl_api_port,
+    )  # fmt: skip
+    try:
+        code, summary, _ = fly_plan(
+            plan, "udpin://127.0.0.1:0", out_dir, signing=signing,
+            signing_timestamp_file=signing_timestamp_file if signing is not None else None,
+            on_link_open=child.start,
+            on_flown=child.stop,  # the truth log ends with the mission, not with the figures
+            amend_summary=child.against_truth,
+        )  # fmt: skip
+    finally:
+        child.stop()
+        child.log.close()
+    return code, summary
 
-    def start_sitl(link: MavLink) -> None:
+
+def _mission_flying(mission_ref: str, vehicle_airframe: str | None) -> Mission:
+    """The mission, with the vehicle the SITL is to fly instead of its own (checked now,
+    before anything starts, as its option's error)."""
+    mission = load_mission(mission_ref)
+    if vehicle_airframe is None:
+        return mission
+    try:
+        load_airframe(vehicle_airframe)
+    except ConfigError as exc:
+        key = "--vehicle-airframe" if exc.key == "airframe" else f"--vehicle-airframe ({exc.key})"
+        raise ConfigError(key, exc.value, exc.expected, exc.source) from None
+    return replace(mission, vehicle_airframe=vehicle_airframe)
+
+
+class _SitlChild:
+    """``run``'s SITL vehicle, a child process: started once our end of the link is open,
+    stopped as soon as the mission has ended; its truth log and counters then judge the
+    flight. Its output goes to ``sitl.log`` in the run directory."""
+
+    def __init__(
+        self,
+        plan: RunPlan,
+        mission_file: Path,
+        out_dir: Path,
+        *,
+        signing_key: SigningKey | None,
+        sensor_noise: bool,
+        seed: int | None,
+        api_port: Callable[[int], int] | None,
+    ) -> None:
+        self.plan = plan
+        self.mission_file = mission_file
+        self.vehicle_airframe = write_vehicle_airframe(plan.mission, out_dir)
+        self.truth_path = out_dir / TRUTH_FILE
+        self.counters_path = out_dir / SITL_COUNTERS_FILE
+        # a resumed directory's old run says nothing of this one
+        self.counters_path.unlink(missing_ok=True)
+        self.signing_key = signing_key
+        self.sensor_noise = sensor_noise
+        self.seed = seed
+        self.api_port = api_port
+        self.log = (out_dir / "sitl.log").open("w")
+        self._children: list[subprocess.Popen[bytes]] = []
+
+    def start(self, link: MavLink) -> None:
         # Once our socket is bound, on the port the kernel picked (a port found free and
         # given up could be another program's by then): the vehicle's first heartbeat then
         # finds it (a lockstep vehicle re-sends it only every 0.5 s). Its own session: a
         # terminal's Ctrl-C reaches this process only, which then lands the vehicle and
         # stops the SITL itself, instead of the vehicle vanishing mid-flight.
         assert link.local_port is not None  # a udpin link
-        port = link.local_port if sitl_api_port is None else sitl_api_port(link.local_port)
+        port = link.local_port if self.api_port is None else self.api_port(link.local_port)
+        cfg = self.plan.config
         cmd, env = sitl_child(
-            mission, path, port, truth_path, lockstep=lockstep, signing_key=signing_key,
-            counters_path=counters_path, sensor_noise=sensor_noise, lockstep_spin_s=lockstep_spin_s,
-            vehicle_airframe=vehicle, seed=seed,
-            accept_actuator_setpoints=not SetpointMode(setpoint_mode or mission.setpoint_mode).inner_loop,
+            self.plan.mission, self.mission_file, port, self.truth_path, lockstep=cfg.lockstep,
+            signing_key=self.signing_key, counters_path=self.counters_path,
+            sensor_noise=self.sensor_noise, lockstep_spin_s=cfg.lockstep_spin_s,
+            vehicle_airframe=self.vehicle_airframe, seed=self.seed,
+            accept_actuator_setpoints=not cfg.setpoint_mode.inner_loop,
         )  # fmt: skip
-        children.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                         start_new_session=True))  # fmt: skip
+        self._children.append(subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
+                                               env=env, start_new_session=True))  # fmt: skip
 
-    def stop_sitl() -> None:
-        for sitl in children:
+    def stop(self) -> None:
+        for sitl in self._children:
             if sitl.poll() is None:
                 sitl.send_signal(signal.SIGINT)
             try:
@@ -226,25 +275,7 @@ def run_with_sitl(
                 sitl.kill()
                 sitl.wait()
 
-    def against_truth(summary: OffboardSummary, process: OffboardProcess) -> OffboardSummary:
-        summary = summary.with_extra(sitl_counters=read_counters_file(counters_path))
-        if truth_path.exists() and process.log.steps:
-            summary = truth_summary(truth_path, process, summary)
-        return summary
-
-    try:
-        code, summary, _ = run_offboard(
-            mission, "udpin://127.0.0.1:0", out_dir, setpoint_mode=setpoint_mode,
-            lockstep=lockstep, duration_s=duration_s, controller=controller, signing=signing,
-            signing_timestamp_file=signing_timestamp_file if signing is not None else None,
-            quiet_streams=True,  # the SITL's api link is ours alone
-            lockstep_spin_s=lockstep_spin_s,
-            actuator_setpoints=True,  # the SITL child takes them in torque mode (sitl_child)
-            on_link_open=start_sitl,
-            on_flown=stop_sitl,  # the truth log ends with the mission, not with the figures
-            amend_summary=against_truth,
-        )  # fmt: skip
-    finally:
-        stop_sitl()
-        log.close()
-    return code, summary
+    def against_truth(self, summary: OffboardSummary, process: OffboardProcess) -> OffboardSummary:
+        summary = summary.with_extra(sitl_counters=read_counters_file(self.counters_path))
+        truth = truth_figures(self.truth_path, process)
+        return summary if truth is None else summary.against_truth(truth)

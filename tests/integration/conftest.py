@@ -66,8 +66,13 @@ class SitlProcess:
         return counters
 
 
+# A hang guard, not a speed bound: on a machine loaded 10x its cores a Python process
+# importing numpy and pymavlink takes tens of seconds to print its first line.
+SITL_START_WAIT_S = 60.0
+
+
 def launch_sitl(
-    out_dir: Path, *extra: str, wait_s: float = 10.0, name: str = "sitl"
+    out_dir: Path, *extra: str, wait_s: float = SITL_START_WAIT_S, name: str = "sitl"
 ) -> SitlProcess:
     """A SITL on fresh ports (``extra``: more ``flmpc sitl`` options), once it has printed
     its start line (``wait_s`` at most); its stderr goes to ``out_dir/NAME.stderr``. The
@@ -126,7 +131,7 @@ def start_sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
     most) for its start line; every SITL started is stopped at teardown."""
     started: list[SitlProcess] = []
 
-    def start(*extra: str, wait_s: float = 10.0) -> SitlProcess:
+    def start(*extra: str, wait_s: float = SITL_START_WAIT_S) -> SitlProcess:
         sitl = launch_sitl(tmp_path, *extra, wait_s=wait_s, name=f"sitl-{len(started)}")
         started.append(sitl)
         return sitl

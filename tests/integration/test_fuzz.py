@@ -38,7 +38,7 @@ import pytest
 
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
-from mission.sitl_run import run_with_sitl, truth_summary
+from mission.sitl_run import run_with_sitl, truth_figures
 from offboard.process import OffboardProcess
 
 from .conftest import launch_sitl
@@ -417,8 +417,9 @@ def fly_fuzzed(out: Path, to_sitl: tuple[bytes, ...], to_offboard: tuple[bytes, 
         alive = sitl.proc.poll() is None
     finally:
         sitl.stop()
-    if truth.exists() and process.log.steps:
-        summary = truth_summary(truth, process, summary)
+    judged = truth_figures(truth, process)
+    if judged is not None:
+        summary = {**summary, **judged.as_json(), "telemetry_source": "truth"}
     return Flight(int(code), summary, sitl.counters(), alive, sitl.proc.returncode, fuzzer, wall)
 
 

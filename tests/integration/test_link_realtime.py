@@ -23,7 +23,7 @@ def _realtime_helix(
     """The helix for 20 s in real time, the SITL and the offboard process talking through
     ``flmpc relay`` (its own process, as a user runs it: a relay thread in this process
     would share the interpreter with the offboard loop) with ``impairment`` flags."""
-    from mission.sitl_run import truth_summary
+    from mission.sitl_run import truth_figures
 
     relay_port, offboard_port = free_udp_ports(2)
     with RelayProcess(relay_port, offboard_port, seed=3, flags=tuple(impairment or ())) as relay:
@@ -36,8 +36,9 @@ def _realtime_helix(
         sitl.stop()
     assert code == 0, summary
     assert relay.stats, f"the relay printed no stats: {relay.stderr}"
-    summary = truth_summary(tmp_path / f"{name}.csv", process, summary)
-    summary["relay"] = relay.stats
+    truth = truth_figures(tmp_path / f"{name}.csv", process)
+    assert truth is not None, "no offboard flight in the truth log"
+    summary = {**summary, **truth.as_json(), "relay": relay.stats}
     return summary
 
 

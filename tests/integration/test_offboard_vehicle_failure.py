@@ -65,8 +65,7 @@ def test_that_a_gps_failure_in_offboard_flight_ends_link_lost_and_the_vehicle_la
     start_sitl, tmp_path: Path
 ) -> None:
     truth = tmp_path / "truth.csv"
-    sitl = start_sitl("--lockstep", "--truth-log", str(truth), "--param", "SYS_FAILURE_EN=1",
-                      wait_s=30.0)  # fmt: skip
+    sitl = start_sitl("--lockstep", "--truth-log", str(truth), "--param", "SYS_FAILURE_EN=1")
     injector, injected = _gps_off_when_flying(truth, sitl.gcs_port, after_s=3.0)
     lines: list[str] = []
     code, summary, _ = run_offboard(

@@ -33,7 +33,7 @@ from mission.airframes import load_airframe
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
 from mission.signing import SigningKey, key_from_text
-from mission.sitl_run import run_with_sitl, truth_summary
+from mission.sitl_run import run_with_sitl, truth_figures
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.telemetry import StateEstimator
 from sitl_plant.mavlink.config import SitlWireConfig
@@ -713,9 +713,9 @@ def test_that_a_stranger_changes_nothing_in_a_signed_flight_and_is_counted(
     assert attack.done_before_offboard_ended, "the attack ended after the offboard phase"
 
     # the flight: as the clean signed one, armed and in OFFBOARD throughout
-    judged = truth_summary(truth, process, summary)
-    assert judged["telemetry_source"] == "truth"
-    rmse, reference = judged["rmse_m"]["3d"], clean["rmse_m"]["3d"]
+    judged = truth_figures(truth, process)
+    assert judged is not None, "no offboard flight in the truth log"
+    rmse, reference = judged.rmse.three_d_m, clean["rmse_m"]["3d"]
     print(f"3D RMSE attacked {rmse:.4f} m, clean signed {reference:.4f} m")
     assert abs(rmse - reference) <= RMSE_TOLERANCE * reference, (rmse, reference)
     log = read_truth_log(truth)
