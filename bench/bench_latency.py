@@ -29,7 +29,7 @@ from mission.airframes import controller_model, load_airframe  # noqa: E402
 from mission.config import load_mission  # noqa: E402
 from mission.runs import read_run  # noqa: E402
 from mission.sitl_run import run_with_sitl  # noqa: E402
-from mission.trajectories import build_trajectory  # noqa: E402
+from mission.trajectory_specs import build_trajectory  # noqa: E402
 from offboard.controller import FLMPCController  # noqa: E402
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat  # noqa: E402
 from offboard.state import VehicleState  # noqa: E402

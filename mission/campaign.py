@@ -28,7 +28,7 @@ import json
 import math
 import re
 import tempfile
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -36,6 +36,7 @@ import numpy as np
 import yaml
 
 from mission.config import MISSIONS_DIR, Mission, load_mission
+from mission.dotted_keys import plain_yaml, set_dotted
 from mission.relay.impairment import Direction, Impairment
 from mission.schema import ConfigError, build, bundled_names, read_yaml, require, resolve_bundled
 from offboard.nmpc import import_casadi
@@ -388,7 +389,7 @@ def _product(
     names = list(grid)
     out = []
     for picks in itertools.product(*(range(len(grid[n])) for n in names)):
-        values = {n: _plain(grid[n][i]) for n, i in zip(names, picks, strict=True)}
+        values = {n: plain_yaml(grid[n][i]) for n, i in zip(names, picks, strict=True)}
         sources = {n: f"{where}.{n}[{i}]" for n, i in zip(names, picks, strict=True)}
         out.append((values, sources))
     return out
@@ -401,18 +402,9 @@ def _draws(spec: MonteCarloSpec) -> list[tuple[dict[str, Any], dict[str, str]]]:
     for name, draw in spec.dimensions.items():
         entropy = [spec.seed, *hashlib.sha256(name.encode()).digest()[:8]]
         rng = np.random.default_rng(np.random.SeedSequence(entropy))
-        columns[name] = [_plain(v) for v in draw.sample(rng, spec.draws)]
+        columns[name] = [plain_yaml(v) for v in draw.sample(rng, spec.draws)]
     src = {name: f"monte_carlo.dimensions.{name}" for name in spec.dimensions}
     return [({n: columns[n][i] for n in columns}, src) for i in range(spec.draws)]
-
-
-def _plain(value: Any) -> Any:
-    """YAML values as JSON-ready Python (tuples to lists): the hash sees one form."""
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    return value
 
 
 # -- a case's mission --------------------------------------------------------------------
@@ -432,13 +424,13 @@ def mission_document(case: Case, campaign_path: Path) -> dict[str, Any]:
     base = base_mission_path(case, campaign_path)
     document = read_yaml(base)
     for dotted, value in case.mission_overrides.items():
-        document = _set_dotted(document, dotted, value)
+        document = set_dotted(document, dotted, value)
     if isinstance(document.get("inner_loop_file"), str):
         document["inner_loop_file"] = str((base.parent / document["inner_loop_file"]).resolve())
     if case.params.get("seed") is not None:
-        document = _set_dotted(document, "wind.gust_seed", case.params["seed"])
+        document = set_dotted(document, "wind.gust_seed", case.params["seed"])
     if case.params["flight"] == "sim" and SOLVER_TIME_LIMIT_KEY not in case.params:
-        document = _set_dotted(document, SOLVER_TIME_LIMIT_KEY, NO_SOLVER_TIME_LIMIT_S)
+        document = set_dotted(document, SOLVER_TIME_LIMIT_KEY, NO_SOLVER_TIME_LIMIT_S)
     return document
 
 
@@ -553,58 +545,3 @@ def _check_run_options(case: Case, source: Path) -> None:
         fail(
             "sensor_noise", "false with flight: sim (sensor noise is the SITL vehicle's: lockstep)"
         )
-
-
-# -- dotted paths ------------------------------------------------------------------------
-
-
-def _set_dotted(document: dict[str, Any], dotted: str, value: Any) -> dict[str, Any]:
-    """A copy of ``document`` with ``a.b[i].c`` set to ``value``, mappings created on the
-    way. A list index into a key the document lacks takes the Mission's default list."""
-    parts = dotted.split(".")
-    return _set_parts(document, parts, value, [])
-
-
-def _set_parts(node: Any, parts: list[str], value: Any, done: list[str]) -> Any:
-    name, index = _split_index(parts[0])
-    out = dict(node) if isinstance(node, dict) else {}
-    if index is None:
-        child = out.get(name)
-        out[name] = value if len(parts) == 1 else _set_parts(child, parts[1:], value, [*done, name])
-        return out
-    items = out.get(name)
-    if items is None:
-        items = _mission_default([*done, name])
-    if not isinstance(items, list | tuple) or not 0 <= index < len(items):
-        shown = ".".join([*done, parts[0]])
-        raise ConfigError(shown, items, f"a list with an item [{index}] to set")
-    new = list(items)
-    new[index] = (
-        value if len(parts) == 1 else _set_parts(new[index], parts[1:], value, [*done, parts[0]])
-    )
-    out[name] = new
-    return out
-
-
-def _split_index(part: str) -> tuple[str, int | None]:
-    if part.endswith("]") and "[" in part:
-        name, _, rest = part.partition("[")
-        return name, int(rest[:-1])
-    return part, None
-
-
-def _mission_default(path: list[str]) -> Any:
-    """The default value of a Mission field by path (``["wind", "constant_m_s2"]``)."""
-    node: Any = Mission
-    for name in path:
-        if is_dataclass(node) and isinstance(node, type):
-            match = [f for f in fields(node) if f.name == name]
-            if not match:
-                return None
-            f = match[0]
-            node = f.default_factory() if callable(f.default_factory) else f.default  # type: ignore[misc]
-        elif is_dataclass(node):
-            node = getattr(node, name, None)
-        else:
-            return None
-    return _plain(node) if isinstance(node, tuple) else node

@@ -9,7 +9,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from mission.campaign_run import add_campaign_parser
+from mission.campaign_cli import add_campaign_parser
 from mission.identify import add_identify_parser
 from mission.offboard_cli import add_offboard_parsers
 from mission.relay import add_relay_parser

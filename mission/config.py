@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from mission.schema import ConfigError, build, bundled_names, read_yaml, require, resolve_bundled
-from mission.trajectories import Trajectory, TrajectorySpec, build_trajectory
+from mission.trajectories import Trajectory
+from mission.trajectory_specs import TrajectorySpec, build_trajectory
 from offboard import frames
 from offboard.controller import ControllerParams
 from offboard.link import mavutil_address

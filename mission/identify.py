@@ -105,7 +105,7 @@ def _fit_flight(plan: StepPlan, series: dict[str, Any]) -> PlanFit:
 
 
 def _hold_spec() -> Any:
-    from mission.trajectories import WaypointSpec
+    from mission.trajectory_specs import WaypointSpec
 
     return WaypointSpec(kind="waypoint", target_m=(0.0, 0.0, 0.0))
 

@@ -18,7 +18,8 @@ import pytest
 from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.sim import vehicle_state_from_truth
-from mission.trajectories import Relative, build_trajectory
+from mission.trajectories import Relative
+from mission.trajectory_specs import build_trajectory
 from offboard.autopilot import PX4
 from offboard.controller import ControllerParams, FLMPCController
 from offboard.pilots import FlmpcPilot

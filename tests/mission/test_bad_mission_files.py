@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 import mission.sim
 from mission.cli import main
 from mission.config import Mission, WindSpec
-from mission.trajectories import FigureEightSpec
+from mission.trajectory_specs import FigureEightSpec
 from offboard.controller import ControllerParams
 
 VALID: dict[str, Any] = {

@@ -21,7 +21,7 @@ from mission.config import (
     WindSpec,
     bundled_missions,
 )
-from mission.trajectories import FigureEightSpec, HelixSpec, WaypointSpec
+from mission.trajectory_specs import FigureEightSpec, HelixSpec, WaypointSpec
 
 DOC = (Path(__file__).resolve().parents[2] / "docs" / "missions.md").read_text(encoding="utf-8")
 # the heading (or bold trajectory kind) that opens each spec's table

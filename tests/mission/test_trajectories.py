@@ -13,17 +13,19 @@ from mission.schema import ConfigError, build
 from mission.trajectories import (
     MIN_SNAP_PEAK_SPEED_FACTOR,
     FigureEight,
-    FigureEightSpec,
     Helix,
-    HelixSpec,
     MinSnapWaypoint,
     Ramped,
     Relative,
-    TrajectorySpec,
     Waypoint,
+    min_snap_transfer_s,
+)
+from mission.trajectory_specs import (
+    FigureEightSpec,
+    HelixSpec,
+    TrajectorySpec,
     WaypointSpec,
     build_trajectory,
-    min_snap_transfer_s,
 )
 
 PI = math.pi

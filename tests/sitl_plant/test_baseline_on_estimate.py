@@ -33,7 +33,8 @@ if str(REPO) not in sys.path:  # run as a script
 
 from mission.airframes import load_airframe  # noqa: E402
 from mission.config import load_mission  # noqa: E402
-from mission.trajectories import Relative, build_trajectory  # noqa: E402
+from mission.trajectories import Relative  # noqa: E402
+from mission.trajectory_specs import build_trajectory  # noqa: E402
 from offboard import frames  # noqa: E402
 from sitl_plant.modes import MainMode, ModeFlag, NavState  # noqa: E402
 from sitl_plant.quat import quat_to_euler_zyx  # noqa: E402
