@@ -152,9 +152,8 @@ def flying_pilot(plan: RunPlan) -> PilotFactory:
     if plan.controller == NMPC:
         from offboard.nmpc_controller import NmpcPlanner
 
-        planner = NmpcPlanner(
-            plan.model, plan.mission.controller, wall_clock=not plan.config.lockstep
-        )
+        planner = NmpcPlanner(plan.model, plan.mission.controller,
+                              wall_clock=not plan.config.lockstep, lead_s=plan.config.lead_s)  # fmt: skip
 
     def make_pilot(flight: FlightStart) -> Pilot:
         _, _, yaw = _yaw_of(flight.state)

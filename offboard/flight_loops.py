@@ -24,6 +24,7 @@ def fly_lockstep(process: OffboardProcess) -> None:
     process.answer_switch_tick()
     spin_skip = 0  # polls left without spinning: a wait that outlasted the spin (a
     # loaded machine) turns it off for a while, it would only take CPU from the vehicle
+    answered_s = process.clock()  # wall time of our last answer: silence counts from it
     while not process.stop_requested:
         spin = process.cfg.lockstep_spin_s if spin_skip == 0 else 0.0
         spin_skip = max(0, spin_skip - 1)
@@ -34,13 +35,17 @@ def fly_lockstep(process: OffboardProcess) -> None:
             process.on_event(event)
             if isinstance(event, StateUpdate):
                 process.step(event.state, event.time_boot_ms, process.state_wall_s)
+                answered_s = process.clock()
         assert process.offboard_t0_s is not None
         if process.state is not None and process.state.t_s - process.offboard_t0_s >= end:
             return
         process.require_fly_mode()
         # Lockstep: the vehicle waits for us, so only a dead link (or a starved
-        # machine) leaves us without telemetry; allow for the latter.
-        if process.clock() - process.state_wall_s > max(5.0, process.cfg.telemetry_loss_s):
+        # machine) leaves us without telemetry; allow for the latter. The time our own
+        # step took is not the link's: the vehicle waited for it (a full NMPC solve can
+        # take seconds on a loaded machine, and ended the flight as a lost link)
+        silent_s = process.clock() - max(process.state_wall_s, answered_s)
+        if silent_s > max(5.0, process.cfg.telemetry_loss_s):
             link_recovery.link_lost(process)
         if process.clock() - process.wall_start > process.cfg.wall_limit_s:
             raise MissionAbort(ExitCode.FLIGHT_FAILED, "wall-clock limit during the flight")

@@ -82,6 +82,10 @@ class NmpcProblem:
     weights: NmpcWeights
     tilt_max_rad: float
     rk4_steps: int = 1
+    # 0: the inputs are torques (torque setpoints, or in process); > 0: they are body
+    # rates commanded to an autopilot's loop, which the vehicle's rates follow with this
+    # time constant (s)
+    inner_loop_lag_s: float = 0.0
 
 
 @dataclass
@@ -91,10 +95,9 @@ class NmpcResult:
     iterations: int
 
 
-def _dynamics(ca: Any, x: Any, u: Any, d: Any, model: VehicleModel) -> Any:
+def _dynamics(ca: Any, x: Any, u: Any, d: Any, model: VehicleModel, lag_s: float) -> Any:
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     p, q, r = x[10], x[11], x[12]
-    ix, iy, iz = model.inertia_kg_m2
     thrust_per_mass = u[0] / model.mass_kg
     # R(q) e3, the body z axis in the world
     b3 = ca.vertcat(2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
@@ -106,23 +109,58 @@ def _dynamics(ca: Any, x: Any, u: Any, d: Any, model: VehicleModel) -> Any:
         qw * q + qz * p - qx * r,
         qw * r + qx * q - qy * p,
     )
-    w_dot = ca.vertcat(
-        (u[1] - (iz - iy) * q * r) / ix,
-        (u[2] - (ix - iz) * p * r) / iy,
-        (u[3] - (iy - ix) * p * q) / iz,
-    )
+    if lag_s > 0.0:
+        # an autopilot's loop between: the rates follow the commanded ones, first order
+        w_dot = (u[1:4] - x[10:13]) / lag_s
+    else:
+        ix, iy, iz = model.inertia_kg_m2
+        w_dot = ca.vertcat(
+            (u[1] - (iz - iy) * q * r) / ix,
+            (u[2] - (ix - iz) * p * r) / iy,
+            (u[3] - (iy - ix) * p * q) / iz,
+        )
     return ca.vertcat(x[3:6], acc, q_dot, w_dot)
 
 
-def _rk4(ca: Any, x: Any, u: Any, d: Any, h: Any, steps: int, model: VehicleModel) -> Any:
+def _rk4(ca: Any, x: Any, u: Any, d: Any, h: Any, problem: NmpcProblem, model: VehicleModel) -> Any:
+    steps, lag = problem.rk4_steps, problem.inner_loop_lag_s
     step = h / steps
     for _ in range(steps):
-        k1 = _dynamics(ca, x, u, d, model)
-        k2 = _dynamics(ca, x + 0.5 * step * k1, u, d, model)
-        k3 = _dynamics(ca, x + 0.5 * step * k2, u, d, model)
-        k4 = _dynamics(ca, x + step * k3, u, d, model)
+        k1 = _dynamics(ca, x, u, d, model, lag)
+        k2 = _dynamics(ca, x + 0.5 * step * k1, u, d, model, lag)
+        k3 = _dynamics(ca, x + 0.5 * step * k2, u, d, model, lag)
+        k4 = _dynamics(ca, x + step * k3, u, d, model, lag)
         x = x + step / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
+
+
+def _rotation(xk: Any, ca: Any) -> Any:
+    """R(q) of a node's quaternion (body to world), as a CasADi matrix."""
+    qw, qx, qy, qz = xk[6], xk[7], xk[8], xk[9]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)),
+        ca.horzcat(2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
+        ca.horzcat(2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)),
+    )
+
+
+def _cos_tilt(xk: Any) -> Any:
+    """The body z axis' vertical component at a node: the cosine of its tilt."""
+    return 1 - 2 * (xk[7] ** 2 + xk[8] ** 2)
+
+
+class _Rows:
+    """Constraint rows with their bounds, in the order they are added."""
+
+    def __init__(self) -> None:
+        self.rows: list[Any] = []
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+
+    def add(self, row: Any, lower: float, upper: float) -> None:
+        self.rows.append(row)
+        self.lower.extend([lower] * row.numel())
+        self.upper.extend([upper] * row.numel())
 
 
 class RigidBodyOcp:
@@ -132,67 +170,56 @@ class RigidBodyOcp:
     def __init__(self, model: VehicleModel, problem: NmpcProblem) -> None:
         ca = import_casadi()
         self.ca, self.model, self.problem = ca, model, problem
-        n, dt = problem.horizon_steps, problem.sample_time_s
-        self.n = n
+        n = self.n = problem.horizon_steps
         self.n_z = (n + 1) * NS + n * NU
-        w = problem.weights
-        x = ca.SX.sym("x", NX)
-        u = ca.SX.sym("u", NU)
-        d = ca.SX.sym("d", 3)
-        h = ca.SX.sym("h")
-        # one interval of the model, of any length: the plan between its nodes
-        self.propagate = ca.Function(
-            "propagate", [x, u, d, h], [_rk4(ca, x, u, d, h, problem.rk4_steps, model)]
-        )
-        z = ca.SX.sym("z", self.n_z)
-        par = ca.SX.sym("par", NX + 3 + REF_WIDTH * (n + 1))
-        x0, dist = par[:NX], par[NX : NX + 3]
-        ref = ca.reshape(par[NX + 3 :], REF_WIDTH, n + 1)
+        self.z = z = ca.SX.sym("z", self.n_z)
+        self.par = par = ca.SX.sym("par", NX + 3 + REF_WIDTH * (n + 1))
         xs = [z[k * (NS + NU) : k * (NS + NU) + NS] for k in range(n + 1)]
         us = [z[k * (NS + NU) + NS : (k + 1) * (NS + NU)] for k in range(n)]
-        interval = _rk4(ca, x, u, d, dt, problem.rk4_steps, model)
-        step = ca.Function("interval", [x, u, d], [interval])
-        cos_tilt = math.cos(problem.tilt_max_rad)
-        rows, lower_g, upper_g = [], [], []
+        x, u, d, h = (
+            ca.SX.sym(name, size) for name, size in (("x", NX), ("u", NU), ("d", 3), ("h", 1))
+        )
+        # one interval of the model, of any length: the plan between its nodes
+        self.propagate = ca.Function(
+            "propagate", [x, u, d, h], [_rk4(ca, x, u, d, h, problem, model)]
+        )
+        dt = problem.sample_time_s
+        interval = ca.Function("interval", [x, u, d], [_rk4(ca, x, u, d, dt, problem, model)])
+        self._constrain(interval, xs, us, par[:NX], par[NX : NX + 3])
+        ref = ca.reshape(par[NX + 3 :], REF_WIDTH, n + 1)
+        self.residual = ca.vertcat(
+            *self._node_residuals(xs, ref), *self._input_residuals(xs, us, ref)
+        )
+        self._gauss_newton_terms()
 
-        def constrain(row: Any, lower: float, upper: float) -> None:
-            rows.append(row)
-            lower_g.extend([lower] * row.numel())
-            upper_g.extend([upper] * row.numel())
-
-        def tilt(k: int) -> Any:
-            return 1 - 2 * (xs[k][7] ** 2 + xs[k][8] ** 2)
-
+    def _constrain(self, step: Any, xs: list[Any], us: list[Any], x0: Any, dist: Any) -> None:
+        """``g``, ``lbg``, ``ubg``: stage by stage, the gap to the next node (as
+        "next = f(node)": HPIPM reads -I on the next node), the first node at ``x0``, the
+        tilt bound at nodes 1..N; ``lbg_untilted`` the same without the tilt rows."""
+        ca, n = self.ca, self.n
+        cos_tilt = math.cos(self.problem.tilt_max_rad)
+        rows = _Rows()
         for k in range(n):
-            # the gap as "next = f(node)": HPIPM reads -I on the next node
-            gap = ca.vertcat(step(xs[k][:NX], us[k], dist), us[k][0]) - xs[k + 1]
-            constrain(gap, 0.0, 0.0)
+            rows.add(ca.vertcat(step(xs[k][:NX], us[k], dist), us[k][0]) - xs[k + 1], 0.0, 0.0)
             if k == 0:
-                constrain(ca.vertcat(xs[0][:NX] - x0, xs[0][NX] - us[0][0]), 0.0, 0.0)
+                rows.add(ca.vertcat(xs[0][:NX] - x0, xs[0][NX] - us[0][0]), 0.0, 0.0)
             else:
-                constrain(tilt(k), cos_tilt, np.inf)
-        constrain(tilt(n), cos_tilt, np.inf)
-        self.g = ca.vertcat(*rows)
-        self.lbg, self.ubg = np.array(lower_g), np.array(upper_g)
+                rows.add(_cos_tilt(xs[k]), cos_tilt, np.inf)
+        rows.add(_cos_tilt(xs[n]), cos_tilt, np.inf)
+        self.g = ca.vertcat(*rows.rows)
+        self.lbg, self.ubg = np.array(rows.lower), np.array(rows.upper)
         self.lbg_untilted = np.where(np.isinf(self.ubg), -np.inf, self.lbg)  # the tilt rows' off
-        hover = model.hover_thrust_n
-        torque_max = np.asarray(model.torque_max_n_m, dtype=float)
+
+    def _node_residuals(self, xs: list[Any], ref: Any) -> list[Any]:
+        """Nodes 1..N against the reference (the last ``terminal_factor`` times)."""
+        ca, model, w, n = self.ca, self.model, self.problem.weights, self.n
         residuals = []
         for k in range(1, n + 1):
             xk, rk = xs[k], ref[:, k]
             s = math.sqrt(w.terminal_factor) if k == n else 1.0
+            rot = _rotation(xk, ca)
             # heading error: sin(psi - psi_ref) for a level body x axis R e1
-            qw, qx, qy, qz = xk[6], xk[7], xk[8], xk[9]
-            b1x = 1 - 2 * (qy * qy + qz * qz)
-            b1y = 2 * (qx * qy + qw * qz)
-            yaw_error = b1y * ca.cos(rk[12]) - b1x * ca.sin(rk[12])
-            rot = ca.vertcat(
-                ca.horzcat(b1x, 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)),
-                ca.horzcat(b1y, 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)),
-                ca.horzcat(
-                    2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)
-                ),
-            )
+            yaw_error = rot[1, 0] * ca.cos(rk[12]) - rot[0, 0] * ca.sin(rk[12])
             # the thrust of the interval that ends here, as the FL-MPC's acceleration state
             thrust_per_mass = xk[NX] / model.mass_kg
             acc = thrust_per_mass * rot[:, 2] - ca.vertcat(0, 0, model.gravity_m_s2)
@@ -206,16 +233,32 @@ class RigidBodyOcp:
                 s * math.sqrt(w.yaw_rate) * (xk[12] - rk[13]),
                 s * math.sqrt(w.rates) * xk[10:12],
             ]
-        for k in range(n):
+        return residuals
+
+    def _input_residuals(self, xs: list[Any], us: list[Any], ref: Any) -> list[Any]:
+        """Thrust against the reference's (over hover), torque against zero (over the
+        rotors' per axis); with an inner loop the torque its rate command asks for."""
+        w, model = self.problem.weights, self.model
+        hover = model.hover_thrust_n
+        torque_max = np.asarray(model.torque_max_n_m, dtype=float)
+        lag = self.problem.inner_loop_lag_s
+        inertia = np.asarray(model.inertia_kg_m2, dtype=float)
+        residuals = []
+        for k in range(self.n):
+            torque = us[k][1:4] if lag <= 0.0 else inertia * (us[k][1:4] - xs[k][10:13]) / lag
             residuals += [
                 math.sqrt(w.thrust) * (us[k][0] - ref[14, k]) / hover,
-                math.sqrt(w.torque) * us[k][1:4] / torque_max,
+                math.sqrt(w.torque) * torque / torque_max,
             ]
-        r = ca.vertcat(*residuals)
-        self.z, self.par, self.residual = z, par, r
+        return residuals
+
+    def _gauss_newton_terms(self) -> None:
+        """The QP's terms at an iterate (Gauss-Newton Hessian ``Jr' Jr``), their
+        sparsities, and the cost."""
+        ca, z, par, r = self.ca, self.z, self.par, self.residual
         jr = ca.jacobian(r, z)
         jg = ca.jacobian(self.g, z)
-        hessian = ca.mtimes(jr.T, jr)  # Gauss-Newton
+        hessian = ca.mtimes(jr.T, jr)
         gradient = ca.mtimes(jr.T, r)
         self.qp_terms = ca.Function("qp_terms", [z, par], [hessian, gradient, jg, self.g])
         self.hessian_sparsity = hessian.sparsity()
@@ -228,17 +271,16 @@ class RigidBodyOcp:
         return np.concatenate([x0, d_hat, np.asarray(ref, dtype=float).reshape(-1)])
 
     def bounds(
-        self, thrust_min_n: float, thrust_max_n: float, torque_fraction: float
+        self, thrust_min_n: float, thrust_max_n: float, rotation_max: Vec
     ) -> tuple[Vec, Vec]:
-        """Bounds on ``z``: the states free, the inputs boxed (torque: ``torque_fraction``
-        of ``model.torque_max_n_m`` per axis)."""
+        """Bounds on ``z``: the states free, the inputs boxed (the rotation inputs,
+        torques or commanded rates, within +-``rotation_max`` per axis)."""
         lower = np.full(self.n_z, -np.inf)
         upper = np.full(self.n_z, np.inf)
-        torque_max = torque_fraction * np.asarray(self.model.torque_max_n_m, dtype=float)
         for k in range(self.n):
             base = k * (NS + NU) + NS
             lower[base], upper[base] = thrust_min_n, thrust_max_n
-            lower[base + 1 : base + 4], upper[base + 1 : base + 4] = -torque_max, torque_max
+            lower[base + 1 : base + 4], upper[base + 1 : base + 4] = -rotation_max, rotation_max
         return lower, upper
 
     def split(self, z: Vec) -> tuple[Vec, Vec]:
@@ -272,6 +314,17 @@ class RigidBodyOcp:
         moved[:, 6:10] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
         index = np.minimum((when[:-1] / dt + 1e-9).astype(int), n - 1)
         return self.join(moved, inputs[index])
+
+    def first_torque(self, z: Vec) -> Vec:
+        """The torque (3,) of the plan's first input: the input itself, or through an inner
+        loop the torque its rate command asks of the rotors, ``J w' + w x J w``."""
+        states, inputs = self.split(z)
+        lag = self.problem.inner_loop_lag_s
+        if lag <= 0.0:
+            return inputs[0, 1:].copy()
+        inertia = np.asarray(self.model.inertia_kg_m2, dtype=float)
+        w = states[0, 10:13]
+        return inertia * (inputs[0, 1:] - w) / lag + np.cross(w, inertia * w)
 
     def ahead(self, z: Vec, d_hat: Vec, lead_s: float) -> Vec:
         """The plan's state ``lead_s`` after its first node (13,)."""

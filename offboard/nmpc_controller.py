@@ -30,6 +30,7 @@ from offboard.nmpc import (
     RtiSolver,
 )
 from offboard.nmpc_compile import compiled, default_cache_dir
+from offboard.nmpc_params import NmpcParams
 from offboard.reference import Trajectory
 from offboard.rotations import quat_to_rotmat
 from offboard.state import VehicleState
@@ -43,28 +44,22 @@ class NmpcPlanner:
     """The problem and its solver for ``model`` and ``params``: CasADi takes about a second
     to build them (more on a loaded computer), so a flight builds them before it enters
     offboard, where the vehicle's offboard-loss failsafe would not wait (PX4: 0.5 s).
-    ``wall_clock``: the solve is limited to ``nmpc.solver_time_limit_s`` (real time)."""
+    ``wall_clock``: the solve is limited to ``nmpc.solver_time_limit_s`` (real time).
+    ``lead_s``: the setpoint's lead (``offboard.setpoints.lead_time_s``): one control period
+    plus the time constant of the autopilot's loop between, which the plan then models
+    (0: torques, no loop between)."""
 
-    def __init__(self, model: VehicleModel, params: ControllerParams, wall_clock: bool) -> None:
+    def __init__(
+        self, model: VehicleModel, params: ControllerParams, wall_clock: bool, lead_s: float = 0.0
+    ) -> None:
         mp, nm = params.mpc, params.nmpc
-        self.wall_clock = wall_clock
+        self.wall_clock, self.lead_s = wall_clock, lead_s
         self.sample_time_s = mp.sample_time_s if nm.sample_time_s is None else nm.sample_time_s
         self.horizon_steps = mp.horizon_steps if nm.horizon_steps is None else nm.horizon_steps
-        weights = NmpcWeights(
-            position=mp.weight_position,
-            velocity=mp.weight_velocity,
-            acceleration=mp.weight_acceleration,
-            jerk=mp.weight_jerk,
-            yaw=mp.weight_yaw,
-            yaw_rate=mp.weight_yaw_rate,
-            rates=nm.weight_rates,
-            thrust=nm.weight_thrust,
-            torque=nm.weight_torque,
-            terminal_factor=nm.terminal_factor,
-        )
+        self.inner_loop_lag_s = max(lead_s - 1.0 / params.rate_hz, 0.0)
         problem = NmpcProblem(
-            self.sample_time_s, self.horizon_steps, weights, math.radians(mp.tilt_max_deg),
-            nm.rk4_steps,
+            self.sample_time_s, self.horizon_steps, _weights(params), math.radians(mp.tilt_max_deg),
+            nm.rk4_steps, self.inner_loop_lag_s,
         )  # fmt: skip
         self.ocp = RigidBodyOcp(model, problem)
         limit = nm.solver_time_limit_s
@@ -73,18 +68,34 @@ class NmpcPlanner:
             if wall_clock
             else None
         )
-        self.solver: RtiSolver | IpoptSolver
-        if nm.solver == "rti":
-            terms = (
-                compiled(self.ocp.ca, self.ocp.qp_terms, default_cache_dir()) if nm.jit else None
-            )
-            self.solver = RtiSolver(
-                self.ocp, nm.qp_solver, time_limit_s=self.time_limit_s, terms=terms
-            )
-        else:
-            self.solver = IpoptSolver(
-                self.ocp, nm.ipopt_max_iter, nm.ipopt_tol, self.time_limit_s, jit=nm.jit
-            )
+        self.solver = _solver(self.ocp, nm, self.time_limit_s)
+
+    def rotation_bound(self, model: VehicleModel, nm: NmpcParams) -> Vec:
+        """Per axis, the bound on the plan's rotation inputs: the commanded rates (rad/s)
+        through an inner loop, else ``torque_fraction`` of the rotors' torque."""
+        if self.inner_loop_lag_s > 0.0:
+            return np.full(3, math.radians(nm.rate_max_deg_s))
+        return nm.torque_fraction * np.asarray(model.torque_max_n_m, dtype=float)
+
+
+def _weights(params: ControllerParams) -> NmpcWeights:
+    """The FL-MPC's weights on the chain's states, the NMPC's own on its inputs and rates."""
+    mp, nm = params.mpc, params.nmpc
+    return NmpcWeights(
+        position=mp.weight_position, velocity=mp.weight_velocity,
+        acceleration=mp.weight_acceleration, jerk=mp.weight_jerk, yaw=mp.weight_yaw,
+        yaw_rate=mp.weight_yaw_rate, rates=nm.weight_rates, thrust=nm.weight_thrust,
+        torque=nm.weight_torque, terminal_factor=nm.terminal_factor,
+    )  # fmt: skip
+
+
+def _solver(
+    ocp: RigidBodyOcp, nm: NmpcParams, time_limit_s: float | None
+) -> RtiSolver | IpoptSolver:
+    if nm.solver == "ipopt":
+        return IpoptSolver(ocp, nm.ipopt_max_iter, nm.ipopt_tol, time_limit_s, jit=nm.jit)
+    terms = compiled(ocp.ca, ocp.qp_terms, default_cache_dir()) if nm.jit else None
+    return RtiSolver(ocp, nm.qp_solver, time_limit_s=time_limit_s, terms=terms)
 
 
 class NmpcController(ObservedLaw):
@@ -107,11 +118,12 @@ class NmpcController(ObservedLaw):
         planner: NmpcPlanner | None = None,
     ) -> None:
         """``planner``: the problem and solver built beforehand (:class:`NmpcPlanner`),
-        used if it was built for the same ``wall_clock``."""
+        used if it was built for the same ``wall_clock`` and ``lead_s``."""
         super().__init__(model, params, trajectory)
-        if planner is None or planner.wall_clock != wall_clock:
-            planner = NmpcPlanner(model, params, wall_clock)
+        if planner is None or (planner.wall_clock, planner.lead_s) != (wall_clock, lead_s):
+            planner = NmpcPlanner(model, params, wall_clock, lead_s)
         self.ocp, self.solver, self.time_limit_s = planner.ocp, planner.solver, planner.time_limit_s
+        self._rotation_max = planner.rotation_bound(model, params.nmpc)
         mp = params.mpc
         dt, steps = planner.sample_time_s, planner.horizon_steps
         self.lead_s = lead_s
@@ -126,9 +138,7 @@ class NmpcController(ObservedLaw):
 
     def _set_bounds(self) -> None:
         upper = self.params.mpc.thrust_headroom * self.thrust_max_n
-        self._lower, self._upper = self.ocp.bounds(
-            self._thrust_min_n, upper, self.params.nmpc.torque_fraction
-        )
+        self._lower, self._upper = self.ocp.bounds(self._thrust_min_n, upper, self._rotation_max)
 
     def set_hover_thrust(self, hover_norm: float) -> None:
         """The vehicle's normalised hover thrust: its thrust range becomes ``m g / hover``
@@ -212,7 +222,7 @@ class NmpcController(ObservedLaw):
         z = result.z if fault is None else guess
         _, inputs = self.ocp.split(z)
         thrust = float(inputs[0, 0])
-        torque = inputs[0, 1:].copy()
+        torque = self.ocp.first_torque(z)
         ahead = self.ocp.ahead(z, d_hat, self.lead_s)
         if not (math.isfinite(thrust) and np.isfinite(torque).all() and np.isfinite(ahead).all()):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)

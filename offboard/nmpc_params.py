@@ -37,6 +37,9 @@ class NmpcParams:
     # each torque bounded by this share of what the rotors can add around hover on that axis
     # alone: three axes at full torque at once ask the rotors for more than they have
     torque_fraction: float = 0.3
+    # through an autopilot's attitude or rate loop the plan's inputs are commanded body
+    # rates, each within this bound (deg/s)
+    rate_max_deg_s: float = 90.0
     terminal_factor: float = 10.0  # the last node's state weights, times the stage's
     rk4_steps: int = 1  # RK4 steps per shooting interval
     ipopt_max_iter: int = 100
@@ -60,6 +63,8 @@ class NmpcParams:
             require(value > 0, name, value, "a positive number")
         fraction = self.torque_fraction
         require(0 < fraction <= 1, "torque_fraction", fraction, "in (0, 1]")
+        rate = self.rate_max_deg_s
+        require(rate > 0, "rate_max_deg_s", rate, "a positive number")
         require(1 <= self.rk4_steps <= 10, "rk4_steps", self.rk4_steps, "1 to 10")
         require(self.ipopt_max_iter >= 1, "ipopt_max_iter", self.ipopt_max_iter, "an integer >= 1")
         require(0 < self.ipopt_tol < 1, "ipopt_tol", self.ipopt_tol, "0 < tol < 1")

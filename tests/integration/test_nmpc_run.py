@@ -26,6 +26,18 @@ def test_that_the_nmpc_flies_the_helix_over_mavlink_in_lockstep(tmp_path: Path) 
     assert summary["rmse_m"]["3d"] < 0.02
 
 
+def test_that_the_nmpc_completes_the_step_of_no1_over_mavlink_in_lockstep(tmp_path: Path) -> None:
+    """The 14 m step to (6, 8, 10) m through the autopilot's attitude loop: the plan models
+    that loop's lag, so no plan tilts the vehicle into the guard (before: tilt_limit from
+    2.2 s on, exit 6). 8 s: 0.19 m from the waypoint measured, the approach at the
+    reference's 1 m reach (controller.mpc.max_position_error_m) still ending."""
+    code, summary = run_with_sitl("no1", tmp_path / "run", duration_s=8.0, controller="nmpc")
+    assert code == 0
+    assert sum(summary["faults"].values()) == 0
+    assert summary["final_error_m"] < 0.5
+    assert summary["max_error_m"] < 14.5  # never further than the step itself
+
+
 def test_that_a_campaign_case_flies_the_nmpc_in_process(tmp_path: Path) -> None:
     import csv
 

@@ -150,6 +150,39 @@ def test_that_a_tilt_bound_out_of_reach_is_dropped_for_the_step(qp_solver: str) 
     )  # full opposite roll torque
 
 
+# the paper airframe's attitude loop (its inner_loop: 0.311 s) behind a 100 Hz law
+ATTITUDE_LEAD_S = 0.01 + 0.311
+
+
+def test_that_through_an_inner_loop_the_plan_s_rates_follow_its_commands_with_its_lag() -> None:
+    law = NmpcController(MODEL, params(), Still(), lead_s=ATTITUDE_LEAD_S)
+    assert law.ocp.problem.inner_loop_lag_s == pytest.approx(0.311)
+    x0 = np.concatenate([np.zeros(6), LEVEL, np.zeros(3)])
+    command = np.array([MODEL.hover_thrust_n, 0.5, -0.2, 0.1])
+    end = np.asarray(law.ocp.propagate(x0, command, np.zeros(3), 0.05)).reshape(-1)
+    # a first-order loop: w(h) = w_c (1 - exp(-h / tau)), RK4 within 1e-6
+    np.testing.assert_allclose(end[10:13], command[1:] * -math.expm1(-0.05 / 0.311), atol=1e-6)
+    # the torque such a command asks of the rotors, J (w_c - w) / tau from rest
+    inertia = np.asarray(MODEL.inertia_kg_m2)
+    z = law.ocp.join(np.tile(x0, (law.ocp.n + 1, 1)), np.tile(command, (law.ocp.n, 1)))
+    np.testing.assert_allclose(law.ocp.first_torque(z), inertia * command[1:] / 0.311)
+
+
+def test_that_a_turn_the_autopilot_began_is_planned_back_within_the_tilt_bound() -> None:
+    """The state of the relaxed case above, through the autopilot's attitude loop (which
+    turns the vehicle with all of its rotors' torque, not the plan's share of it): the
+    plan stops the turn within the 45 degree bound, no relaxing, commanding against it."""
+    law = NmpcController(MODEL, params(), Still(), lead_s=ATTITUDE_LEAD_S)
+    q = np.array([math.cos(math.radians(15.0)), math.sin(math.radians(15.0)), 0.0, 0.0])
+    out = law.update(VehicleState(0.0, np.zeros(3), np.zeros(3), q, np.array([1.0, 0.0, 0.0])))
+    assert out.mpc_status == "solved" and out.fault is None
+    assert law._plan is not None
+    states, inputs = law.ocp.split(law._plan[1])
+    cos_tilt = 1 - 2 * (states[:, 7] ** 2 + states[:, 8] ** 2)
+    assert np.degrees(np.arccos(cos_tilt.min())) < 45.0 + 1e-3
+    assert inputs[0, 1] < 0.0 and out.torque_n_m[0] < 0.0
+
+
 def test_that_a_qp_plugin_missing_from_casadi_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
     import casadi
 
