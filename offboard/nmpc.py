@@ -7,7 +7,10 @@ State ``x = [p (3), v (3), q_wxyz (4), w (3)]`` (z-up world, body FLU), input
     J w' = tau - w x J w
 
 the model the FL-MPC linearises (same airframe, drag ``c`` and disturbance estimate
-``d``, held over the horizon). Decision vector, node by node:
+``d``, held over the horizon). Through an autopilot's attitude or rate loop
+(``NmpcProblem.inner_loop_lag_s`` > 0) the last three inputs are commanded body rates
+``w_c`` instead, ``w' = (w_c - w) / lag``: that loop, not the plan, turns the vehicle, and
+with the rotors' torque the plan's own bound knows nothing of. Decision vector, node by node:
 ``z = [s_0, u_0, s_1, u_1, ..., s_N]``, ``s_k = [x_k, T_k]`` with ``T_k`` the thrust of
 the interval that ends at node ``k`` (``T_0`` that of the first): the cost of a node then
 depends on that node's variables only, the block structure a Riccati-based QP solver
