@@ -253,3 +253,12 @@ def test_that_a_planner_built_beforehand_serves_the_clock_it_was_built_for() -> 
     assert real_time.solver is planner.solver and real_time.time_limit_s == planner.time_limit_s
     lockstep = NmpcController(MODEL, params(), Helix(), planner=planner)
     assert lockstep.solver is not planner.solver and lockstep.time_limit_s is None
+
+
+def test_that_a_planner_built_beforehand_serves_only_the_lead_it_models() -> None:
+    planner = NmpcPlanner(MODEL, params(), wall_clock=False, lead_s=ATTITUDE_LEAD_S)
+    same = NmpcController(MODEL, params(), Helix(), lead_s=ATTITUDE_LEAD_S, planner=planner)
+    assert same.solver is planner.solver
+    torque = NmpcController(MODEL, params(), Helix(), lead_s=0.0, planner=planner)
+    assert torque.solver is not planner.solver
+    assert torque.ocp.problem.inner_loop_lag_s == 0.0
