@@ -110,6 +110,10 @@ def add_offboard_parsers(subparsers: argparse._SubParsersAction) -> None:
     )
     _common(off)
     off.set_defaults(handler=run_offboard_command)
+    _add_run_parser(subparsers)
+
+
+def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     run = subparsers.add_parser(
         "run", help="fly a mission on the bundled SITL (started and stopped here)",
         description="Start the bundled SITL in lockstep on free ports, fly the mission over "

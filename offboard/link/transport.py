@@ -21,6 +21,7 @@ import math
 import socket
 import struct
 import time
+import typing
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -75,6 +76,21 @@ def mavutil_address(url: str) -> tuple[str, int | None]:
     raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}, expected {forms}")
 
 
+def _connect(url: str, system_id: int) -> Any:
+    device, baud = mavutil_address(url)
+    kwargs: dict[str, Any] = {
+        "source_system": system_id,
+        "source_component": MAV_COMP_ID_ONBOARD_COMPUTER,
+        "dialect": "common",
+        "autoreconnect": True,
+    }
+    if baud is not None:
+        kwargs["baud"] = baud
+    conn = mavutil.mavlink_connection(device, **kwargs)
+    conn.mav.robust_parsing = True
+    return conn
+
+
 class Transport:
     """One MAVLink connection to one vehicle. ``clock`` is wall monotonic seconds."""
 
@@ -88,40 +104,15 @@ class Transport:
         clock: Callable[[], float] = time.monotonic,
         signing: LinkSigning | None = None,
     ) -> None:
-        device, baud = mavutil_address(url)
         self.url = url
         self.system_id = system_id  # ours: what the vehicle's GCS failsafe may watch
         self.estimator = estimator
         self.clock = clock
         self.counters: Counter[LinkEvent] = Counter()
-        kwargs: dict[str, Any] = {
-            "source_system": system_id,
-            "source_component": MAV_COMP_ID_ONBOARD_COMPUTER,
-            "dialect": "common",
-            "autoreconnect": True,
-        }
-        if baud is not None:
-            kwargs["baud"] = baud
-        self.conn: Any = mavutil.mavlink_connection(device, **kwargs)
-        self.conn.mav.robust_parsing = True
-        # What we send goes through ``self.mav``. With signing it is a second MAVLink
-        # instance that signs; ``conn.mav`` then only parses, without a key, so that
-        # pymavlink's own check never runs and ours sees every frame.
-        self.mav: Any = self.conn.mav
+        self.conn: Any = _connect(url, system_id)
         self.signing = signing
-        self._check: SignatureCheck | None = None
         self._trusted_address: Any = None  # source of the last frame that passed the check
-        if signing is not None:
-            self._check = SignatureCheck(
-                signing.secret_key, signing.require_signed, signing.initial_timestamp
-            )
-            self.mav = ml.MAVLink(
-                self.conn, srcSystem=system_id, srcComponent=MAV_COMP_ID_ONBOARD_COMPUTER
-            )
-            self.mav.signing.secret_key = signing.secret_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = signing.link_id
-            self.mav.signing.timestamp = self._check.floor()
+        self.mav, self._check = self._sender(signing)
         # A UDP server link (udpin): we read its datagrams ourselves (see _recv_udp).
         self._udp_server = bool(getattr(self.conn, "udp_server", False)) and hasattr(
             self.conn, "port"
@@ -138,13 +129,7 @@ class Transport:
         # has left: (wall time of arrival in us, message)
         self._unsettled: list[tuple[int, Any]] = []
         self.spin_missed = False  # the last poll spun, then had to sleep
-        self._tlog: BinaryIO | None = None
-        if tlog_path is not None:
-            # mavutil logs what it receives on stream links; on a UDP server link we read
-            # the datagrams ourselves and log them (_recv_udp). What we send: _log_sent.
-            self.conn.setup_logfile(str(tlog_path), mode="wb")
-            self._tlog = self.conn.logfile
-            self.mav.set_send_callback(self._log_sent)
+        self._tlog: BinaryIO | None = None if tlog_path is None else self._open_tlog(tlog_path)
         self.target_system = 0
         self.target_component = 0
         self.vehicle: Heartbeat | None = None
@@ -156,6 +141,31 @@ class Transport:
         self.state_messages: frozenset[str] = STATE_MESSAGES
         # what the services decode (a message type -> its event, None: consumed)
         self._decoders: dict[str, Callable[[Any], Event | None]] = {}
+
+    def _sender(self, signing: LinkSigning | None) -> tuple[Any, SignatureCheck | None]:
+        """What we send goes through. With signing it is a second MAVLink instance that
+        signs; ``conn.mav`` then only parses, without a key, so that pymavlink's own check
+        never runs and ours (the SignatureCheck) sees every frame."""
+        if signing is None:
+            return self.conn.mav, None
+        check = SignatureCheck(
+            signing.secret_key, signing.require_signed, signing.initial_timestamp
+        )
+        mav = ml.MAVLink(
+            self.conn, srcSystem=self.system_id, srcComponent=MAV_COMP_ID_ONBOARD_COMPUTER
+        )
+        mav.signing.secret_key = signing.secret_key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = signing.link_id
+        mav.signing.timestamp = check.floor()
+        return mav, check
+
+    def _open_tlog(self, path: Path) -> BinaryIO:
+        # mavutil logs what it receives on stream links; on a UDP server link we read the
+        # datagrams ourselves and log them (_recv_udp). What we send: _log_sent.
+        self.conn.setup_logfile(str(path), mode="wb")
+        self.mav.set_send_callback(self._log_sent)
+        return typing.cast(BinaryIO, self.conn.logfile)
 
     # -- lifecycle ------------------------------------------------------------------------
 
