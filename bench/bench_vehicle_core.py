@@ -88,7 +88,7 @@ def _loiter_vehicle(airframe_name: str) -> tuple[Vehicle, Callable[[float], None
     vehicle.run_until(2.1)
     if not vehicle.command_arm(True).accepted:
         raise RuntimeError("arming refused")
-    if not vehicle.command_takeoff(vehicle.home_alt_m + 3.0).accepted:
+    if not vehicle.command_takeoff(vehicle.origin.alt_m + 3.0).accepted:
         raise RuntimeError("takeoff refused")
     while vehicle.status.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.02)

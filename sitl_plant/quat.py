@@ -20,12 +20,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sitl_plant.floats import FLT_EPSILON, V3, Quat, Vec, cross, div, dot3, norm3
-
-
-def _floats4(q_wxyz: ArrayLike) -> Quat:
-    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
-    return w, x, y, z
+from sitl_plant.floats import FLT_EPSILON, V3, Quat, Vec, cross, div, dot3, norm3, quat4
 
 
 def quat_normalize(q_wxyz: ArrayLike) -> Vec:
@@ -39,7 +34,7 @@ def quat_normalize(q_wxyz: ArrayLike) -> Vec:
 
 def quat_multiply(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> Vec:
     """Hamilton product ``a * b`` (rotation ``b`` applied first, then ``a``)."""
-    return np.array(qmul(_floats4(a_wxyz), _floats4(b_wxyz)))
+    return np.array(qmul(quat4(a_wxyz), quat4(b_wxyz)))
 
 
 def quat_conjugate(q_wxyz: ArrayLike) -> Vec:
@@ -90,7 +85,7 @@ def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Ve
 
 def quat_to_euler_zyx(q_wxyz: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in rad of an FRD -> NED quaternion; pitch clamped to +-pi/2."""
-    return qeuler_zyx(qnormalize(_floats4(q_wxyz)))
+    return qeuler_zyx(qnormalize(quat4(q_wxyz)))
 
 
 def quat_angle_between(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> float:

@@ -59,6 +59,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from sitl_plant.geodetic import GeodeticOrigin, lat_lon_alt_from_ned
 from sitl_plant.quat import Quat, qrotate_inverse
 
 V3 = tuple[float, float, float]
@@ -211,18 +212,14 @@ class Sensors:
     Call ``imu`` once per control tick (the IMU rate) and ``sample_slow`` on the same
     tick; the latter takes the GPS / baro / mag samples that fall due and returns them
     (each list empty most ticks). ``latest_*`` hold the newest sample of each for
-    telemetry. ``lat_lon_alt`` converts NED to WGS-84 as the vehicle does.
+    telemetry. GPS fixes are in WGS-84 around ``origin`` (``sitl_plant.geodetic``).
     """
 
     def __init__(
         self,
         spec: SensorSpec,
         seed: int,
-        *,
-        home_lat_deg: float,
-        home_lon_deg: float,
-        home_alt_m: float,
-        earth_radius_m: float = 6371000.0,
+        origin: GeodeticOrigin,
     ) -> None:
         self.spec = spec
         self._imu_noise = NoiseStream(seed, 1)
@@ -236,12 +233,8 @@ class Sensors:
         self._bias_decay = 1.0
         self._bias_drive: V3 = (0.0, 0.0, 0.0)
         self._last_imu_t_s = 0.0
-        self.home_lat_deg = home_lat_deg
-        self.home_lon_deg = home_lon_deg
-        self.home_alt_m = home_alt_m
-        self._earth_radius_m = earth_radius_m
-        self._coslat = math.cos(math.radians(home_lat_deg))
-        lat = math.radians(home_lat_deg)
+        self.origin = origin
+        lat = math.radians(origin.lat_deg)
         # earth rotation in NED at the home latitude
         self._earth_rate_ned: V3 = (
             (EARTH_RATE_RAD_S * math.cos(lat), 0.0, -EARTH_RATE_RAD_S * math.sin(lat))
@@ -270,13 +263,6 @@ class Sensors:
     @property
     def earth_rate_ned_rad_s(self) -> V3:
         return self._earth_rate_ned
-
-    def lat_lon_alt(
-        self, north_m: float, east_m: float, down_m: float
-    ) -> tuple[float, float, float]:
-        lat = self.home_lat_deg + math.degrees(north_m / self._earth_radius_m)
-        lon = self.home_lon_deg + math.degrees(east_m / (self._earth_radius_m * self._coslat))
-        return lat, lon, self.home_alt_m - down_m
 
     def _step_accel_bias(self, t_s: float) -> V3:
         """The accelerometer bias after the time since the last IMU sample (a first-order
@@ -342,7 +328,7 @@ class Sensors:
         if t_s + eps >= self._next_baro_s:
             while t_s + eps >= self._next_baro_s:
                 self._next_baro_s += self._baro_period
-            alt = self.home_alt_m - pos_ned_m[2]
+            alt = self.origin.alt_m - pos_ned_m[2]
             pressure = pressure_pa_at_altitude(alt) + spec.baro_noise_pa * self._baro_noise.normal()
             sample_b = BaroSample(t_s, pressure, altitude_from_pressure_pa(pressure))
             self.latest_baro = sample_b
@@ -376,7 +362,7 @@ class Sensors:
         dn, de, dd = self._gps_noise.normal3(sn, sn, sd)
         vn, ve, vd = self._gps_noise.normal3(*spec.gps_vel_noise_m_s)
         north, east, down = pos[0] + dn, pos[1] + de, pos[2] + dd
-        lat, lon, alt = self.lat_lon_alt(north, east, down)
+        lat, lon, alt = lat_lon_alt_from_ned(self.origin, north, east, down)
         return GpsSample(
             t_s=t_s,
             arrival_t_s=t_s + spec.gps_delay_s,

@@ -47,6 +47,8 @@ from sitl_plant.flight_tasks import (
     task_for_nav_state,
     wants_takeoff,
 )
+from sitl_plant.floats import quat4, vec3
+from sitl_plant.geodetic import GeodeticOrigin, lat_lon_alt_from_ned, ned_from_lat_lon_alt
 from sitl_plant.manual_tasks import ManualAltitudeTask, StabilizedControl, manual_task
 from sitl_plant.modes import (
     PILOT_MODES,
@@ -88,7 +90,6 @@ from sitl_plant.wind import WindModel
 Vec = NDArray[np.float64]
 V3 = tuple[float, float, float]
 
-EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
 OUTER_RATE_HZ = 50.0  # commander, flight tasks and position controller
 
 
@@ -136,16 +137,6 @@ NavigationState = EstimatedState
 _Kinematics = NavigationState  # the control tick's state (true or estimated)
 
 
-def _as_quat(q: Vec) -> Quat:
-    w, x, y, z = q.tolist()
-    return w, x, y, z
-
-
-def _as_v3(v: Vec) -> V3:
-    x, y, z = v.tolist()
-    return x, y, z
-
-
 class Vehicle:
     """A PX4-like quadcopter in simulated time (see the module docstring).
 
@@ -191,14 +182,12 @@ class Vehicle:
         self.airframe = airframe
         self.accept_actuator_setpoints = bool(accept_actuator_setpoints)
         self.seed = int(seed)
-        self.home_lat_deg = float(home_lat_deg)
-        self.home_lon_deg = float(home_lon_deg)
-        self.home_alt_m = float(home_alt_m)
+        self.origin = GeodeticOrigin(float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
         overrides = dict(params or {})
         if sensor_noise is not None:
             overrides["SIM_SENS_NOISE"] = int(bool(sensor_noise))
         self.params = vehicle_params(
-            airframe, overrides, home=(self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
+            airframe, overrides, home=(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)
         )
         self.plant = Plant(airframe, wind, physics_rate_hz=physics_rate_hz)
         self.control_rate_hz = float(control_rate_hz)
@@ -210,7 +199,7 @@ class Vehicle:
         px4 = px4_params_from_table(self.params)
         self.inner = InnerLoop(airframe, px4, rate_hz=self.control_rate_hz)
         self.position_controller = PositionController(px4)
-        self.commander = Commander(self.params, origin_alt_m=self.home_alt_m)
+        self.commander = Commander(self.params, origin_alt_m=self.origin.alt_m)
         self.takeoff = TakeoffHandling(self.params)
         self.navigator = self._make_navigator()
         self.battery = Battery(self._battery_spec(), vehicle_mass_kg=airframe.mass_kg)
@@ -258,13 +247,9 @@ class Vehicle:
 
     def _start_sensing(self) -> None:
         """PX4 SIH's sensors and the estimator the loops then fly on (``SIM_SENS_NOISE``)."""
-        self.sensors = Sensors(
-            SensorSpec(), self.seed, home_lat_deg=self.home_lat_deg,
-            home_lon_deg=self.home_lon_deg, home_alt_m=self.home_alt_m,
-            earth_radius_m=EARTH_RADIUS_M,
-        )  # fmt: skip
+        self.sensors = Sensors(SensorSpec(), self.seed, self.origin)
         self.estimator = Estimator(
-            EstimatorSpec(), self.control_period_s, home_alt_m=self.home_alt_m,
+            EstimatorSpec(), self.control_period_s, home_alt_m=self.origin.alt_m,
             mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
             earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s,
         )  # fmt: skip
@@ -396,20 +381,11 @@ class Vehicle:
         """(lat deg, lon deg, alt m AMSL) of ``pos_ned_m`` (default: the vehicle), by a
         flat-earth projection around the NED origin (``home_*``)."""
         pos = self.plant.rigid_body_state() if pos_ned_m is None else np.asarray(pos_ned_m)
-        return self._geodetic(float(pos[0]), float(pos[1]), float(pos[2]))
-
-    def _geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-        lat = self.home_lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
-        coslat = math.cos(math.radians(self.home_lat_deg))
-        lon = self.home_lon_deg + math.degrees(east_m / (EARTH_RADIUS_M * coslat))
-        return lat, lon, self.home_alt_m - down_m
+        return lat_lon_alt_from_ned(self.origin, float(pos[0]), float(pos[1]), float(pos[2]))
 
     def ned_from_lat_lon_alt(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec:
         """Inverse of ``lat_lon_alt``: NED (3,) in m of a WGS-84 position (alt AMSL)."""
-        coslat = math.cos(math.radians(self.home_lat_deg))
-        north = math.radians(lat_deg - self.home_lat_deg) * EARTH_RADIUS_M
-        east = math.radians(lon_deg - self.home_lon_deg) * EARTH_RADIUS_M * coslat
-        return np.array([north, east, self.home_alt_m - alt_m])
+        return np.array(ned_from_lat_lon_alt(self.origin, lat_deg, lon_deg, alt_m))
 
     # -- commands ---------------------------------------------------------------------
 
@@ -626,7 +602,7 @@ class Vehicle:
             in_descend=self._in_descend,
             task_landing=task_landing,
             battery_remaining=self.battery.remaining,
-            lat_lon_alt=self._geodetic(*pos),
+            lat_lon_alt=lat_lon_alt_from_ned(self.origin, *pos),
             position_valid=self.failures.position_valid(self.t_s),
         )
 
@@ -645,7 +621,7 @@ class Vehicle:
         c = self.commander
         side = VehicleSide(
             to_ned=self.ned_from_lat_lon_alt, home_ned_m=lambda: c.home.pos_ned_m,
-            home_alt_m=lambda: c.home.alt_m if c.home.valid else self.home_alt_m,
+            home_alt_m=lambda: c.home.alt_m if c.home.valid else self.origin.alt_m,
             landed=lambda: c.landed, armed=lambda: c.armed, switch_mode=c.navigator_switch,
             announce=c.announce,
         )  # fmt: skip
@@ -747,9 +723,7 @@ class Vehicle:
         """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
         _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
         self.position_controller.reset()
-        self._command = InnerCommand(
-            "attitude", q_wxyz=_as_quat(quat_from_euler_zyx(0.0, 0.0, yaw))
-        )
+        self._command = InnerCommand("attitude", q_wxyz=quat4(quat_from_euler_zyx(0.0, 0.0, yaw)))
         self._thrust_norm = 0.0
         self._climb_rate_controlled = position_controlled
         self._in_descend = False
@@ -778,7 +752,7 @@ class Vehicle:
             )  # fmt: skip
         try:
             q_sp, thrust, _ = self.position_controller.update_floats(
-                _as_v3(pos), _as_v3(vel), _as_v3(acc), sp.yaw_rad, state.pos_ned_m,
+                vec3(pos), vec3(vel), vec3(acc), sp.yaw_rad, state.pos_ned_m,
                 state.vel_ned_m_s, self.outer_period_s, yaw_rad=ts.yaw_rad,
             )  # fmt: skip
         except ValueError:

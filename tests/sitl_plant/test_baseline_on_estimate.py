@@ -73,7 +73,7 @@ def fly_baseline(
     vehicle = Vehicle(load_airframe(mission.airframe), sensor_noise=sensor_noise, seed=seed)
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
-    assert vehicle.command_takeoff(vehicle.home_alt_m + mission.start.takeoff_altitude_m).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + mission.start.takeoff_altitude_m).accepted
     while vehicle.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.1)
         assert vehicle.t_s < 30.0, "no loiter after the takeoff"

@@ -115,7 +115,7 @@ def hover_signature(seed: int, hover_s: float = HOVER_S) -> HoverSignature:
     vehicle = Vehicle(load_airframe("sih-quadx"), sensor_noise=True, seed=seed)
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
-    assert vehicle.command_takeoff(vehicle.home_alt_m + TAKEOFF_ALTITUDE_M).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + TAKEOFF_ALTITUDE_M).accepted
     while vehicle.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.1)
         assert vehicle.t_s < 30.0, "no loiter after the takeoff"
@@ -169,7 +169,7 @@ def test_that_without_sensor_noise_the_hover_has_no_velocity_error():
     vehicle = Vehicle(load_airframe("sih-quadx"))
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
-    assert vehicle.command_takeoff(vehicle.home_alt_m + TAKEOFF_ALTITUDE_M).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + TAKEOFF_ALTITUDE_M).accepted
     while vehicle.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.1)
     assert vehicle.estimator is None

@@ -16,10 +16,11 @@ import pytest
 
 from sitl_plant.ekf2.estimator import Estimator
 from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
+from sitl_plant.geodetic import GeodeticOrigin
 from sitl_plant.quat import quat_to_euler_zyx
 from sitl_plant.sensors import GpsSample, Sensors, SensorSpec
 
-HOME = {"home_lat_deg": 47.397743, "home_lon_deg": 8.545594, "home_alt_m": 489.4}
+HOME = GeodeticOrigin(lat_deg=47.397743, lon_deg=8.545594, alt_m=489.4)
 DT = 0.004
 G = 9.81  # the vehicle's gravity (the estimator uses PX4's 9.80665: its accel bias absorbs it)
 
@@ -84,9 +85,9 @@ def fly(
     inject: Callable[[float, list[GpsSample]], list[GpsSample]] | None = None,
 ):
     """Truth and estimate every 10 ms: (t, pos err, vel err, tilt err, heading err) rows."""
-    sensors = Sensors(sensor_spec or SIH_SENSORS, seed, **HOME)
+    sensors = Sensors(sensor_spec or SIH_SENSORS, seed, HOME)
     est = Estimator(
-        spec or EstimatorSpec(), DT, home_alt_m=HOME["home_alt_m"],
+        spec or EstimatorSpec(), DT, home_alt_m=HOME.alt_m,
         mag_field_ned_gauss=sensors.spec.mag_field_ned_gauss,
         earth_rate_ned_rad_s=sensors.earth_rate_ned_rad_s,
     )  # fmt: skip

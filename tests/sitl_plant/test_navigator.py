@@ -204,7 +204,7 @@ def test_that_reposition_flies_to_the_point_and_holds_there(vehicle):
     v.command_takeoff(NAN)
     fly(v, lambda v: v.nav_state is NavState.AUTO_LOITER, 30.0)
     lat, lon, _ = v.lat_lon_alt((20.0, -10.0, 0.0))
-    alt = v.home_alt_m + 6.0
+    alt = v.origin.alt_m + 6.0
     outcome = nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, alt))
     assert outcome.accepted and v.nav_state is NavState.AUTO_LOITER
 
@@ -229,10 +229,10 @@ def test_that_reposition_without_the_mode_change_flag_is_unsupported(vehicle):
 def test_that_an_orbit_circles_its_centre_at_the_radius_and_speed(vehicle):
     v = vehicle
     v.command_arm(True)
-    v.command_takeoff(v.home_alt_m + 5.0)
+    v.command_takeoff(v.origin.alt_m + 5.0)
     fly(v, lambda v: v.nav_state is NavState.AUTO_LOITER, 30.0)
     lat, lon, _ = v.lat_lon_alt((10.0, 0.0, 0.0))
-    assert nav_commands.orbit(v, (8.0, 2.0, 0, NAN, lat, lon, v.home_alt_m + 5.0)).accepted
+    assert nav_commands.orbit(v, (8.0, 2.0, 0, NAN, lat, lon, v.origin.alt_m + 5.0)).accepted
     assert v.status.custom_main == MainMode.POSCTL and v.status.custom_sub == 1
     fly(v, lambda v: abs(math.hypot(v.plant_state.pos_ned_m[0] - 10, v.plant_state.pos_ned_m[1])
                          - 8.0) < 0.5, 30.0)  # fmt: skip
@@ -263,7 +263,7 @@ def test_that_reposition_armed_on_the_ground_takes_off_to_the_point(vehicle):
     v.command_arm(True)
     assert v.command_set_mode(*HOLD).accepted  # MAVSDK's goto: Hold first
     lat, lon, _ = v.lat_lon_alt((-12.0, 6.0, 0.0))
-    assert nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, v.home_alt_m + 4.0)).accepted
+    assert nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, v.origin.alt_m + 4.0)).accepted
     fly(v, lambda v: np.linalg.norm(v.plant_state.pos_ned_m - (-12, 6, -4)) < 0.5, 40.0)
     assert v.status.armed and v.nav_state is NavState.AUTO_LOITER
 
@@ -271,7 +271,7 @@ def test_that_reposition_armed_on_the_ground_takes_off_to_the_point(vehicle):
 def test_that_reposition_disarmed_is_dropped_and_hold_stays_idle(vehicle):
     v = vehicle
     lat, lon, _ = v.lat_lon_alt((-12.0, 6.0, 0.0))
-    assert nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, v.home_alt_m + 4.0)).accepted
+    assert nav_commands.reposition(v, (-1, 1, 0, NAN, lat, lon, v.origin.alt_m + 4.0)).accepted
     v.command_arm(True)
     v.step(5.0)
     assert v.plant_state.pos_ned_m[2] > -0.05 and not v.motor_outputs.any()
@@ -309,7 +309,7 @@ def test_that_a_region_of_interest_command_turns_the_mission_legs_to_it(vehicle)
     nav_commands.mission_start(v, 0)
     fly(v, lambda v: v.navigator.seq_reached >= 0, 60.0)
     lat, lon, _ = v.lat_lon_alt((20.0, -40.0, 0.0))
-    assert nav_commands.set_roi_location(v, (0, 0, 0, 0, lat, lon, v.home_alt_m)).accepted
+    assert nav_commands.set_roi_location(v, (0, 0, 0, 0, lat, lon, v.origin.alt_m)).accepted
     _, pos, _, yaw, _ = fly(v, lambda v: v.navigator.seq_reached >= 1, 60.0)[-1]
     assert yaw == pytest.approx(math.atan2(-40 - pos[1], 20 - pos[0]), abs=0.1)
     assert nav_commands.clear_roi(v, (NAN,) * 7).accepted and v.navigator.roi_ned_m is None
@@ -319,13 +319,13 @@ def test_that_set_home_moves_where_rtl_lands(vehicle):
     v = vehicle
     lat, lon, _ = v.lat_lon_alt((15.0, 5.0, 0.0))
     assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, NAN)).result is MavResult.DENIED
-    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, v.home_alt_m)).accepted
+    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, v.origin.alt_m)).accepted
     assert v.status.home.pos_ned_m == pytest.approx((15.0, 5.0, 0.0), abs=0.01)
     v.command_arm(True)  # arming takes the current position as home again, as PX4 ...
     assert v.status.home.pos_ned_m == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
     v.command_takeoff(NAN)
     fly(v, lambda v: v.nav_state is NavState.AUTO_LOITER, 30.0)
-    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, v.home_alt_m)).accepted  # ... so after
+    assert nav_commands.set_home(v, (0, 0, 0, 0, lat, lon, v.origin.alt_m)).accepted  # ... so after
     assert v.command_return_to_launch().accepted
     fly(v, disarmed, 60.0)
     pos = v.plant_state.pos_ned_m

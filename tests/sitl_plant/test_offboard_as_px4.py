@@ -47,7 +47,7 @@ def hovering_at_5_m() -> Vehicle:
     vehicle = Vehicle(load_airframe("sih-quadx"))
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
-    assert vehicle.command_takeoff(vehicle.home_alt_m + 5.0).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + 5.0).accepted
     while vehicle.status.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.02)
     vehicle.step(3.0)

@@ -90,7 +90,7 @@ def test_that_the_failure_detector_needs_the_angle_for_the_trigger_time(params):
 def test_that_a_failure_detected_right_after_arming_disarms():
     v = Vehicle(load_airframe("sih-quadx"), params={"SYS_FAILURE_EN": 1, "COM_LKDOWN_TKO": 5.0})
     v.run_until(2.1)
-    assert v.command_arm(True).accepted and v.command_takeoff(v.home_alt_m + 2.5).accepted
+    assert v.command_arm(True).accepted and v.command_takeoff(v.origin.alt_m + 2.5).accepted
     v.step(4.5)  # climbing, within COM_LKDOWN_TKO + COM_SPOOLUP_TIME (6 s) of arming
     assert v.plant_state.pos_ned_m[2] < -0.3
     assert v.command_inject_failure(101, 1, 1).accepted

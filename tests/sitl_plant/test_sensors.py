@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from sitl_plant.geodetic import GeodeticOrigin
 from sitl_plant.sensors import (
     EARTH_RATE_RAD_S,
     MAG_NED_GAUSS,
@@ -17,7 +18,7 @@ from sitl_plant.sensors import (
     pressure_pa_at_altitude,
 )
 
-HOME = {"home_lat_deg": 47.397743, "home_lon_deg": 8.545594, "home_alt_m": 489.4}
+HOME = GeodeticOrigin(lat_deg=47.397743, lon_deg=8.545594, alt_m=489.4)
 DT = 0.004  # the vehicle's 250 Hz control tick, SIH's IMU rate
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 G = 9.81
@@ -51,7 +52,7 @@ SIH_SENSORS = SensorSpec(accel_bias_sd_m_s2=(0.0, 0.0, 0.0))  # SIH's: white noi
 
 @pytest.fixture(scope="module")
 def still_flight():
-    return _fly_still(Sensors(SIH_SENSORS, 11, **HOME), 120.0)
+    return _fly_still(Sensors(SIH_SENSORS, 11, HOME), 120.0)
 
 
 def test_that_the_imu_noise_has_sih_s_standard_deviation_per_sample(still_flight):
@@ -86,8 +87,8 @@ def test_that_the_gps_comes_at_8_hz_with_sih_s_white_noise(still_flight):
         assert abs(np.corrcoef(pos[:-1, axis], pos[1:, axis])[0, 1]) < 0.15
     # the WGS-84 fields agree with the NED ones, and the accuracies are what SIH reports
     first = gps[0]
-    assert first.alt_m == pytest.approx(HOME["home_alt_m"] - first.pos_ned_m[2])
-    north = math.radians(first.lat_deg - HOME["home_lat_deg"]) * 6371000.0
+    assert first.alt_m == pytest.approx(HOME.alt_m - first.pos_ned_m[2])
+    north = math.radians(first.lat_deg - HOME.lat_deg) * 6371000.0
     assert north == pytest.approx(first.pos_ned_m[0], abs=1e-6)
     assert (first.eph_m, first.epv_m, first.sacc_m_s) == (0.9, 1.78, 0.4)
     assert first.arrival_t_s == first.t_s  # SIH: no delay
@@ -111,11 +112,11 @@ def test_that_the_baro_and_the_magnetometer_have_their_rates_and_noise(still_fli
 
 
 def test_that_the_gyro_senses_the_earth_rotation_and_the_mag_rotates_with_the_body():
-    sensors = Sensors(_quiet(), 0, **HOME)
+    sensors = Sensors(_quiet(), 0, HOME)
     yaw = math.radians(90.0)
     q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
     sample = sensors.imu(DT, (0.0, 0.0, -G), (0.1, 0.0, 0.0), q)
-    lat = math.radians(HOME["home_lat_deg"])
+    lat = math.radians(HOME.lat_deg)
     # facing east: body x east, body y south; earth rate NED (cos, 0, -sin) * omega
     expected = (0.1, -EARTH_RATE_RAD_S * math.cos(lat), -EARTH_RATE_RAD_S * math.sin(lat))
     np.testing.assert_allclose(sample.gyro_frd_rad_s, expected, atol=1e-12)
@@ -130,7 +131,7 @@ def test_that_the_gyro_senses_the_earth_rotation_and_the_mag_rotates_with_the_bo
 
 
 def test_that_a_gps_delay_holds_each_fix_back_with_its_true_timestamp():
-    sensors = Sensors(_quiet(gps_delay_s=0.1), 0, **HOME)
+    sensors = Sensors(_quiet(gps_delay_s=0.1), 0, HOME)
     arrivals = []
     for k in range(1, 300):
         t = k * DT
@@ -157,14 +158,14 @@ def test_that_noise_is_reproducible_for_a_seed_and_differs_between_seeds():
     assert first != [c.normal() for _ in range(5003)]
     # streams of one seed are independent of each other
     assert NoiseStream(5, 1).normal() != NoiseStream(5, 2).normal()
-    one = _fly_still(Sensors(SensorSpec(), 3, **HOME), 2.0)
-    two = _fly_still(Sensors(SensorSpec(), 3, **HOME), 2.0)
+    one = _fly_still(Sensors(SensorSpec(), 3, HOME), 2.0)
+    two = _fly_still(Sensors(SensorSpec(), 3, HOME), 2.0)
     assert one == two
 
 
 def test_that_the_accelerometer_bias_has_the_spec_s_size_and_correlation_time():
     spec = _quiet(accel_bias_sd_m_s2=SensorSpec().accel_bias_sd_m_s2)
-    sensors = Sensors(spec, 2, **HOME)
+    sensors = Sensors(spec, 2, HOME)
     every = _fly_still(sensors, 1800.0)[0]
     imu = every[0::5]  # every 20 ms: 90 000 samples
     bias = np.array([s.accel_frd_m_s2 for s in imu]) - (0.0, 0.0, -G)
@@ -176,9 +177,9 @@ def test_that_the_accelerometer_bias_has_the_spec_s_size_and_correlation_time():
     # the bias is the sensors' state, and a seed draws it again
     last = np.subtract(every[-1].accel_frd_m_s2, (0.0, 0.0, -G))
     np.testing.assert_allclose(last, sensors.accel_bias_frd_m_s2, atol=1e-12)
-    again = _fly_still(Sensors(spec, 2, **HOME), 10.0)[0][0::5]
+    again = _fly_still(Sensors(spec, 2, HOME), 10.0)[0][0::5]
     assert again == imu[: len(again)]
-    other = _fly_still(Sensors(spec, 3, **HOME), 10.0)[0][0::5]
+    other = _fly_still(Sensors(spec, 3, HOME), 10.0)[0][0::5]
     assert other[-1].accel_frd_m_s2 != again[-1].accel_frd_m_s2
 
 

@@ -48,7 +48,7 @@ def take_off(vehicle: Vehicle, altitude_m: float) -> float:
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
     start = vehicle.t_s
-    assert vehicle.command_takeoff(vehicle.home_alt_m + altitude_m).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + altitude_m).accepted
     while vehicle.status.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.02)
         assert vehicle.t_s - start < 20.0, "takeoff did not finish"
@@ -391,7 +391,7 @@ def test_that_identical_runs_write_byte_identical_truth_logs(airframe, tmp_path)
         with Vehicle(airframe, wind=wind, truth_log_path=path, seed=3) as vehicle:
             vehicle.run_until(2.1)
             vehicle.command_arm(True)
-            vehicle.command_takeoff(vehicle.home_alt_m + 2.0)
+            vehicle.command_takeoff(vehicle.origin.alt_m + 2.0)
             vehicle.step(4.0)
             for _ in range(25):
                 vehicle.set_position_target_local_ned((0.5, 0.0, -1.0))

@@ -225,7 +225,7 @@ def _offboard_vehicle() -> Vehicle:
     vehicle = Vehicle(load_airframe("sih-quadx"), control_rate_hz=500.0)
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
-    assert vehicle.command_takeoff(vehicle.home_alt_m + 3.0).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + 3.0).accepted
     while vehicle.status.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.02)
         assert vehicle.t_s < 30.0, "takeoff did not finish"
