@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
+from sitl_plant.params import ParamTable
+
 G_M_S2 = 9.81
 
 
@@ -55,6 +57,20 @@ class BatterySpec:
             raise ValueError("need v_charged_per_cell > v_empty_per_cell > 0")
         if not 0.0 <= self.min_soc <= 1.0:
             raise ValueError(f"min_soc must be in [0, 1], got {self.min_soc}")
+
+
+def battery_spec_from_params(p: ParamTable) -> BatterySpec:
+    """The battery of the ``BAT*`` / ``SIM_BAT*`` parameters."""
+    return BatterySpec(
+        cells=p.get_int("BAT1_N_CELLS"),
+        capacity_mah=p.get_float("BAT1_CAPACITY"),
+        v_charged_per_cell=p.get_float("BAT1_V_CHARGED"),
+        v_empty_per_cell=p.get_float("BAT1_V_EMPTY"),
+        min_soc=p.get_float("SIM_BAT_MIN_PCT") / 100.0,
+        low_threshold=p.get_float("BAT_LOW_THR"),
+        critical_threshold=p.get_float("BAT_CRIT_THR"),
+        emergency_threshold=p.get_float("BAT_EMERGEN_THR"),
+    )
 
 
 @dataclass(frozen=True)

@@ -28,30 +28,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from sitl_plant.airframe import Airframe
-from sitl_plant.battery import Battery, BatterySpec, BatteryState
+from sitl_plant.battery import Battery, BatteryState, battery_spec_from_params
 from sitl_plant.commander import Commander, CommanderInput, HomePosition
 from sitl_plant.ekf2.estimator import Estimator
-from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
 from sitl_plant.failures import AttitudeFailureDetector, Failures
-from sitl_plant.flight_tasks import (
-    FlightTask,
-    TakeoffHandling,
-    TakeoffState,
-    TakeoffTask,
-    TaskState,
-    TrajectorySetpoint,
-    limit_climb,
-    task_for_nav_state,
-    wants_takeoff,
-)
-from sitl_plant.floats import quat4, vec3
+from sitl_plant.flight_control import OUTER_RATE_HZ, AttitudeTarget, FlightControl
+from sitl_plant.flight_tasks import TakeoffState, TrajectorySetpoint
+from sitl_plant.floats import Vec
 from sitl_plant.geodetic import GeodeticOrigin, lat_lon_alt_from_ned, ned_from_lat_lon_alt
-from sitl_plant.manual_tasks import ManualAltitudeTask, StabilizedControl, manual_task
 from sitl_plant.modes import (
-    PILOT_MODES,
     CommandOutcome,
     LandedState,
     MavResult,
@@ -60,12 +48,10 @@ from sitl_plant.modes import (
     Severity,
     px4_mode_string,
 )
+from sitl_plant.navigation import Navigation, NavigationState
 from sitl_plant.navigator import Navigator, VehicleSide
 from sitl_plant.offboard_setpoints import (
-    OFF,
     Floats,
-    InnerCommand,
-    OffboardControl,
     OffboardSetpoint,
     SetpointKind,
     actuator_setpoint,
@@ -73,37 +59,19 @@ from sitl_plant.offboard_setpoints import (
     position_setpoint,
 )
 from sitl_plant.params import (
+    ParamTable,
     ParamValue,
     cascade_param_names,
-    px4_params_from_table,
     vehicle_params,
 )
 from sitl_plant.physics import Plant, PlantState
 from sitl_plant.pilot import Sticks
-from sitl_plant.px4.inner_loop import InnerLoop
-from sitl_plant.px4.position import PositionController
-from sitl_plant.quat import Quat, quat_from_euler_zyx, quat_to_euler_zyx
-from sitl_plant.sensors import Sensors, SensorSpec
+from sitl_plant.quat import quat_to_euler_zyx
+from sitl_plant.sensors import Sensors
 from sitl_plant.truth_log import TruthLogWriter
 from sitl_plant.wind import WindModel
 
-Vec = NDArray[np.float64]
-V3 = tuple[float, float, float]
-
-OUTER_RATE_HZ = 50.0  # commander, flight tasks and position controller
-
-
-@dataclass(frozen=True)
-class AttitudeTarget:
-    """What the attitude / rate loop is tracking (ATTITUDE_TARGET).
-
-    ``q_wxyz`` FRD -> NED (the current attitude when only rates are controlled),
-    ``body_rates_frd_rad_s`` (3,) the rate setpoint, ``thrust_norm`` collective 0..1.
-    """
-
-    q_wxyz: Vec
-    body_rates_frd_rad_s: Vec
-    thrust_norm: float
+__all__ = ["AttitudeTarget", "NavigationState", "Vehicle", "VehicleStatus"]
 
 
 @dataclass(frozen=True)
@@ -127,14 +95,18 @@ class VehicleStatus:
     battery: BatteryState
 
 
-_ZERO3: V3 = (0.0, 0.0, 0.0)
-
-
-# The rigid-body state as the autopilot knows it, float tuples (NED / FRD): the true
-# state, or with sensor noise the estimate (``sitl_plant.ekf2``) that the loops and
-# the telemetry use, as PX4 uses EKF2's. One type for both: the loops take either.
-NavigationState = EstimatedState
-_Kinematics = NavigationState  # the control tick's state (true or estimated)
+def physics_steps_per_tick(physics_rate_hz: float, control_rate_hz: float) -> int:
+    """Physics steps per control tick; ValueError unless the control rate is >= 250 Hz
+    and the physics rate a whole multiple of it."""
+    if not control_rate_hz >= 250.0:
+        raise ValueError(f"control_rate_hz {control_rate_hz!r}: must be >= 250 Hz")
+    ratio = physics_rate_hz / control_rate_hz
+    if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+        raise ValueError(
+            f"physics_rate_hz {physics_rate_hz!r} must be a whole multiple of "
+            f"control_rate_hz {control_rate_hz!r}"
+        )
+    return round(ratio)
 
 
 class Vehicle:
@@ -152,6 +124,11 @@ class Vehicle:
     AUTO.LOITER. ``accept_actuator_setpoints``: take SET_ACTUATOR_CONTROL_TARGET (torque
     setpoints), which PX4 has no handler for since v1.14; off, as on PX4, they are
     ignored.
+
+    The parts, each a module of its own: ``plant`` (physics), ``navigation`` (what the
+    autopilot knows: truth, or sensors and estimate), ``commander`` (modes, arming,
+    failsafes), ``navigator`` (missions, fence), ``control`` (the outer and inner loops),
+    ``battery``, ``failures``, ``params``.
     """
 
     def __init__(
@@ -171,89 +148,84 @@ class Vehicle:
         sensor_noise: bool | None = None,
         accept_actuator_setpoints: bool = False,
     ) -> None:
-        if not control_rate_hz >= 250.0:
-            raise ValueError(f"control_rate_hz {control_rate_hz!r}: must be >= 250 Hz")
-        ratio = physics_rate_hz / control_rate_hz
-        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(
-                f"physics_rate_hz {physics_rate_hz!r} must be a whole multiple of "
-                f"control_rate_hz {control_rate_hz!r}"
-            )
+        self._physics_per_tick = physics_steps_per_tick(physics_rate_hz, control_rate_hz)
         self.airframe = airframe
         self.accept_actuator_setpoints = bool(accept_actuator_setpoints)
         self.seed = int(seed)
         self.origin = GeodeticOrigin(float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
-        overrides = dict(params or {})
-        if sensor_noise is not None:
-            overrides["SIM_SENS_NOISE"] = int(bool(sensor_noise))
-        self.params = vehicle_params(
-            airframe, overrides, home=(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m)
-        )
+        self.params = self._load_params(params, sensor_noise)
         self.plant = Plant(airframe, wind, physics_rate_hz=physics_rate_hz)
+        self._set_clock(control_rate_hz)
+        self._build_autopilot()
+        self._open_truth_log(truth_log_path, truth_log_period_s, physics_rate_hz)
+
+    def _load_params(
+        self, overrides: Mapping[str, ParamValue] | None, sensor_noise: bool | None
+    ) -> ParamTable:
+        """The parameter table: PX4's defaults, the airframe's, then ``overrides``."""
+        values = dict(overrides or {})
+        if sensor_noise is not None:
+            values["SIM_SENS_NOISE"] = int(bool(sensor_noise))
+        o = self.origin
+        return vehicle_params(self.airframe, values, home=(o.lat_deg, o.lon_deg, o.alt_m))
+
+    def _set_clock(self, control_rate_hz: float) -> None:
+        """The control tick and the outer loop's share of it."""
         self.control_rate_hz = float(control_rate_hz)
         self.control_period_s = 1.0 / self.control_rate_hz
-        self._physics_per_tick = round(ratio)
         self._outer_every = max(1, round(self.control_rate_hz / OUTER_RATE_HZ))
         self.outer_period_s = self._outer_every * self.control_period_s
-
-        px4 = px4_params_from_table(self.params)
-        self.inner = InnerLoop(airframe, px4, rate_hz=self.control_rate_hz)
-        self.position_controller = PositionController(px4)
-        self.commander = Commander(self.params, origin_alt_m=self.origin.alt_m)
-        self.takeoff = TakeoffHandling(self.params)
-        self.navigator = self._make_navigator()
-        self.battery = Battery(self._battery_spec(), vehicle_mass_kg=airframe.mass_kg)
-        self.params.subscribe(self._on_param_changed)
-
         self._tick = 0
         self._pending_physics = 0.0  # fraction of a physics step carried between calls
         self._physics_to_tick = 0  # physics steps left before the next control tick
         self._rotor: list[float] = []
-        self._task: FlightTask | None = None
-        self._stabilized: StabilizedControl | None = None  # STABILIZED, MANUAL, ACRO
-        self._task_epoch = -1
-        self._offboard = OffboardControl()
-        self._command = OFF
-        self._thrust_norm = 0.0
-        self._climb_rate_controlled = True
-        self._in_descend = False
-        self._was_motors_enabled = False
-        self._zero_outputs = (0.0,) * len(airframe.rotors)
-        self._motor_outputs = self._zero_outputs
-        self._trajectory: TrajectorySetpoint | None = None
-        # (q_wxyz, body rates, thrust) of ATTITUDE_TARGET; the dataclass is built on demand
-        self._target_floats: tuple[Quat, V3, float] = ((1.0, 0.0, 0.0, 0.0), _ZERO3, 0.0)
-        self._attitude_target: AttitudeTarget | None = None
+
+    def _build_autopilot(self) -> None:
+        """Commander, navigator, battery, failures, the state source and the loops."""
+        p = self.params
+        self.commander = Commander(p, origin_alt_m=self.origin.alt_m)
+        self.navigator = self._make_navigator()
+        self.battery = Battery(battery_spec_from_params(p), vehicle_mass_kg=self.airframe.mass_kg)
+        p.subscribe(self._on_param_changed)
         self.last_setpoint_t_s: float | None = None
-
-        self.sensor_noise = self.params.get_int("SIM_SENS_NOISE") == 1
-        self.sensors: Sensors | None = None
-        self.estimator: Estimator | None = None
-        self._nav: NavigationState | None = None  # the estimate of the last control tick
-        if self.sensor_noise:
-            self._start_sensing()
-        self.failures = Failures(self.params, len(airframe.rotors), self.sensor_noise)
-        self._failure_detector = AttitudeFailureDetector(self.params)
+        self.sensor_noise = p.get_int("SIM_SENS_NOISE") == 1
+        n_rotors = len(self.airframe.rotors)
+        self.failures = Failures(p, n_rotors, self.sensor_noise)
+        self._failure_detector = AttitudeFailureDetector(p)
         self._critical = False
-
-        self._log: TruthLogWriter | None = None
-        self._log_every = max(1, round(truth_log_period_s * physics_rate_hz))
-        self._log_countdown = self._log_every
-        if truth_log_path is not None:
-            self._log = TruthLogWriter(
-                truth_log_path, len(airframe.rotors), estimate=self.sensor_noise
-            )
-            self._write_log_row()
-
-    def _start_sensing(self) -> None:
-        """PX4 SIH's sensors and the estimator the loops then fly on (``SIM_SENS_NOISE``)."""
-        self.sensors = Sensors(SensorSpec(), self.seed, self.origin)
-        self.estimator = Estimator(
-            EstimatorSpec(), self.control_period_s, home_alt_m=self.origin.alt_m,
-            mag_field_ned_gauss=self.sensors.spec.mag_field_ned_gauss,
-            earth_rate_ned_rad_s=self.sensors.earth_rate_ned_rad_s,
+        self.navigation = Navigation(
+            self.plant, self.failures, sensor_noise=self.sensor_noise, origin=self.origin,
+            seed=self.seed, control_period_s=self.control_period_s,
         )  # fmt: skip
-        self._nav = self.estimator.state
+        self.control = FlightControl(
+            self.airframe, p, self.commander, self.navigator, self.failures,
+            control_rate_hz=self.control_rate_hz, outer_period_s=self.outer_period_s,
+        )  # fmt: skip
+
+    def _make_navigator(self) -> Navigator:
+        """The navigator (``sitl_plant.navigator``), wired to the commander."""
+        c = self.commander
+        side = VehicleSide(
+            to_ned=self.ned_from_lat_lon_alt, home_ned_m=lambda: c.home.pos_ned_m,
+            home_alt_m=lambda: c.home.alt_m if c.home.valid else self.origin.alt_m,
+            landed=lambda: c.landed, armed=lambda: c.armed, switch_mode=c.navigator_switch,
+            announce=c.announce,
+        )  # fmt: skip
+        navigator = Navigator(self.params, side)
+        c.mission_available = navigator.has_mission
+        c.inside_fence = navigator.inside_fence
+        return navigator
+
+    def _open_truth_log(
+        self, path: str | Path | None, period_s: float, physics_rate_hz: float
+    ) -> None:
+        """The truth log (none without ``path``), a row every ``period_s`` of physics."""
+        self._log: TruthLogWriter | None = None
+        self._log_every = max(1, round(period_s * physics_rate_hz))
+        self._log_countdown = self._log_every
+        if path is not None:
+            self._log = TruthLogWriter(path, len(self.airframe.rotors), estimate=self.sensor_noise)
+            self._write_log_row()
 
     # -- time -------------------------------------------------------------------------
 
@@ -289,6 +261,16 @@ class Vehicle:
     # -- observations -----------------------------------------------------------------
 
     @property
+    def sensors(self) -> Sensors | None:
+        """PX4 SIH's sensors (None without sensor noise)."""
+        return self.navigation.sensors
+
+    @property
+    def estimator(self) -> Estimator | None:
+        """The EKF2-like estimator (None without sensor noise)."""
+        return self.navigation.estimator
+
+    @property
     def plant_state(self) -> PlantState:
         """True state (NED/FRD)."""
         return self.plant.state
@@ -298,39 +280,32 @@ class Vehicle:
         """The state the autopilot knows (NED / FRD float tuples): the true state now, or
         with ``sensor_noise`` the estimate of the last control tick, which the loops used
         and the telemetry sends."""
-        if self._nav is not None:
-            return self._nav
-        return self._kinematics()
+        return self.navigation.state
 
     def specific_force_frd(self) -> Vec:
         """Accelerometer reading (m/s^2, body FRD): the true specific force, or with
         ``sensor_noise`` the last IMU sample."""
-        if self.sensors is not None and self.sensors.latest_imu is not None:
-            return np.array(self.sensors.latest_imu.accel_frd_m_s2)
-        return self.plant.specific_force_frd()
+        return self.navigation.specific_force_frd()
 
     @property
     def height_above_ground_m(self) -> float:
         """Distance from the vehicle down to the ground (m; DISTANCE_SENSOR)."""
-        return self._height_above_ground(self.plant.rigid_body_state()[2])
+        return self.navigation.height_above_ground(self.plant.rigid_body_state()[2])
 
     @property
     def motor_outputs(self) -> Vec:
         """Motor commands (n,), normalised 0..1 (0 when disarmed)."""
-        return np.array(self._motor_outputs)
+        return np.array(self.control.motor_outputs)
 
     @property
     def attitude_target(self) -> AttitudeTarget:
-        if self._attitude_target is None:
-            q, rates, thrust = self._target_floats
-            self._attitude_target = AttitudeTarget(np.array(q), np.array(rates), thrust)
-        return self._attitude_target
+        return self.control.attitude_target
 
     @property
     def position_target(self) -> TrajectorySetpoint | None:
         """The trajectory setpoint the position controller tracks (POSITION_TARGET_LOCAL_NED);
         None when no position control runs (disarmed, OFFBOARD attitude/rates/actuators)."""
-        return self._trajectory
+        return self.control.trajectory
 
     @property
     def nav_state(self) -> NavState:
@@ -338,24 +313,23 @@ class Vehicle:
 
     @property
     def takeoff_state(self) -> TakeoffState:
-        return self.takeoff.state
+        return self.control.takeoff.state
 
     @property
     def offboard_setpoint_kind(self) -> SetpointKind | None:
         """The latest offboard setpoint's kind."""
-        latest = self._offboard.latest
+        latest = self.control.offboard.latest
         return None if latest is None else latest.kind
 
     @property
     def control_mode_kind(self) -> SetpointKind | None:
         """The setpoint kind the control mode follows in OFFBOARD: the latest one when
         Commander last published its status (2 Hz, or a status change; PX4)."""
-        return self._offboard.kind
+        return self.control.offboard.kind
 
     @property
     def status(self) -> VehicleStatus:
         c = self.commander
-        task_landing = self._task is not None and self._task.landing
         return VehicleStatus(
             t_s=self.t_s,
             armed=c.armed,
@@ -366,7 +340,7 @@ class Vehicle:
             custom_mode=c.custom_mode,
             base_mode=c.base_mode,
             system_status=c.system_status(self.t_s),
-            landed_state=c.landed_state(task_landing),
+            landed_state=c.landed_state(self.control.task_landing),
             failsafe=c.failsafe_active,
             prearm_ok=c.prearm_ok and c.home.valid,
             home=c.home,
@@ -437,7 +411,7 @@ class Vehicle:
     def _accept_setpoint(self, sp: OffboardSetpoint | None) -> bool:
         if sp is None:
             return False  # ignored: not an offboard signal either
-        self._offboard.receive(sp)
+        self.control.offboard.receive(sp)
         self.last_setpoint_t_s = sp.t_s
         self.commander.setpoint_received(sp.t_s)
         return True
@@ -510,85 +484,25 @@ class Vehicle:
 
     # -- internals --------------------------------------------------------------------
 
-    def _battery_spec(self) -> BatterySpec:
-        p = self.params
-        return BatterySpec(
-            cells=p.get_int("BAT1_N_CELLS"),
-            capacity_mah=p.get_float("BAT1_CAPACITY"),
-            v_charged_per_cell=p.get_float("BAT1_V_CHARGED"),
-            v_empty_per_cell=p.get_float("BAT1_V_EMPTY"),
-            min_soc=p.get_float("SIM_BAT_MIN_PCT") / 100.0,
-            low_threshold=p.get_float("BAT_LOW_THR"),
-            critical_threshold=p.get_float("BAT_CRIT_THR"),
-            emergency_threshold=p.get_float("BAT_EMERGEN_THR"),
-        )
-
     def _on_param_changed(self, name: str, value: ParamValue) -> None:
         if name == "MPC_THR_HOVER":
             # no thrust jump: the vertical integrator absorbs the change (PX4)
-            self.position_controller.update_hover_thrust(float(value))
-            self._rebuild_cascade()
+            self.control.position_controller.update_hover_thrust(float(value))
+            self.control.rebuild_cascade()
         elif name in _CASCADE_NAMES:
-            self._rebuild_cascade()
+            self.control.rebuild_cascade()
         elif name.startswith(("BAT", "SIM_BAT")):
-            spec = self._battery_spec()
+            spec = battery_spec_from_params(self.params)
             self.battery.spec = spec
             self.battery.min_soc = spec.min_soc
 
-    def _rebuild_cascade(self) -> None:
-        """New gains for the cascade; the integrators carry over so that a change in
-        flight does not bump the vehicle."""
-        px4 = px4_params_from_table(self.params)
-        old_inner, old_pos = self.inner, self.position_controller
-        self.inner = InnerLoop(self.airframe, px4, rate_hz=self.control_rate_hz)
-        self.position_controller = PositionController(px4)
-        self.inner.rate.set_integral(old_inner.rate.integral)
-        self.position_controller.set_velocity_integral(old_pos.velocity_integral)
-
-    def _height_above_ground(self, z: float) -> float:
-        ground = self.plant.ground_down_m
-        return math.inf if ground is None else max(ground - z, 0.0)
-
-    def _kinematics(self) -> _Kinematics:
-        y = self.plant.rigid_body_state()
-        return _Kinematics(y[0:3], y[3:6], y[6:10], y[10:13])  # type: ignore[arg-type]
-
-    def _distance_to_ground(self, nav_down_m: float) -> float:
-        """Height over the ground as the autopilot knows it: from ``nav_down_m`` on the
-        true state; with sensor noise the distance sensor's (SIH's is noise-free: the
-        true height)."""
-        if self._nav is not None:
-            return self._height_above_ground(self.plant.rigid_body_state()[2])
-        return self._height_above_ground(nav_down_m)
-
-    def _accelerometer(self) -> tuple[float, float, float]:
-        if self.sensors is not None and self.sensors.latest_imu is not None:
-            return self.sensors.latest_imu.accel_frd_m_s2
-        return self.plant.specific_force_frd_floats()
-
-    def _navigate(self, truth: _Kinematics) -> _Kinematics:
-        """Sample the sensors on this control tick and update the estimate."""
-        sensors, estimator = self.sensors, self.estimator
-        assert sensors is not None and estimator is not None
-        t = self.t_s
-        imu = sensors.imu(
-            t, self.plant.specific_force_frd_floats(), truth.rates_frd_rad_s, truth.q_wxyz
-        )
-        slow = sensors.sample_slow(t, truth.pos_ned_m, truth.vel_ned_m_s, truth.q_wxyz)
-        gps, baro, mag = self.failures.slow(*slow)
-        sample = self.failures.imu(imu)
-        if sample is not None:  # no IMU: the estimate stops where it was
-            estimator.update(sample, gps, baro, mag)
-        nav = self._nav = estimator.state
-        return nav
-
-    def _commander_input(self, state: _Kinematics | None = None) -> CommanderInput:
+    def _commander_input(self, state: NavigationState | None = None) -> CommanderInput:
         s = self.navigation_state if state is None else state
         _, x, y, _ = s.q_wxyz
         cos_tilt = min(max(1.0 - 2.0 * (x * x + y * y), -1.0), 1.0)
         pos = s.pos_ned_m
-        fx, fy, fz = self._accelerometer()
-        task_landing = self._task is not None and self._task.landing
+        fx, fy, fz = self.navigation.accelerometer()
+        loops = self.control
         return CommanderInput(
             t_s=self.t_s,
             pos_ned_m=pos,
@@ -596,68 +510,34 @@ class Vehicle:
             tilt_rad=math.acos(cos_tilt),
             rates_xy_rad_s=math.hypot(s.rates_frd_rad_s[0], s.rates_frd_rad_s[1]),
             specific_force_m_s2=math.sqrt(fx * fx + fy * fy + fz * fz),
-            height_above_ground_m=self._distance_to_ground(pos[2]),
-            thrust_norm=self._thrust_norm,
-            climb_rate_controlled=self._climb_rate_controlled,
-            in_descend=self._in_descend,
-            task_landing=task_landing,
+            height_above_ground_m=self.navigation.distance_to_ground(pos[2]),
+            thrust_norm=loops.thrust_norm,
+            climb_rate_controlled=loops.climb_rate_controlled,
+            in_descend=loops.in_descend,
+            task_landing=loops.task_landing,
             battery_remaining=self.battery.remaining,
             lat_lon_alt=lat_lon_alt_from_ned(self.origin, *pos),
             position_valid=self.failures.position_valid(self.t_s),
         )
 
-    def _task_state(self, s: _Kinematics) -> TaskState:
-        _, _, yaw = quat_to_euler_zyx(s.q_wxyz)
-        return TaskState(
-            t_s=self.t_s,
-            pos_ned_m=s.pos_ned_m,
-            vel_ned_m_s=s.vel_ned_m_s,
-            yaw_rad=yaw,
-            height_above_ground_m=self._distance_to_ground(s.pos_ned_m[2]),
-        )
-
-    def _make_navigator(self) -> Navigator:
-        """The navigator (``sitl_plant.navigator``), wired to the commander."""
-        c = self.commander
-        side = VehicleSide(
-            to_ned=self.ned_from_lat_lon_alt, home_ned_m=lambda: c.home.pos_ned_m,
-            home_alt_m=lambda: c.home.alt_m if c.home.valid else self.origin.alt_m,
-            landed=lambda: c.landed, armed=lambda: c.armed, switch_mode=c.navigator_switch,
-            announce=c.announce,
-        )  # fmt: skip
-        navigator = Navigator(self.params, side)
-        c.mission_available = navigator.has_mission
-        c.inside_fence = navigator.inside_fence
-        return navigator
-
-    def _start_task(self, ts: TaskState) -> None:
-        c = self.commander
-        task = self.navigator.task_for(c.nav_state, ts)
-        if task is None:
-            task = manual_task(c.nav_state, ts, self.params, c.pilot.sticks)
-        self._stabilized = None
-        if c.nav_state in PILOT_MODES and task is None:
-            self._stabilized = StabilizedControl(self.params, c.nav_state)
-        elif task is None:
-            task = task_for_nav_state(
-                c.nav_state, ts, self.params, self._task, c.takeoff_target_ned_z_m,
-                c.home.pos_ned_m,
-            )  # fmt: skip
-        self._task = task
-        self._task_epoch = c.mode_epoch
-
     def _control_update(self) -> list[float]:
         """One control tick: outer loop when due, inner loop; the rotor command to hold."""
-        state = self._kinematics()
-        if self.estimator is not None:
-            state = self._navigate(state)
+        state = self.navigation.update(self.t_s)
         if self._tick % self._outer_every == 0:
             self._outer_update(state)
-        rotor = self._inner_update(state)
+        rotor = self.control.inner_step(state)
         self._tick += 1
         return rotor
 
-    def _detect_failure(self, state: _Kinematics) -> None:
+    def _outer_update(self, state: NavigationState) -> None:
+        """The commander and the failure detector on ``state``, then the loops' outer
+        step, then the battery drawn by the motors' last outputs."""
+        self.commander.update(self._commander_input(state))
+        self._detect_failure(state)
+        self.control.outer_step(state, self.navigation.task_state(self.t_s, state))
+        self._step_battery()
+
+    def _detect_failure(self, state: NavigationState) -> None:
         """PX4's failure detector on the attitude the autopilot knows; the commander
         hears each critical failure once."""
         roll, pitch, _ = quat_to_euler_zyx(state.q_wxyz)
@@ -665,152 +545,6 @@ class Vehicle:
         if critical and not self._critical:
             self.commander.critical_failure(self.t_s)
         self._critical = critical
-
-    def _outer_update(self, state: _Kinematics) -> None:
-        c = self.commander
-        c.update(self._commander_input(state))
-        self._detect_failure(state)
-        self._offboard.refresh(self.t_s, (c.nav_state, c.armed))
-        ts = self._task_state(state)
-        if c.mode_epoch != self._task_epoch:
-            self._start_task(ts)
-        motors = c.motors_enabled
-        if motors and not self._was_motors_enabled:
-            self.position_controller.reset()
-            self.inner.reset()
-        self._was_motors_enabled = motors
-
-        trajectory: TrajectorySetpoint | None = None
-        if c.nav_state is NavState.OFFBOARD:
-            trajectory = self._offboard.trajectory
-        elif self._task is not None:
-            trajectory = self._task.update(ts)
-            if isinstance(self._task, TakeoffTask) and self._task.done:
-                c.takeoff_complete()
-
-        if trajectory is None:
-            self.takeoff.update(self.t_s, motors, c.landed, False)
-        else:
-            want = wants_takeoff(trajectory, state.pos_ned_m)
-            if isinstance(self._task, ManualAltitudeTask):
-                want = self._task.want_takeoff  # the throttle stick's (PX4)
-            self.takeoff.update(self.t_s, motors, c.landed, want)
-
-        if not motors:
-            self._set_idle(state, position_controlled=True)
-            self._command = OFF
-            self._trajectory = trajectory
-        elif self._stabilized is not None:
-            self._trajectory = None
-            cmd = self._stabilized.command(
-                c.pilot.sticks(self.t_s), state.q_wxyz, self.outer_period_s
-            )
-            self._command, self._thrust_norm = cmd, cmd.thrust_norm
-            self._climb_rate_controlled = self._in_descend = False
-        elif c.nav_state is NavState.OFFBOARD and trajectory is None:
-            self._trajectory = None
-            self._climb_rate_controlled = False
-            self._in_descend = False
-            self._command = InnerCommand("offboard")  # resolved every tick in _inner_update
-        elif trajectory is None:
-            self._set_idle(state, position_controlled=True)
-        else:
-            self._position_control(state, ts, trajectory)
-
-        self._step_battery()
-
-    def _set_idle(self, state: _Kinematics, position_controlled: bool) -> None:
-        """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
-        _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
-        self.position_controller.reset()
-        self._command = InnerCommand("attitude", q_wxyz=quat4(quat_from_euler_zyx(0.0, 0.0, yaw)))
-        self._thrust_norm = 0.0
-        self._climb_rate_controlled = position_controlled
-        self._in_descend = False
-
-    def _position_control(self, state: _Kinematics, ts: TaskState, sp: TrajectorySetpoint) -> None:
-        self._trajectory = sp
-        vz_sp = float(sp.vel_ned_m_s[2])
-        self._in_descend = math.isfinite(vz_sp) and vz_sp > 0.1
-        self._climb_rate_controlled = True
-        tk = self.takeoff
-        ground_contact = self.commander.land_detector.ground_contact.state
-        if tk.not_taken_off or (tk.state is TakeoffState.FLIGHT and ground_contact):
-            in_descend = self._in_descend
-            self._set_idle(state, position_controlled=True)
-            self._in_descend = in_descend
-            return
-        desired_up = sp.speed_up_max_m_s
-        if not math.isfinite(desired_up):
-            desired_up = self.params.get_float("MPC_Z_VEL_MAX_UP")
-        rampup = tk.state is TakeoffState.RAMPUP
-        pos, vel, acc = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
-        if rampup or math.isfinite(sp.speed_up_max_m_s):
-            pos, vel, acc = limit_climb(
-                sp, state.pos_ned_m, tk.speed_up_limit(desired_up),
-                self.params.get_float("MPC_Z_P"), rampup,
-            )  # fmt: skip
-        try:
-            q_sp, thrust, _ = self.position_controller.update_floats(
-                vec3(pos), vec3(vel), vec3(acc), sp.yaw_rad, state.pos_ned_m,
-                state.vel_ned_m_s, self.outer_period_s, yaw_rad=ts.yaw_rad,
-            )  # fmt: skip
-        except ValueError:
-            self._set_idle(state, position_controlled=True)  # invalid setpoint: PX4 idles too
-            return
-        yaw_rate = sp.yaw_rate_rad_s if math.isfinite(sp.yaw_rate_rad_s) else 0.0
-        self._command = InnerCommand(
-            "attitude", q_wxyz=q_sp, thrust_norm=thrust, yaw_rate_ff_rad_s=yaw_rate
-        )
-        self._thrust_norm = thrust
-
-    def _inner_update(self, state: _Kinematics) -> list[float]:
-        cmd = self._command
-        self._attitude_target = None
-        if cmd.kind == "off":
-            self._motor_outputs = self._zero_outputs
-            self._target_floats = (state.q_wxyz, _ZERO3, 0.0)
-            return list(self._zero_outputs)
-        if cmd.kind == "offboard":
-            cmd = self._offboard_command(state)
-        detector = self.commander.land_detector
-        landed = detector.landed.state or detector.maybe_landed.state
-        dt = self.control_period_s
-        inner = self.inner
-        if cmd.kind == "attitude":
-            assert cmd.q_wxyz is not None
-            rotor = inner.step_attitude_floats(
-                cmd.q_wxyz, cmd.thrust_norm, cmd.yaw_rate_ff_rad_s, state.q_wxyz,
-                state.rates_frd_rad_s, dt, landed,
-            )  # fmt: skip
-            self._target_floats = (cmd.q_wxyz, inner.last_rates_sp_floats, cmd.thrust_norm)
-        elif cmd.kind == "rates":
-            assert cmd.rates_frd_rad_s is not None
-            rotor = inner.step_rates_floats(
-                cmd.rates_frd_rad_s, cmd.thrust_norm, state.rates_frd_rad_s, dt, landed
-            )
-            self._target_floats = (state.q_wxyz, inner.last_rates_sp_floats, cmd.thrust_norm)
-        else:
-            assert cmd.torque_norm is not None
-            rotor = inner.step_torque_floats(
-                cmd.torque_norm, cmd.thrust_norm, state.rates_frd_rad_s, dt
-            )
-            self._target_floats = (state.q_wxyz, _ZERO3, cmd.thrust_norm)
-        self._motor_outputs = inner.last_motor_commands_floats
-        if self.failures.motor_stop_mask:  # a stopped motor: PX4's allocator does not know
-            rotor = [0.0 if self.failures.stopped(i) else r for i, r in enumerate(rotor)]
-            outputs = self._motor_outputs
-            self._motor_outputs = tuple(
-                0.0 if self.failures.stopped(i) else u for i, u in enumerate(outputs)
-            )
-        return rotor
-
-    def _offboard_command(self, state: _Kinematics) -> InnerCommand:
-        command = self._offboard.command()
-        if command is None:  # nothing for the control mode's loop yet: hold the attitude
-            return InnerCommand("attitude", q_wxyz=state.q_wxyz, thrust_norm=self._thrust_norm)
-        self._thrust_norm = command.thrust_norm
-        return command
 
     def _advance_physics(self, rotor: list[float], steps: int) -> None:
         remaining = steps
@@ -830,15 +564,14 @@ class Vehicle:
 
     def _step_battery(self) -> None:
         total = 0.0  # summed in order, as numpy's sum of a few values does
-        for u in self._motor_outputs:
+        for u in self.control.motor_outputs:
             total += u
         self.battery.step(total * self.airframe.max_rotor_thrust_n, self.outer_period_s)
 
     def _write_log_row(self) -> None:
         assert self._log is not None
-        s = self._kinematics()
+        s = self.navigation.truth()
         c = self.commander
-        task_landing = self._task is not None and self._task.landing
         self._log.write(
             t_s=self.t_s,
             pos_ned_m=s.pos_ned_m,
@@ -851,8 +584,8 @@ class Vehicle:
             nav_state=int(c.nav_state),
             custom_main=c.custom_main,
             custom_sub=c.custom_sub,
-            landed_state=int(c.landed_state(task_landing)),
-            estimate=self._nav,
+            landed_state=int(c.landed_state(self.control.task_landing)),
+            estimate=self.navigation.estimate,
         )
 
 

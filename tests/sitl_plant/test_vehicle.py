@@ -338,11 +338,11 @@ def test_that_return_to_launch_flies_home_and_lands(hovering):
 def test_that_setting_a_gain_in_flight_updates_the_controller_without_a_bump(hovering):
     z0 = hovering.plant_state.pos_ned_m[2]
     assert hovering.params.set("MC_ROLL_P", 6.0) == (True, 6.0)
-    assert hovering.inner.params.mc_roll_p == 6.0
+    assert hovering.control.inner.params.mc_roll_p == 6.0
     assert hovering.params.set("MPC_THR_HOVER", 0.45)[0]
     hovering.step(2.0)
     assert abs(hovering.plant_state.pos_ned_m[2] - z0) < 0.15
-    assert hovering.position_controller.hover_thrust == pytest.approx(0.45, abs=1e-6)
+    assert hovering.control.position_controller.hover_thrust == pytest.approx(0.45, abs=1e-6)
 
 
 def test_that_lat_lon_alt_is_a_flat_earth_projection_around_home(airframe):
