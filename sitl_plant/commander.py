@@ -36,7 +36,8 @@ What it mirrors (PX4 v1.18, checked against the SIH capture in
   Hold of ``COM_FAIL_ACT_T``), unless ``COM_RCL_EXCEPT`` excepts the mode.
 
 The modes and the enums shared with the wire are ``sitl_plant.modes``; the failsafe
-actions ``sitl_plant.failsafes``; the land detector is ``sitl_plant.land_detector``.
+actions ``sitl_plant.failsafes``; the arming checks and the geofence's limits
+``sitl_plant.arming_checks``; the land detector is ``sitl_plant.land_detector``.
 
 Statustexts end in a tab, as PX4's event-backed messages do on the wire (the reference
 capture has "Failsafe activated\\t"); ``CommandOutcome.text`` has no tab.
@@ -48,6 +49,12 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from sitl_plant.arming_checks import (
+    PREARM_READY_S,
+    arm_denial,
+    geofence_breach_text,
+    pilot_available,
+)
 from sitl_plant.failsafes import (
     GF_ACTIONS,
     OBL_ACTIONS,
@@ -60,7 +67,6 @@ from sitl_plant.failsafes import (
 )
 from sitl_plant.land_detector import Hysteresis, LandDetector, LandDetectorInput
 from sitl_plant.modes import (
-    CLIMB_RATE_PILOT_MODES,
     NAV_MODES,
     PILOT_MODES,
     CommandOutcome,
@@ -84,10 +90,6 @@ _POSITION_MODES = frozenset(
      NavState.AUTO_TAKEOFF, NavState.POSCTL, NavState.ORBIT}
 )  # fmt: skip
 BOOT_UNINIT_S = 1.0  # system_status is UNINIT before this (s after boot)
-PREARM_READY_S = 2.0  # home / position valid, arming possible (PX4 measured 2.04 s)
-ARM_TILT_MAX_DEG = 30.0  # arming refused above this tilt
-ARM_HEIGHT_MAX_M = 0.3  # arming refused this far above the ground ...
-ARM_SPEED_MAX_M_S = 0.5  # ... or moving faster than this
 
 
 @dataclass(frozen=True)
@@ -368,20 +370,10 @@ class Commander:
         return self.home.valid and self._geofence_breach_text(inp) is not None
 
     def _geofence_breach_text(self, inp: CommanderInput) -> str | None:
-        hor_max = self.params.get_float("GF_MAX_HOR_DIST")
-        ver_max = self.params.get_float("GF_MAX_VER_DIST")
-        hx, hy, hz = self.home.pos_ned_m
-        x, y, z = inp.pos_ned_m
-        hor = math.hypot(x - hx, y - hy)
-        ver = hz - z
-        if hor_max > 0.0 and hor > hor_max:
-            return f"Geofence exceeded max horizontal distance by {hor - hor_max:.1f} m"
-        if ver_max > 0.0 and ver > ver_max:
-            return f"Geofence exceeded max vertical distance by {ver - ver_max:.1f} m"
         lat, lon, _ = inp.lat_lon_alt
-        if not self.inside_fence(lat, lon):
-            return "Geofence: approaching or outside geofence"
-        return None
+        return geofence_breach_text(
+            self.params, self.home.pos_ned_m, inp.pos_ned_m, (lat, lon), self.inside_fence
+        )
 
     def _update_failsafe_progress(self, t: float) -> None:
         fs = self.failsafe
@@ -443,35 +435,11 @@ class Commander:
         self.home = HomePosition(True, tuple(float(v) for v in inp.pos_ned_m), lat, lon, alt)  # type: ignore[arg-type]
 
     def _arm_denial(self, inp: CommanderInput) -> ArmDenial | None:
-        if inp.t_s < PREARM_READY_S:
-            return ArmDenial.NOT_READY
-        speed = math.sqrt(sum(v * v for v in inp.vel_ned_m_s))
-        if inp.height_above_ground_m > ARM_HEIGHT_MAX_M or speed > ARM_SPEED_MAX_M_S:
-            return ArmDenial.NOT_LANDED
-        if inp.tilt_rad > math.radians(ARM_TILT_MAX_DEG):
-            return ArmDenial.TILTED
-        if inp.battery_remaining <= self.params.get_float("BAT_CRIT_THR"):
-            return ArmDenial.BATTERY
-        if self.geofence_breached(inp):
-            return ArmDenial.GEOFENCE
-        if self.user_intended is NavState.OFFBOARD and not self.offboard_signal_ok(inp.t_s):
-            return ArmDenial.MODE
-        return self._pilot_arm_denial(inp.t_s)
-
-    def _pilot_arm_denial(self, t: float) -> ArmDenial | None:
-        """PX4's checks of a stick mode: a pilot, and the throttle centred or below
-        (climb-rate modes) or low (thrust modes)."""
-        mode = self.user_intended
-        if mode not in PILOT_MODES:
-            return None
-        if not self._pilot_available(t):
-            return ArmDenial.NO_PILOT
-        if mode in CLIMB_RATE_PILOT_MODES:
-            return ArmDenial.THROTTLE_CENTER if self.pilot.throttle_above_center(t) else None
-        return ArmDenial.THROTTLE_HIGH if self.pilot.throttle_not_low(t) else None
-
-    def _pilot_available(self, t: float) -> bool:
-        return self.params.get_int("COM_RC_IN_MODE") != 4 and self.pilot.signal_ok(t)
+        return arm_denial(
+            inp, self.params, self.pilot, mode=self.user_intended,
+            offboard_ok=self.offboard_signal_ok(inp.t_s),
+            geofence_breached=self.geofence_breached(inp),
+        )  # fmt: skip
 
     def arm(self, inp: CommanderInput, force: bool = False) -> CommandOutcome:
         """MAV_CMD_COMPONENT_ARM_DISARM param1 = 1 (``force``: param2 = 21196)."""
@@ -480,8 +448,7 @@ class Commander:
         if not force:
             denial = self._arm_denial(inp)
             if denial is not None:
-                self.announce(Severity.CRITICAL, denial.value)
-                return CommandOutcome(MavResult.TEMPORARILY_REJECTED, denial.value)
+                return self._reject(denial.value)
         self.armed = True
         self.terminated = False
         self.have_taken_off_since_arming = False
@@ -501,9 +468,7 @@ class Commander:
             return CommandOutcome(MavResult.ACCEPTED)
         det = self.land_detector.state
         if not force and not (det.landed or det.maybe_landed):
-            text = "Disarming denied: not landed"
-            self.announce(Severity.CRITICAL, text)
-            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+            return self._reject("Disarming denied: not landed")
         self._disarm("external command")
         return CommandOutcome(MavResult.ACCEPTED)
 
@@ -527,7 +492,7 @@ class Commander:
 
     def _mode_available(self, nav: NavState, inp: CommanderInput) -> bool:
         if nav in PILOT_MODES:
-            return self._pilot_available(inp.t_s)
+            return pilot_available(self.params, self.pilot, inp.t_s)
         if nav is NavState.AUTO_MISSION:
             return self.mission_available()
         if nav is NavState.OFFBOARD:
@@ -536,22 +501,27 @@ class Commander:
 
     def _request_mode(self, nav: NavState, inp: CommanderInput) -> CommandOutcome:
         if not self._mode_available(nav, inp):
-            text = f"Switching to {mode_name(nav)} is currently not available"
-            self.announce(Severity.CRITICAL, text)
-            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+            return self._reject(f"Switching to {mode_name(nav)} is currently not available")
+        return self._take_over(nav)
+
+    def _take_over(self, nav: NavState, force_new_task: bool = False) -> CommandOutcome:
+        """The user's mode ``nav``: a failsafe (unless terminated) yields to it."""
         self.user_intended = nav
         if self.failsafe is not None and not self.terminated:
-            self.failsafe = None  # the user takes over
-        self._resolve_nav_state()
+            self.failsafe = None
+        self._resolve_nav_state(force_new_task)
         return CommandOutcome(MavResult.ACCEPTED)
+
+    def _reject(self, text: str) -> CommandOutcome:
+        """TEMPORARILY_REJECTED with a CRITICAL statustext, as PX4 refuses."""
+        self.announce(Severity.CRITICAL, text)
+        return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
 
     def takeoff(self, inp: CommanderInput, altitude_amsl_m: float) -> CommandOutcome:
         """MAV_CMD_NAV_TAKEOFF: climb to ``altitude_amsl_m`` (m AMSL; NaN: home +
         MIS_TAKEOFF_ALT) over the current position, then hold (AUTO.LOITER)."""
         if not self.home.valid:
-            text = "Takeoff denied: no home position yet"
-            self.announce(Severity.CRITICAL, text)
-            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
+            return self._reject("Takeoff denied: no home position yet")
         if math.isfinite(altitude_amsl_m):
             target_z = -(altitude_amsl_m - self.origin_alt_m)
         else:
@@ -562,11 +532,7 @@ class Commander:
             self.announce(Severity.CRITICAL, "Already higher than takeoff altitude")
             return self._request_mode(NavState.AUTO_LOITER, inp)
         self.takeoff_target_ned_z_m = target_z
-        self.user_intended = NavState.AUTO_TAKEOFF
-        if self.failsafe is not None and not self.terminated:
-            self.failsafe = None
-        self._resolve_nav_state(force_new_task=True)
-        return CommandOutcome(MavResult.ACCEPTED)
+        return self._take_over(NavState.AUTO_TAKEOFF, force_new_task=True)
 
     def land(self, inp: CommanderInput) -> CommandOutcome:
         """MAV_CMD_NAV_LAND at the current position."""
@@ -593,14 +559,8 @@ class Commander:
         """A mode whose task the navigator sets up anew (DO_REPOSITION's Hold, DO_ORBIT),
         restarted when already in it."""
         if not self.home.valid:
-            text = f"Switching to {mode_name(nav)} is currently not available"
-            self.announce(Severity.CRITICAL, text)
-            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, text)
-        self.user_intended = nav
-        if self.failsafe is not None and not self.terminated:
-            self.failsafe = None
-        self._resolve_nav_state(force_new_task=True)
-        return CommandOutcome(MavResult.ACCEPTED)
+            return self._reject(f"Switching to {mode_name(nav)} is currently not available")
+        return self._take_over(nav, force_new_task=True)
 
     def set_home(self, inp: CommanderInput, home: HomePosition | None) -> CommandOutcome:
         """MAV_CMD_DO_SET_HOME: ``home`` (None: the current position, refused before there

@@ -16,8 +16,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from mission.airframes import load_airframe
+from sitl_plant.arming_checks import PREARM_READY_S
 from sitl_plant.battery import Battery, BatterySpec, ChargeState
-from sitl_plant.commander import PREARM_READY_S, ArmDenial, Commander, CommanderInput
+from sitl_plant.commander import ArmDenial, Commander, CommanderInput
 from sitl_plant.land_detector import Hysteresis, LandDetector, LandDetectorInput
 from sitl_plant.modes import (
     AutoSubMode,
