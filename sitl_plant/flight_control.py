@@ -30,7 +30,7 @@ from sitl_plant.flight_tasks import (
     task_for_nav_state,
     wants_takeoff,
 )
-from sitl_plant.floats import V3, Quat, Vec, quat4, vec3
+from sitl_plant.floats import V3, Quat, Vec, vec3
 from sitl_plant.manual_tasks import ManualAltitudeTask, StabilizedControl, manual_task
 from sitl_plant.modes import PILOT_MODES, NavState
 from sitl_plant.navigation import NavigationState
@@ -39,7 +39,7 @@ from sitl_plant.offboard_setpoints import OFF, InnerCommand, OffboardControl
 from sitl_plant.params import ParamTable, px4_params_from_table
 from sitl_plant.px4.inner_loop import InnerLoop
 from sitl_plant.px4.position import PositionController
-from sitl_plant.quat import quat_from_euler_zyx, quat_to_euler_zyx
+from sitl_plant.quat import qfrom_euler_zyx, quat_to_euler_zyx
 
 OUTER_RATE_HZ = 50.0  # commander, flight tasks and position controller
 
@@ -214,7 +214,7 @@ class FlightControl:
         """Zero thrust, level at the current heading (PX4 before takeoff / on the ground)."""
         _, _, yaw = quat_to_euler_zyx(state.q_wxyz)
         self.position_controller.reset()
-        self._command = InnerCommand("attitude", q_wxyz=quat4(quat_from_euler_zyx(0.0, 0.0, yaw)))
+        self._command = InnerCommand("attitude", q_wxyz=qfrom_euler_zyx(0.0, 0.0, yaw))
         self.thrust_norm = 0.0
         self.climb_rate_controlled = position_controlled
         self.in_descend = False

@@ -70,17 +70,7 @@ def quat_from_axis_angle(axis: ArrayLike, angle_rad: float) -> Vec:
 
 def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec:
     """FRD -> NED quaternion from ZYX Euler angles (yaw about down, then pitch, then roll)."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
+    return np.array(qfrom_euler_zyx(roll_rad, pitch_rad, yaw_rad))
 
 
 def quat_to_euler_zyx(q_wxyz: ArrayLike) -> tuple[float, float, float]:
@@ -150,6 +140,19 @@ def qrotate_inverse(q: Quat, v: V3) -> V3:
     """World vector -> body for the unit quaternion ``q`` (``R(q)^T v``)."""
     w, x, y, z = q
     return qrotate((w, -x, -y, -z), v)
+
+
+def qfrom_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
+    """FRD -> NED quaternion of ZYX Euler angles (rad; as ``quat_from_euler_zyx``)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 def qeuler_zyx(q: Quat) -> V3:

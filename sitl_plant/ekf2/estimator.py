@@ -11,7 +11,16 @@ import numpy as np
 
 from sitl_plant.ekf2.error_filters import error_filters
 from sitl_plant.ekf2.spec import EstimatedState, EstimatorSpec
-from sitl_plant.quat import Quat, qexp, qmul, qnormalize, qrotate, qrotate_inverse, qyaw
+from sitl_plant.quat import (
+    Quat,
+    qexp,
+    qfrom_euler_zyx,
+    qmul,
+    qnormalize,
+    qrotate,
+    qrotate_inverse,
+    qyaw,
+)
 from sitl_plant.sensors import BaroSample, GpsSample, ImuSample, MagSample
 
 V3 = tuple[float, float, float]
@@ -28,9 +37,7 @@ def _tilt_quat(accel_frd: V3) -> Quat:
     fx, fy, fz = accel_frd
     roll = math.atan2(-fy, -fz)
     pitch = math.atan2(fx, math.sqrt(fy * fy + fz * fz))
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    return cr * cp, sr * cp, cr * sp, -sr * sp
+    return qfrom_euler_zyx(roll, pitch, 0.0)
 
 
 def _heading_from_mag(q: Quat, mag_frd: V3, declination_rad: float) -> float:
@@ -63,6 +70,16 @@ class Estimator:
         self.spec = spec
         self.dt_s = float(dt_s)
         self.home_alt_m = float(home_alt_m)
+        self._set_models(mag_field_ned_gauss, earth_rate_ned_rad_s)
+        self._set_buffers()
+        self._set_core()
+        self._set_output()
+        self.fusions = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
+        self.rejections = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
+
+    def _set_models(self, mag_field_ned_gauss: V3, earth_rate_ned_rad_s: V3) -> None:
+        """The earth's field and rotation, the delays in ticks, the error filters."""
+        spec = self.spec
         bn, be, _ = mag_field_ned_gauss
         self._declination = math.atan2(be, bn)
         self._heading_var = (spec.mag_noise / max(math.hypot(bn, be), 1e-6)) ** 2
@@ -70,13 +87,15 @@ class Estimator:
         self._earth_body: V3 = earth_rate_ned_rad_s  # in the body, refreshed at 100 Hz
         self._delay_ticks = max(0, round(spec.delay_max_s / self.dt_s))
         self._align_ticks = max(1, round(spec.align_s / self.dt_s))
-        g = spec.gravity_m_s2
-        self._g = g
+        self._g = spec.gravity_m_s2
         self._kf_n, self._kf_e, self._kf_d, self._kf_yaw = error_filters(
             spec, self.dt_s, self._heading_var
         )
         self._h_baro = np.array([1.0, 0.0, 0.0, -1.0])
 
+    def _set_buffers(self) -> None:
+        """The IMU samples waiting for the delayed horizon, the slow samples waiting to
+        be fused, and the alignment's accelerometer sum."""
         self._imu: deque[ImuSample] = deque()
         self._pending_gps: list[GpsSample] = []
         self._pending_baro: list[BaroSample] = []
@@ -87,8 +106,9 @@ class Estimator:
         self._accel_sum = [0.0, 0.0, 0.0]
         self._accel_count = 0
         self.aligned = False
-        self._state = EstimatedState(_ZERO3, _ZERO3, (1.0, 0.0, 0.0, 0.0), _ZERO3)
-        # core (delayed horizon)
+
+    def _set_core(self) -> None:
+        """The filter on the delayed horizon and EKF2's IMU down-sampler."""
         self._core_tick = 0
         self._core_t = 0.0
         self._qc: Quat = (1.0, 0.0, 0.0, 0.0)
@@ -98,14 +118,17 @@ class Estimator:
         self._ba: V3 = (0.0, 0.0, 0.0)  # accel bias, body
         self._baro_offset = 0.0
         # EKF2's down-sampler: round(EKF2_PREDICT_US / IMU period) samples per prediction
-        self._core_ticks = max(1, math.floor(spec.predict_period_s / self.dt_s + 0.5))
+        self._core_ticks = max(1, math.floor(self.spec.predict_period_s / self.dt_s + 0.5))
         self._core_period_s = self._core_ticks * self.dt_s
         self._acc_dang: V3 = _ZERO3
         self._acc_dvel: V3 = _ZERO3
         self._acc_dt = 0.0
         self._acc_ticks = 0
         self._acc_t = 0.0
-        # output predictor (now)
+
+    def _set_output(self) -> None:
+        """The output predictor (the state for now) and its history."""
+        self._state = EstimatedState(_ZERO3, _ZERO3, (1.0, 0.0, 0.0, 0.0), _ZERO3)
         self._qo: Quat = (1.0, 0.0, 0.0, 0.0)
         self._vo: V3 = (0.0, 0.0, 0.0)
         self._po: V3 = (0.0, 0.0, 0.0)
@@ -115,8 +138,6 @@ class Estimator:
         self._output_history: deque[tuple[Quat, V3, V3]] = deque()
         self._history_offset = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._rates: V3 = (0.0, 0.0, 0.0)
-        self.fusions = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
-        self.rejections = {"gps_pos": 0, "gps_vel": 0, "gps_hgt": 0, "baro": 0, "mag": 0}
 
     # -- public ----------------------------------------------------------------------
 
