@@ -1,19 +1,23 @@
 """The SITL vehicle: physics + a PX4-like autopilot, advanced in simulated time.
 
 ``Vehicle`` is what ``sitl_plant.mavlink`` drives over MAVLink and what tests
-drive directly. It owns the ``Plant`` (NED/FRD physics), the PX4 control cascade
-(``sitl_plant.px4``), the flight tasks, the ``Commander`` (modes, arming, failsafes, land
-detector), a battery, the parameter table and the truth log. Nothing here reads a clock
-or sleeps: ``step(duration_s)`` advances the simulation deterministically.
+drive directly. It joins the ``Plant`` (NED/FRD physics), ``Navigation`` (the state the
+autopilot knows: ``sitl_plant.navigation``), the ``Commander`` (modes, arming,
+failsafes, land detector), the navigator, ``FlightControl`` (the outer and inner loops:
+``sitl_plant.flight_control``), a battery, the parameter table and the truth log.
+Nothing here reads a clock or sleeps: ``step(duration_s)`` advances the simulation
+deterministically.
 
-Loop structure per control tick (``control_rate_hz``, >= 250 Hz; physics runs
+Per control tick (``control_rate_hz``, >= 250 Hz; physics runs
 ``physics_rate_hz / control_rate_hz`` RK4 steps per tick):
 
+- the navigation state (the truth, or the sensors sampled and the estimate updated);
 - every ``OUTER_RATE_HZ`` (50 Hz) tick: commander update (land detector, failsafes,
-  auto-disarm), flight task / offboard position setpoint -> takeoff handling ->
-  ``PositionController`` -> attitude setpoint, battery;
-- every tick: attitude / rate controller and allocator (or, in OFFBOARD, the latest
-  attitude, rate or actuator setpoint directly) -> rotor speeds -> physics;
+  auto-disarm), the failure detector, the loops' outer step (flight task / offboard
+  position setpoint -> takeoff handling -> ``PositionController`` -> attitude
+  setpoint), battery;
+- every tick: the inner step (attitude / rate controller and allocator, or in OFFBOARD
+  the latest attitude, rate or actuator setpoint) -> rotor speeds -> physics;
 - every ``truth_log_period_s``: one truth-log row.
 
 Setpoints and commands may be given between ``step`` calls; setpoints are stamped with
