@@ -20,12 +20,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sitl_plant.floats import FLT_EPSILON, V3, Quat, Vec, cross, div, dot3, norm3
-
-
-def _floats4(q_wxyz: ArrayLike) -> Quat:
-    w, x, y, z = np.asarray(q_wxyz, dtype=float).tolist()
-    return w, x, y, z
+from sitl_plant.floats import FLT_EPSILON, V3, Quat, Vec, cross, div, dot3, norm3, quat4
 
 
 def quat_normalize(q_wxyz: ArrayLike) -> Vec:
@@ -39,7 +34,7 @@ def quat_normalize(q_wxyz: ArrayLike) -> Vec:
 
 def quat_multiply(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> Vec:
     """Hamilton product ``a * b`` (rotation ``b`` applied first, then ``a``)."""
-    return np.array(qmul(_floats4(a_wxyz), _floats4(b_wxyz)))
+    return np.array(qmul(quat4(a_wxyz), quat4(b_wxyz)))
 
 
 def quat_conjugate(q_wxyz: ArrayLike) -> Vec:
@@ -75,22 +70,12 @@ def quat_from_axis_angle(axis: ArrayLike, angle_rad: float) -> Vec:
 
 def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec:
     """FRD -> NED quaternion from ZYX Euler angles (yaw about down, then pitch, then roll)."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
+    return np.array(qfrom_euler_zyx(roll_rad, pitch_rad, yaw_rad))
 
 
 def quat_to_euler_zyx(q_wxyz: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in rad of an FRD -> NED quaternion; pitch clamped to +-pi/2."""
-    return qeuler_zyx(qnormalize(_floats4(q_wxyz)))
+    return qeuler_zyx(qnormalize(quat4(q_wxyz)))
 
 
 def quat_angle_between(a_wxyz: ArrayLike, b_wxyz: ArrayLike) -> float:
@@ -155,6 +140,19 @@ def qrotate_inverse(q: Quat, v: V3) -> V3:
     """World vector -> body for the unit quaternion ``q`` (``R(q)^T v``)."""
     w, x, y, z = q
     return qrotate((w, -x, -y, -z), v)
+
+
+def qfrom_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
+    """FRD -> NED quaternion of ZYX Euler angles (rad; as ``quat_from_euler_zyx``)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 def qeuler_zyx(q: Quat) -> V3:

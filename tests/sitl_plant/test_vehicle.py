@@ -48,7 +48,7 @@ def take_off(vehicle: Vehicle, altitude_m: float) -> float:
     vehicle.run_until(2.1)
     assert vehicle.command_arm(True).accepted
     start = vehicle.t_s
-    assert vehicle.command_takeoff(vehicle.home_alt_m + altitude_m).accepted
+    assert vehicle.command_takeoff(vehicle.origin.alt_m + altitude_m).accepted
     while vehicle.status.nav_state is not NavState.AUTO_LOITER:
         vehicle.step(0.02)
         assert vehicle.t_s - start < 20.0, "takeoff did not finish"
@@ -338,11 +338,11 @@ def test_that_return_to_launch_flies_home_and_lands(hovering):
 def test_that_setting_a_gain_in_flight_updates_the_controller_without_a_bump(hovering):
     z0 = hovering.plant_state.pos_ned_m[2]
     assert hovering.params.set("MC_ROLL_P", 6.0) == (True, 6.0)
-    assert hovering.inner.params.mc_roll_p == 6.0
+    assert hovering.control.inner.params.mc_roll_p == 6.0
     assert hovering.params.set("MPC_THR_HOVER", 0.45)[0]
     hovering.step(2.0)
     assert abs(hovering.plant_state.pos_ned_m[2] - z0) < 0.15
-    assert hovering.position_controller.hover_thrust == pytest.approx(0.45, abs=1e-6)
+    assert hovering.control.position_controller.hover_thrust == pytest.approx(0.45, abs=1e-6)
 
 
 def test_that_lat_lon_alt_is_a_flat_earth_projection_around_home(airframe):
@@ -391,7 +391,7 @@ def test_that_identical_runs_write_byte_identical_truth_logs(airframe, tmp_path)
         with Vehicle(airframe, wind=wind, truth_log_path=path, seed=3) as vehicle:
             vehicle.run_until(2.1)
             vehicle.command_arm(True)
-            vehicle.command_takeoff(vehicle.home_alt_m + 2.0)
+            vehicle.command_takeoff(vehicle.origin.alt_m + 2.0)
             vehicle.step(4.0)
             for _ in range(25):
                 vehicle.set_position_target_local_ned((0.5, 0.0, -1.0))
