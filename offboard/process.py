@@ -22,7 +22,6 @@ keep streaming whenever the vehicle is armed.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections import Counter
@@ -33,8 +32,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard import flight_end, flight_loops, frames, takeoff
-from offboard.autopilot import PX4, AutopilotProfile, profile_for, setpoint_mode_refusal
+from offboard import connect, flight_end, flight_loops, frames, takeoff
+from offboard.autopilot import PX4, AutopilotProfile
 from offboard.flight_log import FlightLog
 from offboard.link import (
     MAV_RESULT_ACCEPTED,
@@ -65,7 +64,6 @@ Array = NDArray[np.float64]
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_PARAM_TYPE_INT32 = 6
 HOVER_THRUST_TOLERANCE = 0.1  # relative difference to the model's before a warning
-POSITION_PROGRESS_S = 10.0  # wall: a line this often while waiting for the first position
 
 
 @dataclass(frozen=True)
@@ -146,7 +144,7 @@ class OffboardProcess:
         self._last_hold_wall = -math.inf  # real time: when the hold setpoint last went out
         self.telemetry = "none"  # which streams carry the state (MavLink.request_telemetry)
         # None: from the vehicle's heartbeat at connect; PX4's until then
-        self._profile_given = autopilot is not None
+        self.profile_given = autopilot is not None
         self.profile: AutopilotProfile = autopilot or PX4
         self.modes_seen: list[int | None] = []
         self.sent_kinds: Counter[str] = Counter()  # the flight's setpoints, by SETPOINT_KINDS
@@ -305,7 +303,7 @@ class OffboardProcess:
         assert self.state is not None and self.ground_z_m is not None
         return float(self.state.pos_m[2] - self.ground_z_m)
 
-    def _state_rate_hz(self) -> float:
+    def state_rate_hz(self) -> float:
         flying = self.phase in (Phase.PRE_OFFBOARD, Phase.OFFBOARD, Phase.RESUME)
         return (
             self.cfg.rate_hz
@@ -316,7 +314,7 @@ class OffboardProcess:
     def apply_state_rate(self) -> None:
         """The state stream at the phase's rate (a no-op in real time: always the loop's)."""
         if self.cfg.lockstep and self.cfg.idle_rate_hz < self.cfg.rate_hz:
-            self.link.set_state_rate(self.telemetry, self._state_rate_hz(), timeout_s=self.cfg.command_timeout_s,
+            self.link.set_state_rate(self.telemetry, self.state_rate_hz(), timeout_s=self.cfg.command_timeout_s,
                                      retries=self.cfg.command_retries, on_event=self.on_event)  # fmt: skip
 
     def set_mode(self, custom_mode: int) -> int | None:
@@ -361,7 +359,7 @@ class OffboardProcess:
         self.ground_z_m: float | None = None
         code = ExitCode.FLIGHT_FAILED
         try:
-            self._connect()
+            connect.connect(self)
             self._vehicle_setup().before_arming()
             takeoff.arm(self)
             takeoff.take_off(self)
@@ -380,81 +378,6 @@ class OffboardProcess:
                 self.say(str(abort))
                 code = abort.code if code is ExitCode.OK else code
         return code
-
-    def _connect(self) -> None:
-        self.phase = Phase.CONNECT
-        if not self.wait(lambda: self.heartbeat is not None, self.cfg.heartbeat_timeout_s):
-            if self.stop_requested:
-                raise MissionAbort(
-                    ExitCode.INTERRUPTED, "interrupted while waiting for the vehicle"
-                )
-            raise MissionAbort(ExitCode.NO_VEHICLE,
-                               f"no vehicle heartbeat on {self.link.url} within "
-                               f"{self.cfg.heartbeat_timeout_s:g} s: is the autopilot running "
-                               f"and sending to this address?")  # fmt: skip
-        assert self.heartbeat is not None
-        self.say(f"vehicle: system {self.link.target_system}, autopilot {self.heartbeat.autopilot}")
-        self._choose_profile(self.heartbeat.autopilot)
-        self.telemetry = self.link.request_telemetry(
-            self._state_rate_hz(), odometry=self.profile.request_odometry,
-            timeout_s=self.cfg.command_timeout_s, retries=self.cfg.command_retries, on_event=self.on_event,
-        )  # fmt: skip
-        if self.cfg.quiet_unused_streams:
-            # one try each: a stream the autopilot does not have may go unanswered
-            self.link.silence_unused_streams(
-                self.telemetry,
-                timeout_s=self.cfg.command_timeout_s,
-                retries=1,
-                on_event=self.on_event,
-            )
-        self._wait_for_position()
-        assert self.state is not None
-        self.ground_z_m = float(self.state.pos_m[2])
-        self.link.send_timesync()
-
-    def _wait_for_position(self) -> None:
-        """Up to the position timeout (wall), saying every ``POSITION_PROGRESS_S`` that it
-        still waits and why it may take long (ArduPilot: its EKF's GPS start)."""
-        timeout = self.cfg.position_timeout_s
-        timeout = self.profile.position_wait_s if timeout is None else timeout
-        start = self.clock()
-        while not self.wait(
-            lambda: self.state is not None,
-            min(POSITION_PROGRESS_S, timeout - (self.clock() - start)),
-        ):
-            waited = self.clock() - start
-            if self.stop_requested:
-                raise MissionAbort(ExitCode.INTERRUPTED, "interrupted while waiting for a position")
-            if waited >= timeout:
-                raise MissionAbort(ExitCode.NO_VEHICLE,
-                                   f"no valid position from the vehicle within {timeout:g} s (telemetry: "
-                                   f"{self.telemetry}); {self.profile.position_hint or 'is its estimator running?'} "
-                                   f"(--position-timeout S waits longer)")  # fmt: skip
-            hint = f": {self.profile.position_hint}" if self.profile.position_hint else ""
-            self.say(
-                f"waiting for a position from the vehicle: {waited:.0f} s of up to {timeout:g} s{hint}"
-            )
-
-    def _choose_profile(self, heartbeat_autopilot: int) -> None:
-        """The profile from the heartbeat (unless given), and what it cannot fly."""
-        if not self._profile_given:
-            self.profile = profile_for(heartbeat_autopilot)
-        p = self.profile
-        self.link.attitude_body_rates = p.attitude_body_rates
-        self.say(
-            f"autopilot profile: {p.name} (fly in {p.fly_mode_name}, hold in {p.hold_mode_name})"
-        )
-        if self.cfg.lockstep and not p.lockstep:
-            # lockstep answers every state sample, also outside the flight: GUIDED would
-            # fly those answers instead of its takeoff. Nothing has been sent yet.
-            self.cfg = dataclasses.replace(self.cfg, lockstep=False)
-            self.unanswered_ms = None  # a sample that came with the heartbeat: no answer
-            self.say(
-                f"{p.name} does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
-            )
-        refusal = setpoint_mode_refusal(p, self.cfg.setpoint_mode, self.cfg.actuator_setpoints)
-        if refusal is not None:
-            raise MissionAbort(ExitCode.BAD_INPUT, refusal)
 
     def _read_param(self, name: str, retries: int | None = None) -> float | None:
         return self.link.read_param(name, timeout_s=self.cfg.command_timeout_s,

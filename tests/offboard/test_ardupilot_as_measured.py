@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import offboard.process
+import offboard.connect
 from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
@@ -73,7 +73,7 @@ def _lines(said: list[str], needle: str) -> list[str]:
 
 
 def test_that_a_cold_start_waits_for_the_ekf_says_so_and_flies(tmp_path, monkeypatch):
-    monkeypatch.setattr(offboard.process, "POSITION_PROGRESS_S", 1.0)
+    monkeypatch.setattr(offboard.connect, "POSITION_PROGRESS_S", 1.0)
     code, summary, said, v, _ = _fly(tmp_path, ekf_gps_s=2.5)  # 42 s on the SITL
     assert code is ExitCode.OK, said
     waiting = _lines(said, "waiting for a position from the vehicle")

@@ -13,7 +13,7 @@ from types import SimpleNamespace
 import pytest
 
 from mission.airframes import controller_model, load_airframe
-from offboard import autopilot
+from offboard import autopilot, connect
 from offboard.autopilot import ARDUPILOT, PROFILES, PX4, profile_for, profile_named
 from offboard.link import MavLink
 from offboard.process import ExitCode, MissionAbort, OffboardConfig, OffboardProcess
@@ -93,21 +93,21 @@ def _process(
 def test_that_an_ardupilot_heartbeat_selects_the_ardupilot_profile():
     process, said = _process()
     assert process.profile is PX4  # until a heartbeat
-    process._choose_profile(3)
+    connect.choose_profile(process, 3)
     assert process.profile is ARDUPILOT
     assert said == ["autopilot profile: ardupilot (fly in GUIDED, hold in BRAKE)"]
 
 
 def test_that_a_named_profile_wins_over_the_heartbeat():
     process, _ = _process(given=PX4)
-    process._choose_profile(3)
+    connect.choose_profile(process, 3)
     assert process.profile is PX4
 
 
 def test_that_ardupilot_refuses_torque_setpoints_before_anything_flies():
     process, _ = _process(setpoint_mode="torque")
     with pytest.raises(MissionAbort) as abort:
-        process._choose_profile(3)
+        connect.choose_profile(process, 3)
     assert abort.value.code is ExitCode.BAD_INPUT
     assert (
         "GUIDED takes no actuator setpoints (SET_ACTUATOR_CONTROL_TARGET): use --setpoint-mode "
@@ -121,13 +121,13 @@ def test_that_px4_refuses_torque_setpoints_before_take_off_unless_the_vehicle_ta
     --accept-actuator-setpoints takes them (--actuator-setpoints)."""
     process, _ = _process(setpoint_mode="torque")
     with pytest.raises(MissionAbort) as abort:
-        process._choose_profile(12)  # MAV_AUTOPILOT_PX4
+        connect.choose_profile(process, 12)  # MAV_AUTOPILOT_PX4
     assert abort.value.code is ExitCode.BAD_INPUT
     text = str(abort.value)
     assert text.startswith("PX4 1.14 and later take no actuator setpoints")
     assert "use --setpoint-mode attitude or rates" in text and "--actuator-setpoints" in text
     asked, said = _process(setpoint_mode="torque", actuator_setpoints=True)
-    asked._choose_profile(12)
+    connect.choose_profile(asked, 12)
     assert asked.profile is PX4 and said[-1].startswith("autopilot profile: px4")
 
 
@@ -135,14 +135,14 @@ def test_that_lockstep_becomes_real_time_on_ardupilot_and_stays_on_px4():
     # flmpc identify flies lockstep; on ArduPilot that would answer every sample with a
     # hold setpoint during the takeoff
     process, said = _process(lockstep=True)
-    process._choose_profile(3)
+    connect.choose_profile(process, 3)
     assert process.cfg.lockstep is False
     assert (
         said[-1]
         == "ardupilot does not run lockstep with flmpc (that is the bundled SITL): flying in real time"
     )
     process, said = _process(lockstep=True)
-    process._choose_profile(12)
+    connect.choose_profile(process, 12)
     assert process.cfg.lockstep is True and len(said) == 1
 
 
