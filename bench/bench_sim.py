@@ -6,7 +6,7 @@ bit (every series but the solver's timing, and the summary without its wall-cloc
     python bench/bench_sim.py [--baseline REV] [--runs 5] [--mission helix] [--duration S]
                               [--require-identical]
 
-``--baseline`` (default: the commit before the campaign speed-up of issue 12) is
+``--baseline`` (default: main before the control step's speed-up of issue 12) is
 extracted with ``git archive`` into a temporary directory. On a shared machine the CPU
 times move with the other load (printed with them): compare the ratio of the medians,
 each pair of runs taken back to back.
@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "5d2c989"  # main before issue 12's speed-up of the in-process loop
+BASELINE = "1ed5ab3"  # main before the second speed-up of issue 12 (the control step)
 
 # Run in a fresh interpreter with PYTHONPATH at one tree: one flight, its CPU time and
 # a digest of what it flew.

@@ -20,12 +20,15 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
 from mission.metrics import tracking_summary
 from offboard import frames
-from offboard.controller import ControlOutput, FLMPCController, ObservedLaw
+from offboard.controller import ControllerParams, ControlOutput, FLMPCController, ObservedLaw
 from offboard.model import VehicleModel
+from offboard.reference import Trajectory
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
-from offboard.setpoints import flat_attitude_ahead
+from offboard.setpoints import flat_attitude
 from offboard.state import VehicleState
+from sitl_plant.airframe import Airframe
 from sitl_plant.physics import Plant, PlantState
+from sitl_plant.wind import WindModel
 
 Array = NDArray[np.float64]
 
@@ -63,10 +66,32 @@ def reference_attitude(output: ControlOutput, model: VehicleModel) -> tuple[floa
     acceleration with the estimated disturbance taken off (the law's ``reference_W``),
     by flatness; NaN for a fallback step. In process no setpoint goes to an autopilot:
     this is what the vehicle's attitude is compared with."""
-    flat = flat_attitude_ahead(replace(output, W=output.reference_W), model, 0.0)
+    flat = flat_attitude(output.reference_W, output.V, model, 0.0)
     if flat is None:
         return (math.nan, math.nan, math.nan)
     return euler_zyx_from_rotmat(quat_to_rotmat(flat[0]))
+
+
+# The recorded series: name, width (a width of 1 is a 1-D series)
+COLUMNS = (
+    ("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
+    ("wind_m_s2", 3), ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1),
+    ("used_solver", 1), ("euler_rad", 3), ("att_ref_euler_rad", 3),
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _Flight:
+    """One in-process flight, set up: the law, the plant it flies and the clock."""
+
+    law: ObservedLaw
+    plant: Plant
+    airframe: Airframe
+    model: VehicleModel
+    trajectory: Trajectory
+    wind: WindModel
+    period_s: float
+    steps: int
 
 
 def run_sim(
@@ -84,76 +109,12 @@ def run_sim(
         params = replace(params, observer=replace(params.observer, enabled=observer))
     if rate_hz is not None:
         params = replace(params, rate_hz=rate_hz)
-    duration = mission.duration_s if duration_s is None else duration_s
-    airframe = load_airframe(mission.airframe)
-    trajectory = mission.trajectory_for(duration)
-    law: ObservedLaw
-    model = controller_model(airframe)
-    if controller == "nmpc":
-        from offboard.nmpc_controller import NmpcController
-
-        law = NmpcController(model, params, trajectory)
-    else:
-        law = FLMPCController(model, params, trajectory)
-    wind = wind_model_ned(mission.wind)
-    # The paper's start: hovering at rest at the origin, heading along world x (east).
-    plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)
-    plant.reset(plant.hover_state(np.zeros(3), yaw_rad=frames.yaw_enu_to_ned(0.0)))
-
-    period = 1.0 / params.rate_hz
-    steps = math.floor(duration * params.rate_hz + 1e-9) + 1
-    columns = {
-        name: np.zeros((steps, width))
-        for name, width in (
-            ("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
-            ("wind_m_s2", 3), ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1),
-            ("used_solver", 1), ("euler_rad", 3), ("att_ref_euler_rad", 3),
-        )
-    }  # fmt: skip
+    flight = _set_up(mission, params, mission.duration_s if duration_s is None else duration_s,
+                     controller)  # fmt: skip
     start = time.perf_counter()
-    # One flight is 10,000 steps: the columns bound to locals, the plant read as floats
-    # (no PlantState). The reference is evaluated at t alone: the law's own horizon
-    # evaluation can differ in the last bit (a matrix product of another shape).
-    t_col, pos_col, vel_col, ref_col = (
-        columns[n] for n in ("t_s", "pos_m", "vel_m_s", "ref_pos_m")
-    )
-    d_hat_col, wind_col, thrust_col, torque_col = (
-        columns[n] for n in ("d_hat_m_s2", "wind_m_s2", "thrust_n", "torque_n_m")
-    )
-    v_col, solve_col, solver_col, euler_col, att_ref_col = (
-        columns[n] for n in ("V", "solve_time_s", "used_solver", "euler_rad", "att_ref_euler_rad")
-    )
-    for k in range(steps):
-        t = k * period
-        state = vehicle_state_from_rigid_body(t, plant.rigid_body_state())
-        output = law.update(state)
-        t_col[k] = t
-        pos_col[k] = state.pos_m
-        vel_col[k] = state.vel_m_s
-        ref_col[k] = trajectory.evaluate(np.array([t])).pos_derivs_m[0, 0]
-        d_hat_col[k] = output.d_hat
-        wind_x, wind_y, wind_z = wind.accel_ned(t)
-        wind_col[k] = (wind_y, wind_x, -wind_z)  # frames.ned_to_enu
-        thrust_col[k] = output.thrust_n
-        torque_col[k] = output.torque_n_m
-        v_col[k] = output.V
-        solve_col[k] = output.solve_time_s
-        solver_col[k] = output.used_solver
-        euler_col[k] = euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
-        att_ref_col[k] = reference_attitude(output, model)
-        if k == steps - 1:
-            break
-        torque = output.torque_n_m
-        rotor_speeds = airframe.allocate_floats(
-            output.thrust_n, (float(torque[0]), -float(torque[1]), -float(torque[2]))
-        )  # frames.flu_to_frd
-        plant.step(rotor_speeds, period)
+    series = _fly(flight)
     wall = time.perf_counter() - start
-
-    series = {
-        name: (value[:, 0] if value.shape[1] == 1 else value) for name, value in columns.items()
-    }
-    observing = law.observer is not None
+    observing = flight.law.observer is not None
     summary = tracking_summary(
         series["t_s"], series["pos_m"], series["ref_pos_m"],
         series["d_hat_m_s2"] if observing else None, series["wind_m_s2"] if observing else None,
@@ -172,8 +133,65 @@ def run_sim(
                 "p99": 1e3 * float(np.percentile(solve, 99)),
                 "solver_share": float(np.mean(series["used_solver"])),
             },
-            "faults": law.faults.as_dict(),
+            "faults": flight.law.faults.as_dict(),
             "controller": controller,
         }
     )
     return SimResult(series=series, summary=summary)
+
+
+def _set_up(
+    mission: Mission, params: ControllerParams, duration_s: float, controller: str
+) -> _Flight:
+    airframe = load_airframe(mission.airframe)
+    trajectory = mission.trajectory_for(duration_s)
+    law: ObservedLaw
+    model = controller_model(airframe)
+    if controller == "nmpc":
+        from offboard.nmpc_controller import NmpcController
+
+        law = NmpcController(model, params, trajectory)
+    else:
+        law = FLMPCController(model, params, trajectory)
+    wind = wind_model_ned(mission.wind)
+    # The paper's start: hovering at rest at the origin, heading along world x (east).
+    plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)
+    plant.reset(plant.hover_state(np.zeros(3), yaw_rad=frames.yaw_enu_to_ned(0.0)))
+    steps = math.floor(duration_s * params.rate_hz + 1e-9) + 1
+    return _Flight(law, plant, airframe, model, trajectory, wind, 1.0 / params.rate_hz, steps)
+
+
+def _fly(flight: _Flight) -> dict[str, Array]:
+    """Step the law and the plant, a row of ``COLUMNS`` per control step. A flight is
+    10,000 steps: the plant is read as floats (no PlantState), a row is the step's
+    values as floats, and the columns are built once at the end. The reference is
+    evaluated at t alone: the law's own horizon evaluation can differ in the last bit (a
+    matrix product of another shape)."""
+    law, plant, airframe, model = flight.law, flight.plant, flight.airframe, flight.model
+    evaluate, wind = flight.trajectory.evaluate, flight.wind.accel_ned
+    rows = []
+    for k in range(flight.steps):
+        t = k * flight.period_s
+        state = vehicle_state_from_rigid_body(t, plant.rigid_body_state())
+        output = law.update(state)
+        wind_x, wind_y, wind_z = wind(t)
+        rows.append([
+            t, *state.pos_m.tolist(), *state.vel_m_s.tolist(),
+            *evaluate(np.array([t])).pos_derivs_m[0, 0].tolist(), *output.d_hat.tolist(),
+            wind_y, wind_x, -wind_z,  # frames.ned_to_enu
+            output.thrust_n, *output.torque_n_m.tolist(), *output.V.tolist(),
+            output.solve_time_s, output.used_solver,
+            *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)),
+            *reference_attitude(output, model),
+        ])  # fmt: skip
+        if k == flight.steps - 1:
+            break
+        tx, ty, tz = output.torque_n_m.tolist()
+        plant.step(airframe.allocate_floats(output.thrust_n, (tx, -ty, -tz)), flight.period_s)
+    table = np.array(rows, dtype=float)
+    series, start = {}, 0
+    for name, width in COLUMNS:
+        column = table[:, start] if width == 1 else table[:, start : start + width]
+        series[name] = np.ascontiguousarray(column)
+        start += width
+    return series

@@ -16,12 +16,17 @@ from numpy.typing import NDArray
 
 from offboard.faults import Fault, FaultCounter
 from offboard.hover_thrust import HoverThrustParams
-from offboard.linearization import SingularLinearization, inverse, linearize, thrust_acceleration
+from offboard.linearization import (
+    SingularLinearization,
+    inverse,
+    linearize,
+    thrust_acceleration_floats,
+)
 from offboard.model import VehicleModel
 from offboard.mpc import NO_TIME_LIMIT_S, CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
 from offboard.nmpc_params import NmpcParams
 from offboard.observer import DisturbanceObserver
-from offboard.reference import Trajectory
+from offboard.reference import FlatReference, Trajectory
 from offboard.rotations import quat_to_rotmat
 from offboard.state import VehicleState
 from offboard.state_filter import StateFilterParams
@@ -40,6 +45,13 @@ THRUST_HISTORY_S = (
     0.5  # the oldest sample stepped on: older telemetry counts as a lost link (0.5 s)
 )
 JERK = [3, 7, 11]  # jerk entries of W
+# A flat reference's (n, 18) table (offboard.reference.FlatReference, derivative-major:
+# position, velocity, acceleration, jerk, snap (x, y, z each), then yaw and its two
+# derivatives) and W's and V's entries in it
+FLAT_POSITION, FLAT_VELOCITY, FLAT_ACCELERATION = slice(0, 3), slice(3, 6), slice(6, 9)
+W_FROM_FLAT = np.array([0, 3, 6, 9, 1, 4, 7, 10, 2, 5, 8, 11, 15, 16])
+V_FROM_FLAT = np.array([12, 13, 14, 17])
+W_POSITION = slice(0, 9, 4)  # x, y, z of W
 # Tilt makes the horizontal jerk, and the autopilot turns the vehicle: those are the
 # planned ones. Vertical jerk is the law's own thrust rate (xi2): measured is exact.
 PLANNED_JERK = [3, 7]
@@ -306,10 +318,16 @@ class ObservedLaw:
             sample, sample_rot = state, rot
         else:
             sample, sample_rot = measured, quat_to_rotmat(measured.q_wxyz)
-        acc = thrust_acceleration(sample_rot, self._thrust_before(sample.t_s), self.model)
-        drag = self.model.drag_per_mass_1_s * sample.vel_m_s
-        d_hat = self.observer.update(sample.t_s, sample.vel_m_s, acc - drag)
-        if not np.isfinite(d_hat).all():  # never let one bad sample poison later steps
+        acc = thrust_acceleration_floats(
+            sample_rot.tolist(), self._thrust_before(sample.t_s), self.model
+        )
+        drag = self.model.drag_per_mass_1_s
+        vel = sample.vel_m_s.tolist()
+        d_hat = self.observer.update(
+            sample.t_s, vel, [a - drag * v for a, v in zip(acc, vel, strict=True)]
+        )
+        if not all(math.isfinite(d) for d in d_hat.tolist()):
+            # never let one bad sample poison later steps
             self.observer.reset()
             d_hat = self.observer.d_hat
         return d_hat
@@ -506,16 +524,7 @@ class FLMPCController(ObservedLaw):
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
         d_hat = self._observe(state, rot, measured)
-        W_ref = np.concatenate([pd[:, 0:4, 0], pd[:, 0:4, 1], pd[:, 0:4, 2], yd[:, 0:2]], axis=1)
-        # Offset-free: the nominal acceleration must make up for the disturbance.
-        W_ref[:, [2, 6, 10]] -= d_hat
-        # Linear drag is part of the model: holding the reference velocity takes thrust.
-        W_ref[:, [2, 6, 10]] += self.model.drag_per_mass_1_s * W_ref[:, [1, 5, 9]]
-        # Far from the reference, shift it (whole horizon alike) to within reach.
-        reach = self.params.mpc.max_position_error_m
-        offset = W_ref[0, [0, 4, 8]] - W[[0, 4, 8]]
-        W_ref[:, [0, 4, 8]] += np.clip(offset, -reach, reach) - offset
-        V_ref = np.concatenate([pd[:-1, 4, :], yd[:-1, 2:3]], axis=1)
+        W_ref, V_ref = self._linear_reference(ref, W, d_hat)
         solution = self.mpc.solve(W, d_hat, W_ref[1:], V_ref)
         fault = self._solver_fault(solution.status)
 
@@ -532,6 +541,24 @@ class FLMPCController(ObservedLaw):
             d_hat=d_hat.copy(), xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status=solution.status,
             used_solver=solution.used_solver, solve_time_s=solution.solve_time_s, fault=fault,
         )  # fmt: skip
+
+    def _linear_reference(self, ref: FlatReference, W: Vec, d_hat: Vec) -> tuple[Vec, Vec]:
+        """The reference in ``W``'s coordinates over the horizon, (p + 1, 14), and its
+        snap and yaw acceleration as ``V``'s, (p, 4): from the flat reference's (p + 1, 18)
+        table by one index each (``W_FROM_FLAT``, ``V_FROM_FLAT``)."""
+        n = ref.t_s.shape[0]
+        flat = np.concatenate((ref.pos_derivs_m.reshape(n, 15), ref.yaw_derivs), axis=1)
+        acc = flat[:, FLAT_ACCELERATION]
+        # Offset-free: the nominal acceleration must make up for the disturbance.
+        acc -= d_hat
+        # Linear drag is part of the model: holding the reference velocity takes thrust.
+        acc += self.model.drag_per_mass_1_s * flat[:, FLAT_VELOCITY]
+        # Far from the reference, shift it (whole horizon alike) to within reach.
+        reach = self.params.mpc.max_position_error_m
+        position = flat[:, FLAT_POSITION]
+        offset = position[0] - W[W_POSITION]
+        position += np.minimum(np.maximum(offset, -reach), reach) - offset
+        return flat[:, W_FROM_FLAT], flat[:-1, V_FROM_FLAT]
 
     def _thrust_now(self) -> float:
         return self.xi1  # the law's own thrust before its first step

@@ -56,9 +56,20 @@ def wrap_angle(angle: float) -> float:
 def thrust_acceleration(rot: Vec, thrust_n: float, model: VehicleModel) -> Vec:
     """Nominal acceleration (world, z up) of thrust ``thrust_n`` along the body z axis of
     ``rot``, with gravity: the acceleration entries of ``W``."""
-    acc = (thrust_n / model.mass_kg) * rot[:, 2]
-    acc[2] -= model.gravity_m_s2
-    return acc
+    return np.array(thrust_acceleration_floats(rot.tolist(), thrust_n, model))
+
+
+def thrust_acceleration_floats(
+    rot_rows: list[list[float]], thrust_n: float, model: VehicleModel
+) -> tuple[float, float, float]:
+    """:func:`thrust_acceleration` on plain floats (``rot`` as its rows): the control
+    step's own form, where numpy on a 3-vector costs more than its arithmetic."""
+    per_mass = thrust_n / model.mass_kg
+    return (
+        per_mass * rot_rows[0][2],
+        per_mass * rot_rows[1][2],
+        per_mass * rot_rows[2][2] - model.gravity_m_s2,
+    )
 
 
 def linearize(
@@ -79,13 +90,16 @@ def linearize(
     """
     m = model.mass_kg
     ix, iy, iz = model.inertia_kg_m2
-    p, q, r = float(rates_rad_s[0]), float(rates_rad_s[1]), float(rates_rad_s[2])
+    # Plain floats where the arithmetic is per entry (numpy costs more than the sums on
+    # 3-vectors); the one matrix product stays numpy's, to the bit.
+    p, q, r = (float(v) for v in rates_rad_s)
+    rows = rot.tolist()
 
     # ZYX Euler angles, only where the yaw output needs them.
-    sin_theta = -float(rot[2, 0])
+    sin_theta = -rows[2][0]
     cos_theta = math.sqrt(max(0.0, 1.0 - sin_theta * sin_theta))
-    phi = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
-    psi = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
+    phi = math.atan2(rows[2][1], rows[2][2])
+    psi = math.atan2(rows[1][0], rows[0][0])
     sin_phi, cos_phi = math.sin(phi), math.cos(phi)
     if cos_theta < min_cos_tilt or abs(cos_phi) < min_cos_tilt:
         raise SingularLinearization("tilt_limit")
@@ -116,26 +130,27 @@ def linearize(
             [1.0, 0.0, -a_body * (p * p + q * q)],
         ]
     )
-    world = rot @ body
-    thrust_dir = world[:, 0]
-    acc = thrust_acceleration(rot, xi1_n, model)
-    jerk = da_body * thrust_dir + a_body * world[:, 1]
-    alpha_p = world[:, 2]
+    world = (rot @ body).tolist()
+    acc = thrust_acceleration_floats(rows, xi1_n, model)
+    # jerk = da_body R e3 + a_body R [w]x e3
+    jerk = [da_body * w[0] + a_body * w[1] for w in world]
 
     dk1 = (cos_phi * phi_dot + sin_phi * tan_theta * theta_dot) / cos_theta
     dk2 = (-sin_phi * phi_dot + cos_phi * tan_theta * theta_dot) / cos_theta
     alpha_yaw = -(k1 * gy + k2 * gz) + dk1 * q + dk2 * r
 
     psi_unwrapped = yaw_near_rad + wrap_angle(psi - yaw_near_rad)
+    px, py, pz = (float(v) for v in pos_m)
+    vx, vy, vz = (float(v) for v in vel_m_s)
     W = np.array(
         [
-            pos_m[0], vel_m_s[0], acc[0], jerk[0],
-            pos_m[1], vel_m_s[1], acc[1], jerk[1],
-            pos_m[2], vel_m_s[2], acc[2], jerk[2],
+            px, vx, acc[0], jerk[0],
+            py, vy, acc[1], jerk[1],
+            pz, vz, acc[2], jerk[2],
             psi_unwrapped, psi_dot,
         ]
     )  # fmt: skip
-    alpha = np.array([alpha_p[0], alpha_p[1], alpha_p[2], alpha_yaw])
+    alpha = np.array([world[0][2], world[1][2], world[2][2], alpha_yaw])
     return Linearized(W=W, alpha=alpha, rot=rot, k1=k1, k2=k2, xi1_n=xi1_n)
 
 
@@ -160,10 +175,10 @@ def inverse(lin: Linearized, V: Vec, model: VehicleModel) -> tuple[float, Vec]:
     """
     m = model.mass_kg
     ix, iy, iz = model.inertia_kg_m2
-    s = lin.rot.T @ (V[:3] - lin.alpha[:3])
-    u1 = m * float(s[2])
-    tau_y = m * float(s[0]) * iy / lin.xi1_n
-    tau_x = -m * float(s[1]) * ix / lin.xi1_n
+    s0, s1, s2 = (lin.rot.T @ (V[:3] - lin.alpha[:3])).tolist()
+    u1 = m * s2
+    tau_y = m * s0 * iy / lin.xi1_n
+    tau_x = -m * s1 * ix / lin.xi1_n
     tau_z = (float(V[3]) - float(lin.alpha[3]) - lin.k1 * tau_y / iy) * iz / lin.k2
     return u1, np.array([tau_x, tau_y, tau_z])
 

@@ -274,7 +274,12 @@ class ChainMpc:
 
     def remember(self, z: Vec) -> None:
         """Keep ``z`` (shifted by one step) as the next warm start and fallback."""
-        self._previous = np.concatenate([z[1:], z[-1:]])
+        self.keep_shifted(np.concatenate([z[1:], z[-1:]]))
+
+    def keep_shifted(self, shifted: Vec) -> None:
+        """Keep a plan already shifted by one step (contiguous, (p,)): :meth:`remember`'s
+        result, for a caller that shifts several chains' plans at once."""
+        self._previous = shifted
 
     def fallback_plan(self) -> Vec:
         """The previous plan shifted by one step (zeros before any plan), within bounds."""
@@ -367,7 +372,7 @@ class CondensedMpc:
                 box_lo[b_rows], box_hi[b_rows] = chain.box_lo, chain.box_hi
             assert order == chain.order
         self._gain, self._box_gain, self._box_plan = gain, box_gain, box_plan
-        self._box_lo, self._box_hi, self._input_max = box_lo, box_hi, input_max
+        self._box_lo, self._box_hi, self._input_max = box_lo, box_hi, input_max.reshape(p, 4)
 
     def set_acceleration_bounds(self, horizontal_max_m_s2: float, vertical_max_m_s2: float) -> None:
         """Move the x and y chains' acceleration bound and the z chain's upper one: the
@@ -390,18 +395,21 @@ class CondensedMpc:
         box = self._box_gain @ data + self._box_plan @ z
         plan = z.reshape(p, 4)
         if self.fast_path and not force_solver:
-            input_ok = np.asarray((np.abs(z) <= self._input_max).reshape(p, 4).all(axis=0)).tolist()
-            box_ok = np.asarray(
-                ((box >= self._box_lo) & (box <= self._box_hi)).reshape(p, 3).all(axis=0)
-            ).tolist()
+            # per chain: every input within its bound and every predicted box entry in its
+            # box (the ufuncs' reductions themselves: np.all's wrapper costs more here)
+            input_ok = np.logical_and.reduce((np.abs(plan) <= self._input_max), axis=0).tolist()
+            inside = (box >= self._box_lo) & (box <= self._box_hi)
+            box_ok = np.logical_and.reduce(inside.reshape(p, 3), axis=0).tolist()
             chain_ok = [input_ok[0] and box_ok[0], input_ok[1] and box_ok[1],
                         input_ok[2] and box_ok[2], input_ok[3]]  # fmt: skip
         else:
             chain_ok = [False] * 4
+        # the fast-path chains' next warm start, all at once: each plan shifted by a step
+        shifted = np.concatenate((plan[1:], plan[-1:])).T.copy()
         worst = "fast_path"
         for c, (chain, cols) in enumerate(zip(self.chains, CHAIN_SLICES, strict=True)):
             if chain_ok[c]:
-                chain.remember(plan[:, c])
+                chain.keep_shifted(shifted[c])
                 continue
             d = float(d_hat[c]) if c < 3 else 0.0
             result = chain.solve(

@@ -13,6 +13,7 @@ keeps the estimate unbiased at any sample time.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,21 +29,34 @@ class DisturbanceObserver:
             raise ValueError("observer bandwidth must be positive")
         self.bandwidth_rad_s = bandwidth_rad_s
         self.d_hat = np.zeros(3)
-        self._last: tuple[float, Vec, Vec] | None = None
+        # (t, velocity, nominal acceleration) of the last sample, as floats
+        self._last: tuple[float, list[float], list[float]] | None = None
 
     def reset(self, d_hat: Vec | None = None) -> None:
         self.d_hat = np.zeros(3) if d_hat is None else np.asarray(d_hat, dtype=float).copy()
         self._last = None
 
-    def update(self, t_s: float, vel_m_s: Vec, acc_nominal_m_s2: Vec) -> Vec:
+    def update(
+        self, t_s: float, vel_m_s: Sequence[float] | Vec, acc_nominal_m_s2: Sequence[float] | Vec
+    ) -> Vec:
         """Fold in a sample of velocity and the modelled acceleration (nominal thrust
         acceleration, less modelled drag); returns ``d_hat``."""
+        # Plain floats: this runs every control step, on 3-vectors (the same IEEE
+        # operations per entry as numpy's, without its per-call cost).
+        vel = [float(v) for v in vel_m_s]
+        acc = [float(a) for a in acc_nominal_m_s2]
         if self._last is not None:
             t_prev, v_prev, a_prev = self._last
             dt = t_s - t_prev
             if dt > 0.0:
-                measured = (vel_m_s - v_prev) / dt - 0.5 * (acc_nominal_m_s2 + a_prev)
                 blend = 1.0 - math.exp(-self.bandwidth_rad_s * dt)
-                self.d_hat = self.d_hat + blend * (measured - self.d_hat)
-        self._last = (t_s, np.array(vel_m_s, dtype=float), np.array(acc_nominal_m_s2, dtype=float))
+                self.d_hat = np.array(
+                    [
+                        d + blend * (((v - vp) / dt - 0.5 * (a + ap)) - d)
+                        for d, v, vp, a, ap in zip(
+                            self.d_hat.tolist(), vel, v_prev, acc, a_prev, strict=True
+                        )
+                    ]
+                )
+        self._last = (t_s, vel, acc)
         return self.d_hat

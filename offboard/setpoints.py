@@ -230,12 +230,17 @@ def flat_attitude_ahead(
     is not finite (a fallback step). It does not integrate the measured rate: an attitude
     target from the measured rate would make a first-order inner loop turn the law's
     angular acceleration into a rate."""
-    W, V = output.W, output.V
-    if not (np.isfinite(W).all() and np.isfinite(V).all()):
-        return None
+    return flat_attitude(output.W, output.V, model, lead_s)
+
+
+def flat_attitude(W: Vec, V: Vec, model: VehicleModel, lead_s: float) -> tuple[Vec, Vec] | None:
+    """:func:`flat_attitude_ahead` of a linear state ``W`` (14,) and input ``V`` (4,)
+    (the in-process flight's reference attitude takes the reference's ``W``)."""
     # Plain floats: this runs every step, and 3-vector numpy calls cost microseconds each.
     w = W.tolist()
     v = V.tolist()
+    if not all(math.isfinite(x) for x in (*w, *v)):
+        return None
     h = lead_s
     hh = 0.5 * h * h
     ax = w[2] + w[3] * h + v[0] * hh

@@ -26,6 +26,9 @@ from sitl_plant.quat import qbody_z, qrotate_inverse
 from sitl_plant.wind import ConstantWind, NoWind, WindModel
 
 Vec = NDArray[np.float64]
+# (T, tau_x, tau_y, tau_z, h_z): collective thrust (N, along -z_FRD), torque (N m, FRD) and
+# the rotors' angular momentum along z_FRD (N m s)
+Wrench = tuple[float, float, float, float, float]
 
 
 def _frozen_vector(value: ArrayLike, size: int | None, name: str) -> Vec:
@@ -245,87 +248,92 @@ class Plant:
         af = self.airframe
         lo, hi = af.rotor_speed_min_rad_s, af.rotor_speed_max_rad_s
         target = [min(max(c, lo), hi) if c == c else lo for c in cmd]  # NaN -> stopped
-        tau_m = af.motor_time_constant_s
-        if tau_m > 0.0:
-            offset = [w - c for w, c in zip(self._w, target, strict=True)]
-            lagging = any(offset)
-        else:
-            offset = [0.0] * self._n
-            lagging = False
+        lag = af.motor_time_constant_s > 0.0
+        offset = [w - c for w, c in zip(self._w, target, strict=True)] if lag else [0.0] * self._n
         self._snapshot = None
         if count == 0:
-            if tau_m == 0.0:
+            if not lag:
                 self._w = target
             return
-        e = 1.0  # offset decay factor at the start of the current physics step
-        if lagging:
-            ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
-            e_half = math.exp(-0.5 * self.dt_s / tau_m)
+        wrenches, decay = self._wrench_samples(target, offset, count)
+        self._integrate(wrenches, self._wind_samples(count))
+        self._steps += count
+        self._w = [c + d * decay for c, d in zip(target, offset, strict=True)] if lag else target
 
-            def wrench(decay: float) -> tuple[float, float, float, float, float]:
-                d2 = decay * decay
-                return (
-                    ca[0] + cb[0] * decay + cc[0] * d2,
-                    ca[1] + cb[1] * decay + cc[1] * d2,
-                    ca[2] + cb[2] * decay + cc[2] * d2,
-                    ca[3] + cb[3] * decay + cc[3] * d2,
-                    ca[4] + cb[4] * decay,
-                )
+    def _wrench_samples(
+        self, target: list[float], offset: list[float], count: int
+    ) -> tuple[list[Wrench], float]:
+        """The rotors' wrench at the start of ``count`` physics steps, then at the middle
+        and end of each, and the lag's decay factor at the end. Rotor speeds are
+        ``target + offset E`` with ``E = exp(-t / tau_m)`` (the lag, solved exactly), E a
+        running product of half-step factors."""
+        if not any(offset):  # rotors at their targets: one wrench over the whole call
+            return [_steady_wrench(self._rotor_coeffs, target)] * (2 * count + 1), 1.0
+        ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
+        e_half = math.exp(-0.5 * self.dt_s / self.airframe.motor_time_constant_s)
+        decays = [1.0]
+        for _ in range(2 * count):
+            decays.append(decays[-1] * e_half)
+        return [
+            (
+                ca[0] + cb[0] * e + cc[0] * (e * e),
+                ca[1] + cb[1] * e + cc[1] * (e * e),
+                ca[2] + cb[2] * e + cc[2] * (e * e),
+                ca[3] + cb[3] * e + cc[3] * (e * e),
+                ca[4] + cb[4] * e,
+            )
+            for e in decays
+        ], decays[-1]
 
-            wr_end = wrench(1.0)
-        else:
-            # rotors at their targets: the wrench is constant over the whole call
-            wr_end = _steady_wrench(self._rotor_coeffs, target)
-
-        rk4 = self._rk4
-        wind = self.wind.accel_ned
-        const_wind = self._constant_wind
-        ground = self.ground_down_m
-        h = self.dt_s
-        y = self._y
-        wd_end = const_wind if const_wind is not None else wind(self.t_s)
+    def _wind_samples(self, count: int) -> list[tuple[float, float, float]]:
+        """The wind at the start of ``count`` physics steps, then at the middle and end
+        of each (a constant wind's one value)."""
+        if self._constant_wind is not None:
+            return [self._constant_wind] * (2 * count + 1)
+        wind, h = self.wind.accel_ned, self.dt_s
+        samples = [wind(self.t_s)]
         for k in range(count):
-            wr0 = wr_end
-            wd0 = wd_end
-            if lagging:
-                e_mid = e * e_half
-                e = e_mid * e_half
-                wr_mid = wrench(e_mid)
-                wr_end = wrench(e)
-            else:
-                wr_mid = wr_end = wr0
-            if const_wind is not None:
-                wd_mid = wd_end = const_wind
-            else:
-                t0 = self._t0_s + (self._steps + k) * h
-                wd_mid = wind(t0 + 0.5 * h)
-                wd_end = wind(t0 + h)
-            airborne = True
-            if ground is not None and y[2] >= ground:
+            t0 = self._t0_s + (self._steps + k) * h
+            samples.append(wind(t0 + 0.5 * h))
+            samples.append(wind(t0 + h))
+        return samples
+
+    def _integrate(self, wrenches: list[Wrench], winds: list[tuple[float, float, float]]) -> None:
+        """RK4 steps over the samples of :meth:`_wrench_samples` and :meth:`_wind_samples`;
+        the ground holds a vehicle that does not lift off it and stops one reaching it."""
+        rk4, ground = self._rk4, self.ground_down_m
+        y = self._y
+        for wr0, wr_mid, wr_end, wd0, wd_mid, wd_end in zip(
+            wrenches[0:-1:2], wrenches[1::2], wrenches[2::2], winds[0:-1:2], winds[1::2],
+            winds[2::2], strict=True,
+        ):  # fmt: skip
+            on_ground = ground is not None and y[2] >= ground
+            if on_ground:
                 if not self._lifts(y, wr0, wd0):
-                    self._y = y
-                    self._rest()
-                    y = self._y
+                    y = self._rest_at(y)
                     continue
                 self._resting = False
-                airborne = False
             y = rk4(y, wr0, wr_mid, wr_end, wd0, wd_mid, wd_end)
             if ground is not None and y[2] >= ground:
-                if y[5] > 0.0:
-                    if airborne:
-                        self.last_touchdown_speed_m_s = y[5]
-                    y[5] = 0.0
-                y[2] = ground
-                if not self._lifts(y, wr_end, wd_end):
-                    self._y = y
-                    self._rest()
-                    y = self._y
+                y = self._touch_down(y, ground, wr_end, wd_end, from_air=not on_ground)
         self._y = y
-        self._steps += count
-        if tau_m > 0.0:
-            self._w = [c + d * e for c, d in zip(target, offset, strict=True)]
-        else:
-            self._w = target
+
+    def _touch_down(
+        self,
+        y: list[float],
+        ground: float,
+        wr: Wrench,
+        wd: tuple[float, float, float],
+        from_air: bool,
+    ) -> list[float]:
+        """A step that ended on (or below) the ground: on it, the descent stopped (its
+        speed recorded when it came from the air), resting unless the rotors lift it."""
+        if y[5] > 0.0:
+            if from_air:
+                self.last_touchdown_speed_m_s = y[5]
+            y[5] = 0.0
+        y[2] = ground
+        return y if self._lifts(y, wr, wd) else self._rest_at(y)
 
     def specific_force_frd(self) -> Vec:
         """What an accelerometer measures now (m/s^2, body FRD): acceleration minus
@@ -367,6 +375,12 @@ class Plant:
         m = self.airframe.mass_kg
         return -wr[0] * r33 + m * (G_M_S2 + wd[2]) < 0.0
 
+    def _rest_at(self, y: list[float]) -> list[float]:
+        """Rest on the ground from ``y``; the state then."""
+        self._y = y
+        self._rest()
+        return self._y
+
     def _rest(self) -> None:
         self._snapshot = None
         y = list(self._y)
@@ -389,13 +403,9 @@ def _float_list(values: ArrayLike) -> list[float]:
     return np.asarray(values, dtype=float).reshape(-1).tolist()
 
 
-def _make_rk4(airframe: Airframe, h: float):
-    """One RK4 step of the 13 rigid-body states, specialised to ``airframe`` and step h.
-
-    State ``y`` = [pos NED (3), vel NED (3), q_wxyz (4), rates FRD (3)]. Wrenches
-    ``(T, tau_x, tau_y, tau_z, h_z)`` and wind accelerations are given at the start,
-    middle and end of the step. Returns the new state with q renormalised.
-    """
+def _rigid_body_derivative(airframe: Airframe):
+    """The derivatives of the velocity (3), ``q_wxyz`` (4) and body rates (3), specialised
+    to ``airframe``: ``deriv(vx, vy, vz, qw, qx, qy, qz, p, q, r, wrench, wind)``."""
     inv_m = 1.0 / airframe.mass_kg
     kdm = airframe.drag_n_s_m * inv_m
     ix, iy, iz = airframe.inertia_kg_m2
@@ -404,8 +414,6 @@ def _make_rk4(airframe: Airframe, h: float):
     cx, cy, cz = (iy - iz) * inv_ix, (iz - ix) * inv_iy, (ix - iy) * inv_iz
     kw = airframe.rotational_damping_n_m_s_rad
     g = G_M_S2
-    h2 = 0.5 * h
-    h6 = h / 6.0
 
     def deriv(vx, vy, vz, qw, qx, qy, qz, p, q, r, wr, wd):
         thrust, tx, ty, tz, hz = wr
@@ -424,6 +432,20 @@ def _make_rk4(airframe: Airframe, h: float):
             (ty + p * hz - kw * q) * inv_iy + cy * r * p,
             (tz - kw * r) * inv_iz + cz * p * q,
         )
+
+    return deriv
+
+
+def _make_rk4(airframe: Airframe, h: float):
+    """One RK4 step of the 13 rigid-body states, specialised to ``airframe`` and step h.
+
+    State ``y`` = [pos NED (3), vel NED (3), q_wxyz (4), rates FRD (3)]. Wrenches
+    ``(T, tau_x, tau_y, tau_z, h_z)`` and wind accelerations are given at the start,
+    middle and end of the step. Returns the new state with q renormalised.
+    """
+    deriv = _rigid_body_derivative(airframe)
+    h2 = 0.5 * h
+    h6 = h / 6.0
 
     def rk4(y, wr0, wr1, wr2, wd0, wd1, wd2):
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y
