@@ -127,7 +127,9 @@ def _fly(task: CaseTask, run_dir: Path) -> tuple[int, dict[str, Any]]:
         from mission.runs import write_summary
         from mission.sim import run_sim
 
-        result = run_sim(load_mission(mission_file), controller=task.params["controller"])
+        result = run_sim(
+            load_mission(mission_file), controller=task.params["controller"], attitude=False
+        )
         write_summary(run_dir, result.summary)
         return 0, result.summary
     from mission.sitl_run import run_with_sitl

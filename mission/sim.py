@@ -72,7 +72,8 @@ def reference_attitude(output: ControlOutput, model: VehicleModel) -> tuple[floa
     return euler_zyx_from_rotmat(quat_to_rotmat(flat[0]))
 
 
-# The recorded series: name, width (a width of 1 is a 1-D series)
+# The recorded series: name, width (a width of 1 is a 1-D series); the attitude ones last
+# (``attitude=False`` leaves them out)
 COLUMNS = (
     ("t_s", 1), ("pos_m", 3), ("vel_m_s", 3), ("ref_pos_m", 3), ("d_hat_m_s2", 3),
     ("wind_m_s2", 3), ("thrust_n", 1), ("torque_n_m", 3), ("V", 4), ("solve_time_s", 1),
@@ -101,9 +102,13 @@ def run_sim(
     rate_hz: float | None = None,
     duration_s: float | None = None,
     controller: str = "flmpc",
+    attitude: bool = True,
 ) -> SimResult:
     """Fly ``mission`` in process. ``observer`` and ``rate_hz`` override the mission's;
-    ``controller``: "flmpc" or "nmpc" (torque in, as the FL-MPC's)."""
+    ``controller``: "flmpc" or "nmpc" (torque in, as the FL-MPC's). ``attitude=False``:
+    without the attitude series (``euler_rad``, ``att_ref_euler_rad``), which no figure
+    of the summary reads (a campaign's case keeps the summary alone): the reference's
+    attitude by flatness is a tenth of a step's cost."""
     params = mission.controller
     if observer is not None:
         params = replace(params, observer=replace(params.observer, enabled=observer))
@@ -112,7 +117,7 @@ def run_sim(
     flight = _set_up(mission, params, mission.duration_s if duration_s is None else duration_s,
                      controller)  # fmt: skip
     start = time.perf_counter()
-    series = _fly(flight)
+    series = _fly(flight, attitude)
     wall = time.perf_counter() - start
     observing = flight.law.observer is not None
     summary = tracking_summary(
@@ -161,7 +166,7 @@ def _set_up(
     return _Flight(law, plant, airframe, model, trajectory, wind, 1.0 / params.rate_hz, steps)
 
 
-def _fly(flight: _Flight) -> dict[str, Array]:
+def _fly(flight: _Flight, attitude: bool) -> dict[str, Array]:
     """Step the law and the plant, a row of ``COLUMNS`` per control step. A flight is
     10,000 steps: the plant is read as floats (no PlantState), a row is the step's
     values as floats, and the columns are built once at the end. The reference is
@@ -175,22 +180,24 @@ def _fly(flight: _Flight) -> dict[str, Array]:
         state = vehicle_state_from_rigid_body(t, plant.rigid_body_state())
         output = law.update(state)
         wind_x, wind_y, wind_z = wind(t)
-        rows.append([
+        row = [
             t, *state.pos_m.tolist(), *state.vel_m_s.tolist(),
             *evaluate(np.array([t])).pos_derivs_m[0, 0].tolist(), *output.d_hat.tolist(),
             wind_y, wind_x, -wind_z,  # frames.ned_to_enu
             output.thrust_n, *output.torque_n_m.tolist(), *output.V.tolist(),
             output.solve_time_s, output.used_solver,
-            *euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz)),
-            *reference_attitude(output, model),
-        ])  # fmt: skip
+        ]  # fmt: skip
+        if attitude:
+            row += euler_zyx_from_rotmat(quat_to_rotmat(state.q_wxyz))
+            row += reference_attitude(output, model)
+        rows.append(row)
         if k == flight.steps - 1:
             break
         tx, ty, tz = output.torque_n_m.tolist()
         plant.step(airframe.allocate_floats(output.thrust_n, (tx, -ty, -tz)), flight.period_s)
     table = np.array(rows, dtype=float)
     series, start = {}, 0
-    for name, width in COLUMNS:
+    for name, width in COLUMNS if attitude else COLUMNS[:-2]:
         column = table[:, start] if width == 1 else table[:, start : start + width]
         series[name] = np.ascontiguousarray(column)
         start += width
