@@ -30,20 +30,21 @@ BASELINE = "1ed5ab3"  # main before the second speed-up of issue 12 (the control
 # Run in a fresh interpreter with PYTHONPATH at one tree: one flight, its CPU time and
 # a digest of what it flew.
 FLIGHT = """
-import hashlib, json, sys, time
+import hashlib, inspect, json, sys, time
 from dataclasses import replace
 from mission.config import load_mission
 from mission.sim import run_sim
 mission = load_mission(sys.argv[1])
 mission = replace(mission, controller=replace(mission.controller, mpc=replace(
     mission.controller.mpc, solver_time_limit_s=1e10)))  # as a campaign case: no wall budget
-duration = float(sys.argv[2]) if len(sys.argv) > 2 else None
+duration = float(sys.argv[2]) if sys.argv[2] != "-" else None
+case = sys.argv[3] == "case" and "attitude" in inspect.signature(run_sim).parameters
 cpu = time.process_time()
-result = run_sim(mission, duration_s=duration)
+result = run_sim(mission, duration_s=duration, **({"attitude": False} if case else {}))
 cpu = time.process_time() - cpu
 digest = hashlib.sha256()
 for name in sorted(result.series):
-    if name != "solve_time_s":
+    if name != "solve_time_s" and sys.argv[3] != "case":
         digest.update(name.encode()); digest.update(result.series[name].tobytes())
 summary = {k: v for k, v in result.summary.items()
            if k not in ("wall_s", "real_time_factor", "mpc_solve_ms")}
@@ -62,9 +63,10 @@ def extract(rev: str, folder: Path) -> Path:
     return tree
 
 
-def fly(tree: Path, mission: str, duration: float | None) -> dict[str, float | str]:
+def fly(tree: Path, mission: str, duration: float | None, case: bool) -> dict[str, float | str]:
     env = dict(os.environ, PYTHONPATH=str(tree))
-    args = [sys.executable, "-c", FLIGHT, mission] + ([str(duration)] if duration else [])
+    args = [sys.executable, "-c", FLIGHT, mission, str(duration) if duration else "-"]
+    args.append("case" if case else "sim")
     out = subprocess.run(args, env=env, cwd=tree, capture_output=True, text=True, check=True)
     result: dict[str, float | str] = json.loads(out.stdout.strip().splitlines()[-1])
     return result
@@ -77,6 +79,11 @@ def main() -> int:
     parser.add_argument("--mission", default="helix")
     parser.add_argument("--duration", type=float, default=None, metavar="S")
     parser.add_argument(
+        "--campaign-case",
+        action="store_true",
+        help="fly as a campaign's case (the summary alone compared)",
+    )
+    parser.add_argument(
         "--require-identical",
         action="store_true",
         help="exit 1 unless the two trees fly the same flight to the bit",
@@ -86,8 +93,8 @@ def main() -> int:
         base_tree = extract(args.baseline, Path(scratch))
         base, new = [], []
         for _ in range(args.runs):
-            base.append(fly(base_tree, args.mission, args.duration))
-            new.append(fly(ROOT, args.mission, args.duration))
+            base.append(fly(base_tree, args.mission, args.duration, args.campaign_case))
+            new.append(fly(ROOT, args.mission, args.duration, args.campaign_case))
     base_cpu = [float(r["cpu_s"]) for r in base]
     new_cpu = [float(r["cpu_s"]) for r in new]
     ratios = sorted(b / n for b, n in zip(base_cpu, new_cpu, strict=True))
@@ -104,7 +111,8 @@ def main() -> int:
     print(f"  speed-up per pair: median {statistics.median(ratios):.2f}x "
           f"(min {ratios[0]:.2f}, max {ratios[-1]:.2f}); "
           f"ratio of medians {statistics.median(base_cpu) / statistics.median(new_cpu):.2f}x")  # fmt: skip
-    print(f"  same flight to the bit: {'yes' if identical else 'NO'} "
+    compared = "summary" if args.campaign_case else "flight"
+    print(f"  same {compared} to the bit: {'yes' if identical else 'NO'} "
           f"(RMSE {base[0]['rmse_3d_m']} / {new[0]['rmse_3d_m']} m)")  # fmt: skip
     # a baseline with another law flies another flight: only a pure speed-up must match
     return 1 if args.require_identical and not identical else 0
