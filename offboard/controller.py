@@ -83,10 +83,12 @@ class SentThrust:
     def at(self, t_s: float, default: float) -> float:
         """The rotors' value at ``t_s``: the lag from the last step before it (the oldest
         kept if none is before it; ``default`` if nothing was sent)."""
-        last = next((step for step in reversed(self._steps) if step[0] < t_s), None)
-        if last is None:
+        for step in reversed(self._steps):
+            if step[0] < t_s:
+                break
+        else:
             return self._steps[0][2] if self._steps else default
-        step_t, sent, rotors = last
+        step_t, sent, rotors = step
         if self.lag_s <= 0.0:
             return sent
         return sent + (rotors - sent) * math.exp(-(t_s - step_t) / self.lag_s)
@@ -518,7 +520,7 @@ class FLMPCController(ObservedLaw):
             return self._hover_hold(t, state, singular)
 
         W = lin.W
-        if not np.isfinite(W).all():
+        if not all(math.isfinite(w) for w in W.tolist()):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         if self.planned_jerk and self._next_jerk is not None:
             W = W.copy()
@@ -529,7 +531,7 @@ class FLMPCController(ObservedLaw):
         fault = self._solver_fault(solution.status)
 
         u1, torque = inverse(lin, solution.V, self.model)
-        if not (math.isfinite(u1) and np.isfinite(torque).all()):
+        if not all(math.isfinite(v) for v in (u1, *torque.tolist())):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         thrust = self._advance_thrust(u1)
         # constant snap over the period: exact
