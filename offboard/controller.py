@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -101,6 +101,10 @@ class MpcParams:
     # rate loop is what its motors' and inertia's lag reach first, and nothing of the
     # attitude is held by the autopilot there ("Model mismatch")
     weight_snap_rates: float | None = None
+    # the z chain's through an inner loop, once the hover thrust estimate has settled (None:
+    # the x and y chains'): its thrust reaches the rotors without the autopilot's loop, but
+    # a stiff z chain on a thrust scale 43 % off failed its QPs into the tracking guard
+    weight_snap_vertical: float | None = None
     weight_yaw_acceleration: float = 1e-2
     snap_vertical_max_m_s4: float = 1000.0
     torque_fraction_for_snap: float = 0.25  # share of the roll/pitch torque the plan may use
@@ -142,7 +146,7 @@ class MpcParams:
         ):
             value = getattr(self, name)
             require(value > 0, name, value, "a positive number")
-        for name in ("weight_snap_inner_loop", "weight_snap_rates"):
+        for name in ("weight_snap_inner_loop", "weight_snap_rates", "weight_snap_vertical"):
             value = getattr(self, name)
             require(value is None or value > 0, name, value, "a positive number or null")
 
@@ -275,6 +279,10 @@ class ObservedLaw:
         """The vehicle's normalised hover thrust: the law's thrust range follows it."""
         raise NotImplementedError
 
+    def set_hover_settled(self, settled: bool) -> None:
+        """Whether that hover thrust is known (its estimate settled): until it is, the law
+        flies nothing that leans on the thrust scale (none of it by default)."""
+
     def resume(self, state: VehicleState) -> None:
         """Take over again after something else flew the vehicle."""
         raise NotImplementedError
@@ -386,33 +394,40 @@ class FLMPCController(ObservedLaw):
             vertical_acceleration_min_m_s2=lo,
             vertical_acceleration_max_m_s2=hi,
         )
-        self.mpc = CondensedMpc(
-            mp.sample_time_s,
-            mp.horizon_steps,
-            MpcWeights(
-                mp.weight_position,
-                mp.weight_velocity,
-                mp.weight_acceleration,
-                mp.weight_jerk,
-                mp.weight_yaw,
-                mp.weight_yaw_rate,
-                self._snap_weight(inner_loop, rate_loop),
-                mp.weight_yaw_acceleration,
-            ),
-            self.bounds,
-            solver_time_limit_s=mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S,
-            fast_path=mp.fast_path,
-            velocity_damping_1_s=model.drag_per_mass_1_s,
+        weights = MpcWeights(
+            mp.weight_position,
+            mp.weight_velocity,
+            mp.weight_acceleration,
+            mp.weight_jerk,
+            mp.weight_yaw,
+            mp.weight_yaw_rate,
+            self._snap_weight(inner_loop, rate_loop),
+            mp.weight_yaw_acceleration,
         )
+        time_limit = mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S
+
+        def plan(chain_weights: MpcWeights) -> CondensedMpc:
+            return CondensedMpc(
+                mp.sample_time_s, mp.horizon_steps, chain_weights, self.bounds,
+                solver_time_limit_s=time_limit, fast_path=mp.fast_path,
+                velocity_damping_1_s=model.drag_per_mass_1_s,
+            )  # fmt: skip
+
+        self._mpc_unsettled = plan(weights)
+        # the z chain on its own weight once the hover thrust is known (set_hover_settled)
+        self._mpc_settled = (
+            self._mpc_unsettled
+            if mp.weight_snap_vertical is None or not inner_loop
+            else plan(replace(weights, snap_vertical=mp.weight_snap_vertical))
+        )
+        self.mpc = self._mpc_unsettled
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
         self.reset()
 
     def _snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
         """The chains' snap weight: ``weight_snap`` on the rotors (torque setpoints), the
-        inner loop's through the autopilot's attitude or rate loop. The z chain takes the
-        same: its own, lower weight (``weight_snap``) flew the matched helix closer but
-        failed 108 of 500 QPs from a hover thrust 43 % off (the vehicle's parameter),
-        which then climbed into the tracking guard."""
+        inner loop's through the autopilot's attitude or rate loop; the z chain's too until
+        the hover thrust is known (set_hover_settled)."""
         mp = self.params.mpc
         if not inner_loop:
             return mp.weight_snap
@@ -442,7 +457,17 @@ class FLMPCController(ObservedLaw):
         except ValueError:  # beyond the headroom: the vehicle cannot hover, keep the last range
             return
         self.thrust_max_n = thrust_max
-        self.mpc.set_acceleration_bounds(h, hi)
+        self._mpc_unsettled.set_acceleration_bounds(h, hi)
+        self._mpc_settled.set_acceleration_bounds(h, hi)
+
+    def set_hover_settled(self, settled: bool) -> None:
+        """The z chain's snap weight: ``weight_snap_vertical`` once the hover thrust is
+        known, the x and y chains' until then. Its thrust reaches the rotors without the
+        autopilot's loop and a lower weight takes the start's vertical transient faster,
+        but from a hover thrust 43 % off (MPC_THR_HOVER 0.70 on sih-quadx, 0.49) it failed
+        108 of 500 QPs and climbed into the tracking guard (docs/controller-parameters.md,
+        "Model mismatch")."""
+        self.mpc = self._mpc_settled if settled else self._mpc_unsettled
 
     def _horizontal_snap_bound(self) -> float:
         """Horizontal snap is thrust-per-mass times angular acceleration: bound it by the

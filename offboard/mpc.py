@@ -46,6 +46,9 @@ class MpcWeights:
     yaw_rate: float
     snap: float
     yaw_acceleration: float
+    # the z chain's snap weight (None: ``snap``): its thrust goes to the rotors, not through
+    # an autopilot's attitude or rate loop whose lag the x and y chains' weight allows for
+    snap_vertical: float | None = None
 
 
 @dataclass(frozen=True)
@@ -324,7 +327,7 @@ class CondensedMpc:
         self.chains = (
             ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **damped),
             ChainMpc(4, sample_time_s, horizon_steps, position, w.snap, b.snap_horizontal_max_m_s4, 2, horizontal, **damped),
-            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap,
+            ChainMpc(4, sample_time_s, horizon_steps, position, w.snap if w.snap_vertical is None else w.snap_vertical,
                      b.snap_vertical_max_m_s4, 2, vertical, **damped),
             ChainMpc(2, sample_time_s, horizon_steps, [w.yaw, w.yaw_rate], w.yaw_acceleration, b.yaw_acceleration_max_rad_s2, **common),
         )  # fmt: skip

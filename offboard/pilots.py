@@ -118,6 +118,7 @@ class FlmpcPilot:
         )
         if hover is not None:
             controller.set_hover_thrust(hover.hover)
+            controller.set_hover_settled(hover.settled)
 
     @property
     def hover_thrust(self) -> float:
@@ -129,6 +130,7 @@ class FlmpcPilot:
             self.hover.update(state.t_s, float(state.vel_m_s[2]),
                               self._sent.at(state.t_s, self.hover_thrust) * _up_component(state.q_wxyz))  # fmt: skip
             self.controller.set_hover_thrust(self.hover.hover)
+            self.controller.set_hover_settled(self.hover.settled)
         state = self._velocity.filter(state)
         measured = state
         self._hold_start_until_settled(state.t_s + age_s)

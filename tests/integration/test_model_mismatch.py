@@ -80,6 +80,18 @@ def test_that_motors_three_times_slower_than_the_files_fly(tmp_path: Path, mode:
     assert summary["hover_thrust"]["estimated"] == pytest.approx(truth, rel=0.03)
 
 
+def test_that_the_matched_vehicles_start_transient_is_faster(tmp_path: Path) -> None:
+    # the grid's matched case, 15 s (python bench/bench_mismatch.py --cases matched: 100 s).
+    # The switch comes while the take-off still climbs at 0.07 m/s: with the z chain on its
+    # own snap weight once the hover thrust has settled (here from the start: the vehicle's
+    # MPC_THR_HOVER agrees with the file's) the vertical transient peaks at 0.0105 m, on the
+    # x and y chains' 3e-4 at 0.0147 m
+    code, summary = run_with_sitl("helix-sih", tmp_path / "run", duration_s=15.0)
+    assert code == 0, summary
+    assert summary["max_error_m"] < 0.012
+    assert summary["faults"]["qp_failed"] == 0
+
+
 @pytest.mark.parametrize(
     ("args", "named"),
     [

@@ -155,16 +155,39 @@ def test_that_the_pilot_learns_from_the_thrust_it_sent() -> None:
 
 def test_that_the_snap_weight_through_an_inner_loop_is_its_own() -> None:
     """sih-quadx: 1e-5 on the rotors, 3e-4 through an attitude loop, 3e-3 through a rate
-    loop, for every chain (a lower z weight failed QPs from a hover thrust 43 % off)."""
+    loop, for every chain while the hover thrust is not known; once it has settled the z
+    chain (its thrust passes no inner loop) takes weight_snap_vertical."""
     mission = load_mission("helix-sih")
     model = controller_model(load_airframe("sih-quadx"))
     mp = mission.controller.mpc
     assert (mp.weight_snap, mp.weight_snap_inner_loop, mp.weight_snap_rates) == (1e-5, 3e-4, 3e-3)
-    for inner_loop, rate_loop, weight in (
-        (False, False, 1e-5),
-        (True, False, 3e-4),
-        (True, True, 3e-3),
+    vertical = mp.weight_snap_vertical
+    assert vertical is not None and vertical < mp.weight_snap_inner_loop
+    for inner_loop, rate_loop, weight, settled_z in (
+        (False, False, 1e-5, 1e-5),
+        (True, False, 3e-4, vertical),
+        (True, True, 3e-3, vertical),
     ):
         law = FLMPCController(model, mission.controller, mission.trajectory_for(),
                               inner_loop=inner_loop, rate_loop=rate_loop)  # fmt: skip
+        weights = [float(chain.Fbar[0, 0]) for chain in law.mpc.chains[:3]]
+        assert weights == [weight] * 3  # not told the hover thrust has settled
+        law.set_hover_settled(True)
+        weights = [float(chain.Fbar[0, 0]) for chain in law.mpc.chains[:3]]
+        assert weights == [weight, weight, settled_z]
+        law.set_hover_settled(False)
         assert [float(chain.Fbar[0, 0]) for chain in law.mpc.chains[:3]] == [weight] * 3
+
+
+def test_that_the_pilot_tells_the_law_when_the_hover_thrust_has_settled() -> None:
+    from offboard.pilots import FlmpcPilot
+
+    mission = load_mission("helix-sih")
+    model = controller_model(load_airframe("sih-quadx"))
+    vertical = mission.controller.mpc.weight_snap_vertical
+    for start_std, z_weight in ((0.05, vertical), (0.15, 3e-4)):  # the vehicle's agrees, or not
+        law = FLMPCController(model, mission.controller, mission.trajectory_for(), inner_loop=True)
+        estimator = HoverThrustEstimator(0.4905, HoverThrustParams(), G, model.drag_per_mass_1_s,
+                                         start_std)  # fmt: skip
+        FlmpcPilot(law, model, SetpointMode.ATTITUDE, 0.01, estimator)
+        assert float(law.mpc.chains[2].Fbar[0, 0]) == z_weight
