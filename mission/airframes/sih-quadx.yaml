@@ -39,8 +39,8 @@ rotors:
 # SITL, not on PX4's own SIH: `flmpc offboard` there inherits them too.
 # weight_snap_rates (x and y through a rate loop), and weight_snap_vertical (the z chain's
 # through an inner loop once the hover thrust estimate has settled): the motor lag grid
-# (docs/controller-parameters.md, "Model mismatch"; helix-sih now 0.00076 / 0.00059 m in
+# (docs/controller-parameters.md, "Model mismatch"; helix-sih now 0.00068 / 0.00048 m in
 # attitude / rates setpoints).
 controller:
   mpc: {weight_acceleration: 0.05, weight_jerk: 1.0e-3, weight_snap: 1.0e-5, weight_snap_inner_loop: 3.0e-4,
-        weight_snap_rates: 3.0e-3, weight_snap_vertical: 1.0e-5}
+        weight_snap_rates: 3.0e-3, weight_snap_vertical: 1.0e-6}

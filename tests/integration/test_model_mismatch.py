@@ -84,7 +84,7 @@ def test_that_the_matched_vehicles_start_transient_is_faster(tmp_path: Path) -> 
     # the grid's matched case, 15 s (python bench/bench_mismatch.py --cases matched: 100 s).
     # The switch comes while the take-off still climbs at 0.07 m/s: with the z chain on its
     # own snap weight once the hover thrust has settled (here from the start: the vehicle's
-    # MPC_THR_HOVER agrees with the file's) the vertical transient peaks at 0.0105 m, on the
+    # MPC_THR_HOVER agrees with the file's) the vertical transient peaks at 0.0090 m, on the
     # x and y chains' 3e-4 at 0.0147 m
     code, summary = run_with_sitl("helix-sih", tmp_path / "run", duration_s=15.0)
     assert code == 0, summary
