@@ -7,7 +7,8 @@ The *listen* socket is bound to ``listen``; the *upstream* socket (an ephemeral 
 talks to ``target``. Datagrams arriving on the listen socket go to ``target`` from the
 upstream socket; datagrams arriving on the upstream socket go back, from the listen
 socket, to the last address the listen socket heard from (as MAVLink UDP endpoints
-answer). Times are ``time.monotonic()`` seconds; outage windows count from ``start()``.
+answer). Times are ``time.monotonic()`` seconds (or a given clock's); outage windows count
+from ``start()``.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Callable
 from types import TracebackType
 
 import numpy as np
@@ -53,6 +55,7 @@ class Relay:
     ``start()`` / ``stop()``, or ``with Relay(...) as relay:``. ``listen_address`` is
     the bound address (bind port 0 to let the OS choose). ``stats()`` returns
     ``{"uplink": {counter: int}, "downlink": {...}}`` (``COUNTERS``). IPv4 only.
+    ``clock`` (``time.monotonic`` by default) times arrivals, delays and outages.
 
     For a seed, the impairment decisions of the n-th datagram of a direction depend only
     on n (and, for which bytes are corrupted, on the lengths of the earlier corrupted
@@ -68,6 +71,7 @@ class Relay:
         uplink: Impairment | None = None,
         downlink: Impairment | None = None,
         seed: int | None = None,
+        clock: Callable[[], float] | None = None,
     ) -> None:
         self.mode = Mode(mode)
         self.target: Address = (_resolve(target[0]), int(target[1]))
@@ -79,7 +83,7 @@ class Relay:
             self.mode, uplink or Impairment(), downlink or Impairment(), seeds
         )
         self.peer: Address | None = None  # last address heard on the listen socket
-        self.started_at: float | None = None  # time.monotonic() at start()
+        self.started_at: float | None = None  # the clock at start()
         self._listen_sock: socket.socket | None = None
         self._upstream_sock: socket.socket | None = None
         self._wake_r: socket.socket | None = None
@@ -93,6 +97,10 @@ class Relay:
         self._upstream_bound: Address | None = None
         self._kernel_stamps = False
         self._clock = _ClockOffset()
+        # A scripted clock (a test's) is the only time source: the kernel's receive stamps
+        # are on the host's clock, so they are not read then.
+        self._now = clock or time.monotonic
+        self._scripted_clock = clock is not None
 
     # -- lifecycle -----------------------------------------------------------------------
 
@@ -113,10 +121,14 @@ class Relay:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._listen_sock, self._upstream_sock = listen, upstream
-        self._kernel_stamps = _enable_kernel_stamps(listen) and _enable_kernel_stamps(upstream)
+        self._kernel_stamps = (
+            not self._scripted_clock
+            and _enable_kernel_stamps(listen)
+            and _enable_kernel_stamps(upstream)
+        )
         self._listen_bound = _sockname(listen)
         self._upstream_bound = _sockname(upstream)
-        self.started_at = time.monotonic()
+        self.started_at = self._now()
         self._schedule.start(self.started_at)
         self._thread = threading.Thread(target=self._run, name="flmpc-relay", daemon=True)
         self._thread.start()
@@ -137,7 +149,7 @@ class Relay:
             if sock is not None:
                 sock.close()
         if self._stopped_at is None and self.started_at is not None:
-            self._stopped_at = time.monotonic()
+            self._stopped_at = self._now()
         if self._error is not None:
             error, self._error = self._error, None
             raise error
@@ -182,7 +194,7 @@ class Relay:
     def uptime_s(self) -> float:
         if self.started_at is None:
             return 0.0
-        end = self._stopped_at if self._stopped_at is not None else time.monotonic()
+        end = self._stopped_at if self._stopped_at is not None else self._now()
         return end - self.started_at
 
     def impairment(self, direction: Direction | str) -> Impairment:
@@ -205,7 +217,7 @@ class Relay:
             if direction is None
             else (schedule.leg(direction),)
         )
-        now = time.monotonic()
+        now = self._now()
         for leg in legs:
             leg.add_outage(now, now + duration_s)
         self._wake()
@@ -225,7 +237,7 @@ class Relay:
         try:
             while not self._stop.is_set():
                 readable, _, _ = select.select(
-                    [listen, upstream, wake], [], [], self._timeout_s(time.monotonic())
+                    [listen, upstream, wake], [], [], self._timeout_s(self._now())
                 )
                 if wake in readable:
                     _drain(wake)
@@ -234,7 +246,7 @@ class Relay:
                         self._receive(listen, 0)
                     if upstream in readable:
                         self._receive(upstream, 1)
-                    self._schedule.deliver_due(time.monotonic(), self._send)
+                    self._schedule.deliver_due(self._now(), self._send)
         except BaseException as exc:  # kept for stop() to re-raise: no silent thread death
             log.exception("relay thread failed")
             self._error = exc
@@ -256,7 +268,7 @@ class Relay:
                 return
             except ConnectionError:  # ICMP port unreachable reported on some systems
                 continue
-            arrival_s = self._arrival_s(leg, ancillary, time.monotonic())
+            arrival_s = self._arrival_s(leg, ancillary, self._now())
             if leg_index == 0:
                 self.peer = (address[0], address[1])
             self._schedule.arrive(leg_index, data, arrival_s, peer_known=self.peer is not None)

@@ -66,8 +66,13 @@ class SitlProcess:
         return counters
 
 
+# A hang guard for a SITL's start line, far above need: at load 23 on 2 cores a start took
+# over 10 s (the interpreter and its imports); an idle one takes about 1 s.
+SITL_START_GUARD_S = 60.0
+
+
 def launch_sitl(
-    out_dir: Path, *extra: str, wait_s: float = 10.0, name: str = "sitl"
+    out_dir: Path, *extra: str, wait_s: float = SITL_START_GUARD_S, name: str = "sitl"
 ) -> SitlProcess:
     """A SITL on fresh ports (``extra``: more ``flmpc sitl`` options), once it has printed
     its start line (``wait_s`` at most); its stderr goes to ``out_dir/NAME.stderr``. The
@@ -122,11 +127,12 @@ def realtime_priority() -> Iterator[bool]:
 
 @pytest.fixture
 def start_sitl(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
-    """Factory: ``start_sitl(*extra_args)`` starts a SITL on fresh ports and waits (10 s at
-    most) for its start line; every SITL started is stopped at teardown."""
+    """Factory: ``start_sitl(*extra_args)`` starts a SITL on fresh ports and waits (a hang
+    guard: ``SITL_START_GUARD_S``) for its start line; every SITL started is stopped at
+    teardown."""
     started: list[SitlProcess] = []
 
-    def start(*extra: str, wait_s: float = 10.0) -> SitlProcess:
+    def start(*extra: str, wait_s: float = SITL_START_GUARD_S) -> SitlProcess:
         sitl = launch_sitl(tmp_path, *extra, wait_s=wait_s, name=f"sitl-{len(started)}")
         started.append(sitl)
         return sitl
@@ -240,7 +246,7 @@ def peers() -> Iterator[Callable[..., Peer]]:
         where to answer)."""
         peer = open_peer(port, sysid, compid)
         opened.append(peer)
-        peer.wait("HEARTBEAT", timeout_s=10.0)
+        peer.wait("HEARTBEAT", timeout_s=30.0)  # a hang guard: the SITL's first one
         return peer
 
     yield make

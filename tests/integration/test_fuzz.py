@@ -40,6 +40,7 @@ from mission.config import load_mission
 from mission.offboard_run import run_offboard
 from mission.sitl_run import run_with_sitl, truth_summary
 from offboard.process import OffboardProcess
+from tests.helpers.udp_table import udp_socket_row
 
 from .conftest import launch_sitl
 
@@ -268,12 +269,8 @@ def expected_sitl(corpus: tuple[bytes, ...]) -> Counter[str]:
 
 def udp_drops(port: int) -> int | None:
     """The kernel's drop count of the UDP socket bound to ``port`` (None: no such socket)."""
-    with open("/proc/net/udp") as table:
-        for line in table.read().splitlines()[1:]:
-            fields = line.split()
-            if int(fields[1].rsplit(":", 1)[1], 16) == port:
-                return int(fields[-1])
-    return None
+    row = udp_socket_row(port)
+    return None if row is None else row.drops
 
 
 @dataclasses.dataclass

@@ -16,50 +16,13 @@ from mission.offboard_run import run_offboard
 from sitl_plant.truth_log import read_truth_log
 from tests.helpers.ports import free_udp_ports
 from tests.helpers.relay_process import RelayProcess
+from tests.helpers.truth_tail import PX4_OFFBOARD, TruthTail
 
 # real time: at a real-time priority where granted (conftest.realtime_priority)
 pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("realtime_priority")]
 
 PX4_AUTO = 4
-PX4_OFFBOARD = 6
 LOITER, LAND = 3, 6
-
-
-class _TruthTail:
-    """The vehicle time and PX4 main mode of the truth log's rows, read as they are
-    appended (each look parses only the new rows: the whole log, parsed each look in the
-    interpreter the real-time flight runs in, took a third of its GIL 12 s in)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._offset = 0
-        self._columns: tuple[int, int] | None = None
-        self.first_offboard_s: float | None = None
-        self.last_s: float | None = None
-
-    def update(self) -> None:
-        if not self.path.exists():
-            return
-        with self.path.open("rb") as log:
-            log.seek(self._offset)
-            chunk = log.read()
-        complete = chunk[: chunk.rfind(b"\n") + 1]  # a row being written waits for the next look
-        self._offset += len(complete)
-        for line in complete.decode().splitlines():
-            cells = line.split(",")
-            if self._columns is None:
-                self._columns = (cells.index("t_s"), cells.index("custom_main"))
-                continue
-            t_s, main = float(cells[self._columns[0]]), int(float(cells[self._columns[1]]))
-            self.last_s = t_s
-            if main == PX4_OFFBOARD and self.first_offboard_s is None:
-                self.first_offboard_s = t_s
-
-    def offboard_for(self, seconds: float) -> float | None:
-        """The vehicle time now if OFFBOARD began more than ``seconds`` ago, else None."""
-        self.update()
-        first, last = self.first_offboard_s, self.last_s
-        return last if first is not None and last is not None and last - first > seconds else None
 
 
 def _outage_once_offboard(
@@ -69,17 +32,13 @@ def _outage_once_offboard(
     has the relay process cut the link both ways (for its ``--outage-on-signal``); the list
     gets the vehicle time of the cut."""
     started: list[float] = []
-    tail = _TruthTail(truth)
+    tail = TruthTail(truth)
 
     def cut_when_flying() -> None:
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline:
-            t_s = tail.offboard_for(offboard_s)
-            if t_s is not None:
-                started.append(t_s)
-                relay.outage()
-                return
-            time.sleep(0.05)
+        t_s = tail.wait_offboard_for(offboard_s, lambda: time.sleep(0.05), hang_guard_s=60.0)
+        if t_s is not None:
+            started.append(t_s)
+            relay.outage()
 
     cutter = threading.Thread(target=cut_when_flying, daemon=True)
     cutter.start()

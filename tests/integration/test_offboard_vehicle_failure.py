@@ -11,7 +11,6 @@ the wall clock only bounds a hang."""
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +20,9 @@ from pymavlink import mavutil
 from mission.config import load_mission
 from mission.offboard_run import run_offboard
 from sitl_plant.truth_log import read_truth_log
+from tests.helpers.truth_tail import TruthTail
 
 from .conftest import open_peer
-from .test_link_faults import _TruthTail
 
 # long: the offboard process waits out its fixed 120 s (wall) for telemetry after the
 # loss before it exits; 2-5 min wall in all
@@ -39,20 +38,16 @@ def _gps_off_when_flying(
     """A ground station thread: GPS off once the truth log shows ``after_s`` of OFFBOARD;
     the list gets (vehicle time of the command, its COMMAND_ACK result)."""
     done: list[tuple[float, int]] = []
-    tail = _TruthTail(truth)
+    tail = TruthTail(truth)
 
     def inject() -> None:
         peer = open_peer(gcs_port)
         try:
             peer.wait("HEARTBEAT", timeout_s=30.0)
-            deadline = time.monotonic() + 120.0  # a hang guard, not a bound on the flight
-            while time.monotonic() < deadline:
-                t_s = tail.offboard_for(after_s)
-                if t_s is not None:
-                    peer.command_long(mavutil.mavlink.MAV_CMD_INJECT_FAILURE, GPS, OFF, 0)
-                    done.append((t_s, int(peer.wait("COMMAND_ACK", timeout_s=10.0).result)))
-                    return
-                peer.recv(0.05)
+            t_s = tail.wait_offboard_for(after_s, lambda: peer.recv(0.05), hang_guard_s=120.0)
+            if t_s is not None:
+                peer.command_long(mavutil.mavlink.MAV_CMD_INJECT_FAILURE, GPS, OFF, 0)
+                done.append((t_s, int(peer.wait("COMMAND_ACK", timeout_s=10.0).result)))
         finally:
             peer.close()
 
@@ -65,8 +60,7 @@ def test_that_a_gps_failure_in_offboard_flight_ends_link_lost_and_the_vehicle_la
     start_sitl, tmp_path: Path
 ) -> None:
     truth = tmp_path / "truth.csv"
-    sitl = start_sitl("--lockstep", "--truth-log", str(truth), "--param", "SYS_FAILURE_EN=1",
-                      wait_s=30.0)  # fmt: skip
+    sitl = start_sitl("--lockstep", "--truth-log", str(truth), "--param", "SYS_FAILURE_EN=1")
     injector, injected = _gps_off_when_flying(truth, sitl.gcs_port, after_s=3.0)
     lines: list[str] = []
     code, summary, _ = run_offboard(

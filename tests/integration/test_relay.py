@@ -39,6 +39,8 @@ from mission.relay.engine import SO_TIMESTAMPNS, TIMESPEC
 from mission.schema import ConfigError
 from tests.helpers.ports import free_udp_ports
 from tests.helpers.relay_counters import assert_balanced
+from tests.helpers.scripted_clock import Clock
+from tests.helpers.udp_table import udp_socket_row
 
 pytestmark = pytest.mark.integration
 
@@ -102,13 +104,19 @@ def relay_between(
     uplink: Impairment | None = None,
     downlink: Impairment | None = None,
     seed: int | None = 1,
+    clock: Clock | None = None,
 ) -> Iterator[Ends]:
     """A started relay between two loopback sockets. In client-first mode the vehicle is
     the target; in target-first mode the offboard client is, as with PX4 SITL."""
     client, vehicle = _socket(), _socket()
     target = vehicle if mode is Mode.CLIENT_FIRST else client
     relay = Relay(
-        target=target.getsockname(), mode=mode, uplink=uplink, downlink=downlink, seed=seed
+        target=target.getsockname(),
+        mode=mode,
+        uplink=uplink,
+        downlink=downlink,
+        seed=seed,
+        clock=clock,
     )
     try:
         with relay:
@@ -444,83 +452,60 @@ def test_that_corruption_changes_bytes_but_not_lengths():
 # Outages
 # ---------------------------------------------------------------------------------------
 
-EDGE_S = 0.010  # datagrams sent this close to a window edge may fall either side
+
+def _send_at(ends: Ends, clock: Clock, t_s: float, count: int = 5) -> dict[Direction, int]:
+    """At relay time ``t_s`` (the scripted clock held there until the relay has read them),
+    ``count`` datagrams each way; returns how many of them each far end got."""
+    clock.t = t_s
+    return {d: len(pump(ends, d, stamped(count))) for d in Direction}
 
 
-def _stream_both_ways(
-    ends: Ends, duration_s: float, spacing_s: float, during: Callable[[float], None] | None = None
-):
-    """Send stamped datagrams both ways every ``spacing_s``; returns, per direction, the
-    send times (s from relay start) of those delivered and those not."""
-    t0 = ends.relay.started_at
-    assert t0 is not None
-    sent: dict[Direction, list[float]] = {d: [] for d in Direction}
-    with Recorder(ends.vehicle) as up_rx, Recorder(ends.client) as down_rx:
-        i = 0
-        while (now := time.monotonic()) - t0 < duration_s:
-            if during is not None:
-                during(now - t0)
-            for direction in Direction:
-                sent[direction].append(now - t0)
-                ends.sender(direction)(STAMP.pack(i, now - t0))
-            i += 1
-            time.sleep(spacing_s)
-        wait_until(lambda: all(ends.relay.stats()[d]["queued"] == 0 for d in Direction))
-        time.sleep(0.02)
-    result = {}
-    for direction, recorder in ((Direction.UPLINK, up_rx), (Direction.DOWNLINK, down_rx)):
-        delivered = {STAMP.unpack_from(d)[1] for _, d in recorder.arrivals}
-        result[direction] = (
-            [t for t in sent[direction] if t in delivered],
-            [t for t in sent[direction] if t not in delivered],
-        )
-    return result
-
-
-def test_that_an_outage_window_drops_only_what_was_sent_around_it():
-    """Over real sockets: the uplink loses the datagrams of its window, counted, and the
-    downlink none (where the window's edges fall to the microsecond is
-    tests/mission/test_relay_schedule.py's: a sender thread's clock on a loaded machine
-    is not the kernel's)."""
-    with relay_between(uplink=Impairment(outages=((0.3, 0.3),))) as ends:
+def test_that_an_outage_window_drops_what_arrives_inside_it_and_nothing_outside():
+    """Over real sockets, on the relay's scripted clock (the window's edges to the
+    microsecond, on many arrival times, are tests/mission/test_relay_schedule.py's): the
+    uplink loses what arrives in its window [0.3, 0.6) s, counted; the downlink none."""
+    clock = Clock()
+    with relay_between(uplink=Impairment(outages=((0.3, 0.3),)), clock=clock) as ends:
         ends.send_uplink(b"hello")  # so that the downlink has a peer from the start
         assert _expect(ends.vehicle, 100)[0] == b"hello"
-        result = _stream_both_ways(ends, 0.9, 0.005)
+        got = {t_s: _send_at(ends, clock, t_s) for t_s in (0.1, 0.299, 0.3, 0.45, 0.599, 0.6, 0.8)}
         stats = ends.relay.stats()
-    dropped = result[Direction.UPLINK][1]
-    assert dropped and stats["uplink"]["dropped_outage"] == len(dropped)
-    assert result[Direction.DOWNLINK][1] == []  # the downlink stays up
-    assert all(t >= 0.3 - EDGE_S for t in dropped)  # nothing sent before the window is lost
+    inside = (0.3, 0.45, 0.599)
+    assert {t: n[Direction.UPLINK] for t, n in got.items()} == {
+        t: 0 if t in inside else 5 for t in got
+    }
+    assert all(n[Direction.DOWNLINK] == 5 for n in got.values())  # the downlink stays up
+    assert stats["uplink"]["dropped_outage"] == 5 * len(inside)
+    assert stats["downlink"]["dropped_outage"] == 0
 
 
 def test_that_outage_cuts_both_directions_from_now():
-    window: list[float] = []
-
-    def cut(t_s: float) -> None:
-        if t_s >= 0.2 and not window:
-            ends.relay.outage(0.2)
-            window.append(time.monotonic() - ends.relay.started_at)
-
-    with relay_between() as ends:
+    clock = Clock()
+    with relay_between(clock=clock) as ends:
         ends.send_uplink(b"hello")
         assert _expect(ends.vehicle, 100)[0] == b"hello"
-        result = _stream_both_ways(ends, 0.6, 0.005, during=cut)
+        before = _send_at(ends, clock, 0.1)
+        clock.t = 0.2
+        ends.relay.outage(0.2)  # [0.2, 0.4) both ways: from now, not from the start
+        during = [_send_at(ends, clock, t_s) for t_s in (0.2, 0.399)]
+        after = _send_at(ends, clock, 0.4)
         stats = ends.relay.stats()
     for direction in Direction:
-        dropped = result[direction][1]
-        assert dropped and stats[direction]["dropped_outage"] == len(dropped)
-        # what was sent before the cut got through: the cut is from now, not from start
-        assert all(t >= window[0] - EDGE_S for t in dropped)
+        assert before[direction] == after[direction] == 5
+        assert [n[direction] for n in during] == [0, 0]
+        assert stats[direction]["dropped_outage"] == 10
 
 
 def test_that_an_outage_also_drops_what_would_be_delivered_during_it():
-    with relay_between(uplink=Impairment(delay_ms=100.0)) as ends:
-        got: list[bytes] = []
+    clock = Clock()
+    with relay_between(uplink=Impairment(delay_ms=100.0), clock=clock) as ends:
         for data in stamped(10):
-            ends.send_uplink(data)
+            ends.send_uplink(data)  # due at 0.1 s
         wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 10)
-        ends.relay.outage(0.2, Direction.UPLINK)
-        time.sleep(0.15)
+        clock.t = 0.05
+        ends.relay.outage(0.2, Direction.UPLINK)  # [0.05, 0.25): they fall due inside it
+        clock.t = 0.1
+        wait_until(lambda: ends.relay.stats()["uplink"]["queued"] == 0)
         got = drain(ends.vehicle)
         stats = ends.relay.stats()["uplink"]
     assert got == []
@@ -706,6 +691,12 @@ def test_that_a_signal_stops_the_command_and_prints_the_stats(signum):
     assert forwarded.split()[1:] == ["1", "0"]
 
 
+def _unread_bytes(port: int) -> int | None:
+    row = udp_socket_row(port)
+    return None if row is None else row.rx_queue_bytes
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/net/udp: Linux")
 def test_that_sigusr1_cuts_the_link_for_the_outage_on_signal_duration():
     """``--outage-on-signal S``: SIGUSR1 cuts both ways from then; what arrives meanwhile
     is dropped and counted (the outage is 60 s so that no machine's load outlasts it)."""
@@ -726,7 +717,8 @@ def test_that_sigusr1_cuts_the_link_for_the_outage_on_signal_duration():
                 assert line, "the relay never reported the outage"
             for _ in range(3):
                 client.sendto(b"during", (LOOPBACK, listen_port))
-            time.sleep(2.0)  # for the relay's thread to read them before SIGINT stops it
+            # SIGINT once the relay's thread has read them (it counts each as it reads it)
+            wait_until(lambda: _unread_bytes(listen_port) == 0, timeout_s=30.0)
         stats = relay.stats
     finally:
         client.close()

@@ -172,9 +172,7 @@ class Console:
 
 def _start_sitl(out: Path, truth: Path) -> SitlProcess:
     """The SITL in real time on fresh ports, with a home whose altitude is known."""
-    return launch_sitl(
-        out, "--home", f"47.397743,8.545594,{HOME_ALT_M}", "--truth-log", str(truth), wait_s=15.0
-    )
+    return launch_sitl(out, "--home", f"47.397743,8.545594,{HOME_ALT_M}", "--truth-log", str(truth))
 
 
 def _sitl_param_count(api_port: int) -> int:

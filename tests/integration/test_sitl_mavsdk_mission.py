@@ -72,7 +72,7 @@ def start(start_sitl: Callable[..., SitlProcess], *extra: str) -> tuple[SitlProc
     ``extra``: more ``flmpc sitl`` options."""
     instance = instance_for(free_udp_ports(1)[0])
     args = ("--speed", str(SPEED), "--instance", str(instance), *extra)
-    return start_sitl(*args, wait_s=30.0), instance + 1
+    return start_sitl(*args), instance + 1
 
 
 async def with_drone(

@@ -101,7 +101,7 @@ def test_mavsdk_gets_an_unknown_parameter_refused_without_retrying(start_sitl):
             return out
 
     instance = instance_for(free_udp_ports(1)[0])
-    sitl = start_sitl("--instance", str(instance), wait_s=30.0)
+    sitl = start_sitl("--instance", str(instance))
     out = asyncio.run(asyncio.wait_for(attempts(), 120.0))
     assert out["set"][0] == ParamResult.DOES_NOT_EXIST
     assert out["get"][0] == ParamResult.DOES_NOT_EXIST
