@@ -174,7 +174,8 @@ def test_that_a_vehicle_with_a_key_signs_every_frame_with_one_link_id_per_link(b
         assert {f[-13] for f in frames} == {link_id}
         stamps = [frame_timestamp(f) for f in frames]
         assert all(b > a for a, b in itertools.pairwise(stamps))  # per link
-        assert abs(stamps[0] - wall_now) < 2 * 100_000  # from the wall clock (10 us units)
+        # from the wall clock (10 us units): not before the test began, not after now
+        assert wall_now - 2 * 100_000 < stamps[0] <= signing_timestamp_now()
     # an independent check: pymavlink with the key takes them as signed
     rx = sender(KEY.secret, (1, 1))
     for _ in range(10):

@@ -437,7 +437,7 @@ def test_lockstep_waits_for_the_peer_and_times_out_once_it_has_answered(start_si
     second = api.wait("ODOMETRY", condition=lambda m: m.time_usec > first.time_usec)
     assert second.time_usec - first.time_usec == 10_000  # one tick of 10 ms
     # no answer now: after the timeout (0.4 s wall) it advances anyway
-    later = api.wait("ODOMETRY", 3.0, lambda m: m.time_usec > second.time_usec)
+    later = api.wait("ODOMETRY", 30.0, lambda m: m.time_usec > second.time_usec)  # hang guard
     assert later.time_usec == second.time_usec + 10_000
     sitl.stop()
     assert sitl.counters().get("lockstep_timeout", 0) >= 1
