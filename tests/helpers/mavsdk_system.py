@@ -11,6 +11,7 @@ from collections.abc import AsyncIterator, Callable
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+HANG_GUARD_FACTOR = 5.0
 
 
 def instance_for(port: int) -> int:
@@ -44,7 +45,9 @@ async def first(
     speed: float,
 ) -> T:
     """The first item of ``stream`` meeting ``condition`` within ``sim_s`` simulated seconds
-    of a SITL running at ``speed`` (simulated seconds per wall second)."""
+    of a SITL running at ``speed`` (simulated seconds per wall second), as a hang guard
+    ``HANG_GUARD_FACTOR`` times that in wall seconds: a real-time SITL on a loaded machine
+    runs behind its speed (at load 20 on 2 cores a 2.5 s wait for HOLD ran out)."""
 
     async def scan() -> T:
         async for item in stream:
@@ -53,6 +56,19 @@ async def first(
         raise AssertionError("stream ended")
 
     try:
-        return await asyncio.wait_for(scan(), sim_s / speed)
+        return await asyncio.wait_for(scan(), HANG_GUARD_FACTOR * sim_s / speed)
     finally:
         await stream.aclose()  # type: ignore[attr-defined]
+
+
+async def sim_sleep(telemetry: Any, sim_s: float, *, speed: float) -> None:
+    """Wait until ``sim_s`` simulated seconds have passed on the SITL (its ATTITUDE stamps
+    are simulated time), however far behind its speed a loaded machine runs it."""
+    start_us = (await first(telemetry.subscribe_attitude_euler(), speed=speed)).timestamp_us
+    end_us = start_us + round(sim_s * 1e6)
+    await first(
+        telemetry.subscribe_attitude_euler(),
+        lambda angle: angle.timestamp_us >= end_us,
+        sim_s + 10.0,
+        speed=speed,
+    )

@@ -4,7 +4,8 @@ plugin's and the geofence plugin's upload / download; go-to and orbit with the a
 plugin. Every flight ends landed and disarmed.
 
 The SITL runs in real time at ``SPEED`` x (MAVSDK's timeouts are wall-clock); the waits
-are in simulated seconds and bound nothing about the machine.
+are in simulated seconds (the SITL's stamps, or hang guards far above need) and bound
+nothing about the machine.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from tests.helpers.mavsdk_system import first as first_within
-from tests.helpers.mavsdk_system import instance_for, our_autopilot
+from tests.helpers.mavsdk_system import instance_for, our_autopilot, sim_sleep
 from tests.helpers.ports import free_udp_ports
 
 from .conftest import SitlProcess
@@ -145,7 +146,7 @@ async def fly_raw_mission(drone: System) -> dict[str, Any]:
             telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0
         )
         report["paused_from"] = len(report["progress"])
-        await asyncio.sleep(4.0 / SPEED)
+        await sim_sleep(telemetry, 4.0, speed=SPEED)
         vel = await first(telemetry.subscribe_velocity_ned())
         report["paused_speed"] = math.hypot(vel.north_m_s, vel.east_m_s)
         report["resumed_from"] = len(report["progress"])
@@ -253,9 +254,9 @@ async def goto_and_orbit(drone: System) -> dict[str, Any]:
         lat, lon = lat_lon(25.0, -5.0)  # 10 m east: the vehicle is on the circle
         await action.do_orbit(10.0, 2.0, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER,
                               lat, lon, HOME[2] + 8.0)  # fmt: skip
-        await asyncio.sleep(10.0 / SPEED)
+        await sim_sleep(telemetry, 10.0, speed=SPEED)
         report["orbit_from"] = len(report["path"])
-        await asyncio.sleep(20.0 / SPEED)
+        await sim_sleep(telemetry, 20.0, speed=SPEED)
         report["orbit_to"] = len(report["path"])
         await action.return_to_launch()
         report["landed_disarmed"] = await landed_and_disarmed(telemetry, sim_s=90.0)
