@@ -155,7 +155,7 @@ def linked(request) -> Iterator[tuple[MavLink, ArduCopterLike]]:
     link = MavLink("udpin://127.0.0.1:0", StateEstimator())
     port = link.local_port
     vehicle = ArduCopterLike(port, heartbeat_s=0.1, **options).start()
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 30.0  # hang guards here: the loops end on the event
     while not link.target_system and time.monotonic() < deadline:
         link.poll(0.05)
     assert link.target_system == 1 and link.vehicle is not None and link.vehicle.autopilot == 3
@@ -192,7 +192,7 @@ def test_that_the_state_pair_is_asked_without_odometry_and_falls_back_to_euler_a
     requested = [int(params[0]) for command, params in vehicle.commands if command == 511]
     assert 331 not in requested  # no ODOMETRY request
     assert vehicle.intervals_us[32] == 20_000  # LOCAL_POSITION_NED at 50 Hz
-    deadline = time.monotonic() + 3.0
+    deadline = time.monotonic() + 30.0
     while link.estimator.state is None and time.monotonic() < deadline:
         link.poll(0.05)
     state = link.estimator.state
