@@ -275,8 +275,9 @@ def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the
     summary = json.loads((flight.run_dir / "summary.json").read_text())
     assert summary["partial"] is True and summary["phase"] == "offboard"
     # rows are appended before the summary is replaced: a kill between the two leaves more
-    # rows than the summary counts, never fewer
-    assert 50 <= summary["steps"] <= len(rows) - 1
+    # rows than the summary counts, never fewer (how many steps a wall second holds is the
+    # machine's load: 37 in the first at load 20, so the lower bound is one)
+    assert 1 <= summary["steps"] <= len(rows) - 1
     assert summary["max_error_m"] >= summary["rmse_m"]["3d"]
     assert summary["autopilot"] == "ardupilot" and summary["mission"] == "ardupilot-hover"
     assert not list(flight.run_dir.glob("*.part"))
