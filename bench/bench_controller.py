@@ -5,7 +5,7 @@ step of the 100 s helix at 100 Hz (10,001 steps), repeated, and the real-time fa
 in-process simulation with 1 kHz physics. Baseline in the same run: the unconstrained
 closed-form step (solver never called), as a ratio.
 
-    python bench/bench_controller.py [--repeats 3]
+    python bench/bench_controller.py [--repeats 3] [--duration 100]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ TARGET_P99_US = 1000.0
 TARGET_RTF = 20.0
 
 
-def step_times_us(fast_path: bool) -> tuple[np.ndarray, float]:
+def step_times_us(fast_path: bool, duration_s: float) -> tuple[np.ndarray, float]:
     """Per-step controller times (us) measured around ``controller.update`` in a full run."""
     import offboard.controller as controller_module
 
@@ -47,7 +47,7 @@ def step_times_us(fast_path: bool) -> tuple[np.ndarray, float]:
 
     controller_module.FLMPCController.update = timed  # type: ignore[method-assign]
     try:
-        result = run_sim(mission)
+        result = run_sim(mission, duration_s=duration_s)
     finally:
         controller_module.FLMPCController.update = original  # type: ignore[method-assign]
     return 1e6 * np.array(times), result.summary["real_time_factor"]
@@ -56,14 +56,16 @@ def step_times_us(fast_path: bool) -> tuple[np.ndarray, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--duration", type=float, default=100.0, metavar="S",
+                        help="seconds of the helix flown per run (default 100: the whole mission)")  # fmt: skip
     args = parser.parse_args()
     medians, p99s, rtfs, solver_medians = [], [], [], []
     for _ in range(args.repeats):
-        times, rtf = step_times_us(fast_path=True)
+        times, rtf = step_times_us(fast_path=True, duration_s=args.duration)
         medians.append(float(np.median(times)))
         p99s.append(float(np.percentile(times, 99)))
         rtfs.append(rtf)
-        forced, _ = step_times_us(fast_path=False)
+        forced, _ = step_times_us(fast_path=False, duration_s=args.duration)
         solver_medians.append(float(np.median(forced)))
     median, p99, rtf = statistics.median(medians), statistics.median(p99s), statistics.median(rtfs)
     print(f"controller step, helix No.3, {len(times)} steps x {args.repeats} runs")
