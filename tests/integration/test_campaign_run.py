@@ -261,12 +261,13 @@ def test_that_a_lossy_downlink_drops_datagrams_that_the_case_summary_counts(tmp_
 
 
 # The command itself in a subprocess, SIGINT to it at a set point: once the row of its
-# STOP_AFTER-th case is recorded (the hook in run_campaign's on_row), not after a sleep.
+# STOP_AFTER-th case is recorded (the hook in run_campaign's on_row, as the command line
+# calls it), not after a sleep.
 STOP_AFTER = 2
 INTERRUPTED_COMMAND = """
 import os, signal, sys
-import mission.campaign_run as campaign_run
-run_campaign = campaign_run.run_campaign
+import mission.campaign_cli as campaign_cli
+run_campaign = campaign_cli.run_campaign
 def with_stop(*args, **kwargs):
     rows = []
     def stop(row):
@@ -274,7 +275,7 @@ def with_stop(*args, **kwargs):
         if len(rows) == int(sys.argv[1]):
             os.kill(os.getpid(), signal.SIGINT)  # as a terminal's Ctrl-C to the driver
     return run_campaign(*args, on_row=stop, **kwargs)
-campaign_run.run_campaign = with_stop
+campaign_cli.run_campaign = with_stop
 from mission.cli import main
 sys.exit(main(sys.argv[2:]))
 """
