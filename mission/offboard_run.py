@@ -278,12 +278,13 @@ def fly_plan(
     return code, summary, process
 
 
-def _hover_summary(process: OffboardProcess, file_hover: float, mission: Mission) -> dict[str, Any]:
+def _hover_summary(
+    process: OffboardProcess, series: dict[str, Any], file_hover: float, mission: Mission
+) -> dict[str, Any]:
     """The file's, the vehicle's and the estimated hover thrust (normalised), and how the
     estimate stood 10 s into offboard (docs/controller-parameters.md, "Hover thrust")."""
     pilot = process.pilot
     estimator = pilot.hover if isinstance(pilot, FlmpcPilot) else None
-    series = process.log.series()
     hover_series = series["hover_thrust"]
     at_10s = hover_series[series["t_s"] >= 10.0]
     return {
@@ -346,12 +347,13 @@ def _summary(
     plan: RunPlan, process: OffboardProcess, wall_s: float, code: ExitCode
 ) -> OffboardSummary:
     mission = plan.mission
+    series = process.log.series()
     flmpc = process.pilot.controller if isinstance(process.pilot, FlmpcPilot) else None
     observing = (
         flmpc.observer is not None if flmpc is not None else mission.controller.observer.enabled
     )
     flight = flight_summary(
-        mission, process.log.series(), wall_s, controller=plan.controller,
+        mission, series, wall_s, controller=plan.controller,
         control_rate_hz=mission.controller.rate_hz, observer=observing,
         faults=flmpc.faults.as_dict() if flmpc is not None else {},
     )  # fmt: skip
@@ -364,5 +366,5 @@ def _summary(
         angle_boost_compensated=process.setup.angle_boost,
         companion_failsafe=process.setup.companion_failsafe,
         link=process.link.link_figures(),
-        hover_thrust=_hover_summary(process, plan.model.hover_thrust_normalized, mission),
+        hover_thrust=_hover_summary(process, series, plan.model.hover_thrust_normalized, mission),
     )

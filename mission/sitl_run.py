@@ -197,8 +197,7 @@ def run_with_sitl(
             amend_summary=child.against_truth,
         )  # fmt: skip
     finally:
-        child.stop()
-        child.log.close()
+        child.close()
     return code, summary
 
 
@@ -274,6 +273,11 @@ class _SitlChild:
             except subprocess.TimeoutExpired:
                 sitl.kill()
                 sitl.wait()
+
+    def close(self) -> None:
+        """Stopped, and its log closed."""
+        self.stop()
+        self.log.close()
 
     def against_truth(self, summary: OffboardSummary, process: OffboardProcess) -> OffboardSummary:
         summary = summary.with_extra(sitl_counters=read_counters_file(self.counters_path))
