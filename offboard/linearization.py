@@ -88,14 +88,39 @@ def linearize(
 
     Raises SingularLinearization where ``beta`` is not safely invertible.
     """
-    m = model.mass_kg
-    ix, iy, iz = model.inertia_kg_m2
     # Plain floats where the arithmetic is per entry (numpy costs more than the sums on
     # 3-vectors); the one matrix product stays numpy's, to the bit.
     p, q, r = (float(v) for v in rates_rad_s)
     rows = rot.tolist()
+    angles = _tilt_angles(rows, min_cos_tilt)
+    if xi1_n < 1e-3 * model.hover_thrust_n:
+        raise SingularLinearization("thrust_low")
+    gyro = _gyroscopic_acceleration(p, q, r, model)
+    psi_dot, k1, k2, alpha_yaw = _yaw_terms(angles, p, q, r, gyro)
+    acc, jerk, alpha_xyz = _translational_terms(rot, rows, (p, q, r), gyro, xi1_n, xi2_n_s, model)
 
-    # ZYX Euler angles, only where the yaw output needs them.
+    psi_unwrapped = yaw_near_rad + wrap_angle(angles[4] - yaw_near_rad)
+    px, py, pz = (float(v) for v in pos_m)
+    vx, vy, vz = (float(v) for v in vel_m_s)
+    W = np.array(
+        [
+            px, vx, acc[0], jerk[0],
+            py, vy, acc[1], jerk[1],
+            pz, vz, acc[2], jerk[2],
+            psi_unwrapped, psi_dot,
+        ]
+    )  # fmt: skip
+    alpha = np.array([*alpha_xyz, alpha_yaw])
+    return Linearized(W=W, alpha=alpha, rot=rot, k1=k1, k2=k2, xi1_n=xi1_n)
+
+
+# (sin theta, cos theta, sin phi, cos phi, psi) of the ZYX Euler angles
+_Angles = tuple[float, float, float, float, float]
+
+
+def _tilt_angles(rows: list[list[float]], min_cos_tilt: float) -> _Angles:
+    """The ZYX Euler angles of ``rot`` (as its rows), only as the yaw output needs them;
+    SingularLinearization("tilt_limit") where roll or pitch is beyond the guard."""
     sin_theta = -rows[2][0]
     cos_theta = math.sqrt(max(0.0, 1.0 - sin_theta * sin_theta))
     phi = math.atan2(rows[2][1], rows[2][2])
@@ -103,23 +128,50 @@ def linearize(
     sin_phi, cos_phi = math.sin(phi), math.cos(phi)
     if cos_theta < min_cos_tilt or abs(cos_phi) < min_cos_tilt:
         raise SingularLinearization("tilt_limit")
-    if xi1_n < 1e-3 * model.hover_thrust_n:
-        raise SingularLinearization("thrust_low")
+    return sin_theta, cos_theta, sin_phi, cos_phi, psi
 
+
+def _gyroscopic_acceleration(
+    p: float, q: float, r: float, model: VehicleModel
+) -> tuple[float, float, float]:
+    """``J^-1 (w x J w)`` (rad/s^2, body FLU) at the body rates ``(p, q, r)``."""
+    ix, iy, iz = model.inertia_kg_m2
+    return (iz - iy) * q * r / ix, (ix - iz) * p * r / iy, (iy - ix) * p * q / iz
+
+
+def _yaw_terms(
+    angles: _Angles, p: float, q: float, r: float, gyro: tuple[float, float, float]
+) -> tuple[float, float, float, float]:
+    """``(psi_dot, k1, k2, alpha_yaw)``: the yaw rate ``psi_dot = k1 q + k2 r`` and the
+    yaw chain's entry of ``alpha`` (its drift, without the torque)."""
+    sin_theta, cos_theta, sin_phi, cos_phi, _ = angles
     tan_theta = sin_theta / cos_theta
     k1 = sin_phi / cos_theta
     k2 = cos_phi / cos_theta
     phi_dot = p + (sin_phi * q + cos_phi * r) * tan_theta
     theta_dot = cos_phi * q - sin_phi * r
     psi_dot = k1 * q + k2 * r
+    dk1 = (cos_phi * phi_dot + sin_phi * tan_theta * theta_dot) / cos_theta
+    dk2 = (-sin_phi * phi_dot + cos_phi * tan_theta * theta_dot) / cos_theta
+    alpha_yaw = -(k1 * gyro[1] + k2 * gyro[2]) + dk1 * q + dk2 * r
+    return psi_dot, k1, k2, alpha_yaw
 
-    # gyro = w x (J w), then J^-1 gyro
-    gx = (iz - iy) * q * r / ix
-    gy = (ix - iz) * p * r / iy
-    gz = (iy - ix) * p * q / iz
 
-    a_body = xi1_n / m
-    da_body = xi2_n_s / m
+def _translational_terms(
+    rot: Vec,
+    rows: list[list[float]],
+    rates: tuple[float, float, float],
+    gyro: tuple[float, float, float],
+    xi1_n: float,
+    xi2_n_s: float,
+    model: VehicleModel,
+) -> tuple[tuple[float, float, float], list[float], list[float]]:
+    """The x, y and z chains' nominal acceleration and jerk (world, z up) and their
+    entries of ``alpha`` (the snap's drift, without the inputs)."""
+    p, q, r = rates
+    gx, gy, _ = gyro
+    a_body = xi1_n / model.mass_kg
+    da_body = xi2_n_s / model.mass_kg
     # Body-frame vectors, mapped to the world by one matrix product:
     #   R e3,  R [w]x e3,  alpha_p / R
     w_cross_e3 = (q, -p)
@@ -134,24 +186,7 @@ def linearize(
     acc = thrust_acceleration_floats(rows, xi1_n, model)
     # jerk = da_body R e3 + a_body R [w]x e3
     jerk = [da_body * w[0] + a_body * w[1] for w in world]
-
-    dk1 = (cos_phi * phi_dot + sin_phi * tan_theta * theta_dot) / cos_theta
-    dk2 = (-sin_phi * phi_dot + cos_phi * tan_theta * theta_dot) / cos_theta
-    alpha_yaw = -(k1 * gy + k2 * gz) + dk1 * q + dk2 * r
-
-    psi_unwrapped = yaw_near_rad + wrap_angle(psi - yaw_near_rad)
-    px, py, pz = (float(v) for v in pos_m)
-    vx, vy, vz = (float(v) for v in vel_m_s)
-    W = np.array(
-        [
-            px, vx, acc[0], jerk[0],
-            py, vy, acc[1], jerk[1],
-            pz, vz, acc[2], jerk[2],
-            psi_unwrapped, psi_dot,
-        ]
-    )  # fmt: skip
-    alpha = np.array([world[0][2], world[1][2], world[2][2], alpha_yaw])
-    return Linearized(W=W, alpha=alpha, rot=rot, k1=k1, k2=k2, xi1_n=xi1_n)
+    return acc, jerk, [w[2] for w in world]
 
 
 def beta_matrix(lin: Linearized, model: VehicleModel) -> Vec:
