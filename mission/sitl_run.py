@@ -178,12 +178,7 @@ def run_with_sitl(
         actuator_setpoints=True,  # the SITL child takes them in torque mode (sitl_child)
     )  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
-    signing = None
-    if signing_key is not None:
-        signing = LinkSigning(
-            signing_key.secret, require_signed_telemetry(signing_key, require_signed),
-            initial_timestamp=start_timestamp(signing_timestamp_file),
-        )  # fmt: skip
+    signing = _offboard_signing(signing_key, require_signed, signing_timestamp_file)
     child = _SitlChild(
         plan, path, out_dir, signing_key=signing_key, sensor_noise=sensor_noise, seed=seed,
         api_port=sitl_api_port,
@@ -199,6 +194,19 @@ def run_with_sitl(
     finally:
         child.close()
     return code, summary
+
+
+def _offboard_signing(
+    key: SigningKey | None, require_signed: bool | None, timestamp_file: Path | None
+) -> LinkSigning | None:
+    """The offboard side's signing with ``key`` (None: unsigned), its timestamps past the
+    one stored in ``timestamp_file``."""
+    if key is None:
+        return None
+    return LinkSigning(
+        key.secret, require_signed_telemetry(key, require_signed),
+        initial_timestamp=start_timestamp(timestamp_file),
+    )  # fmt: skip
 
 
 def _mission_flying(mission_ref: str, vehicle_airframe: str | None) -> Mission:
