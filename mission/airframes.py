@@ -16,7 +16,7 @@ import yaml
 
 from mission.config import InnerLoopSpec, Mission
 from mission.schema import build, bundled_names, read_yaml, require, resolve_bundled
-from offboard.controller import ControllerParams
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from sitl_plant.airframe import Airframe, Rotor
 from sitl_plant.px4.allocation import ControlAllocator

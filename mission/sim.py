@@ -20,7 +20,8 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
 from mission.summary import flight_summary
 from offboard import frames
-from offboard.controller import ControllerParams, ControlOutput, FLMPCController, ObservedLaw
+from offboard.controller import ControlOutput, FLMPCController, ObservedLaw
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.reference import Trajectory
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat

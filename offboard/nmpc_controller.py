@@ -17,7 +17,8 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from offboard.controller import ControllerParams, ControlOutput, ObservedLaw
+from offboard.controller import ControlOutput, ObservedLaw
+from offboard.controller_params import ControllerParams
 from offboard.faults import Fault
 from offboard.linearization import SingularLinearization, linearize
 from offboard.model import VehicleModel

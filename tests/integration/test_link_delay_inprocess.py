@@ -21,7 +21,8 @@ from mission.sim import vehicle_state_from_truth
 from mission.trajectories import Relative
 from mission.trajectory_specs import build_trajectory
 from offboard.autopilot import PX4
-from offboard.controller import ControllerParams, FLMPCController
+from offboard.controller import FLMPCController
+from offboard.controller_params import ControllerParams
 from offboard.pilots import FlmpcPilot
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import AttitudeSetpoint, SetpointMode, lead_time_s

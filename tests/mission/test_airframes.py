@@ -213,7 +213,7 @@ def mission_on(tmp_path: Path, airframe: Path, controller: dict[str, Any] | None
 
 def test_that_missions_start_from_their_airframes_controller_section(tmp_path: Path) -> None:
     from mission.config import load_mission
-    from offboard.controller import MpcParams
+    from offboard.controller_params import MpcParams
 
     data = paper_data()
     data["controller"] = {"rate_hz": 50.0, "mpc": {"weight_snap": 2e-5, "weight_jerk": 3e-3}}
@@ -230,7 +230,7 @@ def test_that_missions_start_from_their_airframes_controller_section(tmp_path: P
 
 def test_that_the_bundled_sih_missions_fly_the_sih_airframes_tuning() -> None:
     from mission.config import load_mission
-    from offboard.controller import MpcParams
+    from offboard.controller_params import MpcParams
 
     for name in ("figure-eight", "step", "helix-sih"):
         mpc = load_mission(name).controller.mpc

@@ -18,7 +18,7 @@ import mission.sim
 from mission.cli import main
 from mission.config import Mission, WindSpec
 from mission.trajectory_specs import FigureEightSpec
-from offboard.controller import ControllerParams
+from offboard.controller_params import ControllerParams
 
 VALID: dict[str, Any] = {
     "name": "generated",

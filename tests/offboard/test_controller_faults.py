@@ -5,7 +5,8 @@ import math
 import numpy as np
 
 from mission.trajectories import Helix
-from offboard.controller import ControllerParams, FLMPCController
+from offboard.controller import FLMPCController
+from offboard.controller_params import ControllerParams
 from offboard.faults import Fault
 from offboard.model import VehicleModel
 from offboard.mpc import NO_TIME_LIMIT_S

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Helix
-from offboard.controller import ControllerParams, FLMPCController
+from offboard.controller import FLMPCController
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.setpoints import SetpointMode
 from offboard.state import VehicleState

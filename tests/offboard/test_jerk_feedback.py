@@ -5,13 +5,15 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Helix
-from offboard.controller import JERK, PLANNED_JERK, ControllerParams, FLMPCController
+from offboard.controller import PLANNED_JERK, FLMPCController
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.state import VehicleState
 from offboard.validation import InvalidValue
 
 MODEL = VehicleModel(2.0, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39))
 PERIOD = 0.01
+JERK = [3, 7, 11]  # the jerk entries of W (offboard.linearization)
 
 
 def _spinning(t: float) -> VehicleState:

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Helix
-from offboard.controller import ControllerParams, FLMPCController, SentThrust
+from offboard.controller import FLMPCController, SentThrust
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.state import VehicleState
 

@@ -14,7 +14,7 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import load_mission
 from mission.sim import run_sim
 from mission.trajectories import Helix
-from offboard.controller import ControllerParams
+from offboard.controller_params import ControllerParams
 from offboard.faults import Fault
 from offboard.nmpc import NS, IpoptSolver, NmpcResult, RtiSolver
 from offboard.nmpc_controller import NmpcController, NmpcPlanner

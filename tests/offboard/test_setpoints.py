@@ -11,7 +11,8 @@ from numpy.testing import assert_allclose
 
 from mission.trajectories import Waypoint
 from offboard import frames
-from offboard.controller import ControllerParams, ControlOutput, FLMPCController
+from offboard.controller import ControlOutput, FLMPCController
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.rotations import quat_angle_between
 from offboard.setpoints import (

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Helix
-from offboard.controller import MAX_CATCH_UP_PERIODS, ControllerParams, FLMPCController
+from offboard.controller import MAX_CATCH_UP_PERIODS, FLMPCController
+from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.pilots import FlmpcPilot, PositionTargetPilot
 from offboard.rotations import rotmat_from_euler_zyx, rotmat_to_quat
