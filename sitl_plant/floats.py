@@ -26,6 +26,17 @@ def as_floats(value: ArrayLike, size: int) -> tuple[float, ...]:
     return tuple(out)
 
 
+def float_list(values: ArrayLike) -> list[float]:
+    """``values`` flattened to a list of floats; a flat list or tuple (what the vehicle
+    passes every tick) skips the numpy round trip."""
+    if isinstance(values, list | tuple):
+        try:
+            return [float(v) for v in values]
+        except TypeError:
+            pass  # nested: numpy flattens it
+    return np.asarray(values, dtype=float).reshape(-1).tolist()
+
+
 def vec3(value: ArrayLike) -> V3:
     x, y, z = as_floats(value, 3)
     return x, y, z

@@ -22,7 +22,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.airframe import G_M_S2, Airframe
-from sitl_plant.quat import qbody_z, qrotate_inverse
+from sitl_plant.floats import float_list
+from sitl_plant.quat import qbody_z, qfrom_yaw, qrotate_inverse
 from sitl_plant.wind import ConstantWind, NoWind, WindModel
 
 Vec = NDArray[np.float64]
@@ -229,7 +230,7 @@ class Plant:
         return PlantState(
             pos_ned_m=np.asarray(pos_ned_m, dtype=float),
             vel_ned_m_s=np.zeros(3),
-            q_wxyz=np.array([math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad)]),
+            q_wxyz=np.array(qfrom_yaw(yaw_rad)),
             rates_frd_rad_s=np.zeros(3),
             rotor_speeds_rad_s=self.airframe.hover_rotor_speeds_rad_s(),
         )
@@ -242,7 +243,7 @@ class Plant:
         if duration_s < 0.0:
             raise ValueError(f"duration_s must be >= 0, got {duration_s!r}")
         count = round(duration_s * self.physics_rate_hz)
-        cmd = _float_list(rotor_speed_cmd_rad_s)
+        cmd = float_list(rotor_speed_cmd_rad_s)
         if len(cmd) != self._n:
             raise ValueError(f"expected {self._n} rotor speed commands, got {len(cmd)}")
         af = self.airframe
@@ -390,17 +391,6 @@ class Plant:
             y[2] = self.ground_down_m
         self._y = y
         self._resting = True
-
-
-def _float_list(values: ArrayLike) -> list[float]:
-    """``values`` flattened to a list of floats; a flat list or tuple (what the vehicle
-    passes every tick) skips the numpy round trip."""
-    if isinstance(values, list | tuple):
-        try:
-            return [float(v) for v in values]
-        except TypeError:
-            pass  # nested: numpy flattens it
-    return np.asarray(values, dtype=float).reshape(-1).tolist()
 
 
 def _rigid_body_derivative(airframe: Airframe):

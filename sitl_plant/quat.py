@@ -155,6 +155,12 @@ def qfrom_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Quat:
     )
 
 
+def qfrom_yaw(yaw_rad: float) -> Quat:
+    """FRD -> NED quaternion of a heading alone (rad, from north towards east): a turn
+    about the down axis."""
+    return math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad)
+
+
 def qeuler_zyx(q: Quat) -> V3:
     """(roll, pitch, yaw) in rad of a unit FRD -> NED quaternion (as ``quat_to_euler_zyx``)."""
     w, x, y, z = q

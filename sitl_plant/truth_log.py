@@ -31,6 +31,8 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sitl_plant.floats import float_list
+
 TRUTH_LOG_COLUMNS: tuple[str, ...] = (
     "t_s",
     "pos_n_m", "pos_e_m", "pos_d_m",
@@ -88,16 +90,6 @@ class ArmedSpan:
 def _fmt(value: float) -> str:
     # '%.9g' is exact enough for float32-level review and repr-stable across runs
     return f"{value:.9g}"
-
-
-def _float_list(values: ArrayLike) -> list[float]:
-    """``values`` flattened to floats; flat tuples and lists skip the numpy round trip."""
-    if isinstance(values, tuple | list):
-        try:
-            return [float(v) for v in values]
-        except TypeError:
-            pass  # nested: numpy flattens it
-    return np.asarray(values, dtype=float).reshape(-1).tolist()
 
 
 class TruthLogWriter:
@@ -158,7 +150,7 @@ class TruthLogWriter:
             (wind_accel_ned_m_s2, 3),
             (rotor_speeds_rad_s, self.rotor_count),
         ):
-            values = _float_list(group)
+            values = float_list(group)
             if len(values) != size:
                 raise ValueError(f"expected {size} values, got {len(values)}")
             floats.extend(values)
@@ -175,7 +167,7 @@ class TruthLogWriter:
                 raise ValueError("this truth log records the estimate: pass estimate=")
             est: list[float] = []
             for group, size in ((estimate[0], 3), (estimate[1], 3), (estimate[2], 4)):
-                values = _float_list(group)
+                values = float_list(group)
                 if len(values) != size:
                     raise ValueError(f"expected {size} estimate values, got {len(values)}")
                 est.extend(values)

@@ -15,6 +15,7 @@ from sitl_plant.quat import (
     Quat,
     qexp,
     qfrom_euler_zyx,
+    qfrom_yaw,
     qmul,
     qnormalize,
     qrotate,
@@ -46,7 +47,7 @@ def _heading_from_mag(q: Quat, mag_frd: V3, declination_rad: float) -> float:
     read ``mag_frd``."""
     yaw = qyaw(q)
     # remove the yaw of q: q_tilt = yaw^-1 * q (body -> level frame)
-    q_tilt = qmul((math.cos(0.5 * yaw), 0.0, 0.0, -math.sin(0.5 * yaw)), q)
+    q_tilt = qmul(qfrom_yaw(-yaw), q)
     lx, ly, _ = qrotate(q_tilt, mag_frd)
     return _wrap_pi(math.atan2(-ly, lx) + declination_rad)
 
@@ -224,7 +225,7 @@ class Estimator:
         q = _tilt_quat((s[0] / n, s[1] / n, s[2] / n))
         assert self._latest_mag is not None
         yaw = _heading_from_mag(q, self._latest_mag.field_frd_gauss, self._declination)
-        q = qnormalize(qmul((math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)), q))
+        q = qnormalize(qmul(qfrom_yaw(yaw), q))
         pos: V3 = (0.0, 0.0, 0.0)
         gps = self._latest_gps
         if gps is not None:  # EKF2 resets the position to the fix, with its variance
