@@ -121,7 +121,8 @@ def inner_loop_document(fit: dict[str, float], url: str) -> dict[str, Any]:
 
 
 RATE_STEP_RANGE_S = (0.1, 1.5)
-# the tilt one default rate step gives (15 deg): no longer step tilts more
+# the tilt one default rate step gives (15 deg): a longer step flies at a lower rate, so
+# that no step tilts the vehicle more
 MAX_RATE_STEP_TILT_RAD = StepPlan.rate_rad_s * StepPlan.rate_step_s
 
 

@@ -2,7 +2,7 @@
 and ``summary.json`` replaced (atomically) about once a second of wall time, so that a
 process killed in flight (SIGKILL: no handler runs) leaves the flight so far. The
 summary then says ``"partial": true`` with the phase, the steps and the tracking figures
-so far; the run's end writes both files whole, as before.
+so far; the run's end writes both files whole, without ``"partial"``.
 """
 
 from __future__ import annotations

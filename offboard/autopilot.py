@@ -169,8 +169,9 @@ AUTOPILOT_CHOICES = ("auto", *PROFILES)
 
 
 def profile_for(heartbeat_autopilot: int) -> AutopilotProfile:
-    """ArduPilot for MAV_AUTOPILOT_ARDUPILOTMEGA, PX4 for everything else (the bundled
-    SITL reports PX4; any other autopilot was flown as PX4 before profiles existed)."""
+    """ArduPilot for MAV_AUTOPILOT_ARDUPILOTMEGA, PX4 for everything else: an autopilot
+    without a profile of its own gets PX4's, the one the bundled SITL (which reports
+    PX4) tests end to end."""
     return ARDUPILOT if heartbeat_autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA else PX4
 
 

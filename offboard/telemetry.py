@@ -144,7 +144,7 @@ class StateEstimator:
         self.rejections[reason] += 1
 
     def _check_quat(self, q_wxyz: Floats) -> Vec | None:
-        # plain floats: numpy's per-call overhead on four numbers was a fifth of a step
+        # plain floats: numpy's per-call overhead on four numbers costs a fifth of a step
         if len(q_wxyz) != 4 or not _all_finite(q_wxyz):
             self._reject(Rejection.NONFINITE)
             return None
