@@ -26,10 +26,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import osqp
-import scipy.linalg
-import scipy.sparse as sp
 from numpy.typing import NDArray
+
+# scipy and osqp are imported where a controller is built (half a second of CPU): the
+# SITL vehicle and the CLI read airframe and mission files through this package's
+# parameter classes and never build one.
 
 Vec = NDArray[np.float64]
 
@@ -97,6 +98,8 @@ def discretize(A: Vec, B: Vec, Bd: Vec, T: float) -> tuple[Vec, Vec, Vec]:
     aug[:n, :n] = A
     aug[:n, n : n + m] = B
     aug[:n, n + m :] = Bd
+    import scipy.linalg
+
     phi = scipy.linalg.expm(aug * T)
     return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m :]
 
@@ -144,6 +147,8 @@ class ChainMpc:
         eps: float = 1e-4,
         velocity_damping_1_s: float = 0.0,
     ) -> None:
+        import scipy.linalg
+
         A, B, Bd = integrator_chain(order, velocity_damping_1_s)
         Ad, Bv, Bdist = discretize(A, B, Bd, sample_time_s)
         self.order, self.p = order, horizon_steps
@@ -210,6 +215,9 @@ class ChainMpc:
         self.last_q, self.last_l, self.last_u = self._q, self._l, self._u
         self.last_x: Vec | None = None
         self.last_y: Vec | None = None
+        import osqp
+        import scipy.sparse as sp
+
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.csc_matrix(np.triu(P)), self._q.copy(), sp.csc_matrix(A), self._l.copy(), self._u.copy(),

@@ -2,8 +2,9 @@
 px4-position``): the paper's helix in No.4's wind, entered from a hover (``no4-hover``),
 both flown over loopback UDP in lockstep on the bundled SITL with the mission's defaults
 (attitude setpoints for the FL-MPC) and judged on the vehicle's truth log. The issue asks
-for at least 3x in whole-run 3D RMSE (measured 4.55x; 11x after the first 10 s, where the
-observer's wind estimate has converged and the baseline's integrator still lags)."""
+for at least 3x in whole-run 3D RMSE. Flown here for 30 s of the mission's 100 (3.4x; 9.5x
+after the first 10 s, where the observer's wind estimate has converged and the baseline's
+integrator still lags); the whole 100 s is bench/compare_baseline.py's (4.55x and 11x)."""
 
 from __future__ import annotations
 
@@ -16,13 +17,17 @@ from mission.sitl_run import run_with_sitl
 
 pytestmark = pytest.mark.integration
 
+DURATION_S = 30.0
+
 
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for controller in ("flmpc", "px4-position"):
         run_dir: Path = tmp_path_factory.mktemp(controller)
-        code, summary = run_with_sitl("no4-hover", run_dir, controller=controller)
+        code, summary = run_with_sitl(
+            "no4-hover", run_dir, controller=controller, duration_s=DURATION_S
+        )
         assert code == 0, controller
         out[controller] = summary
     return out
@@ -33,12 +38,12 @@ def test_that_both_controllers_flew_the_whole_mission(flights):
         assert summary["controller"] == controller
         assert summary["mission"] == "no4-hover"
         assert summary["telemetry_source"] == "truth"
-        assert summary["timing"]["steps"] == 10_001  # 100 s at 100 Hz
+        assert summary["timing"]["steps"] == 3001  # 30 s at 100 Hz
     # what each sent, not what the command line's default setpoint mode says
     assert flights["flmpc"]["timing"]["setpoint_mode"] == "attitude"
-    assert flights["flmpc"]["timing"]["setpoints_by_kind"] == {"attitude": 10_001}
+    assert flights["flmpc"]["timing"]["setpoints_by_kind"] == {"attitude": 3001}
     assert flights["px4-position"]["timing"]["setpoint_mode"] == "position"
-    assert flights["px4-position"]["timing"]["setpoints_by_kind"] == {"position": 10_001}
+    assert flights["px4-position"]["timing"]["setpoints_by_kind"] == {"position": 3001}
 
 
 def test_that_the_fl_mpc_beats_the_baseline_3x_over_the_whole_run(flights):

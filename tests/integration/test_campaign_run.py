@@ -20,11 +20,20 @@ import yaml
 import mission.campaign_run as campaign_run
 from mission.campaign import load_campaign
 from mission.campaign_run import is_volatile, run_campaign, table_rows
+from tests.helpers import hanging_case
+from tests.helpers.hanging_case import HANG_DURATION_S
 
 pytestmark = pytest.mark.integration
-# A case's timeout in the hang tests: 3000 s of flight take minutes of CPU; a 0.5 s one
-# (its controller's set-up most of it) took over 5 s at a load of 25 on 2 cores.
+# A case's timeout in the hang tests: the hanging case sleeps (tests/helpers/hanging_case);
+# the 0.5 s one beside it (its controller's set-up most of it) took over 5 s at a load of 25
+# on 2 cores.
 HANG_TIMEOUT_S = 30.0
+HANG = {
+    "name": "hang",
+    "mission": "helix",
+    "timeout_s": HANG_TIMEOUT_S,
+    "grid": {"duration_s": [HANG_DURATION_S, 0.5]},
+}
 
 SHORT = {
     "name": "short",
@@ -131,15 +140,16 @@ def test_that_an_interrupted_campaign_resumes_to_the_same_table(
     assert len(lines) == 4  # no case flown twice
 
 
-def test_that_a_case_past_its_timeout_is_recorded_and_the_campaign_goes_on(tmp_path: Path) -> None:
-    doc = {
-        "name": "hang",
-        "mission": "helix",
-        "timeout_s": HANG_TIMEOUT_S,
-        "grid": {"duration_s": [3000.0, 0.5]},
-    }
+@pytest.mark.skipif(
+    multiprocessing.get_start_method() != "fork", reason="the hang is patched into forked workers"
+)
+def test_that_a_case_past_its_timeout_is_recorded_and_the_campaign_goes_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(campaign_run, "write_mission", campaign_run.write_mission)  # undone after
+    hanging_case.install()
     outcome = run_campaign(
-        load_campaign(_campaign_file(tmp_path, doc)), tmp_path / "out", workers=2
+        load_campaign(_campaign_file(tmp_path, HANG)), tmp_path / "out", workers=2
     )
     rows = _csv(tmp_path / "out")
     assert [r["status"] for r in rows] == ["timeout", "ok"]
@@ -207,17 +217,14 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
 ) -> None:
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
     path, out = reference
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    ray.init(
+        num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
+        runtime_env={"worker_process_setup_hook": "tests.helpers.hanging_case.install"},
+    )  # fmt: skip
     try:
         outcome = run_campaign(load_campaign(path), tmp_path / "ray", ray_address="local")
-        hang = {
-            "name": "hang",
-            "mission": "helix",
-            "timeout_s": HANG_TIMEOUT_S,
-            "grid": {"duration_s": [3000.0, 0.5]},
-        }
         run_campaign(
-            load_campaign(_campaign_file(tmp_path, hang)),
+            load_campaign(_campaign_file(tmp_path, HANG)),
             tmp_path / "ray-hang",
             ray_address="local",
         )

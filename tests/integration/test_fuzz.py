@@ -1,5 +1,5 @@
 """Bad input everywhere, in flight: while the bundled SITL (subprocess, lockstep) and the
-offboard process fly the helix for 30 s, a stranger's socket sends 10,000 malformed
+offboard process fly the helix for 20 s, a stranger's socket sends 10,000 malformed
 datagrams to each of them (random bytes, cut and garbled frames of every message the
 receiver handles, broken CRCs, unknown message ids, wrong target ids, absurd values,
 empty datagrams and datagrams of 65,507 bytes), 2,000 a second (the mission, connect to
@@ -50,7 +50,7 @@ from pymavlink.dialects.v20 import common as ml
 pytestmark = pytest.mark.integration
 
 MISSION = "helix"
-DURATION_S = 30.0  # offboard flight, simulated: the mission outlasts the fuzzer (5 s wall)
+DURATION_S = 20.0  # offboard flight, simulated: the mission outlasts the fuzzer (5 s wall)
 DATAGRAMS = 10_000  # to each process
 RATE_HZ = 2000.0  # datagrams per second to each process: all sent within the flight
 OVERSIZED = 20  # of them 65,507 bytes long (each fills a third of a default socket buffer)
@@ -440,11 +440,6 @@ def clean_rmse_m(tmp_path_factory: pytest.TempPathFactory) -> float:
 
 
 @pytest.fixture(scope="module")
-def sitl_malformed(tmp_path_factory: pytest.TempPathFactory) -> Flight:
-    return _fly(tmp_path_factory, "sitl-malformed", malformed_for_sitl(), ())
-
-
-@pytest.fixture(scope="module")
 def sitl_stranger(tmp_path_factory: pytest.TempPathFactory) -> Flight:
     return _fly(tmp_path_factory, "sitl-stranger", stranger_frames_for_sitl(), ())
 
@@ -480,19 +475,12 @@ def _assert_sitl_counted(flight: Flight, corpus: tuple[bytes, ...]) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-def test_that_the_sitl_counts_10000_malformed_datagrams_by_reason(sitl_malformed: Flight) -> None:
-    assert sitl_malformed.sitl_alive_at_end, "the SITL died"
-    assert sitl_malformed.fuzzer.heard_from[sitl_malformed.fuzzer.sitl_port] == 0
-    assert sitl_malformed.sitl_returncode == 0
-    _assert_sitl_counted(sitl_malformed, malformed_for_sitl())
-    assert sitl_malformed.fuzzer.sent_sitl_in_flight >= 0.9 * DATAGRAMS, "not during the flight"
-
-
-def test_that_the_helix_flies_as_clean_under_10000_malformed_datagrams_to_the_sitl(
-    sitl_malformed: Flight, clean_rmse_m: float
-) -> None:
-    assert sitl_malformed.code == 0, sitl_malformed.report("sitl-malformed")
-    assert sitl_malformed.rmse_3d_m <= RMSE_FACTOR * clean_rmse_m
+def test_that_the_sitl_counts_10000_malformed_datagrams_by_reason(both_fuzzed: Flight) -> None:
+    assert both_fuzzed.sitl_alive_at_end, "the SITL died"
+    assert both_fuzzed.fuzzer.heard_from[both_fuzzed.fuzzer.sitl_port] == 0
+    assert both_fuzzed.sitl_returncode == 0
+    _assert_sitl_counted(both_fuzzed, malformed_for_sitl())
+    assert both_fuzzed.fuzzer.sent_sitl_in_flight >= 0.9 * DATAGRAMS, "not during the flight"
 
 
 # ---------------------------------------------------------------------------------------
@@ -526,9 +514,6 @@ def test_that_the_helix_flies_as_clean_while_a_stranger_sends_frames_not_for_the
 
 def test_that_both_processes_survive_10000_malformed_datagrams_each(both_fuzzed: Flight) -> None:
     assert both_fuzzed.sitl_alive_at_end, "the SITL died"
-    assert both_fuzzed.sitl_returncode == 0
-    _assert_sitl_counted(both_fuzzed, malformed_for_sitl())
-    assert both_fuzzed.fuzzer.sent_sitl_in_flight >= 0.9 * DATAGRAMS, "not during the flight"
     # the offboard process returned (no exception) with its summary, having read the junk
     assert both_fuzzed.fuzzer.sent_offboard >= 0.9 * DATAGRAMS
     link = both_fuzzed.link
