@@ -127,7 +127,7 @@ class OffboardProcess:
         self.acks: list[CommandAck] = []
         self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
         self.pilot: Pilot | None = None
-        self.offboard_t0_s: float | None = None  # vehicle time at offboard start
+        self.offboard_t0_s: float | None = None  # vehicle time of the first step's sample
         self.start_error_m: float | None = (
             None  # distance from the reference when commanding (re)started
         )
@@ -443,6 +443,12 @@ class OffboardProcess:
                 # computer) took no telemetry in: what queued meanwhile is fresh, not a loss
                 for event in self.link.poll(0.0):
                     self.on_event(event)
+                # The trajectory starts with the law's first step, as in lockstep (where
+                # the vehicle waits for the build): from the switch, it would have run on
+                # while the vehicle hovered, and the law would start that far behind it
+                # (0.4 s on a loaded machine: a 0.5 m start transient that a lossy,
+                # delayed link turned into a divergence)
+                self.offboard_t0_s = self.state.t_s
                 flight_loops.fly_realtime(self)
         finally:
             self.offboard_wall_s = self.clock() - wall0

@@ -197,3 +197,35 @@ def test_that_waking_late_from_a_wait_counts_the_periods_overslept():
     overslept = taken[late][0] - (taken[late - 1][0] + FALLBACK * PERIOD_S)
     assert overslept == pytest.approx(0.080 - (FALLBACK - 1) * PERIOD_S, abs=1e-3)
     assert process.log.deadline_misses == int(overslept / PERIOD_S)
+
+
+def test_that_the_trajectory_starts_with_the_first_step_however_long_the_pilot_took_to_build():
+    # building the law takes 0.3 s of the clock (OSQP's set-up on a loaded machine) while
+    # the stream runs on: the first step is at the trajectory's start, as in lockstep,
+    # not 0.3 s into it (a reference that had run ahead of a hovering vehicle)
+    build_s = 0.3
+    clock = Clock()
+    link = ScriptedLink(clock, [PERIOD_S * k for k in range(1, 100)])
+    config = OffboardConfig(setpoint_mode="attitude", rate_hz=1.0 / PERIOD_S, duration_s=1e6,
+                            takeoff_altitude_m=5.0, lead_s=0.0, lockstep=False)  # fmt: skip
+    model = controller_model(load_airframe("paper"))
+
+    def make_pilot(_: object) -> None:
+        clock.t += build_s
+
+    process = OffboardProcess(link, model, config, make_pilot=make_pilot, clock=clock)  # type: ignore[arg-type]
+    process.state, process.state_stamp_ms, process.state_wall_s = _state(0.0), 0, 0.0
+    local_times: list[float] = []
+
+    def step(state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
+        assert process.offboard_t0_s is not None
+        local_times.append(state.t_s - process.offboard_t0_s)
+        clock.t += 3e-4
+        if len(local_times) >= 5:
+            process.request_stop()
+
+    process.step = step  # type: ignore[method-assign]
+    process._fly()
+    assert process.offboard_t0_s == pytest.approx(build_s)  # the newest sample's time
+    assert local_times[0] == pytest.approx(0.0)
+    assert local_times[-1] < 5 * PERIOD_S
