@@ -17,6 +17,9 @@ if TYPE_CHECKING:
     from offboard.process import OffboardProcess
 
 SPIN_BACKOFF_POLLS = 50  # lockstep flight: polls without spinning after one the spin missed
+# Real time, telemetry stale: how long to listen on (beyond twice the link's one-way
+# latency) before calling the link lost
+STALE_CONFIRM_S = 0.1
 
 
 def fly_lockstep(process: OffboardProcess) -> None:
@@ -72,7 +75,7 @@ def fly_realtime(process: OffboardProcess) -> None:
             schedule.waited(wake, process.clock())
             continue
         assert process.state is not None
-        if now - process.state_wall_s > process.cfg.telemetry_loss_s:
+        if now - process.state_wall_s > process.cfg.telemetry_loss_s and not heard_again(process):
             link_recovery.link_lost(process)
             schedule.restart(process.clock())
             continue
@@ -88,3 +91,22 @@ def fly_realtime(process: OffboardProcess) -> None:
         steps += 1
         if steps % int(process.cfg.rate_hz) == 0:
             process.link.send_timesync()  # keeps the latency estimate current
+
+
+def heard_again(process: OffboardProcess) -> bool:
+    """Telemetry looks stale: listen ``STALE_CONFIRM_S`` (and the link's round trip) more
+    before calling the link lost; True when a sample came in meanwhile (counted in
+    ``stale_telemetry_recovered``). A machine that stalls as a whole (a loaded VM: this
+    process, the vehicle's and the relay's stopped together for a second) resumes with
+    this loop finding its socket empty only because the vehicle has not run yet: the
+    silence it measured was its own, and the stream is back within milliseconds."""
+    stale_s = process.clock() - process.state_wall_s
+    until = process.clock() + STALE_CONFIRM_S + 2.0 * process.link.one_way_latency_s()
+    while not process.stop_requested and (left := until - process.clock()) > 0.0:
+        for event in process.link.poll(left):
+            process.on_event(event)
+        if process.telemetry_fresh():
+            process.stale_telemetry_recovered += 1
+            process.say(f"telemetry stale for {stale_s:.2f} s, then back: a stall, not a lost link")
+            return True
+    return False

@@ -138,6 +138,7 @@ class OffboardProcess:
         self.answered_ms = -1
         self.unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
         self.link_losses = 0
+        self.stale_telemetry_recovered = 0  # real time: stale, then back within the confirmation
         self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
         self.statustexts: list[str] = []
@@ -539,6 +540,7 @@ class OffboardProcess:
             "deadline_miss_events": [[round(t, 3), n] for t, n in self.log.deadline_miss_events],
             "steps_without_new_telemetry": self.log.setpoint_gaps,
             "link_losses": self.link_losses,
+            "stale_telemetry_recovered": self.stale_telemetry_recovered,
             "offboard_wall_s": self.offboard_wall_s,
             "offboard_t0_s": self.offboard_t0_s,
             "telemetry_rejections": self.link.estimator.rejections_dict(),

@@ -5,12 +5,13 @@ telemetry and as a deadline miss."""
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 import numpy as np
 import pytest
 
 from mission.airframes import controller_model, load_airframe
-from offboard.flight_loops import fly_realtime
+from offboard.flight_loops import STALE_CONFIRM_S, fly_realtime
 from offboard.link import StateUpdate
 from offboard.process import OffboardConfig, OffboardProcess
 from offboard.realtime_schedule import CREDIT_GAIN, CREDIT_MAX, FALLBACK, MIN_GAP
@@ -49,9 +50,25 @@ class ScriptedLink:
     def send_timesync(self) -> None:
         pass
 
+    def one_way_latency_s(self) -> float:
+        return 0.0
+
 
 def _state(t_s: float) -> VehicleState:
     return VehicleState(t_s, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+
+
+def _process(link: ScriptedLink, clock: Clock, make_pilot: Any = lambda _: None,
+             telemetry_loss_s: float = 0.5) -> OffboardProcess:  # fmt: skip
+    """An offboard process in its flight phase on ``link``, at the first sample (t = 0)."""
+    config = OffboardConfig(setpoint_mode="attitude", rate_hz=1.0 / PERIOD_S, duration_s=1e6,
+                            takeoff_altitude_m=5.0, lead_s=0.0, lockstep=False,
+                            telemetry_loss_s=telemetry_loss_s)  # fmt: skip
+    model = controller_model(load_airframe("paper"))
+    process = OffboardProcess(link, model, config, make_pilot=make_pilot, clock=clock)  # type: ignore[arg-type]
+    process.state, process.state_stamp_ms, process.state_wall_s = _state(0.0), 0, 0.0
+    process.offboard_t0_s = 0.0
+    return process
 
 
 def fly(arrivals_s: list[float], steps: int, step_cost_s: dict[int, float] | None = None,
@@ -61,12 +78,7 @@ def fly(arrivals_s: list[float], steps: int, step_cost_s: dict[int, float] | Non
     (clock, sample stamp) of every step."""
     clock = Clock()
     link = ScriptedLink(clock, arrivals_s, freeze)
-    config = OffboardConfig(setpoint_mode="attitude", rate_hz=1.0 / PERIOD_S, duration_s=1e6,
-                            takeoff_altitude_m=5.0, lead_s=0.0, lockstep=False)  # fmt: skip
-    model = controller_model(load_airframe("paper"))
-    process = OffboardProcess(link, model, config, make_pilot=lambda _: None, clock=clock)  # type: ignore[arg-type]
-    process.state, process.state_stamp_ms, process.state_wall_s = _state(0.0), 0, 0.0
-    process.offboard_t0_s = 0.0
+    process = _process(link, clock)
     taken: list[tuple[float, int]] = []
     costs = step_cost_s or {}
 
@@ -206,15 +218,12 @@ def test_that_the_trajectory_starts_with_the_first_step_however_long_the_pilot_t
     build_s = 0.3
     clock = Clock()
     link = ScriptedLink(clock, [PERIOD_S * k for k in range(1, 100)])
-    config = OffboardConfig(setpoint_mode="attitude", rate_hz=1.0 / PERIOD_S, duration_s=1e6,
-                            takeoff_altitude_m=5.0, lead_s=0.0, lockstep=False)  # fmt: skip
-    model = controller_model(load_airframe("paper"))
 
     def make_pilot(_: object) -> None:
         clock.t += build_s
 
-    process = OffboardProcess(link, model, config, make_pilot=make_pilot, clock=clock)  # type: ignore[arg-type]
-    process.state, process.state_stamp_ms, process.state_wall_s = _state(0.0), 0, 0.0
+    process = _process(link, clock, make_pilot)
+    process.offboard_t0_s = None  # set by the switch
     local_times: list[float] = []
 
     def step(state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
@@ -229,3 +238,72 @@ def test_that_the_trajectory_starts_with_the_first_step_however_long_the_pilot_t
     assert process.offboard_t0_s == pytest.approx(build_s)  # the newest sample's time
     assert local_times[0] == pytest.approx(0.0)
     assert local_times[-1] < 5 * PERIOD_S
+
+
+class StalledMachineLink(ScriptedLink):
+    """The whole machine stops for ``stall_s`` during the first wait from ``from_s`` on:
+    the loop wakes that late and finds nothing, because the vehicle stopped too (its
+    samples stop with the stall and resume ``resume_after_s`` after it)."""
+
+    def __init__(self, clock: Clock, from_s: float, stall_s: float, resume_after_s: float) -> None:
+        self.stall_from_s, self.stall_s = from_s, stall_s
+        end = from_s + stall_s  # the stall begins at the wait's start, at from_s at the latest
+        before = [PERIOD_S * k for k in range(1, int(from_s / PERIOD_S) + 1)]
+        after = [end + resume_after_s + PERIOD_S * k for k in range(100)]
+        super().__init__(clock, before + after)
+
+    def poll(self, timeout_s: float = 0.0, spin_s: float = 0.0) -> list[StateUpdate]:
+        if self.stall_s and timeout_s > 0.0 and self.clock.t >= self.stall_from_s:
+            self.clock.t = self.stall_from_s + self.stall_s
+            self.stall_s = 0.0
+            return []
+        return super().poll(timeout_s, spin_s)
+
+
+def _record_link_losses(monkeypatch: pytest.MonkeyPatch, clock: Clock) -> list[float]:
+    """The clock's reading at each link loss the loop declares; the first ends the flight."""
+    lost: list[float] = []
+
+    def link_lost(process: OffboardProcess) -> None:
+        lost.append(clock.t)
+        process.request_stop()
+
+    monkeypatch.setattr("offboard.flight_loops.link_recovery.link_lost", link_lost)
+    return lost
+
+
+@pytest.mark.parametrize("stall_s", [0.6, 1.02, 3.0])
+def test_that_a_stall_of_the_whole_machine_is_not_taken_for_a_lost_link(monkeypatch, stall_s):
+    # CI (4 workers on 2 cores): "telemetry stale for 1.02 s" with stale_telemetry_s 0.5:
+    # the loop itself had not run for a second, and its socket was empty because the
+    # vehicle's process had not run either; its stream came back 5 ms after the loop
+    clock = Clock()
+    link = StalledMachineLink(clock, from_s=0.2, stall_s=stall_s, resume_after_s=0.005)
+    lost = _record_link_losses(monkeypatch, clock)
+    process = _process(link, clock)
+    stamps: list[int] = []
+
+    def step(state: VehicleState, stamp_ms: int, received_wall_s: float) -> None:
+        stamps.append(stamp_ms)
+        clock.t += 3e-4
+        if stamp_ms > round(1000 * (0.2 + stall_s)) + 50:
+            process.request_stop()
+
+    process.step = step  # type: ignore[method-assign]
+    fly_realtime(process)
+    assert lost == []
+    assert process.stale_telemetry_recovered == 1
+    assert stamps[-1] > round(1000 * (0.2 + stall_s))  # flying on the stream after the stall
+
+
+def test_that_telemetry_that_stays_away_is_a_lost_link_after_the_confirmation(monkeypatch):
+    # the stream stops at 0.2 s and never comes back: the link is lost 0.5 s after the
+    # last sample, plus the confirmation's listening
+    clock = Clock()
+    link = ScriptedLink(clock, [PERIOD_S * k for k in range(1, 21)])
+    lost = _record_link_losses(monkeypatch, clock)
+    process = _process(link, clock)
+    process.step = lambda state, stamp_ms, received_wall_s: None  # type: ignore[method-assign]
+    fly_realtime(process)
+    assert lost == [pytest.approx(0.2 + 0.5 + STALE_CONFIRM_S, abs=2 * PERIOD_S)]
+    assert process.stale_telemetry_recovered == 0
