@@ -15,6 +15,13 @@ computer); ``--realtime-priority P`` flies under SCHED_FIFO at P, as ``flmpc run
 
     python bench/bench_realtime.py --duration 20 --load 3
     python bench/bench_realtime.py --duration 20 --load 3 --realtime-priority 10
+
+``--relay FLAGS`` flies through ``flmpc relay`` (its own process, seed 3) with those flags,
+as ``tests/integration/test_link_realtime.py`` does; its lossy flight, three times beside
+two CPU-bound processes (each run prints the load average at its end):
+
+    python bench/bench_realtime.py --duration 20 --runs 3 --load 2 --realtime-priority 10 \
+        --relay "--loss 0.1 --delay-ms 20 --jitter-ms 10"
 """
 
 from __future__ import annotations
@@ -23,14 +30,19 @@ import argparse
 import functools
 import multiprocessing
 import multiprocessing.connection
+import os
+import shlex
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from mission.scheduling import use_realtime_priority
 from mission.sitl_run import run_with_sitl
+from offboard.outcome import ExitCode
+from tests.helpers.ports import free_udp_ports
+from tests.helpers.relay_process import RelayProcess
 
 
 def _burn() -> None:
@@ -68,6 +80,28 @@ def _stalls_during(flight: Callable[[], _T]) -> tuple[_T, list[float]]:
     return result, stalls
 
 
+def _fly(
+    duration_s: float, out_dir: Path, relay_flags: str | None
+) -> tuple[ExitCode, dict[str, Any]]:
+    """The helix in real time, through a relay process with ``relay_flags`` if given."""
+    relays: list[RelayProcess] = []
+
+    def through_relay(offboard_port: int) -> int:
+        (listen,) = free_udp_ports(1)
+        assert relay_flags is not None
+        relays.append(
+            RelayProcess(listen, offboard_port, seed=3, flags=tuple(shlex.split(relay_flags)))
+        )
+        return listen
+
+    try:
+        return run_with_sitl("helix", out_dir, setpoint_mode="attitude", duration_s=duration_s, lockstep=False,
+                             sitl_api_port=None if relay_flags is None else through_relay)  # fmt: skip
+    finally:
+        for relay in relays:
+            relay.stop()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=100.0)
@@ -81,6 +115,7 @@ def main() -> None:
     parser.add_argument(
         "--stall-probe", action="store_true", help="an idle process beside reports machine stalls"
     )
+    parser.add_argument("--relay", metavar="FLAGS", help="through flmpc relay with these flags")
     args = parser.parse_args()
     # the load starts first, at normal priority: it must not inherit the flights' policy
     load = [multiprocessing.Process(target=_burn, daemon=True) for _ in range(args.load)]
@@ -96,8 +131,7 @@ def main() -> None:
     try:
         for run in range(args.runs):
             with tempfile.TemporaryDirectory() as tmp:
-                flight = functools.partial(run_with_sitl, "helix", Path(tmp), setpoint_mode="attitude",
-                                           duration_s=args.duration, lockstep=False)  # fmt: skip
+                flight = functools.partial(_fly, args.duration, Path(tmp), args.relay)
                 (code, summary), stalls = (
                     _stalls_during(flight) if args.stall_probe else (flight(), [])
                 )
@@ -110,7 +144,9 @@ def main() -> None:
                 f"{summary['rmse_after_10s_m']['3d']:.4f} m; deadline misses {timing['deadline_misses']} of "
                 f"{timing['steps']} steps = {100 * timing['deadline_miss_share']:.3f} % (target < 0.1 %) in "
                 f"{len(stretches)} stretches (longest {max(stretches, default=0)} periods); "
-                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms"
+                f"telemetry->setpoint median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms; "
+                f"stale telemetry flown through {timing['stale_telemetry_recovered']}, link losses "
+                f"{timing['link_losses']}; load {os.getloadavg()[0]:.1f}"
                 + (
                     ""
                     if not args.stall_probe
