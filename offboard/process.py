@@ -127,7 +127,7 @@ class OffboardProcess:
         self.acks: list[CommandAck] = []
         self.hold_setpoint: Setpoint | None = None  # what is streamed outside OFFBOARD flight
         self.pilot: Pilot | None = None
-        self.offboard_t0_s: float | None = None  # vehicle time at offboard start
+        self.offboard_t0_s: float | None = None  # vehicle time of the first step's sample
         self.start_error_m: float | None = (
             None  # distance from the reference when commanding (re)started
         )
@@ -138,6 +138,7 @@ class OffboardProcess:
         self.answered_ms = -1
         self.unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
         self.link_losses = 0
+        self.stale_telemetry_recovered = 0  # real time: stale, then back within the confirmation
         self.offboard_wall_s: float | None = None  # wall time of the trajectory phase
         self.wall_start = clock()
         self.statustexts: list[str] = []
@@ -443,6 +444,12 @@ class OffboardProcess:
                 # computer) took no telemetry in: what queued meanwhile is fresh, not a loss
                 for event in self.link.poll(0.0):
                     self.on_event(event)
+                # The trajectory starts with the law's first step, as in lockstep (where
+                # the vehicle waits for the build): from the switch, it would have run on
+                # while the vehicle hovered, and the law would start that far behind it
+                # (0.4 s on a loaded machine: a 0.5 m start transient that a lossy,
+                # delayed link turned into a divergence)
+                self.offboard_t0_s = self.state.t_s
                 flight_loops.fly_realtime(self)
         finally:
             self.offboard_wall_s = self.clock() - wall0
@@ -533,6 +540,7 @@ class OffboardProcess:
             "deadline_miss_events": [[round(t, 3), n] for t, n in self.log.deadline_miss_events],
             "steps_without_new_telemetry": self.log.setpoint_gaps,
             "link_losses": self.link_losses,
+            "stale_telemetry_recovered": self.stale_telemetry_recovered,
             "offboard_wall_s": self.offboard_wall_s,
             "offboard_t0_s": self.offboard_t0_s,
             "telemetry_rejections": self.link.estimator.rejections_dict(),
