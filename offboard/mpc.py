@@ -91,6 +91,15 @@ def acceleration_bounds(
     return h, lo, hi
 
 
+def _state_weights(Ad: Vec, Bv: Vec, Q: Vec, F: Vec, horizon_steps: int) -> tuple[Vec, Vec]:
+    """The terminal weight (the unconstrained chain's cost-to-go, the DARE's solution) and
+    the horizon's block-diagonal state weight with it as the last block."""
+    import scipy.linalg
+
+    terminal = scipy.linalg.solve_discrete_are(Ad, Bv, Q, F)
+    return terminal, scipy.linalg.block_diag(*([Q] * (horizon_steps - 1) + [terminal]))
+
+
 def discretize(A: Vec, B: Vec, Bd: Vec, T: float) -> tuple[Vec, Vec, Vec]:
     """Exact ZOH discretisation of ``x_dot = A x + B u + Bd d``."""
     n, m, md = A.shape[0], B.shape[1], Bd.shape[1]
@@ -147,8 +156,6 @@ class ChainMpc:
         eps: float = 1e-4,
         velocity_damping_1_s: float = 0.0,
     ) -> None:
-        import scipy.linalg
-
         A, B, Bd = integrator_chain(order, velocity_damping_1_s)
         Ad, Bv, Bdist = discretize(A, B, Bd, sample_time_s)
         self.order, self.p = order, horizon_steps
@@ -156,7 +163,7 @@ class ChainMpc:
         p, n = horizon_steps, order
         Q = np.diag(state_weights)
         F = np.array([[input_weight]])
-        self.terminal_weight = scipy.linalg.solve_discrete_are(Ad, Bv, Q, F)
+        self.terminal_weight, Qbar = _state_weights(Ad, Bv, Q, F, p)
         Psi = np.zeros((p * n, n))
         Theta = np.zeros((p * n, p))
         Gamma = np.zeros((p * n, 1))
@@ -172,7 +179,6 @@ class ChainMpc:
         for i in range(p):
             for j in range(i + 1):
                 Theta[i * n : (i + 1) * n, j] = (powers[i - j] @ Bv)[:, 0]
-        Qbar = scipy.linalg.block_diag(*([Q] * (p - 1) + [self.terminal_weight]))
         Fbar = input_weight * np.eye(p)
         H = Theta.T @ Qbar @ Theta + Fbar
         self.hessian = 0.5 * (H + H.T)
