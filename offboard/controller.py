@@ -129,6 +129,11 @@ class MpcParams:
     # The reference position is pulled to within this distance of the vehicle, per axis, so
     # a far waypoint asks for a feasible approach instead of a plan the bounds would chop.
     max_position_error_m: float = 1.0
+    # the same through an autopilot's attitude or rate loop (attitude and rates setpoints):
+    # a far waypoint's approach rides the snap bound, and through the loop's lag a plan
+    # that does so for longer grew into an oscillation on a noisy estimate (No.1's 14 m
+    # steps, docs/results.md)
+    max_position_error_inner_loop_m: float = 0.7
     solver_time_limit_s: float = 2e-3  # per chain, in a real-time flight only (wall_clock)
     fast_path: bool = True
 
@@ -145,12 +150,9 @@ class MpcParams:
             self.torque_fraction_for_snap,
             "in (0, 1]",
         )
-        require(
-            self.max_position_error_m > 0,
-            "max_position_error_m",
-            self.max_position_error_m,
-            "a positive number",
-        )
+        for name in ("max_position_error_m", "max_position_error_inner_loop_m"):
+            value = getattr(self, name)
+            require(value > 0, name, value, "a positive number")
         for name in (
             "weight_position",
             "weight_velocity",
@@ -405,6 +407,10 @@ class FLMPCController(ObservedLaw):
         self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
         self._motor_lead_s = model.motor_time_constant_s if params.motor_lead else 0.0
         mp = params.mpc
+        # how far a shifted reference sits from the vehicle (_linear_reference)
+        self._reach_m = (
+            mp.max_position_error_inner_loop_m if inner_loop else mp.max_position_error_m
+        )
         h, lo, hi = self._acceleration_bounds(self.thrust_max_n)
         self.bounds = MpcBounds(
             snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
@@ -581,7 +587,7 @@ class FLMPCController(ObservedLaw):
         # Linear drag is part of the model: holding the reference velocity takes thrust.
         acc += self.model.drag_per_mass_1_s * flat[:, FLAT_VELOCITY]
         # Far from the reference, shift it (whole horizon alike) to within reach.
-        reach = self.params.mpc.max_position_error_m
+        reach = self._reach_m
         position = flat[:, FLAT_POSITION]
         offset = position[0] - W[W_POSITION]
         position += np.minimum(np.maximum(offset, -reach), reach) - offset
