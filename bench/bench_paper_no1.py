@@ -1,0 +1,77 @@
+"""The paper campaign's No.1 cases (the 14 m step on the paper airframe, attitude setpoints,
+``--sensor-noise``, gusts of 0.05 m/s^2), lockstep on the bundled SITL, each case as the
+campaign flies it: its mission file with ``wind.gust_seed`` set, and the case's seed as the
+vehicle's ``--seed`` (its sensor noise and gusts). Deterministic: the figures are the same
+on any machine; only the wall time is not.
+
+Prints one row per case (exit code, whole-run and after-10-s 3D RMSE against the truth,
+final error) and how many ended with a non-zero exit (docs/results.md, "No.1's 14 m steps
+on a noisy estimate").
+
+    python bench/bench_paper_no1.py                 # the first 9 cases, 100 s each
+    python bench/bench_paper_no1.py --cases 3 --duration 30 --workers 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mission.campaign import Case, load_campaign, write_mission
+from mission.sitl_run import run_with_sitl
+
+CAMPAIGN = "paper"
+
+
+def _fly(case: Case, campaign_path: Path, duration: float | None, root: Path) -> dict[str, Any]:
+    seed = int(case.params["seed"])
+    folder = root / str(seed)
+    mission = write_mission(case, campaign_path, folder)
+    code, summary = run_with_sitl(
+        str(mission), folder / "run", sensor_noise=True, seed=seed, duration_s=duration
+    )
+    return {
+        "seed": seed,
+        "exit": int(code),
+        "rmse": summary.get("rmse_m", {}).get("3d"),
+        "after10": summary.get("rmse_after_10s_m", {}).get("3d"),
+        "final": summary.get("final_error_m"),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--cases", type=int, default=9, help="the first N No.1 cases")
+    parser.add_argument("--duration", type=float, default=None, help="default: the mission's")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    campaign = load_campaign(CAMPAIGN, check_missions=False)
+    cases = [c for c in campaign.cases if c.params["mission"] == "no1"][: args.cases]
+    with (
+        tempfile.TemporaryDirectory(prefix="paper-no1-") as tmp,
+        ProcessPoolExecutor(args.workers) as pool,
+    ):
+        futures = [pool.submit(_fly, c, campaign.path, args.duration, Path(tmp)) for c in cases]
+        rows = [f.result() for f in futures]
+    print("seed    exit  whole run (m)  after 10 s (m)  final (m)")
+    for r in rows:
+        print(
+            f"{r['seed']:<7} {r['exit']:>4}  {r['rmse']:13.3f}  {r['after10']:14.3f}  {r['final']:9.3f}"
+        )
+    failed = [r["seed"] for r in rows if r["exit"] != 0]
+    print(
+        f"{len(rows) - len(failed)} of {len(rows)} exit 0" + (f"; not: {failed}" if failed else "")
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
