@@ -45,6 +45,11 @@ def _fly(case: Case, campaign_path: Path, duration: float | None, root: Path) ->
     }
 
 
+def _fmt(value: float | None, width: int) -> str:
+    """A figure to 3 decimals; "-" for one the summary left out (a flight that ended early)."""
+    return "-".rjust(width) if value is None else f"{value:{width}.3f}"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -63,9 +68,10 @@ def main() -> int:
         rows = [f.result() for f in futures]
     print("seed    exit  whole run (m)  after 10 s (m)  final (m)")
     for r in rows:
-        print(
-            f"{r['seed']:<7} {r['exit']:>4}  {r['rmse']:13.3f}  {r['after10']:14.3f}  {r['final']:9.3f}"
+        figures = (
+            _fmt(r[key], width) for key, width in (("rmse", 13), ("after10", 14), ("final", 9))
         )
+        print(f"{r['seed']:<7} {r['exit']:>4}  " + "  ".join(figures))
     failed = [r["seed"] for r in rows if r["exit"] != 0]
     print(
         f"{len(rows) - len(failed)} of {len(rows)} exit 0" + (f"; not: {failed}" if failed else "")
