@@ -280,6 +280,10 @@ class FLMPCController(ObservedLaw):
         self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
         self._motor_lead_s = model.motor_time_constant_s if params.motor_lead else 0.0
         mp = params.mpc
+        # how far a shifted reference sits from the vehicle (_linear_reference)
+        self._reach_m = (
+            mp.max_position_error_inner_loop_m if inner_loop else mp.max_position_error_m
+        )
         h, lo, hi = self._acceleration_bounds(self.thrust_max_n)
         self.bounds = MpcBounds(
             snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
@@ -456,7 +460,7 @@ class FLMPCController(ObservedLaw):
         # Linear drag is part of the model: holding the reference velocity takes thrust.
         acc += self.model.drag_per_mass_1_s * flat[:, FLAT_VELOCITY]
         # Far from the reference, shift it (whole horizon alike) to within reach.
-        reach = self.params.mpc.max_position_error_m
+        reach = self._reach_m
         position = flat[:, FLAT_POSITION]
         offset = position[0] - W[W_POSITION]
         position += np.minimum(np.maximum(offset, -reach), reach) - offset

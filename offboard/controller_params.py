@@ -51,6 +51,11 @@ class MpcParams:
     # The reference position is pulled to within this distance of the vehicle, per axis, so
     # a far waypoint asks for a feasible approach instead of a plan the bounds would chop.
     max_position_error_m: float = 1.0
+    # the same through an autopilot's attitude or rate loop (attitude and rates setpoints):
+    # a far waypoint's approach rides the snap bound, and through the loop's lag a plan
+    # that does so for longer grew into an oscillation on a noisy estimate (No.1's 14 m
+    # steps, docs/results.md)
+    max_position_error_inner_loop_m: float = 0.7
     solver_time_limit_s: float = 2e-3  # per chain, in a real-time flight only (wall_clock)
     fast_path: bool = True
 
@@ -67,12 +72,9 @@ class MpcParams:
             self.torque_fraction_for_snap,
             "in (0, 1]",
         )
-        require(
-            self.max_position_error_m > 0,
-            "max_position_error_m",
-            self.max_position_error_m,
-            "a positive number",
-        )
+        for name in ("max_position_error_m", "max_position_error_inner_loop_m"):
+            value = getattr(self, name)
+            require(value > 0, name, value, "a positive number")
         for name in (
             "weight_position",
             "weight_velocity",
