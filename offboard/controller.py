@@ -293,16 +293,7 @@ class FLMPCController(ObservedLaw):
             vertical_acceleration_min_m_s2=lo,
             vertical_acceleration_max_m_s2=hi,
         )
-        weights = MpcWeights(
-            mp.weight_position,
-            mp.weight_velocity,
-            mp.weight_acceleration,
-            mp.weight_jerk,
-            mp.weight_yaw,
-            mp.weight_yaw_rate,
-            self._snap_weight(inner_loop, rate_loop),
-            mp.weight_yaw_acceleration,
-        )
+        weights = self._chain_weights(inner_loop, rate_loop)
         time_limit = mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S
 
         def plan(chain_weights: MpcWeights) -> CondensedMpc:
@@ -322,6 +313,19 @@ class FLMPCController(ObservedLaw):
         self.mpc = self._mpc_unsettled
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
         self.reset()
+
+    def _chain_weights(self, inner_loop: bool, rate_loop: bool) -> MpcWeights:
+        mp = self.params.mpc
+        return MpcWeights(
+            mp.weight_position,
+            mp.weight_velocity,
+            mp.weight_acceleration,
+            mp.weight_jerk,
+            mp.weight_yaw,
+            mp.weight_yaw_rate,
+            self._snap_weight(inner_loop, rate_loop),
+            mp.weight_yaw_acceleration,
+        )
 
     def _snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
         """The chains' snap weight: ``weight_snap`` on the rotors (torque setpoints), the
