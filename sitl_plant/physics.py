@@ -9,21 +9,24 @@
 ``d(t)`` is the wind acceleration (``sitl_plant.wind``). The rotor-speed lag is linear
 with a command held over each ``step`` call, so it is solved exactly (exponential)
 rather than integrated; the forces and torques it produces are then exact at every RK4
-stage time. The 13 rigid-body states are integrated with plain Python floats: numpy on
-3-vectors costs about 1 us per call, far too slow for a 1 kHz loop at 20x real time.
+stage time. The 13 rigid-body states are integrated as floats by
+:func:`sitl_plant.rigid_body.rk4_steps`, compiled with numba where it is installed (numpy
+on 3-vectors costs about 1 us per call, far too slow for a 1 kHz loop at 20x real time).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sitl_plant.airframe import G_M_S2, Airframe
 from sitl_plant.quat import qbody_z, qrotate_inverse
-from sitl_plant.wind import ConstantWind, NoWind, WindModel
+from sitl_plant.rigid_body import COMPILED, rigid_body_constants, rk4_steps
+from sitl_plant.wind import ConstantWind, NoWind, WindModel, accel_ned_many
 
 Vec = NDArray[np.float64]
 # (T, tau_x, tau_y, tau_z, h_z): collective thrust (N, along -z_FRD), torque (N m, FRD) and
@@ -149,7 +152,7 @@ class Plant:
         self._constant_wind = (
             self.wind.accel_ned(0.0) if isinstance(self.wind, NoWind | ConstantWind) else None
         )
-        self._rk4 = _make_rk4(airframe, self.dt_s)
+        self._constants = rigid_body_constants(airframe)
         self._rotor_coeffs = _rotor_coefficients(airframe)
         if initial is None:
             initial = PlantState(
@@ -285,37 +288,54 @@ class Plant:
             for e in decays
         ], decays[-1]
 
-    def _wind_samples(self, count: int) -> list[tuple[float, float, float]]:
+    def _wind_samples(self, count: int) -> NDArray[np.float64] | list[tuple[float, float, float]]:
         """The wind at the start of ``count`` physics steps, then at the middle and end
-        of each (a constant wind's one value)."""
+        of each: a constant wind's one value, else an (2 count + 1, 3) array."""
         if self._constant_wind is not None:
             return [self._constant_wind] * (2 * count + 1)
-        wind, h = self.wind.accel_ned, self.dt_s
-        samples = [wind(self.t_s)]
-        for k in range(count):
-            t0 = self._t0_s + (self._steps + k) * h
-            samples.append(wind(t0 + 0.5 * h))
-            samples.append(wind(t0 + h))
-        return samples
+        h = self.dt_s
+        # the same times, to the bit, as t_s at each step's start plus h/2 and h
+        starts = self._t0_s + (self._steps + np.arange(count)) * h
+        times = np.empty(2 * count + 1)
+        times[0] = self.t_s
+        times[1::2] = starts + 0.5 * h
+        times[2::2] = starts + h
+        return accel_ned_many(self.wind, times)
 
-    def _integrate(self, wrenches: list[Wrench], winds: list[tuple[float, float, float]]) -> None:
+    def _integrate(
+        self, wrenches: list[Wrench], winds: NDArray[np.float64] | list[tuple[float, float, float]]
+    ) -> None:
         """RK4 steps over the samples of :meth:`_wrench_samples` and :meth:`_wind_samples`;
-        the ground holds a vehicle that does not lift off it and stops one reaching it."""
-        rk4, ground = self._rk4, self.ground_down_m
-        y = self._y
-        for wr0, wr_mid, wr_end, wd0, wd_mid, wd_end in zip(
-            wrenches[0:-1:2], wrenches[1::2], wrenches[2::2], winds[0:-1:2], winds[1::2],
-            winds[2::2], strict=True,
-        ):  # fmt: skip
-            on_ground = ground is not None and y[2] >= ground
+        the ground holds a vehicle that does not lift off it and stops one reaching it.
+        The steps in the air run in one call of :func:`rk4_steps` (compiled: the samples
+        go to it as arrays), which returns at the end or after a step that ends on the
+        ground."""
+        ground, count = self.ground_down_m, (len(wrenches) - 1) // 2
+        bottom = math.inf if ground is None else ground
+        wrench_rows: Any
+        wind_rows: Any
+        if COMPILED:
+            wrench_rows, wind_rows = np.array(wrenches), np.asarray(winds, dtype=np.float64)
+        else:
+            wrench_rows = wrenches
+            wind_rows = winds.tolist() if isinstance(winds, np.ndarray) else winds
+        y, k = self._y, 0
+        while k < count:
+            on_ground = y[2] >= bottom
             if on_ground:
-                if not self._lifts(y, wr0, wd0):
+                if not self._lifts(y, wrenches[2 * k], winds[2 * k]):
                     y = self._rest_at(y)
+                    k += 1
                     continue
                 self._resting = False
-            y = rk4(y, wr0, wr_mid, wr_end, wd0, wd_mid, wd_end)
-            if ground is not None and y[2] >= ground:
-                y = self._touch_down(y, ground, wr_end, wd_end, from_air=not on_ground)
+            last = k + 1 if on_ground else count
+            stepped, k = rk4_steps(
+                tuple(y), wrench_rows, wind_rows, k, last, bottom, self.dt_s, self._constants
+            )
+            y = list(stepped)
+            if y[2] >= bottom:
+                assert ground is not None  # bottom is inf without one
+                y = self._touch_down(y, ground, wrenches[2 * k], winds[2 * k], not on_ground)
         self._y = y
 
     def _touch_down(
@@ -401,98 +421,3 @@ def _float_list(values: ArrayLike) -> list[float]:
         except TypeError:
             pass  # nested: numpy flattens it
     return np.asarray(values, dtype=float).reshape(-1).tolist()
-
-
-def _rigid_body_derivative(airframe: Airframe):
-    """The derivatives of the velocity (3), ``q_wxyz`` (4) and body rates (3), specialised
-    to ``airframe``: ``deriv(vx, vy, vz, qw, qx, qy, qz, p, q, r, wrench, wind)``."""
-    inv_m = 1.0 / airframe.mass_kg
-    kdm = airframe.drag_n_s_m * inv_m
-    ix, iy, iz = airframe.inertia_kg_m2
-    inv_ix, inv_iy, inv_iz = 1.0 / ix, 1.0 / iy, 1.0 / iz
-    # -(w x J w) / I per axis
-    cx, cy, cz = (iy - iz) * inv_ix, (iz - ix) * inv_iy, (ix - iy) * inv_iz
-    kw = airframe.rotational_damping_n_m_s_rad
-    g = G_M_S2
-
-    def deriv(vx, vy, vz, qw, qx, qy, qz, p, q, r, wr, wd):
-        thrust, tx, ty, tz, hz = wr
-        # thrust along -z_FRD: the homogeneous R e3 keeps RK4 stages (|q| != 1) consistent
-        a = -thrust * inv_m / (qw * qw + qx * qx + qy * qy + qz * qz)
-        return (
-            a * 2.0 * (qx * qz + qw * qy) - kdm * vx + wd[0],
-            a * 2.0 * (qy * qz - qw * qx) - kdm * vy + wd[1],
-            a * (qw * qw - qx * qx - qy * qy + qz * qz) + g - kdm * vz + wd[2],
-            0.5 * (-qx * p - qy * q - qz * r),
-            0.5 * (qw * p + qy * r - qz * q),
-            0.5 * (qw * q + qz * p - qx * r),
-            0.5 * (qw * r + qx * q - qy * p),
-            # -(w x h) with h = (0, 0, hz): (-q hz, p hz, 0)
-            (tx - q * hz - kw * p) * inv_ix + cx * q * r,
-            (ty + p * hz - kw * q) * inv_iy + cy * r * p,
-            (tz - kw * r) * inv_iz + cz * p * q,
-        )
-
-    return deriv
-
-
-def _make_rk4(airframe: Airframe, h: float):
-    """One RK4 step of the 13 rigid-body states, specialised to ``airframe`` and step h.
-
-    State ``y`` = [pos NED (3), vel NED (3), q_wxyz (4), rates FRD (3)]. Wrenches
-    ``(T, tau_x, tau_y, tau_z, h_z)`` and wind accelerations are given at the start,
-    middle and end of the step. Returns the new state with q renormalised.
-    """
-    deriv = _rigid_body_derivative(airframe)
-    h2 = 0.5 * h
-    h6 = h / 6.0
-
-    def rk4(y, wr0, wr1, wr2, wd0, wd1, wd2):
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, p, q, r = y
-        a1, b1, c1, d1, e1, f1, g1, i1, j1, k1 = deriv(
-            vx, vy, vz, qw, qx, qy, qz, p, q, r, wr0, wd0
-        )
-        vx2, vy2, vz2 = vx + h2 * a1, vy + h2 * b1, vz + h2 * c1
-        a2, b2, c2, d2, e2, f2, g2, i2, j2, k2 = deriv(
-            vx2, vy2, vz2,
-            qw + h2 * d1, qx + h2 * e1, qy + h2 * f1, qz + h2 * g1,
-            p + h2 * i1, q + h2 * j1, r + h2 * k1,
-            wr1, wd1,
-        )  # fmt: skip
-        vx3, vy3, vz3 = vx + h2 * a2, vy + h2 * b2, vz + h2 * c2
-        a3, b3, c3, d3, e3, f3, g3, i3, j3, k3 = deriv(
-            vx3, vy3, vz3,
-            qw + h2 * d2, qx + h2 * e2, qy + h2 * f2, qz + h2 * g2,
-            p + h2 * i2, q + h2 * j2, r + h2 * k2,
-            wr1, wd1,
-        )  # fmt: skip
-        vx4, vy4, vz4 = vx + h * a3, vy + h * b3, vz + h * c3
-        a4, b4, c4, d4, e4, f4, g4, i4, j4, k4 = deriv(
-            vx4, vy4, vz4,
-            qw + h * d3, qx + h * e3, qy + h * f3, qz + h * g3,
-            p + h * i3, q + h * j3, r + h * k3,
-            wr2, wd2,
-        )  # fmt: skip
-        nw = qw + h6 * (d1 + 2.0 * (d2 + d3) + d4)
-        nx = qx + h6 * (e1 + 2.0 * (e2 + e3) + e4)
-        ny = qy + h6 * (f1 + 2.0 * (f2 + f3) + f4)
-        nz = qz + h6 * (g1 + 2.0 * (g2 + g3) + g4)
-        # rely on post-step renormalisation rather than a constraint term
-        s = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        return [
-            px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),
-            py + h6 * (vy + 2.0 * (vy2 + vy3) + vy4),
-            pz + h6 * (vz + 2.0 * (vz2 + vz3) + vz4),
-            vx + h6 * (a1 + 2.0 * (a2 + a3) + a4),
-            vy + h6 * (b1 + 2.0 * (b2 + b3) + b4),
-            vz + h6 * (c1 + 2.0 * (c2 + c3) + c4),
-            nw * s,
-            nx * s,
-            ny * s,
-            nz * s,
-            p + h6 * (i1 + 2.0 * (i2 + i3) + i4),
-            q + h6 * (j1 + 2.0 * (j2 + j3) + j4),
-            r + h6 * (k1 + 2.0 * (k2 + k3) + k4),
-        ]
-
-    return rk4

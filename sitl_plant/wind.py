@@ -141,6 +141,7 @@ class GustWind:
             scale = [1.0, 1.0, 1.0]
         self._out_scale = tuple(s / c for s, c in zip(self.sigma_ned_m_s2, scale, strict=True))
         self._samples: list[list[float]] = [[], [], []]
+        self._grid: np.ndarray | None = None  # the samples as an (n, 3) array, when asked
         self._append_current()
 
     @staticmethod
@@ -188,6 +189,20 @@ class GustWind:
             z[i] + f * (z[i + 1] - z[i]),
         )
 
+    def accel_ned_many(self, t_s: np.ndarray) -> np.ndarray:
+        """:meth:`accel_ned` at each of the times ``t_s`` (n,), as an (n, 3) array: the
+        same arithmetic per entry, so the same values to the bit (the physics takes its
+        20 samples per 10 ms this way, not by 20 calls)."""
+        pos = np.maximum(t_s, 0.0) * self.grid_rate_hz
+        i = pos.astype(np.int64)  # pos >= 0: int() truncates alike
+        while int(i.max(initial=0)) + 1 >= len(self._samples[0]):
+            self._extend()
+        if self._grid is None or self._grid.shape[0] != len(self._samples[0]):
+            self._grid = np.array(self._samples).T
+        f = (pos - i)[:, None]
+        low, high = self._grid[i], self._grid[i + 1]
+        return low + f * (high - low)
+
     def __repr__(self) -> str:
         return (
             f"GustWind(sigma_ned_m_s2={self.sigma_ned_m_s2!r}, "
@@ -211,5 +226,21 @@ class SumWind:
             z += dz
         return (x, y, z)
 
+    def accel_ned_many(self, t_s: np.ndarray) -> np.ndarray:
+        """:meth:`accel_ned` at each of the times ``t_s`` (n,), as an (n, 3) array."""
+        total = np.zeros((t_s.shape[0], 3))
+        for model in self.models:
+            total += accel_ned_many(model, t_s)
+        return total
+
     def __repr__(self) -> str:
         return f"SumWind({list(self.models)!r})"
+
+
+def accel_ned_many(model: WindModel, t_s: np.ndarray) -> np.ndarray:
+    """``model``'s wind at each of the times ``t_s`` (n,), (n, 3): its own
+    ``accel_ned_many`` where it has one, else a call of ``accel_ned`` per time."""
+    many = getattr(model, "accel_ned_many", None)
+    if many is not None:
+        return np.asarray(many(t_s))
+    return np.array([model.accel_ned(t) for t in t_s.tolist()]).reshape(-1, 3)
