@@ -7,13 +7,14 @@ is a change of behaviour (of the vehicle, the controller or the wire between the
 
 The baseline is a temporary ``git worktree`` of REV (removed at the end); each side's
 flights run with ``PYTHONPATH`` set to its own tree, child processes included. Prints
-one line per flight, identical or the first differing row, and exits 1 on any
-difference (2 when a flight fails to run).
+one line per flight, identical or the first differing row and the largest difference
+of a column, and exits 1 on any difference (2 when a flight fails to run).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import subprocess
 import sys
@@ -72,6 +73,26 @@ def first_difference(a: Path, b: Path) -> str | None:
     return "same rows, different line endings"
 
 
+def largest_difference(a: Path, b: Path) -> str:
+    """How far two truth logs of the same rows are apart: the largest absolute
+    difference of a numeric column, and that column's largest magnitude."""
+    with a.open(newline="") as fa, b.open(newline="") as fb:
+        rows_a, rows_b = list(csv.reader(fa)), list(csv.reader(fb))
+    if len(rows_a) != len(rows_b) or rows_a[0] != rows_b[0]:
+        return f"{len(rows_a)} and {len(rows_b)} rows"
+    worst, column, scale = 0.0, "-", 0.0
+    for j, name in enumerate(rows_a[0]):
+        try:
+            x = [float(r[j]) for r in rows_a[1:]]
+            y = [float(r[j]) for r in rows_b[1:]]
+        except (ValueError, IndexError):
+            continue
+        diff = max((abs(u - v) for u, v in zip(x, y, strict=True)), default=0.0)
+        if diff > worst:
+            worst, column, scale = diff, name, max(map(abs, x + y))
+    return f"largest difference {worst:.3g} in {column} (of values up to {scale:.3g})"
+
+
 def make_worktree(rev: str, path: Path) -> None:
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "--quiet", str(path), rev],
                    check=True)  # fmt: skip
@@ -89,7 +110,8 @@ def compare(baseline: Path, current: Path, flights: list[str], duration_s: float
     def both(flight: str) -> tuple[str, str | None]:
         logs = [fly(tree, flight, work / side / flight, duration_s)
                 for side, tree in (("baseline", baseline), ("current", current))]  # fmt: skip
-        return flight, first_difference(*logs)
+        diff = first_difference(*logs)
+        return flight, diff if diff is None else f"{diff}\n    {largest_difference(*logs)}"
 
     status = 0
     with ThreadPoolExecutor(max_workers=jobs) as pool:

@@ -152,11 +152,11 @@ def _set_up(
 def _fly(flight: _Flight, attitude: bool) -> dict[str, Array]:
     """Step the law and the plant, a row of ``COLUMNS`` per control step. A flight is
     10,000 steps: the plant is read as floats (no PlantState), a row is the step's
-    values as floats, and the columns are built once at the end. The reference is
-    evaluated at t alone: the law's own horizon evaluation can differ in the last bit (a
-    matrix product of another shape)."""
+    values as floats, and the columns are built once at the end. The reference is the
+    law's own (its horizon's first row: within round-off of the reference evaluated at t
+    alone, a matrix product of another shape; one evaluation a step fewer)."""
     law, plant, airframe, model = flight.law, flight.plant, flight.airframe, flight.model
-    evaluate, wind = flight.trajectory.evaluate, flight.wind.accel_ned
+    wind = flight.wind.accel_ned
     rows = []
     for k in range(flight.steps):
         t = k * flight.period_s
@@ -165,7 +165,7 @@ def _fly(flight: _Flight, attitude: bool) -> dict[str, Array]:
         wind_x, wind_y, wind_z = wind(t)
         row = [
             t, *state.pos_m.tolist(), *state.vel_m_s.tolist(),
-            *evaluate(np.array([t])).pos_derivs_m[0, 0].tolist(), *output.d_hat.tolist(),
+            *output.ref_pos_m.tolist(), *output.d_hat.tolist(),
             wind_y, wind_x, -wind_z,  # frames.ned_to_enu
             output.thrust_n, *output.torque_n_m.tolist(), *output.V.tolist(),
             output.solve_time_s, output.used_solver,

@@ -48,13 +48,43 @@ JERK = [3, 7, 11]  # jerk entries of W
 # A flat reference's (n, 18) table (offboard.reference.FlatReference, derivative-major:
 # position, velocity, acceleration, jerk, snap (x, y, z each), then yaw and its two
 # derivatives) and W's and V's entries in it
-FLAT_POSITION, FLAT_VELOCITY, FLAT_ACCELERATION = slice(0, 3), slice(3, 6), slice(6, 9)
-W_FROM_FLAT = np.array([0, 3, 6, 9, 1, 4, 7, 10, 2, 5, 8, 11, 15, 16])
-V_FROM_FLAT = np.array([12, 13, 14, 17])
-W_POSITION = slice(0, 9, 4)  # x, y, z of W
+W_FROM_FLAT = (0, 3, 6, 9, 1, 4, 7, 10, 2, 5, 8, 11, 15, 16)
+V_FROM_FLAT = (12, 13, 14, 17)
 # Tilt makes the horizontal jerk, and the autopilot turns the vehicle: those are the
 # planned ones. Vertical jerk is the law's own thrust rate (xi2): measured is exact.
 PLANNED_JERK = [3, 7]
+
+
+def reference_data_map(horizon_steps: int, drag_per_mass_1_s: float) -> tuple[Vec, Vec]:
+    """The MPC's data vector ``[W0 (14), d_hat (3), W_ref (p * 14, steps 1..p), V_ref
+    (p * 4, steps 0..p-1)]`` and the reference's first row in ``W``'s coordinates, as
+    matrices acting on ``raw = [W0, d_hat, flat ((p + 1) * 18, row-major), shift (3)]``
+    (``FLMPCController._reference_data``). A reference entry is its flat entry
+    (``W_FROM_FLAT``, ``V_FROM_FLAT``); the accelerations make up for the disturbance
+    (offset-free) and for linear drag at the reference velocity; the positions move by
+    the shift that keeps the reference within reach."""
+    p = horizon_steps
+    flat0, shift0 = 17, 17 + 18 * (p + 1)
+    n_raw = shift0 + 3
+
+    def w_rows(i: int) -> Vec:
+        rows = np.zeros((14, n_raw))
+        for w, f in enumerate(W_FROM_FLAT):
+            rows[w, flat0 + 18 * i + f] = 1.0
+            if f < 3:  # position
+                rows[w, shift0 + f] = 1.0
+            elif 6 <= f < 9:  # acceleration
+                rows[w, 14 + f - 6] = -1.0
+                rows[w, flat0 + 18 * i + f - 3] = drag_per_mass_1_s
+        return rows
+
+    data = np.zeros((17 + 18 * p, n_raw))
+    data[:17, :17] = np.eye(17)
+    for i in range(p):
+        data[17 + 14 * i : 31 + 14 * i] = w_rows(i + 1)
+        for v, f in enumerate(V_FROM_FLAT):
+            data[17 + 14 * p + 4 * i + v, flat0 + 18 * i + f] = 1.0
+    return data, w_rows(0)
 
 
 class SentThrust:
@@ -440,6 +470,11 @@ class FLMPCController(ObservedLaw):
             if mp.weight_snap_vertical is None or not inner_loop
             else plan(replace(weights, snap_vertical=mp.weight_snap_vertical))
         )
+        data_map, self._first_reference_map = reference_data_map(
+            mp.horizon_steps, model.drag_per_mass_1_s
+        )
+        for planner in (self._mpc_unsettled, self._mpc_settled):
+            planner.set_data_map(data_map)
         self.mpc = self._mpc_unsettled
         self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
         self.reset()
@@ -551,8 +586,8 @@ class FLMPCController(ObservedLaw):
             W = W.copy()
             W[PLANNED_JERK] = self._next_jerk
         d_hat = self._observe(state, rot, measured)
-        W_ref, V_ref = self._linear_reference(ref, W, d_hat)
-        solution = self.mpc.solve(W, d_hat, W_ref[1:], V_ref)
+        raw, reference_W = self._reference_data(ref, W, d_hat)
+        solution = self.mpc.solve_mapped(raw)
         fault = self._solver_fault(solution.status)
 
         u1, torque = inverse(lin, solution.V, self.model)
@@ -563,29 +598,27 @@ class FLMPCController(ObservedLaw):
         self._next_jerk = W[PLANNED_JERK] + solution.V[:2] * self.period_s
         self._last_inputs = (t, u1, solution.V[:2])
         return ControlOutput(
-            t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=W_ref[0],
+            t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=reference_W,
             ref_pos_m=pd[0, 0].copy(),
             d_hat=d_hat.copy(), xi1_n=self.xi1, xi2_n_s=self.xi2, mpc_status=solution.status,
             used_solver=solution.used_solver, solve_time_s=solution.solve_time_s, fault=fault,
         )  # fmt: skip
 
-    def _linear_reference(self, ref: FlatReference, W: Vec, d_hat: Vec) -> tuple[Vec, Vec]:
-        """The reference in ``W``'s coordinates over the horizon, (p + 1, 14), and its
-        snap and yaw acceleration as ``V``'s, (p, 4): from the flat reference's (p + 1, 18)
-        table by one index each (``W_FROM_FLAT``, ``V_FROM_FLAT``)."""
+    def _reference_data(self, ref: FlatReference, W: Vec, d_hat: Vec) -> tuple[Vec, Vec]:
+        """The MPC's ``raw`` vector ``[W (14), d_hat (3), flat reference ((p + 1) * 18),
+        shift (3)]`` (its data vector is ``data_map @ raw``: :func:`reference_data_map`)
+        and the reference's first row in ``W``'s coordinates. The shift moves the
+        reference (whole horizon alike) to within reach when far from it."""
         n = ref.t_s.shape[0]
         flat = np.concatenate((ref.pos_derivs_m.reshape(n, 15), ref.yaw_derivs), axis=1)
-        acc = flat[:, FLAT_ACCELERATION]
-        # Offset-free: the nominal acceleration must make up for the disturbance.
-        acc -= d_hat
-        # Linear drag is part of the model: holding the reference velocity takes thrust.
-        acc += self.model.drag_per_mass_1_s * flat[:, FLAT_VELOCITY]
-        # Far from the reference, shift it (whole horizon alike) to within reach.
         reach = self.params.mpc.max_position_error_m
-        position = flat[:, FLAT_POSITION]
-        offset = position[0] - W[W_POSITION]
-        position += np.minimum(np.maximum(offset, -reach), reach) - offset
-        return flat[:, W_FROM_FLAT], flat[:-1, V_FROM_FLAT]
+        w = W.tolist()
+        shift = [
+            min(max(o, -reach), reach) - o
+            for o in (flat[0, 0] - w[0], flat[0, 1] - w[4], flat[0, 2] - w[8])
+        ]
+        raw = np.concatenate((W, d_hat, flat.reshape(-1), shift))
+        return raw, self._first_reference_map @ raw
 
     def _thrust_now(self) -> float:
         return self.xi1  # the law's own thrust before its first step

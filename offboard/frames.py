@@ -48,9 +48,11 @@ def _swap_attitude_frames(q: Floats) -> Vec:
     ways (both fixed rotations are half-turns). Expanded into its signed 4x4 matrix,
     which is a step's worth faster than two quaternion products on arrays."""
     w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else q
-    out = np.array([-(w + z), -(x + y), y - x, z - w], dtype=float)
-    out /= math.sqrt(float(out @ out))
-    return out if out[0] >= 0.0 else -out
+    a, b, c, d = -(w + z), -(x + y), y - x, z - w
+    scale = 1.0 / math.sqrt(a * a + b * b + c * c + d * d)
+    if a < 0.0:
+        scale = -scale
+    return np.array([a * scale, b * scale, c * scale, d * scale])
 
 
 def quat_enu_flu_to_ned_frd(q_enu_flu: Floats) -> Vec:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -375,7 +376,19 @@ class CondensedMpc:
                 box_lo[b_rows], box_hi[b_rows] = chain.box_lo, chain.box_hi
             assert order == chain.order
         self._gain, self._box_gain, self._box_plan = gain, box_gain, box_plan
-        self._box_lo, self._box_hi, self._input_max = box_lo, box_hi, input_max.reshape(p, 4)
+        self._box_lo, self._box_hi, self._input_max = box_lo, box_hi, input_max
+        # each chain's entries of [z (4p), box (3p)], to find which one left its bounds
+        self._chain_rows = [
+            np.concatenate((4 * np.arange(p) + c, 4 * p + 3 * np.arange(p) + c if c < 3 else []))
+            .astype(np.int64)
+            for c in range(4)
+        ]  # fmt: skip
+        self._set_bound_vectors()
+
+    def _set_bound_vectors(self) -> None:
+        """The bounds of ``[z (4p), box (3p)]`` entry by entry."""
+        self._lower = np.concatenate((-self._input_max, self._box_lo))
+        self._upper = np.concatenate((self._input_max, self._box_hi))
 
     def set_acceleration_bounds(self, horizontal_max_m_s2: float, vertical_max_m_s2: float) -> None:
         """Move the x and y chains' acceleration bound and the z chain's upper one: the
@@ -386,30 +399,72 @@ class CondensedMpc:
                                       (self.chains[2].box_lo, vertical_max_m_s2))):  # fmt: skip
             self.chains[c].box_lo, self.chains[c].box_hi = lo, hi
             self._box_lo[rows + c], self._box_hi[rows + c] = lo, hi
+        self._set_bound_vectors()
+
+    def set_data_map(self, data_map: Vec) -> None:
+        """A caller's own vector ``raw`` of which the data vector ``[W0 (14), d_hat (3),
+        W_ref (p*14, step-major), V_ref (p*4)]`` is the linear function ``data_map @ raw``:
+        :meth:`solve_mapped` then takes ``raw``, and the fast path's products come from it
+        by one product with the composed matrix (the FL-MPC's reference, its disturbance
+        and drag terms and its shift within reach are linear in the flat reference)."""
+        self._data_map = data_map
+        self._mapped_gain = (
+            np.vstack((self._gain, self._box_gain + self._box_plan @ self._gain)) @ data_map
+        )
 
     def solve(
         self, W0: Vec, d_hat: Vec, W_ref: Vec, V_ref: Vec, force_solver: bool = False
     ) -> MpcSolution:
         """``W_ref`` (p, 14) at steps 1..p, ``V_ref`` (p, 4) at steps 0..p-1, ``d_hat`` (3,)."""
         start = time.perf_counter()
-        p = self.p
         data = np.concatenate([W0, d_hat, W_ref.reshape(-1), V_ref.reshape(-1)])
         z = self._gain @ data
-        box = self._box_gain @ data + self._box_plan @ z
-        plan = z.reshape(p, 4)
+        products = np.concatenate((z, self._box_gain @ data + self._box_plan @ z))
+        return self._finish(start, products, force_solver, lambda: (W0, d_hat, W_ref, V_ref))
+
+    def solve_mapped(self, raw: Vec) -> MpcSolution:
+        """:meth:`solve` on the data vector ``data_map @ raw`` (:meth:`set_data_map`): the
+        unconstrained optima and their boxes by one product with ``raw``, the data vector
+        itself built only for a chain that needs the solver. The products' rounding is
+        another than :meth:`solve`'s (within 1e-12 relative, tests/offboard/test_mpc.py)."""
+        start = time.perf_counter()
+        products = self._mapped_gain @ raw
+        return self._finish(start, products, False, lambda: self._inputs(raw))
+
+    def _inputs(self, raw: Vec) -> tuple[Vec, Vec, Vec, Vec]:
+        """``(W0, d_hat, W_ref, V_ref)`` of the data vector ``data_map @ raw``."""
+        p = self.p
+        data = self._data_map @ raw
+        W_ref = data[17 : 17 + 14 * p].reshape(p, 14)
+        return data[:14], data[14:17], W_ref, data[17 + 14 * p :].reshape(p, 4)
+
+    def _finish(
+        self,
+        start: float,
+        products: Vec,
+        force_solver: bool,
+        inputs: Callable[[], tuple[Vec, Vec, Vec, Vec]],
+    ) -> MpcSolution:
+        """The plan from ``products``, the unconstrained optima ``z`` (p*4, step-major)
+        then their predicted boxes (p*3): a chain whose optimum keeps its bounds flies it
+        (fast path), the others are solved from ``inputs()`` (called only then)."""
+        p = self.p
+        plan = products[: 4 * p].reshape(p, 4)
         if self.fast_path and not force_solver:
-            # per chain: every input within its bound and every predicted box entry in its
-            # box (the ufuncs' reductions themselves: np.all's wrapper costs more here)
-            input_ok = np.logical_and.reduce((np.abs(plan) <= self._input_max), axis=0).tolist()
-            inside = (box >= self._box_lo) & (box <= self._box_hi)
-            box_ok = np.logical_and.reduce(inside.reshape(p, 3), axis=0).tolist()
-            chain_ok = [input_ok[0] and box_ok[0], input_ok[1] and box_ok[1],
-                        input_ok[2] and box_ok[2], input_ok[3]]  # fmt: skip
+            # every input within its bound and every predicted box entry in its box: one
+            # test of every entry, and per chain only when some entry failed
+            ok = (products >= self._lower) & (products <= self._upper)
+            if ok.all():
+                chain_ok = [True] * 4
+            else:
+                chain_ok = [bool(ok[rows].all()) for rows in self._chain_rows]
         else:
             chain_ok = [False] * 4
         # the fast-path chains' next warm start, all at once: each plan shifted by a step
         shifted = np.concatenate((plan[1:], plan[-1:])).T.copy()
         worst = "fast_path"
+        if not all(chain_ok):
+            W0, d_hat, W_ref, V_ref = inputs()
         for c, (chain, cols) in enumerate(zip(self.chains, CHAIN_SLICES, strict=True)):
             if chain_ok[c]:
                 chain.keep_shifted(shifted[c])

@@ -22,12 +22,11 @@ class VehicleState:
     rates_rad_s: Vec
 
     def is_finite(self) -> bool:
-        # A sum is finite only if every term is (inf - inf is NaN): one check, not four.
+        # A sum is finite only if every term is (inf - inf is NaN): one check, not four;
+        # on floats (a step's worth of numpy reductions on 3-vectors cost more)
+        qw, qx, qy, qz = self.q_wxyz.tolist()
         total = (
-            self.t_s
-            + self.pos_m.sum()
-            + self.vel_m_s.sum()
-            + self.q_wxyz.sum()
-            + self.rates_rad_s.sum()
+            sum(self.pos_m.tolist()) + sum(self.vel_m_s.tolist()) + sum(self.rates_rad_s.tolist())
         )
-        return math.isfinite(float(total)) and float(np.dot(self.q_wxyz, self.q_wxyz)) > 0.5
+        total += self.t_s + qw + qx + qy + qz
+        return math.isfinite(total) and qw * qw + qx * qx + qy * qy + qz * qz > 0.5

@@ -74,6 +74,9 @@ class PlantState:
             raise ValueError("q_wxyz must be a non-zero quaternion")
 
 
+WIND_BLOCK_STEPS = 1000  # physics steps of wind sampled at once (1 s at 1 kHz)
+
+
 def _rotor_coefficients(airframe: Airframe) -> tuple[tuple[float, ...], ...]:
     """Per rotor: its mixer column (T, tau_x, tau_y, tau_z per w^2) and its angular
     momentum along z_FRD per rad/s (spin +1 has momentum up, i.e. along -z_FRD)."""
@@ -182,6 +185,8 @@ class Plant:
         ]
         self._w = [float(v) for v in state.rotor_speeds_rad_s]
         self._snapshot: PlantState | None = None
+        # (first step, samples) of _wind_block_at, from this clock
+        self._wind_block: tuple[int, NDArray[np.float64]] | None = None
         self._t0_s = float(t_s)
         self._steps = 0
         self.last_touchdown_speed_m_s = None
@@ -290,17 +295,33 @@ class Plant:
 
     def _wind_samples(self, count: int) -> NDArray[np.float64] | list[tuple[float, float, float]]:
         """The wind at the start of ``count`` physics steps, then at the middle and end
-        of each: a constant wind's one value, else an (2 count + 1, 3) array."""
+        of each: a constant wind's one value, else an (2 count + 1, 3) array, cut from
+        samples taken a block of steps at a time (:meth:`_wind_block_at`)."""
         if self._constant_wind is not None:
             return [self._constant_wind] * (2 * count + 1)
-        h = self.dt_s
-        # the same times, to the bit, as t_s at each step's start plus h/2 and h
-        starts = self._t0_s + (self._steps + np.arange(count)) * h
-        times = np.empty(2 * count + 1)
-        times[0] = self.t_s
-        times[1::2] = starts + 0.5 * h
-        times[2::2] = starts + h
-        return accel_ned_many(self.wind, times)
+        first, block = self._wind_block_at(count)
+        k = self._steps - first
+        return np.concatenate((block[k, 0:1], block[k : k + count, 1:].reshape(-1, 3)))
+
+    def _wind_block_at(self, count: int) -> tuple[int, NDArray[np.float64]]:
+        """The wind samples of ``WIND_BLOCK_STEPS`` (or ``count``) steps from this one: for
+        each step k its start, middle and end, (steps, 3, 3), at the times (to the bit)
+        t_s at step k's start plus 0, h/2 and h. One call of the wind model serves a
+        block: 21 calls, or numpy on 21 samples, every control period cost more than
+        the RK4 steps themselves."""
+        block = self._wind_block
+        if (
+            block is not None
+            and block[0] <= self._steps
+            and self._steps + count <= block[0] + len(block[1])
+        ):
+            return block
+        h, steps = self.dt_s, max(count, WIND_BLOCK_STEPS)
+        starts = self._t0_s + (self._steps + np.arange(steps)) * h
+        times = np.stack((starts, starts + 0.5 * h, starts + h), axis=1)
+        samples = accel_ned_many(self.wind, times.reshape(-1)).reshape(steps, 3, 3)
+        self._wind_block = (self._steps, samples)
+        return self._wind_block
 
     def _integrate(
         self, wrenches: list[Wrench], winds: NDArray[np.float64] | list[tuple[float, float, float]]

@@ -4,7 +4,7 @@ fast path equal to the solver."""
 import numpy as np
 import scipy.linalg
 
-from offboard.mpc import ChainMpc, CondensedMpc, MpcBounds, MpcWeights
+from offboard.mpc import NO_TIME_LIMIT_S, ChainMpc, CondensedMpc, MpcBounds, MpcWeights
 
 WEIGHTS = [400.0, 40.0, 2.0, 0.05]
 
@@ -110,3 +110,50 @@ def test_that_a_failed_solve_falls_back_to_the_shifted_previous_plan() -> None:
     )
     assert second.status == "failed"
     np.testing.assert_allclose(second.plan[:-1], first.plan[1:])
+
+
+def test_that_the_mapped_products_give_the_plan_of_the_data_vector_within_round_off() -> None:
+    # solve_mapped's one product with data_map composed into the gains against solve()
+    # on the data vector itself: the same plan to 1e-9 relative, fast path or solver
+    from offboard.controller import reference_data_map
+
+    rng = np.random.default_rng(8)
+    data_map, _ = reference_data_map(20, 0.1)
+    weights = MpcWeights(400.0, 40.0, 2.0, 0.05, 100.0, 10.0, 1e-3, 1e-2)
+    bounds = MpcBounds(40.0, 1000.0, 20.0, 4.8, -6.4, 17.0)
+    mapped, direct = (
+        CondensedMpc(0.05, 20, weights, bounds, solver_time_limit_s=NO_TIME_LIMIT_S)
+        for _ in range(2)
+    )
+    mapped.set_data_map(data_map)
+    for scale, status in ((0.01, "fast_path"), (0.01, "fast_path"), (3.0, None)):
+        raw = rng.normal(scale=scale, size=data_map.shape[1])
+        data = data_map @ raw
+        W_ref, V_ref = data[17:297].reshape(20, 14), data[297:].reshape(20, 4)
+        a = mapped.solve_mapped(raw)
+        b = direct.solve(data[:14], data[14:17], W_ref, V_ref)
+        assert a.status == b.status and (status is None or a.status == status)
+        np.testing.assert_allclose(a.plan, b.plan, rtol=0.0, atol=1e-9 * np.abs(b.plan).max())
+    assert a.used_solver  # the last, far from the reference, met a bound
+
+
+def test_that_the_reference_map_moves_the_accelerations_and_positions_as_the_law_does() -> None:
+    from offboard.controller import V_FROM_FLAT, W_FROM_FLAT, reference_data_map
+
+    rng = np.random.default_rng(9)
+    p, drag = 3, 0.25
+    data_map, first_map = reference_data_map(p, drag)
+    W0, d_hat, flat, shift = (rng.normal(size=n) for n in (14, 3, (p + 1) * 18, 3))
+    data = data_map @ np.concatenate((W0, d_hat, flat, shift))
+    table = flat.reshape(p + 1, 18).copy()
+    table[:, 6:9] += drag * table[:, 3:6] - d_hat
+    table[:, 0:3] += shift
+    W_ref = table[:, list(W_FROM_FLAT)]
+    np.testing.assert_allclose(data[:17], np.concatenate((W0, d_hat)), rtol=1e-15)
+    np.testing.assert_allclose(data[17 : 17 + 14 * p], W_ref[1:].reshape(-1), rtol=1e-12)
+    np.testing.assert_allclose(
+        data[17 + 14 * p :], flat.reshape(p + 1, 18)[:-1, list(V_FROM_FLAT)].reshape(-1)
+    )
+    np.testing.assert_allclose(
+        first_map @ np.concatenate((W0, d_hat, flat, shift)), W_ref[0], rtol=1e-12
+    )
