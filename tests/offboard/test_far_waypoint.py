@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from mission.trajectories import Waypoint
-from offboard.controller import W_POSITION, FLMPCController
+from offboard.controller import FLMPCController
 from offboard.controller_params import ControllerParams, MpcParams
 from offboard.model import VehicleModel
 from offboard.state import VehicleState
 from offboard.validation import InvalidValue
 
+W_POSITION = slice(0, 9, 4)  # x, y, z of W (per axis: position, velocity, acceleration, jerk)
 MODEL = VehicleModel(2.0, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39))
 FAR = Waypoint(target_m=(6.0, -8.0, 10.0))  # No.1's step, one axis the other way
 
