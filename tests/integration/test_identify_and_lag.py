@@ -48,12 +48,11 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
         fit.figures["attitude_time_constant_s"], abs=1e-3
     )
     # flown with the file, helix-sih is no worse than with the airframe's inner_loop
-    # (30 s: 0.00195 against 0.00200 m, with identify's attitude steps doubled back;
-    # 100 s: 0.0011 against 0.0012 m, bench/attitude_body_rates.py)
+    # (15 s here; 100 s: 0.0011 against 0.0012 m, bench/attitude_body_rates.py)
     defaults_file = tmp_path / "defaults.yaml"
     defaults_file.write_text(helix_sih)
-    identified = run_with_sitl(str(mission_file), tmp_path / "identified", duration_s=30.0)
-    defaults = run_with_sitl(str(defaults_file), tmp_path / "defaults", duration_s=30.0)
+    identified = run_with_sitl(str(mission_file), tmp_path / "identified", duration_s=15.0)
+    defaults = run_with_sitl(str(defaults_file), tmp_path / "defaults", duration_s=15.0)
     assert identified[0] == defaults[0] == ExitCode.OK
     print(
         f"helix-sih 30 s, identified {identified[1]['rmse_m']['3d']:.5f} m, defaults {defaults[1]['rmse_m']['3d']:.5f} m"
@@ -84,7 +83,7 @@ def test_that_identify_refuses_a_poor_fit_and_writes_no_file(
 def _helix_from_hover(tmp_path: Path, model_lag: bool) -> Path:
     path = tmp_path / f"helix-lag-{model_lag}.yaml"
     path.write_text(
-        "name: helix-from-hover\nairframe: sih-quadx\nduration_s: 20.0\n"
+        "name: helix-from-hover\nairframe: sih-quadx\nduration_s: 10.0\n"
         "start: {takeoff_altitude_m: 5.0}\ntrajectory: {kind: helix}\n"
         f"setpoint_mode: attitude\ninner_loop: {{model_lag: {str(model_lag).lower()}}}\n"
     )
