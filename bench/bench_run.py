@@ -26,11 +26,13 @@ from pathlib import Path
 
 
 def one_run(
-    mission: str, setpoint_mode: str | None, extra: tuple[str, ...] = ()
+    mission: str, setpoint_mode: str | None, duration_s: float | None, extra: tuple[str, ...] = ()
 ) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "mission.cli", "run", mission, "--out", str(Path(tmp) / "run"), "--json",
                *extra]  # fmt: skip
+        if duration_s is not None:
+            cmd += ["--duration", f"{duration_s:g}"]
         if setpoint_mode:
             cmd += ["--setpoint-mode", setpoint_mode]
         t0 = time.perf_counter()
@@ -64,6 +66,9 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--setpoint-mode", choices=("attitude", "rates", "torque"))
     parser.add_argument(
+        "--duration", type=float, metavar="S", help="offboard flight (default: the mission's)"
+    )
+    parser.add_argument(
         "--compare-spin", action="store_true", help="also run with --lockstep-spin 0"
     )
     args = parser.parse_args()
@@ -71,8 +76,10 @@ def main() -> int:
     sleeping = []
     for k in range(args.runs):
         if args.compare_spin:
-            sleeping.append(one_run(args.mission, args.setpoint_mode, ("--lockstep-spin", "0")))
-        r = one_run(args.mission, args.setpoint_mode)
+            sleeping.append(
+                one_run(args.mission, args.setpoint_mode, args.duration, ("--lockstep-spin", "0"))
+            )
+        r = one_run(args.mission, args.setpoint_mode, args.duration)
         runs.append(r)
         print(f"run {k + 1}: total {r['total']:.2f} s = start-up {r['startup']:.2f} + flight {r['flight']:.2f} "
               f"(RTF {r['flight_rtf']:.1f}) + hold/land/write {r['rest']:.2f}; 3D RMSE {r['rmse']:.4f} m")  # fmt: skip

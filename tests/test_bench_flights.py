@@ -16,7 +16,7 @@ BENCHES = [
      ["identical  helix-torque"]),
     (["bench_latency.py", "--duration", "2", "--repeats", "1", "--modes", "torque"], ["telemetry->setpoint median"]),
     (["bench_realtime.py", "--duration", "3", "--runs", "1"], ["deadline"]),
-    (["bench_run.py", "--mission", "step", "--runs", "1"], ["flmpc run step, median of 1", "ratio to real time"]),
+    (["bench_run.py", "--mission", "step", "--runs", "1", "--duration", "3"], ["flmpc run step, median of 1", "ratio to real time"]),
     (["bench_sitl_lockstep.py", "--runs", "1", "--duration", "2", "--streams", "quiet", "--vehicle-only",
       "--spin", "0.001"],
      ["lockstep RTF, quiet streams", "lockstep / alone"]),
