@@ -27,11 +27,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
 from numpy.typing import NDArray
-
-# scipy and osqp are imported where a controller is built (half a second of CPU): the
-# SITL vehicle and the CLI read airframe and mission files through this package's
-# parameter classes and never build one.
 
 Vec = NDArray[np.float64]
 
@@ -95,8 +94,6 @@ def acceleration_bounds(
 def _state_weights(Ad: Vec, Bv: Vec, Q: Vec, F: Vec, horizon_steps: int) -> tuple[Vec, Vec]:
     """The terminal weight (the unconstrained chain's cost-to-go, the DARE's solution) and
     the horizon's block-diagonal state weight with it as the last block."""
-    import scipy.linalg
-
     terminal = scipy.linalg.solve_discrete_are(Ad, Bv, Q, F)
     return terminal, scipy.linalg.block_diag(*([Q] * (horizon_steps - 1) + [terminal]))
 
@@ -108,8 +105,6 @@ def discretize(A: Vec, B: Vec, Bd: Vec, T: float) -> tuple[Vec, Vec, Vec]:
     aug[:n, :n] = A
     aug[:n, n : n + m] = B
     aug[:n, n + m :] = Bd
-    import scipy.linalg
-
     phi = scipy.linalg.expm(aug * T)
     return phi[:n, :n], phi[:n, n : n + m], phi[:n, n + m :]
 
@@ -222,9 +217,6 @@ class ChainMpc:
         self.last_q, self.last_l, self.last_u = self._q, self._l, self._u
         self.last_x: Vec | None = None
         self.last_y: Vec | None = None
-        import osqp
-        import scipy.sparse as sp
-
         self._solver = osqp.OSQP()
         self._solver.setup(
             sp.csc_matrix(np.triu(P)), self._q.copy(), sp.csc_matrix(A), self._l.copy(), self._u.copy(),

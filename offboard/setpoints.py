@@ -28,15 +28,20 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard import frames
-from offboard.controller import ControlOutput
 from offboard.model import VehicleModel
 from offboard.rotations import quat_multiply, rotmat_to_quat
 from offboard.state import VehicleState
+
+if TYPE_CHECKING:
+    # a type only: the law's module imports the solver (scipy, osqp, half a second of
+    # CPU), which the SITL vehicle, reading missions through this module, never needs
+    from offboard.controller import ControlOutput
 
 Vec = NDArray[np.float64]
 _MAX_SUBSTEP_S = 0.005  # propagation substep: the rigid body is stiff only at high rates
