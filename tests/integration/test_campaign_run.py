@@ -24,6 +24,7 @@ from tests.helpers import hanging_case
 from tests.helpers.hanging_case import HANG_DURATION_S
 
 pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
 # A case's timeout in the hang tests: the hanging case sleeps (tests/helpers/hanging_case);
 # the 0.5 s one beside it (its controller's set-up most of it) took over 5 s at a load of 25
 # on 2 cores.
@@ -219,7 +220,9 @@ def test_that_ray_tasks_give_the_pool_table_row_for_row(
     path, out = reference
     ray.init(
         num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
-        runtime_env={"worker_process_setup_hook": "tests.helpers.hanging_case.install"},
+        # the hook's module is the suite's: Ray's workers find it from the repository's root
+        runtime_env={"worker_process_setup_hook": "tests.helpers.hanging_case.install",
+                     "env_vars": {"PYTHONPATH": os.pathsep.join(filter(None, (str(REPO), os.environ.get("PYTHONPATH"))))}},
     )  # fmt: skip
     try:
         outcome = run_campaign(load_campaign(path), tmp_path / "ray", ray_address="local")

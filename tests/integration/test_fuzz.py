@@ -460,9 +460,10 @@ def _assert_sitl_counted(flight: Flight, corpus: tuple[bytes, ...]) -> None:
     # are taken off, and most of the corpus must still be counted
     assert fz.drops_sitl <= 0.25 * len(corpus), f"{fz.drops_sitl} datagrams lost in the kernel"
     expected = expected_sitl(corpus)
-    # the offboard process sends one valid frame per datagram: datagram - message is ours
-    received = len(corpus) - fz.drops_sitl
-    assert got["datagram"] - got["message"] == received - expected["message"]
+    # the offboard process sends one valid frame per datagram: datagram - message is ours;
+    # the socket's drops take the fuzzer's and the offboard process's datagrams alike
+    ours = got["datagram"] - got["message"]
+    assert abs(ours - (len(corpus) - expected["message"])) <= fz.drops_sitl
     for reason in (*PARSE_REASONS, "not_for_us"):
         if fz.drops_sitl == 0:
             assert got[reason] == expected[reason], reason
