@@ -18,11 +18,16 @@ from typing import Any
 
 from sitl_plant.airframe import G_M_S2, Airframe
 
-numba: Any
-try:
-    import numba
-except ImportError:  # the fast extra is not installed: the same steps in Python
-    numba = None
+
+def _numba() -> Any:
+    try:
+        import numba
+    except ImportError:  # the fast extra is not installed: the same steps in Python
+        return None
+    return numba
+
+
+numba = _numba()
 
 # Compiled when numba is there and not switched off (NUMBA_DISABLE_JIT=1 runs the source)
 COMPILED = numba is not None and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
