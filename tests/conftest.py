@@ -8,22 +8,9 @@ from __future__ import annotations
 import pytest
 
 OUTER_LAYERS = ("integration", "compat")
-# The files that take the most wall time (an idle run's, longest first: real-time flights,
-# campaigns, fuzzed flights). They are collected first so that the workers (pytest-xdist,
-# one file each at a time) start them first: the suite's tail is then short files, not
-# one of these alone on a worker while the other cores idle.
-LONGEST_FILES = (
-    "test_link_realtime.py", "test_campaign_run.py", "test_link_faults.py", "test_fuzz.py",
-    "test_bench_flights.py", "test_ardupilot_as_measured.py", "test_identify_and_lag.py",
-    "test_benches.py", "test_sitl_mavsdk_mission.py", "test_ardupilot_sequence.py",
-    "test_baseline_on_estimate.py", "test_sitl_gcs.py", "test_sitl_mavsdk_pilot.py",
-    "test_sim_paper_runs.py",
-)  # fmt: skip
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if not any(item.get_closest_marker(layer) for layer in OUTER_LAYERS):
             item.add_marker(pytest.mark.unit)
-    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FILES)))  # stable
