@@ -72,10 +72,9 @@ class MpcParams:
             self.torque_fraction_for_snap,
             "in (0, 1]",
         )
-        for name in ("max_position_error_m", "max_position_error_inner_loop_m"):
-            value = getattr(self, name)
-            require(value > 0, name, value, "a positive number")
         for name in (
+            "max_position_error_m",
+            "max_position_error_inner_loop_m",
             "weight_position",
             "weight_velocity",
             "weight_snap",
