@@ -50,7 +50,7 @@ def fly(mission: str, mode: str, body_rates: bool, args: argparse.Namespace) -> 
             Path(mission).write_text(f"{text}\ninner_loop_file: {args.inner_loop_file.resolve()}\n")
         code, summary = run_with_sitl(
             mission, Path(tmp) / "run", setpoint_mode=mode, duration_s=args.duration,
-            sensor_noise=args.sensor_noise,
+            sensor_noise=args.sensor_noise, land_at_end=False,
         )  # fmt: skip
     line = (f"exit {int(code)}, 3D RMSE {summary['rmse_m']['3d']:.4f} m, "
             f"after 10 s {summary['rmse_after_10s_m']['3d']:.4f} m")  # fmt: skip
@@ -72,7 +72,7 @@ def fly_ardupilot(mission: str, mode: str, body_rates: bool, args: argparse.Name
         try:
             code, summary, _ = run_offboard(
                 loaded, loaded.connect, Path(tmp) / "run", setpoint_mode=mode,
-                duration_s=args.duration, lockstep=False, say=lambda _text: None,
+                duration_s=args.duration, lockstep=False, say=lambda _text: None, land_at_end=False,
             )  # fmt: skip
         finally:
             vehicle.stop()

@@ -68,7 +68,9 @@ def main() -> int:
         for _ in range(args.repeats):
             with tempfile.TemporaryDirectory() as tmp:
                 out = Path(tmp)
-                code, _ = run_with_sitl("helix", out, setpoint_mode=mode, duration_s=args.duration)
+                code, _ = run_with_sitl(
+                    "helix", out, setpoint_mode=mode, duration_s=args.duration, land_at_end=False
+                )
                 worst = max(worst, int(code))
                 series, _ = read_run(out)
             lat = 1e3 * np.asarray(series["latency_s"])

@@ -99,7 +99,12 @@ def fly(job: tuple[str, str, str, float, str, str]) -> dict[str, Any]:
     folder.mkdir(parents=True, exist_ok=True)
     mission = _mission_file(case, estimate_from, folder)
     code, summary = run_with_sitl(
-        str(mission), folder / "run", setpoint_mode=mode, duration_s=duration, controller=controller
+        str(mission),
+        folder / "run",
+        setpoint_mode=mode,
+        duration_s=duration,
+        controller=controller,
+        land_at_end=False,
     )
     hover = summary.get("hover_thrust") or {}
     truth = _vehicle_hover(mission, folder)

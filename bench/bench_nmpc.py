@@ -146,7 +146,7 @@ def fly(mission: str, variant: Variant, setting: str, duration: float | None, ra
                 ).summary
             else:
                 code, summary = run_with_sitl(str(path), Path(tmp) / "run", duration_s=duration,
-                                              lockstep=setting == "lockstep", controller=variant.law)  # fmt: skip
+                                              lockstep=setting == "lockstep", controller=variant.law, land_at_end=False)  # fmt: skip
                 summary["exit_code"] = int(code)
         summary["step"] = timer.figures(rates_hz)
     return summary

@@ -34,7 +34,12 @@ def _fly(case: Case, campaign_path: Path, duration: float | None, root: Path) ->
     folder = root / str(seed)
     mission = write_mission(case, campaign_path, folder)
     code, summary = run_with_sitl(
-        str(mission), folder / "run", sensor_noise=True, seed=seed, duration_s=duration
+        str(mission),
+        folder / "run",
+        sensor_noise=True,
+        seed=seed,
+        duration_s=duration,
+        land_at_end=False,
     )
     return {
         "seed": seed,

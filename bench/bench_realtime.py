@@ -96,7 +96,7 @@ def _fly(
 
     try:
         return run_with_sitl("helix", out_dir, setpoint_mode="attitude", duration_s=duration_s, lockstep=False,
-                             sitl_api_port=None if relay_flags is None else through_relay)  # fmt: skip
+                             sitl_api_port=None if relay_flags is None else through_relay, land_at_end=False)  # fmt: skip
     finally:
         for relay in relays:
             relay.stop()

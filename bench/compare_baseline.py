@@ -35,6 +35,7 @@ def fly(mission: str, mode: str | None, duration_s: float | None) -> dict[str, A
             "run",
             mission,
             "--json",
+            "--no-land",  # the figures are the flight's: the landing adds only wall time
             "--out",
             str(Path(tmp) / "run"),
         ]

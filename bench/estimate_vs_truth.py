@@ -50,7 +50,13 @@ def fly(mission: str, name: str, seed: int | None) -> str:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         code, summary = run_with_sitl(
-            mission, out, setpoint_mode=mode, controller=controller, sensor_noise=True, seed=seed
+            mission,
+            out,
+            setpoint_mode=mode,
+            controller=controller,
+            sensor_noise=True,
+            seed=seed,
+            land_at_end=False,
         )
         log = read_truth_log(out / "truth.csv")
     offboard = log["custom_main"] == PX4_MAIN_OFFBOARD

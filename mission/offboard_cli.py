@@ -74,6 +74,13 @@ def _common(p: argparse.ArgumentParser) -> None:
         help="real time only: run under SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE), so that a "
         "busy companion computer does not delay the control loop; children (run's SITL) inherit it",
     )
+    p.add_argument(
+        "--no-land",
+        dest="land_at_end",
+        action="store_false",
+        help="after the trajectory, leave the vehicle armed in its hold mode (PX4 AUTO.LOITER, "
+        "ArduPilot BRAKE) and exit 0, instead of landing (run: the SITL stops there)",
+    )
     add_signing_arguments(p, telemetry=True)
 
 
@@ -274,6 +281,7 @@ def run_offboard_command(args: argparse.Namespace) -> int:
         signing_timestamp_file=timestamp_file, quiet_streams=args.quiet_streams,
         autopilot=args.autopilot, set_guid_options=args.set_guid_options,
         position_timeout_s=args.position_timeout, actuator_setpoints=args.actuator_setpoints,
+        land_at_end=args.land_at_end,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on {url} (estimated state)")
     print(f"run directory: {out}", file=sys.stderr)
@@ -291,7 +299,7 @@ def run_run_command(args: argparse.Namespace) -> int:
         lockstep=args.lockstep is not False, controller=args.controller,
         signing_key=key, require_signed=require, signing_timestamp_file=timestamp_file,
         sensor_noise=args.sensor_noise, lockstep_spin_s=_lockstep_spin(args.lockstep_spin),
-        vehicle_airframe=args.vehicle_airframe,
+        vehicle_airframe=args.vehicle_airframe, land_at_end=args.land_at_end,
     )  # fmt: skip
     _print(summary, args.json, f"{mission.name} on the bundled SITL (true state)")
     print(f"run directory: {out}", file=sys.stderr)

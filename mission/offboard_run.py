@@ -64,6 +64,7 @@ def _offboard_config(
     lockstep_spin_s: float = 0.0,
     position_timeout_s: float | None = None,
     actuator_setpoints: bool = False,
+    land_at_end: bool = True,
 ) -> OffboardConfig:
     rate = mission.controller.rate_hz
     il = mission.inner_loop
@@ -90,6 +91,7 @@ def _offboard_config(
         position_timeout_s=position_timeout_s,
         actuator_setpoints=actuator_setpoints,
         hover_thrust=mission.controller.hover_thrust,
+        land_at_end=land_at_end,
         # A long mission in real time takes its duration and more: never cut it short.
         wall_limit_s=600.0 + 2.0 * duration_s,
     )
@@ -122,6 +124,7 @@ def plan_run(
     lockstep_spin_s: float,
     position_timeout_s: float | None,
     actuator_setpoints: bool,
+    land_at_end: bool = True,
 ) -> RunPlan:
     """The run's plan from the mission and the options; ValueError (an unknown autopilot)
     or the missing NMPC extra's one line before anything starts."""
@@ -132,7 +135,7 @@ def plan_run(
     profile = profile_named(autopilot)
     cfg = _offboard_config(
         mission, SetpointMode(setpoint_mode or mission.setpoint_mode), lockstep, duration, quiet,
-        set_guid_options, lockstep_spin_s, position_timeout_s, actuator_setpoints,
+        set_guid_options, lockstep_spin_s, position_timeout_s, actuator_setpoints, land_at_end,
     )  # fmt: skip
     model = controller_model(load_airframe(mission.airframe))
     return RunPlan(mission, controller, model, mission.trajectory_for(duration), profile, cfg)
@@ -197,6 +200,7 @@ def run_offboard(
     lockstep_spin_s: float = 0.0,
     position_timeout_s: float | None = None,
     actuator_setpoints: bool = False,
+    land_at_end: bool = True,
 ) -> tuple[ExitCode, dict[str, Any], OffboardProcess]:
     """Fly ``mission`` on the vehicle at ``url``; writes the run to ``out_dir`` if given.
     Returns the exit code, the summary and the process (for its series). ``signing``
@@ -211,12 +215,14 @@ def run_offboard(
     the vehicle's heartbeat), "px4" or "ardupilot" (``offboard.autopilot``);
     ``set_guid_options`` sets ArduPilot's GUID_OPTIONS thrust bit instead of refusing
     (``docs/ardupilot.md``); ``position_timeout_s`` (``--position-timeout``): the wait
-    for the vehicle's first position, wall seconds (default: the autopilot profile's)."""
+    for the vehicle's first position, wall seconds (default: the autopilot profile's);
+    ``land_at_end`` False (``--no-land``): the vehicle is left holding, armed."""
     plan = plan_run(
         mission, setpoint_mode=setpoint_mode, lockstep=lockstep, duration_s=duration_s,
         controller=controller, quiet_streams=quiet_streams, autopilot=autopilot,
         set_guid_options=set_guid_options, lockstep_spin_s=lockstep_spin_s,
         position_timeout_s=position_timeout_s, actuator_setpoints=actuator_setpoints,
+        land_at_end=land_at_end,
     )  # fmt: skip
     return fly_plan(
         plan, url, out_dir, say=say, pilot_factory=pilot_factory, signing=signing,

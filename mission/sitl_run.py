@@ -153,6 +153,7 @@ def run_with_sitl(
     vehicle_airframe: str | None = None,
     seed: int | None = None,
     sitl_api_port: Callable[[int], int] | None = None,
+    land_at_end: bool = True,
 ) -> tuple[ExitCode, dict[str, Any]]:
     """Start the bundled SITL (subprocess), fly the mission on it, stop it, and judge the
     flight on the SITL's truth log. With ``signing_key`` both sides sign; the offboard
@@ -166,7 +167,8 @@ def run_with_sitl(
     once, as the test suite, would only take CPU from each other). ``seed``: the SITL's
     ``--seed`` (its sensor noise and gusts; default its own, 0 and the mission's).
     ``sitl_api_port``: the port the SITL is to send to, given our link's (a campaign's
-    relay between the two); default our link's own."""
+    relay between the two); default our link's own. ``land_at_end`` False (``--no-land``):
+    the flight ends holding after the trajectory, and the SITL stops there."""
     mission = _mission_flying(mission_ref, vehicle_airframe)
     path = mission_path(mission_ref)
     _check_sitl_physics_rate(mission, path, lockstep)
@@ -176,6 +178,7 @@ def run_with_sitl(
         autopilot="auto", set_guid_options=False, lockstep_spin_s=lockstep_spin_s,
         position_timeout_s=None,
         actuator_setpoints=True,  # the SITL child takes them in torque mode (sitl_child)
+        land_at_end=land_at_end,
     )  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
     signing = _offboard_signing(signing_key, require_signed, signing_timestamp_file)

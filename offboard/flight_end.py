@@ -79,6 +79,10 @@ def finish(process: OffboardProcess) -> None:
         if process.stop_requested and not process.cfg.land_on_stop:
             process.say(f"{end_what(height, done)}; not landing (land_on_stop off)")
             return
+        if process.trajectory_flown and not process.cfg.land_at_end:  # a failed flight lands
+            process.phase = Phase.DONE
+            process.say(f"{end_what(height, done)}; not landing (--no-land): the vehicle holds, armed")
+            return
     process.phase = Phase.LAND
     land(process, airborne, done)
     # A high vehicle needs longer: descent at the autopilot's ~0.7 m/s, with margin.

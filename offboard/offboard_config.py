@@ -35,6 +35,9 @@ class OffboardConfig:
     max_tracking_error_m: float = 5.0
     wall_limit_s: float = 600.0  # whole mission, wall
     land_on_stop: bool = True
+    # After the trajectory and hold_s: land (False, --no-land: leave the vehicle armed in
+    # the profile's hold mode, for a next mission or the pilot to take it from there).
+    land_at_end: bool = True
     # Turn off the vehicle's streams nothing here reads (only on a link of our own).
     quiet_unused_streams: bool = False
     # Lockstep: state rate outside the offboard phase (takeoff, hold, landing). Every

@@ -134,6 +134,7 @@ class OffboardProcess:
         self.start_pose: tuple[Array, float] | None = None  # ENU position, ENU yaw
         self.log = FlightLog()
         self.stop_requested = False
+        self.trajectory_flown = False  # to its end, neither stopped nor aborted
         self.stop_reason: str | None = None  # a stop not yet answered by a line
         self.answered_ms = -1
         self.unanswered_ms: int | None = None  # lockstep: the tick the sequence has yet to answer
@@ -366,6 +367,7 @@ class OffboardProcess:
             takeoff.take_off(self)
             self._pre_offboard()
             self._fly()
+            self.trajectory_flown = not self.stop_requested
             code = ExitCode.INTERRUPTED if self.stop_requested else ExitCode.OK
             if self.on_flight_end is not None:
                 self.on_flight_end()

@@ -26,7 +26,7 @@ def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any
     for controller in ("flmpc", "px4-position"):
         run_dir: Path = tmp_path_factory.mktemp(controller)
         code, summary = run_with_sitl(
-            "no4-hover", run_dir, controller=controller, duration_s=DURATION_S
+            "no4-hover", run_dir, controller=controller, duration_s=DURATION_S, land_at_end=False
         )
         assert code == 0, controller
         out[controller] = summary

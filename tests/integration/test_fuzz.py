@@ -433,7 +433,9 @@ def _fly(
 
 @pytest.fixture(scope="module")
 def clean_rmse_m(tmp_path_factory: pytest.TempPathFactory) -> float:
-    code, summary = run_with_sitl(MISSION, tmp_path_factory.mktemp("clean"), duration_s=DURATION_S)
+    code, summary = run_with_sitl(
+        MISSION, tmp_path_factory.mktemp("clean"), duration_s=DURATION_S, land_at_end=False
+    )
     assert code == 0, summary
     print(f"clean: rmse 3d {summary['rmse_m']['3d']:.5f} m", file=sys.stderr)
     return float(summary["rmse_m"]["3d"])

@@ -30,7 +30,7 @@ def test_that_a_hover_thrust_parameter_off_the_model_is_warned_about(tmp_path: P
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         cmd = [
             sys.executable, "-m", "mission.cli", "offboard", "--connect",
-            f"udpin://127.0.0.1:{sitl.api_port}", "step", "--lockstep", "--duration", "5",
+            f"udpin://127.0.0.1:{sitl.api_port}", "step", "--lockstep", "--duration", "5", "--no-land",
             "--out", str(tmp_path / "run"),
         ]  # fmt: skip
         proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=120)

@@ -51,8 +51,12 @@ def test_that_identify_fits_the_sitl_inner_loop_and_missions_can_use_it(
     # (15 s here; 100 s: 0.0011 against 0.0012 m, bench/attitude_body_rates.py)
     defaults_file = tmp_path / "defaults.yaml"
     defaults_file.write_text(helix_sih)
-    identified = run_with_sitl(str(mission_file), tmp_path / "identified", duration_s=15.0)
-    defaults = run_with_sitl(str(defaults_file), tmp_path / "defaults", duration_s=15.0)
+    identified = run_with_sitl(
+        str(mission_file), tmp_path / "identified", duration_s=15.0, land_at_end=False
+    )
+    defaults = run_with_sitl(
+        str(defaults_file), tmp_path / "defaults", duration_s=15.0, land_at_end=False
+    )
     assert identified[0] == defaults[0] == ExitCode.OK
     print(
         f"helix-sih 30 s, identified {identified[1]['rmse_m']['3d']:.5f} m, defaults {defaults[1]['rmse_m']['3d']:.5f} m"
@@ -93,8 +97,12 @@ def _helix_from_hover(tmp_path: Path, model_lag: bool) -> Path:
 def test_that_modelling_the_inner_loop_lag_is_what_makes_attitude_setpoints_track(
     tmp_path: Path,
 ) -> None:
-    with_lag = run_with_sitl(str(_helix_from_hover(tmp_path, True)), tmp_path / "lag")[1]
-    without = run_with_sitl(str(_helix_from_hover(tmp_path, False)), tmp_path / "nolag")[1]
+    with_lag = run_with_sitl(
+        str(_helix_from_hover(tmp_path, True)), tmp_path / "lag", land_at_end=False
+    )[1]
+    without = run_with_sitl(
+        str(_helix_from_hover(tmp_path, False)), tmp_path / "nolag", land_at_end=False
+    )[1]
     print(
         f"3D RMSE with the lag model {with_lag['rmse_m']['3d']:.4f} m, without {without['rmse_m']['3d']:.4f} m"
     )
@@ -119,9 +127,11 @@ def test_that_rates_setpoints_track_on_the_paper_airframe_with_its_own_lag(
     """paper.yaml carries the lag `flmpc identify` fits on the SITL's loop for it (rate
     0.271 s); with PX4 SIH's 0.06 s the same helix in rates mode runs away until the
     tracking guard ends it."""
-    code, own = run_with_sitl(str(_paper_helix(tmp_path, "")), tmp_path / "own")
+    code, own = run_with_sitl(str(_paper_helix(tmp_path, "")), tmp_path / "own", land_at_end=False)
     sih_lag = "inner_loop: {attitude_time_constant_s: 0.19, rate_time_constant_s: 0.06}\n"
-    code_sih, wrong = run_with_sitl(str(_paper_helix(tmp_path, sih_lag)), tmp_path / "sih")
+    code_sih, wrong = run_with_sitl(
+        str(_paper_helix(tmp_path, sih_lag)), tmp_path / "sih", land_at_end=False
+    )
     print(f"rates mode, 3D RMSE with the airframe's lag {own['rmse_m']['3d']:.4f} m, with SIH's "
           f"{wrong['rmse_m']['3d']:.4f} m (exit {int(code_sih)})")  # fmt: skip
     assert code == ExitCode.OK

@@ -109,6 +109,7 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(
             tmp_path / "run",
             lockstep=False,
             duration_s=25.0,
+            land_at_end=False,  # judged in flight: the landing would be 20 s more of wall time
         )
         cutter.join(timeout=5)
     sitl.stop()

@@ -31,7 +31,7 @@ def _realtime_helix(
                           "--api-port", str(relay_port))  # fmt: skip
         code, summary, process = run_offboard(
             load_mission("helix"), f"udpin://127.0.0.1:{offboard_port}", tmp_path / name,
-            lockstep=False, duration_s=20.0, setpoint_mode=mode,
+            lockstep=False, duration_s=20.0, setpoint_mode=mode, land_at_end=False,
         )  # fmt: skip
         sitl.stop()
     assert code == 0, summary

@@ -29,7 +29,11 @@ def _mission(tmp_path: Path, **keys: object) -> str:
 def test_that_helix_sih_flies_the_3_kg_ardupilot_quad_on_the_sih_file(tmp_path: Path) -> None:
     # hover 0.365 against the file's 0.49: the tracking guard ended this at 2-4 s before
     code, summary = run_with_sitl(
-        "helix-sih", tmp_path / "run", duration_s=15.0, vehicle_airframe="ardupilot-quad"
+        "helix-sih",
+        tmp_path / "run",
+        duration_s=15.0,
+        vehicle_airframe="ardupilot-quad",
+        land_at_end=False,
     )
     assert code == 0, summary
     assert summary["vehicle_airframe"] == "ardupilot-quad" and summary["airframe"] == "sih-quadx"
@@ -44,7 +48,11 @@ def test_that_helix_sih_flies_the_3_kg_ardupilot_quad_on_the_sih_file(tmp_path: 
 def test_that_the_estimate_started_from_the_file_finds_the_vehicles_hover(tmp_path: Path) -> None:
     mission = _mission(tmp_path, controller={"hover_thrust": {"estimate_from": "file"}})
     code, summary = run_with_sitl(
-        mission, tmp_path / "run", duration_s=15.0, vehicle_airframe="ardupilot-quad"
+        mission,
+        tmp_path / "run",
+        duration_s=15.0,
+        vehicle_airframe="ardupilot-quad",
+        land_at_end=False,
     )
     assert code == 0, summary
     hover = summary["hover_thrust"]
@@ -57,7 +65,7 @@ def test_that_a_heavier_vehicle_keeps_room_to_climb(tmp_path: Path) -> None:
     # sih-quadx with 1.5 times its mass hovers at 0.736: the file's tilt box left it no
     # thrust to climb with, and the helix fell behind
     mission = _mission(tmp_path, vehicle_mismatch={"mass_scale": 1.5})
-    code, summary = run_with_sitl(mission, tmp_path / "run", duration_s=15.0)
+    code, summary = run_with_sitl(mission, tmp_path / "run", duration_s=15.0, land_at_end=False)
     assert code == 0, summary
     assert summary["vehicle_mismatch"]["mass_scale"] == 1.5
     assert summary["rmse_m"]["3d"] < 0.02
@@ -72,7 +80,9 @@ def test_that_motors_three_times_slower_than_the_files_fly(tmp_path: Path, mode:
     # the motors' lag ahead, the first 15 s flew 0.051 m (attitude) and 0.22 m (rates, the
     # tracking guard by 25 s), the hover estimate drifting +20-45 % over a longer flight
     mission = _mission(tmp_path, vehicle_mismatch={"motor_time_constant_scale": 3.0})
-    code, summary = run_with_sitl(mission, tmp_path / "run", setpoint_mode=mode, duration_s=15.0)
+    code, summary = run_with_sitl(
+        mission, tmp_path / "run", setpoint_mode=mode, duration_s=15.0, land_at_end=False
+    )
     assert code == 0, summary
     assert summary["rmse_m"]["3d"] < 0.02
     truth = load_airframe("sih-quadx").hover_thrust_normalized
@@ -86,7 +96,7 @@ def test_that_the_matched_vehicles_start_transient_is_faster(tmp_path: Path) -> 
     # own snap weight once the hover thrust has settled (here from the start: the vehicle's
     # MPC_THR_HOVER agrees with the file's) the vertical transient peaks at 0.0090 m, on the
     # x and y chains' 3e-4 at 0.0147 m
-    code, summary = run_with_sitl("helix-sih", tmp_path / "run", duration_s=15.0)
+    code, summary = run_with_sitl("helix-sih", tmp_path / "run", duration_s=15.0, land_at_end=False)
     assert code == 0, summary
     assert summary["max_error_m"] < 0.012
     assert summary["faults"]["qp_failed"] == 0

@@ -15,7 +15,9 @@ pytestmark = pytest.mark.integration
 
 
 def test_that_the_nmpc_flies_the_helix_over_mavlink_in_lockstep(tmp_path: Path) -> None:
-    code, summary = run_with_sitl("helix-sih", tmp_path / "run", duration_s=3.0, controller="nmpc")
+    code, summary = run_with_sitl(
+        "helix-sih", tmp_path / "run", duration_s=3.0, controller="nmpc", land_at_end=False
+    )
     assert code == 0
     assert summary["controller"] == "nmpc" and summary["telemetry_source"] == "truth"
     assert summary["timing"]["setpoint_mode"] == "attitude"
@@ -31,7 +33,9 @@ def test_that_the_nmpc_completes_the_step_of_no1_over_mavlink_in_lockstep(tmp_pa
     that loop's lag, so no plan tilts the vehicle into the guard (before: tilt_limit from
     2.2 s on, exit 6). 8 s: 0.19 m from the waypoint measured, the approach at the
     reference's 1 m reach (controller.mpc.max_position_error_m) still ending."""
-    code, summary = run_with_sitl("no1", tmp_path / "run", duration_s=8.0, controller="nmpc")
+    code, summary = run_with_sitl(
+        "no1", tmp_path / "run", duration_s=8.0, controller="nmpc", land_at_end=False
+    )
     assert code == 0
     assert sum(summary["faults"].values()) == 0
     assert summary["final_error_m"] < 0.5

@@ -73,3 +73,25 @@ def test_that_a_bad_mission_file_exits_2(tmp_path, capsys):
     parser = cli.build_parser()
     if "run" in parser._subparsers._group_actions[0].choices:  # type: ignore[union-attr]
         assert main(["run", str(bad)]) == 2
+
+
+def test_that_no_land_leaves_the_vehicle_holding_armed_where_the_trajectory_ended(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import csv
+
+    from mission.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "helix-sih", "--duration", "4", "--no-land", "--out", str(out)]) == 0
+    assert "not landing (--no-land): the vehicle holds, armed" in capsys.readouterr().err
+    with (out / "truth.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    last = rows[-1]
+    assert last["armed"] == "1" and last["nav_state"] == "4"  # AUTO.LOITER
+    # the helix's end, 2 s after it (hold_s): held at its height, not descending
+    offboard = [r for r in rows if r["nav_state"] == "14"]
+    end_down_m = float(offboard[-1]["pos_d_m"])
+    assert float(last["pos_d_m"]) == pytest.approx(end_down_m, abs=0.3)
+    assert abs(float(last["vel_d_m_s"])) < 0.3
+    assert float(last["t_s"]) - float(offboard[-1]["t_s"]) < 3.5

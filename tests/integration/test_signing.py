@@ -473,7 +473,9 @@ def _no_key_material(directory: Path, key: SigningKey = KEY) -> None:
 @pytest.fixture(scope="module")
 def unsigned_flight(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     out = tmp_path_factory.mktemp("unsigned")
-    code, summary = run_with_sitl("helix", out, setpoint_mode="torque", duration_s=FLIGHT_S)
+    code, summary = run_with_sitl(
+        "helix", out, setpoint_mode="torque", duration_s=FLIGHT_S, land_at_end=False
+    )
     assert code == 0
     return summary
 
@@ -482,7 +484,12 @@ def unsigned_flight(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def signed_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
     out = tmp_path_factory.mktemp("signed")
     code, summary = run_with_sitl(
-        "helix", out, setpoint_mode="torque", duration_s=FLIGHT_S, signing_key=KEY
+        "helix",
+        out,
+        setpoint_mode="torque",
+        duration_s=FLIGHT_S,
+        signing_key=KEY,
+        land_at_end=False,
     )
     assert code == 0
     return summary, out
@@ -705,6 +712,7 @@ def test_that_a_stranger_changes_nothing_in_a_signed_flight_and_is_counted(
         code, summary, process = run_offboard(
             mission, f"udpin://{LOOPBACK}:{offboard_port}", tmp_path / "run", setpoint_mode="torque",
             lockstep=True, duration_s=FLIGHT_S, signing=LinkSigning(KEY.secret), actuator_setpoints=True,
+            land_at_end=False,
         )  # fmt: skip
         rogue.join(10.0)
     sitl.stop()
