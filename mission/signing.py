@@ -30,12 +30,12 @@ import hmac
 import os
 import re
 import stat
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import NoReturn
 
 from mission.schema import ConfigError
+from offboard.link.signing import signing_timestamp_now
 
 __all__ = [
     "CHILD_KEY_ENV",
@@ -59,7 +59,6 @@ __all__ = [
 DEFAULT_KEY_ENV = "FLMPC_SIGNING_KEY"
 CHILD_KEY_ENV = "FLMPC_SITL_SIGNING_KEY"  # how ``flmpc run`` hands the key to its SITL
 MAX_KEY_FILE_BYTES = 4096
-MAVLINK_SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
 _HEX_KEY = re.compile(r"[0-9a-fA-F]{64}")
 _FILE_OPTION = "--signing-key-file"
 _ENV_OPTION = "--signing-key-env"
@@ -228,12 +227,6 @@ def signing_key_from_args(
 
 
 # -- timestamps ---------------------------------------------------------------------------
-
-
-def signing_timestamp_now(unix_s: float | None = None) -> int:
-    """Now (or ``unix_s``) as a MAVLink signing timestamp: 10 us units since 2015-01-01."""
-    t = time.time() if unix_s is None else unix_s
-    return max(0, int((t - MAVLINK_SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
 def read_timestamp_file(path: str | Path | None) -> int:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from offboard.link import MAV_RESULT_ACCEPTED, ml, result_name
+from offboard.link import MAV_RESULT_ACCEPTED, VehicleCommand, result_name
 from offboard.outcome import ExitCode, MissionAbort
 from offboard.phase import Phase
 
@@ -66,23 +66,8 @@ def finish(process: OffboardProcess) -> None:
     process.apply_state_rate()
     done: list[str] = []
     end_t_s = process.vehicle_time_s()
-    if airborne:
-        done.append(
-            f"{process.profile.hold_mode_name} ({result_name(process.set_mode(process.profile.hold_mode))})"
-        )
-        if not process.stop_requested:
-            t0 = process.state.t_s if process.state else 0.0
-            process.wait(
-                lambda: process.state is not None and process.state.t_s >= t0 + process.cfg.hold_s,
-                30.0,
-            )
-        if process.stop_requested and not process.cfg.land_on_stop:
-            process.say(f"{end_what(height, done)}; not landing (land_on_stop off)")
-            return
-        if process.trajectory_flown and not process.cfg.land_at_end:  # a failed flight lands
-            process.phase = Phase.DONE
-            process.say(f"{end_what(height, done)}; not landing (--no-land): the vehicle holds, armed")
-            return
+    if airborne and _ends_holding(process, height, done):
+        return
     process.phase = Phase.LAND
     land(process, airborne, done)
     # A high vehicle needs longer: descent at the autopilot's ~0.7 m/s, with margin.
@@ -104,6 +89,28 @@ def finish(process: OffboardProcess) -> None:
     process.say(f"{what}; the vehicle ({seen}) landed and disarmed {took_s:.1f} s later")
 
 
+def _ends_holding(process: OffboardProcess, height: float | None, done: list[str]) -> bool:
+    """The hold mode, for ``hold_s`` unless stopped; True where the flight ends there
+    (a stop with ``land_on_stop`` off; the trajectory flown with ``--no-land``: a failed
+    flight lands)."""
+    result = process.set_mode(process.profile.hold_mode)
+    done.append(f"{process.profile.hold_mode_name} ({result_name(result)})")
+    if not process.stop_requested:
+        t0 = process.state.t_s if process.state else 0.0
+        process.wait(
+            lambda: process.state is not None and process.state.t_s >= t0 + process.cfg.hold_s,
+            30.0,
+        )
+    if process.stop_requested and not process.cfg.land_on_stop:
+        process.say(f"{end_what(height, done)}; not landing (land_on_stop off)")
+        return True
+    if process.trajectory_flown and not process.cfg.land_at_end:
+        process.phase = Phase.DONE
+        process.say(f"{end_what(height, done)}; not landing (--no-land): the vehicle holds, armed")
+        return True
+    return False
+
+
 def land(process: OffboardProcess, airborne: bool, done: list[str]) -> None:
     """Ask for the landing; ``done`` gets what was asked and the answers. The
     profile's land mode whatever the height (ArduCopter refuses a disarm in flight,
@@ -118,11 +125,11 @@ def land(process: OffboardProcess, airborne: bool, done: list[str]) -> None:
         return
     nav_land = (0, 0, 0, math.nan, math.nan, math.nan, math.nan)
     if not airborne:
-        result = process.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
+        result = process.command(VehicleCommand.ARM_DISARM, (0.0, 0.0))
         done.append(f"disarm ({result_name(result)})")
         if result == MAV_RESULT_ACCEPTED:
             return
-    done.append(f"NAV_LAND ({result_name(process.command(ml.MAV_CMD_NAV_LAND, nav_land))})")
+    done.append(f"NAV_LAND ({result_name(process.command(VehicleCommand.LAND, nav_land))})")
 
 
 def end_what(height_m: float | None, done: list[str]) -> str:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, NoReturn
 
-from offboard.link import ml
+from offboard.link import VehicleCommand
 from offboard.outcome import ExitCode, MissionAbort
 from offboard.phase import Phase
 
@@ -52,7 +52,7 @@ def declare_link_loss(process: OffboardProcess) -> None:
     if process.profile.link_loss_mode is not None:
         # its setpoint timeout only levels the vehicle: ask once, unanswered, for a mode that lands
         process.link.send_command_long(
-            ml.MAV_CMD_DO_SET_MODE, process.profile.set_mode_params(process.profile.link_loss_mode)
+            VehicleCommand.SET_MODE, process.profile.set_mode_params(process.profile.link_loss_mode)
         )
 
 

@@ -45,7 +45,7 @@ from offboard.link import (
     MavLink,
     StateUpdate,
     StatusText,
-    ml,
+    VehicleCommand,
     result_name,
 )
 from offboard.model import VehicleModel
@@ -279,7 +279,7 @@ class OffboardProcess:
         return True
 
     def command(
-        self, command: int, params: tuple[float, ...], retries: int | None = None
+        self, command: VehicleCommand, params: tuple[float, ...], retries: int | None = None
     ) -> int | None:
         self.acks.clear()
         return self.link.command_long(
@@ -320,7 +320,7 @@ class OffboardProcess:
                                      retries=self.cfg.command_retries, on_event=self.on_event)  # fmt: skip
 
     def set_mode(self, custom_mode: int) -> int | None:
-        return self.command(ml.MAV_CMD_DO_SET_MODE, self.profile.set_mode_params(custom_mode))
+        return self.command(VehicleCommand.SET_MODE, self.profile.set_mode_params(custom_mode))
 
     def switch_mode(self, custom_mode: int, name: str) -> None:
         """DO_SET_MODE and watch the verdict and the heartbeat; OFFBOARD_REJECTED unless
@@ -331,7 +331,9 @@ class OffboardProcess:
 
         def refusals() -> list[int]:
             return [
-                a.result for a in self.acks if a.command == ml.MAV_CMD_DO_SET_MODE and a.result != 0
+                a.result
+                for a in self.acks
+                if a.command == VehicleCommand.SET_MODE and a.result != 0
             ]
 
         # a heartbeat from before the request is no verdict (after a link loss the last

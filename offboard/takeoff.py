@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from offboard import flight_end
-from offboard.link import MAV_RESULT_ACCEPTED, ml, result_name
+from offboard.link import MAV_RESULT_ACCEPTED, VehicleCommand, result_name
 from offboard.outcome import ExitCode, MissionAbort
 from offboard.phase import Phase
 
@@ -30,7 +30,7 @@ def arm(process: OffboardProcess) -> None:
         if process.stop_requested:
             flight_end.say_stop_plan(process)
             raise MissionAbort(ExitCode.INTERRUPTED, "interrupted before arming")
-        result = process.command(ml.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
+        result = process.command(VehicleCommand.ARM_DISARM, (1.0, 0.0))
         if result == MAV_RESULT_ACCEPTED:
             process.wait(process.armed, 3.0)
             if process.armed():
@@ -62,7 +62,7 @@ def take_off(process: OffboardProcess) -> None:
             gp = process.global_position
             target = gp.alt_amsl_m - gp.relative_alt_m + alt
     result = process.command(
-        ml.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target)
+        VehicleCommand.TAKEOFF, (0, 0, 0, math.nan, math.nan, math.nan, target)
     )
     if result != MAV_RESULT_ACCEPTED:
         raise MissionAbort(ExitCode.FLIGHT_FAILED,

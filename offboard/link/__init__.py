@@ -27,7 +27,7 @@ from offboard.link.messages import (
     ParamValue,
     StateUpdate,
     StatusText,
-    ml,
+    VehicleCommand,
     result_name,
 )
 from offboard.link.parameters import ParameterService
@@ -52,8 +52,8 @@ __all__ = [
     "ParamValue",
     "StateUpdate",
     "StatusText",
+    "VehicleCommand",
     "mavutil_address",
-    "ml",
     "result_name",
 ]
 

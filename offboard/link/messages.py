@@ -40,6 +40,15 @@ POS_USE_ALL = 0
 MAV_FRAME_LOCAL_NED = 1
 
 
+class VehicleCommand(enum.IntEnum):
+    """The MAV_CMD a mission sends (COMMAND_LONG), named for the layers above the link."""
+
+    ARM_DISARM = ml.MAV_CMD_COMPONENT_ARM_DISARM
+    TAKEOFF = ml.MAV_CMD_NAV_TAKEOFF
+    LAND = ml.MAV_CMD_NAV_LAND
+    SET_MODE = ml.MAV_CMD_DO_SET_MODE
+
+
 def result_name(result: int | None) -> str:
     """``MAV_RESULT_TEMPORARILY_REJECTED`` for 1; "no answer" for None (a timeout)."""
     if result is None:

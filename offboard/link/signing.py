@@ -39,8 +39,10 @@ class LinkSigning:
             raise ValueError("initial_timestamp must be in [0, 2^48)")
 
 
-def _signing_now() -> int:
-    return max(0, int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000))
+def signing_timestamp_now(unix_s: float | None = None) -> int:
+    """Now (or ``unix_s``) as a MAVLink signing timestamp: 10 us units since 2015-01-01."""
+    t = time.time() if unix_s is None else unix_s
+    return max(0, int((t - SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
 class SignatureCheck:
@@ -56,7 +58,7 @@ class SignatureCheck:
         self.streams: dict[tuple[int, int, int], int] = {}
 
     def floor(self) -> int:
-        return max(self.floor_ts, _signing_now())
+        return max(self.floor_ts, signing_timestamp_now())
 
     def check(self, frame: bytes | bytearray) -> LinkEvent:
         signed = (

@@ -141,4 +141,6 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(
     # 0.028 m seen under CI load; an undisturbed real-time helix is 0.025 m RMSE)
     assert np.linalg.norm(d_hat[resumed] - d_hat[resumed - 1]) < 0.02
     assert error[t > t[-1] - 5.0].mean() < 0.1
-    assert data["armed"][-1] == 0
+    # and it ended as asked (--no-land): holding, armed, in AUTO.LOITER
+    assert data["armed"][-1] == 1
+    assert (data["custom_main"][-1], data["custom_sub"][-1]) == (PX4_AUTO, LOITER)
