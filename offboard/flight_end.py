@@ -90,11 +90,19 @@ def finish(process: OffboardProcess) -> None:
 
 
 def _ends_holding(process: OffboardProcess, height: float | None, done: list[str]) -> bool:
-    """The hold mode, for ``hold_s`` unless stopped; True where the flight ends there
-    (a stop with ``land_on_stop`` off; the trajectory flown with ``--no-land``: a failed
-    flight lands)."""
+    """The hold mode, then ``hold_s`` in it before a landing unless stopped; True where the
+    flight ends there (the trajectory flown with ``--no-land``, at once: a failed flight
+    lands; a stop with ``land_on_stop`` off)."""
     result = process.set_mode(process.profile.hold_mode)
     done.append(f"{process.profile.hold_mode_name} ({result_name(result)})")
+    if process.trajectory_flown and not process.cfg.land_at_end:
+        # one more sample: the vehicle has flown in its hold mode (a lockstep vehicle's
+        # tick), not only answered the command
+        t_s = process.vehicle_time_s()
+        process.wait(lambda: process.vehicle_time_s() > t_s, 5.0)
+        process.phase = Phase.DONE
+        process.say(f"{end_what(height, done)}; not landing (--no-land): the vehicle holds, armed")
+        return True
     if not process.stop_requested:
         t0 = process.state.t_s if process.state else 0.0
         process.wait(
@@ -103,10 +111,6 @@ def _ends_holding(process: OffboardProcess, height: float | None, done: list[str
         )
     if process.stop_requested and not process.cfg.land_on_stop:
         process.say(f"{end_what(height, done)}; not landing (land_on_stop off)")
-        return True
-    if process.trajectory_flown and not process.cfg.land_at_end:
-        process.phase = Phase.DONE
-        process.say(f"{end_what(height, done)}; not landing (--no-land): the vehicle holds, armed")
         return True
     return False
 

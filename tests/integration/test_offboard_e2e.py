@@ -89,9 +89,10 @@ def test_that_no_land_leaves_the_vehicle_holding_armed_where_the_trajectory_ende
         rows = list(csv.DictReader(handle))
     last = rows[-1]
     assert last["armed"] == "1" and last["nav_state"] == "4"  # AUTO.LOITER
-    # the helix's end, 2 s after it (hold_s): held at its height, not descending
+    # left at once where the helix ended (no hold_s wait: no landing follows), holding
+    # its height, not descending
     offboard = [r for r in rows if r["nav_state"] == "14"]
     end_down_m = float(offboard[-1]["pos_d_m"])
     assert float(last["pos_d_m"]) == pytest.approx(end_down_m, abs=0.3)
-    assert abs(float(last["vel_d_m_s"])) < 0.3
-    assert float(last["t_s"]) - float(offboard[-1]["t_s"]) < 3.5
+    assert float(last["vel_d_m_s"]) < 0.1  # NED: not descending (still climbing as the helix)
+    assert float(last["t_s"]) - float(offboard[-1]["t_s"]) < 1.5

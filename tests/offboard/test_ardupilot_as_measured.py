@@ -50,9 +50,10 @@ trajectory: {{kind: waypoint, target_m: [0.0, 0.0, 0.0]}}
 
 
 def _fly(tmp: Path, *, pilot=None, duration_s: float = 2.0, guard_m: float = 5.0,
-         position_timeout_s: float | None = None, **vehicle):  # fmt: skip
+         position_timeout_s: float | None = None, land_at_end: bool = False, **vehicle):  # fmt: skip
     """One flight against the scripted vehicle (guid_options 8 unless given); returns
-    (exit code, summary, the lines said, the vehicle, the process)."""
+    (exit code, summary, the lines said, the vehicle, the process). It ends holding in
+    BRAKE (``--no-land``) unless ``land_at_end``: a flight that fails lands anyway."""
     (port,) = free_udp_ports(1)
     mission = _mission(tmp, port, duration_s, guard_m)
     vehicle.setdefault("guid_options", 8)
@@ -62,7 +63,7 @@ def _fly(tmp: Path, *, pilot=None, duration_s: float = 2.0, guard_m: float = 5.0
     try:
         code, summary, process = run_offboard(mission, mission.connect, tmp / "run", say=said.append,
                                               lockstep=False, pilot_factory=pilot,
-                                              position_timeout_s=position_timeout_s)  # fmt: skip
+                                              position_timeout_s=position_timeout_s, land_at_end=land_at_end)  # fmt: skip
     finally:
         v.stop()
     return code, summary, said, v, process
@@ -74,7 +75,7 @@ def _lines(said: list[str], needle: str) -> list[str]:
 
 def test_that_a_cold_start_waits_for_the_ekf_says_so_and_flies(tmp_path, monkeypatch):
     monkeypatch.setattr(offboard.connect, "POSITION_PROGRESS_S", 1.0)
-    code, summary, said, v, _ = _fly(tmp_path, ekf_gps_s=2.5)  # 42 s on the SITL
+    code, summary, said, v, _ = _fly(tmp_path, ekf_gps_s=2.5, land_at_end=True)  # 42 s on the SITL
     assert code is ExitCode.OK, said
     waiting = _lines(said, "waiting for a position from the vehicle")
     assert waiting and "of up to 90 s" in waiting[0] and "EKF uses GPS" in waiting[0]
