@@ -27,8 +27,8 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 # A case's timeout in the hang tests: the hanging case sleeps (tests/helpers/hanging_case);
 # the 0.5 s one beside it (its controller's set-up most of it) took over 5 s at a load of 25
-# on 2 cores.
-HANG_TIMEOUT_S = 30.0
+# on 2 cores: three times that (the hanging case waits it out, in two tests).
+HANG_TIMEOUT_S = 15.0
 HANG = {
     "name": "hang",
     "mission": "helix",

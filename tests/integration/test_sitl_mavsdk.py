@@ -31,7 +31,7 @@ from tests.helpers.mavsdk_system import first as first_within
 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
-SPEED = 2.0  # simulated seconds per wall second
+SPEED = 4.0  # simulated seconds per wall second
 TAKEOFF_ALT_M = 5.0
 HOVER_THRUST = load_airframe("sih-quadx").hover_thrust_normalized
 T = TypeVar("T")

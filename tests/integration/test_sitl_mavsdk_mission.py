@@ -43,7 +43,7 @@ from .conftest import SitlProcess
 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
-SPEED = 2.0  # simulated seconds per wall second
+SPEED = 4.0  # simulated seconds per wall second
 HOME = (47.397743, 8.545594, 489.4)  # the SITL's default (PX4 SIH's)
 EARTH_RADIUS_M = 6371000.0
 T = TypeVar("T")

@@ -60,13 +60,14 @@ def _fly(
     interrupt_after_s: float | None = None,
     interrupt_signal: signal.Signals = signal.SIGINT,
     kill_in_flight_s: float | None = None,
+    watch_after_kill_s: float = 30.0,
     **vehicle_options,
 ) -> Flight:
     """``flmpc offboard MISSION`` (a subprocess, as a user runs it; the mission file's
     ``connect:`` names the link) against the scripted vehicle; returns when the process
     has exited. ``interrupt_after_s``: ``interrupt_signal`` at this height; ``kill_in_flight_s``:
     SIGKILL this long (vehicle time) after the first setpoint, then the vehicle flies on
-    alone until it disarms (or 30 s of its time)."""
+    alone until it disarms (or ``watch_after_kill_s`` of its time)."""
     (port,) = free_udp_ports(1)
     mission = tmp / "mission.yaml"
     mission.write_text(
@@ -109,7 +110,7 @@ def _fly(
         out, err = child.communicate(timeout=180)
         if kill_in_flight_s is not None:
             killed_at = vehicle.now()
-            while vehicle.armed and vehicle.now() < killed_at + 30.0:
+            while vehicle.armed and vehicle.now() < killed_at + watch_after_kill_s:
                 time.sleep(0.05)
     finally:
         vehicle.stop()
@@ -284,9 +285,11 @@ def test_that_a_killed_process_leaves_its_records_and_the_gcs_failsafe_lands_the
 
 
 def test_that_without_the_gcs_failsafe_a_killed_process_leaves_the_vehicle_holding_armed(tmp_path):
-    flight = _fly(tmp_path, "--duration", "8", kill_in_flight_s=1.0, guid_options=8)
+    flight = _fly(tmp_path, "--duration", "8", kill_in_flight_s=1.0, guid_options=8,
+                  watch_after_kill_s=10.0)  # fmt: skip
     assert flight.proc.returncode == -signal.SIGKILL
     v = flight.vehicle
     assert flight.lines_with("warning: FS_GCS_ENABLE is 0")
-    # the last setpoint for GUID_TIMEOUT, then its height held, GUIDED and armed (30 s on)
+    # the last setpoint for GUID_TIMEOUT (3 s), then its height held, GUIDED and armed
+    # (10 s on: no failsafe of its own would ever end that)
     assert v.armed and v.mode == GUIDED and v.height_m() > 0.5
