@@ -12,7 +12,7 @@ pytestmark = pytest.mark.integration
 
 BENCHES = [
     (["bench_controller.py", "--repeats", "1", "--duration", "10"], ["median", "ratio", "real-time factor"]),
-    (["start_transient_floor.py", "--no-baseline", "--catch-up", "3"], ["whole-run 3D RMSE floor"]),
+    (["start_transient_floor.py", "--no-baseline", "--catch-up", "1"], ["whole-run 3D RMSE floor"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
     (["bench_ardupilot_scripted.py", "--ekf-gps", "1", "--duration", "2"],
      ["exit 0", "start to GUIDED flight", "takeoff overshoot", "estimated against the truth"]),
