@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from mission.schema import ConfigError
-from offboard.link.signing import signing_timestamp_now
+from offboard.signing_clock import signing_timestamp_now
 
 __all__ = [
     "CHILD_KEY_ENV",

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import time
 from dataclasses import dataclass, field
 
 from offboard.link.messages import LinkEvent
+from offboard.signing_clock import signing_timestamp_now
 
 SIGNING_DROPS = frozenset({LinkEvent.UNSIGNED, LinkEvent.BAD_SIGNATURE, LinkEvent.REPLAYED})
-SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 UTC; signing timestamps count 10 us from it
 _NEW_STREAM_MAX_AGE = 6_000_000  # 60 s in 10 us units (MAVLink signing spec)
 
 
@@ -37,12 +36,6 @@ class LinkSigning:
             raise ValueError(f"link_id must be in [0, 255], got {self.link_id}")
         if not 0 <= self.initial_timestamp < 1 << 48:
             raise ValueError("initial_timestamp must be in [0, 2^48)")
-
-
-def signing_timestamp_now(unix_s: float | None = None) -> int:
-    """Now (or ``unix_s``) as a MAVLink signing timestamp: 10 us units since 2015-01-01."""
-    t = time.time() if unix_s is None else unix_s
-    return max(0, int((t - SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
 class SignatureCheck:
