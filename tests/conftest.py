@@ -8,9 +8,23 @@ from __future__ import annotations
 import pytest
 
 OUTER_LAYERS = ("integration", "compat")
+# The files that take the most wall time, longest first (an idle run's per-file sums:
+# real-time flights, campaigns, fuzzed and bench flights). Collected first, and with
+# ``--no-loadscope-reorder`` (pyproject.toml; xdist otherwise orders files by their number
+# of tests, which put the one-test real-time file last) the workers start them first:
+# the tail is then short files, not one of these alone while the other cores idle.
+LONGEST_FILES = (
+    "test_ardupilot_as_measured.py", "test_campaign_run.py", "test_bench_flights.py",
+    "test_link_faults.py", "test_identify_and_lag.py", "test_fuzz.py", "test_benches.py",
+    "test_link_realtime.py", "test_sitl_gcs.py", "test_baseline_on_estimate.py",
+    "test_sim_paper_runs.py", "test_sitl_mavsdk_mission.py", "test_ardupilot_sequence.py",
+    "test_model_mismatch.py", "test_sitl_mavproxy.py", "test_link_fuzz.py",
+)  # fmt: skip
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if not any(item.get_closest_marker(layer) for layer in OUTER_LAYERS):
             item.add_marker(pytest.mark.unit)
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FILES)))  # stable
