@@ -10,7 +10,7 @@ It names a base mission and the dimensions its cases vary:
 - ``monte_carlo``: ``draws`` seeded draws of distributions, each crossed with all the
   above (draw ``i`` takes the same values at every grid point: common random numbers).
 
-A dimension is a run option (``RUN_OPTIONS``) or a mission key by dotted path
+A dimension is a run option (``RUN_OPTIONS``, ``OPTIONAL_RUN_OPTIONS``) or a mission key by dotted path
 (``wind.gust_seed``, ``controller.mpc.weight_jerk``, ``wind.constant_m_s2[0]``), laid
 over the base mission's YAML document. Every case's mission is then built as
 ``load_mission`` builds it, before any flight starts, so a bad value is the usual one
@@ -56,6 +56,13 @@ RUN_OPTIONS: dict[str, Any] = {
     # The seed of the case's gusts (wind.gust_seed) and, in lockstep, of the SITL vehicle
     # (its sensor noise): None leaves both to the mission (the vehicle's is 0).
     "seed": None,
+}
+# Run options that enter a case's parameters only where the campaign sets them (a case
+# without them keeps the hash it had before they existed), with their meaning when absent.
+OPTIONAL_RUN_OPTIONS: dict[str, Any] = {
+    # lockstep: land after the trajectory; false, as flmpc run --no-land: the flight ends
+    # holding (its figures are the flight's; a helix's landing from 105 m is 77 s more)
+    "land": True,
 }
 # Link impairment, lockstep only: ``relay.KEY`` (both directions), ``relay.uplink.KEY`` or
 # ``relay.downlink.KEY`` (one, over the former), ``relay.seed``: a relay (flmpc relay's
@@ -207,10 +214,11 @@ class CampaignSpec:
 
 def _check_dimension_name(key: str, name: str) -> None:
     require(
-        name in RUN_OPTIONS or bool(_PATH.match(name)),
+        name in RUN_OPTIONS or name in OPTIONAL_RUN_OPTIONS or bool(_PATH.match(name)),
         key,
         name,
-        f"a run option ({', '.join(RUN_OPTIONS)}) or a mission key by dotted path (wind.gust_seed)",
+        f"a run option ({', '.join([*RUN_OPTIONS, *OPTIONAL_RUN_OPTIONS])}) or a mission key by "
+        "dotted path (wind.gust_seed)",
     )
 
 
@@ -233,7 +241,9 @@ class Case:
         return {
             k: v
             for k, v in self.params.items()
-            if k not in RUN_OPTIONS and not k.startswith(RELAY_PREFIX)
+            if k not in RUN_OPTIONS
+            and k not in OPTIONAL_RUN_OPTIONS
+            and not k.startswith(RELAY_PREFIX)
         }
 
 
@@ -503,6 +513,10 @@ def _check_run_options(case: Case, source: Path) -> None:
             fail("controller", exc.expected)
     if not isinstance(p["sensor_noise"], bool):
         fail("sensor_noise", "true or false")
+    if "land" in p and not isinstance(p["land"], bool):
+        fail("land", "true or false")
+    if "land" in p and p["flight"] != "lockstep":
+        fail("land", "flight: lockstep for land (in process the flight ends with its trajectory)")
     seed = p["seed"]
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         fail("seed", "an integer >= 0 (or null: the mission's)")

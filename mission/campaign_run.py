@@ -33,7 +33,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from mission.campaign import Campaign, Case, link_impairment, write_mission
+from mission.campaign import OPTIONAL_RUN_OPTIONS, Campaign, Case, link_impairment, write_mission
 from mission.schema import ConfigError
 
 RESULTS_FILE = "results.jsonl"  # the rows as they come, the resumable record
@@ -153,6 +153,7 @@ def _fly(task: CaseTask, run_dir: Path) -> tuple[int, dict[str, Any]]:
             str(mission_file), run_dir, controller=task.params["controller"], lockstep=True,
             sensor_noise=bool(task.params["sensor_noise"]), lockstep_spin_s=0.0, seed=task.params.get("seed"),
             sitl_api_port=through_relay if link is not None else None,
+            land_at_end=bool(task.params.get("land", OPTIONAL_RUN_OPTIONS["land"])),
         )  # fmt: skip
     finally:
         for relay in relays:

@@ -8,6 +8,7 @@ mission: no1
 timeout_s: 900
 fixed:
   flight: lockstep
+  land: false  # judged on the flight: no landing after it
   sensor_noise: true
   wind.gust_sigma_m_s2: [0.05, 0.05, 0.05]
 grid:

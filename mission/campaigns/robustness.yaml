@@ -11,6 +11,7 @@ mission: helix-sih
 timeout_s: 900
 fixed:
   flight: lockstep
+  land: false  # judged on the flight: no landing after it
 grid:
   controller: [flmpc, px4-position]
 sweeps:

@@ -190,7 +190,7 @@ def test_that_a_crashing_case_is_recorded_and_the_others_fly(
 def test_that_lockstep_cases_fly_over_mavlink_with_their_own_sitl(tmp_path: Path) -> None:
     doc = {
         "name": "lockstep", "mission": "helix-sih",
-        "fixed": {"flight": "lockstep", "duration_s": 2.0, "trajectory.ramp_s": 0.5,
+        "fixed": {"flight": "lockstep", "duration_s": 2.0, "trajectory.ramp_s": 0.5, "land": False,
                   "vehicle_mismatch.mass_scale": 1.25},  # the vehicle 25 % heavier than its file
         "grid": {"controller": ["flmpc", "px4-position"]},
     }  # fmt: skip
@@ -210,7 +210,9 @@ def test_that_lockstep_cases_fly_over_mavlink_with_their_own_sitl(tmp_path: Path
         assert float(row["hover_thrust.vehicle"]) == pytest.approx(
             1.25 * float(row["hover_thrust.file"]), rel=1e-6
         )
-        assert (tmp_path / "out" / row["run_dir"] / "truth.csv").is_file()
+        truth = (tmp_path / "out" / row["run_dir"] / "truth.csv").read_text().splitlines()
+        last = dict(zip(truth[0].split(","), truth[-1].split(","), strict=True))
+        assert (last["armed"], last["nav_state"]) == ("1", "4")  # land: false, held in AUTO.LOITER
 
 
 def test_that_ray_tasks_give_the_pool_table_row_for_row(

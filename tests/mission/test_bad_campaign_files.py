@@ -36,6 +36,7 @@ BAD: list[tuple[tuple[str, ...], list[Any]]] = [
     (("fixed", "flight"), ["air", 3, None]),
     (("fixed", "controller"), ["pid", "px4-position"]),  # the baseline needs lockstep
     (("fixed", "sensor_noise"), ["yes", 1, True]),  # and sensor noise too
+    (("fixed", "land"), ["no", 0, False]),  # a bool, lockstep only (VALID flies in process)
     (("fixed", "seed"), [-1, 1.5, "s"]),
     (("grid",), ["text", 3, [1]]),
     (("grid", "wind.constant_m_s2[0]"), [[], "x", [99.0], [0.0, float("inf")], [[1.0]]]),

@@ -225,3 +225,13 @@ def test_that_relay_keys_make_the_case_link_impairment_and_not_mission_keys(tmp_
     assert "relay" not in mission_document(second, campaign.path)
     assert first.hash != second.hash
     assert link_impairment({"flight": "lockstep", "seed": None}) is None  # no relay keys: no relay
+
+
+def test_that_land_is_a_run_option_absent_from_cases_that_do_not_set_it(tmp_path: Path) -> None:
+    doc = {"name": "land", "mission": "helix-sih", "fixed": {"flight": "lockstep"},
+           "grid": {"land": [False, True]}}  # fmt: skip
+    held, landed = load_campaign(_write(tmp_path, doc)).cases
+    assert held.params["land"] is False and landed.params["land"] is True
+    assert "land" not in held.mission_overrides and "land" not in mission_document(held, tmp_path)
+    plain = load_campaign(_write(tmp_path, {**doc, "grid": {"seed": [1]}})).cases[0]
+    assert "land" not in plain.params  # the hash of a case that does not set it is unchanged
