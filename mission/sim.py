@@ -23,7 +23,7 @@ from offboard import frames
 from offboard.controller import ControlOutput, FLMPCController, ObservedLaw
 from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
-from offboard.reference import Trajectory
+from offboard.reference import StepHorizons, Trajectory
 from offboard.rotations import euler_zyx_from_rotmat, quat_to_rotmat
 from offboard.setpoints import flat_attitude
 from offboard.state import VehicleState
@@ -141,7 +141,10 @@ def _set_up(
 
         law = NmpcController(model, params, trajectory)
     else:
-        law = FLMPCController(model, params, trajectory)
+        flmpc = FLMPCController(model, params, trajectory)
+        # the steps' times are known here: their horizons evaluated a block at a time
+        flmpc.trajectory = StepHorizons(trajectory, 1.0 / params.rate_hz, flmpc.horizon_offsets_s)
+        law = flmpc
     wind = wind_model_ned(mission.wind)
     # The paper's start: hovering at rest at the origin, heading along world x (east).
     plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)

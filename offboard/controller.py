@@ -346,7 +346,9 @@ class FLMPCController(ObservedLaw):
         for planner in (self._mpc_unsettled, self._mpc_settled):
             planner.set_data_map(data_map)
         self.mpc = self._mpc_unsettled
-        self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
+        self.horizon_offsets_s = mp.sample_time_s * np.arange(
+            mp.horizon_steps + 1, dtype=np.float64
+        )
         self.reset()
 
     def _chain_weights(self, inner_loop: bool, rate_loop: bool) -> MpcWeights:
@@ -451,7 +453,7 @@ class FLMPCController(ObservedLaw):
             return self._hover_hold(t, None, Fault.NONFINITE_STATE)
         self._catch_up(t)
         rot = quat_to_rotmat(state.q_wxyz)
-        ref = self.trajectory.evaluate(np.float64(t) + self._horizon_offsets)
+        ref = self.trajectory.evaluate(np.float64(t) + self.horizon_offsets_s)
         pd, yd = ref.pos_derivs_m, ref.yaw_derivs
         try:
             lin = linearize(

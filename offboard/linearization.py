@@ -90,7 +90,7 @@ def linearize(
     """
     # Plain floats where the arithmetic is per entry (numpy costs more than the sums on
     # 3-vectors); the one matrix product stays numpy's, to the bit.
-    p, q, r = (float(v) for v in rates_rad_s)
+    p, q, r = rates_rad_s.tolist()
     rows = rot.tolist()
     angles = _tilt_angles(rows, min_cos_tilt)
     if xi1_n < 1e-3 * model.hover_thrust_n:
@@ -100,8 +100,8 @@ def linearize(
     acc, jerk, alpha_xyz = _translational_terms(rot, rows, (p, q, r), gyro, xi1_n, xi2_n_s, model)
 
     psi_unwrapped = yaw_near_rad + wrap_angle(angles[4] - yaw_near_rad)
-    px, py, pz = (float(v) for v in pos_m)
-    vx, vy, vz = (float(v) for v in vel_m_s)
+    px, py, pz = pos_m.tolist()
+    vx, vy, vz = vel_m_s.tolist()
     W = np.array(
         [
             px, vx, acc[0], jerk[0],

@@ -72,3 +72,54 @@ class HeldStart:
         return FlatReference(
             t_s=np.asarray(t_s, dtype=np.float64), pos_derivs_m=pos, yaw_derivs=yaw
         )
+
+
+class StepHorizons:
+    """``inner`` evaluated ahead for a flight whose step times are known: step k at
+    ``k * period_s``, each step asking for its horizon ``t_k + offsets_s`` (an in-process
+    flight). The horizons of ``block_steps`` steps come from one evaluation, a step's
+    reference is a view of it: a step's own evaluation of 21 times cost more numpy calls
+    than the reference is worth. Any other times (not exactly a step's horizon) are
+    evaluated by ``inner``. The figures are ``inner``'s up to the rounding of a product
+    of another shape."""
+
+    def __init__(
+        self,
+        inner: Trajectory,
+        period_s: float,
+        offsets_s: NDArray[np.float64],
+        block_steps: int = 100,
+    ) -> None:
+        self.inner, self.period_s, self.block_steps = inner, period_s, block_steps
+        self._offsets = np.asarray(offsets_s, dtype=np.float64)
+        self._first = 0  # the first step of the block held (none yet)
+        self._times = np.empty((0, self._offsets.shape[0]))
+        self._flat = np.empty((0, self._offsets.shape[0], 18))
+
+    @property
+    def duration_s(self) -> float:
+        return self.inner.duration_s
+
+    def evaluate(self, t_s: NDArray[np.float64]) -> FlatReference:
+        t = np.asarray(t_s, dtype=np.float64)
+        k = round(float(t[0]) / self.period_s) if t.ndim == 1 and t.shape[0] > 0 else -1
+        if k < 0 or t.shape != self._offsets.shape:
+            return self.inner.evaluate(t_s)
+        if not self._first <= k < self._first + self._times.shape[0]:
+            self._evaluate_block(k)
+        i = k - self._first
+        if t.tobytes() != self._times[i].tobytes():  # not step k's horizon to the bit
+            return self.inner.evaluate(t_s)
+        flat = self._flat[i]
+        return FlatReference(
+            t_s=self._times[i], pos_derivs_m=flat[:, :15].reshape(-1, 5, 3), yaw_derivs=flat[:, 15:]
+        )
+
+    def _evaluate_block(self, first: int) -> None:
+        steps = np.arange(first, first + self.block_steps, dtype=np.float64) * self.period_s
+        times = steps[:, None] + self._offsets  # as a step's t_k + offsets, to the bit
+        ref = self.inner.evaluate(times.reshape(-1))
+        n = times.size
+        flat = np.concatenate((ref.pos_derivs_m.reshape(n, 15), ref.yaw_derivs), axis=1)
+        self._first, self._times = first, times
+        self._flat = flat.reshape(times.shape[0], times.shape[1], 18)

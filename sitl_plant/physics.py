@@ -271,28 +271,25 @@ class Plant:
 
     def _wrench_samples(
         self, target: list[float], offset: list[float], count: int
-    ) -> tuple[list[Wrench], float]:
+    ) -> tuple[NDArray[np.float64], float]:
         """The rotors' wrench at the start of ``count`` physics steps, then at the middle
-        and end of each, and the lag's decay factor at the end. Rotor speeds are
-        ``target + offset E`` with ``E = exp(-t / tau_m)`` (the lag, solved exactly), E a
-        running product of half-step factors."""
+        and end of each, (2 count + 1, 5), and the lag's decay factor at the end. Rotor
+        speeds are ``target + offset E`` with ``E = exp(-t / tau_m)`` (the lag, solved
+        exactly), E a running product of half-step factors. An array: the compiled steps
+        take one, and building it from 21 tuples cost more than the 10 RK4 steps."""
         if not any(offset):  # rotors at their targets: one wrench over the whole call
-            return [_steady_wrench(self._rotor_coeffs, target)] * (2 * count + 1), 1.0
+            rows = np.empty((2 * count + 1, 5))
+            rows[:] = _steady_wrench(self._rotor_coeffs, target)
+            return rows, 1.0
         ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
-        e_half = math.exp(-0.5 * self.dt_s / self.airframe.motor_time_constant_s)
-        decays = [1.0]
-        for _ in range(2 * count):
-            decays.append(decays[-1] * e_half)
-        return [
-            (
-                ca[0] + cb[0] * e + cc[0] * (e * e),
-                ca[1] + cb[1] * e + cc[1] * (e * e),
-                ca[2] + cb[2] * e + cc[2] * (e * e),
-                ca[3] + cb[3] * e + cc[3] * (e * e),
-                ca[4] + cb[4] * e,
-            )
-            for e in decays
-        ], decays[-1]
+        factors = np.full(
+            2 * count + 1, math.exp(-0.5 * self.dt_s / self.airframe.motor_time_constant_s)
+        )
+        factors[0] = 1.0
+        e = np.multiply.accumulate(factors)[:, None]  # 1, f, f f, ...: the running product
+        # h_z has no E^2 term (cc[4] is 0.0: adding 0.0 E^2 leaves it as it was)
+        rows = np.array(ca) + np.array(cb) * e + np.array(cc) * (e * e)
+        return rows, float(e[-1, 0])
 
     def _wind_samples(self, count: int) -> NDArray[np.float64] | list[tuple[float, float, float]]:
         """The wind at the start of ``count`` physics steps, then at the middle and end
@@ -325,7 +322,9 @@ class Plant:
         return self._wind_block
 
     def _integrate(
-        self, wrenches: list[Wrench], winds: NDArray[np.float64] | list[tuple[float, float, float]]
+        self,
+        wrenches: NDArray[np.float64],
+        winds: NDArray[np.float64] | list[tuple[float, float, float]],
     ) -> None:
         """RK4 steps over the samples of :meth:`_wrench_samples` and :meth:`_wind_samples`;
         the ground holds a vehicle that does not lift off it and stops one reaching it.
@@ -337,9 +336,9 @@ class Plant:
         wrench_rows: Any
         wind_rows: Any
         if COMPILED:
-            wrench_rows, wind_rows = np.array(wrenches), np.asarray(winds, dtype=np.float64)
+            wrench_rows, wind_rows = wrenches, np.asarray(winds, dtype=np.float64)
         else:
-            wrench_rows = wrenches
+            wrench_rows = wrenches.tolist()
             wind_rows = winds.tolist() if isinstance(winds, np.ndarray) else winds
         y, k = self._y, 0
         while k < count:
