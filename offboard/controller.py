@@ -480,7 +480,11 @@ class FLMPCController(ObservedLaw):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         thrust = self._advance_thrust(u1)
         # constant snap over the period: exact
-        self._next_jerk = W[PLANNED_JERK] + solution.V[:2] * self.period_s
+        jerk_x, jerk_y = W.item(PLANNED_JERK[0]), W.item(PLANNED_JERK[1])
+        snap_x, snap_y = solution.V[:2].tolist()
+        self._next_jerk = np.array(
+            (jerk_x + snap_x * self.period_s, jerk_y + snap_y * self.period_s)
+        )
         self._last_inputs = (t, u1, solution.V[:2])
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=reference_W,

@@ -88,8 +88,7 @@ def linearize(
 
     Raises SingularLinearization where ``beta`` is not safely invertible.
     """
-    # Plain floats where the arithmetic is per entry (numpy costs more than the sums on
-    # 3-vectors); the one matrix product stays numpy's, to the bit.
+    # Plain floats: numpy on 3-vectors and 3x3 products costs more than their sums.
     p, q, r = rates_rad_s.tolist()
     rows = rot.tolist()
     angles = _tilt_angles(rows, min_cos_tilt)
@@ -97,7 +96,7 @@ def linearize(
         raise SingularLinearization("thrust_low")
     gyro = _gyroscopic_acceleration(p, q, r, model)
     psi_dot, k1, k2, alpha_yaw = _yaw_terms(angles, p, q, r, gyro)
-    acc, jerk, alpha_xyz = _translational_terms(rot, rows, (p, q, r), gyro, xi1_n, xi2_n_s, model)
+    acc, jerk, alpha_xyz = _translational_terms(rows, (p, q, r), gyro, xi1_n, xi2_n_s, model)
 
     psi_unwrapped = yaw_near_rad + wrap_angle(angles[4] - yaw_near_rad)
     px, py, pz = pos_m.tolist()
@@ -158,7 +157,6 @@ def _yaw_terms(
 
 
 def _translational_terms(
-    rot: Vec,
     rows: list[list[float]],
     rates: tuple[float, float, float],
     gyro: tuple[float, float, float],
@@ -167,26 +165,23 @@ def _translational_terms(
     model: VehicleModel,
 ) -> tuple[tuple[float, float, float], list[float], list[float]]:
     """The x, y and z chains' nominal acceleration and jerk (world, z up) and their
-    entries of ``alpha`` (the snap's drift, without the inputs)."""
+    entries of ``alpha`` (the snap's drift, without the inputs), from ``rot`` as its
+    rows: body-frame vectors mapped to the world a row at a time, on floats (a 3x3
+    product in numpy cost more than its 18 products)."""
     p, q, r = rates
     gx, gy, _ = gyro
     a_body = xi1_n / model.mass_kg
     da_body = xi2_n_s / model.mass_kg
-    # Body-frame vectors, mapped to the world by one matrix product:
-    #   R e3,  R [w]x e3,  alpha_p / R
-    w_cross_e3 = (q, -p)
-    body = np.array(
-        [
-            [0.0, w_cross_e3[0], 2.0 * da_body * w_cross_e3[0] + a_body * (p * r - gy)],
-            [0.0, w_cross_e3[1], 2.0 * da_body * w_cross_e3[1] + a_body * (q * r + gx)],
-            [1.0, 0.0, -a_body * (p * p + q * q)],
-        ]
+    # [w]x e3 = (q, -p, 0) and the snap's drift in the body frame
+    drift = (
+        2.0 * da_body * q + a_body * (p * r - gy),
+        -2.0 * da_body * p + a_body * (q * r + gx),
+        -a_body * (p * p + q * q),
     )
-    world = (rot @ body).tolist()
     acc = thrust_acceleration_floats(rows, xi1_n, model)
     # jerk = da_body R e3 + a_body R [w]x e3
-    jerk = [da_body * w[0] + a_body * w[1] for w in world]
-    return acc, jerk, [w[2] for w in world]
+    jerk = [da_body * row[2] + a_body * (row[0] * q - row[1] * p) for row in rows]
+    return acc, jerk, [row[0] * drift[0] + row[1] * drift[1] + row[2] * drift[2] for row in rows]
 
 
 def beta_matrix(lin: Linearized, model: VehicleModel) -> Vec:
@@ -210,11 +205,14 @@ def inverse(lin: Linearized, V: Vec, model: VehicleModel) -> tuple[float, Vec]:
     """
     m = model.mass_kg
     ix, iy, iz = model.inertia_kg_m2
-    s0, s1, s2 = (lin.rot.T @ (V[:3] - lin.alpha[:3])).tolist()
+    # R^T (V - alpha) on floats, a column of R at a time
+    rows, v, alpha = lin.rot.tolist(), V.tolist(), lin.alpha.tolist()
+    e0, e1, e2 = v[0] - alpha[0], v[1] - alpha[1], v[2] - alpha[2]
+    s0, s1, s2 = (rows[0][j] * e0 + rows[1][j] * e1 + rows[2][j] * e2 for j in range(3))
     u1 = m * s2
     tau_y = m * s0 * iy / lin.xi1_n
     tau_x = -m * s1 * ix / lin.xi1_n
-    tau_z = (float(V[3]) - float(lin.alpha[3]) - lin.k1 * tau_y / iy) * iz / lin.k2
+    tau_z = (v[3] - alpha[3] - lin.k1 * tau_y / iy) * iz / lin.k2
     return u1, np.array([tau_x, tau_y, tau_z])
 
 
