@@ -84,6 +84,10 @@ class Airframe:
         pinv.setflags(write=False)
         return pinv
 
+    @cached_property
+    def _mixer_pinv_rows(self) -> tuple[tuple[float, float, float, float], ...]:
+        return tuple((a, b, c, d) for a, b, c, d in self._mixer_pinv.tolist())
+
     def mixer_matrix(self) -> NDArray[np.float64]:
         """(4, n): rotor ``w^2`` (rad^2/s^2) -> ``[T (N, along -z_FRD), tau_x, tau_y, tau_z]``
         (N m, body FRD)."""
@@ -100,10 +104,14 @@ class Airframe:
     ) -> list[float]:
         """:meth:`allocate` as floats (what ``Plant.step`` takes), for the in-process
         loop: the same product with the mixer's inverse, the clip and the root per rotor
-        on floats (IEEE's, as numpy's), without the arrays in between."""
-        w2 = self._mixer_pinv @ np.array((float(thrust_n), *torque_frd_n_m))
+        on floats, a row of the inverse at a time (numpy's 4x4 product cost more than its
+        16 products), without the arrays in between."""
+        t, x, y, z = float(thrust_n), *torque_frd_n_m
         low, high = self.rotor_speed_min_rad_s**2, self.rotor_speed_max_rad_s**2
-        return [math.sqrt(min(max(v, low), high)) for v in w2.tolist()]
+        return [
+            math.sqrt(min(max(a * t + b * x + c * y + d * z, low), high))
+            for a, b, c, d in self._mixer_pinv_rows
+        ]
 
     def hover_rotor_speeds_rad_s(self) -> NDArray[np.float64]:
         """Rotor speeds (n,) in rad/s balancing the weight with zero torque."""
