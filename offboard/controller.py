@@ -346,7 +346,9 @@ class FLMPCController(ObservedLaw):
         for planner in (self._mpc_unsettled, self._mpc_settled):
             planner.set_data_map(data_map)
         self.mpc = self._mpc_unsettled
-        self._horizon_offsets = mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
+        self.horizon_offsets_s = mp.sample_time_s * np.arange(
+            mp.horizon_steps + 1, dtype=np.float64
+        )
         self.reset()
 
     def _chain_weights(self, inner_loop: bool, rate_loop: bool) -> MpcWeights:
@@ -451,7 +453,7 @@ class FLMPCController(ObservedLaw):
             return self._hover_hold(t, None, Fault.NONFINITE_STATE)
         self._catch_up(t)
         rot = quat_to_rotmat(state.q_wxyz)
-        ref = self.trajectory.evaluate(np.float64(t) + self._horizon_offsets)
+        ref = self.trajectory.evaluate(np.float64(t) + self.horizon_offsets_s)
         pd, yd = ref.pos_derivs_m, ref.yaw_derivs
         try:
             lin = linearize(
@@ -478,7 +480,11 @@ class FLMPCController(ObservedLaw):
             return self._hover_hold(t, state, Fault.NONFINITE_OUTPUT)
         thrust = self._advance_thrust(u1)
         # constant snap over the period: exact
-        self._next_jerk = W[PLANNED_JERK] + solution.V[:2] * self.period_s
+        jerk_x, jerk_y = W.item(PLANNED_JERK[0]), W.item(PLANNED_JERK[1])
+        snap_x, snap_y = solution.V[:2].tolist()
+        self._next_jerk = np.array(
+            (jerk_x + snap_x * self.period_s, jerk_y + snap_y * self.period_s)
+        )
         self._last_inputs = (t, u1, solution.V[:2])
         return ControlOutput(
             t_s=t, thrust_n=thrust, torque_n_m=torque, V=solution.V, W=W, reference_W=reference_W,
