@@ -48,3 +48,12 @@ autopilot_params:
 # loop: `flmpc offboard` on another vehicle with this airframe inherits them too, so
 # identify that vehicle (`flmpc identify`) and pass its file.
 inner_loop: {attitude_time_constant_s: 0.311, rate_time_constant_s: 0.271}
+# On an estimate (`--sensor-noise`) the law's velocity comes from the velocity estimate
+# above 2 rad/s, not 4 (the default, set on sih-quadx's helix): through this airframe's
+# slow inner loop and its 6.8 m/s^4 snap bound, the estimated position's rate of change
+# between 2 and 4 rad/s held the plan's x snap at its bound in 95 % of No.2's hover steps,
+# and the x chain grew into the tracking guard (2 of the paper campaign's first 10 No.2
+# cases; docs/results.md, "No.2's hover on a noisy estimate"). A velocity consistent with
+# the position passes the filter unchanged: the clean flights do not move.
+controller:
+  state_filter: {velocity_bandwidth_rad_s: 2.0}
