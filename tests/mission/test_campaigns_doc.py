@@ -8,7 +8,13 @@ import dataclasses
 import re
 from pathlib import Path
 
-from mission.campaign import RUN_OPTIONS, CampaignSpec, bundled_campaigns, load_campaign
+from mission.campaign import (
+    OPTIONAL_RUN_OPTIONS,
+    RUN_OPTIONS,
+    CampaignSpec,
+    bundled_campaigns,
+    load_campaign,
+)
 from mission.campaign_run import VOLATILE_PREFIXES
 
 DOC = (Path(__file__).resolve().parents[2] / "docs" / "campaigns.md").read_text(encoding="utf-8")
@@ -28,7 +34,7 @@ def test_that_every_key_of_the_file_has_a_row() -> None:
 
 def test_that_every_run_option_has_a_row() -> None:
     options = [cell.strip("`") for cell in _first_column("| option | default | meaning |")]
-    assert options == list(RUN_OPTIONS)
+    assert options == [*RUN_OPTIONS, *OPTIONAL_RUN_OPTIONS]
 
 
 def test_that_every_bundled_campaign_is_listed_with_its_cases() -> None:
