@@ -28,6 +28,7 @@ import json
 import math
 import re
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -515,8 +516,6 @@ def _check_run_options(case: Case, source: Path) -> None:
         fail("sensor_noise", "true or false")
     if "land" in p and not isinstance(p["land"], bool):
         fail("land", "true or false")
-    if "land" in p and p["flight"] != "lockstep":
-        fail("land", "flight: lockstep for land (in process the flight ends with its trajectory)")
     seed = p["seed"]
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         fail("seed", "an integer >= 0 (or null: the mission's)")
@@ -532,30 +531,38 @@ def _check_run_options(case: Case, source: Path) -> None:
             )
     except ConfigError as exc:
         fail("mission", exc.expected)
-    if p["flight"] == "sim" and p["controller"] not in IN_PROCESS_CONTROLLERS:
-        fail(
-            "controller",
-            "flmpc or nmpc with flight: sim (the baseline flies its vehicle's own loops: lockstep)",
-        )
     if p["flight"] == "sim":
-        # flmpc run's SITL flies the mismatched vehicle; in process the plant is the
-        # mission's airframe, and a mismatch there would be a silent no-op
-        for name in p:
-            if name.split(".")[0] in LOCKSTEP_ONLY_KEYS:
-                fail(
-                    name,
-                    f"flight: lockstep for {name} (in process the plant is the mission's airframe)",
-                )
-    relay = [name for name in p if name.startswith(RELAY_PREFIX)]
-    if relay and p["flight"] != "lockstep":
-        fail(relay[0], f"flight: lockstep for {relay[0]} (the relay impairs the MAVLink link)")
+        _check_in_process(p, fail)
     try:
         link_impairment(p)
     except InvalidValue as exc:
         raise ConfigError(
             where.get(exc.key, exc.key), exc.value, exc.expected, str(source)
         ) from None
-    if p["flight"] == "sim" and p["sensor_noise"]:
+
+
+def _check_in_process(p: dict[str, Any], fail: Callable[[str, str], None]) -> None:
+    """An in-process case sets nothing that only a flight over MAVLink has: the baseline,
+    the SITL's vehicle, the relay, its sensor noise, a landing."""
+    if p["controller"] not in IN_PROCESS_CONTROLLERS:
+        fail(
+            "controller",
+            "flmpc or nmpc with flight: sim (the baseline flies its vehicle's own loops: lockstep)",
+        )
+    # flmpc run's SITL flies the mismatched vehicle; in process the plant is the
+    # mission's airframe, and a mismatch there would be a silent no-op
+    for name in p:
+        if name.split(".")[0] in LOCKSTEP_ONLY_KEYS:
+            fail(
+                name,
+                f"flight: lockstep for {name} (in process the plant is the mission's airframe)",
+            )
+    relay = [name for name in p if name.startswith(RELAY_PREFIX)]
+    if relay:
+        fail(relay[0], f"flight: lockstep for {relay[0]} (the relay impairs the MAVLink link)")
+    if p["sensor_noise"]:
         fail(
             "sensor_noise", "false with flight: sim (sensor noise is the SITL vehicle's: lockstep)"
         )
+    if "land" in p:
+        fail("land", "flight: lockstep for land (in process the flight ends with its trajectory)")
