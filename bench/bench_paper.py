@@ -6,8 +6,9 @@ vehicle's ``--seed`` (its sensor noise and gusts). Deterministic: the figures ar
 on any machine; only the wall time is not.
 
 Prints one row per case (exit code, whole-run and after-10-s 3D RMSE against the truth,
-final error) and how many ended with a non-zero exit (docs/results.md, "No.1's 14 m steps
-on a noisy estimate" and "No.2's hover on a noisy estimate").
+final error, whole-run 3D RMSE against the estimate the law flew on) and how many ended
+with a non-zero exit (docs/results.md, "No.1's 14 m steps on a noisy estimate", "No.2's
+hover on a noisy estimate" and "No.3 / No.4 on a noisy estimate").
 
     python bench/bench_paper.py                 # the first 9 No.1 cases, 100 s each
     python bench/bench_paper.py --mission no2 --cases 10
@@ -63,6 +64,7 @@ def _fly(
         "rmse": summary.get("rmse_m", {}).get("3d"),
         "after10": summary.get("rmse_after_10s_m", {}).get("3d"),
         "final": summary.get("final_error_m"),
+        "estimate": summary.get("estimate_rmse_m", {}).get("3d"),
     }
 
 
@@ -103,11 +105,10 @@ def main() -> int:
         root = args.keep or Path(tmp_dir)
         futures = [pool.submit(_fly, c, campaign.path, args.duration, root, sets) for c in cases]
         rows = [f.result() for f in futures]
-    print("seed    exit  whole run (m)  after 10 s (m)  final (m)")
+    print("seed    exit  whole run (m)  after 10 s (m)  final (m)  on the estimate (m)")
+    columns = (("rmse", 13), ("after10", 14), ("final", 9), ("estimate", 19))
     for r in rows:
-        figures = (
-            _fmt(r[key], width) for key, width in (("rmse", 13), ("after10", 14), ("final", 9))
-        )
+        figures = (_fmt(r[key], width) for key, width in columns)
         print(f"{r['seed']:<7} {r['exit']:>4}  " + "  ".join(figures))
     failed = [r["seed"] for r in rows if r["exit"] != 0]
     print(

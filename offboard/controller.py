@@ -202,6 +202,10 @@ class ObservedLaw:
         """Whether that hover thrust is known (its estimate settled): until it is, the law
         flies nothing that leans on the thrust scale (none of it by default)."""
 
+    def set_estimate_noisy(self, noisy: bool) -> None:
+        """Whether the state is an estimate measured noisy (``offboard.estimate_noise``):
+        a law may then trade gain for margin (none by default)."""
+
     def resume(self, state: VehicleState) -> None:
         """Take over again after something else flew the vehicle."""
         raise NotImplementedError
@@ -323,7 +327,6 @@ class FLMPCController(ObservedLaw):
             vertical_acceleration_min_m_s2=lo,
             vertical_acceleration_max_m_s2=hi,
         )
-        weights = self._chain_weights(inner_loop, rate_loop)
         time_limit = mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S
 
         def plan(chain_weights: MpcWeights) -> CondensedMpc:
@@ -333,27 +336,34 @@ class FLMPCController(ObservedLaw):
                 velocity_damping_1_s=model.drag_per_mass_1_s,
             )  # fmt: skip
 
-        self._mpc_unsettled = plan(weights)
-        # the z chain on its own weight once the hover thrust is known (set_hover_settled)
-        self._mpc_settled = (
-            self._mpc_unsettled
-            if mp.weight_snap_vertical is None or not inner_loop
-            else plan(replace(weights, snap_vertical=mp.weight_snap_vertical))
-        )
         data_map, self._first_reference_map = reference_data_map(
             mp.horizon_steps, model.drag_per_mass_1_s
         )
-        for planner in (self._mpc_unsettled, self._mpc_settled):
-            planner.set_data_map(data_map)
-        self.mpc = self._mpc_unsettled
+        # one planner per (hover thrust settled, estimate noisy) whose weights differ
+        self._planners: dict[tuple[bool, bool], CondensedMpc] = {}
+        by_weights: dict[MpcWeights, CondensedMpc] = {}
+        for key, chain_weights in self._planner_weights(inner_loop, rate_loop).items():
+            if chain_weights not in by_weights:
+                by_weights[chain_weights] = plan(chain_weights)
+                by_weights[chain_weights].set_data_map(data_map)
+            self._planners[key] = by_weights[chain_weights]
+        self._hover_settled = False
+        self._estimate_noisy = False
+        self.mpc = self._planners[False, False]
         self.horizon_offsets_s = mp.sample_time_s * np.arange(
             mp.horizon_steps + 1, dtype=np.float64
         )
         self.reset()
 
-    def _chain_weights(self, inner_loop: bool, rate_loop: bool) -> MpcWeights:
+    def _planner_weights(
+        self, inner_loop: bool, rate_loop: bool
+    ) -> dict[tuple[bool, bool], MpcWeights]:
+        """The chains' weights by (hover thrust settled, estimate noisy). Through an inner
+        loop the z chain takes ``weight_snap_vertical`` once the hover thrust is known
+        (set_hover_settled), and every other chain ``weight_snap_noisy_estimate`` while the
+        estimate is measured noisy (set_estimate_noisy); neither without an inner loop."""
         mp = self.params.mpc
-        return MpcWeights(
+        base = MpcWeights(
             mp.weight_position,
             mp.weight_velocity,
             mp.weight_acceleration,
@@ -363,6 +373,17 @@ class FLMPCController(ObservedLaw):
             self._snap_weight(inner_loop, rate_loop),
             mp.weight_yaw_acceleration,
         )
+        vertical = mp.weight_snap_vertical if inner_loop else None
+        noisy = mp.weight_snap_noisy_estimate if inner_loop else None
+        return {
+            (settled, on_noise): replace(
+                base,
+                snap=noisy if on_noise and noisy is not None else base.snap,
+                snap_vertical=vertical if settled else None,
+            )
+            for settled in (False, True)
+            for on_noise in (False, True)
+        }
 
     def _snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
         """The chains' snap weight: ``weight_snap`` on the rotors (torque setpoints), the
@@ -397,8 +418,8 @@ class FLMPCController(ObservedLaw):
         except ValueError:  # beyond the headroom: the vehicle cannot hover, keep the last range
             return
         self.thrust_max_n = thrust_max
-        self._mpc_unsettled.set_acceleration_bounds(h, hi)
-        self._mpc_settled.set_acceleration_bounds(h, hi)
+        for planner in set(self._planners.values()):
+            planner.set_acceleration_bounds(h, hi)
 
     def set_hover_settled(self, settled: bool) -> None:
         """The z chain's snap weight: ``weight_snap_vertical`` once the hover thrust is
@@ -407,7 +428,17 @@ class FLMPCController(ObservedLaw):
         but from a hover thrust 43 % off (MPC_THR_HOVER 0.70 on sih-quadx, 0.49) it failed
         108 of 500 QPs and climbed into the tracking guard (docs/controller-parameters.md,
         "Model mismatch")."""
-        self.mpc = self._mpc_settled if settled else self._mpc_unsettled
+        self._hover_settled = settled
+        self.mpc = self._planners[settled, self._estimate_noisy]
+
+    def set_estimate_noisy(self, noisy: bool) -> None:
+        """The chains' snap weight: ``weight_snap_noisy_estimate`` while the estimate is
+        measured noisy (``offboard.estimate_noise``). Through the paper airframe's 0.31 s
+        attitude loop the noise held the plan's snap on its bound, one sign for about a
+        second, and the saturated chain grew into the tracking guard (docs/results.md,
+        "No.3 / No.4 on a noisy estimate"); on a clean state the law keeps its gain."""
+        self._estimate_noisy = noisy
+        self.mpc = self._planners[self._hover_settled, noisy]
 
     def _horizontal_snap_bound(self) -> float:
         """Horizontal snap is thrust-per-mass times angular acceleration: bound it by the

@@ -1,13 +1,14 @@
 """Settings of the control law (``controller`` in a mission file): the FL-MPC's
 (``controller.mpc``), its disturbance observer's, and the law's own, with those of the
-hover thrust estimate, the state filter and the nonlinear MPC nested in them. Why each
-value: docs/controller-parameters.md.
+hover thrust estimate, the state filter, the estimate's noise detector and the nonlinear
+MPC nested in them. Why each value: docs/controller-parameters.md.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from offboard.estimate_noise import EstimateNoiseParams
 from offboard.hover_thrust import HoverThrustParams
 from offboard.nmpc_params import NmpcParams
 from offboard.state_filter import StateFilterParams
@@ -41,6 +42,11 @@ class MpcParams:
     # the x and y chains'): its thrust reaches the rotors without the autopilot's loop, but
     # a stiff z chain on a thrust scale 43 % off failed its QPs into the tracking guard
     weight_snap_vertical: float | None = None
+    # every chain's (but a settled z chain's weight_snap_vertical) through an inner loop
+    # while the estimate is measured noisy (offboard.estimate_noise; None: never): on the
+    # paper airframe's slow loop the estimate's noise held the plan's snap on its bound,
+    # bang-bang, into the tracking guard (No.3 / No.4, docs/results.md)
+    weight_snap_noisy_estimate: float | None = None
     weight_yaw_acceleration: float = 1e-2
     snap_vertical_max_m_s4: float = 1000.0
     torque_fraction_for_snap: float = 0.25  # share of the roll/pitch torque the plan may use
@@ -83,7 +89,12 @@ class MpcParams:
         ):
             value = getattr(self, name)
             require(value > 0, name, value, "a positive number")
-        for name in ("weight_snap_inner_loop", "weight_snap_rates", "weight_snap_vertical"):
+        for name in (
+            "weight_snap_inner_loop",
+            "weight_snap_rates",
+            "weight_snap_vertical",
+            "weight_snap_noisy_estimate",
+        ):
             value = getattr(self, name)
             require(value is None or value > 0, name, value, "a positive number or null")
 
@@ -112,6 +123,8 @@ class ControllerParams:
     hover_thrust: HoverThrustParams = field(default_factory=HoverThrustParams)
     # what the law trusts of an estimated state's velocity (offboard.state_filter)
     state_filter: StateFilterParams = field(default_factory=StateFilterParams)
+    # when the estimate counts as noisy (offboard.estimate_noise; mpc.weight_snap_noisy_estimate)
+    estimate_noise: EstimateNoiseParams = field(default_factory=EstimateNoiseParams)
     # the nonlinear MPC's own settings (--controller nmpc; docs/nmpc.md)
     nmpc: NmpcParams = field(default_factory=NmpcParams)
     tilt_guard_deg: float = 75.0  # beyond it the inverse is refused (hover-hold law)

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from offboard import frames
 from offboard.controller import THRUST_HISTORY_S, ControlOutput, ObservedLaw, SentThrust
+from offboard.estimate_noise import EstimateNoise
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.model import VehicleModel
 from offboard.reference import HeldStart, Trajectory
@@ -110,6 +111,12 @@ class FlmpcPilot:
         self._velocity = VelocityFromPosition(
             controller.params.state_filter.velocity_bandwidth_rad_s
         )
+        # whether the estimate is noisy, measured only where the law would act on it
+        self.noise = (
+            EstimateNoise(controller.params.estimate_noise)
+            if controller.params.mpc.weight_snap_noisy_estimate is not None
+            else None
+        )
         self._last_acc: Array | None = None
         # the normalised thrust sent, and through the motors' lag what the vehicle flew
         # when a sample was measured
@@ -131,6 +138,9 @@ class FlmpcPilot:
                               self._sent.at(state.t_s, self.hover_thrust) * _up_component(state.q_wxyz))  # fmt: skip
             self.controller.set_hover_thrust(self.hover.hover)
             self.controller.set_hover_settled(self.hover.settled)
+        if self.noise is not None:
+            # the state as published: the residual is the estimator's corrections
+            self.controller.set_estimate_noisy(self.noise.update(state))
         state = self._velocity.filter(state)
         measured = state
         self._hold_start_until_settled(state.t_s + age_s)

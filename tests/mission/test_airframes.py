@@ -235,7 +235,8 @@ def test_that_the_bundled_sih_missions_fly_the_sih_airframes_tuning() -> None:
     for name in ("figure-eight", "step", "helix-sih"):
         mpc = load_mission(name).controller.mpc
         assert (mpc.weight_acceleration, mpc.weight_jerk, mpc.weight_snap) == (0.05, 1e-3, 1e-5)
-    assert load_mission("no4").controller.mpc == MpcParams()  # the paper airframe: defaults
+    # the paper airframe: the defaults, but for a noisy estimate
+    assert load_mission("no4").controller.mpc == MpcParams(weight_snap_noisy_estimate=0.03)
 
 
 def test_that_missions_start_from_their_airframes_inner_loop(tmp_path: Path) -> None:
