@@ -55,12 +55,13 @@ inner_loop: {attitude_time_constant_s: 0.311, rate_time_constant_s: 0.271}
 # and the x chain grew into the tracking guard (2 of the paper campaign's first 10 No.2
 # cases; docs/results.md, "No.2's hover on a noisy estimate"). A velocity consistent with
 # the position passes the filter unchanged: the clean flights do not move.
-# On an estimate the snap weight of every chain is 3e-2 (from 1e-3), set when the estimate
-# measures noisy (the residual of its position against its velocity, offboard.estimate_noise;
-# 1e-6 m on a true state, 4e-3 m on the SITL's noisy estimate): through this slow loop the
-# estimate's noise held the plan's x and y snap on its bound, one sign for a second, and 8
-# of the paper campaign's 20 No.3 cases and 9 of No.4's grew into the tracking guard
-# (docs/results.md, "No.3 / No.4 on a noisy estimate"). On a true state nothing changes.
+# On an estimate every chain's snap weight is 3e-2 (not 1e-3) while the estimate measures
+# noisy (the residual of its position against its velocity, offboard.estimate_noise: 1e-6 m
+# on a true state, 4e-3 m on the SITL's noisy estimate): through this slow loop the clean
+# law's gain (2 m/s^4 of snap for 5 mm of error) held the plan's x and y snap on its bound
+# on the estimate's noise, and 3 of the paper campaign's 20 No.3 cases and 5 of No.4's grew
+# into the tracking guard within 10 s; with 3e-2 all 40 fly their 100 s (docs/results.md,
+# "No.3 / No.4 on a noisy estimate"). On a true state nothing changes.
 controller:
   state_filter: {velocity_bandwidth_rad_s: 2.0}
   mpc: {weight_snap_noisy_estimate: 0.03}
