@@ -10,7 +10,7 @@ something else than the velocity it published integrates to. The residual of one
 is the trapezoid rule's error on a consistent state, ``-dt^3 / 12`` times the jerk's
 (1e-8 m for 10 m/s^3 at 100 Hz; the clean paper helix's largest 1.6e-6 m, lockstep), and
 the corrections' size on an estimate (the SITL's EKF2-like one on PX4 SIH's noisy sensors:
-2-6e-3 m RMS, docs/results.md, "No.3 / No.4 on a noisy estimate"). Its exponentially
+3.5-5e-3 m RMS, 3D, docs/results.md, "No.3 / No.4 on a noisy estimate"). Its exponentially
 weighted RMS against a threshold, with hysteresis, says which of the two the law has.
 """
 
