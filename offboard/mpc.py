@@ -20,6 +20,7 @@ otherwise that optimum *is* the QP's solution (fast path).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -122,6 +123,74 @@ def integrator_chain(order: int, velocity_damping_1_s: float = 0.0) -> tuple[Vec
     return A, B, Bd
 
 
+@dataclass(frozen=True)
+class CondensedChain:
+    """One chain's horizon in closed form: ``x(k+1..k+p) = Psi x0 + Theta z + Gamma d``,
+    the condensed Hessian and the unconstrained optimum's gains (read-only arrays, shared
+    by every planner of the same chain)."""
+
+    Ad: Vec
+    Bv: Vec
+    Bdist: Vec
+    terminal_weight: Vec
+    Psi: Vec
+    Theta: Vec
+    Gamma: Vec
+    Qbar: Vec
+    Fbar: Vec
+    hessian: Vec
+    gain_x0: Vec
+    gain_d: Vec
+    gain_ref: Vec
+    gain_zref: Vec
+
+
+@functools.lru_cache(maxsize=64)
+def condense_chain(
+    order: int,
+    sample_time_s: float,
+    horizon_steps: int,
+    state_weights: tuple[float, ...],
+    input_weight: float,
+    velocity_damping_1_s: float,
+) -> CondensedChain:
+    """The chain's condensed horizon. Pure and cached: a process that builds many planners
+    of one vehicle (a campaign's cases, a test worker's flights) pays the DARE and the
+    condensation once per chain, not once per planner."""
+    A, B, Bd = integrator_chain(order, velocity_damping_1_s)
+    Ad, Bv, Bdist = discretize(A, B, Bd, sample_time_s)
+    p, n = horizon_steps, order
+    Q = np.diag(state_weights)
+    F = np.array([[input_weight]])
+    terminal, Qbar = _state_weights(Ad, Bv, Q, F, p)
+    Psi = np.zeros((p * n, n))
+    Theta = np.zeros((p * n, p))
+    Gamma = np.zeros((p * n, 1))
+    power = np.eye(n)
+    powers = []
+    gamma = np.zeros((n, 1))
+    for i in range(p):
+        powers.append(power)
+        gamma = Ad @ gamma + Bdist
+        power = Ad @ power
+        Psi[i * n : (i + 1) * n] = power
+        Gamma[i * n : (i + 1) * n] = gamma
+    for i in range(p):
+        for j in range(i + 1):
+            Theta[i * n : (i + 1) * n, j] = (powers[i - j] @ Bv)[:, 0]
+    Fbar = input_weight * np.eye(p)
+    H = Theta.T @ Qbar @ Theta + Fbar
+    hessian = 0.5 * (H + H.T)
+    H_inv = np.linalg.inv(hessian)
+    G = H_inv @ Theta.T @ Qbar
+    # z* = gain_x0 x0 + gain_d d + gain_ref r + gain_zref zref
+    arrays = (Ad, Bv, Bdist, terminal, Psi, Theta, Gamma[:, 0], Qbar, Fbar, hessian,
+              -G @ Psi, -G @ Gamma[:, 0], G, H_inv @ Fbar)  # fmt: skip
+    for array in arrays:
+        array.setflags(write=False)
+    return CondensedChain(*arrays)
+
+
 @dataclass
 class ChainSolution:
     plan: Vec  # (p,) inputs over the horizon
@@ -152,40 +221,17 @@ class ChainMpc:
         eps: float = 1e-4,
         velocity_damping_1_s: float = 0.0,
     ) -> None:
-        A, B, Bd = integrator_chain(order, velocity_damping_1_s)
-        Ad, Bv, Bdist = discretize(A, B, Bd, sample_time_s)
+        chain = condense_chain(order, sample_time_s, horizon_steps,
+                               tuple(float(w) for w in state_weights), float(input_weight),
+                               float(velocity_damping_1_s))  # fmt: skip
         self.order, self.p = order, horizon_steps
-        self.Ad, self.Bv, self.Bdist = Ad, Bv, Bdist
-        p, n = horizon_steps, order
-        Q = np.diag(state_weights)
-        F = np.array([[input_weight]])
-        self.terminal_weight, Qbar = _state_weights(Ad, Bv, Q, F, p)
-        Psi = np.zeros((p * n, n))
-        Theta = np.zeros((p * n, p))
-        Gamma = np.zeros((p * n, 1))
-        power = np.eye(n)
-        powers = []
-        gamma = np.zeros((n, 1))
-        for i in range(p):
-            powers.append(power)
-            gamma = Ad @ gamma + Bdist
-            power = Ad @ power
-            Psi[i * n : (i + 1) * n] = power
-            Gamma[i * n : (i + 1) * n] = gamma
-        for i in range(p):
-            for j in range(i + 1):
-                Theta[i * n : (i + 1) * n, j] = (powers[i - j] @ Bv)[:, 0]
-        Fbar = input_weight * np.eye(p)
-        H = Theta.T @ Qbar @ Theta + Fbar
-        self.hessian = 0.5 * (H + H.T)
-        self.Psi, self.Theta, self.Gamma, self.Qbar, self.Fbar = Psi, Theta, Gamma[:, 0], Qbar, Fbar
-        H_inv = np.linalg.inv(self.hessian)
-        G = H_inv @ Theta.T @ Qbar
-        # z* = gain_x0 x0 + gain_d d + gain_ref r + gain_zref zref
-        self.gain_x0 = -G @ Psi
-        self.gain_d = -G @ self.Gamma
-        self.gain_ref = G
-        self.gain_zref = H_inv @ Fbar
+        self.Ad, self.Bv, self.Bdist = chain.Ad, chain.Bv, chain.Bdist
+        self.terminal_weight, self.hessian = chain.terminal_weight, chain.hessian
+        self.Psi, self.Theta, self.Gamma = chain.Psi, chain.Theta, chain.Gamma
+        self.Qbar, self.Fbar = chain.Qbar, chain.Fbar
+        self.gain_x0, self.gain_d = chain.gain_x0, chain.gain_d
+        self.gain_ref, self.gain_zref = chain.gain_ref, chain.gain_zref
+        p, n, Theta, Psi = horizon_steps, order, chain.Theta, chain.Psi
         self.input_max = input_max
         self.bounded_state = bounded_state
         if bounded_state is not None:

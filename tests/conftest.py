@@ -5,7 +5,13 @@ that ``python -m pytest -m unit`` runs the fast layer alone."""
 
 from __future__ import annotations
 
+import compileall
+from pathlib import Path
+
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("offboard", "sitl_plant", "mission")
 
 OUTER_LAYERS = ("integration", "compat")
 # The files that take the most wall time, longest first (an idle run's per-file sums:
@@ -20,6 +26,16 @@ LONGEST_FILES = (
     "test_sim_paper_runs.py", "test_sitl_mavsdk_mission.py", "test_ardupilot_sequence.py",
     "test_model_mismatch.py", "test_sitl_mavproxy.py", "test_link_fuzz.py",
 )  # fmt: skip
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The packages' bytecode, compiled once before the workers start. The suite starts
+    hundreds of Python processes (SITLs, CLIs, benches); with ``PYTHONDONTWRITEBYTECODE``
+    set (as on some CI images) each would compile the packages from source again, about
+    0.25 CPU s apiece. Python still reads bytecode it finds, whatever that variable says."""
+    if not hasattr(config, "workerinput"):  # the controller, not each xdist worker
+        for package in PACKAGES:
+            compileall.compile_dir(REPO / package, quiet=1)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
