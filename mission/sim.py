@@ -20,7 +20,7 @@ from mission.airframes import controller_model, load_airframe
 from mission.config import Mission, wind_model_ned
 from mission.summary import flight_summary
 from offboard import frames
-from offboard.controller import ControlOutput, FLMPCController, ObservedLaw
+from offboard.controller import ControlOutput, FLMPCController, ObservedLaw, horizon_offsets_s
 from offboard.controller_params import ControllerParams
 from offboard.model import VehicleModel
 from offboard.reference import StepHorizons, Trajectory
@@ -141,10 +141,9 @@ def _set_up(
 
         law = NmpcController(model, params, trajectory)
     else:
-        flmpc = FLMPCController(model, params, trajectory)
         # the steps' times are known here: their horizons evaluated a block at a time
-        flmpc.trajectory = StepHorizons(trajectory, 1.0 / params.rate_hz, flmpc.horizon_offsets_s)
-        law = flmpc
+        horizons = StepHorizons(trajectory, 1.0 / params.rate_hz, horizon_offsets_s(params))
+        law = FLMPCController(model, params, horizons)
     wind = wind_model_ned(mission.wind)
     # The paper's start: hovering at rest at the origin, heading along world x (east).
     plant = Plant(airframe, wind=wind, physics_rate_hz=mission.physics_rate_hz, ground_down_m=None)

@@ -50,6 +50,12 @@ V_FROM_FLAT = (12, 13, 14, 17)
 PLANNED_JERK = [3, 7]
 
 
+def horizon_offsets_s(params: ControllerParams) -> Vec:
+    """The times of a step's horizon, from the step (0) to its last sample."""
+    mp = params.mpc
+    return mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
+
+
 def reference_data_map(horizon_steps: int, drag_per_mass_1_s: float) -> tuple[Vec, Vec]:
     """The MPC's data vector ``[W0 (14), d_hat (3), W_ref (p * 14, steps 1..p), V_ref
     (p * 4, steps 0..p-1)]`` and the reference's first row in ``W``'s coordinates, as
@@ -346,9 +352,7 @@ class FLMPCController(ObservedLaw):
         for planner in (self._mpc_unsettled, self._mpc_settled):
             planner.set_data_map(data_map)
         self.mpc = self._mpc_unsettled
-        self.horizon_offsets_s = mp.sample_time_s * np.arange(
-            mp.horizon_steps + 1, dtype=np.float64
-        )
+        self.horizon_offsets_s = horizon_offsets_s(params)
         self.reset()
 
     def _chain_weights(self, inner_loop: bool, rate_loop: bool) -> MpcWeights:
