@@ -6,7 +6,8 @@ MAVSDK >= 4 is no longer the gRPC wrapper: there is no ``System()`` + ``connect(
 
 The flight follows the order every MAVSDK offboard example uses: connect, wait for
 health, arm, take off, stream a first setpoint, start offboard, fly, stop, land. The SITL
-runs in real time at ``SPEED`` x (MAVSDK's timeouts are wall-clock; it copes with 2x).
+runs in real time at ``SPEED`` x (MAVSDK's timeouts are wall-clock; it copes with 2x); the
+flight's waits are on the vehicle's clock, which a loaded machine slows.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from mission.airframes import load_airframe
 from tests.helpers.mavsdk_system import first as first_within
+from tests.helpers.mavsdk_system import sim_sleep as vehicle_sleep
 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
@@ -43,8 +45,8 @@ async def first(
     return await first_within(stream, condition, sim_s, speed=SPEED)
 
 
-async def sim_sleep(sim_s: float) -> None:
-    await asyncio.sleep(sim_s / SPEED)
+async def sim_sleep(telemetry: TelemetryAsync, sim_s: float) -> None:
+    await vehicle_sleep(telemetry, sim_s, speed=SPEED)
 
 
 async def fly(api_port: int) -> dict[str, Any]:
@@ -88,7 +90,7 @@ async def fly(api_port: int) -> dict[str, Any]:
                 sim_s=30.0,
             )
             await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10.0)
-            await sim_sleep(2.0)
+            await sim_sleep(telemetry, 2.0)
             altitudes = []
             async for p in telemetry.subscribe_position():
                 altitudes.append(p.relative_altitude_m)
@@ -102,17 +104,17 @@ async def fly(api_port: int) -> dict[str, Any]:
             report["offboard_mode"] = await first(
                 telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5.0
             )
-            await sim_sleep(5.0)
+            await sim_sleep(telemetry, 5.0)
             report["hover_end_alt_m"] = (
                 await first(telemetry.subscribe_position())
             ).relative_altitude_m
 
             tilt = math.radians(10.0)
             await offboard.set_attitude(Attitude(10.0, 0.0, yaw_deg, HOVER_THRUST / math.cos(tilt)))
-            await sim_sleep(1.5)
+            await sim_sleep(telemetry, 1.5)
             report["tilt_roll_deg"] = (await first(telemetry.subscribe_attitude_euler())).roll_deg
             await offboard.set_attitude(Attitude(0.0, 0.0, yaw_deg, HOVER_THRUST))
-            await sim_sleep(1.0)
+            await sim_sleep(telemetry, 1.0)
 
             await offboard.stop()
             report["after_stop_mode"] = await first(
