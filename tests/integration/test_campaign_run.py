@@ -276,8 +276,11 @@ def test_that_a_lossy_downlink_drops_datagrams_that_the_case_summary_counts(tmp_
 # STOP_AFTER-th case is recorded (the hook in run_campaign's on_row, as the command line
 # calls it), not after a sleep.
 STOP_AFTER = 2
+# Python leaves SIGINT ignored if it starts so (a job a non-interactive shell put in the
+# background): the driver is given Python's own handler, as a terminal's session has it.
 INTERRUPTED_COMMAND = """
 import os, signal, sys
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import mission.campaign_cli as campaign_cli
 run_campaign = campaign_cli.run_campaign
 def with_stop(*args, **kwargs):
