@@ -19,7 +19,7 @@ from mission.trajectories import Trajectory
 from mission.trajectory_specs import TrajectorySpec, build_trajectory
 from offboard import frames
 from offboard.controller_params import ControllerParams
-from offboard.link import mavutil_address
+from offboard.link_url import mavutil_address
 from offboard.setpoints import SetpointMode
 from sitl_plant.wind import ConstantWind, GustWind, NoWind, SumOfSinesWind, SumWind, WindModel
 

@@ -35,7 +35,6 @@ from offboard.link.setpoint_encoding import SetpointService
 from offboard.link.signing import LinkSigning
 from offboard.link.streams import STATE_PAIR_STREAMS, UNUSED_STREAMS, StreamService
 from offboard.link.timesync import TimeSyncService
-from offboard.link.transport import mavutil_address
 
 __all__ = [
     "MAV_RESULT_ACCEPTED",
@@ -53,7 +52,6 @@ __all__ = [
     "StateUpdate",
     "StatusText",
     "VehicleCommand",
-    "mavutil_address",
     "result_name",
 ]
 

@@ -9,9 +9,7 @@ vehicle's status here, the state through the injected
 in ``counters`` (:class:`~offboard.link.messages.LinkEvent`). :meth:`Transport._request`
 is the services' send-until-answered.
 
-URLs: ``udpin://host:port`` (listen), ``udpout://host:port`` (send first), ``udp://``
-(as MAVSDK: listen; empty host = all interfaces), ``tcp://host:port``,
-``serial:///dev/ttyX:baud``.
+URLs: :mod:`offboard.link_url`.
 """
 
 from __future__ import annotations
@@ -43,6 +41,7 @@ from offboard.link.messages import (
     ml,
 )
 from offboard.link.signing import SIGNING_DROPS, LinkSigning, SignatureCheck
+from offboard.link_url import mavutil_address
 from offboard.telemetry import StateEstimator
 
 _T = TypeVar("_T")
@@ -51,29 +50,6 @@ STATUSTEXT_MAX_CHUNKS = 20
 STATUSTEXT_PENDING = 8  # chunked texts being put together at once
 # the messages that carry the state, by name (what _decode_known reads)
 STATE_MESSAGES = frozenset({"ODOMETRY", "ATTITUDE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED"})
-
-
-def mavutil_address(url: str) -> tuple[str, int | None]:
-    """``(device, baud)`` for mavutil from one of our URL forms; ValueError otherwise."""
-    forms = "udpin://, udpout://, udp://, tcp:// or serial://"
-    scheme, sep, rest = url.partition("://")
-    if not sep:
-        raise ValueError(f"link URL {url!r}: expected {forms}")
-    if scheme == "serial":
-        device, _, baud = rest.rpartition(":")
-        if not device or not baud.isdigit():
-            raise ValueError(f"link URL {url!r}: expected serial:///dev/ttyX:baud")
-        return device, int(baud)
-    host, _, port = rest.rpartition(":")
-    # a listening end may take port 0: the kernel picks a free one (MavLink.local_port)
-    lowest = 0 if scheme in ("udpin", "udp") else 1
-    if not port.isdigit() or not lowest <= int(port) < 65536:
-        raise ValueError(f"link URL {url!r}: expected {scheme}://host:port")
-    if scheme in ("udpin", "udp"):
-        return f"udpin:{host or '0.0.0.0'}:{port}", None
-    if scheme in ("udpout", "tcp"):
-        return f"{scheme}:{host or '127.0.0.1'}:{port}", None
-    raise ValueError(f"link URL {url!r}: unknown scheme {scheme!r}, expected {forms}")
 
 
 def _connect(url: str, system_id: int) -> Any:

@@ -24,8 +24,8 @@ from offboard.link import (
     Event,
     MavLink,
     StateUpdate,
-    mavutil_address,
 )
+from offboard.link_url import mavutil_address
 from offboard.setpoints import AttitudeSetpoint
 from offboard.telemetry import StateEstimator
 
