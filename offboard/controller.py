@@ -50,6 +50,12 @@ V_FROM_FLAT = (12, 13, 14, 17)
 PLANNED_JERK = [3, 7]
 
 
+def horizon_offsets_s(params: ControllerParams) -> Vec:
+    """The times of a step's horizon, from the step (0) to its last sample."""
+    mp = params.mpc
+    return mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
+
+
 def reference_data_map(horizon_steps: int, drag_per_mass_1_s: float) -> tuple[Vec, Vec]:
     """The MPC's data vector ``[W0 (14), d_hat (3), W_ref (p * 14, steps 1..p), V_ref
     (p * 4, steps 0..p-1)]`` and the reference's first row in ``W``'s coordinates, as
@@ -350,9 +356,7 @@ class FLMPCController(ObservedLaw):
         self._hover_settled = False
         self._estimate_noisy = False
         self.mpc = self._planners[False, False]
-        self.horizon_offsets_s = mp.sample_time_s * np.arange(
-            mp.horizon_steps + 1, dtype=np.float64
-        )
+        self.horizon_offsets_s = horizon_offsets_s(params)
         self.reset()
 
     def _planner_weights(
