@@ -141,10 +141,13 @@ async def inject_gps_failure(drone: System) -> dict[str, Any]:
     return report
 
 
-def test_mavsdk_failure_plugin_is_denied_then_a_gps_failure_lands_the_vehicle(start_sitl):
+def test_mavsdk_failure_plugin_is_refused_then_a_gps_failure_lands_the_vehicle(start_sitl):
     sitl = start(start_sitl)
     report = asyncio.run(asyncio.wait_for(with_drone(sitl, inject_gps_failure), 180.0))
-    assert "DENIED" in report["refused"]
+    # refused with SYS_FAILURE_EN 0: by the vehicle (DENIED) or, once MAVSDK has read the
+    # parameter (a race with its plugin's start), by MAVSDK itself (DISABLED); the SITL's
+    # own answer is test_sitl_pilot_and_failures.py's
+    assert report["refused"].split(";")[0] in ("DENIED", "DISABLED"), report["refused"]
     assert report["mode"] == FlightMode.LAND and report["landed_disarmed"]
     sitl[0].stop()
     assert sitl[0].counters().get("handler_error", 0) == 0
