@@ -6,6 +6,7 @@ that ``python -m pytest -m unit`` runs the fast layer alone."""
 from __future__ import annotations
 
 import compileall
+import sys
 from pathlib import Path
 
 import pytest
@@ -32,7 +33,10 @@ def pytest_configure(config: pytest.Config) -> None:
     """The packages' bytecode, compiled once before the workers start. The suite starts
     hundreds of Python processes (SITLs, CLIs, benches); with ``PYTHONDONTWRITEBYTECODE``
     set (as on some CI images) each would compile the packages from source again, about
-    0.25 CPU s apiece. Python still reads bytecode it finds, whatever that variable says."""
+    0.25 CPU s apiece. Python still reads bytecode it finds, whatever that variable says.
+    For the same reason pytest is let write its assertion-rewritten test modules: without
+    that each worker rewrote all of them at every run (4 CPU s of its 6.7 s collection)."""
+    sys.dont_write_bytecode = False
     if not hasattr(config, "workerinput"):  # the controller, not each xdist worker
         for package in PACKAGES:
             compileall.compile_dir(REPO / package, quiet=1)
