@@ -317,14 +317,16 @@ def test_that_a_campaign_stopped_by_sigint_after_two_cases_resumes_to_the_uninte
     )  # fmt: skip
     assert stopped.returncode == 130, stopped.stderr
     assert "run the same command again to resume" in stopped.stderr
-    # the case still in flight on the other worker finishes and is recorded: one more
-    assert len(table_rows(out, load_campaign(path))) == STOP_AFTER + 1
+    # a case still in flight on the other worker finishes and is recorded: one more, or
+    # none when the two cases before the stop finished together (nothing was in flight)
+    before = len(table_rows(out, load_campaign(path)))
+    assert STOP_AFTER <= before <= STOP_AFTER + 1
     resumed = subprocess.run(
         [sys.executable, "-m", "mission.cli", *command(out)], env=env, capture_output=True,
         text=True, timeout=600,
     )  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr
-    assert f"({STOP_AFTER + 1} from before, {6 - STOP_AFTER - 1} flown now): 6 ok" in resumed.stdout
+    assert f"({before} from before, {6 - before} flown now): 6 ok" in resumed.stdout
     whole = subprocess.run(
         [sys.executable, "-m", "mission.cli", *command(tmp_path / "whole")], env=env,
         capture_output=True, text=True, timeout=600,
