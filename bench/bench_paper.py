@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import yaml
 
 from mission.campaign import Case, load_campaign, write_mission
+from mission.dotted_keys import set_dotted
 from mission.sitl_run import run_with_sitl
 
 CAMPAIGN = "paper"
@@ -44,11 +45,7 @@ def _fly(
     if sets:
         document = yaml.safe_load(mission.read_text(encoding="utf-8"))
         for key, value in sets.items():
-            *parents, leaf = key.split(".")
-            node = document
-            for name in parents:
-                node = node.setdefault(name, {})
-            node[leaf] = value
+            document = set_dotted(document, key, value)
         mission.write_text(yaml.safe_dump(document, sort_keys=False), encoding="utf-8")
     code, summary = run_with_sitl(
         str(mission),
