@@ -144,8 +144,8 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="S",
         help=f"lockstep: each process looks for the other's answer without sleeping "
-        f"this long first (default {RUN_LOCKSTEP_SPIN_S:g} with two CPUs or more, else 0; "
-        f"0 on a loaded, shared machine)",
+        f"this long first (default {RUN_LOCKSTEP_SPIN_S:g} where the 1-minute load average "
+        f"leaves {SPIN_FREE_CPUS:g} CPUs free, one for each process; else 0)",
     )
     _common(run)
     run.set_defaults(handler=run_run_command)
@@ -184,14 +184,21 @@ def check_position_timeout(value: float | None) -> None:
         raise ConfigError("--position-timeout", value, "0 < timeout <= 3600 s")
 
 
+# Spinning needs a free CPU for each of the two processes; the load average's last half
+# CPU is an idle machine's background
+SPIN_FREE_CPUS = 1.5
+
+
 def _lockstep_spin(requested: float | None) -> float:
-    """``--lockstep-spin``, or the default: spinning needs a CPU for each process (on one,
-    the spinner would hold the CPU its peer needs to answer)."""
+    """``--lockstep-spin``, or the default: spin only where each process has a CPU of its
+    own. On one CPU the spinner holds the CPU its peer needs to answer; beside other work
+    (a test suite, a campaign) spinning costs a quarter more CPU and takes it from them."""
     if requested is not None:
         return requested
     affinity = getattr(os, "sched_getaffinity", None)  # Linux; elsewhere the CPU count
     cpus = len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
-    return RUN_LOCKSTEP_SPIN_S if cpus >= 2 else 0.0
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return RUN_LOCKSTEP_SPIN_S if cpus - load >= SPIN_FREE_CPUS else 0.0
 
 
 def _check_args(args: argparse.Namespace) -> None:

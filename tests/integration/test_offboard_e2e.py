@@ -41,10 +41,16 @@ def test_that_a_short_helix_on_the_sitl_tracks_within_decimetres(helix_run):
 
 
 def test_that_flmpc_report_reads_the_finished_run(helix_run, capsys):
-    from mission.cli import main
+    from mission.cli import EXIT_NO_FIGURES, main
 
     _, _, out = helix_run
-    assert main(["report", str(out)]) == 0
+    try:  # the README's install has no plot extra: the table still, and its own exit code
+        import matplotlib  # noqa: F401
+
+        with_figures = True
+    except ImportError:
+        with_figures = False
+    assert main(["report", str(out)]) == (0 if with_figures else EXIT_NO_FIGURES)
     assert "RMSE" in capsys.readouterr().out
 
 

@@ -52,16 +52,26 @@ def test_that_a_failed_child_leaves_a_complete_run_anyway(
     assert not (tmp_path / runs.HANDOVER_FILE).exists()
 
 
-def test_that_flmpc_run_spins_in_lockstep_only_with_a_cpu_for_each_process(
+def test_that_flmpc_run_spins_in_lockstep_only_with_a_free_cpu_for_each_process(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     from mission import offboard_cli, sitl_run
 
-    monkeypatch.setattr(offboard_cli.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    def machine(cpus: int, load: float) -> None:
+        monkeypatch.setattr(
+            offboard_cli.os, "sched_getaffinity", lambda pid: set(range(cpus)), raising=False
+        )
+        monkeypatch.setattr(offboard_cli.os, "getloadavg", lambda: (load, load, load))
+
+    machine(2, 0.3)  # an idle machine's background
     assert offboard_cli._lockstep_spin(None) == sitl_run.RUN_LOCKSTEP_SPIN_S
     assert offboard_cli._lockstep_spin(0.0) == 0.0  # asked for: as asked
-    monkeypatch.setattr(offboard_cli.os, "sched_getaffinity", lambda pid: {0}, raising=False)
-    assert offboard_cli._lockstep_spin(None) == 0.0  # one CPU: the spinner would hold it
+    machine(2, 1.0)  # one CPU busy with other work: the spinners would take it
+    assert offboard_cli._lockstep_spin(None) == 0.0
+    machine(8, 4.0)  # a suite or a campaign on a big machine: still four CPUs free
+    assert offboard_cli._lockstep_spin(None) == sitl_run.RUN_LOCKSTEP_SPIN_S
+    machine(1, 0.0)  # one CPU: the spinner would hold it
+    assert offboard_cli._lockstep_spin(None) == 0.0
     assert offboard_cli._lockstep_spin(0.002) == 0.002
 
 
