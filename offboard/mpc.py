@@ -191,6 +191,11 @@ def condense_chain(
     return CondensedChain(*arrays)
 
 
+# OSQP's own "no limit" (it refuses 0): the default, so that a solve is a function of its
+# inputs; the real-time loop alone passes a wall-clock budget (controller.py)
+NO_TIME_LIMIT_S = 1e10
+
+
 @dataclass
 class ChainSolution:
     plan: Vec  # (p,) inputs over the horizon
@@ -216,7 +221,7 @@ class ChainMpc:
         input_max: float,
         bounded_state: int | None = None,
         state_bounds: tuple[float, float] = (-np.inf, np.inf),
-        solver_time_limit_s: float = 2e-3,
+        solver_time_limit_s: float = NO_TIME_LIMIT_S,
         solver_max_iter: int = 4000,
         eps: float = 1e-4,
         velocity_damping_1_s: float = 0.0,
@@ -357,7 +362,6 @@ class MpcSolution:
     solve_time_s: float
 
 
-NO_TIME_LIMIT_S = 1e10  # OSQP's own "no limit" (it refuses 0)
 _STATUS_RANK = {"fast_path": 0, "solved": 1, "relaxed": 2, "time_budget": 3, "failed": 4}
 CHAIN_SLICES = (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 14))
 
@@ -371,7 +375,7 @@ class CondensedMpc:
         horizon_steps: int,
         weights: MpcWeights,
         bounds: MpcBounds,
-        solver_time_limit_s: float = 2e-3,
+        solver_time_limit_s: float = NO_TIME_LIMIT_S,
         fast_path: bool = True,
         velocity_damping_1_s: float = 0.0,
     ) -> None:

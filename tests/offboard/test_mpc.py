@@ -4,14 +4,14 @@ fast path equal to the solver."""
 import numpy as np
 import scipy.linalg
 
-from offboard.mpc import NO_TIME_LIMIT_S, ChainMpc, CondensedMpc, MpcBounds, MpcWeights
+from offboard.mpc import ChainMpc, CondensedMpc, MpcBounds, MpcWeights
 
 WEIGHTS = [400.0, 40.0, 2.0, 0.05]
 
 
 def chain(**kwargs) -> ChainMpc:
     settings = dict(order=4, sample_time_s=0.05, horizon_steps=20, state_weights=WEIGHTS,
-                    input_weight=1e-3, input_max=1e6, eps=1e-9, solver_time_limit_s=1.0)  # fmt: skip
+                    input_weight=1e-3, input_max=1e6, eps=1e-9)  # fmt: skip
     settings.update(kwargs)
     return ChainMpc(**settings)
 
@@ -87,7 +87,7 @@ def test_that_the_fast_path_equals_the_solver_when_no_constraint_is_active() -> 
     rng = np.random.default_rng(5)
     fast, solver = full_mpc(True), full_mpc(False)
     for chain_mpc in solver.chains:
-        chain_mpc._solver.update_settings(eps_abs=1e-9, eps_rel=1e-9, time_limit=1.0)
+        chain_mpc._solver.update_settings(eps_abs=1e-9, eps_rel=1e-9)
     for _ in range(5):
         W0 = rng.normal(scale=0.01, size=14)
         W_ref = rng.normal(scale=0.01, size=(20, 14))
@@ -121,10 +121,7 @@ def test_that_the_mapped_products_give_the_plan_of_the_data_vector_within_round_
     data_map, _ = reference_data_map(20, 0.1)
     weights = MpcWeights(400.0, 40.0, 2.0, 0.05, 100.0, 10.0, 1e-3, 1e-2)
     bounds = MpcBounds(40.0, 1000.0, 20.0, 4.8, -6.4, 17.0)
-    mapped, direct = (
-        CondensedMpc(0.05, 20, weights, bounds, solver_time_limit_s=NO_TIME_LIMIT_S)
-        for _ in range(2)
-    )
+    mapped, direct = (CondensedMpc(0.05, 20, weights, bounds) for _ in range(2))
     mapped.set_data_map(data_map)
     for scale, status in ((0.01, "fast_path"), (0.01, "fast_path"), (3.0, None)):
         raw = rng.normal(scale=scale, size=data_map.shape[1])
