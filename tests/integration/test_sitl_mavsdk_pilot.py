@@ -31,6 +31,9 @@ from .test_sitl_mavsdk_mission import SPEED, first, landed_and_disarmed, start, 
 pytestmark = [pytest.mark.integration, pytest.mark.compat]
 
 
+RC_LOSS_TIMEOUT_S = 5.0  # simulated: 1.25 wall s at SPEED 4
+
+
 class Sticks:
     """MAVSDK's manual control input, sent every 0.1 simulated s (x pitch, y roll,
     r yaw in -1..1, z throttle 0..1)."""
@@ -72,6 +75,11 @@ async def fly_sticks(drone: System, altitude_mode: bool) -> dict[str, Any]:
     async def heading() -> float:
         return float((await first(telemetry.subscribe_heading())).heading_deg)
 
+    # The sticks go out on the wall clock: at SPEED x, PX4's 0.5 s COM_RC_LOSS_T is 0.125 wall
+    # s, which a busy machine's scheduling can miss once, and the lost pilot's Hold then
+    # RTL would end the flight (it is tests/integration/test_sitl_pilot_and_failures.py's,
+    # on the vehicle's clock). Time for a busy machine, set as a user would.
+    await ParamAsync(drone).set_param_float("COM_RC_LOSS_T", RC_LOSS_TIMEOUT_S)
     with tasks(sticks.run(), track(telemetry, path)):
         await first(telemetry.subscribe_position())
         if altitude_mode:
