@@ -4,7 +4,8 @@ failure plugin: refused while SYS_FAILURE_EN is 0, then a GPS failure in flight 
 vehicle answers by landing.
 
 The SITL runs in real time at ``SPEED`` x (MAVSDK's timeouts are wall-clock); the sticks
-go out every 0.1 simulated s and every wait is in simulated seconds.
+go out every 0.1 / SPEED wall s (0.1 simulated s while the SITL keeps its speed) and
+every wait is in simulated seconds.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ RC_LOSS_TIMEOUT_S = 5.0  # simulated: 1.25 wall s at SPEED 4
 
 
 class Sticks:
-    """MAVSDK's manual control input, sent every 0.1 simulated s (x pitch, y roll,
+    """MAVSDK's manual control input, sent every 0.1 / SPEED wall s (x pitch, y roll,
     r yaw in -1..1, z throttle 0..1)."""
 
     def __init__(self, manual: ManualControlAsync) -> None:
