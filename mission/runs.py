@@ -199,4 +199,7 @@ def draw_figures(run_dir: Path, series: dict[str, Array]) -> list[Path]:
 
 
 if __name__ == "__main__":
+    from mission.scheduling import normal_priority
+
+    normal_priority()  # the figures are not the control loop
     sys.exit(_write_handed_over(Path(sys.argv[1])))

@@ -6,7 +6,9 @@ three CPU-bound processes on two cores, the real-time helix got 70-120 ms gaps b
 steps and diverged (the tracking-error guard landed it). Under SCHED_FIFO it preempts
 them and flies as on an idle machine. The loop sleeps between steps (it never spins in
 real time), so it takes no more CPU at a real-time priority than at a normal one.
-Children started afterwards inherit the policy: ``flmpc run``'s SITL vehicle too.
+Children started afterwards inherit the policy: ``flmpc run``'s SITL vehicle too; the
+one that is not part of the loop (the run's figures, drawn while the vehicle lands) goes
+back to normal priority (``normal_priority``).
 """
 
 from __future__ import annotations
@@ -38,6 +40,17 @@ def use_realtime_priority(priority: int) -> None:
         ) from exc
 
 
+def normal_priority() -> None:
+    """This process back to the normal policy if it inherited a real-time one: its work
+    (seconds of CPU for the figures) would otherwise hold a core until it ends from the
+    loop's processes at the same priority (SCHED_FIFO does not time-slice them)."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) in (
+        os.SCHED_FIFO,
+        os.SCHED_RR,
+    ):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def scheduling_figures() -> dict[str, Any]:
     """This process's scheduling policy and priority, for the run's summary."""
     if not hasattr(os, "sched_getscheduler"):
@@ -47,4 +60,4 @@ def scheduling_figures() -> dict[str, Any]:
     return {"policy": name, "priority": os.sched_getparam(0).sched_priority}
 
 
-__all__ = ["OPTION", "scheduling_figures", "use_realtime_priority"]
+__all__ = ["OPTION", "normal_priority", "scheduling_figures", "use_realtime_priority"]

@@ -6,6 +6,7 @@ next to a PX4 or SITL on the default ports. Every wait is bounded.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import signal
 import subprocess
@@ -104,25 +105,35 @@ REALTIME_TEST_PRIORITY = 10
 
 
 @pytest.fixture
-def realtime_priority() -> Iterator[bool]:
+def realtime_priority(tmp_path_factory: pytest.TempPathFactory) -> Iterator[bool]:
     """The test's real-time flights under SCHED_FIFO, as ``--realtime-priority`` runs
     them, where the system allows it (root here and in CI): the suite's other workers then
     cannot starve the loop, which on a loaded 2-core machine gave 70-120 ms gaps between
     steps and a diverged helix at normal priority. Children started in the test (the SITL,
-    the relay) inherit it. Yields whether it was granted."""
+    the relay, ``flmpc offboard``) inherit it. One such test at a time across the
+    workers (a lock file in the directory their temporary directories share), as a
+    companion computer flies one: SCHED_FIFO does not time-slice equal priorities, and
+    two real-time test files side by side (their start-ups take a second of CPU per
+    process at that priority) gave the clean real-time helix 120-160 ms without a step in
+    its first second, and it diverged in 2 of 2 runs beside two busy loops; one at a time,
+    2 of 2 passed with at most 6.6 ms from sample to setpoint. Yields whether the
+    priority was granted."""
     if not hasattr(os, "sched_getscheduler"):
         yield False
         return
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        use_realtime_priority(REALTIME_TEST_PRIORITY)
-        granted = True
-    except ConfigError:
-        granted = False
-    try:
-        yield granted
-    finally:
-        os.sched_setscheduler(0, policy, param)
+    lock_path = tmp_path_factory.getbasetemp().parent / "realtime-flight.lock"
+    with lock_path.open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        try:
+            use_realtime_priority(REALTIME_TEST_PRIORITY)
+            granted = True
+        except ConfigError:
+            granted = False
+        try:
+            yield granted
+        finally:
+            os.sched_setscheduler(0, policy, param)
 
 
 @pytest.fixture

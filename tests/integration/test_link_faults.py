@@ -1,6 +1,7 @@
-"""The link under faults, through the impairment relay between the SITL and the offboard
-process: a total outage mid-flight ends in the vehicle's failsafe (hold, then land), and
-neither process crashes; with ``resume_on_link`` the flight goes on when the link is back."""
+"""The link under faults, through the impairment relay between the SITL and ``flmpc
+offboard`` (each in its own process, as a user runs them): a total outage mid-flight ends
+in the vehicle's failsafe (hold, then land), and neither process crashes; with
+``resume_on_link`` the flight goes on when the link is back."""
 
 from __future__ import annotations
 
@@ -11,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mission.config import load_mission
-from mission.offboard_run import run_offboard
+from offboard.outcome import ExitCode
 from sitl_plant.truth_log import read_truth_log
+from tests.helpers.offboard_cli import fly_offboard_cli, mission_file
 from tests.helpers.ports import free_udp_ports
 from tests.helpers.relay_process import RelayProcess
 from tests.helpers.truth_tail import PX4_OFFBOARD, TruthTail
@@ -54,18 +55,11 @@ def test_that_a_two_second_outage_ends_in_the_failsafe_hold_then_land(
     with RelayProcess(relay_port, offboard_port, seed=1, outage_s=2.0) as relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
         cutter, outage_started = _outage_once_offboard(truth, relay, offboard_s=3.0)
-        mission = load_mission("helix-sih")
-        code, summary, _ = run_offboard(
-            mission,
-            f"udpin://127.0.0.1:{offboard_port}",
-            tmp_path / "run",
-            lockstep=False,
-            duration_s=40.0,
-        )
+        flight = fly_offboard_cli("helix-sih", offboard_port, tmp_path / "run", "--duration", "40")
         cutter.join(timeout=5)
     log = sitl.stop()
     assert outage_started, "the outage never started"
-    assert code == 7, f"exit code {code}: {summary}"
+    assert flight.code is ExitCode.LINK_LOST, f"{flight.code!r}: {flight.stderr}"
     assert sitl.proc.returncode in (0, -15), log
     data = read_truth_log(truth)
     t = data["t_s"]
@@ -92,31 +86,24 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(
     OFFBOARD (the process would ask for it otherwise), and the mission flies to its end
     (exit 0). The reference went on meanwhile: the tracking guard counts from the
     resumption, so the distance the hold built up is not a failure."""
-    from dataclasses import replace
-
     relay_port, offboard_port = free_udp_ports(2)
     truth = tmp_path / "truth.csv"
     with RelayProcess(relay_port, offboard_port, seed=2, outage_s=3.0) as relay:
         sitl = start_sitl("--no-gcs", "--truth-log", str(truth), "--api-port", str(relay_port))
         cutter, cut = _outage_once_offboard(truth, relay, offboard_s=12.0)
-        mission = load_mission("helix-sih")
         # a tight guard: the hold alone takes the vehicle further than this from the reference
-        mission = replace(mission, link=replace(mission.link, resume_on_link=True),
-                          safety=replace(mission.safety, max_tracking_error_m=1.0))  # fmt: skip
-        code, summary, process = run_offboard(
-            mission,
-            f"udpin://127.0.0.1:{offboard_port}",
-            tmp_path / "run",
-            lockstep=False,
-            duration_s=25.0,
-            land_at_end=False,  # judged in flight: the landing would be 20 s more of wall time
+        mission = mission_file(tmp_path, "helix-sih", {"link": {"resume_on_link": True},
+                                                       "safety": {"max_tracking_error_m": 1.0}})  # fmt: skip
+        # judged in flight (--no-land): the landing would be 20 s more of wall time
+        flight = fly_offboard_cli(
+            mission, offboard_port, tmp_path / "run", "--duration", "25", "--no-land"
         )
         cutter.join(timeout=5)
     sitl.stop()
     assert cut, "the outage never started"
-    assert code == 0, f"exit code {code}: {summary}"
-    assert summary["timing"]["link_losses"] == 1
-    series = process.log.series()
+    assert flight.code is ExitCode.OK, f"{flight.code!r}: {flight.stderr}"
+    assert flight.summary["timing"]["link_losses"] == 1
+    series = flight.series
     t, d_hat = series["t_s"], series["d_hat_m_s2"]
     error = np.linalg.norm(series["pos_m"] - series["ref_pos_m"], axis=1)
     resumed = int(np.argmax(np.diff(t))) + 1  # the first step after the outage
@@ -132,8 +119,7 @@ def test_that_with_resume_on_link_the_flight_goes_on_after_an_outage(
     assert back.size, "OFFBOARD never resumed"
     # PX4's failsafe clears when setpoints stream again: the law's, from the first sample
     # after the outage (a hold setpoint would have been flown open loop meanwhile)
-    assert process.offboard_t0_s is not None
-    assert vehicle_t[back[0]] - (process.offboard_t0_s + t[resumed]) < 0.3
+    assert vehicle_t[back[0]] - (flight.offboard_t0_s + t[resumed]) < 0.3
     # the law took over where it left off: its wind estimate as before the outage (not
     # what the failsafe's flying, or the stale samples before the loss was declared,
     # would make of it), and back on the reference within a few seconds: a tenth of the

@@ -1,5 +1,5 @@
-"""The helix in real time through ``flmpc relay``: clean, then with loss, delay and
-jitter each way (a file of its own: its two real-time flights take two minutes of wall
+"""The helix in real time, ``flmpc offboard`` and the SITL through ``flmpc relay`` (each
+in its own process, as a user runs them): clean, then with loss, delay and jitter each way (a file of its own: its two real-time flights take two minutes of wall
 clock, run beside the other link-fault flights, not after them)."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from mission.config import load_mission
-from mission.offboard_run import run_offboard
+from offboard.outcome import ExitCode
+from tests.helpers.offboard_cli import fly_offboard_cli
 from tests.helpers.ports import free_udp_ports
 from tests.helpers.relay_process import RelayProcess
 
@@ -20,26 +20,20 @@ pytestmark = [pytest.mark.integration, pytest.mark.usefixtures("realtime_priorit
 def _realtime_helix(
     start_sitl, tmp_path: Path, name: str, mode: str, impairment: list[str] | None = None
 ) -> dict:
-    """The helix for 20 s in real time, the SITL and the offboard process talking through
-    ``flmpc relay`` (its own process, as a user runs it: a relay thread in this process
-    would share the interpreter with the offboard loop) with ``impairment`` flags."""
-    from mission.sitl_run import truth_figures
-
+    """The helix for 20 s in real time, the SITL and ``flmpc offboard`` talking through
+    ``flmpc relay`` with ``impairment`` flags; the summary with the figures against the
+    vehicle's truth."""
     relay_port, offboard_port = free_udp_ports(2)
     with RelayProcess(relay_port, offboard_port, seed=3, flags=tuple(impairment or ())) as relay:
         sitl = start_sitl("--no-gcs", "--airframe", "paper", "--truth-log", str(tmp_path / f"{name}.csv"),
                           "--api-port", str(relay_port))  # fmt: skip
-        code, summary, process = run_offboard(
-            load_mission("helix"), f"udpin://127.0.0.1:{offboard_port}", tmp_path / name,
-            lockstep=False, duration_s=20.0, setpoint_mode=mode, land_at_end=False,
-        )  # fmt: skip
+        flight = fly_offboard_cli("helix", offboard_port, tmp_path / name, "--duration", "20",
+                                  "--setpoint-mode", mode, "--no-land")  # fmt: skip
         sitl.stop()
-    assert code == 0, summary
+    assert flight.code is ExitCode.OK, f"{flight.code!r}: {flight.stderr}"
     assert relay.stats, f"the relay printed no stats: {relay.stderr}"
-    truth = truth_figures(tmp_path / f"{name}.csv", process)
-    assert truth is not None, "no offboard flight in the truth log"
-    summary = {**summary, **truth.as_json(), "relay": relay.stats}
-    return summary
+    truth = flight.truth_figures(tmp_path / f"{name}.csv")
+    return {**flight.summary, **truth.as_json(), "relay": relay.stats}
 
 
 def test_that_the_helix_flies_in_real_time_and_a_lossy_delayed_link_at_most_doubles_its_error(

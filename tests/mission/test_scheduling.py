@@ -4,11 +4,14 @@ option before anything starts."""
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from mission.cli import main
+from mission.runs import HANDOVER_FILE, SERIES_FILE
 from mission.scheduling import scheduling_figures, use_realtime_priority
 from mission.schema import ConfigError
 
@@ -76,3 +79,23 @@ def test_that_the_process_runs_under_sched_fifo_and_the_summary_says_so(restore_
     use_realtime_priority(7)
     assert os.sched_getscheduler(0) == os.SCHED_FIFO
     assert scheduling_figures() == {"policy": "fifo", "priority": 7}
+
+
+@linux
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root or CAP_SYS_NICE")
+def test_that_the_figures_child_leaves_the_real_time_priority_it_inherits(tmp_path, restore_policy):
+    """``python -m mission.runs RUN_DIR`` (the series and figures, started while the vehicle
+    lands) started under SCHED_FIFO writes at normal priority (it prints its policy after)."""
+    np.savez(tmp_path / HANDOVER_FILE, t_s=np.arange(3.0), pos_m=np.zeros((3, 3)))
+    use_realtime_priority(7)
+    as_main = (
+        "import os, runpy, sys\n"
+        f"sys.argv = ['mission.runs', {str(tmp_path)!r}]\n"
+        "try:\n    runpy.run_module('mission.runs', run_name='__main__')\n"
+        "except SystemExit as end:\n    print(end.code, os.sched_getscheduler(0))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", as_main], capture_output=True, text=True, check=True
+    )
+    assert done.stdout.split() == ["0", str(os.SCHED_OTHER)], done.stderr
+    assert (tmp_path / SERIES_FILE).read_text().startswith("t_s,pos_m[0]")
