@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -128,53 +128,55 @@ def _f(r: random.Random) -> float:
     return r.choice(ABSURD) if r.random() < 0.5 else r.uniform(-1e3, 1e3)
 
 
-def vehicle_frames(r: random.Random, mav: Any, target: int) -> list[bytes]:
-    """One valid frame of each message the SITL handles, addressed to ``target``."""
+def vehicle_frames(r: random.Random, mav: Any, target: int) -> list[Callable[[], bytes]]:
+    """A valid frame of each message the SITL handles, addressed to ``target``, each
+    drawn when called (a datagram takes one or two: the three corpora took 9.6 CPU s with
+    every frame drawn for each datagram, 4.3 s so)."""
     f = lambda: _f(r)  # noqa: E731
     msgs = [
-        mav.command_long_encode(target, 1, r.choice([400, 176, 22, 21, 20, 511, 510, 512, 520, 410, 31000]), 0, *[f() for _ in range(7)]),
-        mav.command_int_encode(target, 1, 0, r.choice([400, 176, 22, 511]), 0, 0, f(), f(), f(), f(),
+        lambda: mav.command_long_encode(target, 1, r.choice([400, 176, 22, 21, 20, 511, 510, 512, 520, 410, 31000]), 0, *[f() for _ in range(7)]),
+        lambda: mav.command_int_encode(target, 1, 0, r.choice([400, 176, 22, 511]), 0, 0, f(), f(), f(), f(),
                                r.randint(-(2**31), 2**31 - 1), r.randint(-(2**31), 2**31 - 1), f()),
-        mav.set_attitude_target_encode(r.randint(0, 2**32 - 1), target, 1, r.randint(0, 255), [f() for _ in range(4)], f(), f(), f(), f()),
-        mav.set_position_target_local_ned_encode(r.randint(0, 2**32 - 1), target, 1, r.choice([1, 8, 7, 0]), r.randint(0, 65535),
+        lambda: mav.set_attitude_target_encode(r.randint(0, 2**32 - 1), target, 1, r.randint(0, 255), [f() for _ in range(4)], f(), f(), f(), f()),
+        lambda: mav.set_position_target_local_ned_encode(r.randint(0, 2**32 - 1), target, 1, r.choice([1, 8, 7, 0]), r.randint(0, 65535),
                                                  *[f() for _ in range(11)]),
-        mav.set_actuator_control_target_encode(r.randint(0, 2**64 - 1), r.randint(0, 3), target, 1, [f() for _ in range(8)]),
-        mav.param_set_encode(target, 1, r.choice([b"MPC_XY_P", b"COM_OF_LOSS_T", b"NOPE", b"\xff\xfe"]), f(), r.randint(0, 10)),
-        mav.param_request_read_encode(target, 1, b"MPC_XY_P", r.randint(-32768, 32767)),
-        mav.param_request_list_encode(target, 1),
-        mav.set_mode_encode(target, r.randint(0, 255), r.randint(0, 2**32 - 1)),
-        mav.mission_request_list_encode(target, 1, 0),
-        mav.file_transfer_protocol_encode(0, target, 1, [r.randint(0, 255) for _ in range(251)]),
-        mav.timesync_encode(r.randint(1, 2**62), r.randint(-(2**63), 2**63 - 1)),  # not a request
-        mav.heartbeat_encode(r.randint(0, 255), r.randint(0, 255), r.randint(0, 255), r.randint(0, 2**32 - 1), 4, 3),
+        lambda: mav.set_actuator_control_target_encode(r.randint(0, 2**64 - 1), r.randint(0, 3), target, 1, [f() for _ in range(8)]),
+        lambda: mav.param_set_encode(target, 1, r.choice([b"MPC_XY_P", b"COM_OF_LOSS_T", b"NOPE", b"\xff\xfe"]), f(), r.randint(0, 10)),
+        lambda: mav.param_request_read_encode(target, 1, b"MPC_XY_P", r.randint(-32768, 32767)),
+        lambda: mav.param_request_list_encode(target, 1),
+        lambda: mav.set_mode_encode(target, r.randint(0, 255), r.randint(0, 2**32 - 1)),
+        lambda: mav.mission_request_list_encode(target, 1, 0),
+        lambda: mav.file_transfer_protocol_encode(0, target, 1, [r.randint(0, 255) for _ in range(251)]),
+        lambda: mav.timesync_encode(r.randint(1, 2**62), r.randint(-(2**63), 2**63 - 1)),  # not a request
+        lambda: mav.heartbeat_encode(r.randint(0, 255), r.randint(0, 255), r.randint(0, 255), r.randint(0, 2**32 - 1), 4, 3),
     ]  # fmt: skip
-    return [bytes(m.pack(mav)) for m in msgs]
+    return [lambda encode=encode: bytes(encode().pack(mav)) for encode in msgs]
 
 
-def telemetry_frames(r: random.Random, mav: Any) -> list[bytes]:
-    """One valid frame of each message the offboard link decodes, from ``mav``'s ids
-    (the vehicle's: spoofed)."""
+def telemetry_frames(r: random.Random, mav: Any) -> list[Callable[[], bytes]]:
+    """A valid frame of each message the offboard link decodes, from ``mav``'s ids (the
+    vehicle's: spoofed), each drawn when called."""
     f = lambda: _f(r)  # noqa: E731
     t32 = lambda: r.randint(0, 2**32 - 1)  # noqa: E731
     msgs = [
-        mav.odometry_encode(r.randint(0, 2**64 - 1), r.choice([1, 20, 8, 0]), r.choice([1, 8, 12, 0]), f(), f(), f(),
+        lambda: mav.odometry_encode(r.randint(0, 2**64 - 1), r.choice([1, 20, 8, 0]), r.choice([1, 8, 12, 0]), f(), f(), f(),
                             [f() for _ in range(4)], f(), f(), f(), f(), f(), f(), [f()] * 21, [f()] * 21, 0, 8, 0),
-        mav.local_position_ned_encode(t32(), f(), f(), f(), f(), f(), f()),
-        mav.attitude_encode(t32(), f(), f(), f(), f(), f(), f()),
-        mav.attitude_quaternion_encode(t32(), f(), f(), f(), f(), f(), f(), f(), [f() for _ in range(4)]),
-        mav.heartbeat_encode(2, 12, r.randint(0, 255), t32(), r.randint(0, 255), 3),
-        mav.command_ack_encode(r.choice([176, 400, 22, 21, 511]), r.randint(0, 255), 0, 0, 245, 191),
-        mav.statustext_encode(r.randint(0, 255), bytes(r.randbytes(50)), r.randint(0, 65535), 0),
-        mav.extended_sys_state_encode(r.randint(0, 255), r.randint(0, 255)),
-        mav.global_position_int_encode(t32(), *[r.randint(-(2**31), 2**31 - 1) for _ in range(4)], 0, 0, 0, 0),
-        mav.timesync_encode(r.randint(-(2**63), 2**63 - 1), r.randint(-(2**63), 2**63 - 1)),
+        lambda: mav.local_position_ned_encode(t32(), f(), f(), f(), f(), f(), f()),
+        lambda: mav.attitude_encode(t32(), f(), f(), f(), f(), f(), f()),
+        lambda: mav.attitude_quaternion_encode(t32(), f(), f(), f(), f(), f(), f(), f(), [f() for _ in range(4)]),
+        lambda: mav.heartbeat_encode(2, 12, r.randint(0, 255), t32(), r.randint(0, 255), 3),
+        lambda: mav.command_ack_encode(r.choice([176, 400, 22, 21, 511]), r.randint(0, 255), 0, 0, 245, 191),
+        lambda: mav.statustext_encode(r.randint(0, 255), bytes(r.randbytes(50)), r.randint(0, 65535), 0),
+        lambda: mav.extended_sys_state_encode(r.randint(0, 255), r.randint(0, 255)),
+        lambda: mav.global_position_int_encode(t32(), *[r.randint(-(2**31), 2**31 - 1) for _ in range(4)], 0, 0, 0, 0),
+        lambda: mav.timesync_encode(r.randint(-(2**63), 2**63 - 1), r.randint(-(2**63), 2**63 - 1)),
     ]  # fmt: skip
-    return [bytes(m.pack(mav)) for m in msgs]
+    return [lambda encode=encode: bytes(encode().pack(mav)) for encode in msgs]
 
 
-def mutate(r: random.Random, frames: list[bytes]) -> bytes:
+def mutate(r: random.Random, frames: list[Callable[[], bytes]]) -> bytes:
     """One datagram made from the valid ``frames``: garbled, cut, extended, ..., or noise."""
-    fr = bytearray(r.choice(frames))
+    fr = bytearray(r.choice(frames)())
     kind = r.choice(("same", "empty", "noise", "bad_crc", "cut", "bitflip", "extend", "insert", "delete",
                      "length", "msgid", "glued_cut"))  # fmt: skip
     if kind == "empty":
@@ -201,7 +203,7 @@ def mutate(r: random.Random, frames: list[bytes]) -> bytes:
     elif kind == "msgid":  # an id the dialect lacks: pymavlink accepts it unchecked
         fr[7:10] = r.randint(0x10000, 0xFFFFFF).to_bytes(3, "little")
     elif kind == "glued_cut":
-        fr += r.choice(frames)[: r.randint(1, 20)]
+        fr += r.choice(frames)()[: r.randint(1, 20)]
     return bytes(fr)
 
 
