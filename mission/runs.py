@@ -9,6 +9,7 @@ when the flight ends, so the figures are drawn on the idle core while the vehicl
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import os
@@ -94,15 +95,24 @@ def write_run(run_dir: Path, series: dict[str, Array], summary: dict[str, Any]) 
     return [*write_series(run_dir, series), write_summary(run_dir, summary)]
 
 
+def figures_installed() -> bool:
+    """Whether the plot extra is there to draw figures with (looked up, not imported)."""
+    return importlib.util.find_spec("matplotlib") is not None
+
+
 class SeriesWriter:
     """``write_series`` in a child process, started now; ``finish`` waits for it. If the
     child cannot start or fails, ``finish`` writes the series here instead: the run
-    directory is complete either way."""
+    directory is complete either way. Without the plot extra there are no figures to
+    draw meanwhile, and ``finish`` writes the series here (a child's start-up would cost
+    more CPU than the file)."""
 
     def __init__(self, run_dir: Path, series: dict[str, Array]) -> None:
         self.run_dir = run_dir
         self.series = series
         self._child: subprocess.Popen[bytes] | None = None
+        if not figures_installed():
+            return
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
             np.savez(run_dir / HANDOVER_FILE, **series)  # type: ignore[arg-type]

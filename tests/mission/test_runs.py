@@ -28,11 +28,29 @@ def test_that_a_run_reads_back_as_written(tmp_path: Path) -> None:
     assert summary == {"rmse_m": {"3d": 0.01}}
 
 
-def test_that_the_series_writer_writes_in_a_child_and_cleans_up(tmp_path: Path) -> None:
+def test_that_the_series_writer_writes_in_a_child_and_cleans_up(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(runs, "figures_installed", lambda: True)  # the child's path either way
     series = flight_series()
     writer = runs.SeriesWriter(tmp_path, series)
     writer.finish()
     runs.write_summary(tmp_path, {"exit_code": 0})
+    read, _ = runs.read_run(tmp_path)
+    assert_series_equal(read, series)
+    assert not (tmp_path / runs.HANDOVER_FILE).exists()
+
+
+def test_that_without_the_plot_extra_the_series_is_written_without_a_child(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(runs, "figures_installed", lambda: False)
+    monkeypatch.setattr(runs.subprocess, "Popen", lambda *a, **k: pytest.fail("a child started"))
+    series = flight_series()
+    writer = runs.SeriesWriter(tmp_path, series)
+    assert not (tmp_path / runs.SERIES_FILE).exists()  # at the end, as with a child
+    writer.finish()
+    runs.write_summary(tmp_path, {})
     read, _ = runs.read_run(tmp_path)
     assert_series_equal(read, series)
     assert not (tmp_path / runs.HANDOVER_FILE).exists()
@@ -43,6 +61,7 @@ def test_that_a_failed_child_leaves_a_complete_run_anyway(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, executable: str
 ) -> None:
     monkeypatch.setattr(runs.sys, "executable", executable)
+    monkeypatch.setattr(runs, "figures_installed", lambda: True)
     series = flight_series()
     writer = runs.SeriesWriter(tmp_path, series)
     writer.finish()  # the child failed (exit 1) or never started: written here instead
