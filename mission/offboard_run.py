@@ -31,6 +31,7 @@ from mission.summary import OffboardSummary, flight_summary
 from mission.trajectories import Relative
 from offboard.autopilot import AutopilotProfile, profile_named
 from offboard.controller import FLMPCController, ObservedLaw
+from offboard.flmpc_planners import FlmpcPlanners
 from offboard.hover_thrust import HoverThrustEstimator
 from offboard.link import LinkEvent, LinkSigning, MavLink
 from offboard.model import VehicleModel
@@ -143,14 +144,22 @@ def plan_run(
 
 def flying_pilot(plan: RunPlan) -> PilotFactory:
     """What builds the offboard phase's pilot from its start: the plan's controller on
-    the trajectory taken relative to the start pose. The NMPC's solver is built now
-    (seconds): offboard's failsafe would not wait for it at the switch."""
+    the trajectory taken relative to the start pose. The controller's solvers are built
+    now (the NMPC's take seconds, the FL-MPC's OSQP set-up up to 0.4 s on a loaded
+    machine): offboard's failsafe would not wait for them at the switch."""
     planner = None
+    cfg = plan.config
     if plan.controller == NMPC:
         from offboard.nmpc_controller import NmpcPlanner
 
         planner = NmpcPlanner(plan.model, plan.mission.controller,
-                              wall_clock=not plan.config.lockstep, lead_s=plan.config.lead_s)  # fmt: skip
+                              wall_clock=not cfg.lockstep, lead_s=cfg.lead_s)  # fmt: skip
+    ahead: list[FlmpcPlanners] = []
+    if plan.controller == FLMPC:
+        ahead.append(FlmpcPlanners(plan.model, plan.mission.controller,
+                                   inner_loop=cfg.setpoint_mode.inner_loop,
+                                   rate_loop=cfg.setpoint_mode is SetpointMode.RATES,
+                                   wall_clock=not cfg.lockstep))  # fmt: skip
 
     def make_pilot(flight: FlightStart) -> Pilot:
         _, _, yaw = _yaw_of(flight.state)
@@ -168,9 +177,12 @@ def flying_pilot(plan: RunPlan) -> PilotFactory:
             law = NmpcController(model, params, HeldStart(trajectory), wall_clock=not flight.lockstep,
                                  lead_s=cfg.lead_s, planner=planner)  # fmt: skip
         else:
+            # the ones built ahead, once, if the flight is as planned (the profile may
+            # have ruled lockstep out at connect: then the solvers' time limit differs)
+            built = ahead.pop() if ahead and ahead[0].wall_clock == (not flight.lockstep) else None
             law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode.inner_loop,
                                   rate_loop=cfg.setpoint_mode is SetpointMode.RATES,
-                                  wall_clock=not flight.lockstep)  # fmt: skip
+                                  wall_clock=not flight.lockstep, planners=built)  # fmt: skip
         hover = HoverThrustEstimator(flight.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
                                      model.drag_per_mass_1_s, flight.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)

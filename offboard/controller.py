@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from offboard.controller_params import ControllerParams
 from offboard.faults import Fault, FaultCounter
+from offboard.flmpc_planners import FlmpcPlanners
 from offboard.linearization import (
     SingularLinearization,
     inverse,
@@ -23,7 +24,6 @@ from offboard.linearization import (
     thrust_acceleration_floats,
 )
 from offboard.model import VehicleModel
-from offboard.mpc import NO_TIME_LIMIT_S, CondensedMpc, MpcBounds, MpcWeights, acceleration_bounds
 from offboard.observer import DisturbanceObserver
 from offboard.reference import FlatReference, Trajectory
 from offboard.rotations import quat_to_rotmat
@@ -40,11 +40,6 @@ MAX_CATCH_UP_PERIODS = 3.0
 THRUST_HISTORY_S = (
     0.5  # the oldest sample stepped on: older telemetry counts as a lost link (0.5 s)
 )
-# A flat reference's (n, 18) table (offboard.reference.FlatReference, derivative-major:
-# position, velocity, acceleration, jerk, snap (x, y, z each), then yaw and its two
-# derivatives) and W's and V's entries in it
-W_FROM_FLAT = (0, 3, 6, 9, 1, 4, 7, 10, 2, 5, 8, 11, 15, 16)
-V_FROM_FLAT = (12, 13, 14, 17)
 # Tilt makes the horizontal jerk, and the autopilot turns the vehicle: those are the
 # planned ones. Vertical jerk is the law's own thrust rate (xi2): measured is exact.
 PLANNED_JERK = [3, 7]
@@ -54,38 +49,6 @@ def horizon_offsets_s(params: ControllerParams) -> Vec:
     """The times of a step's horizon, from the step (0) to its last sample."""
     mp = params.mpc
     return mp.sample_time_s * np.arange(mp.horizon_steps + 1, dtype=np.float64)
-
-
-def reference_data_map(horizon_steps: int, drag_per_mass_1_s: float) -> tuple[Vec, Vec]:
-    """The MPC's data vector ``[W0 (14), d_hat (3), W_ref (p * 14, steps 1..p), V_ref
-    (p * 4, steps 0..p-1)]`` and the reference's first row in ``W``'s coordinates, as
-    matrices acting on ``raw = [W0, d_hat, flat ((p + 1) * 18, row-major), shift (3)]``
-    (``FLMPCController._reference_data``). A reference entry is its flat entry
-    (``W_FROM_FLAT``, ``V_FROM_FLAT``); the accelerations make up for the disturbance
-    (offset-free) and for linear drag at the reference velocity; the positions move by
-    the shift that keeps the reference within reach."""
-    p = horizon_steps
-    flat0, shift0 = 17, 17 + 18 * (p + 1)
-    n_raw = shift0 + 3
-
-    def w_rows(i: int) -> Vec:
-        rows = np.zeros((14, n_raw))
-        for w, f in enumerate(W_FROM_FLAT):
-            rows[w, flat0 + 18 * i + f] = 1.0
-            if f < 3:  # position
-                rows[w, shift0 + f] = 1.0
-            elif 6 <= f < 9:  # acceleration
-                rows[w, 14 + f - 6] = -1.0
-                rows[w, flat0 + 18 * i + f - 3] = drag_per_mass_1_s
-        return rows
-
-    data = np.zeros((17 + 18 * p, n_raw))
-    data[:17, :17] = np.eye(17)
-    for i in range(p):
-        data[17 + 14 * i : 31 + 14 * i] = w_rows(i + 1)
-        for v, f in enumerate(V_FROM_FLAT):
-            data[17 + 14 * p + 4 * i + v, flat0 + 18 * i + f] = 1.0
-    return data, w_rows(0)
 
 
 class SentThrust:
@@ -309,12 +272,15 @@ class FLMPCController(ObservedLaw):
         inner_loop: bool = False,
         rate_loop: bool = False,
         wall_clock: bool = False,
+        planners: FlmpcPlanners | None = None,
     ) -> None:
         """``rate_loop``: that inner loop is the autopilot's rate loop (rates setpoints).
         ``wall_clock``: the step runs against real time (a real-time flight), and the
         solver stops at ``mpc.solver_time_limit_s``; otherwise (in process, lockstep) only
         OSQP's iteration limit bounds it, so that a result is a function of its inputs and
-        never of the machine's load."""
+        never of the machine's load. ``planners``: built ahead for this law's model,
+        parameters and setpoint path (``FlmpcPlanners``; a flight builds them before the
+        switch), else built here; a law takes them over, they serve it alone."""
         super().__init__(model, params, trajectory)
         feedback = params.jerk_feedback
         self.planned_jerk = feedback == "planned" or (feedback == "auto" and inner_loop)
@@ -324,90 +290,20 @@ class FLMPCController(ObservedLaw):
         self._reach_m = (
             mp.max_position_error_inner_loop_m if inner_loop else mp.max_position_error_m
         )
-        h, lo, hi = self._acceleration_bounds(self.thrust_max_n)
-        self.bounds = MpcBounds(
-            snap_horizontal_max_m_s4=self._horizontal_snap_bound(),
-            snap_vertical_max_m_s4=mp.snap_vertical_max_m_s4,
-            yaw_acceleration_max_rad_s2=mp.yaw_acceleration_max_rad_s2,
-            horizontal_acceleration_max_m_s2=h,
-            vertical_acceleration_min_m_s2=lo,
-            vertical_acceleration_max_m_s2=hi,
-        )
-        time_limit = mp.solver_time_limit_s if wall_clock else NO_TIME_LIMIT_S
-
-        def plan(chain_weights: MpcWeights) -> CondensedMpc:
-            return CondensedMpc(
-                mp.sample_time_s, mp.horizon_steps, chain_weights, self.bounds,
-                solver_time_limit_s=time_limit, fast_path=mp.fast_path,
-                velocity_damping_1_s=model.drag_per_mass_1_s,
-            )  # fmt: skip
-
-        data_map, self._first_reference_map = reference_data_map(
-            mp.horizon_steps, model.drag_per_mass_1_s
-        )
-        # one planner per (hover thrust settled, estimate noisy) whose weights differ
-        self._planners: dict[tuple[bool, bool], CondensedMpc] = {}
-        by_weights: dict[MpcWeights, CondensedMpc] = {}
-        for key, chain_weights in self._planner_weights(inner_loop, rate_loop).items():
-            if chain_weights not in by_weights:
-                by_weights[chain_weights] = plan(chain_weights)
-                by_weights[chain_weights].set_data_map(data_map)
-            self._planners[key] = by_weights[chain_weights]
+        if planners is None:
+            planners = FlmpcPlanners(model, params, inner_loop=inner_loop, rate_loop=rate_loop,
+                                     wall_clock=wall_clock)  # fmt: skip
+        elif (planners.inner_loop, planners.rate_loop) != (inner_loop, rate_loop):
+            raise ValueError("planners built for another setpoint path than this law's")
+        self.planners = planners
+        self.bounds = planners.bounds
+        self._first_reference_map = planners.first_reference_map
+        self._planners = planners.by_state
         self._hover_settled = False
         self._estimate_noisy = False
         self.mpc = self._planners[False, False]
         self.horizon_offsets_s = horizon_offsets_s(params)
         self.reset()
-
-    def _planner_weights(
-        self, inner_loop: bool, rate_loop: bool
-    ) -> dict[tuple[bool, bool], MpcWeights]:
-        """The chains' weights by (hover thrust settled, estimate noisy). Through an inner
-        loop the z chain takes ``weight_snap_vertical`` once the hover thrust is known
-        (set_hover_settled), and every other chain ``weight_snap_noisy_estimate`` while the
-        estimate is measured noisy (set_estimate_noisy); neither without an inner loop."""
-        mp = self.params.mpc
-        base = MpcWeights(
-            mp.weight_position,
-            mp.weight_velocity,
-            mp.weight_acceleration,
-            mp.weight_jerk,
-            mp.weight_yaw,
-            mp.weight_yaw_rate,
-            self._snap_weight(inner_loop, rate_loop),
-            mp.weight_yaw_acceleration,
-        )
-        vertical = mp.weight_snap_vertical if inner_loop else None
-        noisy = mp.weight_snap_noisy_estimate if inner_loop else None
-        return {
-            (settled, on_noise): replace(
-                base,
-                snap=noisy if on_noise and noisy is not None else base.snap,
-                snap_vertical=vertical if settled else None,
-            )
-            for settled in (False, True)
-            for on_noise in (False, True)
-        }
-
-    def _snap_weight(self, inner_loop: bool, rate_loop: bool) -> float:
-        """The chains' snap weight: ``weight_snap`` on the rotors (torque setpoints), the
-        inner loop's through the autopilot's attitude or rate loop; the z chain's too until
-        the hover thrust is known (set_hover_settled)."""
-        mp = self.params.mpc
-        if not inner_loop:
-            return mp.weight_snap
-        through = mp.weight_snap if mp.weight_snap_inner_loop is None else mp.weight_snap_inner_loop
-        return through if mp.weight_snap_rates is None or not rate_loop else mp.weight_snap_rates
-
-    def _acceleration_bounds(self, thrust_max_n: float) -> tuple[float, float, float]:
-        mp, model = self.params.mpc, self.model
-        return acceleration_bounds(
-            math.radians(mp.tilt_max_deg),
-            model.thrust_min_n / model.mass_kg,
-            mp.thrust_headroom * thrust_max_n / model.mass_kg,
-            model.gravity_m_s2,
-            mp.thrust_min_hover_fraction,
-        )
 
     def set_hover_thrust(self, hover_norm: float) -> None:
         """The vehicle's normalised hover thrust (``offboard.hover_thrust``): the law keeps
@@ -418,12 +314,10 @@ class FLMPCController(ObservedLaw):
         if thrust_max == self.thrust_max_n:
             return
         try:
-            h, _, hi = self._acceleration_bounds(thrust_max)
+            self.planners.set_thrust_max(thrust_max)
         except ValueError:  # beyond the headroom: the vehicle cannot hover, keep the last range
             return
         self.thrust_max_n = thrust_max
-        for planner in set(self._planners.values()):
-            planner.set_acceleration_bounds(h, hi)
 
     def set_hover_settled(self, settled: bool) -> None:
         """The z chain's snap weight: ``weight_snap_vertical`` once the hover thrust is
@@ -443,14 +337,6 @@ class FLMPCController(ObservedLaw):
         "No.3 / No.4 on a noisy estimate"); on a clean state the law keeps its gain."""
         self._estimate_noisy = noisy
         self.mpc = self._planners[self._hover_settled, noisy]
-
-    def _horizontal_snap_bound(self) -> float:
-        """Horizontal snap is thrust-per-mass times angular acceleration: bound it by the
-        share of roll/pitch torque the plan may use, at hover thrust."""
-        ix, iy, _ = self.model.inertia_kg_m2
-        tx, ty, _ = self.model.torque_max_n_m
-        angular = min(tx / ix, ty / iy) * self.params.mpc.torque_fraction_for_snap
-        return angular * self.model.gravity_m_s2
 
     def reset(self, xi1_n: float | None = None, xi2_n_s: float = 0.0) -> None:
         """Start from hover thrust (or ``xi1_n``), as the paper's runs do."""
@@ -530,7 +416,8 @@ class FLMPCController(ObservedLaw):
 
     def _reference_data(self, ref: FlatReference, W: Vec, d_hat: Vec) -> tuple[Vec, Vec]:
         """The MPC's ``raw`` vector ``[W (14), d_hat (3), flat reference ((p + 1) * 18),
-        shift (3)]`` (its data vector is ``data_map @ raw``: :func:`reference_data_map`)
+        shift (3)]`` (its data vector is ``data_map @ raw``:
+        :func:`offboard.flmpc_planners.reference_data_map`)
         and the reference's first row in ``W``'s coordinates. The shift moves the
         reference (whole horizon alike) to within reach when far from it."""
         n = ref.t_s.shape[0]

@@ -444,8 +444,9 @@ class OffboardProcess:
             if self.cfg.lockstep:
                 flight_loops.fly_lockstep(self)
             else:
-                # building the pilot (OSQP set-up: 0.2 s here, more on a loaded or small
-                # computer) took no telemetry in: what queued meanwhile is fresh, not a loss
+                # building the pilot (its solvers were built before the switch: a few ms
+                # here, more on a loaded or small computer) took no telemetry in: what
+                # queued meanwhile is fresh, not a loss
                 for event in self.link.poll(0.0):
                     self.on_event(event)
                 # The trajectory starts with the law's first step, as in lockstep (where

@@ -115,7 +115,7 @@ def test_that_a_failed_solve_falls_back_to_the_shifted_previous_plan() -> None:
 def test_that_the_mapped_products_give_the_plan_of_the_data_vector_within_round_off() -> None:
     # solve_mapped's one product with data_map composed into the gains against solve()
     # on the data vector itself: the same plan to 1e-9 relative, fast path or solver
-    from offboard.controller import reference_data_map
+    from offboard.flmpc_planners import reference_data_map
 
     rng = np.random.default_rng(8)
     data_map, _ = reference_data_map(20, 0.1)
@@ -135,7 +135,7 @@ def test_that_the_mapped_products_give_the_plan_of_the_data_vector_within_round_
 
 
 def test_that_the_reference_map_moves_the_accelerations_and_positions_as_the_law_does() -> None:
-    from offboard.controller import V_FROM_FLAT, W_FROM_FLAT, reference_data_map
+    from offboard.flmpc_planners import V_FROM_FLAT, W_FROM_FLAT, reference_data_map
 
     rng = np.random.default_rng(9)
     p, drag = 3, 0.25
