@@ -293,8 +293,12 @@ class FLMPCController(ObservedLaw):
         if planners is None:
             planners = FlmpcPlanners(model, params, inner_loop=inner_loop, rate_loop=rate_loop,
                                      wall_clock=wall_clock)  # fmt: skip
-        elif (planners.inner_loop, planners.rate_loop) != (inner_loop, rate_loop):
-            raise ValueError("planners built for another setpoint path than this law's")
+        elif (planners.model, planners.params) != (model, params) or (
+            planners.inner_loop,
+            planners.rate_loop,
+            planners.wall_clock,
+        ) != (inner_loop, rate_loop, wall_clock):
+            raise ValueError("planners built for another model, parameters or setpoint path")
         self.planners = planners
         self.bounds = planners.bounds
         self._first_reference_map = planners.first_reference_map

@@ -40,11 +40,22 @@ def test_that_a_law_on_planners_built_ahead_flies_as_one_that_builds_its_own() -
         )  # fmt: skip
 
 
-def test_that_planners_for_another_setpoint_path_are_refused() -> None:
-    params = ControllerParams()
-    with pytest.raises(ValueError, match="another setpoint path"):
-        FLMPCController(MODEL, params, Helix(), inner_loop=True,
-                        planners=FlmpcPlanners(MODEL, params, inner_loop=False))  # fmt: skip
+@pytest.mark.parametrize(
+    "other",
+    [
+        {"inner_loop": False},
+        {"wall_clock": True},
+        {"model": VehicleModel(2.5, (1.25, 1.25, 2.5), 0.0, 64.0, (3.4, 3.4, 0.39))},
+        {"params": ControllerParams(rate_hz=50.0)},
+    ],
+    ids=["setpoint path", "wall clock", "model", "parameters"],
+)
+def test_that_planners_built_for_another_law_are_refused(other: dict) -> None:
+    built = {"model": MODEL, "params": ControllerParams(), "inner_loop": True, "wall_clock": False}
+    built.update(other)
+    planners = FlmpcPlanners(built.pop("model"), built.pop("params"), **built)
+    with pytest.raises(ValueError, match="another model, parameters or setpoint path"):
+        FLMPCController(MODEL, ControllerParams(), Helix(), inner_loop=True, planners=planners)
 
 
 @pytest.mark.parametrize("mode", ["attitude", "rates", "torque"])
