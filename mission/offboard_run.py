@@ -154,12 +154,11 @@ def flying_pilot(plan: RunPlan) -> PilotFactory:
 
         planner = NmpcPlanner(plan.model, plan.mission.controller,
                               wall_clock=not cfg.lockstep, lead_s=cfg.lead_s)  # fmt: skip
+    inner_loop, rate_loop = cfg.setpoint_mode.inner_loop, cfg.setpoint_mode is SetpointMode.RATES
     ahead: list[FlmpcPlanners] = []
     if plan.controller == FLMPC:
-        ahead.append(FlmpcPlanners(plan.model, plan.mission.controller,
-                                   inner_loop=cfg.setpoint_mode.inner_loop,
-                                   rate_loop=cfg.setpoint_mode is SetpointMode.RATES,
-                                   wall_clock=not cfg.lockstep))  # fmt: skip
+        ahead.append(FlmpcPlanners(plan.model, plan.mission.controller, inner_loop=inner_loop,
+                                   rate_loop=rate_loop, wall_clock=not cfg.lockstep))  # fmt: skip
 
     def make_pilot(flight: FlightStart) -> Pilot:
         _, _, yaw = _yaw_of(flight.state)
@@ -180,9 +179,9 @@ def flying_pilot(plan: RunPlan) -> PilotFactory:
             # the ones built ahead, once, if the flight is as planned (the profile may
             # have ruled lockstep out at connect: then the solvers' time limit differs)
             built = ahead.pop() if ahead and ahead[0].wall_clock == (not flight.lockstep) else None
-            law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=cfg.setpoint_mode.inner_loop,
-                                  rate_loop=cfg.setpoint_mode is SetpointMode.RATES,
-                                  wall_clock=not flight.lockstep, planners=built)  # fmt: skip
+            law = FLMPCController(model, params, HeldStart(trajectory), inner_loop=inner_loop,
+                                  rate_loop=rate_loop, wall_clock=not flight.lockstep,
+                                  planners=built)  # fmt: skip
         hover = HoverThrustEstimator(flight.hover_thrust_start, params.hover_thrust, model.gravity_m_s2,
                                      model.drag_per_mass_1_s, flight.hover_thrust_start_std)  # fmt: skip
         return FlmpcPilot(law, model, cfg.setpoint_mode, cfg.lead_s, hover)

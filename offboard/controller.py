@@ -24,6 +24,7 @@ from offboard.linearization import (
     thrust_acceleration_floats,
 )
 from offboard.model import VehicleModel
+from offboard.mpc import MpcBounds
 from offboard.observer import DisturbanceObserver
 from offboard.reference import FlatReference, Trajectory
 from offboard.rotations import quat_to_rotmat
@@ -300,14 +301,16 @@ class FLMPCController(ObservedLaw):
         ) != (inner_loop, rate_loop, wall_clock):
             raise ValueError("planners built for another model, parameters or setpoint path")
         self.planners = planners
-        self.bounds = planners.bounds
-        self._first_reference_map = planners.first_reference_map
-        self._planners = planners.by_state
         self._hover_settled = False
         self._estimate_noisy = False
-        self.mpc = self._planners[False, False]
+        self.mpc = self.planners.by_state[False, False]
         self.horizon_offsets_s = horizon_offsets_s(params)
         self.reset()
+
+    @property
+    def bounds(self) -> MpcBounds:
+        """The plan's bounds as built (the acceleration bounds then follow the hover thrust)."""
+        return self.planners.bounds
 
     def set_hover_thrust(self, hover_norm: float) -> None:
         """The vehicle's normalised hover thrust (``offboard.hover_thrust``): the law keeps
@@ -331,7 +334,7 @@ class FLMPCController(ObservedLaw):
         108 of 500 QPs and climbed into the tracking guard (docs/controller-parameters.md,
         "Model mismatch")."""
         self._hover_settled = settled
-        self.mpc = self._planners[settled, self._estimate_noisy]
+        self.mpc = self.planners.by_state[settled, self._estimate_noisy]
 
     def set_estimate_noisy(self, noisy: bool) -> None:
         """The chains' snap weight: ``weight_snap_noisy_estimate`` while the estimate is
@@ -340,7 +343,7 @@ class FLMPCController(ObservedLaw):
         second, and the saturated chain grew into the tracking guard (docs/results.md,
         "No.3 / No.4 on a noisy estimate"); on a clean state the law keeps its gain."""
         self._estimate_noisy = noisy
-        self.mpc = self._planners[self._hover_settled, noisy]
+        self.mpc = self.planners.by_state[self._hover_settled, noisy]
 
     def reset(self, xi1_n: float | None = None, xi2_n_s: float = 0.0) -> None:
         """Start from hover thrust (or ``xi1_n``), as the paper's runs do."""
@@ -433,7 +436,7 @@ class FLMPCController(ObservedLaw):
             for o in (flat[0, 0] - w[0], flat[0, 1] - w[4], flat[0, 2] - w[8])
         ]
         raw = np.concatenate((W, d_hat, flat.reshape(-1), shift))
-        return raw, self._first_reference_map @ raw
+        return raw, self.planners.first_reference_map @ raw
 
     def _thrust_now(self) -> float:
         return self.xi1  # the law's own thrust before its first step

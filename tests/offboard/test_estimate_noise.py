@@ -147,4 +147,4 @@ def test_that_the_pilot_measures_the_estimate_it_is_given_only_where_the_law_act
 
 def _law_planner(law: ObservedLaw, noisy: bool) -> object:
     assert isinstance(law, FLMPCController)
-    return law._planners[False, noisy]
+    return law.planners.by_state[False, noisy]
