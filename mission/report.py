@@ -118,11 +118,18 @@ def _true_wind(run_dir: Path, series: dict[str, Array], summary: dict[str, Any])
     from sitl_plant.truth_log import read_truth_log
 
     truth = read_truth_log(truth_path)
-    t = truth["t_s"] - float(t0)
-    ned = truth["wind_accel_ned_m_s2"]
-    # NED -> ENU: swap north / east, negate down
-    enu = np.column_stack([ned[:, 1], ned[:, 0], -ned[:, 2]])
-    return np.column_stack([np.interp(series["t_s"], t, enu[:, i]) for i in range(3)])
+    return truth_at_steps(truth, float(t0), series["t_s"], "wind_accel_ned_m_s2")
+
+
+def truth_at_steps(truth: dict[str, Array], t0_s: float, step_t_s: Array, column: str) -> Array:
+    """The truth log's NED vector ``column`` in ENU (n, 3), interpolated to the steps'
+    times ``step_t_s`` (flight time: s since the first step's sample at vehicle time
+    ``t0_s``)."""
+    from offboard import frames
+
+    enu = frames.ned_to_enu(truth[column].T).T  # each of x, y, z a row
+    t = truth["t_s"] - t0_s
+    return np.column_stack([np.interp(step_t_s, t, enu[:, axis]) for axis in range(3)])
 
 
 def _bounds(summary: dict[str, Any]) -> Bounds | None:

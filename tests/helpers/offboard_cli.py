@@ -14,13 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from mission.config import MISSIONS_DIR
 from mission.metrics import TrackingFigures, tracking_figures
+from mission.report import truth_at_steps
 from mission.runs import Array, read_series
-from offboard import frames
 from offboard.outcome import ExitCode
 from sitl_plant.truth_log import read_truth_log
 
@@ -45,11 +44,8 @@ class CliFlight:
     def truth_figures(self, truth_path: Path) -> TrackingFigures:
         """The tracking figures against the vehicle's TRUE position (its truth log,
         interpolated to the steps' sample times) instead of the estimate it sent."""
-        truth = read_truth_log(truth_path)
-        t_local = truth["t_s"] - self.offboard_t0_s
-        enu = frames.ned_to_enu(truth["pos_ned_m"].T).T  # each of x, y, z a row
         t = self.series["t_s"]
-        pos = np.column_stack([np.interp(t, t_local, enu[:, axis]) for axis in range(3)])
+        pos = truth_at_steps(read_truth_log(truth_path), self.offboard_t0_s, t, "pos_ned_m")
         return tracking_figures(t, pos, self.series["ref_pos_m"])
 
 
