@@ -33,6 +33,7 @@ from mission.sitl_launch import (
     choose_control_rate,
     read_counters_file,
 )
+from mission.sitl_process import SitlChild, start_sitl_process
 from mission.summary import OffboardSummary
 from offboard import frames
 from offboard.link import LinkSigning, MavLink
@@ -254,7 +255,7 @@ class _SitlChild:
         self.seed = seed
         self.api_port = api_port
         self.log = (out_dir / "sitl.log").open("w")
-        self._children: list[subprocess.Popen[bytes]] = []
+        self._children: list[SitlChild] = []
 
     def start(self, link: MavLink) -> None:
         # Once our socket is bound, on the port the kernel picked (a port found free and
@@ -272,8 +273,7 @@ class _SitlChild:
             vehicle_airframe=self.vehicle_airframe, seed=self.seed,
             accept_actuator_setpoints=not cfg.setpoint_mode.inner_loop,
         )  # fmt: skip
-        self._children.append(subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
-                                               env=env, start_new_session=True))  # fmt: skip
+        self._children.append(start_sitl_process(cmd, env=env, log=self.log, new_session=True))
 
     def stop(self) -> None:
         for sitl in self._children:

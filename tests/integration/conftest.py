@@ -26,6 +26,7 @@ from pymavlink import mavutil
 from mission.scheduling import use_realtime_priority
 from mission.schema import ConfigError
 from mission.sitl_launch import read_counters_file
+from mission.sitl_process import SitlChild, start_sitl_process
 from tests.helpers.ports import free_udp_ports
 
 REPO = Path(__file__).resolve().parents[2]
@@ -36,7 +37,7 @@ GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids
 class SitlProcess:
     """A ``python -m mission.sitl_launch`` child with its four ports."""
 
-    proc: subprocess.Popen[str]
+    proc: SitlChild
     api_port: int  # where the SITL sends the offboard API link (we listen here)
     gcs_port: int  # where it sends the ground station link (we listen here)
     api_local_port: int
@@ -89,9 +90,7 @@ def launch_sitl(
     ]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     with stderr_path.open("w") as err:
-        proc = subprocess.Popen(
-            args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=err, text=True, env=env
-        )
+        proc = start_sitl_process(args, env=env, cwd=REPO, log=err)
     sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path, counters_path)
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline and proc.poll() is None:
