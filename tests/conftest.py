@@ -15,17 +15,21 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("offboard", "sitl_plant", "mission")
 
 OUTER_LAYERS = ("integration", "compat")
-# The files that take the most wall time, longest first (an idle run's per-file sums:
-# real-time flights, campaigns, fuzzed and bench flights). Collected first, and with
+# The files that take the most wall time, longest first (an idle run's per-file sums,
+# 2026-12-24: real-time flights, campaigns, fuzzed and bench flights). Collected first, and with
 # ``--no-loadscope-reorder`` (pyproject.toml; xdist otherwise orders files by their number
 # of tests, which put the one-test real-time file last) the workers start them first:
 # the tail is then short files, not one of these alone while the other cores idle.
 LONGEST_FILES = (
-    "test_ardupilot_as_measured.py", "test_campaign_run.py", "test_bench_flights.py",
-    "test_link_faults.py", "test_identify_and_lag.py", "test_fuzz.py", "test_benches.py",
-    "test_link_realtime.py", "test_sitl_gcs.py", "test_baseline_on_estimate.py",
-    "test_sim_paper_runs.py", "test_sitl_mavsdk_mission.py", "test_ardupilot_sequence.py",
-    "test_model_mismatch.py", "test_sitl_mavproxy.py", "test_link_fuzz.py",
+    "test_ardupilot_as_measured.py", "test_link_faults.py", "test_campaign_run.py",
+    "test_benches.py", "test_link_realtime.py", "test_identify_and_lag.py",
+    "test_baseline_on_estimate.py", "test_ardupilot_sequence.py", "test_bench_flights.py",
+    "test_sitl_gcs.py", "test_fuzz.py", "test_sitl_pilot_and_failures.py",
+    "test_sitl_mavsdk_mission.py", "test_model_mismatch.py", "test_sim_paper_runs.py",
+    "test_sitl_mavproxy.py", "test_navigator.py", "test_link_fuzz.py",
+    "test_sitl_mavsdk_pilot.py", "test_link_delay_inprocess.py",
+    "test_vehicle_sensor_noise.py", "test_baseline_comparison.py",
+    "test_identify_ardupilot.py", "test_nmpc.py", "test_estimator.py", "test_signing.py",
 )  # fmt: skip
 
 

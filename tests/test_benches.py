@@ -26,6 +26,7 @@ BENCHES = [
     (["bench_campaign.py", "--duration", "1", "--cases", "2", "--lockstep-cases", "0", "--no-ray"],
      ["cases/min", "workers 2 / workers 1 throughput ratio"]),
     (["bench_sim.py", "--runs", "1", "--duration", "1"], ["speed-up per pair", "same flight to the bit:"]),
+    (["bench_sitl_start.py", "--starts", "2", "--rounds", "1"], ["exec: CPU per start", "fork / exec: CPU per start"]),
 ]  # fmt: skip
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from mission import sitl_run
-from mission.sitl_process import SitlChild, SitlLauncher
+from mission.sitl_process import ForkedSitl, SitlChild, SitlLauncher
 from mission.sitl_run import RUN_LOCKSTEP_SPIN_S, run_with_sitl
 
 pytestmark = pytest.mark.integration
@@ -39,7 +39,7 @@ def test_that_two_runs_of_a_mission_write_identical_truth_logs(
         counters.append((summary["sitl_counters"], summary["link"]["counters"]))
         # the SITL child's own count of what it read, from the file it writes at exit
         assert summary["sitl_counters"]["message"] > 1000, summary["sitl_counters"]
-    assert [child.forked for child in children] == [False, True]
+    assert [isinstance(child, ForkedSitl) for child in children] == [False, True]
     assert len(logs[0]) > 1000  # arming, takeoff, 4 s of helix, landing: 100 rows a second
     first_difference = next(
         (k for k, (a, b) in enumerate(zip(*logs, strict=False)) if a != b), None

@@ -1,8 +1,10 @@
-"""A SITL forked from the forkserver behaves as an exec'd one: exit codes, signals, its
-log, the caller's environment, working directory, session and scheduling."""
+"""A SITL forked from the launcher's server behaves as an exec'd one: exit codes, signals,
+its log, the caller's environment, working directory, session and scheduling; a
+launcher in a forked copy of its process starts over; a child outlives its server."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -13,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mission.sitl_launch import read_counters_file
-from mission.sitl_process import SITL_MODULE, SitlChild, SitlLauncher
+from mission.sitl_process import ENDED_UNKNOWN, SITL_MODULE, ForkedSitl, SitlChild, SitlLauncher
 from tests.helpers.ports import free_udp_ports
 
 pytestmark = pytest.mark.integration
@@ -22,16 +24,19 @@ REPO = Path(__file__).resolve().parents[2]
 HOW = ("exec", "fork")
 
 
+def _command(*options: str) -> list[str]:
+    (api_port,) = free_udp_ports(1)
+    return [sys.executable, "-m", SITL_MODULE, "--no-gcs", "--api-port", str(api_port),
+            "--api-local-port", "0", *options]  # fmt: skip
+
+
 def _start(how: str, tmp_path: Path, *options: str, **kwargs: object) -> tuple[SitlChild, Path]:
     """A SITL started ``how`` (a launcher that execs none or all), with its log file."""
     launcher = SitlLauncher(exec_first=1 if how == "exec" else 0)
-    (api_port,) = free_udp_ports(1)
     log_path = tmp_path / f"{how}.log"
-    command = [sys.executable, "-m", SITL_MODULE, "--no-gcs", "--api-port", str(api_port),
-               "--api-local-port", "0", *options]  # fmt: skip
     with log_path.open("w") as log:
-        child = launcher.start(command, log=log, **kwargs)  # type: ignore[arg-type]
-    assert child.forked is (how == "fork")
+        child = launcher.start(_command(*options), log=log, **kwargs)  # type: ignore[arg-type]
+    assert isinstance(child, ForkedSitl) is (how == "fork")
     return child, log_path
 
 
@@ -110,6 +115,45 @@ def test_that_the_child_is_scheduled_as_its_caller(how: str, tmp_path: Path) -> 
     finally:
         child.kill()
         child.wait(timeout=30)
+
+
+def _start_in_forked_copy(launcher: SitlLauncher, results: multiprocessing.queues.Queue) -> None:
+    first, second = (launcher.start(_command("--duration", "0.2")) for _ in range(2))
+    results.put((isinstance(first, ForkedSitl), isinstance(second, ForkedSitl),
+                 first.wait(60), second.wait(60)))  # fmt: skip
+
+
+def test_that_a_launcher_in_a_forked_copy_of_its_process_starts_its_own_server() -> None:
+    """As a campaign's pool worker, forked from a process that had forked SITLs: the
+    copy's first SITL exec'd, its second forked from a server of its own."""
+    launcher = SitlLauncher(exec_first=1)
+    first, second = (launcher.start(_command("--duration", "0.2")) for _ in range(2))
+    assert isinstance(second, ForkedSitl) and (first.wait(60), second.wait(60)) == (0, 0)
+    context = multiprocessing.get_context("fork")
+    results = context.Queue()
+    copy = context.Process(target=_start_in_forked_copy, args=(launcher, results))
+    copy.start()
+    copy.join(120)
+    assert copy.exitcode == 0
+    assert results.get(timeout=5) == (False, True, 0, 0)
+    assert launcher.start(_command("--duration", "0.2")).wait(60) == 0  # ours still serves
+
+
+def test_that_a_child_whose_server_has_gone_is_still_stopped_and_seen_to_end(
+    tmp_path: Path,
+) -> None:
+    launcher = SitlLauncher(exec_first=0)
+    log_path = tmp_path / "sitl.log"
+    with log_path.open("w") as log:
+        child = launcher.start(_command(), log=log)
+    _wait_for(log_path, "flmpc sitl:")
+    assert launcher._server is not None
+    launcher._server.process.kill()
+    launcher._server.process.wait(10)
+    assert child.poll() is None  # still flying
+    child.send_signal(signal.SIGTERM)
+    assert child.wait(timeout=30) == ENDED_UNKNOWN  # its status went with the server
+    assert "stopped at t =" in log_path.read_text()
 
 
 def test_that_only_a_sitl_command_line_is_started(tmp_path: Path) -> None:
