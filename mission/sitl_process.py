@@ -135,7 +135,12 @@ class ForkRequest:
 
 def serve(fd: int) -> None:
     """Import the SITL, then fork a child for each request on the socket ``fd`` and
-    report its pid, later its exit code; return when the launcher closes the socket."""
+    report its pid, later its exit code; return when the launcher closes the socket.
+    At the normal policy whatever it inherited: its imports would otherwise hold a core
+    from a real-time flight's processes (each child takes its caller's policy)."""
+    from mission.scheduling import normal_priority
+
+    normal_priority()
     for name in SITL_IMPORTS:
         importlib.import_module(name)
     link = socket.socket(fileno=fd)

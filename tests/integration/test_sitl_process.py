@@ -105,13 +105,17 @@ def test_that_the_child_runs_in_the_directory_and_session_it_is_given(
 
 @pytest.mark.parametrize("how", HOW)
 @pytest.mark.usefixtures("realtime_priority")
-def test_that_the_child_is_scheduled_as_its_caller(how: str, tmp_path: Path) -> None:
+def test_that_the_child_is_scheduled_as_its_caller_and_the_server_normally(
+    how: str, tmp_path: Path
+) -> None:
     child, log_path = _start(how, tmp_path)
     _wait_for(log_path, "flmpc sitl:")
     try:
         assert os.sched_getscheduler(child.pid) == os.sched_getscheduler(0)
         assert os.sched_getparam(child.pid) == os.sched_getparam(0)
         assert os.sched_getaffinity(child.pid) == os.sched_getaffinity(0)
+        if isinstance(child, ForkedSitl):  # the server itself at the normal policy
+            assert os.sched_getscheduler(child.server.process.pid) == os.SCHED_OTHER
     finally:
         child.kill()
         child.wait(timeout=30)
