@@ -259,7 +259,7 @@ class _ServerLink:
             while True:
                 message = self._receive(None)
                 if message is None:
-                    raise ChildProcessError("the SITL fork server has gone")
+                    raise ConnectionError("the SITL fork server has gone")
                 if "pid" in message:
                     return int(message["pid"])
 
@@ -370,19 +370,24 @@ class SitlLauncher:
             self._forget_server()
         environment = dict(os.environ if env is None else env)
         self.started += 1
-        if self.started <= self.exec_first or not FORK_SERVER:
-            return subprocess.Popen(list(command), stdout=log, stderr=log, env=environment,
-                                    cwd=cwd, start_new_session=new_session)  # fmt: skip
+        if self.started > self.exec_first and FORK_SERVER:
+            with contextlib.suppress(OSError):  # a server that died unnoticed: exec this one
+                return self._fork(command, environment, cwd, log, new_session)
+            if self._server is not None:
+                self._server.gone = True
+        return subprocess.Popen(list(command), stdout=log, stderr=log, env=environment,
+                                cwd=cwd, start_new_session=new_session)  # fmt: skip
+
+    def _fork(self, command: Sequence[str], env: dict[str, str], cwd: Path | None,
+              log: IO[Any] | None, new_session: bool) -> ForkedSitl:  # fmt: skip
         if self._server is None or self._server.gone:
             self._server = _ServerLink()
-        out_fd = err_fd = 1
+        out_fd, err_fd = 1, 2
         if log is not None:
             log.flush()
             out_fd = err_fd = log.fileno()
-        else:
-            err_fd = 2
-        request = ForkRequest(list(command[3:]), environment, str(cwd or Path.cwd()),
-                              new_session, Scheduling.of_this_process())  # fmt: skip
+        request = ForkRequest(list(command[3:]), env, str(cwd or Path.cwd()), new_session,
+                              Scheduling.of_this_process())  # fmt: skip
         return ForkedSitl(self._server, self._server.start(request, out_fd, err_fd), command)
 
     def _forget_server(self) -> None:

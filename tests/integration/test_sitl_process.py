@@ -160,6 +160,18 @@ def test_that_a_child_whose_server_has_gone_is_still_stopped_and_seen_to_end(
     assert "stopped at t =" in log_path.read_text()
 
 
+def test_that_a_server_that_died_unnoticed_costs_no_start() -> None:
+    launcher = SitlLauncher(exec_first=0)
+    assert launcher.start(_command("--duration", "0.2")).wait(60) == 0
+    assert launcher._server is not None
+    launcher._server.process.kill()
+    launcher._server.process.wait(10)
+    exec_fallback = launcher.start(_command("--duration", "0.2"))
+    assert not isinstance(exec_fallback, ForkedSitl) and exec_fallback.wait(60) == 0
+    forked_again = launcher.start(_command("--duration", "0.2"))  # from a new server
+    assert isinstance(forked_again, ForkedSitl) and forked_again.wait(60) == 0
+
+
 def test_that_only_a_sitl_command_line_is_started(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not a SITL command line"):
         SitlLauncher().start([sys.executable, "-m", "mission.cli", "run"])
