@@ -28,6 +28,7 @@ if str(REPO) not in sys.path:
 
 from mission.sitl_process import SITL_MODULE, SitlLauncher  # noqa: E402
 from tests.helpers.ports import free_udp_ports  # noqa: E402
+from tests.helpers.sitl_start import wait_for_start_line  # noqa: E402
 
 
 def machine_cpu_s() -> float:
@@ -49,10 +50,8 @@ def batch(how: str, starts: int, duration_s: float, out: Path) -> tuple[float, l
         t0 = time.perf_counter()
         with log_path.open("w") as log:
             child = launcher.start(command, log=log)
-        while "flmpc sitl:" not in log_path.read_text(errors="replace"):
-            if child.poll() is not None:
-                raise SystemExit(f"{how} SITL exited {child.returncode}: {log_path.read_text()}")
-            time.sleep(0.002)
+        if not wait_for_start_line(child, log_path, poll_s=0.002):
+            raise SystemExit(f"{how} SITL did not start ({child.poll()}): {log_path.read_text()}")
         latencies.append(time.perf_counter() - t0)
         if child.wait(60) != 0:
             raise SystemExit(f"{how} SITL exited {child.returncode}: {log_path.read_text()}")

@@ -28,6 +28,7 @@ from mission.schema import ConfigError
 from mission.sitl_launch import read_counters_file
 from mission.sitl_process import SitlChild, start_sitl_process
 from tests.helpers.ports import free_udp_ports
+from tests.helpers.sitl_start import SITL_START_GUARD_S, wait_for_start_line
 
 REPO = Path(__file__).resolve().parents[2]
 GCS_SYSID, GCS_COMPID = 255, 190  # QGroundControl's ids
@@ -68,11 +69,6 @@ class SitlProcess:
         return counters
 
 
-# A hang guard for a SITL's start line, far above need: at load 23 on 2 cores a start took
-# over 10 s (the interpreter and its imports); an idle one takes about 1 s.
-SITL_START_GUARD_S = 60.0
-
-
 def launch_sitl(
     out_dir: Path, *extra: str, wait_s: float = SITL_START_GUARD_S, name: str = "sitl"
 ) -> SitlProcess:
@@ -92,11 +88,8 @@ def launch_sitl(
     with stderr_path.open("w") as err:
         proc = start_sitl_process(args, env=env, cwd=REPO, log=err)
     sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path, counters_path)
-    deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline and proc.poll() is None:
-        if "flmpc sitl:" in stderr_path.read_text(errors="replace"):
-            return sitl
-        time.sleep(0.02)
+    if wait_for_start_line(proc, stderr_path, wait_s):
+        return sitl
     raise AssertionError(f"SITL did not start:\n{sitl.stop()}")
 
 

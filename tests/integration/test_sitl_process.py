@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -17,6 +16,7 @@ import pytest
 from mission.sitl_launch import read_counters_file
 from mission.sitl_process import ENDED_UNKNOWN, SITL_MODULE, ForkedSitl, SitlChild, SitlLauncher
 from tests.helpers.ports import free_udp_ports
+from tests.helpers.sitl_start import wait_for_start_line
 
 pytestmark = pytest.mark.integration
 
@@ -40,20 +40,13 @@ def _start(how: str, tmp_path: Path, *options: str, **kwargs: object) -> tuple[S
     return child, log_path
 
 
-def _wait_for(log_path: Path, text: str, guard_s: float = 60.0) -> None:
-    deadline = time.monotonic() + guard_s
-    while text not in log_path.read_text(errors="replace"):
-        assert time.monotonic() < deadline, f"no {text!r} in {log_path.read_text()}"
-        time.sleep(0.02)
-
-
 @pytest.mark.parametrize("how", HOW)
 def test_that_a_sitl_stopped_by_sigterm_exits_0_and_writes_its_counters(
     how: str, tmp_path: Path
 ) -> None:
     counters = tmp_path / f"{how}-counters.json"
     child, log_path = _start(how, tmp_path, "--counters-file", str(counters))
-    _wait_for(log_path, "flmpc sitl:")
+    assert wait_for_start_line(child, log_path), log_path.read_text()
     assert child.poll() is None and child.returncode is None
     with pytest.raises(subprocess.TimeoutExpired):
         child.wait(timeout=0.05)
@@ -68,7 +61,7 @@ def test_that_a_sitl_stopped_by_sigterm_exits_0_and_writes_its_counters(
 @pytest.mark.parametrize("how", HOW)
 def test_that_a_killed_sitl_returns_minus_the_signal(how: str, tmp_path: Path) -> None:
     child, log_path = _start(how, tmp_path)
-    _wait_for(log_path, "flmpc sitl:")
+    assert wait_for_start_line(child, log_path), log_path.read_text()
     child.kill()
     assert child.wait(timeout=30) == -signal.SIGKILL
 
@@ -97,7 +90,7 @@ def test_that_the_child_runs_in_the_directory_and_session_it_is_given(
     work.mkdir()
     child, log_path = _start(how, tmp_path, "--truth-log", "truth.csv", "--duration", "0.5",
                              cwd=work, new_session=True)  # fmt: skip
-    _wait_for(log_path, "flmpc sitl:")
+    assert wait_for_start_line(child, log_path), log_path.read_text()
     assert os.getsid(child.pid) == child.pid  # a session of its own, as start_new_session
     assert child.wait(timeout=60) == 0
     assert (work / "truth.csv").stat().st_size > 0
@@ -109,7 +102,7 @@ def test_that_the_child_is_scheduled_as_its_caller_and_the_server_normally(
     how: str, tmp_path: Path
 ) -> None:
     child, log_path = _start(how, tmp_path)
-    _wait_for(log_path, "flmpc sitl:")
+    assert wait_for_start_line(child, log_path), log_path.read_text()
     try:
         assert os.sched_getscheduler(child.pid) == os.sched_getscheduler(0)
         assert os.sched_getparam(child.pid) == os.sched_getparam(0)
@@ -150,7 +143,7 @@ def test_that_a_child_whose_server_has_gone_is_still_stopped_and_seen_to_end(
     log_path = tmp_path / "sitl.log"
     with log_path.open("w") as log:
         child = launcher.start(_command(), log=log)
-    _wait_for(log_path, "flmpc sitl:")
+    assert wait_for_start_line(child, log_path), log_path.read_text()
     assert launcher._server is not None
     launcher._server.process.kill()
     launcher._server.process.wait(10)
