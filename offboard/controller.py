@@ -294,11 +294,8 @@ class FLMPCController(ObservedLaw):
         if planners is None:
             planners = FlmpcPlanners(model, params, inner_loop=inner_loop, rate_loop=rate_loop,
                                      wall_clock=wall_clock)  # fmt: skip
-        elif (planners.model, planners.params) != (model, params) or (
-            planners.inner_loop,
-            planners.rate_loop,
-            planners.wall_clock,
-        ) != (inner_loop, rate_loop, wall_clock):
+        elif (planners.model, planners.params, planners.inner_loop, planners.rate_loop,
+              planners.wall_clock) != (model, params, inner_loop, rate_loop, wall_clock):  # fmt: skip
             raise ValueError("planners built for another model, parameters or setpoint path")
         self.planners = planners
         self._hover_settled = False
