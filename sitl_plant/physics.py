@@ -33,6 +33,8 @@ Vec = NDArray[np.float64]
 # (T, tau_x, tau_y, tau_z, h_z): collective thrust (N, along -z_FRD), torque (N m, FRD) and
 # the rotors' angular momentum along z_FRD (N m s)
 Wrench = tuple[float, float, float, float, float]
+# the wrench samples of a call of Plant.step: rows of 5 (an array for the compiled steps)
+Samples = NDArray[np.float64] | list[Wrench]
 
 
 def _frozen_vector(value: ArrayLike, size: int | None, name: str) -> Vec:
@@ -89,14 +91,12 @@ def _rotor_coefficients(airframe: Airframe) -> tuple[tuple[float, ...], ...]:
     )
 
 
-def _rotor_sums(
-    rotors: tuple[tuple[float, ...], ...], squares: list[float], speeds: list[float]
-) -> tuple[float, float, float, float, float]:
-    """``(T, tau_x, tau_y, tau_z, h_z)`` summed over the rotors: ``squares`` (a rotor
-    speed squared, or a term of it) weight the mixer columns, ``speeds`` the angular
-    momentum."""
+def _steady_wrench(rotors: tuple[tuple[float, ...], ...], speeds: list[float]) -> Wrench:
+    """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` of rotors held at ``speeds`` (rad/s):
+    the mixer columns weighted by the speeds squared, the angular momenta by the speeds."""
     thrust = tau_x = tau_y = tau_z = h_z = 0.0
-    for (mt, mx, my, mz, hk), sq, w in zip(rotors, squares, speeds, strict=True):
+    for (mt, mx, my, mz, hk), w in zip(rotors, speeds, strict=True):
+        sq = w * w
         thrust += mt * sq
         tau_x += mx * sq
         tau_y += my * sq
@@ -105,24 +105,31 @@ def _rotor_sums(
     return thrust, tau_x, tau_y, tau_z, h_z
 
 
-def _steady_wrench(
-    rotors: tuple[tuple[float, ...], ...], speeds: list[float]
-) -> tuple[float, float, float, float, float]:
-    """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` of rotors held at ``speeds`` (rad/s)."""
-    return _rotor_sums(rotors, [w * w for w in speeds], speeds)
-
-
 def _wrench_coefficients(
     rotors: tuple[tuple[float, ...], ...], target: list[float], offset: list[float]
-) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+) -> tuple[Wrench, Wrench, tuple[float, float, float, float]]:
     """Wrench ``(T, tau_x, tau_y, tau_z, h_z)`` as ``A + B E + C E^2`` for rotor speeds
     ``w_i = target_i + offset_i E`` (E = exp(-t / tau_m)); h_z: rotor angular momentum
-    along z_FRD (N m s)."""
-    cross = [2.0 * wc * wd for wc, wd in zip(target, offset, strict=True)]
-    a = _steady_wrench(rotors, target)
-    b = _rotor_sums(rotors, cross, offset)
-    c = _rotor_sums(rotors, [wd * wd for wd in offset], [0.0] * len(offset))
-    return a, b, c
+    along z_FRD (N m s), which has no E^2 term (C has four entries). One pass over the
+    rotors, each sum in rotor order."""
+    ta = xa = ya = za = ha = tb = xb = yb = zb = hb = tc = xc = yc = zc = 0.0
+    for (mt, mx, my, mz, hk), wc, wd in zip(rotors, target, offset, strict=True):
+        sa, sb, sc = wc * wc, 2.0 * wc * wd, wd * wd
+        ta += mt * sa
+        xa += mx * sa
+        ya += my * sa
+        za += mz * sa
+        ha += hk * wc
+        tb += mt * sb
+        xb += mx * sb
+        yb += my * sb
+        zb += mz * sb
+        hb += hk * wd
+        tc += mt * sc
+        xc += mx * sc
+        yc += my * sc
+        zc += mz * sc
+    return (ta, xa, ya, za, ha), (tb, xb, yb, zb, hb), (tc, xc, yc, zc)
 
 
 class Plant:
@@ -271,25 +278,30 @@ class Plant:
 
     def _wrench_samples(
         self, target: list[float], offset: list[float], count: int
-    ) -> tuple[NDArray[np.float64], float]:
+    ) -> tuple[Samples, float]:
         """The rotors' wrench at the start of ``count`` physics steps, then at the middle
-        and end of each, (2 count + 1, 5), and the lag's decay factor at the end. Rotor
-        speeds are ``target + offset E`` with ``E = exp(-t / tau_m)`` (the lag, solved
-        exactly), E a running product of half-step factors. An array: the compiled steps
-        take one, and building it from 21 tuples cost more than the 10 RK4 steps."""
+        and end of each (2 count + 1 rows of 5), and the lag's decay factor at the end.
+        Rotor speeds are ``target + offset E`` with ``E = exp(-t / tau_m)`` (the lag,
+        solved exactly), E a running product of half-step factors. Float tuples for the
+        Python steps, an array for the compiled ones (which take one): numpy on 9 rows
+        costs the Python steps more than the rows themselves, the same operations in the
+        same order, so both give the same bits."""
         if not any(offset):  # rotors at their targets: one wrench over the whole call
-            rows = np.empty((2 * count + 1, 5))
-            rows[:] = _steady_wrench(self._rotor_coeffs, target)
-            return rows, 1.0
-        ca, cb, cc = _wrench_coefficients(self._rotor_coeffs, target, offset)
-        factors = np.full(
-            2 * count + 1, math.exp(-0.5 * self.dt_s / self.airframe.motor_time_constant_s)
+            steady = [_steady_wrench(self._rotor_coeffs, target)] * (2 * count + 1)
+            return (np.array(steady) if COMPILED else steady), 1.0
+        (t0, x0, y0, z0, h0), (t1, x1, y1, z1, h1), (t2, x2, y2, z2) = _wrench_coefficients(
+            self._rotor_coeffs, target, offset
         )
-        factors[0] = 1.0
-        e = np.multiply.accumulate(factors)[:, None]  # 1, f, f f, ...: the running product
-        # h_z has no E^2 term (cc[4] is 0.0: adding 0.0 E^2 leaves it as it was)
-        rows = np.array(ca) + np.array(cb) * e + np.array(cc) * (e * e)
-        return rows, float(e[-1, 0])
+        factor = math.exp(-0.5 * self.dt_s / self.airframe.motor_time_constant_s)
+        rows: list[Wrench] = []
+        e = 1.0
+        for i in range(2 * count + 1):
+            if i:
+                e *= factor
+            ee = e * e
+            rows.append((t0 + t1 * e + t2 * ee, x0 + x1 * e + x2 * ee, y0 + y1 * e + y2 * ee,
+                         z0 + z1 * e + z2 * ee, h0 + h1 * e))  # fmt: skip
+        return (np.array(rows) if COMPILED else rows), e
 
     def _wind_samples(self, count: int) -> NDArray[np.float64] | list[tuple[float, float, float]]:
         """The wind at the start of ``count`` physics steps, then at the middle and end
@@ -323,7 +335,7 @@ class Plant:
 
     def _integrate(
         self,
-        wrenches: NDArray[np.float64],
+        wrenches: Samples,
         winds: NDArray[np.float64] | list[tuple[float, float, float]],
     ) -> None:
         """RK4 steps over the samples of :meth:`_wrench_samples` and :meth:`_wind_samples`;
@@ -333,12 +345,10 @@ class Plant:
         ground."""
         ground, count = self.ground_down_m, (len(wrenches) - 1) // 2
         bottom = math.inf if ground is None else ground
-        wrench_rows: Any
         wind_rows: Any
         if COMPILED:
-            wrench_rows, wind_rows = wrenches, np.asarray(winds, dtype=np.float64)
+            wind_rows = np.asarray(winds, dtype=np.float64)
         else:
-            wrench_rows = wrenches.tolist()
             wind_rows = winds.tolist() if isinstance(winds, np.ndarray) else winds
         y, k = self._y, 0
         while k < count:
@@ -351,7 +361,7 @@ class Plant:
                 self._resting = False
             last = k + 1 if on_ground else count
             stepped, k = rk4_steps(
-                tuple(y), wrench_rows, wind_rows, k, last, bottom, self.dt_s, self._constants
+                tuple(y), wrenches, wind_rows, k, last, bottom, self.dt_s, self._constants
             )
             y = list(stepped)
             if y[2] >= bottom:
