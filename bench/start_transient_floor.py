@@ -5,10 +5,10 @@ the same mission.
 
     python bench/start_transient_floor.py [--mission no4] [--catch-up S] [--no-baseline]
 
-(about 15 s, plus 10 s for the baseline's flight)
+(about 1.5 s of CPU, plus 10 s for the baseline's flight; needs the bench extra: Clarabel)
 
 Per axis, the flat output is a chain of four integrators driven by snap (the feedback
-linearization's V), starting at rest. One QP per axis (OSQP, accepted only when solved)
+linearization's V), starting at rest. One QP per axis (Clarabel, accepted only when solved)
 finds the snap sequence that minimises the integral of the squared position error over
 the first ``--catch-up`` s, within box bounds on acceleration and snap; the end is free
 and the error after the window is not counted. Perfect following, still air, no drag:
@@ -31,7 +31,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,8 +44,13 @@ from mission.config import Mission, load_mission  # noqa: E402
 from offboard.controller import FLMPCController  # noqa: E402
 from offboard.mpc import MpcBounds, discretize, integrator_chain  # noqa: E402
 
+try:
+    import clarabel
+except ImportError:  # the bench extra: one line, not a traceback
+    sys.exit("start_transient_floor.py needs Clarabel: pip install -e '.[bench]'")
+
 STEP_S = 0.02  # the plan's grid (the FL-MPC predicts on 0.05 s)
-TOLERANCE = 1e-7  # OSQP's, on the objective scaled by 1e4
+TOLERANCE = 1e-9  # Clarabel's, on the duality gap and the residuals
 
 
 def axis_floor(ref_pos: np.ndarray, order: int, state_box: tuple[float, float] | None,
@@ -56,7 +60,9 @@ def axis_floor(ref_pos: np.ndarray, order: int, state_box: tuple[float, float] |
     state within ``state_box``, the position ``ref_pos`` (n + 1,) to follow. The end is
     free: the error after the window is not counted, so this is a lower bound on any
     flight's. Sparse form (states and inputs are variables, the dynamics equalities):
-    well conditioned, unlike the condensed one."""
+    well conditioned, unlike the condensed one. An interior-point solve (Clarabel): OSQP's
+    first-order steps took up to 470,000 iterations to reach this accuracy on some of
+    these problems and stopped short ("solved inaccurate") on others."""
     n = ref_pos.shape[0] - 1
     A, B, _ = discretize(*integrator_chain(order), STEP_S)
     nx, nu = order * (n + 1), n  # x_0 .. x_n, then u_0 .. u_{n-1}
@@ -64,30 +70,34 @@ def axis_floor(ref_pos: np.ndarray, order: int, state_box: tuple[float, float] |
     weight[order:nx:order] = 2.0 * STEP_S  # the positions of x_1 .. x_n
     target = np.zeros(nx + nu)
     target[order:nx:order] = ref_pos[1:]
-    # x 1e4: the same minimiser, but a scale that suits OSQP's stopping test; the ridge
-    # keeps the KKT system regular
-    hessian = sp.diags(1e4 * (weight + 1e-12), format="csc")
+    # x_0 = 0 (rest), x_{k+1} = A x_k + B u_k
     dynamics = sp.hstack([
         sp.kron(sp.eye(n + 1), -sp.eye(order)) + sp.kron(sp.eye(n + 1, k=-1), A),
         sp.vstack([sp.csc_matrix((order, n)), sp.kron(sp.eye(n), B)]),
     ])  # fmt: skip
-    rows = [dynamics, sp.hstack([sp.csc_matrix((nu, nx)), sp.eye(nu)])]
-    lower = [np.zeros(nx), np.full(nu, input_max[0])]  # x_0 = 0 (rest), x_{k+1} = A x_k + B u_k
-    upper = [np.zeros(nx), np.full(nu, input_max[1])]
+    boxed = [sp.hstack([sp.csc_matrix((nu, nx)), sp.eye(nu)])]  # the inputs
+    low, high = [np.full(nu, input_max[0])], [np.full(nu, input_max[1])]
     if state_box is not None:
         pick = np.zeros((1, order))
         pick[0, 2] = 1.0  # the acceleration state
-        rows.append(sp.hstack([sp.kron(sp.eye(n + 1), pick), sp.csc_matrix((n + 1, nu))]))
-        lower.append(np.full(n + 1, state_box[0]))
-        upper.append(np.full(n + 1, state_box[1]))
-    solver = osqp.OSQP()
-    solver.setup(hessian, -1e4 * weight * target, sp.vstack(rows).tocsc(), np.concatenate(lower),
-                 np.concatenate(upper), verbose=False, eps_abs=TOLERANCE, eps_rel=TOLERANCE,
-                 max_iter=1_000_000, polish=True)  # fmt: skip
+        boxed.append(sp.hstack([sp.kron(sp.eye(n + 1), pick), sp.csc_matrix((n + 1, nu))]))
+        low.append(np.full(n + 1, state_box[0]))
+        high.append(np.full(n + 1, state_box[1]))
+    rows = sp.vstack(boxed)
+    # Clarabel's form: A z + s = b, s in the cones (zero: equalities; nonnegative: A z <= b)
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = TOLERANCE
+    solver = clarabel.DefaultSolver(
+        sp.diags(weight, format="csc"), -weight * target,
+        sp.vstack([dynamics, rows, -rows]).tocsc(),
+        np.concatenate([np.zeros(nx), *high, *(-v for v in low)]),
+        [clarabel.ZeroConeT(nx), clarabel.NonnegativeConeT(2 * rows.shape[0])], settings,
+    )  # fmt: skip
     result = solver.solve()
-    if result.info.status_val != 1:  # only "solved": an inaccurate answer is no bound
-        raise RuntimeError(f"QP not solved: {result.info.status}")
-    error = result.x[order:nx:order] - ref_pos[1:]
+    if result.status != clarabel.SolverStatus.Solved:  # an inaccurate answer is no bound
+        raise RuntimeError(f"QP not solved: {result.status}")
+    error = np.asarray(result.x)[order:nx:order] - ref_pos[1:]
     return float(STEP_S * error @ error)
 
 

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.integration
 
 BENCHES = [
     (["bench_controller.py", "--repeats", "1", "--duration", "10"], ["median", "ratio", "real-time factor"]),
-    (["start_transient_floor.py", "--no-baseline", "--catch-up", "1"], ["whole-run 3D RMSE floor"]),
+    (["start_transient_floor.py", "--no-baseline"], ["whole-run 3D RMSE floor"]),
     (["bench_vehicle_core.py", "--repeats", "1", "--duration", "1"], ["ms/tick"]),
     (["bench_ardupilot_scripted.py", "--ekf-gps", "1", "--duration", "2"],
      ["exit 0", "start to GUIDED flight", "takeoff overshoot", "estimated against the truth"]),
@@ -28,8 +28,12 @@ BENCHES = [
     (["bench_sim.py", "--runs", "1", "--duration", "1"], ["speed-up per pair", "same flight to the bit:"]),
     (["bench_sitl_start.py", "--starts", "2", "--rounds", "1"], ["exec: CPU per start", "fork / exec: CPU per start"]),
 ]  # fmt: skip
+# the optional extra a bench needs (nmpc, bench): without it the bench says so, and its test skips
+NEEDS = {"bench_nmpc.py": "casadi", "start_transient_floor.py": "clarabel"}
 
 
 @pytest.mark.parametrize(("args", "expected"), BENCHES, ids=[b[0][0] for b in BENCHES])
 def test_that_the_bench_runs_and_prints_its_figures(args: list[str], expected: list[str]) -> None:
+    if args[0] in NEEDS:
+        pytest.importorskip(NEEDS[args[0]])
     run_bench(args, expected)
