@@ -59,7 +59,17 @@ SITL_IMPORTS = (
 FORK_SERVER = (
     hasattr(os, "fork") and hasattr(socket, "SOCK_SEQPACKET") and hasattr(socket, "send_fds")
 )
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # where the server finds `mission`
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the checkout the launcher runs from
+
+
+def with_package_root(env: Mapping[str, str]) -> dict[str, str]:
+    """``env`` with this checkout first on ``PYTHONPATH``: a SITL child, exec'd or forked,
+    runs the code its launcher runs, whatever its working directory or the installed
+    package (a second checkout, an install made elsewhere)."""
+    paths = (str(PACKAGE_ROOT), env.get("PYTHONPATH"))
+    return {**env, "PYTHONPATH": os.pathsep.join(filter(None, paths))}
+
+
 MESSAGE_MAX = 1 << 20  # a request: options and environment, as JSON
 ENDED_UNKNOWN = 1  # the exit code of a child whose server went before it (its status is lost)
 
@@ -229,10 +239,7 @@ class _ServerLink:
 
     def __init__(self) -> None:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            filter(None, (str(PACKAGE_ROOT), env.get("PYTHONPATH")))
-        )
+        env = with_package_root(os.environ)
         self.process = subprocess.Popen(
             [sys.executable, "-c", f"from mission.sitl_process import serve; serve({theirs.fileno()})"],
             pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env,
@@ -365,7 +372,7 @@ class SitlLauncher:
             raise ValueError(f"not a SITL command line: {list(command)[:3]}")
         if self._owner_pid != os.getpid():  # a forked copy: the server is the parent's
             self._forget_server()
-        environment = dict(os.environ if env is None else env)
+        environment = with_package_root(os.environ if env is None else env)
         self.started += 1
         if self.started > self.exec_first and FORK_SERVER:
             with contextlib.suppress(OSError):  # a server that died unnoticed: exec this one
