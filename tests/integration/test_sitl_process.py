@@ -25,9 +25,11 @@ HOW = ("exec", "fork")
 
 
 def _command(*options: str) -> list[str]:
+    """A SITL's command line: ``options`` after ours, so a ``--duration`` of theirs wins
+    over ours, the guard that ends a child a failed assertion left running."""
     (api_port,) = free_udp_ports(1)
     return [sys.executable, "-m", SITL_MODULE, "--no-gcs", "--api-port", str(api_port),
-            "--api-local-port", "0", *options]  # fmt: skip
+            "--api-local-port", "0", "--duration", "120", *options]  # fmt: skip
 
 
 def _start(how: str, tmp_path: Path, *options: str, **kwargs: object) -> tuple[SitlChild, Path]:
