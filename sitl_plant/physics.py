@@ -283,9 +283,9 @@ class Plant:
         and end of each (2 count + 1 rows of 5), and the lag's decay factor at the end.
         Rotor speeds are ``target + offset E`` with ``E = exp(-t / tau_m)`` (the lag,
         solved exactly), E a running product of half-step factors. Float tuples for the
-        Python steps, an array for the compiled ones (which take one): numpy on 9 rows
-        costs the Python steps more than the rows themselves, the same operations in the
-        same order, so both give the same bits."""
+        Python steps (numpy on so few rows cost them more than the rows themselves), an
+        array for the compiled ones, which take one: the same operations in the same
+        order, so both hold the same bits."""
         if not any(offset):  # rotors at their targets: one wrench over the whole call
             steady = [_steady_wrench(self._rotor_coeffs, target)] * (2 * count + 1)
             return (np.array(steady) if COMPILED else steady), 1.0
