@@ -84,9 +84,8 @@ def launch_sitl(
         "--api-local-port", str(api_local), "--gcs-local-port", str(gcs_local),
         "--counters-file", str(counters_path), *extra,
     ]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    with stderr_path.open("w") as err:
-        proc = start_sitl_process(args, env=env, cwd=REPO, log=err)
+    with stderr_path.open("w") as err:  # the launcher puts this checkout on PYTHONPATH
+        proc = start_sitl_process(args, cwd=REPO, log=err)
     sitl = SitlProcess(proc, api, gcs, api_local, gcs_local, stderr_path, counters_path)
     if wait_for_start_line(proc, stderr_path, wait_s):
         return sitl
